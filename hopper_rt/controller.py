@@ -1,0 +1,324 @@
+"""Three-phase hopping controller (thesis chapter 4), one tick at a time.
+
+Phases: ``IDLE`` (zero torque), ``STANDING`` (leg impedance to the start pose, no jumping),
+``FLIGHT`` (joint PD to the flight angle), ``TOUCHDOWN`` (leg impedance towards the start angle
+plus Cartesian foot impedance), ``LIFTOFF`` (energy shaping plus foot impedance), and ``SAFE``
+(zero torque, forced by the safety supervisor; only :meth:`Controller.reset` leaves it).
+
+Switching (thesis 4.1.3): the foot contact switch separates flight from stance; in stance the
+hip vertical velocity from forward kinematics decides touchdown -> lift-off (the downward speed
+has fallen below ``touchdown.velocity_threshold_m_s``).
+
+Sign conventions. ``tau = S J^T f`` maps a force ``f`` that the foot exerts *on the ground* to
+joint torques, with J the Pinocchio foot Jacobian (world x, y). The energy-shaping force
+``F_step`` is the upward ground reaction the leg should produce, so ``f = (0, -F_step)``. The foot
+offset ``e`` is the desired foot x relative to the hip, positive forward (towards the knee).
+
+All state lives in :class:`ControllerState`; :meth:`Controller.update` is a function of the
+measurement, the height estimate and that state, writing the torque into a preallocated array.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from .controller_config import ControllerConfig
+from .estimator import HeightEstimate, LegKinematics
+from .model import HopperModel
+
+__all__ = ["Phase", "ControllerConfig", "ControllerState", "Controller"]
+
+
+START_ANGLE_MARGIN_RAD = 0.1
+"""Touchdown ends once the hip angle is this close to the start angle (or the hip rises)."""
+
+MIN_STROKE_M = 0.03
+"""Energy shaping divides by the remaining stroke; below this it is held (no singularity)."""
+
+
+class Phase(IntEnum):
+    """Controller phases (logged as integers)."""
+
+    IDLE = 0
+    STANDING = 1
+    FLIGHT = 2
+    TOUCHDOWN = 3
+    LIFTOFF = 4
+    SAFE = 5
+
+
+@dataclass
+class ControllerState:
+    """Everything the controller remembers between ticks."""
+
+    phase: Phase = Phase.IDLE
+    phase_start_s: float = 0.0
+    min_vy_m_s: float = 0.0
+    k_rel: float = 1.0
+    e_mult: float = 1.0
+    target_m: float = 1.0
+    last_apex_m: float = math.nan
+    apex_count: int = 0
+    f_step_n: float = 0.0
+    tau_nm: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+
+class Controller:
+    """The phase controller.
+
+    Args:
+        model: the Pinocchio model (kinematics, Jacobian, total mass).
+        config: controller parameters.
+    """
+
+    def __init__(self, model: HopperModel, config: ControllerConfig) -> None:
+        self.model = model
+        self.config = config
+        self.m_tot = model.total_mass_kg
+        self.g = model.gravity
+        self.lu = model.upper_length_m
+        self.ll = model.lower_length_m
+        c = config
+        self.k_leg, self.d_leg = self.leg_gains(c.touchdown.omega_rad_s, c.touchdown.zeta)
+        self.k_foot = c.foot.omega_rad_s ** 2 * self.m_tot
+        self.d_foot = 2.0 * self.m_tot * c.foot.omega_rad_s * c.foot.zeta
+        th = c.liftoff.liftoff_angle_rad
+        self.y_liftoff_m = self.lu * math.cos(th) + self.ll * math.cos(-th)
+        self.state = ControllerState(e_mult=c.liftoff.e_mult, target_m=c.target_height_m)
+        self.kin = LegKinematics()
+        self._q3 = np.zeros(3)
+        self._v3 = np.zeros(3)
+        self._lam = np.zeros(2)
+        self._kkt = np.zeros((6, 6))
+        self._rhs = np.zeros(6)
+        self.tau_limit_nm = model.robot.actuator.clutch_slip_torque_nm
+        self.i_act = model.robot.actuator.inertia_kg_m2
+        from .effects import make_effects
+        self.viscous = np.zeros(3)
+        for e in make_effects(model.robot.effects):
+            if e.name == "joint_viscous":
+                self.viscous[1:] = (e.values["hip"], e.values["knee"])
+            elif e.name == "rail_viscous":
+                self.viscous[0] = e.values["b"]
+
+    # --- gains ---------------------------------------------------------------------------------
+    def leg_gains(self, omega: float, zeta: float) -> tuple[float, float]:
+        """Leg impedance K = omega^2 m_tot, D = 2 m_tot omega zeta (with the trampoline's
+        series-spring correction of omega when enabled, thesis 4.2)."""
+        k_des = omega ** 2 * self.m_tot
+        tr = self.config.trampoline
+        if tr.enabled:
+            # 1/K_des = 1/K_leg + 1/K_tramp  ->  K_leg = 1 / (1/K_des - 1/K_tramp)
+            if k_des >= tr.stiffness_n_m:
+                k_leg = 50.0 * k_des  # cannot be softer than the ground: stiffest sane leg
+            else:
+                k_leg = 1.0 / (1.0 / k_des - 1.0 / tr.stiffness_n_m)
+            omega = math.sqrt(k_leg / self.m_tot)
+            return k_leg, 2.0 * self.m_tot * omega * zeta
+        return k_des, 2.0 * self.m_tot * omega * zeta
+
+    # --- per tick -----------------------------------------------------------------------------
+    def kinematics(self, q: np.ndarray, dq: np.ndarray) -> LegKinematics:
+        """Leg height, hip vertical velocity and foot x from the joints (Pinocchio Jacobian)."""
+        q3 = self._q3
+        q3[1] = q[0]
+        q3[2] = q[1]
+        foot = self.model.foot_position_in_hip(q3)
+        J = self.model.jacobian_foot_world(q3)
+        self._J = J
+        k = self.kin
+        k.height_m = -float(foot[1])
+        k.vy_m_s = -float(J[1, 1] * dq[0] + J[1, 2] * dq[1])
+        k.foot_x_m = float(foot[0])
+        k.foot_vx_m_s = float(J[0, 1] * dq[0] + J[0, 2] * dq[1])
+        return k
+
+    def reset(self, phase: Phase, t_s: float = 0.0) -> None:
+        """Enter ``phase`` (the only way out of SAFE)."""
+        s = self.state
+        s.phase = phase
+        s.phase_start_s = t_s
+        s.min_vy_m_s = 0.0
+        s.tau_nm[:] = 0.0
+
+    def force_safe(self, t_s: float) -> None:
+        """The safety supervisor's override: zero torque until :meth:`reset`."""
+        self._enter(Phase.SAFE, t_s)
+
+    def _enter(self, phase: Phase, t_s: float) -> None:
+        s = self.state
+        s.phase = phase
+        s.phase_start_s = t_s
+        s.min_vy_m_s = 0.0
+
+    def update(self, t_s: float, q: np.ndarray, dq: np.ndarray, contact: bool,
+               est: HeightEstimate) -> np.ndarray:
+        """One control tick.
+
+        Args:
+            t_s: time [s].
+            q: hip and knee angles [rad].
+            dq: hip and knee velocities [rad/s].
+            contact: debounced foot contact.
+            est: the height estimate of this tick.
+
+        Returns:
+            The hip and knee torque commands [N m] (the state's preallocated array).
+        """
+        s = self.state
+        kin = self.kinematics(q, dq)
+        ph = s.phase
+        # --- transitions ---
+        if ph == Phase.FLIGHT and contact:
+            self._on_touchdown(t_s, est)
+            ph = Phase.TOUCHDOWN
+        elif ph in (Phase.TOUCHDOWN, Phase.LIFTOFF) and not contact:
+            self._enter(Phase.FLIGHT, t_s)
+            ph = Phase.FLIGHT
+        elif ph == Phase.TOUCHDOWN:
+            # Thesis: lift-off once the downward hip speed is below the threshold. Improved:
+            # also require the leg to be compressed (near the start angle) or the hip to move
+            # up already, so a soft landing does not start the push at full leg length.
+            td = self.config.touchdown
+            compressed = q[0] > td.start_angle_rad - START_ANGLE_MARGIN_RAD or kin.vy_m_s >= 0.0
+            if kin.vy_m_s > -td.velocity_threshold_m_s and compressed:
+                self._enter(Phase.LIFTOFF, t_s)
+                ph = Phase.LIFTOFF
+        # --- torque laws ---
+        tau = s.tau_nm
+        c = self.config
+        if ph in (Phase.IDLE, Phase.SAFE):
+            tau[0] = 0.0
+            tau[1] = 0.0
+        elif ph == Phase.FLIGHT:
+            th = c.flight.angle_rad
+            tau[0] = c.flight.kp_nm_rad * (th - q[0]) - c.flight.kd_nm_s_rad * dq[0]
+            tau[1] = c.flight.kp_nm_rad * (-2.0 * th - q[1]) - c.flight.kd_nm_s_rad * dq[1]
+        elif ph in (Phase.TOUCHDOWN, Phase.STANDING):
+            th = c.touchdown.start_angle_rad
+            tau[0] = self.k_leg * (th - q[0]) - self.d_leg * dq[0]
+            tau[1] = self.k_leg * (-2.0 * th - q[1]) - self.d_leg * dq[1]
+            self._add_foot(tau, kin)
+        elif ph == Phase.LIFTOFF:
+            f = self.energy_shaping_force(kin, est)
+            s.f_step_n = f
+            if c.liftoff.force_mode == "contact":
+                self._contact_consistent(tau, q, dq, kin, f)
+            else:
+                J = self._J
+                tau[0] = -J[1, 1] * f
+                tau[1] = -J[1, 2] * f
+                self._add_foot(tau, kin)
+        return tau
+
+    def _contact_consistent(self, tau: np.ndarray, q: np.ndarray, dq: np.ndarray,
+                            kin: LegKinematics, f_up: float) -> None:
+        """Torques whose ground reaction on the pinned foot is (0, F), F <= f_up.
+
+        With M a + h = S^T tau + J^T lam and J a + Jdot v = 0, the torques and accelerations are
+        affine in F; F is reduced until both joints stay within the clutch limit including the
+        rotor-acceleration share (T_slip - I_act |qdd|, thesis 5), so the clutch never clips the
+        ratio between hip and knee (which would tilt the ground force and slip the foot).
+        """
+        m = self.model
+        q3 = self._q3
+        q3[0] = kin.height_m
+        v3 = self._v3
+        v3[0] = kin.vy_m_s
+        v3[1] = dq[0]
+        v3[2] = dq[1]
+        M = m.mass_matrix(q3)
+        h = m.bias(q3, v3) + self.viscous * v3
+        J = m.jacobian_foot_world(q3)
+        gamma = m.foot_drift_world(q3, v3)
+        # Unknowns x = (a (3), tau (2), lam_x): M a - S^T tau - J_x^T lam_x = J_y^T F - h,
+        # J a = -gamma. Solve for F = 0 and F = 1 to get the affine maps.
+        K = self._kkt
+        K[:3, :3] = M
+        K[1, 3] = -1.0
+        K[2, 4] = -1.0
+        K[:3, 5] = -J[0]
+        K[3:5, :3] = J
+        K[5, :] = 0.0
+        rhs = self._rhs
+        rhs[:3] = -h
+        rhs[3:5] = -gamma
+        rhs[5] = 0.0
+        # The system has 6 unknowns and 5 equations; the 6th row fixes lam_x = 0.
+        K[5, 5] = 1.0
+        x0 = np.linalg.solve(K, rhs)
+        rhs[:3] = J[1]
+        rhs[3:5] = 0.0
+        x1 = np.linalg.solve(K, rhs)
+        limit = 0.95 * self.tau_limit_nm
+        i_act = self.i_act
+        f = f_up
+        for _ in range(2):  # clip F so that every joint stays inside its torque budget
+            worst = 0.0
+            for j in (0, 1):
+                need = abs(x0[3 + j] + f * x1[3 + j]) + i_act * abs(x0[1 + j] + f * x1[1 + j])
+                worst = max(worst, need / limit)
+            if worst <= 1.0:
+                break
+            # bisection on F in [0, f]
+            lo, hi = 0.0, f
+            for _ in range(20):
+                mid = 0.5 * (lo + hi)
+                ok = all(abs(x0[3 + j] + mid * x1[3 + j])
+                         + i_act * abs(x0[1 + j] + mid * x1[1 + j]) <= limit for j in (0, 1))
+                lo, hi = (mid, hi) if ok else (lo, mid)
+            f = lo
+        self.state.f_step_n = f
+        tau[0] = x0[3] + f * x1[3]
+        tau[1] = x0[4] + f * x1[4]
+
+    def _add_foot(self, tau: np.ndarray, kin: LegKinematics) -> None:
+        fx = self.k_foot * (self.config.foot.offset_m - kin.foot_x_m) - self.d_foot * kin.foot_vx_m_s
+        J = self._J
+        tau[0] += J[0, 1] * fx
+        tau[1] += J[0, 2] * fx
+
+    def current_height_m(self, kin: LegKinematics, est: HeightEstimate) -> float:
+        """Hip height used by energy shaping (with the trampoline compression solution)."""
+        tr = self.config.trampoline
+        if not tr.enabled:
+            return est.y_m
+        s = self.state
+        peak = s.last_apex_m if math.isfinite(s.last_apex_m) else s.target_m
+        mg = self.m_tot * self.g
+        k = tr.stiffness_n_m
+        disc = 1.0 - 2.0 * k * (tr.height_m + kin.height_m - peak) / mg
+        x = mg / k * (1.0 + math.sqrt(max(disc, 0.0)))
+        return tr.height_m + kin.height_m - x
+
+    def energy_shaping_force(self, kin: LegKinematics, est: HeightEstimate) -> float:
+        """Thesis 4.1.2 steps 1-3: the leg force F_step [N] (upward ground reaction)."""
+        s = self.state
+        c = self.config.liftoff
+        mg = self.m_tot * self.g
+        y = self.current_height_m(kin, est)
+        e_cur = s.e_mult * (mg * y + 0.5 * self.m_tot * est.dy_m_s ** 2)
+        e_des = mg * s.target_m
+        e_prev = mg * s.last_apex_m if math.isfinite(s.last_apex_m) else e_des
+        s.k_rel = min(max(e_des / e_prev, c.k_rel_min), c.k_rel_max)
+        dy = self.y_liftoff_m - kin.height_m
+        if dy <= 0.0:
+            return 0.0  # the leg reached its lift-off length: let it fly
+        f = s.k_rel * (e_des - e_cur) / max(dy, MIN_STROKE_M)
+        return min(max(f, 0.0), c.max_force_n)
+
+    def _on_touchdown(self, t_s: float, est: HeightEstimate) -> None:
+        s = self.state
+        if math.isfinite(est.last_apex_m):
+            c = self.config.liftoff
+            if c.adapt_e_mult and math.isfinite(s.last_apex_m):
+                # Improvement: integral correction of E_mult on the apex error.
+                err = (s.target_m - est.last_apex_m) / s.target_m
+                s.e_mult = min(max(s.e_mult * (1.0 - c.adapt_gain * err), 0.2), 3.0)
+            s.last_apex_m = est.last_apex_m
+            s.apex_count += 1
+        self._enter(Phase.TOUCHDOWN, t_s)

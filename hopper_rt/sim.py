@@ -1,0 +1,566 @@
+"""Hybrid-contact simulator of the hopper on its rail: the default "rig".
+
+The plant is the Pinocchio model of :mod:`hopper_rt.model` plus the robot file's effects. Contact
+is handled as a hybrid system, with events located inside the integration step:
+
+- **flight**: free dynamics (ABA), RK4;
+- **impact**: a plastic impulse through Pinocchio's impulse dynamics on the foot point;
+- **stick**: stance with the foot pinned (x and y), Pinocchio's constrained forward dynamics;
+  the contact force is checked every step against the friction cone and against pulling;
+- **slide**: the foot slides on the ground with Coulomb friction (normal constraint only);
+- **trampoline**: a massless linear spring under the foot (thesis 4.2), the foot pinned in x;
+- **clamped**: the base is fixed to the rail (hanging tests), the leg swings free.
+
+Knee-ground contact and foot vibration (the thesis's two slip criteria, 5.2.2), foot slip out of
+the friction cone and clutch slip are reported as events.
+
+Impacts: the clutch of a series clutched actuator slips under an impulsive torque, so with
+actuator limits on, the rotor inertia (armature) does not take part in the impact impulse; the
+rotors re-synchronise through the drive afterwards. With ``none`` (or a direct/QDD drive) the
+rotors are rigidly geared and share the impulse.
+
+Actuator limits (thesis 5): ``all`` (clutch torque with the actuator-inertia reduction
+``T_max = T_slip - I_act |qdd|`` and the output speed limit), ``torque`` (the torque limit only,
+what the thesis's PyBullet runs enforced), ``none``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from .effects import Effect, Samples, make_effects
+from .errors import SimulationError
+from .model import HIP, KNEE, RAIL, HopperModel
+from .robot import RobotConfig
+from .types import Measurement
+
+__all__ = ["SensorNoise", "SimOptions", "SimEvent", "Simulator", "MODES"]
+
+FLIGHT, STICK, SLIDE, TRAMP, CLAMPED = "flight", "stick", "slide", "trampoline", "clamped"
+MODES = (FLIGHT, STICK, SLIDE, TRAMP, CLAMPED)
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Sensor imperfections of the simulated rig (all zero: perfect sensors)."""
+
+    encoder_resolution_rad: float = 0.0
+    velocity_std_rad_s: float = 0.0
+    torque_std_nm: float = 0.0
+
+    @classmethod
+    def realistic(cls, gear_ratio: float = 19.0) -> SensorNoise:
+        """A 14-bit motor-side encoder behind the gear, drive velocity and current noise."""
+        return cls(encoder_resolution_rad=2 * math.pi / (2**14 * gear_ratio),
+                   velocity_std_rad_s=0.01, torque_std_nm=0.5)
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """Simulator settings.
+
+    Attributes:
+        control_period_s: one :meth:`Simulator.step` advances this much [s].
+        substeps: integration steps per control period.
+        actuator_limits: ``all``, ``torque`` or ``none`` (see the module docstring).
+        ground: ``rigid``/``trampoline``; None takes the robot file's.
+        seed: seed of the sensor noise.
+        noise: sensor noise.
+        extra_payload_kg: mass added to the hip base on top of the robot file's effects.
+        rail_friction_n_s_m: overrides the ``rail_viscous`` effect when not None.
+        clamped: the base is clamped to the rail (hanging tests).
+        vibration_window_s: a touchdown this soon after a take-off is a bounce; three bounces
+            within twice this window are foot vibration.
+    """
+
+    control_period_s: float = 1e-3
+    substeps: int = 1
+    actuator_limits: str = "all"
+    ground: str | None = None
+    seed: int = 0
+    noise: SensorNoise = field(default_factory=SensorNoise)
+    extra_payload_kg: float = 0.0
+    rail_friction_n_s_m: float | None = None
+    clamped: bool = False
+    vibration_window_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.actuator_limits not in ("all", "torque", "none"):
+            raise ValueError(f"actuator_limits must be all|torque|none, got "
+                             f"'{self.actuator_limits}'")
+        if self.substeps < 1:
+            raise ValueError(f"substeps must be >= 1, got {self.substeps}")
+
+
+@dataclass(frozen=True)
+class SimEvent:
+    """Something that happened inside the simulation."""
+
+    t_s: float
+    kind: str
+    """touchdown, takeoff, foot_slip, stick, knee_contact, foot_vibration, clutch_slip,
+    speed_limit."""
+    detail: str = ""
+
+
+STOP_STIFFNESS = 5000.0  # N m/rad, mechanical end stops at the joint limits
+STOP_DAMPING = 50.0  # N m s/rad
+
+VIBRATION_BOUNCES = 3  # bounces within two vibration windows that make 'foot vibration'
+
+SLIP_KINDS = ("knee_contact", "foot_vibration", "foot_slip")
+"""Events that count as the thesis's 'slip' (a failed jump)."""
+
+
+def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve a 1x1 or 2x2 symmetric system in closed form (numpy's solve costs ~5 us)."""
+    if A.shape[0] == 1:
+        return b / A[0, 0]
+    a, c, d = A[0, 0], A[0, 1], A[1, 1]
+    det = a * d - c * c
+    return np.array([d * b[0] - c * b[1], a * b[1] - c * b[0]]) / det
+
+
+class Simulator:
+    """The simulated rig. Step it one control period at a time with :meth:`step`.
+
+    Args:
+        robot: the robot description; its effects are applied exactly.
+        options: simulator settings.
+    """
+
+    def __init__(self, robot: RobotConfig, options: SimOptions | None = None) -> None:
+        self.options = options or SimOptions()
+        opts = self.options
+        effects_table = {k: dict(v) for k, v in robot.effects.items()}
+        if opts.rail_friction_n_s_m is not None:
+            effects_table["rail_viscous"] = {"b": float(opts.rail_friction_n_s_m)}
+        self.robot = robot
+        self.model = HopperModel(robot, extra_payload_kg=opts.extra_payload_kg)
+        self.effects: list[Effect] = make_effects(effects_table)
+        self._force_effects = [e for e in self.effects if e.kind == "force"]
+        self._sensing = [e for e in self.effects if e.kind == "sensing"]
+        self._scale = next((e for e in self.effects if e.name == "torque_scale"), None)
+        self._saturation = next((e for e in self.effects if e.name == "torque_saturation"), None)
+        delay = next((e for e in self.effects if e.name == "delay"), None)
+        self.delay_s = delay.values["seconds"] if delay is not None else 0.0
+        self._viscous = np.zeros(3)
+        for e in self._force_effects:
+            if e.name == "joint_viscous":
+                self._viscous[HIP] += e.values["hip"]
+                self._viscous[KNEE] += e.values["knee"]
+            elif e.name == "rail_viscous":
+                self._viscous[RAIL] += e.values["b"]
+        self._other_forces = [e for e in self._force_effects
+                              if e.name not in ("joint_viscous", "rail_viscous")]
+        self.ground = opts.ground or robot.contact.ground
+        c = robot.contact
+        self.mu = c.friction_coefficient
+        self.k_tramp = c.trampoline_stiffness_n_m
+        self.c_tramp = c.trampoline_damping_n_s_m
+        self.h_tramp = c.trampoline_height_m if self.ground == "trampoline" else 0.0
+        act = robot.actuator
+        self.tau_slip = act.clutch_slip_torque_nm
+        self.i_act = act.inertia_kg_m2
+        self.speed_max = act.speed_limit_rpm * 2 * math.pi / 60
+        self.clutch_decouples_on_impact = (act.kind == "series_clutched"
+                                           and opts.actuator_limits != "none")
+        self.h = opts.control_period_s / opts.substeps
+        lim = robot.joint_limits
+        self._lo = (0.0, lim.hip_rad[0], lim.knee_rad[0])
+        self._hi = (0.0, lim.hip_rad[1], lim.knee_rad[1])
+        self._rng = np.random.default_rng(opts.seed)
+        self._cmd_history: deque[tuple[float, np.ndarray]] = deque()
+        self.measurement = Measurement()
+        self.reset(self.model.neutral(0.5))
+
+    # --- state ----------------------------------------------------------------------------------
+    def reset(self, q: np.ndarray, v: np.ndarray | None = None, t_s: float = 0.0) -> None:
+        """Place the robot at (q, v). A foot on or below the ground starts in stance."""
+        self.q = np.array(q, dtype=float)
+        self.v = np.zeros(3) if v is None else np.array(v, dtype=float)
+        self.a = np.zeros(3)
+        self.t = float(t_s)
+        self.seq = 0
+        self.events: list[SimEvent] = []
+        self.grf = np.zeros(2)
+        self.tau_applied = np.zeros(2)
+        self.tau_reported = np.zeros(2)
+        self._last_takeoff = -math.inf
+        self._bounces: deque[float] = deque()
+        self._clutch_slipping = False
+        self._cmd_history.clear()
+        self.contact_point = np.zeros(2)
+        foot = self.model.foot_position_world(self.q)
+        if self.options.clamped:
+            self.mode = CLAMPED
+        elif foot[1] <= self.h_tramp + 1e-9 and self.ground == "rigid":
+            self.q[RAIL] += -foot[1]
+            self.mode = STICK
+            self.contact_point = self.model.foot_position_world(self.q)
+            self.v -= self._project_velocity(self.q, self.v, self._stick_jacobian(self.q))
+        elif foot[1] <= self.h_tramp and self.ground == "trampoline":
+            self.mode = TRAMP
+            self.contact_point = foot.copy()
+        else:
+            self.mode = FLIGHT
+        self._fill_measurement(np.zeros(2))
+
+    @property
+    def in_contact(self) -> bool:
+        """The foot touches the ground (or the trampoline)."""
+        return self.mode in (STICK, SLIDE, TRAMP)
+
+    def energy(self) -> float:
+        """Mechanical energy of the true state [J] (trampoline spring included)."""
+        e = self.model.energy(self.q, self.v)
+        if self.mode == TRAMP:
+            x = self.h_tramp - self.model.foot_position_world(self.q)[1]
+            e += 0.5 * self.k_tramp * max(x, 0.0) ** 2
+        return e
+
+    # --- stepping -------------------------------------------------------------------------------
+    def step(self, tau_cmd_nm: np.ndarray) -> Measurement:
+        """Apply hip/knee torque commands for one control period; return the new measurement.
+
+        Args:
+            tau_cmd_nm: commanded hip and knee torques [N m] (2,).
+        """
+        tau_cmd = np.asarray(tau_cmd_nm, dtype=float)
+        if not np.all(np.isfinite(tau_cmd)):
+            raise SimulationError(f"t={self.t:.4f}s: non-finite torque command {tau_cmd}")
+        self._cmd_history.append((self.t, tau_cmd.copy()))
+        for _ in range(self.options.substeps):
+            tau = self._actuate(tau_cmd)
+            self._advance(self.h, tau)
+        self.seq += 1
+        self._fill_measurement(tau_cmd)
+        return self.measurement
+
+    def _delayed_command(self, tau_cmd: np.ndarray) -> np.ndarray:
+        if self.delay_s <= 0.0:
+            return tau_cmd
+        t_want = self.t - self.delay_s
+        hist = self._cmd_history
+        while len(hist) > 1 and hist[1][0] <= t_want + 1e-12:
+            hist.popleft()
+        if hist[0][0] > t_want + 1e-12:
+            return np.zeros(2)
+        return hist[0][1]
+
+    def _actuate(self, tau_cmd: np.ndarray) -> np.ndarray:
+        """The torque path: delay -> torque scale -> clutch saturation -> actuator limits."""
+        tau = self._delayed_command(tau_cmd)
+        if self._scale is not None:
+            tau = self._scale.apply(tau)
+        if self._saturation is not None:
+            tau = self._saturation.apply(tau)
+        limits = self.options.actuator_limits
+        out = [float(tau[0]), float(tau[1])]
+        slipping = False
+        for j in (0, 1):
+            x = out[j]
+            if limits != "none":
+                tmax = max(self.tau_slip - self.i_act * abs(float(self.a[1 + j])), 0.0)
+                if abs(x) > tmax:
+                    slipping = True
+                    x = math.copysign(tmax, x)
+            if limits == "all":
+                # Speed governor: torque in the direction of motion fades out over the last
+                # 5 % below the output speed limit, so the speed never exceeds it.
+                w = float(self.v[1 + j])
+                if x * w > 0.0:
+                    band = 0.05 * self.speed_max
+                    x *= min(max((self.speed_max - abs(w)) / band, 0.0), 1.0)
+            out[j] = x
+        if slipping and not self._clutch_slipping:
+            self.events.append(SimEvent(self.t, "clutch_slip", f"command {tau_cmd.round(1)}"))
+        self._clutch_slipping = slipping
+        self.tau_applied = np.array(out)
+        return self.tau_applied
+
+    def _gen_force(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        f = -self._viscous * v
+        f[HIP] += tau[0]
+        f[KNEE] += tau[1]
+        # Mechanical end stops at the robot file's joint limits (stiff spring-damper).
+        for j in (HIP, KNEE):
+            x = float(q[j])
+            if x < self._lo[j]:
+                f[j] += STOP_STIFFNESS * (self._lo[j] - x) - STOP_DAMPING * min(float(v[j]), 0.0)
+            elif x > self._hi[j]:
+                f[j] -= STOP_STIFFNESS * (x - self._hi[j]) + STOP_DAMPING * max(float(v[j]), 0.0)
+        if self._other_forces:
+            s = Samples(q[None], v[None], np.zeros((1, 3)), tau[None])
+            for e in self._other_forces:
+                f += e.force(s)[0]
+        return f
+
+    def _stick_jacobian(self, q: np.ndarray) -> np.ndarray:
+        return self.model.jacobian_foot_world(q)
+
+    @staticmethod
+    def _project_velocity(q: np.ndarray, v: np.ndarray, J: np.ndarray) -> np.ndarray:
+        """The part of v that violates J v = 0."""
+        return J.T @ _solve_spd(J @ J.T, J @ v)
+
+    def _accel(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, mode: str
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Accelerations and contact force (world x, y) in ``mode``."""
+        m = self.model
+        f = self._gen_force(q, v, tau)
+        if mode == FLIGHT:
+            return m.forward_dynamics(q, v, f).copy(), np.zeros(2)
+        if mode == STICK:
+            J = m.jacobian_foot_world(q)
+            gamma = m.foot_drift_world(q, v)
+            a = pin.forwardDynamics(m.model, m.data, q, v, f, J, gamma)
+            return a.copy(), m.data.lambda_c.copy()
+        if mode == CLAMPED:
+            J = np.array([[1.0, 0.0, 0.0]])
+            a = pin.forwardDynamics(m.model, m.data, q, v, f, J, np.zeros(1))
+            return a.copy(), np.zeros(2)
+        if mode == TRAMP:
+            Jf = m.jacobian_foot_world(q)
+            y = m.foot_position_world(q)[1]
+            fy = self.k_tramp * (self.h_tramp - y) - self.c_tramp * float(Jf[1] @ v)
+            f = f + Jf[1] * fy
+            gamma = m.foot_drift_world(q, v)[:1]
+            a = pin.forwardDynamics(m.model, m.data, q, v, f, Jf[:1], gamma)
+            return a.copy(), np.array([m.data.lambda_c[0], fy])
+        # SLIDE: normal constraint, Coulomb friction opposing the sliding velocity.
+        Jf = m.jacobian_foot_world(q)
+        vt = float(Jf[0] @ v)
+        s = math.copysign(1.0, vt) if vt != 0.0 else 0.0
+        M = m.mass_matrix(q)
+        b = m.bias(q, v)
+        gamma_n = m.foot_drift_world(q, v)[1]
+        jn, jt = Jf[1], Jf[0]
+        minv_f = np.linalg.solve(M, f - b)
+        minv_d = np.linalg.solve(M, jn - self.mu * s * jt)
+        denom = float(jn @ minv_d)
+        if denom < 1e-3 * float(jn @ np.linalg.solve(M, jn)):
+            # Painleve configuration: Coulomb sliding has no consistent solution; slide
+            # frictionless for this evaluation rather than divide by ~0.
+            minv_d = np.linalg.solve(M, jn)
+            denom = float(jn @ minv_d)
+            s = 0.0
+        lam_n = -(jn @ minv_f + gamma_n) / denom
+        a = minv_f + minv_d * lam_n
+        return a, np.array([-self.mu * s * lam_n, lam_n])
+
+    def _rk4(self, q: np.ndarray, v: np.ndarray, h: float, tau: np.ndarray, mode: str
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        a1, lam = self._accel(q, v, tau, mode)
+        q2, v2 = q + 0.5 * h * v, v + 0.5 * h * a1
+        a2, _ = self._accel(q2, v2, tau, mode)
+        q3, v3 = q + 0.5 * h * v2, v + 0.5 * h * a2
+        a3, _ = self._accel(q3, v3, tau, mode)
+        q4, v4 = q + h * v3, v + h * a3
+        a4, _ = self._accel(q4, v4, tau, mode)
+        qn = q + h / 6.0 * (v + 2 * v2 + 2 * v3 + v4)
+        vn = v + h / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
+        return qn, vn, a1, lam
+
+    def _event_value(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, mode: str) -> float:
+        """The guard of ``mode``: the mode ends where this crosses from >= 0 to < 0."""
+        m = self.model
+        if mode == FLIGHT:
+            return float(m.foot_position_world(q)[1] - self.h_tramp)
+        if mode == STICK:
+            _, lam = self._accel(q, v, tau, STICK)
+            return float(lam[1])
+        if mode == TRAMP:
+            Jf = m.jacobian_foot_world(q)
+            y = m.foot_position_world(q)[1]
+            return float(self.k_tramp * (self.h_tramp - y) - self.c_tramp * (Jf[1] @ v))
+        if mode == SLIDE:
+            # Two guards: the normal force stays >= 0 (else take-off) and the sliding velocity
+            # keeps its sign (else the foot sticks). Scaled to comparable magnitudes.
+            vt = float(m.jacobian_foot_world(q)[0] @ v)
+            _, lam = self._accel(q, v, tau, SLIDE)
+            return min(vt * self._slide_sign * 1e3, float(lam[1]))
+        return 1.0
+
+    def _advance(self, h: float, tau: np.ndarray) -> None:
+        """Integrate ``h`` seconds, locating mode switches inside the step."""
+        remaining = h
+        for _ in range(8):  # at most a few mode switches per substep
+            if remaining <= 1e-12:
+                break
+            mode = self.mode
+            qn, vn, a, lam = self._rk4(self.q, self.v, remaining, tau, mode)
+            g0 = float(lam[1]) if mode == STICK else self._event_value(self.q, self.v, tau, mode)
+            if g0 < -1e-9 and mode in (STICK, SLIDE, TRAMP):
+                # The torque changed at this control step and the ground already pulls:
+                # take off (or stick) now, before integrating.
+                self._switch(tau)
+                continue
+            g1 = self._event_value(qn, vn, tau, mode)
+            if not (g0 >= -1e-9 and g1 < 0.0) or mode == CLAMPED:
+                self._commit(qn, vn, a, lam, remaining, mode)
+                remaining = 0.0
+                break
+            # Locate the guard crossing by the Illinois (regula falsi) method on the step size.
+            lo, hi, glo, ghi = 0.0, remaining, g0, g1
+            side = 0
+            for _ in range(30):
+                s = hi - ghi * (hi - lo) / (ghi - glo)
+                qs, vs, _, _ = self._rk4(self.q, self.v, s, tau, mode)
+                gs = self._event_value(qs, vs, tau, mode)
+                if abs(gs) < 1e-10 or hi - lo < 1e-9:
+                    break
+                if gs < 0.0:
+                    hi, ghi = s, gs
+                    if side == -1:
+                        glo *= 0.5
+                    side = -1
+                else:
+                    lo, glo = s, gs
+                    if side == 1:
+                        ghi *= 0.5
+                    side = 1
+            qs, vs, a, lam = self._rk4(self.q, self.v, s, tau, mode)
+            self._commit(qs, vs, a, lam, s, mode)
+            remaining -= s
+            self._switch(tau)
+
+    def _commit(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, lam: np.ndarray, h: float,
+                mode: str) -> None:
+        if mode == STICK:
+            # Project back onto the constraint manifold (RK4 drifts at O(h^5)).
+            for _ in range(2):
+                err = self.model.foot_position_world(q) - self.contact_point
+                J = self.model.jacobian_foot_world(q)
+                q = q - J.T @ _solve_spd(J @ J.T, err)
+            J = self.model.jacobian_foot_world(q)
+            v = v - self._project_velocity(q, v, J)
+        elif mode == CLAMPED:
+            v[RAIL] = 0.0
+        if not math.isfinite(float(q.sum() + v.sum())):
+            raise SimulationError(f"t={self.t:.4f}s: non-finite state q={q} v={v} ({mode})")
+        self.q, self.v, self.a = q, v, a
+        self.t += h
+        if mode in (STICK, SLIDE, TRAMP):
+            self.grf = lam
+            self._check_stance(tau_lam=lam)
+        else:
+            self.grf = np.zeros(2)
+        knee_y = self.model.knee_position_world(q)[1]
+        if knee_y < 0.0 and not any(e.kind == "knee_contact" and self.t - e.t_s < 0.2
+                                    for e in self.events[-5:]):
+            self.events.append(SimEvent(self.t, "knee_contact", f"knee height {knee_y:.3f} m"))
+
+    def _check_stance(self, tau_lam: np.ndarray) -> None:
+        if self.mode == STICK and tau_lam[1] > 0.0 and abs(tau_lam[0]) > self.mu * tau_lam[1]:
+            self._start_slide(f"|Fx| {abs(tau_lam[0]):.0f} N > mu Fy {self.mu * tau_lam[1]:.0f} N")
+
+    def _start_slide(self, why: str) -> None:
+        J = self.model.jacobian_foot_world(self.q)
+        vt = float(J[0] @ self.v)
+        a, _ = self._accel(self.q, self.v, self.tau_applied, STICK)
+        # Direction of incipient sliding: the sign of the tangential force excess.
+        _, lam = self._accel(self.q, self.v, self.tau_applied, STICK)
+        self._slide_sign = math.copysign(1.0, vt if abs(vt) > 1e-6 else -lam[0])
+        self.mode = SLIDE
+        self.events.append(SimEvent(self.t, "foot_slip", why))
+
+    def _switch(self, tau: np.ndarray) -> None:
+        """Leave the current mode at a located guard crossing."""
+        m = self.model
+        if self.mode == FLIGHT:
+            self._touchdown()
+        elif self.mode in (STICK, TRAMP):
+            self.mode = FLIGHT
+            self._last_takeoff = self.t
+            self.events.append(SimEvent(self.t, "takeoff"))
+        elif self.mode == SLIDE:
+            _, lam = self._accel(self.q, self.v, tau, SLIDE)
+            if lam[1] <= 0.0:
+                self.mode = FLIGHT
+                self._last_takeoff = self.t
+                self.events.append(SimEvent(self.t, "takeoff", "while sliding"))
+                return
+            # The sliding velocity reached zero: the foot sticks.
+            J = m.jacobian_foot_world(self.q)
+            self.v -= self._project_velocity(self.q, self.v, J)
+            self.contact_point = m.foot_position_world(self.q)
+            self.mode = STICK
+            self.events.append(SimEvent(self.t, "stick"))
+
+    def _touchdown(self) -> None:
+        m = self.model
+        if self.t - self._last_takeoff < self.options.vibration_window_s:
+            self._bounces.append(self.t)
+            while self._bounces and self.t - self._bounces[0] > 2 * self.options.vibration_window_s:
+                self._bounces.popleft()
+            self.events.append(SimEvent(self.t, "bounce",
+                                        f"re-contact {1e3 * (self.t - self._last_takeoff):.1f} "
+                                        "ms after take-off"))
+            if len(self._bounces) >= VIBRATION_BOUNCES:
+                self.events.append(SimEvent(self.t, "foot_vibration",
+                                            f"{len(self._bounces)} bounces within "
+                                            f"{2e3 * self.options.vibration_window_s:.0f} ms"))
+                self._bounces.clear()
+        self.events.append(SimEvent(self.t, "touchdown"))
+        self.contact_point = m.foot_position_world(self.q)
+        J = m.jacobian_foot_world(self.q)
+        if self.ground == "trampoline":
+            model, data = m.model, m.data
+            if self.clutch_decouples_on_impact:
+                model, data = m.model_no_rotor, m.data_no_rotor
+            v_after = pin.impulseDynamics(model, data, self.q, self.v, J[:1], 0.0, 0.0)
+            self.v = v_after.copy()
+            self.mode = TRAMP
+            return
+        model, data = m.model, m.data
+        if self.clutch_decouples_on_impact:
+            model, data = m.model_no_rotor, m.data_no_rotor
+        v_after = pin.impulseDynamics(model, data, self.q, self.v, J, 0.0, 0.0)
+        impulse = data.impulse_c.copy()
+        if abs(impulse[0]) <= self.mu * impulse[1]:
+            self.v = v_after.copy()
+            self.mode = STICK
+        else:
+            v_after = pin.impulseDynamics(model, data, self.q, self.v, J[1:], 0.0, 0.0)
+            self.v = v_after.copy()
+            vt = float(J[0] @ self.v)
+            self._slide_sign = math.copysign(1.0, vt)
+            self.mode = SLIDE
+            self.events.append(SimEvent(self.t, "foot_slip", "impact impulse outside the cone"))
+        # A leg that pulls up right after the impact takes off again at once.
+        _, lam = self._accel(self.q, self.v, self.tau_applied, self.mode)
+        if self.mode == STICK and lam[1] < 0.0:
+            self.mode = FLIGHT
+            self._last_takeoff = self.t
+
+    # --- sensing --------------------------------------------------------------------------------
+    def _fill_measurement(self, tau_cmd: np.ndarray) -> None:
+        meas = self.measurement
+        noise = self.options.noise
+        q = self.q.copy()
+        for e in self._sensing:
+            q = e.measured(q, tau_cmd)
+        qj = q[1:]
+        if noise.encoder_resolution_rad > 0.0:
+            r = noise.encoder_resolution_rad
+            qj = np.round(qj / r) * r
+        dq = self.v[1:].copy()
+        tau = np.asarray(tau_cmd, dtype=float).copy()
+        if noise.velocity_std_rad_s > 0.0:
+            dq += self._rng.normal(0.0, noise.velocity_std_rad_s, 2)
+        if noise.torque_std_nm > 0.0:
+            tau += self._rng.normal(0.0, noise.torque_std_nm, 2)
+        self.tau_reported = tau
+        meas.t_s = self.t
+        meas.seq = self.seq
+        meas.q[:] = qj
+        meas.dq[:] = dq
+        meas.tau_nm[:] = tau
+        meas.contact = self.in_contact
+        meas.q_rail_m = math.nan

@@ -1,0 +1,49 @@
+"""The data that crosses the driver boundary: one measurement in, one command out, per tick.
+
+Both are preallocated and filled in place by drivers and by the runtime, so the 1 kHz tick
+allocates nothing. Units are SI at the actuator output (angles in rad, torques in N m).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Measurement", "Command"]
+
+
+@dataclass
+class Measurement:
+    """What a driver reads in one tick.
+
+    Attributes:
+        t_s: time stamp of the sample [s] (driver clock).
+        seq: sequence number of the sample (monotonic; gaps are missed frames).
+        q: hip and knee angles [rad] (2,).
+        dq: hip and knee velocities [rad/s] (2,).
+        tau_nm: hip and knee torques at the actuator output, as the drives report them (2,).
+        contact: foot contact switches (any of the three closed).
+        estop: e-stop input (True = pressed).
+        q_rail_m: rail height if a rail encoder exists, NaN otherwise.
+        fault: driver fault text, "" when healthy.
+    """
+
+    t_s: float = 0.0
+    seq: int = 0
+    q: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    dq: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    tau_nm: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    contact: bool = False
+    estop: bool = False
+    q_rail_m: float = math.nan
+    fault: str = ""
+
+
+@dataclass
+class Command:
+    """What the runtime writes in one tick: hip and knee torque setpoints [N m]."""
+
+    tau_nm: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    enable: bool = True
