@@ -57,6 +57,10 @@ class ControllerState:
 
     phase: Phase = Phase.IDLE
     phase_start_s: float = 0.0
+    stance_start_s: float = -1e9
+    takeoff_angle_rad: float = math.nan
+    airborne: bool = False
+    pushed: bool = False
     min_vy_m_s: float = 0.0
     k_rel: float = 1.0
     e_mult: float = 1.0
@@ -94,6 +98,7 @@ class Controller:
         self._v3 = np.zeros(3)
         self._lam = np.zeros(2)
         self._kkt = np.zeros((6, 6))
+        self._kkt5 = np.zeros((5, 5))
         self._rhs = np.zeros(6)
         self.tau_limit_nm = model.robot.actuator.clutch_slip_torque_nm
         self.i_act = model.robot.actuator.inertia_kg_m2
@@ -139,11 +144,9 @@ class Controller:
 
     def reset(self, phase: Phase, t_s: float = 0.0) -> None:
         """Enter ``phase`` (the only way out of SAFE)."""
-        s = self.state
-        s.phase = phase
-        s.phase_start_s = t_s
-        s.min_vy_m_s = 0.0
-        s.tau_nm[:] = 0.0
+        self._enter(phase, t_s)
+        self.state.airborne = phase == Phase.FLIGHT
+        self.state.tau_nm[:] = 0.0
 
     def force_safe(self, t_s: float) -> None:
         """The safety supervisor's override: zero torque until :meth:`reset`."""
@@ -151,6 +154,10 @@ class Controller:
 
     def _enter(self, phase: Phase, t_s: float) -> None:
         s = self.state
+        if phase == Phase.FLIGHT:
+            s.airborne = False
+        if phase == Phase.LIFTOFF:
+            s.pushed = False
         s.phase = phase
         s.phase_start_s = t_s
         s.min_vy_m_s = 0.0
@@ -173,10 +180,14 @@ class Controller:
         kin = self.kinematics(q, dq)
         ph = s.phase
         # --- transitions ---
-        if ph == Phase.FLIGHT and contact:
+        if ph == Phase.FLIGHT and not contact:
+            s.airborne = True
+        if ph == Phase.FLIGHT and contact and s.airborne:
             self._on_touchdown(t_s, est)
             ph = Phase.TOUCHDOWN
-        elif ph in (Phase.TOUCHDOWN, Phase.LIFTOFF) and not contact:
+        elif (ph in (Phase.TOUCHDOWN, Phase.LIFTOFF) and not contact
+              and t_s - s.stance_start_s >= self.config.touchdown.min_stance_s):
+            s.takeoff_angle_rad = float(q[0])
             self._enter(Phase.FLIGHT, t_s)
             ph = Phase.FLIGHT
         elif ph == Phase.TOUCHDOWN:
@@ -196,6 +207,11 @@ class Controller:
             tau[1] = 0.0
         elif ph == Phase.FLIGHT:
             th = c.flight.angle_rad
+            blend = c.flight.blend_s
+            since = t_s - s.phase_start_s
+            if blend > 0.0 and since < blend and math.isfinite(s.takeoff_angle_rad):
+                w = since / blend
+                th = (1.0 - w) * s.takeoff_angle_rad + w * th
             tau[0] = c.flight.kp_nm_rad * (th - q[0]) - c.flight.kd_nm_s_rad * dq[0]
             tau[1] = c.flight.kp_nm_rad * (-2.0 * th - q[1]) - c.flight.kd_nm_s_rad * dq[1]
         elif ph in (Phase.TOUCHDOWN, Phase.STANDING):
@@ -203,10 +219,19 @@ class Controller:
             tau[0] = self.k_leg * (th - q[0]) - self.d_leg * dq[0]
             tau[1] = self.k_leg * (-2.0 * th - q[1]) - self.d_leg * dq[1]
             self._add_foot(tau, kin)
+            if c.stance_force_mode == "contact" and ph == Phase.TOUCHDOWN:
+                self._null_horizontal_force(tau, dq, kin)
         elif ph == Phase.LIFTOFF:
             f = self.energy_shaping_force(kin, est)
             s.f_step_n = f
-            if c.liftoff.force_mode == "contact":
+            if f <= 0.0 and s.pushed and c.stance_force_mode == "contact":
+                # Improvement: the energy is there; retract into flight instead of hovering on
+                # the ground with zero force (and stubbing the foot when the PD extends it).
+                s.takeoff_angle_rad = float(q[0])
+                self._enter(Phase.FLIGHT, t_s)
+                return self.update(t_s, q, dq, contact, est)
+            s.pushed = s.pushed or f > 0.0
+            if c.stance_force_mode == "contact":
                 self._contact_consistent(tau, q, dq, kin, f)
             else:
                 J = self._J
@@ -215,14 +240,16 @@ class Controller:
                 self._add_foot(tau, kin)
         return tau
 
-    def _contact_consistent(self, tau: np.ndarray, q: np.ndarray, dq: np.ndarray,
-                            kin: LegKinematics, f_up: float) -> None:
-        """Torques whose ground reaction on the pinned foot is (0, F), F <= f_up.
+    def _stance_maps(self, dq: np.ndarray, kin: LegKinematics, lam_x_free: bool
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Affine maps of the pinned-foot dynamics at the measured state.
 
-        With M a + h = S^T tau + J^T lam and J a + Jdot v = 0, the torques and accelerations are
-        affine in F; F is reduced until both joints stay within the clutch limit including the
-        rotor-acceleration share (T_slip - I_act |qdd|, thesis 5), so the clutch never clips the
-        ratio between hip and knee (which would tilt the ground force and slip the foot).
+        With M a + h = S^T tau + J^T lam and J a = -Jdot v:
+
+        - ``lam_x_free`` False: unknowns x = (a (3), tau (2), lam_x) with lam_x = 0 imposed;
+          returns (x0, x1, -) with x = x0 + F x1 for the vertical ground force F.
+        - ``lam_x_free`` True: tau is the input; unknowns x = (a (3), lam (2)); returns
+          (x0, G, -) with x = x0 + G tau (G is 5x2).
         """
         m = self.model
         q3 = self._q3
@@ -235,42 +262,80 @@ class Controller:
         h = m.bias(q3, v3) + self.viscous * v3
         J = m.jacobian_foot_world(q3)
         gamma = m.foot_drift_world(q3, v3)
-        # Unknowns x = (a (3), tau (2), lam_x): M a - S^T tau - J_x^T lam_x = J_y^T F - h,
-        # J a = -gamma. Solve for F = 0 and F = 1 to get the affine maps.
-        K = self._kkt
+        if not lam_x_free:
+            K = self._kkt
+            K[:] = 0.0
+            K[:3, :3] = M
+            K[1, 3] = -1.0
+            K[2, 4] = -1.0
+            K[:3, 5] = -J[0]
+            K[3:5, :3] = J
+            K[5, 5] = 1.0  # lam_x = 0
+            rhs = np.zeros((6, 2))
+            rhs[:3, 0] = -h
+            rhs[3:5, 0] = -gamma
+            rhs[:3, 1] = J[1]
+            x = np.linalg.solve(K, rhs)
+            return x[:, 0], x[:, 1], np.zeros(0)
+        K = self._kkt5
         K[:3, :3] = M
-        K[1, 3] = -1.0
-        K[2, 4] = -1.0
-        K[:3, 5] = -J[0]
-        K[3:5, :3] = J
-        K[5, :] = 0.0
-        rhs = self._rhs
-        rhs[:3] = -h
-        rhs[3:5] = -gamma
-        rhs[5] = 0.0
-        # The system has 6 unknowns and 5 equations; the 6th row fixes lam_x = 0.
-        K[5, 5] = 1.0
-        x0 = np.linalg.solve(K, rhs)
-        rhs[:3] = J[1]
-        rhs[3:5] = 0.0
-        x1 = np.linalg.solve(K, rhs)
+        K[:3, 3:] = -J.T
+        K[3:, :3] = J
+        K[3:, 3:] = 0.0
+        rhs = np.zeros((5, 3))
+        rhs[:3, 0] = -h
+        rhs[3:, 0] = -gamma
+        rhs[1, 1] = 1.0
+        rhs[2, 2] = 1.0
+        x = np.linalg.solve(K, rhs)
+        return x[:, 0], x[:, 1:], np.zeros(0)
+
+    def _null_horizontal_force(self, tau: np.ndarray, dq: np.ndarray, kin: LegKinematics) -> None:
+        """Correct the torques so the predicted horizontal ground force is zero.
+
+        The knee keeps its impedance torque within the clutch budget (|tau - I_act qdd| below
+        the slip threshold, with qdd from the same affine model); the hip torque then nulls the
+        horizontal force.
+        """
+        x0, G, _ = self._stance_maps(dq, kin, lam_x_free=True)
         limit = 0.95 * self.tau_limit_nm
         i_act = self.i_act
-        f = f_up
-        for _ in range(2):  # clip F so that every joint stays inside its torque budget
-            worst = 0.0
-            for j in (0, 1):
-                need = abs(x0[3 + j] + f * x1[3 + j]) + i_act * abs(x0[1 + j] + f * x1[1 + j])
-                worst = max(worst, need / limit)
-            if worst <= 1.0:
+        for _ in range(3):
+            # hip torque that nulls lam_x for the current knee torque
+            if abs(G[3, 0]) > 1e-9:
+                tau[0] = -(x0[3] + G[3, 1] * tau[1]) / G[3, 0]
+            # knee budget: |tau_k - I a_k(tau)| <= limit  (a_k affine in tau)
+            ak = x0[2] + G[2, 0] * tau[0] + G[2, 1] * tau[1]
+            out = tau[1] - i_act * ak
+            if abs(out) <= limit:
                 break
-            # bisection on F in [0, f]
+            # scale the knee torque back towards the budget and repeat
+            tau[1] -= (abs(out) - limit) * math.copysign(1.0, out) / max(1.0 - i_act * G[2, 1],
+                                                                          1e-3)
+
+    def _contact_consistent(self, tau: np.ndarray, q: np.ndarray, dq: np.ndarray,
+                            kin: LegKinematics, f_up: float) -> None:
+        """Torques whose ground reaction on the pinned foot is (0, F), F <= f_up.
+
+        The torques and accelerations are affine in F; F is reduced until both joints stay
+        within the clutch limit including the rotor-acceleration share (T_slip - I_act |qdd|,
+        thesis 5), so the clutch never clips the ratio between hip and knee (which would tilt
+        the ground force and slip the foot).
+        """
+        x0, x1, _ = self._stance_maps(dq, kin, lam_x_free=False)
+        limit = 0.95 * self.tau_limit_nm
+        i_act = self.i_act
+
+        def fits(f: float) -> bool:
+            return all(abs(x0[3 + j] + f * x1[3 + j]) + i_act * abs(x0[1 + j] + f * x1[1 + j])
+                       <= limit for j in (0, 1))
+
+        f = f_up
+        if not fits(f):
             lo, hi = 0.0, f
             for _ in range(20):
                 mid = 0.5 * (lo + hi)
-                ok = all(abs(x0[3 + j] + mid * x1[3 + j])
-                         + i_act * abs(x0[1 + j] + mid * x1[1 + j]) <= limit for j in (0, 1))
-                lo, hi = (mid, hi) if ok else (lo, mid)
+                lo, hi = (mid, hi) if fits(mid) else (lo, mid)
             f = lo
         self.state.f_step_n = f
         tau[0] = x0[3] + f * x1[3]
@@ -321,4 +386,5 @@ class Controller:
                 s.e_mult = min(max(s.e_mult * (1.0 - c.adapt_gain * err), 0.2), 3.0)
             s.last_apex_m = est.last_apex_m
             s.apex_count += 1
+        s.stance_start_s = t_s
         self._enter(Phase.TOUCHDOWN, t_s)

@@ -28,6 +28,9 @@ class FlightGains:
     kp_nm_rad: float = field(800.0, unit="N m/rad", gt=0.0, max=1e5)
     kd_nm_s_rad: float = field(40.0, unit="N m s/rad", min=0.0, max=1e4)
     angle_rad: float = field(0.35, unit="rad", min=0.0, max=1.5)
+    blend_s: float = field(0.12, unit="s", min=0.0, max=1.0)
+    """After take-off the PD set-point moves from the take-off angle to the flight angle over
+    this time, so an extending leg does not stub the foot on the ground it just left."""
 
 
 @dataclass(frozen=True)
@@ -40,6 +43,9 @@ class TouchdownGains:
     """The desired hip angle at lift-off start (theta_lift-off,des)."""
     velocity_threshold_m_s: float = field(0.5, unit="m/s", min=0.0, max=5.0)
     """Touchdown -> lift-off once the downward hip speed falls below this."""
+    min_stance_s: float = field(0.03, unit="s", min=0.0, max=0.5)
+    """Contact debounce: once in stance, an open contact switch ends it only after this long
+    (the foot bounces on impact; flipping back to the flight PD makes it chatter)."""
 
 
 @dataclass(frozen=True)
@@ -61,10 +67,6 @@ class LiftoffGains:
     k_rel_min: float = field(0.5, unit="-", gt=0.0, max=10.0)
     k_rel_max: float = field(2.0, unit="-", gt=0.0, max=10.0)
     max_force_n: float = field(5000.0, unit="N", gt=0.0)
-    force_mode: str = field("thesis", choices=("thesis", "contact"))
-    """``thesis``: tau = -S J^T [0, F] + foot term (massless-leg mapping). ``contact``: solve the
-    pinned-foot dynamics (Pinocchio M, h, J, Jdot v) for the torques whose ground reaction is
-    (0, F): no horizontal force from the leg's own inertia, hence no slip near extension."""
     adapt_e_mult: bool = False
     """Improvement over the thesis: adapt E_mult from the apex error of each jump."""
     adapt_gain: float = field(0.5, unit="-", min=0.0, max=2.0)
@@ -89,6 +91,13 @@ class ControllerConfig:
 
     target_height_m: float = field(1.2, unit="m", gt=0.0, max=5.0)
     estimator: str = field("ballistic", choices=("ballistic", "kalman"))
+    stance_force_mode: str = field("contact", choices=("thesis", "contact"))
+    """``thesis``: the massless-leg mappings of chapter 4 (tau = -S J^T [0, F] + foot term in
+    lift-off, the joint impedance in touchdown). ``contact`` (improvement): the same laws, then
+    the pinned-foot dynamics (Pinocchio M, h, J, Jdot v) are solved so the leg's own inertia
+    does not tilt the ground force: in lift-off the torques whose ground reaction is exactly
+    (0, F_step) within the clutch budget, in touchdown a hip-torque correction that nulls the
+    predicted horizontal ground force. Removes the foot slips of the thesis laws."""
     flight: FlightGains = field(default_factory=FlightGains)
     touchdown: TouchdownGains = field(default_factory=TouchdownGains)
     foot: FootGains = field(default_factory=FootGains)

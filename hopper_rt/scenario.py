@@ -7,9 +7,12 @@ the experiments and the tests. Apex heights are the true hip heights at each fli
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -75,6 +78,74 @@ class RunResult:
     def nrmse(self, skip: int = 2) -> float:
         """NRMSE of the apex heights after the first ``skip`` jumps."""
         return nrmse(self.apex_targets[skip:], self.apex_heights[skip:])
+
+    def event_counts(self) -> dict[str, int]:
+        """How many events of each kind."""
+        out: dict[str, int] = {}
+        for e in self.events:
+            out[e.kind] = out.get(e.kind, 0) + 1
+        return out
+
+    def log_columns(self) -> dict[str, np.ndarray]:
+        """The run as interchange-CSV columns plus our extras (true state, estimator, phase)."""
+        return {
+            "t": self.t,
+            "q_rail": self.q[:, 0],
+            "q_hip": self.q_meas[:, 0],
+            "q_knee": self.q_meas[:, 1],
+            "dq_rail": self.v[:, 0],
+            "dq_hip": self.dq_meas[:, 0],
+            "dq_knee": self.dq_meas[:, 1],
+            "tau_hip": self.tau_meas[:, 0],
+            "tau_knee": self.tau_meas[:, 1],
+            "tau_cmd_hip": self.tau_cmd[:, 0],
+            "tau_cmd_knee": self.tau_cmd[:, 1],
+            "contact": self.contact,
+            "phase": self.phase,
+            "y_est": self.y_est,
+            "dy_est": self.dy_est,
+            "target": self.target,
+            "tau_applied_hip": self.tau_applied[:, 0],
+            "tau_applied_knee": self.tau_applied[:, 1],
+            "grf_x": self.grf[:, 0],
+            "grf_y": self.grf[:, 1],
+            "true_q_hip": self.q[:, 1],
+            "true_q_knee": self.q[:, 2],
+        }
+
+    def summary(self, skip: int = 2) -> dict[str, Any]:
+        """The JSON summary (stable keys: apex_heights, nrmse, slips, peak_grf)."""
+        counts = self.event_counts()
+        return {
+            "apex_heights": [round(float(h), 4) for h in self.apex_heights],
+            "apex_targets": [round(float(h), 4) for h in self.apex_targets],
+            "nrmse": None if not math.isfinite(self.nrmse(skip)) else round(self.nrmse(skip), 5),
+            "nrmse_skip_jumps": skip,
+            "slips": [{"t": round(e.t_s, 4), "kind": e.kind, "detail": e.detail}
+                      for e in self.slips],
+            "peak_grf": round(self.peak_grf, 1),
+            "clutch_slips": counts.get("clutch_slip", 0),
+            "bounces": counts.get("bounce", 0),
+            "jumps": int(len(self.apex_heights)),
+            "duration_s": round(float(self.t[-1]) if len(self.t) else 0.0, 4),
+            "failed": self.failed,
+        }
+
+    def save(self, folder: str | Path, meta: dict[str, Any], title: str = "") -> Path:
+        """Write the run as a log folder (log.csv, meta.json, summary.json, plot.png)."""
+        from .logs import write_interchange_csv
+        from .plots import plot_run
+
+        out = Path(folder)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "meta.json").write_text(json.dumps(meta, indent=2, default=str))
+        write_interchange_csv(out / "log.csv", self.log_columns())
+        (out / "summary.json").write_text(json.dumps(self.summary(), indent=2))
+        plot_run(out / "plot.png", self.t, height=self.q[:, 0], height_est=self.y_est,
+                 target=self.target, q=self.q, tau_cmd=self.tau_cmd,
+                 tau_out=self.tau_applied, phase=self.phase, grf=self.grf,
+                 apex_t=self.apex_t, apex_h=self.apex_heights, title=title)
+        return out
 
 
 def _apexes(t: np.ndarray, y: np.ndarray, contact: np.ndarray, target: np.ndarray

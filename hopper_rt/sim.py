@@ -20,7 +20,8 @@ rotors re-synchronise through the drive afterwards. With ``none`` (or a direct/Q
 rotors are rigidly geared and share the impulse.
 
 Actuator limits (thesis 5): ``all`` (clutch torque with the actuator-inertia reduction
-``T_max = T_slip - I_act |qdd|`` and the output speed limit), ``torque`` (the torque limit only,
+``T_max = T_slip - I_act qdd``, signed: the clutch carries the output torque) and the output
+speed limit), ``torque`` (the torque limit only,
 what the thesis's PyBullet runs enforced), ``none``.
 """
 
@@ -108,9 +109,11 @@ class SimEvent:
     detail: str = ""
 
 
+GUARD_HYSTERESIS_M = 1e-6  # touchdown is the foot 1 um below the surface
 STOP_STIFFNESS = 5000.0  # N m/rad, mechanical end stops at the joint limits
 STOP_DAMPING = 50.0  # N m s/rad
 
+BOUNCE_CLEARANCE_M = 1e-3  # a re-contact counts as a bounce if the foot rose this high
 VIBRATION_BOUNCES = 3  # bounces within two vibration windows that make 'foot vibration'
 
 SLIP_KINDS = ("knee_contact", "foot_vibration", "foot_slip")
@@ -168,6 +171,7 @@ class Simulator:
         self.tau_slip = act.clutch_slip_torque_nm
         self.i_act = act.inertia_kg_m2
         self.speed_max = act.speed_limit_rpm * 2 * math.pi / 60
+        self._weight = self.model.total_mass_kg * robot.gravity_m_s2
         self.clutch_decouples_on_impact = (act.kind == "series_clutched"
                                            and opts.actuator_limits != "none")
         self.h = opts.control_period_s / opts.substeps
@@ -193,6 +197,7 @@ class Simulator:
         self.tau_reported = np.zeros(2)
         self._last_takeoff = -math.inf
         self._bounces: deque[float] = deque()
+        self._flight_clearance = math.inf
         self._clutch_slipping = False
         self._cmd_history.clear()
         self.contact_point = np.zeros(2)
@@ -266,10 +271,13 @@ class Simulator:
         for j in (0, 1):
             x = out[j]
             if limits != "none":
-                tmax = max(self.tau_slip - self.i_act * abs(float(self.a[1 + j])), 0.0)
-                if abs(x) > tmax:
+                # The clutch carries the output torque tau - I_act qdd (thesis 5:
+                # T_max = T_slip - I_act qdd, qdd the motor acceleration, signed).
+                rotor = self.i_act * float(self.a[1 + j])
+                lo, hi = -self.tau_slip + rotor, self.tau_slip + rotor
+                if x > hi or x < lo:
                     slipping = True
-                    x = math.copysign(tmax, x)
+                    x = min(max(x, lo), hi)
             if limits == "all":
                 # Speed governor: torque in the direction of motion fades out over the last
                 # 5 % below the output speed limit, so the speed never exceeds it.
@@ -371,7 +379,9 @@ class Simulator:
         """The guard of ``mode``: the mode ends where this crosses from >= 0 to < 0."""
         m = self.model
         if mode == FLIGHT:
-            return float(m.foot_position_world(q)[1] - self.h_tramp)
+            # A micrometre of hysteresis: the foot that just left at zero force must not be
+            # "re-contacted" by the guard's own rounding.
+            return float(m.foot_position_world(q)[1] - self.h_tramp + GUARD_HYSTERESIS_M)
         if mode == STICK:
             _, lam = self._accel(q, v, tau, STICK)
             return float(lam[1])
@@ -451,13 +461,18 @@ class Simulator:
             self._check_stance(tau_lam=lam)
         else:
             self.grf = np.zeros(2)
+            if mode == FLIGHT:
+                self._flight_clearance = max(self._flight_clearance,
+                                             float(self.model.foot_position_world(q)[1]))
         knee_y = self.model.knee_position_world(q)[1]
         if knee_y < 0.0 and not any(e.kind == "knee_contact" and self.t - e.t_s < 0.2
                                     for e in self.events[-5:]):
             self.events.append(SimEvent(self.t, "knee_contact", f"knee height {knee_y:.3f} m"))
 
     def _check_stance(self, tau_lam: np.ndarray) -> None:
-        if self.mode == STICK and tau_lam[1] > 0.0 and abs(tau_lam[0]) > self.mu * tau_lam[1]:
+        # Below a few percent of the weight the foot is leaving: no friction-cone verdict.
+        if (self.mode == STICK and tau_lam[1] > 0.02 * self._weight
+                and abs(tau_lam[0]) > self.mu * tau_lam[1]):
             self._start_slide(f"|Fx| {abs(tau_lam[0]):.0f} N > mu Fy {self.mu * tau_lam[1]:.0f} N")
 
     def _start_slide(self, why: str) -> None:
@@ -478,12 +493,14 @@ class Simulator:
         elif self.mode in (STICK, TRAMP):
             self.mode = FLIGHT
             self._last_takeoff = self.t
+            self._flight_clearance = 0.0
             self.events.append(SimEvent(self.t, "takeoff"))
         elif self.mode == SLIDE:
             _, lam = self._accel(self.q, self.v, tau, SLIDE)
             if lam[1] <= 0.0:
                 self.mode = FLIGHT
                 self._last_takeoff = self.t
+                self._flight_clearance = 0.0
                 self.events.append(SimEvent(self.t, "takeoff", "while sliding"))
                 return
             # The sliding velocity reached zero: the foot sticks.
@@ -495,7 +512,8 @@ class Simulator:
 
     def _touchdown(self) -> None:
         m = self.model
-        if self.t - self._last_takeoff < self.options.vibration_window_s:
+        grazing = self._flight_clearance < BOUNCE_CLEARANCE_M
+        if self.t - self._last_takeoff < self.options.vibration_window_s and not grazing:
             self._bounces.append(self.t)
             while self._bounces and self.t - self._bounces[0] > 2 * self.options.vibration_window_s:
                 self._bounces.popleft()
@@ -523,7 +541,8 @@ class Simulator:
             model, data = m.model_no_rotor, m.data_no_rotor
         v_after = pin.impulseDynamics(model, data, self.q, self.v, J, 0.0, 0.0)
         impulse = data.impulse_c.copy()
-        if abs(impulse[0]) <= self.mu * impulse[1]:
+        tiny = 1e-3 * self._weight * self.h  # a re-touch at zero relative speed
+        if abs(impulse[0]) <= self.mu * impulse[1] or np.abs(impulse).max() < tiny:
             self.v = v_after.copy()
             self.mode = STICK
         else:
@@ -538,6 +557,7 @@ class Simulator:
         if self.mode == STICK and lam[1] < 0.0:
             self.mode = FLIGHT
             self._last_takeoff = self.t
+            self._flight_clearance = 0.0
 
     # --- sensing --------------------------------------------------------------------------------
     def _fill_measurement(self, tau_cmd: np.ndarray) -> None:

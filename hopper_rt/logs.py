@@ -1,0 +1,274 @@
+"""Run logs and the interchange CSV.
+
+A log is a folder: ``log.csv`` (one row per tick, a header row, SI units), ``meta.json`` (robot
+file text, controller parameters, driver, software version, start time; written before the first
+sample) and, after a clean stop, ``summary.json`` and ``plot.png``. The CSV is what PlotJuggler
+and spreadsheet tools open directly, and it is crash-safe: rows are collected in a preallocated
+block and written and flushed every ``block_rows`` ticks (100 ms at 1 kHz), so a killed process
+loses at most the block in progress. ``hopper log export`` converts to Parquet.
+
+The **interchange CSV** (read by replay and calibration; our ``log.csv`` is a superset):
+
+====================  ======  ==========================================================
+column                unit    notes
+====================  ======  ==========================================================
+t                     s       required, strictly increasing
+q_rail                m       optional (no rail encoder); constant = hanging test
+q_hip, q_knee         rad     required
+dq_rail, dq_hip,      m/s,    optional: differentiated from the positions when absent
+dq_knee               rad/s
+tau_hip, tau_knee     N m     required, measured at the actuator output
+tau_cmd_hip,          N m     optional
+tau_cmd_knee
+contact               0/1     optional
+====================  ======  ==========================================================
+
+Bad files raise :class:`~hopper_rt.errors.LogFormatError` naming file, row (the file's line
+number) and column. NaN and inf *values* pass through: they are measurements, and the safety
+layer must see them.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import LogFormatError
+
+__all__ = ["LogWriter", "LogData", "read_log", "INTERCHANGE_REQUIRED", "INTERCHANGE_OPTIONAL",
+           "write_interchange_csv"]
+
+INTERCHANGE_REQUIRED = ("t", "q_hip", "q_knee", "tau_hip", "tau_knee")
+INTERCHANGE_OPTIONAL = ("q_rail", "dq_rail", "dq_hip", "dq_knee", "tau_cmd_hip", "tau_cmd_knee",
+                        "contact")
+_ANGLE_COLUMNS = ("q_hip", "q_knee")
+_MAX_PLAUSIBLE_RAD = 2 * math.pi
+
+
+class LogWriter:
+    """Crash-safe CSV log writer with a preallocated block buffer.
+
+    Args:
+        folder: the log folder (created).
+        columns: channel names, in order.
+        meta: metadata written to ``meta.json`` before the first sample.
+        block_rows: rows per flushed block.
+    """
+
+    def __init__(self, folder: str | Path, columns: list[str], meta: dict[str, Any],
+                 block_rows: int = 100) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.columns = list(columns)
+        self.index = {c: i for i, c in enumerate(self.columns)}
+        (self.folder / "meta.json").write_text(json.dumps(meta, indent=2, default=str))
+        self.path = self.folder / "log.csv"
+        self._file = open(self.path, "w", encoding="ascii", newline="")  # noqa: SIM115
+        self._file.write(",".join(self.columns) + "\n")
+        self._file.flush()
+        self.block = np.zeros((block_rows, len(self.columns)))
+        self.n = 0
+        self.rows_written = 0
+        self.closed = False
+
+    def row(self) -> np.ndarray:
+        """The next row of the block, to be filled in place (no allocation)."""
+        r = self.block[self.n]
+        self.n += 1
+        if self.n == self.block.shape[0]:
+            self._pending = True
+        return r
+
+    def commit(self) -> None:
+        """Call after filling a row: writes and flushes the block when it is full."""
+        if self.n == self.block.shape[0]:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the rows collected so far and flush them to the operating system."""
+        if self.n and not self.closed:
+            np.savetxt(self._file, self.block[: self.n], delimiter=",", fmt="%.9g")
+            self._file.flush()
+            self.rows_written += self.n
+            self.n = 0
+
+    def close(self) -> None:
+        """Flush and close (idempotent)."""
+        if not self.closed:
+            self.flush()
+            self._file.close()
+            self.closed = True
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass
+class LogData:
+    """A log or interchange CSV in memory (SI units).
+
+    Attributes:
+        path: where it came from.
+        t: times (N,).
+        q: positions (N, 3) with q_rail NaN when not logged.
+        dq: velocities (N, 3) (differentiated when not logged; dq_rail NaN without q_rail).
+        tau: measured hip/knee torques (N, 2).
+        tau_cmd: commanded torques (N, 2) or None.
+        contact: contact flags (N,) or None.
+        columns: every column by name (N,).
+        meta: ``meta.json`` content when the log is one of ours.
+        differentiated: names of velocity columns computed here.
+    """
+
+    path: str
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    tau: np.ndarray
+    tau_cmd: np.ndarray | None
+    contact: np.ndarray | None
+    columns: dict[str, np.ndarray]
+    meta: dict[str, Any] = field(default_factory=dict)
+    differentiated: list[str] = field(default_factory=list)
+
+    @property
+    def has_rail(self) -> bool:
+        """The log has a rail height channel."""
+        return bool(np.any(np.isfinite(self.q[:, 0])))
+
+    @property
+    def hanging(self) -> bool:
+        """The base was clamped (q_rail logged and constant)."""
+        if not self.has_rail:
+            return False
+        r = self.q[:, 0][np.isfinite(self.q[:, 0])]
+        return bool(np.ptp(r) < 1e-6)
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+
+def _resolve(path: str | Path) -> tuple[Path, dict[str, Any]]:
+    p = Path(path)
+    meta: dict[str, Any] = {}
+    if p.is_dir():
+        if (p / "meta.json").exists():
+            meta = json.loads((p / "meta.json").read_text())
+        p = p / "log.csv"
+    elif (p.parent / "meta.json").exists() and p.name == "log.csv":
+        meta = json.loads((p.parent / "meta.json").read_text())
+    if not p.exists():
+        raise FileNotFoundError(f"{path}: no such log")
+    return p, meta
+
+
+def _differentiate(t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return np.gradient(x, t)
+
+
+def read_log(path: str | Path) -> LogData:
+    """Read one of our logs (folder or ``log.csv``) or an interchange CSV, validated.
+
+    Raises:
+        LogFormatError: missing column, an all-empty/NaN column, a non-numeric cell,
+            non-increasing time, or angles that look like degrees.
+    """
+    p, meta = _resolve(path)
+    name = str(p)
+    with open(p, encoding="utf-8", newline="") as f:
+        reader = csv.reader(f)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise LogFormatError(name, "empty file (no header row)", row=1) from None
+        rows = list(reader)
+    if len(set(header)) != len(header):
+        dup = sorted({h for h in header if header.count(h) > 1})
+        raise LogFormatError(name, f"duplicate columns {dup}", row=1)
+    for col in INTERCHANGE_REQUIRED:
+        if col not in header:
+            raise LogFormatError(name, f"missing required column; the header has {header}",
+                                 row=1, column=col)
+    if not rows:
+        raise LogFormatError(name, "no data rows", row=2)
+    data = np.full((len(rows), len(header)), np.nan)
+    for i, r in enumerate(rows):
+        line = i + 2
+        if len(r) != len(header):
+            raise LogFormatError(name, f"{len(r)} cells, the header has {len(header)}", row=line)
+        for j, cell in enumerate(r):
+            cell = cell.strip()
+            if cell == "":
+                continue
+            try:
+                data[i, j] = float(cell)
+            except ValueError:
+                raise LogFormatError(name, f"not a number: {cell!r}", row=line,
+                                     column=header[j]) from None
+    cols = {h: data[:, j] for j, h in enumerate(header)}
+    for h, x in cols.items():
+        if (h in INTERCHANGE_REQUIRED or h in INTERCHANGE_OPTIONAL) and not np.any(np.isfinite(x)):
+            raise LogFormatError(name, "column is entirely empty or NaN", column=h)
+    t = cols["t"]
+    bad_t = np.flatnonzero(~np.isfinite(t))
+    if bad_t.size:
+        raise LogFormatError(name, "time is empty or not finite", row=int(bad_t[0]) + 2,
+                             column="t")
+    dt = np.diff(t)
+    nonmono = np.flatnonzero(dt <= 0)
+    if nonmono.size:
+        k = int(nonmono[0]) + 1
+        raise LogFormatError(name, f"time is not increasing ({t[k - 1]:.6g} s then {t[k]:.6g} s)",
+                             row=k + 2, column="t")
+    for h in _ANGLE_COLUMNS:
+        x = cols[h]
+        finite = x[np.isfinite(x)]
+        if finite.size and np.max(np.abs(finite)) > _MAX_PLAUSIBLE_RAD:
+            k = int(np.flatnonzero(np.abs(x) > _MAX_PLAUSIBLE_RAD)[0])
+            raise LogFormatError(
+                name, f"value {x[k]:.4g} is beyond 2 pi: this column looks like degrees, "
+                      "the interchange CSV is in radians", row=k + 2, column=h)
+    n = len(t)
+    q = np.full((n, 3), np.nan)
+    q[:, 1] = cols["q_hip"]
+    q[:, 2] = cols["q_knee"]
+    if "q_rail" in cols:
+        q[:, 0] = cols["q_rail"]
+    dq = np.full((n, 3), np.nan)
+    differentiated = []
+    for k, nm in enumerate(("dq_rail", "dq_hip", "dq_knee")):
+        if nm in cols:
+            dq[:, k] = cols[nm]
+        elif np.all(np.isfinite(q[:, k])):
+            dq[:, k] = _differentiate(t, q[:, k])
+            differentiated.append(nm)
+    tau = np.column_stack((cols["tau_hip"], cols["tau_knee"]))
+    tau_cmd = None
+    if "tau_cmd_hip" in cols and "tau_cmd_knee" in cols:
+        tau_cmd = np.column_stack((cols["tau_cmd_hip"], cols["tau_cmd_knee"]))
+    contact = cols.get("contact")
+    return LogData(path=name, t=t, q=q, dq=dq, tau=tau, tau_cmd=tau_cmd, contact=contact,
+                   columns=cols, meta=meta, differentiated=differentiated)
+
+
+def write_interchange_csv(path: str | Path, columns: dict[str, np.ndarray]) -> Path:
+    """Write columns (name -> (N,) array) as an interchange CSV."""
+    p = Path(path)
+    names = list(columns)
+    data = np.column_stack([np.asarray(columns[k], dtype=float) for k in names])
+    tmp = p.with_suffix(p.suffix + ".tmp")
+    with open(tmp, "w", encoding="ascii", newline="") as f:
+        f.write(",".join(names) + "\n")
+        np.savetxt(f, data, delimiter=",", fmt="%.9g")
+    os.replace(tmp, p)
+    return p

@@ -1,0 +1,73 @@
+import pytest
+
+from hopper_rt.errors import ModelFileError
+from hopper_rt.robot import builtin_robots, load_robot
+
+
+def test_builtin_robots_load():
+    assert {"ghent", "dfki"} <= set(builtin_robots())
+    g = load_robot("ghent").robot
+    assert g.geometry.upper_length_m == 0.45 and g.geometry.lower_length_m == 0.45
+    assert (g.base.mass_kg, g.upper_leg.mass_kg, g.lower_leg.mass_kg) == (6.66, 5.57, 0.97)
+    assert g.upper_leg.com_from_joint_m == pytest.approx(-0.04036)
+    assert g.lower_leg.com_from_joint_m == pytest.approx(0.17863)
+    assert g.actuator.clutch_slip_torque_nm == 270 and g.actuator.gear_ratio == 19
+    assert g.actuator.speed_limit_rpm == 57 and g.actuator.inertia_kg_m2 == 0.43
+    # nominal effects: exactly these, nothing else
+    assert g.effects == {"joint_viscous": {"hip": 5.0, "knee": 5.0}, "rail_viscous": {"b": 0.5},
+                         "armature": {"hip": 0.43, "knee": 0.43}}
+    d = load_robot("dfki").robot
+    assert d.geometry.upper_length_m == 0.15 and d.total_mass_kg == pytest.approx(2.323)
+
+
+def _write(tmp_path, text):
+    p = tmp_path / "robot.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.fixture
+def ghent_text():
+    from importlib import resources
+    return (resources.files("hopper_rt") / "robots" / "ghent.toml").read_text()
+
+
+def test_unknown_key_names_key_and_file(tmp_path, ghent_text):
+    p = _write(tmp_path, ghent_text.replace("[base]", "[base]\ncolour = 3"))
+    with pytest.raises(ModelFileError) as e:
+        load_robot(path=p)
+    assert "base.colour" in str(e.value) and str(p) in str(e.value)
+    assert "unknown key" in str(e.value)
+
+
+def test_negative_mass_rejected(tmp_path, ghent_text):
+    p = _write(tmp_path, ghent_text.replace("mass_kg = 5.57", "mass_kg = -5.57"))
+    with pytest.raises(ModelFileError, match=r"upper_leg\.mass_kg"):
+        load_robot(path=p)
+
+
+def test_missing_length_rejected(tmp_path, ghent_text):
+    p = _write(tmp_path, ghent_text.replace("lower_length_m = 0.45\n", ""))
+    with pytest.raises(ModelFileError, match=r"geometry\.lower_length_m.*missing"):
+        load_robot(path=p)
+
+
+def test_unknown_effect_and_parameter(tmp_path, ghent_text):
+    p = _write(tmp_path, ghent_text + "\n[effects.magic]\nx = 1\n")
+    with pytest.raises(ModelFileError, match=r"effects\.magic.*unknown effect"):
+        load_robot(path=p)
+    p = _write(tmp_path, ghent_text.replace("b = 0.5", "b = 0.5\nc = 1.0"))
+    with pytest.raises(ModelFileError, match=r"effects\.rail_viscous\.c"):
+        load_robot(path=p)
+
+
+def test_controller_value_out_of_range(tmp_path, ghent_text):
+    p = _write(tmp_path, ghent_text + "\n[controller.touchdown]\nzeta = -1.0\n")
+    with pytest.raises(ModelFileError, match=r"controller\.touchdown\.zeta"):
+        load_robot(path=p)
+
+
+def test_syntax_error_names_file(tmp_path):
+    p = _write(tmp_path, "name = \n")
+    with pytest.raises(ModelFileError, match="robot.toml"):
+        load_robot(path=p)
