@@ -36,6 +36,12 @@ __all__ = ["Phase", "ControllerConfig", "ControllerState", "Controller"]
 START_ANGLE_MARGIN_RAD = 0.1
 """Touchdown ends once the hip angle is this close to the start angle (or the hip rises)."""
 
+MIN_STANCE_FORCE_FRACTION = 0.3
+"""Touchdown keeps at least this fraction of the weight on the foot (contact mode)."""
+
+MIN_FLIGHT_S = 0.08
+"""Shorter flights are bounces: they do not count as a jump (no apex, no adaptation)."""
+
 MIN_STROKE_M = 0.03
 """Energy shaping divides by the remaining stroke; below this it is held (no singularity)."""
 
@@ -300,6 +306,13 @@ class Controller:
         x0, G, _ = self._stance_maps(dq, kin, lam_x_free=True)
         limit = 0.95 * self.tau_limit_nm
         i_act = self.i_act
+        lam_y = x0[4] + G[4, 0] * tau[0] + G[4, 1] * tau[1]
+        f_min = MIN_STANCE_FORCE_FRACTION * self.m_tot * self.g
+        if lam_y < f_min:
+            # The impedance would fold the leg faster than the body falls and lift the foot:
+            # keep the foot loaded instead (the torques whose ground reaction is (0, f_min)).
+            self._contact_consistent(tau, np.zeros(2), dq, kin, f_min)
+            return
         for _ in range(3):
             # hip torque that nulls lam_x for the current knee torque
             if abs(G[3, 0]) > 1e-9:
@@ -378,7 +391,7 @@ class Controller:
 
     def _on_touchdown(self, t_s: float, est: HeightEstimate) -> None:
         s = self.state
-        if math.isfinite(est.last_apex_m):
+        if math.isfinite(est.last_apex_m) and t_s - s.phase_start_s >= MIN_FLIGHT_S:
             c = self.config.liftoff
             if c.adapt_e_mult and math.isfinite(s.last_apex_m):
                 # Improvement: integral correction of E_mult on the apex error.

@@ -1,11 +1,10 @@
 """Run logs and the interchange CSV.
 
-A log is a folder: ``log.csv`` (one row per tick, a header row, SI units), ``meta.json`` (robot
-file text, controller parameters, driver, software version, start time; written before the first
-sample) and, after a clean stop, ``summary.json`` and ``plot.png``. The CSV is what PlotJuggler
-and spreadsheet tools open directly, and it is crash-safe: rows are collected in a preallocated
-block and written and flushed every ``block_rows`` ticks (100 ms at 1 kHz), so a killed process
-loses at most the block in progress. ``hopper log export`` converts to Parquet.
+A log is a folder: ``meta.json`` (robot file text, controller parameters, driver, software
+version, start time, the column list; written before the first sample), ``log.bin`` (the
+crash-safe recording, see :class:`LogWriter`), and after a clean stop ``log.csv`` (what
+PlotJuggler and spreadsheets open directly), ``summary.json`` and ``plot.png``. After a crash,
+``hopper log export LOG --to csv|parquet`` recovers everything up to the last flushed block.
 
 The **interchange CSV** (read by replay and calibration; our ``log.csv`` is a superset):
 
@@ -53,13 +52,20 @@ _MAX_PLAUSIBLE_RAD = 2 * math.pi
 
 
 class LogWriter:
-    """Crash-safe CSV log writer with a preallocated block buffer.
+    """Crash-safe log writer with a preallocated block buffer.
+
+    The loop fills rows in place (:meth:`row`, :meth:`commit`); every ``block_rows`` rows the
+    block is appended to ``log.bin`` as raw little-endian float64 and flushed to the operating
+    system (a few microseconds, so the 1 kHz tick can afford it; ``hopper bench`` measures it).
+    A process killed mid-run loses at most the block in progress: :func:`read_log` reads
+    ``log.bin`` when no ``log.csv`` exists. :meth:`close` (after the loop) also writes
+    ``log.csv`` for PlotJuggler and spreadsheets.
 
     Args:
         folder: the log folder (created).
         columns: channel names, in order.
         meta: metadata written to ``meta.json`` before the first sample.
-        block_rows: rows per flushed block.
+        block_rows: rows per flushed block (100 = 100 ms at 1 kHz).
     """
 
     def __init__(self, folder: str | Path, columns: list[str], meta: dict[str, Any],
@@ -68,12 +74,13 @@ class LogWriter:
         self.folder.mkdir(parents=True, exist_ok=True)
         self.columns = list(columns)
         self.index = {c: i for i, c in enumerate(self.columns)}
+        meta = {**meta, "columns": self.columns, "binary": "float64 little-endian rows"}
         (self.folder / "meta.json").write_text(json.dumps(meta, indent=2, default=str))
-        self.path = self.folder / "log.csv"
-        self._file = open(self.path, "w", encoding="ascii", newline="")  # noqa: SIM115
-        self._file.write(",".join(self.columns) + "\n")
-        self._file.flush()
-        self.block = np.zeros((block_rows, len(self.columns)))
+        for stale in ("log.csv", "log.bin"):
+            (self.folder / stale).unlink(missing_ok=True)
+        self.path = self.folder / "log.bin"
+        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self.block = np.zeros((block_rows, len(self.columns)), dtype="<f8")
         self.n = 0
         self.rows_written = 0
         self.closed = False
@@ -82,8 +89,6 @@ class LogWriter:
         """The next row of the block, to be filled in place (no allocation)."""
         r = self.block[self.n]
         self.n += 1
-        if self.n == self.block.shape[0]:
-            self._pending = True
         return r
 
     def commit(self) -> None:
@@ -92,25 +97,40 @@ class LogWriter:
             self.flush()
 
     def flush(self) -> None:
-        """Write the rows collected so far and flush them to the operating system."""
+        """Append the rows collected so far and flush them to the operating system."""
         if self.n and not self.closed:
-            np.savetxt(self._file, self.block[: self.n], delimiter=",", fmt="%.9g")
+            self._file.write(self.block[: self.n].tobytes())
             self._file.flush()
             self.rows_written += self.n
             self.n = 0
 
-    def close(self) -> None:
-        """Flush and close (idempotent)."""
+    def close(self, csv: bool = True) -> None:
+        """Flush, close, and write ``log.csv`` (idempotent)."""
         if not self.closed:
             self.flush()
             self._file.close()
             self.closed = True
+            if csv:
+                data = _read_bin(self.path, len(self.columns))
+                write_interchange_csv(self.folder / "log.csv", _present_columns(
+                    {c: data[:, i] for i, c in enumerate(self.columns)}))
 
     def __enter__(self) -> LogWriter:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _present_columns(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Drop channels that were never measured (all NaN), e.g. q_rail without a rail encoder."""
+    return {k: v for k, v in cols.items() if k == "t" or np.any(np.isfinite(v))}
+
+
+def _read_bin(path: Path, ncols: int) -> np.ndarray:
+    raw = np.fromfile(path, dtype="<f8")
+    rows = raw.size // ncols  # a partial row at a crash is dropped
+    return raw[: rows * ncols].reshape(rows, ncols)
 
 
 @dataclass
@@ -164,6 +184,8 @@ def _resolve(path: str | Path) -> tuple[Path, dict[str, Any]]:
     if p.is_dir():
         if (p / "meta.json").exists():
             meta = json.loads((p / "meta.json").read_text())
+        if not (p / "log.csv").exists() and (p / "log.bin").exists():
+            return p / "log.bin", meta
         p = p / "log.csv"
     elif (p.parent / "meta.json").exists() and p.name == "log.csv":
         meta = json.loads((p.parent / "meta.json").read_text())
@@ -185,6 +207,13 @@ def read_log(path: str | Path) -> LogData:
     """
     p, meta = _resolve(path)
     name = str(p)
+    if p.suffix == ".bin":
+        cols_meta = meta.get("columns")
+        if not cols_meta:
+            raise LogFormatError(name, "binary log without a column list in meta.json")
+        data = _read_bin(p, len(cols_meta))
+        return _from_columns(name, _present_columns(
+            {c: data[:, i] for i, c in enumerate(cols_meta)}), meta)
     with open(p, encoding="utf-8", newline="") as f:
         reader = csv.reader(f)
         try:
@@ -216,6 +245,16 @@ def read_log(path: str | Path) -> LogData:
                 raise LogFormatError(name, f"not a number: {cell!r}", row=line,
                                      column=header[j]) from None
     cols = {h: data[:, j] for j, h in enumerate(header)}
+    return _from_columns(name, cols, meta)
+
+
+def _from_columns(name: str, cols: dict[str, np.ndarray], meta: dict[str, Any]) -> LogData:
+    for col in INTERCHANGE_REQUIRED:
+        if col not in cols:
+            raise LogFormatError(name, f"missing required column; the file has {list(cols)}",
+                                 row=1, column=col)
+    if len(cols["t"]) == 0:
+        raise LogFormatError(name, "no data rows", row=2)
     for h, x in cols.items():
         if (h in INTERCHANGE_REQUIRED or h in INTERCHANGE_OPTIONAL) and not np.any(np.isfinite(x)):
             raise LogFormatError(name, "column is entirely empty or NaN", column=h)
@@ -269,6 +308,6 @@ def write_interchange_csv(path: str | Path, columns: dict[str, np.ndarray]) -> P
     tmp = p.with_suffix(p.suffix + ".tmp")
     with open(tmp, "w", encoding="ascii", newline="") as f:
         f.write(",".join(names) + "\n")
-        np.savetxt(f, data, delimiter=",", fmt="%.9g")
+        np.savetxt(f, data, delimiter=",", fmt="%.17g")
     os.replace(tmp, p)
     return p

@@ -152,12 +152,15 @@ class RobotFile:
     controller: Any  # hopper_rt.controller.ControllerConfig
     path: str
     text: str
+    safety: Any = None  # safety.SafetyConfig
 
 
-def _split_sections(data: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+def _split_sections(data: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any],
+                                                   dict[str, Any]]:
     data = dict(data)
     controller = data.pop("controller", {})
-    return data, controller
+    safety = data.pop("safety", {})
+    return data, controller, safety
 
 
 def load_robot(name: str | None = None, path: str | Path | None = None) -> RobotFile:
@@ -192,11 +195,14 @@ def parse_robot(text: str, where: str) -> RobotFile:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ModelFileError(where, "<syntax>", str(err)) from err
-    robot_table, controller_table = _split_sections(data)
+    from safety.config import SafetyConfig
+
+    robot_table, controller_table, safety_table = _split_sections(data)
     robot = from_table(RobotConfig, robot_table, where)
     validate_effects(robot.effects, where)
     controller = from_table(ControllerConfig, controller_table, where, "controller")
-    return RobotFile(robot=robot, controller=controller, path=where, text=text)
+    safety = from_table(SafetyConfig, safety_table, where, "safety")
+    return RobotFile(robot=robot, controller=controller, path=where, text=text, safety=safety)
 
 
 def builtin_robots() -> list[str]:

@@ -1,0 +1,117 @@
+"""The driver interface: open, read a measurement, write a command, close.
+
+The base class does the shared work once: sequence-number checks (gaps are missed frames,
+repeats or decreases are out-of-order data), state tracking, idempotent close, the context
+manager. Subclasses implement the transport in ``_open``, ``_read_into``, ``_write`` and
+``_close``. Units at this boundary are SI at the actuator output; conversions (gear ratio,
+revolutions) happen inside the subclass, at the driver edge.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+from hopper_rt.errors import HopperError
+from hopper_rt.types import Command, Measurement
+
+__all__ = ["Driver", "DriverError", "DriverTimeout", "StaleData"]
+
+
+class DriverError(HopperError, RuntimeError):
+    """The transport failed (connection lost, device fault, protocol error)."""
+
+
+class DriverTimeout(DriverError, TimeoutError):
+    """No answer within the driver's timeout."""
+
+
+class StaleData(DriverError):
+    """A measurement repeated or went backwards in sequence."""
+
+
+class Driver(ABC):
+    """Base class of all drivers.
+
+    Attributes:
+        name: the registry name.
+        missed_frames: frames lost so far (sequence gaps).
+        last_gap: frames missed before the last measurement.
+    """
+
+    name = "base"
+
+    def __init__(self) -> None:
+        self.measurement = Measurement()
+        self.is_open = False
+        self._closed = False
+        self._last_seq: int | None = None
+        self.missed_frames = 0
+        self.last_gap = 0
+        self.out_of_order = 0
+
+    def open(self) -> Driver:
+        """Connect. Returns self."""
+        if not self.is_open:
+            self._open()
+            self.is_open = True
+            self._closed = False
+        return self
+
+    def read(self) -> Measurement:
+        """The newest measurement (filled in place; sequence checked)."""
+        if not self.is_open:
+            raise DriverError(f"driver '{self.name}' is not open")
+        m = self._read_into(self.measurement)
+        seq = m.seq
+        self.last_gap = 0
+        if self._last_seq is not None:
+            if seq <= self._last_seq:
+                self.out_of_order += 1
+                self.last_gap = -1
+            elif seq > self._last_seq + 1:
+                self.last_gap = seq - self._last_seq - 1
+                self.missed_frames += self.last_gap
+        self._last_seq = seq
+        return m
+
+    def reset_sequence(self) -> None:
+        """Forget the last sequence number (after a read outside the loop, e.g. at start-up)."""
+        self._last_seq = None
+
+    def write(self, command: Command) -> None:
+        """Send the hip/knee torque command."""
+        if not self.is_open:
+            raise DriverError(f"driver '{self.name}' is not open")
+        self._write(command)
+
+    def close(self) -> None:
+        """Disconnect, writing zero torque first where the transport allows. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        if self.is_open:
+            try:
+                self._write(Command(enable=False))
+            except DriverError:
+                pass
+            self._close()
+        self.is_open = False
+
+    def __enter__(self) -> Driver:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- transport ------------------------------------------------------------------------------
+    @abstractmethod
+    def _open(self) -> None: ...
+
+    @abstractmethod
+    def _read_into(self, m: Measurement) -> Measurement: ...
+
+    @abstractmethod
+    def _write(self, command: Command) -> None: ...
+
+    def _close(self) -> None:  # noqa: B027 - optional hook
+        """Release the transport."""

@@ -1,0 +1,125 @@
+"""Offline replay: a recorded log through the same tick pipeline, compared with itself.
+
+``hopper replay LOG`` feeds the log's measurements to a fresh estimator, controller and safety
+supervisor (as fast as possible, or in real time), writes the recomputed run as a new log, and
+reports where the recomputed commands differ from the logged ones (a regression check for
+controller changes) and every safety trip, at the tick it happened.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .controller import Controller, Phase
+from .logs import LogWriter, read_log
+from .model import HopperModel
+from .runtime import LOG_COLUMNS, FakeClock, MonotonicClock, Runtime
+
+__all__ = ["replay_log", "export_log"]
+
+
+def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: bool = False,
+               stage: str = "ground", progress: Any = None) -> dict[str, Any]:
+    """Replay ``path``; returns the JSON result (ticks, trips, max_command_difference, ...)."""
+    from safety import Supervisor
+
+    from drivers.replay import ReplayDriver
+
+    from .runtime_cli import build_estimator
+    from .safety_config import load_safety
+
+    log = read_log(path)
+    rf = robot_file
+    model = HopperModel(rf.robot)
+    ctl = Controller(model, rf.controller)
+    est = build_estimator(rf.controller.estimator, rf.robot, model)
+    sup = Supervisor(load_safety(rf).stage(stage))
+    drv = ReplayDriver(log=log)
+    c = log.columns
+    target_col = c.get("target")
+    meta = {"replay_of": str(path), "source_meta": {k: v for k, v in log.meta.items()
+                                                    if k != "robot_file_text"},
+            "driver": "replay", "robot_file_text": rf.text}
+    out = Path(out)
+    writer = LogWriter(out, LOG_COLUMNS, meta)
+    with drv:
+        m = drv.read()
+        drv.reset_sequence()  # the first real read happens in the loop
+        y0 = float(log.q[0, 0]) if math.isfinite(log.q[0, 0]) else model.hip_height_from_foot(
+            np.array([0.0, m.q[0], m.q[1]]))
+        est.reset(y0, m.contact)
+        first_phase = int(c["phase"][0]) if "phase" in c else None
+        ctl.reset(Phase(first_phase) if first_phase in (2, 3, 4) else
+                  (Phase.LIFTOFF if m.contact else Phase.FLIGHT), m.t_s)
+        if target_col is not None:
+            t_log = log.t
+
+            def target(t: float) -> float:
+                k = int(np.searchsorted(t_log, t, side="right")) - 1
+                return float(target_col[max(k, 0)])
+        else:
+            target = None
+        rt = Runtime(drv, ctl, est, sup, writer, clock=MonotonicClock() if realtime else FakeClock(),
+                     realtime=realtime, target=target)
+        stats = rt.run(ticks=len(log), progress=progress)
+    writer.close()
+    new = read_log(out)
+    result: dict[str, Any] = {"ticks": stats.ticks, "input_log": str(path),
+                              "output_log": str(out / "log.csv")}
+    diffs = {}
+    for pre, post in (("tau_cmd", "tau_out"),):
+        for j in ("hip", "knee"):
+            for col in (f"{pre}_{j}", f"{post}_{j}"):
+                if col in c:
+                    a, b = c[col][: stats.ticks], new.columns[col][: stats.ticks]
+                    both = np.isfinite(a) & np.isfinite(b)
+                    diffs[col] = float(np.max(np.abs(a[both] - b[both]))) if both.any() else 0.0
+    result["max_command_difference"] = max(diffs.values()) if diffs else None
+    result["command_difference_by_column"] = diffs
+    if diffs:
+        worst = max(diffs, key=diffs.get)
+        a, b = c[worst][: stats.ticks], new.columns[worst][: stats.ticks]
+        bad = np.flatnonzero(np.abs(np.nan_to_num(a - b)) > 1e-9)
+        result["first_difference_tick"] = int(bad[0]) if bad.size else None
+    result["trips"] = [{"tick": f.tick, "t": f.t_s, "code": f.code.name, "joint": f.joint,
+                        "value": f.value, "limit": f.limit} for f in sup.faults]
+    result["latched"] = sup.latched
+    (out / "summary.json").write_text(json.dumps(result, indent=2))
+    return result
+
+
+def export_log(path: str | Path, to: str, output: str | Path | None = None) -> Path:
+    """Export a log to ``csv`` or ``parquet`` with the interchange names plus tau_out_*, phase,
+    safety_latched, y_est, dy_est."""
+    log = read_log(path)
+    c = log.columns
+    cols: dict[str, np.ndarray] = {"t": log.t, "q_rail": log.q[:, 0], "q_hip": log.q[:, 1],
+                                   "q_knee": log.q[:, 2], "dq_rail": log.dq[:, 0],
+                                   "dq_hip": log.dq[:, 1], "dq_knee": log.dq[:, 2],
+                                   "tau_hip": log.tau[:, 0], "tau_knee": log.tau[:, 1]}
+    for k in ("tau_cmd_hip", "tau_cmd_knee", "contact", "tau_out_hip", "tau_out_knee", "phase",
+              "safety_latched", "y_est", "dy_est"):
+        cols[k] = c[k] if k in c else np.full(len(log), np.nan)
+    src = Path(path)
+    base = src / "export" if src.is_dir() else src.with_suffix("")
+    if to == "csv":
+        from .logs import write_interchange_csv
+
+        target = Path(output) if output else base.with_name(base.name + ".csv")
+        return write_interchange_csv(target, cols)
+    if to == "parquet":
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ModuleNotFoundError as err:
+            raise SystemExit("parquet export needs pyarrow: pip install pyarrow") from err
+        target = Path(output) if output else base.with_name(base.name + ".parquet")
+        table = pa.table({k: pa.array(np.asarray(v, dtype=float)) for k, v in cols.items()})
+        pq.write_table(table, target)
+        return target
+    raise ValueError(f"unknown export format '{to}' (csv or parquet)")

@@ -1,0 +1,308 @@
+"""The fixed-rate runtime: driver read -> estimator -> controller -> safety -> driver write -> log.
+
+One tick per control period on absolute deadlines of a monotonic clock (``next += period``, no
+drift). Each tick sleeps until shortly before its deadline, then spins. A tick that ends after
+the next deadline is an overrun: it is counted and the loop resynchronises to the next future
+slot of the grid (it never bursts to catch up). Start lateness and compute time of every tick
+go into the log.
+
+Python hazards and what is done about them:
+
+- garbage collection: ``gc.collect(); gc.freeze(); gc.disable()`` for the duration of the loop;
+- per-tick allocation: measurements, estimates and commands are preallocated and filled in
+  place; the log row is a view into a preallocated block;
+- timing: ``compute_us`` in the log is estimator + controller + safety of that tick; the run
+  statistics add the log write of the tick; ``driver_us`` is read + write (for the simulated rig
+  the write includes the physics step, which on the rig is the PLC's job);
+- threads: none in the loop's process (the log writer formats its block in the tick that fills
+  it, every 100 ms, and its cost is measured by ``hopper bench``);
+- scheduling: CPU affinity, locked memory and (with ``--rt``) SCHED_FIFO when the OS permits;
+  the run summary says which were in force.
+
+The clock is injected, so tests use :class:`FakeClock` and never sleep.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from .controller import Controller, Phase
+from .estimator import HeightEstimator
+from .logs import LogWriter
+from .types import Command
+
+__all__ = ["Clock", "MonotonicClock", "FakeClock", "Runtime", "RunStats", "LOG_COLUMNS",
+           "realtime_setup"]
+
+
+class Clock(Protocol):
+    """Time source of the loop (nanoseconds, monotonic)."""
+
+    def now_ns(self) -> int:
+        """Current time [ns]."""
+        ...
+
+    def sleep_until(self, deadline_ns: int) -> None:
+        """Return at (or just after) ``deadline_ns``."""
+        ...
+
+
+class MonotonicClock:
+    """``time.perf_counter_ns`` with sleep-then-spin.
+
+    Args:
+        spin_ns: spin this long before the deadline instead of sleeping (OS sleep jitter).
+    """
+
+    def __init__(self, spin_ns: int = 200_000) -> None:
+        self.spin_ns = spin_ns
+
+    def now_ns(self) -> int:
+        """Current time [ns]."""
+        return time.perf_counter_ns()
+
+    def sleep_until(self, deadline_ns: int) -> None:
+        """Sleep to ``deadline - spin_ns``, then spin."""
+        remaining = deadline_ns - time.perf_counter_ns() - self.spin_ns
+        if remaining > 0:
+            time.sleep(remaining * 1e-9)
+        while time.perf_counter_ns() < deadline_ns:
+            pass
+
+
+class FakeClock:
+    """A clock for tests: time advances only by sleeping or by :meth:`advance`."""
+
+    def __init__(self, start_ns: int = 0) -> None:
+        self.t = start_ns
+
+    def now_ns(self) -> int:
+        """Current fake time [ns]."""
+        return self.t
+
+    def sleep_until(self, deadline_ns: int) -> None:
+        """Jump to the deadline (if in the future)."""
+        self.t = max(self.t, deadline_ns)
+
+    def advance(self, dt_ns: int) -> None:
+        """Let time pass (simulated work)."""
+        self.t += dt_ns
+
+
+LOG_COLUMNS = [
+    "t", "q_rail", "q_hip", "q_knee", "dq_rail", "dq_hip", "dq_knee", "tau_hip", "tau_knee",
+    "tau_cmd_hip", "tau_cmd_knee", "contact", "tau_out_hip", "tau_out_knee", "phase", "y_est",
+    "dy_est", "var_y", "target", "safety_latched", "trip_code", "seq", "lateness_us",
+    "compute_us", "driver_us",
+]
+"""Channels of a runtime log (the interchange CSV columns first)."""
+
+
+@dataclass
+class RunStats:
+    """What a run measured."""
+
+    ticks: int = 0
+    overruns: int = 0
+    lateness_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    compute_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    driver_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    interrupted: bool = False
+    realtime: dict[str, bool] = field(default_factory=dict)
+    error: str = ""
+
+    def timing(self) -> dict[str, float]:
+        """Percentiles of the tick timing [us]."""
+        c = self.compute_us[: self.ticks]
+        late = self.lateness_us[: self.ticks]
+        if c.size == 0:
+            return {}
+        return {
+            "tick_compute_p50_us": round(float(np.percentile(c, 50)), 2),
+            "tick_compute_p99_us": round(float(np.percentile(c, 99)), 2),
+            "tick_compute_p999_us": round(float(np.percentile(c, 99.9)), 2),
+            "tick_compute_max_us": round(float(np.max(c)), 2),
+            "lateness_p50_us": round(float(np.percentile(late, 50)), 2),
+            "lateness_p99_us": round(float(np.percentile(late, 99)), 2),
+            "driver_p50_us": round(float(np.percentile(self.driver_us[: self.ticks], 50)), 2),
+            "missed_deadlines": int(self.overruns),
+            "missed_per_10k": round(1e4 * self.overruns / max(self.ticks, 1), 3),
+        }
+
+
+def realtime_setup(rt_priority: int | None = None, cpu: int | None = None) -> dict[str, bool]:
+    """Apply what the OS permits; returns which measures are in force.
+
+    Args:
+        rt_priority: SCHED_FIFO priority (None: leave the scheduler alone).
+        cpu: pin the process to this CPU (None: the last one, when there are several).
+    """
+    state = {"sched_fifo": False, "cpu_affinity": False, "mlockall": False, "gc_frozen": True}
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+        target = cpu if cpu is not None else cpus[-1]
+        if len(cpus) > 1 or cpu is not None:
+            os.sched_setaffinity(0, {target})
+            state["cpu_affinity"] = True
+    except (AttributeError, OSError):
+        pass
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        mcl_current, mcl_future = 1, 2
+        state["mlockall"] = libc.mlockall(mcl_current | mcl_future) == 0
+    except OSError:
+        pass
+    if rt_priority is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+            state["sched_fifo"] = True
+        except (AttributeError, OSError, PermissionError):
+            pass
+    return state
+
+
+class Runtime:
+    """The tick pipeline.
+
+    Args:
+        driver: an opened :class:`drivers.Driver`.
+        controller: the phase controller.
+        estimator: the height estimator.
+        supervisor: the safety supervisor.
+        writer: log writer with :data:`LOG_COLUMNS` (or None).
+        clock: time source (default :class:`MonotonicClock`).
+        period_s: control period.
+        realtime: wait for each deadline (False: as fast as possible, e.g. replay).
+        target: apex target as a function of time (default: the controller's).
+        truth: callable returning (q_rail, dq_rail) of the plant, for logs of simulated runs.
+    """
+
+    def __init__(self, driver: Any, controller: Controller, estimator: HeightEstimator,
+                 supervisor: Any, writer: LogWriter | None = None, clock: Clock | None = None,
+                 period_s: float = 1e-3, realtime: bool = True,
+                 target: Callable[[float], float] | None = None,
+                 truth: Callable[[], tuple[float, float]] | None = None) -> None:
+        self.driver = driver
+        self.controller = controller
+        self.estimator = estimator
+        self.supervisor = supervisor
+        self.writer = writer
+        self.clock = clock or MonotonicClock()
+        self.period_ns = int(round(period_s * 1e9))
+        self.realtime = realtime
+        self.target = target
+        self.truth = truth
+        self.command = Command()
+        self.stop_requested = False
+
+    def run(self, duration_s: float | None = None, ticks: int | None = None,
+            progress: Callable[[float], None] | None = None,
+            rt: dict[str, bool] | None = None) -> RunStats:
+        """Run until ``duration_s``/``ticks`` or :attr:`stop_requested` (Ctrl-C stops cleanly)."""
+        if ticks is None:
+            ticks = int(round((duration_s or 0.0) * 1e9 / self.period_ns))
+        stats = RunStats(lateness_us=np.zeros(ticks), compute_us=np.zeros(ticks),
+                         driver_us=np.zeros(ticks), realtime=dict(rt or {}))
+        w = self.writer
+        ix = w.index if w is not None else {}
+        ctl, est, sup, drv = self.controller, self.estimator, self.supervisor, self.driver
+        cmd = self.command
+        clock = self.clock
+        period = self.period_ns
+        every = max(1, ticks // 100)
+        gc.collect()
+        gc.freeze()
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
+        next_deadline = clock.now_ns()
+        k = 0
+        try:
+            while k < ticks and not self.stop_requested:
+                if self.realtime:
+                    clock.sleep_until(next_deadline)
+                t0 = clock.now_ns()
+                lateness = t0 - next_deadline if self.realtime else 0
+                meas = drv.read()
+                t1 = clock.now_ns()
+                kin = ctl.kinematics(meas.q, meas.dq)
+                e = est.update(meas.t_s, meas.contact, kin)
+                if self.target is not None:
+                    ctl.state.target_m = self.target(meas.t_s)
+                if sup.latched and ctl.state.phase != Phase.SAFE:
+                    ctl.force_safe(meas.t_s)
+                tau = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e)
+                overrun_prev = k > 0 and stats.lateness_us[k - 1] * 1e3 > period
+                out = sup.check(meas, tau, missed_frames=drv.last_gap if drv.last_gap > 0 else 0,
+                                out_of_order=drv.last_gap < 0, overrun=overrun_prev,
+                                lateness_s=lateness * 1e-9)
+                cmd.tau_nm[0] = out[0]
+                cmd.tau_nm[1] = out[1]
+                t2 = clock.now_ns()
+                drv.write(cmd)
+                t3 = clock.now_ns()
+                if w is not None:
+                    r = w.row()
+                    r[ix["t"]] = meas.t_s
+                    if self.truth is not None:
+                        r[ix["q_rail"]], r[ix["dq_rail"]] = self.truth()
+                    else:
+                        r[ix["q_rail"]] = meas.q_rail_m
+                        r[ix["dq_rail"]] = math.nan
+                    r[ix["q_hip"]], r[ix["q_knee"]] = meas.q[0], meas.q[1]
+                    r[ix["dq_hip"]], r[ix["dq_knee"]] = meas.dq[0], meas.dq[1]
+                    r[ix["tau_hip"]], r[ix["tau_knee"]] = meas.tau_nm[0], meas.tau_nm[1]
+                    r[ix["tau_cmd_hip"]], r[ix["tau_cmd_knee"]] = tau[0], tau[1]
+                    r[ix["contact"]] = 1.0 if meas.contact else 0.0
+                    r[ix["tau_out_hip"]], r[ix["tau_out_knee"]] = out[0], out[1]
+                    r[ix["phase"]] = int(ctl.state.phase)
+                    r[ix["y_est"]], r[ix["dy_est"]], r[ix["var_y"]] = e.y_m, e.dy_m_s, e.var_y
+                    r[ix["target"]] = ctl.state.target_m
+                    r[ix["safety_latched"]] = 1.0 if sup.latched else 0.0
+                    ff = sup.first_fault
+                    r[ix["trip_code"]] = int(ff.code) if ff is not None else 0
+                    r[ix["seq"]] = meas.seq
+                    r[ix["lateness_us"]] = lateness * 1e-3
+                    r[ix["compute_us"]] = (t2 - t1) * 1e-3
+                    r[ix["driver_us"]] = (t1 - t0 + t3 - t2) * 1e-3
+                    w.commit()
+                t4 = clock.now_ns()
+                compute = (t2 - t1) + (t4 - t3)
+                stats.lateness_us[k] = lateness * 1e-3
+                stats.compute_us[k] = compute * 1e-3
+                stats.driver_us[k] = (t1 - t0 + t3 - t2) * 1e-3
+                k += 1
+                if self.realtime:
+                    next_deadline += period
+                    now = clock.now_ns()
+                    if now > next_deadline:
+                        missed = (now - next_deadline) // period + 1
+                        stats.overruns += int(missed)
+                        next_deadline += int(missed) * period
+                if progress is not None and k % every == 0:
+                    progress(k / ticks)
+        except KeyboardInterrupt:
+            stats.interrupted = True
+        finally:
+            # zero torque out, whatever happened
+            cmd.tau_nm[:] = 0.0
+            try:
+                drv.write(cmd)
+            except Exception as err:  # noqa: BLE001 - the driver may be the thing that broke
+                stats.error = f"zero-torque write failed: {err}"
+            if w is not None:
+                w.flush()
+            if gc_was_enabled:
+                gc.enable()
+            gc.unfreeze()
+        stats.ticks = k
+        return stats

@@ -1,0 +1,322 @@
+"""``hopper run`` and ``hopper bench``: the runtime on a driver, and its measured figures."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .controller import Controller, Phase
+from .estimator import BallisticEstimator, HeightEstimator
+from .logs import LogWriter, read_log
+from .model import HopperModel
+from .runtime import LOG_COLUMNS, MonotonicClock, Runtime, RunStats, realtime_setup
+
+__all__ = ["add_commands", "build_estimator", "apexes_from_log", "summarize_log"]
+
+
+def build_estimator(kind: str, robot: Any, model: HopperModel) -> HeightEstimator:
+    """The height estimator named in the controller config (``ballistic`` or ``kalman``)."""
+    if kind == "kalman":
+        from .kalman import KalmanHeightEstimator
+
+        return KalmanHeightEstimator(model)
+    return BallisticEstimator(robot.gravity_m_s2)
+
+
+def apexes_from_log(t: np.ndarray, y: np.ndarray, contact: np.ndarray,
+                    target: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Apex of every complete flight in a log (true height where logged)."""
+    from .scenario import _apexes
+
+    return _apexes(t, y, contact, target)
+
+
+def summarize_log(folder: Path, stats: RunStats | None, supervisor: Any) -> dict[str, Any]:
+    """Summary of a runtime log: apexes, NRMSE, timing, safety."""
+    from .plots import plot_run
+    from .scenario import nrmse
+
+    log = read_log(folder)
+    c = log.columns
+    y = c["q_rail"] if log.has_rail else c["y_est"]
+    at, ah, ad = apexes_from_log(log.t, y, c["contact"], c["target"])
+    out: dict[str, Any] = {
+        "apex_heights": [round(float(h), 4) for h in ah],
+        "apex_source": "rail" if log.has_rail else "estimator",
+        "nrmse": None if len(ah) < 3 else round(nrmse(ad[2:], ah[2:]), 5),
+        "ticks": len(log),
+        "log": str(folder / "log.csv"),
+        "plot": str(folder / "plot.png"),
+    }
+    if stats is not None:
+        out.update(stats.timing())
+        out["realtime"] = stats.realtime
+        out["interrupted"] = stats.interrupted
+    if supervisor is not None:
+        out["safety"] = {
+            "latched": supervisor.latched,
+            "faults": [f.as_dict() for f in supervisor.faults[:20]],
+            "clamps": dict(supervisor.clamp_counts),
+        }
+    q = np.column_stack((c["q_rail"], c["q_hip"], c["q_knee"]))
+    plot_run(folder / "plot.png", log.t, height=c["q_rail"] if log.has_rail else None,
+             height_est=c["y_est"], target=c["target"], q=q,
+             tau_cmd=np.column_stack((c["tau_cmd_hip"], c["tau_cmd_knee"])),
+             tau_out=np.column_stack((c["tau_out_hip"], c["tau_out_knee"])),
+             phase=c["phase"].astype(int), apex_t=at, apex_h=ah,
+             title=f"hopper run — {folder.name}")
+    (folder / "summary.json").write_text(json.dumps(out, indent=2))
+    return out
+
+
+def _make_driver(args: argparse.Namespace, rf: Any) -> tuple[Any, Any]:
+    """The driver and (for the simulated rig) a truth callable."""
+    from drivers import open_driver
+
+    if args.driver == "sim":
+        from .sim import SimOptions
+
+        opts = SimOptions(actuator_limits=args.actuator_limits)
+        drv = open_driver("sim", robot=rf.robot, options=opts,
+                          start_angle_rad=rf.controller.touchdown.start_angle_rad)
+        sim = drv.sim
+        return drv, (lambda: (float(sim.q[0]), float(sim.v[0])))
+    if args.driver == "replay":
+        if not args.log:
+            raise SystemExit("hopper run --driver replay needs --log LOG")
+        return open_driver("replay", path=args.log), None
+    return open_driver(args.driver, **_driver_kwargs(args, rf)), None
+
+
+def _driver_kwargs(args: argparse.Namespace, rf: Any) -> dict[str, Any]:
+    return {"robot": rf.robot, "args": args}
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """hopper run: the fixed-rate runtime on a driver."""
+    from safety import Supervisor
+
+    from .cli import emit, load_robot_args, out_folder, run_meta
+    from .progress import Progress
+    from .safety_config import load_safety
+
+    rf = load_robot_args(args)
+    model = HopperModel(rf.robot)
+    ctl = Controller(model, rf.controller)
+    if args.target is not None:
+        ctl.state.target_m = args.target
+    est = build_estimator(args.estimator or rf.controller.estimator, rf.robot, model)
+    limits = load_safety(rf).stage(args.stage)
+    sup = Supervisor(limits, period_s=args.period)
+    folder = out_folder(args, "run")
+    meta = run_meta(rf, args.driver, {"stage": args.stage, "command": sys.argv,
+                                      "period_s": args.period})
+    driver, truth = _make_driver(args, rf)
+    rt = realtime_setup(rt_priority=50 if args.rt else None) if args.realtime else {}
+    writer = LogWriter(folder, LOG_COLUMNS, meta)
+    with driver:
+        m = driver.read()
+        est.reset(float(truth()[0]) if truth else model.hip_height_from_foot(
+            np.array([0.0, m.q[0], m.q[1]])), m.contact)
+        ctl.reset(Phase.LIFTOFF if m.contact else Phase.FLIGHT, m.t_s)
+        driver.reset_sequence()
+        runtime = Runtime(driver, ctl, est, sup, writer, clock=MonotonicClock(),
+                          period_s=args.period, realtime=args.realtime, truth=truth)
+        previous = signal.getsignal(signal.SIGINT)
+        with Progress("run") as prog:
+            try:
+                stats = runtime.run(duration_s=args.duration, progress=prog, rt=rt)
+            finally:
+                signal.signal(signal.SIGINT, previous)
+        writer.close()
+    summary = summarize_log(folder, stats, sup)
+    summary["driver"] = args.driver
+    t = summary
+    lines = [f"hopper run: {rf.robot.name} on '{args.driver}', {t['ticks']} ticks "
+             f"({'real time' if args.realtime else 'as fast as possible'})"
+             + (", interrupted (zero torque written)" if stats.interrupted else ""),
+             "  apex heights [m] " + " ".join(f"{h:.3f}" for h in t["apex_heights"])
+             + f"  ({t['apex_source']})",
+             f"  NRMSE            {t['nrmse']}",
+             f"  tick compute     p50 {t.get('tick_compute_p50_us')} us, p99 "
+             f"{t.get('tick_compute_p99_us')} us, max {t.get('tick_compute_max_us')} us",
+             f"  start lateness   p99 {t.get('lateness_p99_us')} us",
+             f"  missed deadlines {t.get('missed_deadlines')} ({t.get('missed_per_10k')} per 10k)",
+             f"  real-time        " + ", ".join(f"{k} {'on' if v else 'off'}"
+                                               for k, v in stats.realtime.items()),
+             f"  safety           latched {sup.latched}, faults {len(sup.faults)}, clamps "
+             f"{sup.clamp_counts}",
+             f"  log              {t['log']}",
+             f"  plot             {t['plot']}"]
+    emit(args, summary, "\n".join(lines))
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed."""
+    from safety import Supervisor
+
+    from drivers import open_driver
+
+    from .cli import emit, load_robot_args
+    from .progress import Progress
+    from .safety_config import load_safety
+    from .scenario import run_jumping
+    from .sim import SimOptions
+
+    rf = load_robot_args(args)
+    results: dict[str, Any] = {}
+    tmp = Path(args.out or "runs/bench")
+    tmp.mkdir(parents=True, exist_ok=True)
+    # 1. the real-time loop on the simulated rig
+    model = HopperModel(rf.robot)
+    ctl = Controller(model, rf.controller)
+    est = BallisticEstimator(rf.robot.gravity_m_s2)
+    sup = Supervisor(load_safety(rf).stage("ground"))
+    drv = open_driver("sim", robot=rf.robot, options=SimOptions(actuator_limits="torque"),
+                      start_angle_rad=rf.controller.touchdown.start_angle_rad)
+    writer = LogWriter(tmp / "loop", LOG_COLUMNS, {"bench": True})
+    rt = realtime_setup()
+    with drv, Progress("bench: loop") as prog:
+        m = drv.read()
+        est.reset(float(drv.sim.q[0]), m.contact)
+        ctl.reset(Phase.LIFTOFF)
+        drv.reset_sequence()
+        run = Runtime(drv, ctl, est, sup, writer, realtime=True,
+                      truth=lambda: (float(drv.sim.q[0]), float(drv.sim.v[0])))
+        stats = run.run(ticks=args.ticks, progress=prog, rt=rt)
+    writer.close()
+    results.update(stats.timing())
+    results["ticks"] = stats.ticks
+    results["realtime"] = rt
+    # 2. log writer cost per row (block formatting amortised)
+    w = LogWriter(tmp / "logcost", LOG_COLUMNS, {})
+    n = 20000
+    t0 = time.perf_counter_ns()
+    for _ in range(n):
+        r = w.row()
+        r[:] = 1.2345
+        w.commit()
+    w.close()
+    results["log_writer_us_per_tick"] = round((time.perf_counter_ns() - t0) / n * 1e-3, 3)
+    # 3. simulator real-time factor: 10 s of jumping as fast as possible
+    t0 = time.perf_counter()
+    res = run_jumping(rf.robot, rf.controller, duration_s=10.0,
+                      options=SimOptions(actuator_limits="torque"))
+    wall = time.perf_counter() - t0
+    results["sim_realtime_factor"] = round(float(res.t[-1]) / wall, 2)
+    # 4. replay speed of the loop's log
+    from .replay import replay_log
+
+    t0 = time.perf_counter()
+    rep = replay_log(tmp / "loop", rf, out=tmp / "replay")
+    wall = time.perf_counter() - t0
+    results["replay_speedup"] = round(rep["ticks"] * 1e-3 / wall, 2)
+    results["replay_max_command_difference"] = rep["max_command_difference"]
+    lines = ["hopper bench (medians of one run; machine noise applies)",
+             f"  tick compute      p50 {results['tick_compute_p50_us']} us, p99 "
+             f"{results['tick_compute_p99_us']} us, p99.9 {results['tick_compute_p999_us']} us, "
+             f"max {results['tick_compute_max_us']} us",
+             f"  start lateness    p99 {results['lateness_p99_us']} us",
+             f"  missed deadlines  {results['missed_deadlines']} in {results['ticks']} ticks "
+             f"({results['missed_per_10k']} per 10k)",
+             f"  log writer        {results['log_writer_us_per_tick']} us per tick",
+             f"  simulator         {results['sim_realtime_factor']} x real time",
+             f"  replay            {results['replay_speedup']} x real time",
+             "  real-time         " + ", ".join(f"{k} {'on' if v else 'off'}" for k, v in rt.items())]
+    emit(args, results, "\n".join(lines))
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """hopper replay LOG."""
+    from .cli import emit, load_robot_args, out_folder
+    from .progress import Progress
+
+    rf = load_robot_args(args)
+    folder = out_folder(args, "replay")
+    with Progress("replay") as prog:
+        res = replay_log_fn()(args.log, rf, out=folder, realtime=args.realtime, stage=args.stage,
+                              progress=prog)
+    lines = [f"hopper replay: {res['ticks']} ticks of {args.log}",
+             f"  max command difference {res['max_command_difference']} N m"
+             + (f" (first at tick {res.get('first_difference_tick')})"
+                if res.get("first_difference_tick") is not None else ""),
+             f"  safety trips           {len(res['trips'])}"]
+    for tr in res["trips"][:10]:
+        lines.append(f"    tick {tr['tick']} t={tr['t']:.4f} s {tr['code']} joint {tr['joint']} "
+                     f"value {tr['value']:.4g} limit {tr['limit']:.4g}")
+    lines.append(f"  output log             {res['output_log']}")
+    emit(args, res, "\n".join(lines))
+    return 0
+
+
+def replay_log_fn() -> Any:
+    """The replay implementation (imported lazily)."""
+    from .replay import replay_log
+
+    return replay_log
+
+
+def cmd_log_export(args: argparse.Namespace) -> int:
+    """hopper log export LOG --to csv|parquet."""
+    from .replay import export_log
+
+    path = export_log(args.log, args.to, args.output)
+    print(f"wrote {path}")
+    return 0
+
+
+def add_commands(sub: Any) -> None:
+    """Register run, bench, replay and log."""
+    from .cli import add_output_args, add_robot_args
+
+    r = sub.add_parser("run", help="the 1 kHz runtime on a driver (default: the simulated rig)")
+    add_robot_args(r)
+    r.add_argument("--driver", choices=("sim", "ads", "can", "replay"), default="sim")
+    r.add_argument("--target", type=float, default=None, metavar="M", help="apex height [m]")
+    r.add_argument("--duration", type=float, default=5.0, metavar="S")
+    r.add_argument("--period", type=float, default=1e-3, metavar="S", help="control period")
+    r.add_argument("--stage", default="ground",
+                   choices=("dummy", "one-actuator", "hanging", "ground"),
+                   help="safety limits of this bring-up stage")
+    r.add_argument("--estimator", choices=("ballistic", "kalman"), default=None)
+    r.add_argument("--actuator-limits", choices=("all", "torque", "none"), default="torque",
+                   help="(sim) limits the simulated plant enforces")
+    r.add_argument("--fast", dest="realtime", action="store_false",
+                   help="(sim, replay) as fast as possible instead of real time")
+    r.add_argument("--rt", action="store_true", help="request SCHED_FIFO (needs privileges)")
+    r.add_argument("--log", default=None, help="(replay) the log to feed")
+    add_output_args(r, "run")
+    r.set_defaults(func=cmd_run, realtime=True)
+
+    b = sub.add_parser("bench", help="measure tick timing, log cost, replay and simulator speed")
+    add_robot_args(b)
+    b.add_argument("--ticks", type=int, default=20000)
+    add_output_args(b, "bench")
+    b.set_defaults(func=cmd_bench)
+
+    rp = sub.add_parser("replay", help="feed a recorded log through the tick pipeline")
+    rp.add_argument("log", help="log folder, log.csv or interchange CSV")
+    add_robot_args(rp)
+    rp.add_argument("--realtime", action="store_true", help="replay at 1 kHz instead of fast")
+    rp.add_argument("--stage", default="ground",
+                    choices=("dummy", "one-actuator", "hanging", "ground"))
+    add_output_args(rp, "replay")
+    rp.set_defaults(func=cmd_replay)
+
+    lg = sub.add_parser("log", help="log tools")
+    lsub = lg.add_subparsers(dest="log_command", required=True)
+    ex = lsub.add_parser("export", help="export a log to CSV or Parquet")
+    ex.add_argument("log")
+    ex.add_argument("--to", choices=("csv", "parquet"), required=True)
+    ex.add_argument("-o", "--output", default=None)
+    ex.set_defaults(func=cmd_log_export)
