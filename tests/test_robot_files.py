@@ -62,7 +62,9 @@ def test_unknown_effect_and_parameter(tmp_path, ghent_text):
 
 
 def test_controller_value_out_of_range(tmp_path, ghent_text):
-    p = _write(tmp_path, ghent_text + "\n[controller.touchdown]\nzeta = -1.0\n")
+    assert "omega_rad_s = 16.0\nzeta = 0.8" in ghent_text
+    p = _write(tmp_path, ghent_text.replace("omega_rad_s = 16.0\nzeta = 0.8",
+                                            "omega_rad_s = 16.0\nzeta = -1.0"))
     with pytest.raises(ModelFileError, match=r"controller\.touchdown\.zeta"):
         load_robot(path=p)
 

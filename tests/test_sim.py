@@ -1,0 +1,162 @@
+import math
+
+import numpy as np
+import pytest
+
+from hopper_rt.errors import SimulationError
+from hopper_rt.sim import SensorNoise, SimOptions, Simulator
+
+
+@pytest.fixture
+def frictionless(ghent):
+    return ghent.robot.with_effects({})
+
+
+def test_flight_conserves_energy_without_friction(frictionless):
+    sim = Simulator(frictionless, SimOptions(actuator_limits="none"))
+    q0 = sim.model.neutral(0.5, height_m=3.0)
+    sim.reset(q0, np.array([1.0, 0.3, -0.4]))  # swinging legs (inside the end stops)
+    e0 = sim.energy()
+    for _ in range(600):
+        sim.step(np.zeros(2))
+    assert sim.mode == "flight"
+    assert abs(sim.energy() - e0) / e0 < 1e-3  # issue target: 0.1 %
+    assert abs(sim.energy() - e0) / e0 < 1e-8  # what RK4 at 1 ms actually achieves
+
+
+def test_touchdown_time_is_located_inside_the_step(frictionless):
+    sim = Simulator(frictionless, SimOptions(actuator_limits="none"))
+    q0 = sim.model.neutral(0.4, height_m=1.5)
+    sim.reset(q0)
+    drop = sim.model.foot_position_world(q0)[1]
+    expected = math.sqrt(2 * drop / 9.81)  # the leg is frozen: free fall of the whole body
+    for _ in range(1000):
+        sim.step(np.zeros(2))
+        if any(e.kind == "touchdown" for e in sim.events):
+            break
+    td = next(e for e in sim.events if e.kind == "touchdown")
+    assert td.t_s == pytest.approx(expected, abs=1e-6)
+    assert td.t_s % 1e-3 > 1e-6  # not rounded to the control step
+
+
+def test_plastic_impact_stops_the_foot_and_loses_energy(frictionless):
+    sim = Simulator(frictionless, SimOptions(actuator_limits="none"))
+    sim.reset(sim.model.neutral(0.4, height_m=1.2))
+    e0 = sim.energy()
+    while not sim.in_contact:
+        sim.step(np.zeros(2))
+    J = sim.model.jacobian_foot_world(sim.q)
+    assert sim.mode in ("stick", "slide")
+    assert abs(J[1] @ sim.v) < 1e-9  # no normal velocity after the plastic impulse
+    if sim.mode == "stick":
+        assert abs(J[0] @ sim.v) < 1e-9
+    assert sim.energy() < e0 - 1.0  # a plastic impact dissipates
+
+
+def test_standing_ground_force_equals_weight(ghent):
+    sim = Simulator(ghent.robot, SimOptions(actuator_limits="all"))
+    sim.reset(sim.model.neutral(0.6))
+    for _ in range(1500):  # PD holds the pose
+        m = sim.measurement
+        sim.step(800 * (np.array([0.6, -1.2]) - m.q) - 40 * m.dq)
+    assert sim.mode == "stick"
+    assert sim.grf[1] == pytest.approx(sim.model.total_mass_kg * 9.81, rel=1e-3)
+    assert sim.model.foot_position_world(sim.q)[1] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_leg_that_pulls_takes_off(ghent):
+    sim = Simulator(ghent.robot, SimOptions(actuator_limits="none"))
+    sim.reset(sim.model.neutral(0.6))
+    for _ in range(50):
+        sim.step(np.array([150.0, -300.0]))  # fold the leg hard: the foot leaves
+    assert sim.mode == "flight"
+    assert any(e.kind == "takeoff" for e in sim.events)
+
+
+def test_friction_cone_violation_slides(ghent):
+    robot = ghent.robot
+    sim = Simulator(robot, SimOptions(actuator_limits="none"))
+    sim.reset(sim.model.neutral(0.6))
+    for _ in range(30):
+        sim.step(np.array([-250.0, 0.0]))  # hip torque alone: a large horizontal force
+    assert any(e.kind == "foot_slip" for e in sim.events)
+
+
+def test_trampoline_is_a_spring_under_the_foot(ghent):
+    robot = ghent.robot.with_effects({})
+    sim = Simulator(robot, SimOptions(actuator_limits="none", ground="trampoline"))
+    k, h = sim.k_tramp, sim.h_tramp
+    q0 = sim.model.neutral(0.5)
+    q0[0] += h - 0.02  # foot 2 cm into the trampoline
+    sim.reset(q0)
+    assert sim.mode == "trampoline"
+    # hold the leg rigid with a stiff PD; the force is the spring force
+    x = h - sim.model.foot_position_world(sim.q)[1]
+    _, lam = sim._accel(sim.q, sim.v, np.zeros(2), "trampoline")
+    assert x == pytest.approx(0.02)
+    assert lam[1] == pytest.approx(k * x, rel=1e-9)
+    # a rigid leg on the spring oscillates at sqrt(k/m)
+    ys = []
+    for _ in range(3000):
+        m = sim.measurement
+        sim.step(3000 * (np.array([0.5, -1.0]) - m.q) - 30 * m.dq)
+        ys.append(sim.q[0])
+    ys = np.array(ys)
+    crossings = np.flatnonzero(np.diff(np.sign(ys - ys.mean())) > 0)
+    period = np.mean(np.diff(crossings)) * 1e-3
+    m_tot = sim.model.total_mass_kg
+    assert period == pytest.approx(2 * math.pi * math.sqrt(m_tot / k), rel=0.03)
+
+
+def test_effects_are_applied_by_the_simulator(ghent):
+    def fall(effects, v0):
+        robot = ghent.robot.with_effects(effects)
+        sim = Simulator(robot, SimOptions(actuator_limits="none", clamped=False))
+        sim.reset(sim.model.neutral(0.4, height_m=3.0), np.array([v0, 0.0, 0.0]))
+        for _ in range(300):
+            sim.step(np.zeros(2))
+        return sim
+    free = fall({}, 2.0)
+    rail = fall({"rail_viscous": {"b": 50.0}}, 2.0)
+    assert rail.q[0] < free.q[0] - 0.01
+    coul = fall({"rail_coulomb": {"f": 40.0}}, 2.0)
+    assert coul.q[0] < free.q[0] - 0.01
+
+
+def test_torque_limit_and_speed_limit(ghent):
+    sim = Simulator(ghent.robot, SimOptions(actuator_limits="all", clamped=True))
+    sim.reset(np.array([1.5, 0.3, -0.6]))
+    for _ in range(2000):
+        rotor = 0.43 * sim.a[2]  # the clutch carries tau - I_act qdd (qdd of the last step)
+        sim.step(np.array([0.0, 400.0]))
+        # the speed governor may only reduce it further
+        assert sim.tau_applied[1] <= 270 + rotor + 1e-6
+    speed = 57 * 2 * math.pi / 60
+    assert abs(sim.v[2]) <= speed * 1.001 or sim.q[2] > 0.6  # at the end stop
+    assert any(e.kind == "clutch_slip" for e in sim.events)
+
+
+def test_sensor_noise_is_seeded(ghent):
+    def run(seed):
+        sim = Simulator(ghent.robot, SimOptions(noise=SensorNoise.realistic(), seed=seed,
+                                                clamped=True))
+        sim.reset(np.array([1.5, 0.3, -0.6]))
+        out = [sim.step(np.array([1.0, 2.0])).tau_nm.copy() for _ in range(20)]
+        return np.array(out)
+    np.testing.assert_array_equal(run(3), run(3))
+    assert not np.array_equal(run(3), run(4))
+
+
+def test_non_finite_command_is_refused(ghent):
+    sim = Simulator(ghent.robot)
+    with pytest.raises(SimulationError, match="non-finite"):
+        sim.step(np.array([math.nan, 0.0]))
+
+
+def test_hanging_base_stays_clamped(ghent):
+    sim = Simulator(ghent.robot, SimOptions(clamped=True))
+    sim.reset(np.array([1.2, 0.5, -1.0]))
+    for _ in range(500):
+        sim.step(np.array([5.0, -3.0]))
+    assert sim.q[0] == pytest.approx(1.2)
+    assert sim.mode == "clamped"
