@@ -39,6 +39,9 @@ START_ANGLE_MARGIN_RAD = 0.1
 MIN_STANCE_FORCE_FRACTION = 0.3
 """Touchdown keeps at least this fraction of the weight on the foot (contact mode)."""
 
+MIN_TOUCHDOWN_S = 0.01
+"""Touchdown lasts at least this long (the impact transient is not the lowest point)."""
+
 MIN_FLIGHT_S = 0.08
 """Shorter flights are bounces: they do not count as a jump (no apex, no adaptation)."""
 
@@ -66,6 +69,11 @@ class ControllerState:
     stance_start_s: float = -1e9
     takeoff_angle_rad: float = math.nan
     airborne: bool = False
+    stand_angle_rad: float = 1.0
+    """STANDING set-point (hip angle; knee = -2 hip)."""
+    stand_k: float = 0.0
+    """STANDING stiffness [N m/rad] (set with :meth:`Controller.stand`)."""
+    stand_d: float = 0.0
     pushed: bool = False
     min_vy_m_s: float = 0.0
     k_rel: float = 1.0
@@ -154,6 +162,15 @@ class Controller:
         self.state.airborne = phase == Phase.FLIGHT
         self.state.tau_nm[:] = 0.0
 
+    def stand(self, height_m: float, k: float | None = None, d: float | None = None) -> None:
+        """STANDING set-point from a desired hip height (thesis 5.3.1, foot under the hip):
+        theta_hip = arccos(y / (l_upp + l_low)), theta_knee = -2 theta_hip."""
+        s = self.state
+        ratio = min(max(height_m / (self.lu + self.ll), -1.0), 1.0)
+        s.stand_angle_rad = math.acos(ratio)
+        s.stand_k = self.k_leg if k is None else k
+        s.stand_d = self.d_leg if d is None else d
+
     def force_safe(self, t_s: float) -> None:
         """The safety supervisor's override: zero torque until :meth:`reset`."""
         self._enter(Phase.SAFE, t_s)
@@ -202,7 +219,8 @@ class Controller:
             # up already, so a soft landing does not start the push at full leg length.
             td = self.config.touchdown
             compressed = q[0] > td.start_angle_rad - START_ANGLE_MARGIN_RAD or kin.vy_m_s >= 0.0
-            if kin.vy_m_s > -td.velocity_threshold_m_s and compressed:
+            settled = t_s - s.phase_start_s >= MIN_TOUCHDOWN_S
+            if settled and kin.vy_m_s > -td.velocity_threshold_m_s and compressed:
                 self._enter(Phase.LIFTOFF, t_s)
                 ph = Phase.LIFTOFF
         # --- torque laws ---
@@ -220,12 +238,19 @@ class Controller:
                 th = (1.0 - w) * s.takeoff_angle_rad + w * th
             tau[0] = c.flight.kp_nm_rad * (th - q[0]) - c.flight.kd_nm_s_rad * dq[0]
             tau[1] = c.flight.kp_nm_rad * (-2.0 * th - q[1]) - c.flight.kd_nm_s_rad * dq[1]
-        elif ph in (Phase.TOUCHDOWN, Phase.STANDING):
+        elif ph == Phase.STANDING:
+            # Leg impedance to a standing set-point (thesis 5.3: trajectory following).
+            th = s.stand_angle_rad
+            k, d = s.stand_k, s.stand_d
+            tau[0] = k * (th - q[0]) - d * dq[0]
+            tau[1] = k * (-2.0 * th - q[1]) - d * dq[1]
+            self._add_foot(tau, kin)
+        elif ph == Phase.TOUCHDOWN:
             th = c.touchdown.start_angle_rad
             tau[0] = self.k_leg * (th - q[0]) - self.d_leg * dq[0]
             tau[1] = self.k_leg * (-2.0 * th - q[1]) - self.d_leg * dq[1]
             self._add_foot(tau, kin)
-            if c.stance_force_mode == "contact" and ph == Phase.TOUCHDOWN:
+            if c.stance_force_mode == "contact":
                 self._null_horizontal_force(tau, dq, kin)
         elif ph == Phase.LIFTOFF:
             f = self.energy_shaping_force(kin, est)

@@ -97,7 +97,11 @@ class BallisticEstimator(HeightEstimator):
         e = self.estimate
         if contact:
             if self._flight:  # touchdown: close the flight
-                e.last_apex_m = self._peak
+                t_apex = self._v0 / self.g
+                if 0.0 < t_apex < t_s - self._t0:  # the flight passed its apex
+                    e.last_apex_m = self._y0 + self._v0 ** 2 / (2.0 * self.g)
+                else:
+                    e.last_apex_m = self._peak
             self._flight = False
             e.y_m = self.ground + kin.height_m
             e.dy_m_s = kin.vy_m_s
