@@ -1,0 +1,184 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from drivers.sim import SimDriver
+from hopper_rt.controller import Controller, Phase
+from hopper_rt.errors import LogFormatError
+from hopper_rt.estimator import BallisticEstimator
+from hopper_rt.logs import LogWriter, read_log, write_interchange_csv
+from hopper_rt.model import HopperModel
+from hopper_rt.replay import replay_log
+from hopper_rt.runtime import LOG_COLUMNS, FakeClock, Runtime
+from hopper_rt.sim import SimOptions
+from safety import Supervisor
+
+
+class SlowSimDriver(SimDriver):
+    """The real simulated rig; its write takes `cost_ns[tick]` of (fake) time."""
+
+    def __init__(self, clock, costs, **kw):
+        super().__init__(**kw)
+        self.clock, self.costs, self.k = clock, costs, 0
+
+    def _write(self, command):
+        super()._write(command)
+        self.clock.advance(self.costs.get(self.k, 0))
+        self.k += 1
+
+
+def make_runtime(ghent, clock, costs, writer=None, realtime=True):
+    model = HopperModel(ghent.robot)
+    ctl = Controller(model, ghent.controller)
+    est = BallisticEstimator()
+    sup = Supervisor(ghent.safety.stage("ground"))
+    drv = SlowSimDriver(clock, costs, robot=ghent.robot,
+                        options=SimOptions(actuator_limits="torque"),
+                        start_angle_rad=ghent.controller.touchdown.start_angle_rad)
+    drv.open()
+    est.reset(float(drv.sim.q[0]), True)
+    ctl.reset(Phase.LIFTOFF)
+    rt = Runtime(drv, ctl, est, sup, writer, clock=clock, realtime=realtime,
+                 truth=lambda: (float(drv.sim.q[0]), float(drv.sim.v[0])))
+    return rt, drv
+
+
+def test_deadlines_on_a_fake_clock(ghent):
+    clock = FakeClock(0)
+    rt, _ = make_runtime(ghent, clock, costs={})
+    stats = rt.run(ticks=200)
+    assert stats.ticks == 200 and stats.overruns == 0
+    assert np.all(stats.lateness_us == 0)
+    assert clock.now_ns() == 199 * 1_000_000  # absolute deadlines: no drift
+
+
+def test_overrun_is_counted_and_the_loop_resyncs(ghent):
+    clock = FakeClock(0)
+    rt, _ = make_runtime(ghent, clock, costs={10: 2_500_000})  # tick 10 takes 2.5 periods
+    stats = rt.run(ticks=30)
+    assert stats.overruns == 2  # it ran 10.0-12.5 ms: the slots at 11 and 12 ms were missed
+    # no burst: the next tick starts at 13 ms, on the grid, then one per period
+    assert stats.lateness_us[11] == 0.0
+    assert clock.now_ns() == (29 + 2) * 1_000_000
+
+
+def test_log_is_complete_and_replay_reproduces_commands(ghent, tmp_path):
+    clock = FakeClock(0)
+    w = LogWriter(tmp_path / "run", LOG_COLUMNS, {"test": True})
+    rt, _ = make_runtime(ghent, clock, costs={}, writer=w, realtime=False)
+    rt.run(ticks=1500)
+    w.close()
+    log = read_log(tmp_path / "run")
+    assert len(log) == 1500
+    res = replay_log(tmp_path / "run", ghent, out=tmp_path / "replay")
+    assert res["ticks"] == 1500
+    assert res["max_command_difference"] == 0.0
+    assert res["trips"] == []
+
+
+WRITER_SCRIPT = textwrap.dedent("""
+    import sys, time
+    import numpy as np
+    from hopper_rt.logs import LogWriter
+    w = LogWriter(sys.argv[1], ["t", "q_hip", "q_knee", "tau_hip", "tau_knee"], {{}})
+    i = 0
+    print("ready", flush=True)
+    while True:
+        r = w.row()
+        r[:] = (i * 1e-3, 0.1, -0.2, float(i), -float(i))
+        w.commit()
+        i += 1
+        if i % 100 == 0:
+            time.sleep(0.01)
+""")
+
+
+def test_log_survives_kill_9(tmp_path):
+    folder = tmp_path / "crash"
+    p = subprocess.Popen([sys.executable, "-c", WRITER_SCRIPT.format(), str(folder)],
+                         stdout=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "ready"
+    time.sleep(0.5)
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    log = read_log(folder)  # no log.csv: read from the binary blocks
+    n = len(log)
+    assert n >= 1000 and n % 100 == 0  # whole blocks, nothing torn
+    np.testing.assert_array_equal(log.tau[:, 0], np.arange(n, dtype=float))
+    np.testing.assert_allclose(log.t, np.arange(n) * 1e-3)
+
+
+def _csv(tmp_path, text, name="bad.csv"):
+    p = tmp_path / name
+    p.write_text(textwrap.dedent(text).lstrip())
+    return p
+
+
+GOOD = """
+t,q_hip,q_knee,tau_hip,tau_knee
+0.000,0.5,-1.0,1,2
+0.001,0.5,-1.0,1,2
+0.002,0.51,-1.02,1,2
+"""
+
+
+def test_interchange_good_file_differentiates_velocities(tmp_path):
+    log = read_log(_csv(tmp_path, GOOD, "good.csv"))
+    assert "dq_hip" in log.differentiated and not log.has_rail
+    assert log.dq[2, 1] == pytest.approx(10.0)
+
+
+@pytest.mark.parametrize("text,row,column,words", [
+    ("t,q_hip,tau_hip,tau_knee\n0,0.5,1,2\n", 1, "q_knee", "missing required column"),
+    ("t,q_hip,q_knee,tau_hip,tau_knee\n0,0.5,,1,2\n0.001,0.5,,1,2\n", None, "q_knee",
+     "entirely empty"),
+    ("t,q_hip,q_knee,tau_hip,tau_knee\n0,0.5,-1,1,2\n0.002,0.5,-1,1,2\n0.001,0.5,-1,1,2\n", 4,
+     "t", "not increasing"),
+    ("t,q_hip,q_knee,tau_hip,tau_knee\n0,30,-60,1,2\n0.001,31,-62,1,2\n", 2, "q_hip", "degrees"),
+    ("t,q_hip,q_knee,tau_hip,tau_knee\n0,0.5,-1,1,2\n0.001,0.5,abc,1,2\n", 3, "q_knee",
+     "not a number"),
+])
+def test_interchange_bad_files_name_file_row_and_column(tmp_path, text, row, column, words):
+    p = _csv(tmp_path, text)
+    with pytest.raises(LogFormatError) as e:
+        read_log(p)
+    msg = str(e.value)
+    assert str(p) in msg and words in msg and f"column '{column}'" in msg
+    if row is not None:
+        assert f"row {row}" in msg
+
+
+def test_nan_values_pass_through_as_measurements(tmp_path):
+    p = _csv(tmp_path, "t,q_hip,q_knee,tau_hip,tau_knee\n0,0.5,-1,1,2\n0.001,nan,-1,1,2\n"
+                       "0.002,0.5,-1,1,2\n", "nan.csv")
+    log = read_log(p)
+    assert np.isnan(log.q[1, 1])
+
+
+def test_hanging_log_is_detected(tmp_path):
+    t = np.arange(100) * 1e-3
+    p = write_interchange_csv(tmp_path / "hang.csv", {
+        "t": t, "q_rail": np.full(100, 1.2), "q_hip": np.sin(t), "q_knee": -np.sin(t),
+        "tau_hip": t, "tau_knee": t})
+    assert read_log(p).hanging
+
+
+def test_hopper_run_cli_end_to_end(tmp_path):
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "hopper_rt.cli", "run", "--duration", "2",
+                        "--fast", "--out", str(out), "--json"], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    for key in ("apex_heights", "nrmse", "tick_compute_p99_us", "missed_deadlines", "safety"):
+        assert key in res
+    assert len(res["apex_heights"]) >= 1
+    assert (out / "log.csv").exists() and (out / "plot.png").exists()
+    assert json.loads((out / "meta.json").read_text())["robot_file_text"].startswith("#")
