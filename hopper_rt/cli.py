@@ -206,6 +206,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     experiments.add_commands(sub)
 
+    from calib import cli as calib_cli
+
+    calib_cli.add_commands(sub)
+
     m = sub.add_parser("model", help="robot model tools")
     msub = m.add_subparsers(dest="model_command", required=True)
     u = msub.add_parser("export-urdf", help="write a URDF of the model")

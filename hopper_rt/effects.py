@@ -105,6 +105,8 @@ class Effect(ABC):
     params: ClassVar[tuple[Param, ...]]
     options: ClassVar[dict[str, Any]] = {}
     linear: ClassVar[bool] = True
+    needs_history: ClassVar[bool] = False
+    """The generalized force needs each log's whole time history (delay, backlash)."""
     doc: ClassVar[str] = ""
 
     def __init__(self, values: dict[str, float] | None = None, **options: Any) -> None:
@@ -288,6 +290,7 @@ class Delay(Effect):
     kind = "actuation"
     params = (Param("seconds", "s", 0.0, 0.0, 0.5),)
     linear = False
+    needs_history = True
 
     def force(self, s: Samples, model: HopperModel | None = None) -> np.ndarray:
         if s.t is None:
@@ -384,19 +387,35 @@ class Backlash(Effect):
     """Gear backlash seen by motor-side encoders.
 
     Under load the motor leads the output by half the gap in the direction of the torque:
-    measured q_j = true q_j + (gap_j / 2) tanh(tau_j / torque_scale). The gaps ``hip``/``knee``
-    are in rad at the output. Equivalent force (first order): ``dID/dq_j (gap_j/2) tanh(...)``.
+    measured q_j = true q_j + (gap_j / 2) w_j with w_j = tanh(tau_j / torque_scale). The gaps
+    ``hip``/``knee`` are in rad at the output. Equivalent force (first order):
+    ``dID/dq_j (gap_j/2) w_j + M[:, j] (gap_j/2) d^2 w_j/dt^2``: the shift of the position and
+    of the acceleration computed from it (the second term needs the time history: with sample
+    times it is computed with the analysis' Savitzky-Golay differentiator).
     """
 
     name = "backlash"
     kind = "sensing"
     params = _per_joint("rad", 0.0, 0.0, 0.5)
-    options = {"torque_scale": 2.0}
+    options = {"torque_scale": 2.0, "window_s": 0.031}
+    needs_history = True
 
     def regressor(self, s: Samples, model: HopperModel | None = None) -> np.ndarray:
         d = _rnea_dq(s, model, (HIP, KNEE))
         w = 0.5 * np.tanh(s.tau / self.opts["torque_scale"])
-        return d * w[:, None, :]
+        y = d * w[:, None, :]
+        if s.t is not None and len(s) > 10 and model is not None:
+            from scipy.signal import savgol_filter
+
+            dt = float(np.median(np.diff(s.t)))
+            win = max(5, int(round(self.opts["window_s"] / dt)) | 1)
+            if len(s) > win:
+                wdd = savgol_filter(w, win, 3, deriv=2, delta=dt, axis=0, mode="interp")
+                for i in range(len(s)):
+                    M = model.mass_matrix(s.q[i])
+                    y[i, :, 0] += M[:, HIP] * wdd[i, 0]
+                    y[i, :, 1] += M[:, KNEE] * wdd[i, 1]
+        return y
 
     def measured(self, q: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Positions as the motor-side encoders report them."""

@@ -1,0 +1,115 @@
+"""From a log to analysis samples.
+
+Derivatives come from Savitzky-Golay filters (zero phase) of the positions; the torques go through
+the same smoother so the equation stays aligned in time. Without a rail encoder the rail height is
+reconstructed from the kinematics in stance (the foot is on the ground). Samples within
+``guard_s`` of a contact change (impacts, switch bounce) are excluded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from hopper_rt.effects import Samples
+from hopper_rt.errors import CalibrationError
+from hopper_rt.logs import LogData
+from hopper_rt.model import HopperModel
+
+__all__ = ["Segment", "prepare", "PHASES"]
+
+PHASES = ("hanging", "flight", "touchdown", "liftoff", "stance")
+
+
+@dataclass
+class Segment:
+    """Analysis samples of one log.
+
+    Attributes:
+        name: the log's path.
+        samples: q, v, a (filtered), tau (smoothed measured torque), t.
+        phase: per-sample label from :data:`PHASES`.
+        use: samples to analyse (False near contact changes and at the ends).
+        kind: ``hanging``, ``stance`` or ``jumping``.
+        has_rail: the rail coordinate is measured (or reconstructed exactly).
+    """
+
+    name: str
+    samples: Samples
+    phase: np.ndarray
+    use: np.ndarray
+    kind: str
+    has_rail: bool
+
+
+def _sg(x: np.ndarray, dt: float, window: int, deriv: int) -> np.ndarray:
+    return savgol_filter(x, window, 3, deriv=deriv, delta=dt, axis=0, mode="interp")
+
+
+def prepare(log: LogData, model: HopperModel, *, window_s: float = 0.031,
+            guard_s: float = 0.03) -> Segment:
+    """Analysis samples of ``log`` (see the module docstring).
+
+    Raises:
+        CalibrationError: too short, or a stance log whose rail height cannot be reconstructed.
+    """
+    t = log.t
+    n = len(t)
+    dt = float(np.median(np.diff(t)))
+    win = max(5, int(round(window_s / dt)) | 1)
+    if n < 3 * win:
+        raise CalibrationError(f"{log.path}: {n} samples is too short for the analysis")
+    q = log.q.copy()
+    contact = (log.contact > 0.5) if log.contact is not None else None
+    finite = np.all(np.isfinite(q[:, 1:]), axis=1) & np.all(np.isfinite(log.tau), axis=1)
+    if not finite.all():
+        # interpolate over the (few) bad samples so the filters keep their length
+        idx = np.arange(n)
+        for k in (1, 2):
+            q[:, k] = np.interp(idx, idx[finite], q[finite, k])
+    if log.hanging:
+        kind = "hanging"
+        phase = np.array(["hanging"] * n, dtype=object)
+        has_rail = True
+    else:
+        if contact is None:
+            raise CalibrationError(f"{log.path}: a log with a moving rail needs the contact column")
+        kind = "stance" if contact.all() else "jumping"
+        phase = np.where(contact, "stance", "flight").astype(object)
+        if "phase" in log.columns:
+            code = log.columns["phase"]
+            phase = np.where(code == 3, "touchdown", np.where(code == 4, "liftoff", phase))
+        has_rail = log.has_rail
+        if not has_rail:
+            # reconstruct q_rail in stance from the kinematics: the foot is on the ground
+            q3 = np.zeros(3)
+            rail = np.full(n, np.nan)
+            for i in np.flatnonzero(contact):
+                q3[1:] = q[i, 1:]
+                rail[i] = model.hip_height_from_foot(q3)
+            q[:, 0] = rail
+            has_rail = bool(contact.all())
+    qf = q.copy()
+    if not np.all(np.isfinite(qf[:, 0])):
+        qf[:, 0] = np.nan_to_num(qf[:, 0])
+    v = _sg(qf, dt, win, 1)
+    a = _sg(qf, dt, win, 2)
+    qs = _sg(qf, dt, win, 0)
+    if not log.hanging and not log.has_rail:
+        qs[:, 0] = np.where(np.isfinite(q[:, 0]), qs[:, 0], np.nan)
+    tau = _sg(np.where(np.isfinite(log.tau), log.tau, 0.0), dt, win, 0)
+    use = np.ones(n, dtype=bool) & finite
+    use[:win] = False
+    use[-win:] = False
+    if contact is not None and not log.hanging:
+        edges = np.flatnonzero(np.diff(contact.astype(int)) != 0)
+        g = int(round(guard_s / dt)) + win // 2
+        for e in edges:
+            use[max(0, e - g): e + g + 1] = False
+    if log.hanging:
+        v[:, 0] = 0.0
+        a[:, 0] = 0.0
+    return Segment(name=log.path, samples=Samples(qs, v, a, tau, t.copy()), phase=phase,
+                   use=use, kind=kind, has_rail=has_rail)

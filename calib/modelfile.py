@@ -1,0 +1,59 @@
+"""Writing a corrected robot file: the original text with its ``[effects]`` replaced."""
+
+from __future__ import annotations
+
+import math
+import re
+import shutil
+from pathlib import Path
+from typing import Any
+
+from hopper_rt.robot import parse_robot
+
+__all__ = ["write_model", "effects_toml"]
+
+
+def _value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return "inf" if math.isinf(v) else repr(round(v, 9))
+    if isinstance(v, str):
+        return f'"{v}"'
+    return str(v)
+
+
+def effects_toml(effects: dict[str, dict[str, Any]]) -> str:
+    """The ``[effects.*]`` tables."""
+    out = []
+    for name, table in effects.items():
+        out.append(f"[effects.{name}]")
+        out.extend(f"{k} = {_value(v)}" for k, v in table.items())
+        out.append("")
+    return "\n".join(out)
+
+
+def write_model(robot_file: Any, effects: dict[str, dict[str, Any]], path: str | Path,
+                note: str = "") -> Path:
+    """Write ``robot_file`` with ``effects`` to ``path`` (an existing file is backed up)."""
+    text = robot_file.text
+    # drop the old effects tables (from an [effects.X] header to the next other header)
+    lines = text.splitlines()
+    kept, skipping = [], False
+    for line in lines:
+        header = re.match(r"^\s*\[([^\]]+)\]", line)
+        if header:
+            skipping = header.group(1).strip().startswith("effects")
+        if not skipping:
+            kept.append(line)
+    body = "\n".join(kept).rstrip()
+    # insert the effects before [controller] (or at the end)
+    m = re.search(r"^\s*\[controller", body, flags=re.M)
+    block = (f"# Effects {note}\n" if note else "") + effects_toml(effects)
+    new = body[:m.start()] + block + "\n" + body[m.start():] if m else body + "\n\n" + block
+    parse_robot(new, str(path))  # validate before writing
+    p = Path(path)
+    if p.exists():
+        shutil.copy2(p, p.with_suffix(p.suffix + ".bak"))
+    p.write_text(new + "\n")
+    return p

@@ -1,0 +1,187 @@
+"""The self-contained HTML report of compare / diagnose / rail-friction (PNG plots inline)."""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hopper_rt.effects import make_effect
+from hopper_rt.plots import PHASE_COLORS, plt
+
+from .residual import EQUATIONS, Equations
+
+__all__ = ["write_report", "residual_figures"]
+
+_PHASE_CODES = {"flight": 2, "touchdown": 3, "liftoff": 4, "stance": 3, "hanging": 0}
+
+
+def _png(fig: Any) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    return base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def _scatter(eq: Equations, r: np.ndarray, x_of: Any, xlabel: str, title: str) -> str:
+    names = [n for n in EQUATIONS if np.any(eq.name == n)]
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.2), squeeze=False)
+    for ax, nm in zip(axes[0], names, strict=True):
+        m = eq.name == nm
+        x = x_of(nm, m)
+        ax.plot(x, r[m], ".", ms=1.5, alpha=0.4, color="tab:blue")
+        # binned mean: the shape a missing effect leaves
+        if np.ptp(x) > 0:
+            bins = np.linspace(np.quantile(x, 0.01), np.quantile(x, 0.99), 25)
+            idx = np.digitize(x, bins)
+            cx = [x[idx == k].mean() for k in range(1, len(bins)) if np.sum(idx == k) > 5]
+            cy = [r[m][idx == k].mean() for k in range(1, len(bins)) if np.sum(idx == k) > 5]
+            ax.plot(cx, cy, "-", color="tab:red", lw=2, label="binned mean")
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_xlabel(xlabel)
+        ax.set_title(nm)
+    axes[0][0].set_ylabel("residual [N m]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def residual_figures(eq: Equations, r: np.ndarray, model: Any) -> dict[str, str]:
+    """The diagnostic plots of a residual (name -> base64 PNG)."""
+    s = eq.samples
+    figs: dict[str, str] = {}
+    # 1. residual over time, phases shaded
+    names = [n for n in EQUATIONS if np.any(eq.name == n)]
+    fig, axes = plt.subplots(len(names), 1, figsize=(11, 2.2 * len(names)), squeeze=False)
+    for ax, nm in zip(axes[:, 0], names, strict=True):
+        m = eq.name == nm
+        for ph, color in (("flight", PHASE_COLORS[2]), ("touchdown", PHASE_COLORS[3]),
+                          ("liftoff", PHASE_COLORS[4])):
+            pm = m & (eq.phase == ph)
+            if pm.any():
+                ax.plot(eq.t[pm], np.zeros(pm.sum()), "|", color=color, ms=20, alpha=0.6)
+        ax.plot(eq.t[m], r[m], ".", ms=1.5, color="tab:blue")
+        ax.set_ylabel(f"{nm} [N m]")
+    axes[-1, 0].set_xlabel("time [s] (logs concatenated)")
+    fig.suptitle("residual over time (phases marked)")
+    fig.tight_layout()
+    figs["time"] = _png(fig)
+    row = {"hip": 1, "knee": 2, "rail": 0}
+
+    def col(arr: np.ndarray) -> Any:
+        def f(nm: str, m: np.ndarray) -> np.ndarray:
+            if nm in row:
+                return arr[eq.sample[m], row[nm]]
+            return np.einsum("mi,mi->m", eq.proj[m], arr[eq.sample[m]])
+        return f
+
+    figs["velocity"] = _scatter(eq, r, col(s.v), "velocity", "residual vs velocity "
+                                "(a Coulomb step at zero, a viscous slope)")
+    figs["acceleration"] = _scatter(eq, r, col(s.a), "acceleration",
+                                    "residual vs acceleration (inertia / armature slope)")
+    figs["position"] = _scatter(eq, r, col(s.q), "position",
+                                "residual vs position (spring, offset or gravity error)")
+    tau3 = np.column_stack((np.zeros(len(s)), s.tau))
+    figs["torque"] = _scatter(eq, r, col(tau3), "measured torque [N m]",
+                              "residual vs measured torque (gain error, saturation knee)")
+    # lag scan: how much a pure delay d would remove
+    lags = np.array([0, 1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30]) * 1e-3
+    base = float(np.sum(r ** 2))
+    imp = []
+    for d in lags:
+        f = eq.effect_force(make_effect("delay", {"seconds": float(d)}), model) if d > 0 else 0.0
+        imp.append(1 - float(np.sum((r - f) ** 2)) / base if base > 0 else 0.0)
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    ax.plot(lags * 1e3, imp, "o-")
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xlabel("actuation delay [ms]")
+    ax.set_ylabel("fraction of residual removed")
+    ax.set_title("lag scan of residual vs torque (delay)")
+    fig.tight_layout()
+    figs["lag"] = _png(fig)
+    # phase x equation heat map
+    phases = [p for p in ("hanging", "flight", "touchdown", "liftoff", "stance")
+              if np.any(eq.phase == p)]
+    H = np.full((len(phases), len(names)), np.nan)
+    for i, p in enumerate(phases):
+        for j, nm in enumerate(names):
+            m = (eq.phase == p) & (eq.name == nm)
+            if m.any():
+                H[i, j] = np.sqrt(np.mean(r[m] ** 2))
+    fig, ax = plt.subplots(figsize=(1.8 * len(names) + 2, 0.8 * len(phases) + 1.5))
+    im = ax.imshow(H, cmap="magma_r", aspect="auto")
+    ax.set_xticks(range(len(names)), names)
+    ax.set_yticks(range(len(phases)), phases)
+    for i in range(len(phases)):
+        for j in range(len(names)):
+            if np.isfinite(H[i, j]):
+                ax.text(j, i, f"{H[i, j]:.2f}", ha="center", va="center", color="tab:cyan")
+    fig.colorbar(im, ax=ax, label="RMS residual [N m]")
+    ax.set_title("where the error sits (phase x equation)")
+    fig.tight_layout()
+    figs["heatmap"] = _png(fig)
+    return figs
+
+
+def staircase_figure(steps: list[dict[str, Any]]) -> str:
+    """The error staircase as each effect is added."""
+    labels = ["model"] + [f"+ {s['added']}" for s in steps[1:]]
+    names = sorted({k for s in steps for k in s["residual"]})
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    x = np.arange(len(steps))
+    for nm in names:
+        ax.step(x, [s["residual"].get(nm, np.nan) for s in steps], where="mid", marker="o",
+                label=nm)
+    ax.set_xticks(x, labels, rotation=20)
+    ax.set_ylabel("RMS residual [N m]")
+    ax.set_yscale("log")
+    ax.set_title("error staircase")
+    ax.legend()
+    fig.tight_layout()
+    return _png(fig)
+
+
+def write_report(path: str | Path, title: str, summary: dict[str, Any], figures: dict[str, str],
+                 notes: list[str] | None = None) -> Path:
+    """Write the HTML page: a summary table, notes and the figures (inline PNG)."""
+    rows = []
+    for k, v in summary.items():
+        if isinstance(v, (dict, list)):
+            v = json.dumps(v, indent=1)
+            rows.append(f"<tr><th>{html.escape(k)}</th><td><pre>{html.escape(v)}</pre></td></tr>")
+        else:
+            rows.append(f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>")
+    imgs = "\n".join(f'<figure><img alt="{html.escape(k)}" src="data:image/png;base64,{v}">'
+                     f"<figcaption>{html.escape(k)}</figcaption></figure>"
+                     for k, v in figures.items())
+    note_html = "".join(f"<li>{html.escape(n)}</li>" for n in (notes or []))
+    page = f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<style>
+body {{ font-family: sans-serif; margin: 2em; max-width: 1200px; }}
+table {{ border-collapse: collapse; }} th, td {{ border: 1px solid #ccc; padding: 4px 8px;
+text-align: left; vertical-align: top; }} pre {{ margin: 0; font-size: 12px; }}
+figure {{ margin: 1.5em 0; }} img {{ max-width: 100%; }}
+</style></head>
+<body>
+<h1>{html.escape(title)}</h1>
+<ul>{note_html}</ul>
+<table>{''.join(rows)}</table>
+{imgs}
+<script>
+window.addEventListener("load", () => {{
+  const imgs = Array.from(document.images);
+  document.body.dataset.images = imgs.length;
+  document.body.dataset.imagesLoaded = imgs.filter(i => i.complete && i.naturalWidth > 0).length;
+}});
+</script>
+</body></html>
+"""
+    p = Path(path)
+    p.write_text(page, encoding="utf-8")
+    return p

@@ -1,0 +1,159 @@
+"""Data sets with hidden effects, from the simulator, to rehearse compare -> diagnose -> fix.
+
+``hopper synth --effect joint_coulomb:hip=3,knee=7 --experiment hanging --seconds 40 --seed 1
+-o data.csv`` simulates the robot file's model *plus* the given effects (the "truth"), with
+realistic sensor noise (14-bit motor encoders behind the gear, drive velocity and current noise),
+and writes an interchange CSV. Experiments:
+
+- ``hanging``: base clamped at 1.2 m, both joints track a multi-sine (thesis 6.1.3 set-up);
+- ``squat``: foot on the ground, the hip height follows a multi-sine through the leg impedance
+  (the no-lift-off squat of thesis 6.1.4); no rail encoder, as on the rig;
+- ``jumping``: continuous jumping with the robot file's controller; no rail encoder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hopper_rt.controller import Controller, Phase
+from hopper_rt.effects import EFFECTS, validate_effects
+from hopper_rt.estimator import BallisticEstimator
+from hopper_rt.logs import write_interchange_csv
+from hopper_rt.model import HopperModel
+from hopper_rt.robot import RobotConfig
+from hopper_rt.scenario import run_jumping
+from hopper_rt.sim import SensorNoise, SimOptions, Simulator
+
+__all__ = ["parse_effect_spec", "truth_robot", "synthesize", "EXPERIMENTS"]
+
+EXPERIMENTS = ("hanging", "squat", "jumping")
+
+
+def parse_effect_spec(spec: str) -> tuple[str, dict[str, float]]:
+    """``joint_coulomb:hip=3,knee=7`` -> ("joint_coulomb", {"hip": 3.0, "knee": 7.0})."""
+    name, _, rest = spec.partition(":")
+    name = name.strip()
+    if name not in EFFECTS:
+        raise ValueError(f"--effect {spec!r}: unknown effect '{name}'; the library has "
+                         f"{sorted(EFFECTS)}")
+    params: dict[str, float] = {}
+    for item in filter(None, (x.strip() for x in rest.split(","))):
+        k, eq, v = item.partition("=")
+        if not eq:
+            raise ValueError(f"--effect {spec!r}: expected key=value, got {item!r}")
+        try:
+            params[k.strip()] = float(v)
+        except ValueError:
+            raise ValueError(f"--effect {spec!r}: {k}={v!r} is not a number") from None
+    return name, params
+
+
+def truth_robot(robot: RobotConfig, hidden: dict[str, dict[str, float]]) -> RobotConfig:
+    """The robot with ``hidden`` effects added (summed into effects it already has)."""
+    effects = {k: dict(v) for k, v in robot.effects.items()}
+    for name, params in hidden.items():
+        cur = effects.setdefault(name, {})
+        for k, v in params.items():
+            if name == "torque_scale" or k.startswith("rest_") or name == "torque_saturation":
+                cur[k] = v
+            else:
+                cur[k] = cur.get(k, 0.0) + v
+    validate_effects(effects, "<--effect>")
+    return robot.with_effects(effects)
+
+
+def _multisine(t: float, parts: list[tuple[float, float, float]]) -> float:
+    return sum(a * math.sin(2 * math.pi * f * t + p) for a, f, p in parts)
+
+
+def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: float, seed: int,
+               hidden: dict[str, dict[str, float]], *, noise: SensorNoise | None = None,
+               with_rail: bool = False, progress: Any = None) -> dict[str, np.ndarray]:
+    """Simulate ``experiment`` on the truth model; returns interchange-CSV columns."""
+    truth = truth_robot(robot, hidden)
+    noise = noise if noise is not None else SensorNoise.realistic(robot.actuator.gear_ratio)
+    rng = np.random.default_rng(seed + 1000)
+    phase_shift = rng.uniform(0, 2 * math.pi, 6)
+    if experiment == "jumping":
+        res = run_jumping(truth, controller, duration_s=seconds,
+                          options=SimOptions(actuator_limits="torque", noise=noise, seed=seed),
+                          progress=progress, stop_on_knee_contact=False)
+        cols = {"t": res.t, "q_hip": res.q_meas[:, 0], "q_knee": res.q_meas[:, 1],
+                "dq_hip": res.dq_meas[:, 0], "dq_knee": res.dq_meas[:, 1],
+                "tau_hip": res.tau_meas[:, 0], "tau_knee": res.tau_meas[:, 1],
+                "tau_cmd_hip": res.tau_cmd[:, 0], "tau_cmd_knee": res.tau_cmd[:, 1],
+                "contact": res.contact, "phase": res.phase}
+        if with_rail:
+            cols["q_rail"] = res.q[:, 0]
+        return cols
+    if experiment not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment '{experiment}'; choose from {list(EXPERIMENTS)}")
+    hanging = experiment == "hanging"
+    opts = SimOptions(actuator_limits="torque", noise=noise, seed=seed, clamped=hanging)
+    sim = Simulator(truth, opts)
+    n = int(round(seconds / opts.control_period_s))
+    out = {k: np.zeros(n) for k in ("t", "q_rail", "q_hip", "q_knee", "dq_hip", "dq_knee",
+                                    "tau_hip", "tau_knee", "tau_cmd_hip", "tau_cmd_knee",
+                                    "contact")}
+    meas = sim.measurement
+    if hanging:
+        hip_parts = [(0.45, 0.23, phase_shift[0]), (0.15, 0.71, phase_shift[1]),
+                     (0.05, 1.9, phase_shift[2])]
+        knee_parts = [(0.7, 0.31, phase_shift[3]), (0.2, 0.97, phase_shift[4]),
+                      (0.06, 2.3, phase_shift[5])]
+        sim.reset(np.array([1.2, 0.55 + _multisine(0.0, hip_parts),
+                            -1.2 + _multisine(0.0, knee_parts)]))
+        kp, kd = 400.0, 25.0
+        for i in range(n):
+            t = i * opts.control_period_s
+            qd = np.array([0.55 + _multisine(t, hip_parts), -1.2 + _multisine(t, knee_parts)])
+            tau = kp * (qd - meas.q) - kd * meas.dq
+            _record(out, i, sim, meas, tau)
+            sim.step(tau)
+            if progress is not None and i % 2000 == 0:
+                progress(i / n)
+    else:
+        model = HopperModel(robot)
+        cfg = dataclasses.replace(controller, stance_force_mode="contact")
+        ctl = Controller(model, cfg)
+        est = BallisticEstimator(robot.gravity_m_s2)
+        parts = [(0.16, 0.21, phase_shift[0]), (0.05, 0.67, phase_shift[1]),
+                 (0.02, 1.6, phase_shift[2])]
+        ctl.stand(0.55 + _multisine(0.0, parts), k=3000.0, d=150.0)
+        sim.reset(sim.model.neutral(ctl.state.stand_angle_rad))
+        ctl.reset(Phase.STANDING)
+        est.reset(float(sim.q[0]), True)
+        for i in range(n):
+            t = i * opts.control_period_s
+            ctl.stand(0.55 + _multisine(t, parts), k=3000.0, d=150.0)
+            kin = ctl.kinematics(meas.q, meas.dq)
+            e = est.update(meas.t_s, meas.contact, kin)
+            tau = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e).copy()
+            _record(out, i, sim, meas, tau)
+            sim.step(tau)
+            if progress is not None and i % 2000 == 0:
+                progress(i / n)
+    if not (hanging or with_rail):
+        del out["q_rail"]
+    return out
+
+
+def _record(out: dict[str, np.ndarray], i: int, sim: Simulator, meas: Any,
+            tau_cmd: np.ndarray) -> None:
+    out["t"][i] = meas.t_s
+    out["q_rail"][i] = sim.q[0]
+    out["q_hip"][i], out["q_knee"][i] = meas.q
+    out["dq_hip"][i], out["dq_knee"][i] = meas.dq
+    out["tau_hip"][i], out["tau_knee"][i] = meas.tau_nm
+    out["tau_cmd_hip"][i], out["tau_cmd_knee"][i] = tau_cmd
+    out["contact"][i] = 1.0 if sim.in_contact else 0.0
+
+
+def write_synth(path: str | Path, cols: dict[str, np.ndarray]) -> Path:
+    """Write the columns as an interchange CSV."""
+    return write_interchange_csv(path, cols)

@@ -1,0 +1,188 @@
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from calib.data import prepare
+from calib.diagnose import diagnose
+from calib.residual import build_equations
+from calib.synth import parse_effect_spec, synthesize, truth_robot, write_synth
+from hopper_rt.logs import read_log
+from hopper_rt.model import HopperModel
+from hopper_rt.robot import load_robot
+
+SECONDS = 20.0
+
+
+def _make_logs(tmp_path_factory, hidden, seed, experiments=("hanging", "squat")):
+    rf = load_robot("ghent")
+    folder = tmp_path_factory.mktemp("synth")
+    paths = []
+    for exp in experiments:
+        cols = synthesize(rf.robot, rf.controller, exp, SECONDS, seed, hidden)
+        paths.append(str(write_synth(folder / f"{exp}.csv", cols)))
+    return paths
+
+
+def _analyse(paths, robot):
+    model = HopperModel(robot)
+    segs = [prepare(read_log(p), model) for p in paths]
+    return build_equations(segs, model), model
+
+
+@pytest.fixture(scope="module")
+def coulomb_logs(tmp_path_factory):
+    return _make_logs(tmp_path_factory, {"joint_coulomb": {"hip": 3.0, "knee": 7.0}}, seed=1)
+
+
+@pytest.fixture(scope="module")
+def clean_logs(tmp_path_factory):
+    return _make_logs(tmp_path_factory, {}, seed=2)
+
+
+def test_hidden_coulomb_is_named_first_with_its_parameters(coulomb_logs, ghent):
+    eq, model = _analyse(coulomb_logs, ghent.robot)
+    d = diagnose(eq, model)
+    assert d.candidates[0].effect == "joint_coulomb"
+    assert [c.effect for c in d.missing][:1] == ["joint_coulomb"]
+    p = d.missing[0].params
+    assert p["hip"] == pytest.approx(3.0, rel=0.2) and p["knee"] == pytest.approx(7.0, rel=0.2)
+    # the residual with the corrected model is at the noise floor: that of the true model
+    truth = truth_robot(ghent.robot, {"joint_coulomb": {"hip": 3.0, "knee": 7.0}})
+    eq_true, _ = _analyse(coulomb_logs, truth)
+    floor = eq_true.rms()
+    for nm, v in d.residual_after.items():
+        assert v < 1.25 * floor[nm], (nm, v, floor[nm])
+        assert d.residual_before[nm] > 4 * floor[nm]
+
+
+def test_no_hidden_effect_reports_nothing(clean_logs, ghent):
+    eq, model = _analyse(clean_logs, ghent.robot)
+    d = diagnose(eq, model)
+    assert d.missing == []
+    assert all(not c.significant for c in d.candidates)
+
+
+def test_write_model_then_compare_shows_the_error_fall(coulomb_logs, tmp_path):
+    out = tmp_path / "fixed.toml"
+    r = subprocess.run([sys.executable, "-m", "hopper_rt.cli", "diagnose", *coulomb_logs,
+                        "--write-model", str(out), "--out", str(tmp_path / "d"), "--json"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    for key in ("residual_before", "candidates", "missing", "residual_after", "indistinguishable"):
+        assert key in res
+    assert res["missing"][0]["effect"] == "joint_coulomb"
+    assert set(res["candidates"][0]["params"]) == {"hip", "knee"}
+    before = subprocess.run([sys.executable, "-m", "hopper_rt.cli", "compare", *coulomb_logs,
+                             "--out", str(tmp_path / "c0"), "--json"], capture_output=True,
+                            text=True, timeout=600)
+    after = subprocess.run([sys.executable, "-m", "hopper_rt.cli", "compare", *coulomb_logs,
+                            "--model", str(out), "--out", str(tmp_path / "c1"), "--json"],
+                           capture_output=True, text=True, timeout=600)
+    b, a = json.loads(before.stdout), json.loads(after.stdout)
+    for key in ("residual_rms", "nrmse", "by_phase"):
+        assert key in a
+    for nm in ("hip", "knee", "stance_power"):
+        assert a["residual_rms"][nm] < 0.2 * b["residual_rms"][nm]
+    assert (tmp_path / "d" / "report.html").exists()
+
+
+@pytest.mark.parametrize("name,params", [
+    ("joint_viscous", {"hip": 3.0, "knee": 4.0}),
+    ("torque_scale", {"hip": 1.15, "knee": 0.9}),
+])
+def test_other_hidden_effects(tmp_path_factory, ghent, name, params):
+    logs = _make_logs(tmp_path_factory, {name: params}, seed=3)
+    eq, model = _analyse(logs, ghent.robot)
+    d = diagnose(eq, model)
+    assert d.missing and d.missing[0].effect == name
+    truth = truth_robot(ghent.robot, {name: params}).effects[name]
+    for k, v in truth.items():
+        assert d.missing[0].params[k] == pytest.approx(v, rel=0.2)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,params", [
+    ("armature", {"hip": 0.2, "knee": 0.15}),
+    ("delay", {"seconds": 0.006}),
+    ("joint_spring", {"hip": 15.0, "knee": 10.0, "rest_hip": 0.3, "rest_knee": -1.0}),
+    ("payload", {"mass": 5.0}),
+    ("rail_viscous", {"b": 20.0}),
+    ("rail_coulomb", {"f": 8.0}),
+])
+def test_more_hidden_effects(tmp_path_factory, ghent, name, params):
+    test_other_hidden_effects(tmp_path_factory, ghent, name, params)
+
+
+@pytest.mark.slow
+def test_two_hidden_effects_together(tmp_path_factory, ghent):
+    hidden = {"joint_coulomb": {"hip": 3.0, "knee": 7.0}, "delay": {"seconds": 0.005}}
+    logs = _make_logs(tmp_path_factory, hidden, seed=4)
+    eq, model = _analyse(logs, ghent.robot)
+    d = diagnose(eq, model)
+    assert {c.effect for c in d.missing[:2]} == {"joint_coulomb", "delay"}
+
+
+def test_parse_effect_spec():
+    assert parse_effect_spec("joint_coulomb:hip=3,knee=7") == ("joint_coulomb",
+                                                               {"hip": 3.0, "knee": 7.0})
+    with pytest.raises(ValueError, match="unknown effect"):
+        parse_effect_spec("magic:x=1")
+    with pytest.raises(ValueError, match="not a number"):
+        parse_effect_spec("delay:seconds=abc")
+
+
+def _chromium():
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+def test_report_renders_in_headless_chromium(coulomb_logs, tmp_path):
+    from calib.report import residual_figures, staircase_figure, write_report
+
+    rf = load_robot("ghent")
+    eq, model = _analyse(coulomb_logs, rf.robot)
+    d = diagnose(eq, model)
+    figs = residual_figures(eq, eq.r, model)
+    figs["staircase"] = staircase_figure(d.steps)
+    page = write_report(tmp_path / "report.html", "test", {"missing": [c.effect for c in
+                                                                       d.missing]}, figs)
+    browser = _chromium()
+    assert browser, "headless Chromium is needed (Debian package 'chromium'; .ci/run installs it)"
+    r = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu",
+                        "--disable-background-networking", "--disable-component-update",
+                        "--no-first-run", f"--user-data-dir={tmp_path / 'profile'}",
+                        "--virtual-time-budget=10000", "--dump-dom", page.as_uri()],
+                       capture_output=True, text=True, timeout=120)
+    dom = r.stdout
+    assert 'data-images="9"' in dom, dom[:500]
+    assert 'data-images-loaded="9"' in dom
+    shot = tmp_path / "shot.png"
+    subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu",
+                    "--disable-background-networking", "--no-first-run",
+                    f"--user-data-dir={tmp_path / 'profile2'}", f"--screenshot={shot}",
+                    "--window-size=1200,3000", page.as_uri()], capture_output=True,
+                   timeout=120)
+    assert shot.exists() and shot.stat().st_size > 20000
+
+
+def test_rail_friction_baseline_and_identification(tmp_path_factory, ghent):
+    from calib.cli import rail_friction
+
+    logs = _make_logs(tmp_path_factory, {"rail_viscous": {"b": 1.78}}, seed=5,
+                      experiments=("squat",))
+    model = HopperModel(ghent.robot)
+    seg = prepare(read_log(logs[0]), model)
+    base = rail_friction(seg, model)
+    assert np.isfinite(base["thesis_power_balance"])
+    eq = build_equations([seg], model)
+    d = diagnose(eq, model, candidates=["rail_viscous"], min_improvement=-1.0, min_t=0.0,
+                 max_effects=1)
+    assert d.missing[0].params["b"] == pytest.approx(2.28, rel=0.2)
