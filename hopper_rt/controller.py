@@ -154,6 +154,13 @@ class Controller:
         k.vy_m_s = -float(J[1, 1] * dq[0] + J[1, 2] * dq[1])
         k.foot_x_m = float(foot[0])
         k.foot_vx_m_s = float(J[0, 1] * dq[0] + J[0, 2] * dq[1])
+        v3 = self._v3
+        v3[0] = 0.0
+        v3[1] = dq[0]
+        v3[2] = dq[1]
+        com_y, vcom_y = self.model.com_height_rate(q3, v3)
+        k.com_offset_m = com_y
+        k.com_rate_m_s = vcom_y
         return k
 
     def reset(self, phase: Phase, t_s: float = 0.0) -> None:

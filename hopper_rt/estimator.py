@@ -24,12 +24,18 @@ class LegKinematics:
         vy_m_s: hip vertical velocity if the foot is fixed (thesis eq. 3.3).
         foot_x_m: foot x relative to the hip.
         foot_vx_m_s: foot x velocity relative to the hip.
+        com_offset_m, com_rate_m_s: centre of mass height above the hip axis and its rate
+            (Pinocchio), for estimators that propagate the centre of mass in flight.
     """
 
     height_m: float = 0.0
     vy_m_s: float = 0.0
     foot_x_m: float = 0.0
     foot_vx_m_s: float = 0.0
+    com_offset_m: float = 0.0
+    """Height of the whole robot's centre of mass above the hip axis (negative: below)."""
+    com_rate_m_s: float = 0.0
+    """Its rate of change from the joint velocities."""
 
 
 @dataclass

@@ -125,6 +125,11 @@ class HopperModel:
         """Free (flight) accelerations for generalized force ``tau`` (3,), by ABA."""
         return pin.aba(self.model, self.data, q, v, tau)
 
+    def com_height_rate(self, q: np.ndarray, v: np.ndarray) -> tuple[float, float]:
+        """Height of the centre of mass and its rate (world y) [m, m/s]."""
+        pin.centerOfMass(self.model, self.data, q, v)
+        return float(self.data.com[0][1]), float(self.data.vcom[0][1])
+
     def energy(self, q: np.ndarray, v: np.ndarray) -> float:
         """Total mechanical energy [J] (potential zero at y = 0), rotor energy included."""
         kin = pin.computeKineticEnergy(self.model, self.data, q, v)

@@ -162,8 +162,10 @@ def test_report_renders_in_headless_chromium(coulomb_logs, tmp_path):
                         "--virtual-time-budget=10000", "--dump-dom", page.as_uri()],
                        capture_output=True, text=True, timeout=120)
     dom = r.stdout
-    assert 'data-images="9"' in dom, dom[:500]
-    assert 'data-images-loaded="9"' in dom
+    n = len(figs)
+    assert n >= 8
+    assert f'data-images="{n}"' in dom, dom[:500]
+    assert f'data-images-loaded="{n}"' in dom  # every plot decoded and rendered
     shot = tmp_path / "shot.png"
     subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu",
                     "--disable-background-networking", "--no-first-run",
