@@ -36,6 +36,16 @@ __all__ = ["Phase", "ControllerConfig", "ControllerState", "Controller"]
 START_ANGLE_MARGIN_RAD = 0.1
 """Touchdown ends once the hip angle is this close to the start angle (or the hip rises)."""
 
+_EMPTY = np.zeros(0)
+
+
+def _inv2(A: np.ndarray) -> np.ndarray:
+    """Inverse of a 2x2 matrix in closed form."""
+    a, b, c, d = A[0, 0], A[0, 1], A[1, 0], A[1, 1]
+    det = a * d - b * c
+    return np.array([[d, -b], [-c, a]]) / det
+
+
 MIN_STANCE_FORCE_FRACTION = 0.3
 """Touchdown keeps at least this fraction of the weight on the foot (contact mode)."""
 
@@ -111,8 +121,11 @@ class Controller:
         self._q3 = np.zeros(3)
         self._v3 = np.zeros(3)
         self._lam = np.zeros(2)
-        self._kkt = np.zeros((6, 6))
-        self._kkt5 = np.zeros((5, 5))
+        self._x0 = np.zeros(6)
+        self._x1 = np.zeros(6)
+        self._xf0 = np.zeros(5)
+        self._G = np.zeros((5, 2))
+
         self._rhs = np.zeros(6)
         self.tau_limit_nm = model.robot.actuator.clutch_slip_torque_nm
         self.i_act = model.robot.actuator.inertia_kg_m2
@@ -282,12 +295,15 @@ class Controller:
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Affine maps of the pinned-foot dynamics at the measured state.
 
-        With M a + h = S^T tau + J^T lam and J a = -Jdot v:
+        With M a + h = S^T tau + J^T lam and J a = -Jdot v (all from Pinocchio):
 
-        - ``lam_x_free`` False: unknowns x = (a (3), tau (2), lam_x) with lam_x = 0 imposed;
-          returns (x0, x1, -) with x = x0 + F x1 for the vertical ground force F.
-        - ``lam_x_free`` True: tau is the input; unknowns x = (a (3), lam (2)); returns
-          (x0, G, -) with x = x0 + G tau (G is 5x2).
+        - ``lam_x_free`` False: lam = (0, F) is imposed; returns (x0, x1, -) with
+          x = (a (3), tau (2), lam_x) = x0 + F x1.
+        - ``lam_x_free`` True: tau is the input; returns (x0, G, -) with x = (a (3), lam (2)) =
+          x0 + G tau (G is 5x2).
+
+        Closed-form elimination with M^-1 (2x2 inverses by hand: small numpy solves cost more
+        than the physics here).
         """
         m = self.model
         q3 = self._q3
@@ -296,37 +312,63 @@ class Controller:
         v3[0] = kin.vy_m_s
         v3[1] = dq[0]
         v3[2] = dq[1]
-        M = m.mass_matrix(q3)
+        Mi = m.mass_matrix_inverse(q3)
         h = m.bias(q3, v3) + self.viscous * v3
         J = m.jacobian_foot_world(q3)
         gamma = m.foot_drift_world(q3, v3)
+        # Scalar arithmetic on plain floats: for 3x3 / 2x2 algebra it is several times faster
+        # than numpy's per-call overhead.
+        M = Mi.tolist()
+        hh = h.tolist()
+        Jx, Jy = J[0].tolist(), J[1].tolist()
+        g0, g1 = float(gamma[0]), float(gamma[1])
+        Mih = [M[i][0] * hh[0] + M[i][1] * hh[1] + M[i][2] * hh[2] for i in range(3)]
+        # J Mi (2x3)
+        JMx = [Jx[0] * M[0][k] + Jx[1] * M[1][k] + Jx[2] * M[2][k] for k in range(3)]
+        JMy = [Jy[0] * M[0][k] + Jy[1] * M[1][k] + Jy[2] * M[2][k] for k in range(3)]
+        rx = -g0 + Jx[0] * Mih[0] + Jx[1] * Mih[1] + Jx[2] * Mih[2]
+        ry = -g1 + Jy[0] * Mih[0] + Jy[1] * Mih[1] + Jy[2] * Mih[2]
         if not lam_x_free:
-            K = self._kkt
-            K[:] = 0.0
-            K[:3, :3] = M
-            K[1, 3] = -1.0
-            K[2, 4] = -1.0
-            K[:3, 5] = -J[0]
-            K[3:5, :3] = J
-            K[5, 5] = 1.0  # lam_x = 0
-            rhs = np.zeros((6, 2))
-            rhs[:3, 0] = -h
-            rhs[3:5, 0] = -gamma
-            rhs[:3, 1] = J[1]
-            x = np.linalg.solve(K, rhs)
-            return x[:, 0], x[:, 1], np.zeros(0)
-        K = self._kkt5
-        K[:3, :3] = M
-        K[:3, 3:] = -J.T
-        K[3:, :3] = J
-        K[3:, 3:] = 0.0
-        rhs = np.zeros((5, 3))
-        rhs[:3, 0] = -h
-        rhs[3:, 0] = -gamma
-        rhs[1, 1] = 1.0
-        rhs[2, 2] = 1.0
-        x = np.linalg.solve(K, rhs)
-        return x[:, 0], x[:, 1:], np.zeros(0)
+            # B tau = (rx, ry) - (J Mi J_y^T) F,  B = J Mi S^T
+            b00, b01, b10, b11 = JMx[1], JMx[2], JMy[1], JMy[2]
+            det = b00 * b11 - b01 * b10
+            cx = JMx[0] * Jy[0] + JMx[1] * Jy[1] + JMx[2] * Jy[2]
+            cy = JMy[0] * Jy[0] + JMy[1] * Jy[1] + JMy[2] * Jy[2]
+            t0h = (b11 * rx - b01 * ry) / det
+            t0k = (-b10 * rx + b00 * ry) / det
+            t1h = -(b11 * cx - b01 * cy) / det
+            t1k = -(-b10 * cx + b00 * cy) / det
+            x0, x1 = self._x0, self._x1
+            for i in range(3):
+                x0[i] = M[i][1] * t0h + M[i][2] * t0k - Mih[i]
+                x1[i] = (M[i][1] * t1h + M[i][2] * t1k
+                         + M[i][0] * Jy[0] + M[i][1] * Jy[1] + M[i][2] * Jy[2])
+            x0[3], x0[4], x0[5] = t0h, t0k, 0.0
+            x1[3], x1[4], x1[5] = t1h, t1k, 0.0
+            return x0, x1, _EMPTY
+        # lam = A^-1 ((rx, ry) - J Mi S^T tau),  A = J Mi J^T
+        a00 = JMx[0] * Jx[0] + JMx[1] * Jx[1] + JMx[2] * Jx[2]
+        a01 = JMx[0] * Jy[0] + JMx[1] * Jy[1] + JMx[2] * Jy[2]
+        a11 = JMy[0] * Jy[0] + JMy[1] * Jy[1] + JMy[2] * Jy[2]
+        det = a00 * a11 - a01 * a01
+        i00, i01, i11 = a11 / det, -a01 / det, a00 / det
+        lx0 = i00 * rx + i01 * ry
+        ly0 = i01 * rx + i11 * ry
+        # G_lam = -A^-1 (J Mi S^T)
+        gxh = -(i00 * JMx[1] + i01 * JMy[1])
+        gxk = -(i00 * JMx[2] + i01 * JMy[2])
+        gyh = -(i01 * JMx[1] + i11 * JMy[1])
+        gyk = -(i01 * JMx[2] + i11 * JMy[2])
+        x0, G = self._xf0, self._G
+        for i in range(3):
+            mj0 = M[i][0] * Jx[0] + M[i][1] * Jx[1] + M[i][2] * Jx[2]  # (Mi J^T)[i, x]
+            mj1 = M[i][0] * Jy[0] + M[i][1] * Jy[1] + M[i][2] * Jy[2]  # (Mi J^T)[i, y]
+            x0[i] = mj0 * lx0 + mj1 * ly0 - Mih[i]
+            G[i, 0] = M[i][1] + mj0 * gxh + mj1 * gyh
+            G[i, 1] = M[i][2] + mj0 * gxk + mj1 * gyk
+        x0[3], x0[4] = lx0, ly0
+        G[3, 0], G[3, 1], G[4, 0], G[4, 1] = gxh, gxk, gyh, gyk
+        return x0, G, _EMPTY
 
     def _null_horizontal_force(self, tau: np.ndarray, dq: np.ndarray, kin: LegKinematics) -> None:
         """Correct the torques so the predicted horizontal ground force is zero.
@@ -371,16 +413,22 @@ class Controller:
         limit = 0.95 * self.tau_limit_nm
         i_act = self.i_act
 
+        t0h, t1h, t0k, t1k = float(x0[3]), float(x1[3]), float(x0[4]), float(x1[4])
+        a0h, a1h, a0k, a1k = float(x0[1]), float(x1[1]), float(x0[2]), float(x1[2])
+
         def fits(f: float) -> bool:
-            return all(abs(x0[3 + j] + f * x1[3 + j]) + i_act * abs(x0[1 + j] + f * x1[1 + j])
-                       <= limit for j in (0, 1))
+            return (abs(t0h + f * t1h) + i_act * abs(a0h + f * a1h) <= limit
+                    and abs(t0k + f * t1k) + i_act * abs(a0k + f * a1k) <= limit)
 
         f = f_up
         if not fits(f):
             lo, hi = 0.0, f
-            for _ in range(20):
+            for _ in range(14):  # 0.006 % of f_up
                 mid = 0.5 * (lo + hi)
-                lo, hi = (mid, hi) if fits(mid) else (lo, mid)
+                if fits(mid):
+                    lo = mid
+                else:
+                    hi = mid
             f = lo
         self.state.f_step_n = f
         tau[0] = x0[3] + f * x1[3]

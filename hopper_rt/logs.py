@@ -52,24 +52,31 @@ _MAX_PLAUSIBLE_RAD = 2 * math.pi
 
 
 class LogWriter:
-    """Crash-safe log writer with a preallocated block buffer.
+    """Crash-safe log writer; the 1 kHz loop never touches the disk.
 
-    The loop fills rows in place (:meth:`row`, :meth:`commit`); every ``block_rows`` rows the
-    block is appended to ``log.bin`` as raw little-endian float64 and flushed to the operating
-    system (a few microseconds, so the 1 kHz tick can afford it; ``hopper bench`` measures it).
-    A process killed mid-run loses at most the block in progress: :func:`read_log` reads
-    ``log.bin`` when no ``log.csv`` exists. :meth:`close` (after the loop) also writes
-    ``log.csv`` for PlotJuggler and spreadsheets.
+    The loop fills rows in place (:meth:`row`, :meth:`commit`). With ``background=True`` (the
+    runtime's default) the rows go into a shared-memory ring buffer and a separate *process*
+    appends them to ``log.bin`` every ``flush_s`` and flushes them to the operating system: no
+    system call, no lock and no thread in the loop's process. If the loop's process dies (even by
+    ``kill -9``) the writer notices its parent is gone, drains the ring and exits, so everything
+    committed is on disk. With ``background=False`` blocks of ``block_rows`` rows are written by
+    the caller itself (simple, for offline use). :func:`read_log` reads ``log.bin`` when no
+    ``log.csv`` exists; :meth:`close` writes ``log.csv`` for PlotJuggler and spreadsheets.
 
     Args:
         folder: the log folder (created).
         columns: channel names, in order.
         meta: metadata written to ``meta.json`` before the first sample.
-        block_rows: rows per flushed block (100 = 100 ms at 1 kHz).
+        block_rows: rows per block (inline mode) and the ring's slack granularity.
+        background: use the writer process.
+        ring_rows: capacity of the ring buffer (rows); if the writer falls this far behind, rows
+            are dropped and counted (the loop never blocks).
+        flush_s: the writer process's period.
     """
 
     def __init__(self, folder: str | Path, columns: list[str], meta: dict[str, Any],
-                 block_rows: int = 100) -> None:
+                 block_rows: int = 100, background: bool = False, ring_rows: int = 16384,
+                 flush_s: float = 0.05) -> None:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.columns = list(columns)
@@ -79,47 +86,122 @@ class LogWriter:
         for stale in ("log.csv", "log.bin"):
             (self.folder / stale).unlink(missing_ok=True)
         self.path = self.folder / "log.bin"
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self.block = np.zeros((block_rows, len(self.columns)), dtype="<f8")
+        self.background = background
         self.n = 0
         self.rows_written = 0
         self.closed = False
+        ncol = len(self.columns)
+        if background:
+            import multiprocessing as mp
+            from multiprocessing import shared_memory
+
+            self._shm = shared_memory.SharedMemory(create=True, size=8 * (ring_rows * ncol + 2))
+            buf = np.ndarray((ring_rows * ncol + 2,), dtype="<f8", buffer=self._shm.buf)
+            buf[:] = 0.0
+            self._ctl = buf[:2]  # [rows committed, closing flag]
+            self.ring = buf[2:].reshape(ring_rows, ncol)
+            self.ring_rows = ring_rows
+            self.committed = 0
+            ctx = mp.get_context("fork")
+            self._proc = ctx.Process(target=_writer_process, daemon=False,
+                                     args=(self._shm.name, ring_rows, ncol, str(self.path),
+                                           flush_s, os.getpid()))
+            self._proc.start()
+            self.block = self.ring  # rows are views into the ring
+        else:
+            self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+            self.block = np.zeros((block_rows, ncol), dtype="<f8")
 
     def row(self) -> np.ndarray:
-        """The next row of the block, to be filled in place (no allocation)."""
+        """The next row, to be filled in place (no allocation)."""
+        if self.background:
+            return self.ring[self.committed % self.ring_rows]
         r = self.block[self.n]
         self.n += 1
         return r
 
     def commit(self) -> None:
-        """Call after filling a row: writes and flushes the block when it is full."""
-        if self.n == self.block.shape[0]:
+        """Call after filling a row (background: publishes it; inline: writes full blocks)."""
+        if self.background:
+            self.committed += 1
+            self._ctl[0] = self.committed
+        elif self.n == self.block.shape[0]:
             self.flush()
 
     def flush(self) -> None:
-        """Append the rows collected so far and flush them to the operating system."""
-        if self.n and not self.closed:
+        """Inline mode: append the rows collected so far and flush them to the OS."""
+        if not self.background and self.n and not self.closed:
             self._file.write(self.block[: self.n].tobytes())
             self._file.flush()
             self.rows_written += self.n
             self.n = 0
 
     def close(self, csv: bool = True) -> None:
-        """Flush, close, and write ``log.csv`` (idempotent)."""
-        if not self.closed:
+        """Drain, close, and write ``log.csv`` (idempotent)."""
+        if self.closed:
+            return
+        if self.background:
+            self._ctl[1] = 1.0
+            self._proc.join(timeout=30)
+            self.rows_written = self.committed
+            del self._ctl, self.ring, self.block
+            self._shm.close()
+            self._shm.unlink()
+        else:
             self.flush()
             self._file.close()
-            self.closed = True
-            if csv:
-                data = _read_bin(self.path, len(self.columns))
-                write_interchange_csv(self.folder / "log.csv", _present_columns(
-                    {c: data[:, i] for i, c in enumerate(self.columns)}))
+        self.closed = True
+        if csv:
+            data = _read_bin(self.path, len(self.columns))
+            write_interchange_csv(self.folder / "log.csv", _present_columns(
+                {c: data[:, i] for i, c in enumerate(self.columns)}))
 
     def __enter__(self) -> LogWriter:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _writer_process(shm_name: str, ring_rows: int, ncol: int, path: str, flush_s: float,
+                    parent_pid: int) -> None:
+    """The log writer process: ring buffer -> log.bin, until closed or orphaned."""
+    import time
+    from multiprocessing import shared_memory
+
+    try:  # stay off the loop's CPU (the fork inherited its affinity)
+        all_cpus = set(range(os.cpu_count() or 1))
+        mine = os.sched_getaffinity(0)
+        if len(all_cpus) > 1 and len(mine) == 1:
+            os.sched_setaffinity(0, all_cpus - mine)
+    except (AttributeError, OSError):
+        pass
+    shm = shared_memory.SharedMemory(name=shm_name)
+    buf = np.ndarray((ring_rows * ncol + 2,), dtype="<f8", buffer=shm.buf)
+    ctl, ring = buf[:2], buf[2:].reshape(ring_rows, ncol)
+    done = 0
+    dropped = 0
+    with open(path, "ab") as f:
+        while True:
+            closing = ctl[1] != 0.0 or os.getppid() != parent_pid
+            committed = int(ctl[0])
+            if committed - done > ring_rows:  # overrun: the oldest rows were overwritten
+                dropped += committed - done - ring_rows
+                done = committed - ring_rows
+            while done < committed:
+                a = done % ring_rows
+                b = min(ring_rows, a + (committed - done))
+                f.write(ring[a:b].tobytes())
+                done += b - a
+            f.flush()
+            if closing:
+                break
+            time.sleep(flush_s)
+    if dropped:
+        with open(path + ".dropped", "w") as g:
+            g.write(f"{dropped}\n")
+    del ctl, ring, buf
+    shm.close()
 
 
 def _present_columns(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -25,6 +25,14 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _TINY_INERTIA = 1e-4  # kg m^2 about the out-of-plane axes (irrelevant in the plane)
 
 
+def _symmetrize_upper(A: np.ndarray) -> np.ndarray:
+    """Pinocchio fills the upper triangle only; mirror it (np.triu costs ~5 us here)."""
+    A[1, 0] = A[0, 1]
+    A[2, 0] = A[0, 2]
+    A[2, 1] = A[1, 2]
+    return A
+
+
 def _segment_inertia(mass: float, com_along: float, izz: float) -> pin.Inertia:
     com = np.array([0.0, -com_along, 0.0])
     inertia = np.diag([_TINY_INERTIA + izz, _TINY_INERTIA + izz, izz])
@@ -101,8 +109,13 @@ class HopperModel:
     # --- dynamics -----------------------------------------------------------------------------
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """Joint-space inertia matrix M(q) (3x3), armature included."""
-        M = pin.crba(self.model, self.data, q)
-        return np.triu(M) + np.triu(M, 1).T
+        M = pin.crba(self.model, self.data, q).copy()
+        return _symmetrize_upper(M)
+
+    def mass_matrix_inverse(self, q: np.ndarray) -> np.ndarray:
+        """M(q)^-1 (3x3) by Pinocchio's ABA-based algorithm."""
+        Mi = pin.computeMinverse(self.model, self.data, q).copy()
+        return _symmetrize_upper(Mi)
 
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Coriolis, centrifugal and gravity terms h(q, v)."""

@@ -121,7 +121,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                                       "period_s": args.period})
     driver, truth = _make_driver(args, rf)
     rt = realtime_setup(rt_priority=50 if args.rt else None) if args.realtime else {}
-    writer = LogWriter(folder, LOG_COLUMNS, meta)
+    writer = LogWriter(folder, LOG_COLUMNS, meta, background=True)
     with driver:
         m = driver.read()
         est.reset(float(truth()[0]) if truth else model.hip_height_from_foot(
@@ -183,7 +183,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     sup = Supervisor(load_safety(rf).stage("ground"))
     drv = open_driver("sim", robot=rf.robot, options=SimOptions(actuator_limits="torque"),
                       start_angle_rad=rf.controller.touchdown.start_angle_rad)
-    writer = LogWriter(tmp / "loop", LOG_COLUMNS, {"bench": True})
+    writer = LogWriter(tmp / "loop", LOG_COLUMNS, {"bench": True}, background=True)
     rt = realtime_setup()
     with drv, Progress("bench: loop") as prog:
         m = drv.read()
@@ -197,16 +197,20 @@ def cmd_bench(args: argparse.Namespace) -> int:
     results.update(stats.timing())
     results["ticks"] = stats.ticks
     results["realtime"] = rt
-    # 2. log writer cost per row (block formatting amortised)
-    w = LogWriter(tmp / "logcost", LOG_COLUMNS, {})
-    n = 20000
-    t0 = time.perf_counter_ns()
-    for _ in range(n):
-        r = w.row()
-        r[:] = 1.2345
-        w.commit()
-    w.close()
-    results["log_writer_us_per_tick"] = round((time.perf_counter_ns() - t0) / n * 1e-3, 3)
+    # 2. log writer cost per row in the loop's process (background writer vs inline blocks)
+    for mode, bg in (("log_writer_us_per_tick", True), ("log_writer_inline_us_per_tick", False)):
+        w = LogWriter(tmp / f"logcost-{bg}", LOG_COLUMNS, {}, background=bg)
+        n = 20000
+        per = np.zeros(n)
+        for i in range(n):
+            t0 = time.perf_counter_ns()
+            r = w.row()
+            r[:] = 1.2345
+            w.commit()
+            per[i] = time.perf_counter_ns() - t0
+        w.close(csv=False)
+        results[mode] = round(float(np.median(per)) * 1e-3, 3)
+        results[mode.replace("_us_per_tick", "_max_us")] = round(float(per.max()) * 1e-3, 1)
     # 3. simulator real-time factor: 10 s of jumping as fast as possible
     t0 = time.perf_counter()
     res = run_jumping(rf.robot, rf.controller, duration_s=10.0,
@@ -228,7 +232,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
              f"  start lateness    p99 {results['lateness_p99_us']} us",
              f"  missed deadlines  {results['missed_deadlines']} in {results['ticks']} ticks "
              f"({results['missed_per_10k']} per 10k)",
-             f"  log writer        {results['log_writer_us_per_tick']} us per tick",
+             f"  log writer        {results['log_writer_us_per_tick']} us per tick, max "
+             f"{results['log_writer_max_us']} us (background process; inline blocks: "
+             f"{results['log_writer_inline_us_per_tick']} us, max "
+             f"{results['log_writer_inline_max_us']} us)",
              f"  simulator         {results['sim_realtime_factor']} x real time",
              f"  replay            {results['replay_speedup']} x real time",
              "  real-time         " + ", ".join(f"{k} {'on' if v else 'off'}" for k, v in rt.items())]

@@ -115,6 +115,43 @@ def test_log_survives_kill_9(tmp_path):
     np.testing.assert_allclose(log.t, np.arange(n) * 1e-3)
 
 
+LOOP_SCRIPT = textwrap.dedent("""
+    import sys, time
+    from hopper_rt.logs import LogWriter
+    w = LogWriter(sys.argv[1], ["t", "q_hip", "q_knee", "tau_hip", "tau_knee"], {}, background=True)
+    i = 0
+    print("ready", flush=True)
+    while True:
+        r = w.row()
+        r[:] = (i * 1e-3, 0.1, -0.2, float(i), -float(i))
+        w.commit()
+        i += 1
+        time.sleep(0.0002)
+""")
+
+
+def test_background_writer_saves_every_committed_row_when_the_loop_is_killed(tmp_path):
+    folder = tmp_path / "crash-bg"
+    p = subprocess.Popen([sys.executable, "-c", LOOP_SCRIPT, str(folder)], stdout=subprocess.PIPE,
+                         text=True)
+    assert p.stdout.readline().strip() == "ready"
+    time.sleep(0.8)
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    deadline = time.time() + 10
+    n_prev = -1
+    while time.time() < deadline:  # the orphaned writer drains the ring, then exits
+        time.sleep(0.3)
+        n = (folder / "log.bin").stat().st_size
+        if n == n_prev:
+            break
+        n_prev = n
+    log = read_log(folder)
+    n = len(log)
+    assert n > 500
+    np.testing.assert_array_equal(log.tau[:, 0], np.arange(n, dtype=float))  # no gap, no tear
+
+
 def _csv(tmp_path, text, name="bad.csv"):
     p = tmp_path / name
     p.write_text(textwrap.dedent(text).lstrip())
