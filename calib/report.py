@@ -5,7 +5,6 @@ from __future__ import annotations
 import base64
 import html
 import io
-import json
 from pathlib import Path
 from typing import Any
 
@@ -67,7 +66,7 @@ def residual_figures(eq: Equations, r: np.ndarray, model: Any) -> dict[str, str]
                 ax.plot(eq.t[pm], np.zeros(pm.sum()), "|", color=color, ms=20, alpha=0.6)
         ax.plot(eq.t[m], r[m], ".", ms=1.5, color="tab:blue")
         ax.set_ylabel(f"{nm} [N m]")
-    axes[-1, 0].set_xlabel("time [s] (logs concatenated)")
+    axes[-1, 0].set_xlabel("time [s] (each log from its own start)")
     fig.suptitle("residual over time (phases marked)")
     fig.tight_layout()
     figs["time"] = _png(fig)
@@ -146,16 +145,33 @@ def staircase_figure(steps: list[dict[str, Any]]) -> str:
     return _png(fig)
 
 
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return "inf" if v == float("inf") else f"{v:.4g}"
+    if isinstance(v, dict):
+        return ", ".join(f"{k} {_fmt(x)}" for k, x in v.items())
+    if isinstance(v, list):
+        return ", ".join(_fmt(x) for x in v) or "none"
+    return str(v)
+
+
+def _cell(v: Any) -> str:
+    """A summary value as HTML: a list of records becomes a table."""
+    if isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+        keys = list(dict.fromkeys(k for x in v for k in x))
+        head = "".join(f"<th>{html.escape(k)}</th>" for k in keys)
+        body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(x.get(k, '')))}</td>"
+                                        for k in keys) + "</tr>" for x in v)
+        return f"<table><tr>{head}</tr>{body}</table>"
+    return html.escape(_fmt(v))
+
+
 def write_report(path: str | Path, title: str, summary: dict[str, Any], figures: dict[str, str],
                  notes: list[str] | None = None) -> Path:
     """Write the HTML page: a summary table, notes and the figures (inline PNG)."""
     rows = []
     for k, v in summary.items():
-        if isinstance(v, (dict, list)):
-            v = json.dumps(v, indent=1)
-            rows.append(f"<tr><th>{html.escape(k)}</th><td><pre>{html.escape(v)}</pre></td></tr>")
-        else:
-            rows.append(f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>")
+        rows.append(f"<tr><th>{html.escape(k)}</th><td>{_cell(v)}</td></tr>")
     imgs = "\n".join(f'<figure><img alt="{html.escape(k)}" src="data:image/png;base64,{v}">'
                      f"<figcaption>{html.escape(k)}</figcaption></figure>"
                      for k, v in figures.items())
