@@ -226,13 +226,18 @@ class Runtime:
         gc.disable()
         next_deadline = clock.now_ns()
         k = 0
+        last_overrun = False
         try:
             while k < ticks and not self.stop_requested:
                 if self.realtime:
                     clock.sleep_until(next_deadline)
                 t0 = clock.now_ns()
                 lateness = t0 - next_deadline if self.realtime else 0
-                meas = drv.read()
+                try:
+                    meas = drv.read()
+                except Exception as err:  # noqa: BLE001 - any driver failure trips the latch
+                    meas = drv.measurement
+                    meas.fault = f"read failed: {err}"
                 t1 = clock.now_ns()
                 kin = ctl.kinematics(meas.q, meas.dq)
                 e = est.update(meas.t_s, meas.contact, kin)
@@ -241,14 +246,18 @@ class Runtime:
                 if sup.latched and ctl.state.phase != Phase.SAFE:
                     ctl.force_safe(meas.t_s)
                 tau = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e)
-                overrun_prev = k > 0 and stats.lateness_us[k - 1] * 1e3 > period
+                overrun_prev = last_overrun
                 out = sup.check(meas, tau, missed_frames=drv.last_gap if drv.last_gap > 0 else 0,
                                 out_of_order=drv.last_gap < 0, overrun=overrun_prev,
                                 lateness_s=lateness * 1e-9)
                 cmd.tau_nm[0] = out[0]
                 cmd.tau_nm[1] = out[1]
                 t2 = clock.now_ns()
-                drv.write(cmd)
+                try:
+                    drv.write(cmd)
+                except Exception as err:  # noqa: BLE001
+                    meas.fault = f"write failed: {err}"
+                    stats.error = meas.fault
                 t3 = clock.now_ns()
                 if w is not None:
                     r = w.row()
@@ -281,6 +290,7 @@ class Runtime:
                 stats.compute_us[k] = compute * 1e-3
                 stats.driver_us[k] = (t1 - t0 + t3 - t2) * 1e-3
                 k += 1
+                last_overrun = False
                 if self.realtime:
                     next_deadline += period
                     now = clock.now_ns()
@@ -288,6 +298,7 @@ class Runtime:
                         missed = (now - next_deadline) // period + 1
                         stats.overruns += int(missed)
                         next_deadline += int(missed) * period
+                        last_overrun = True
                 if progress is not None and k % every == 0:
                     progress(k / ticks)
         except KeyboardInterrupt:

@@ -282,8 +282,28 @@ def cmd_log_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_faults(args: argparse.Namespace) -> int:
+    """hopper faults: the fault-injection matrix."""
+    from .cli import emit, load_robot_args
+    from .faults import run_matrix
+    from .progress import Progress
+
+    rf = load_robot_args(args)
+    with Progress("faults") as prog:
+        rows = run_matrix(rf, progress=prog)
+    ok = all(r["passed"] for r in rows)
+    lines = [f"hopper faults: {sum(r['passed'] for r in rows)}/{len(rows)} cases pass"]
+    for r in rows:
+        lines.append(f"  {'PASS' if r['passed'] else 'FAIL'}  {r['case']:<30} {r['criterion']:<55}"
+                     f" -> {r['tripped'] or 'no trip'}"
+                     + (f" after {r['latency_ticks']} tick(s)" if r["latency_ticks"] is not None
+                        else ""))
+    emit(args, {"passed": ok, "cases": rows}, "\n".join(lines))
+    return 0 if ok else 1
+
+
 def add_commands(sub: Any) -> None:
-    """Register run, bench, replay and log."""
+    """Register run, bench, replay, log and faults."""
     from .cli import add_output_args, add_robot_args
 
     r = sub.add_parser("run", help="the 1 kHz runtime on a driver (default: the simulated rig)")
@@ -319,6 +339,11 @@ def add_commands(sub: Any) -> None:
                     choices=("dummy", "one-actuator", "hanging", "ground"))
     add_output_args(rp, "replay")
     rp.set_defaults(func=cmd_replay)
+
+    fa = sub.add_parser("faults", help="run the fault-injection matrix on the simulated rig")
+    add_robot_args(fa)
+    fa.add_argument("--json", action="store_true")
+    fa.set_defaults(func=cmd_faults)
 
     lg = sub.add_parser("log", help="log tools")
     lsub = lg.add_subparsers(dest="log_command", required=True)
