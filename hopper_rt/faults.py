@@ -50,9 +50,9 @@ CASES = [
     FaultCase("inf knee torque", "inf", "NON_FINITE", "0 N m in the same tick, latched", joint=1),
     FaultCase("encoder jump 0.5 rad", "encoder_jump", "ENCODER_JUMP",
               "0 N m within 1 tick, latched", value=0.5),
-    FaultCase("encoder frozen under torque", "frozen_encoder", "ENCODER_FROZEN",
-              "0 N m once frozen 200 ticks under > 20 N m, latched", ticks=10000,
-              within_ticks=260),
+    FaultCase("encoder frozen while moving", "frozen_encoder", "ENCODER_FROZEN",
+              "0 N m once frozen 200 ticks while the drive reports speed, latched",
+              ticks=10000, within_ticks=260),
     FaultCase("sequence replayed", "sequence_replay", "STALE_DATA",
               "0 N m within 2 ms, latched"),
     FaultCase("slow ticks (5 x 3 ms)", "slow_tick", "OVERRUN",
@@ -104,7 +104,15 @@ def run_case(robot_file: Any, case: FaultCase, trip_enabled: bool = True) -> dic
         orig_write(cmd)
 
     drv.write = write  # type: ignore[method-assign]
+    # a slow squat, so that the leg moves when the faults arrive
     rt = Runtime(drv, ctl, est, sup, None, clock=clock, realtime=True)
+    import math as _m
+
+    def sway(t: float) -> float:
+        ctl.stand(0.55 + 0.08 * _m.sin(2 * _m.pi * 0.7 * t), k=3000.0, d=150.0)
+        return ctl.state.target_m
+
+    rt.target = sway
     rt.run(ticks=TICKS)
     first = sup.first_fault
     tripped = first is not None and first.tick >= INJECT_TICK

@@ -302,8 +302,29 @@ def cmd_faults(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def cmd_stage(args: argparse.Namespace) -> int:
+    """hopper stage STAGE."""
+    from .cli import emit, load_robot_args, out_folder
+    from .stage import run_stage
+
+    if args.driver != "sim":
+        raise SystemExit("hopper stage: only --driver sim in this release (the hardware "
+                         "drivers are not included yet)")
+    rf = load_robot_args(args)
+    folder = out_folder(args, f"stage-{args.stage}")
+    res = run_stage(rf, args.stage, folder, pull=not args.no_pull)
+    lines = [f"hopper stage {args.stage} (simulated plant, scripted pull): "
+             f"{'PASS' if res['passed'] else 'FAIL'}"]
+    for ch in res["checks"]:
+        lines.append(f"  {'PASS' if ch['passed'] else 'FAIL'}  {ch['check']}"
+                     + (f" (tick {ch['tick']})" if ch.get("tick") is not None else ""))
+    lines += [f"  log  {res['log']}", f"  plot {res['plot']}"]
+    emit(args, res, "\n".join(lines))
+    return 0 if res["passed"] else 1
+
+
 def add_commands(sub: Any) -> None:
-    """Register run, bench, replay, log and faults."""
+    """Register run, bench, replay, log, faults and stage."""
     from .cli import add_output_args, add_robot_args
 
     r = sub.add_parser("run", help="the 1 kHz runtime on a driver (default: the simulated rig)")
@@ -344,6 +365,14 @@ def add_commands(sub: Any) -> None:
     add_robot_args(fa)
     fa.add_argument("--json", action="store_true")
     fa.set_defaults(func=cmd_faults)
+
+    sg = sub.add_parser("stage", help="staged bring-up: position pattern and torque-trip test")
+    sg.add_argument("stage", choices=("dummy", "one-actuator", "hanging", "ground"))
+    add_robot_args(sg)
+    sg.add_argument("--driver", default="sim", choices=("sim",))
+    sg.add_argument("--no-pull", action="store_true", help="no scripted pull (expect no trip)")
+    add_output_args(sg, "stage")
+    sg.set_defaults(func=cmd_stage)
 
     lg = sub.add_parser("log", help="log tools")
     lsub = lg.add_subparsers(dest="log_command", required=True)

@@ -181,6 +181,8 @@ class Simulator:
         self._rng = np.random.default_rng(opts.seed)
         self._cmd_history: deque[tuple[float, np.ndarray]] = deque()
         self.measurement = Measurement()
+        self.external_torque = np.zeros(2)
+        """A disturbance on the hip and knee [N m] (an operator pulling the leg)."""
         self.reset(self.model.neutral(0.5))
 
     # --- state ----------------------------------------------------------------------------------
@@ -294,8 +296,8 @@ class Simulator:
 
     def _gen_force(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         f = -self._viscous * v
-        f[HIP] += tau[0]
-        f[KNEE] += tau[1]
+        f[HIP] += tau[0] + self.external_torque[0]
+        f[KNEE] += tau[1] + self.external_torque[1]
         # Mechanical end stops at the robot file's joint limits (stiff spring-damper).
         for j in (HIP, KNEE):
             x = float(q[j])

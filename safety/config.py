@@ -36,8 +36,10 @@ class StageLimits:
     encoder_jump_rad: float = field(0.05, unit="rad", gt=0.0)
     """A per-tick step larger than this is an encoder fault (physically impossible at 1 kHz)."""
     frozen_ticks: int = field(200, min=2)
-    """Encoder frozen (bit-identical) this many ticks while |torque| > frozen_torque_nm trips."""
+    """Encoder frozen (bit-identical) this many ticks while the drive reports a speed above
+    ``frozen_speed_rad_s`` or the torque has changed by more than ``frozen_torque_nm`` trips."""
     frozen_torque_nm: float = field(20.0, unit="N m", min=0.0)
+    frozen_speed_rad_s: float = field(0.05, unit="rad/s", min=0.0)
     max_missed_frames: int = field(2, min=0)
     overrun_trip_ticks: int = field(5, min=1)
     """This many consecutive deadline overruns trip the latch."""

@@ -102,6 +102,7 @@ class Supervisor:
         self._prev_out = np.zeros(2)
         self._prev_q = np.full(2, math.nan)
         self._frozen = np.zeros(2, dtype=int)
+        self._frozen_tau = np.zeros(2)
         self.faults: list[Fault] = []
         self.clamps: list[Clamp] = []
         self.clamp_counts = {"envelope": 0, "torque": 0, "rate": 0}
@@ -247,11 +248,19 @@ class Supervisor:
                     if step_q > lim.encoder_jump_rad:
                         self.trip(TripCode.ENCODER_JUMP, JOINTS[j], step_q, lim.encoder_jump_rad,
                                   t)
-                    if x == prev and abs(tau) > lim.frozen_torque_nm:
+                    # Frozen: the count does not move although the drive reports speed, or the
+                    # torque swings (a static hold under load is not frozen: quantized
+                    # encoders repeat there too).
+                    if x == prev:
+                        if self._frozen[j] == 0:
+                            self._frozen_tau[j] = tau
                         self._frozen[j] += 1
-                        if self._frozen[j] >= lim.frozen_ticks:
+                        inconsistent = (abs(v) > lim.frozen_speed_rad_s
+                                        or abs(tau - self._frozen_tau[j]) > lim.frozen_torque_nm)
+                        if self._frozen[j] >= lim.frozen_ticks and inconsistent:
                             self.trip(TripCode.ENCODER_FROZEN, JOINTS[j], self._frozen[j],
-                                      lim.frozen_ticks, t, f"under {tau:.1f} N m")
+                                      lim.frozen_ticks, t,
+                                      f"reported speed {v:.3f} rad/s, torque {tau:.1f} N m")
                     else:
                         self._frozen[j] = 0
                 self._prev_q[j] = x

@@ -70,8 +70,11 @@ def test_encoder_jump_frozen_stale_overrun_watchdog():
     s.check(meas(q=(0.7, -1.0), seq=1), np.zeros(2))
     assert s.first_fault.code == TripCode.ENCODER_JUMP
     s = Supervisor(dataclasses.replace(LIM, frozen_ticks=10, frozen_torque_nm=5.0))
-    for k in range(12):
+    for k in range(30):  # a static hold under load is not a frozen encoder
         s.check(meas(tau=(20.0, 0.0), seq=k), np.zeros(2))
+    assert not s.latched
+    for k in range(30, 45):  # the count stands still while the drive reports speed
+        s.check(meas(tau=(20.0, 0.0), dq=(0.5, 0.0), seq=k), np.zeros(2))
     assert s.first_fault.code == TripCode.ENCODER_FROZEN
     s = Supervisor(LIM)
     s.check(meas(), np.zeros(2), missed_frames=3)
@@ -167,3 +170,48 @@ def test_fault_matrix_fails_when_the_trip_is_disabled(ghent):
     case = next(c for c in CASES if c.kind == "stream_stop")
     assert run_case(ghent, case)["passed"]
     assert not run_case(ghent, case, trip_enabled=False)["passed"]
+
+
+@pytest.mark.parametrize("stage", ["dummy", "one-actuator", "hanging", "ground"])
+def test_stage_passes_with_the_trip_and_fails_without(ghent, tmp_path, stage):
+    from hopper_rt.stage import run_stage
+
+    ok = run_stage(ghent, stage, tmp_path / "on")
+    assert ok["passed"], ok["checks"]
+    bad = run_stage(ghent, stage, tmp_path / "off", trip_enabled=False)
+    assert not bad["passed"]
+    assert (tmp_path / "on" / "plot.png").exists()
+
+
+def test_stage_without_pull_does_not_trip(ghent, tmp_path):
+    from hopper_rt.stage import run_stage
+
+    res = run_stage(ghent, "hanging", tmp_path / "nopull", pull=False)
+    trip = next(c for c in res["checks"] if c["check"].startswith("torque trip"))
+    assert not trip["passed"]  # nothing pulled, nothing tripped
+
+
+def test_replay_shows_a_nan_at_exactly_its_tick(ghent, tmp_path):
+    import numpy as np
+
+    from hopper_rt.logs import read_log, write_interchange_csv
+    from hopper_rt.replay import replay_log
+    from test_runtime import make_runtime
+
+    from hopper_rt.logs import LogWriter
+    from hopper_rt.runtime import LOG_COLUMNS, FakeClock
+
+    w = LogWriter(tmp_path / "run", LOG_COLUMNS, {})
+    rt, _ = make_runtime(ghent, FakeClock(0), costs={}, writer=w, realtime=False)
+    rt.run(ticks=1000)
+    w.close()
+    log = read_log(tmp_path / "run")
+    cols = dict(log.columns)
+    assert replay_log(tmp_path / "run", ghent, out=tmp_path / "rep0")["trips"] == []
+    cols["q_knee"] = cols["q_knee"].copy()
+    cols["q_knee"][400] = np.nan
+    p = write_interchange_csv(tmp_path / "nan.csv", cols)
+    assert np.isnan(read_log(p).q[400, 2])
+    out = replay_log(p, ghent, out=tmp_path / "rep")
+    assert out["trips"][0]["tick"] == 400 and out["trips"][0]["code"] == "NON_FINITE"
+    assert out["trips"][0]["joint"] == "knee"
