@@ -36,6 +36,8 @@ class Driver(ABC):
         name: the registry name.
         missed_frames: frames lost so far (sequence gaps).
         last_gap: frames missed before the last measurement.
+        repeats: consecutive reads of the same frame (stale data when it grows).
+        went_back: the last sequence number was lower than the one before.
     """
 
     name = "base"
@@ -48,6 +50,9 @@ class Driver(ABC):
         self.missed_frames = 0
         self.last_gap = 0
         self.out_of_order = 0
+        self.repeats = 0
+        """Consecutive reads that returned the same frame."""
+        self.went_back = False
 
     def open(self) -> Driver:
         """Connect. Returns self."""
@@ -64,19 +69,30 @@ class Driver(ABC):
         m = self._read_into(self.measurement)
         seq = m.seq
         self.last_gap = 0
+        self.went_back = False
         if self._last_seq is not None:
-            if seq <= self._last_seq:
+            if seq == self._last_seq:
+                self.repeats += 1  # no new frame yet (asynchronous clocks) or a stalled stream
+            elif seq < self._last_seq:
                 self.out_of_order += 1
-                self.last_gap = -1
-            elif seq > self._last_seq + 1:
-                self.last_gap = seq - self._last_seq - 1
-                self.missed_frames += self.last_gap
+                self.went_back = True
+                self.repeats = 0
+            else:
+                self.repeats = 0
+                if seq > self._last_seq + 1:
+                    self.last_gap = seq - self._last_seq - 1
+                    self.missed_frames += self.last_gap
         self._last_seq = seq
         return m
+
+    def arm(self) -> None:  # noqa: B027 - optional hook
+        """Called by the runtime right before its loop starts (e.g. to arm a PLC watchdog whose
+        heartbeat must not pause between here and the first tick)."""
 
     def reset_sequence(self) -> None:
         """Forget the last sequence number (after a read outside the loop, e.g. at start-up)."""
         self._last_seq = None
+        self.repeats = 0
 
     def write(self, command: Command) -> None:
         """Send the hip/knee torque command."""

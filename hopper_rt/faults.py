@@ -42,10 +42,13 @@ class FaultCase:
 
 CASES = [
     FaultCase("sensor stream stops", "stream_stop", "STALE_DATA",
-              "0 N m within 2 ms, latched", ticks=10000),
+              "0 N m within 2 ms, latched", ticks=10000, within_ticks=2),
     FaultCase("frames dropped (3)", "drop", "STALE_DATA", "0 N m within 2 ms, latched", value=3),
     FaultCase("one frame dropped", "drop", None, "tolerated: no trip (<= 2 missed)", value=1),
-    FaultCase("frame delayed (repeated)", "delay", "STALE_DATA", "0 N m within 2 ms, latched"),
+    FaultCase("one frame late (repeated once)", "delay", None,
+              "tolerated: no trip (clocks are asynchronous)"),
+    FaultCase("frames late (4 repeats)", "delay", "STALE_DATA", "0 N m within 2 ms, latched",
+              ticks=4, within_ticks=2),
     FaultCase("NaN hip angle", "nan", "NON_FINITE", "0 N m in the same tick, latched"),
     FaultCase("inf knee torque", "inf", "NON_FINITE", "0 N m in the same tick, latched", joint=1),
     FaultCase("encoder jump 0.5 rad", "encoder_jump", "ENCODER_JUMP",

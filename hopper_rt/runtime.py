@@ -224,6 +224,11 @@ class Runtime:
         gc.freeze()
         gc_was_enabled = gc.isenabled()
         gc.disable()
+        arm = getattr(drv, "arm", None)
+        if arm is not None:
+            arm()
+            if hasattr(drv, "reset_sequence"):
+                drv.reset_sequence()
         next_deadline = clock.now_ns()
         k = 0
         last_overrun = False
@@ -247,8 +252,8 @@ class Runtime:
                     ctl.force_safe(meas.t_s)
                 tau = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e)
                 overrun_prev = last_overrun
-                out = sup.check(meas, tau, missed_frames=drv.last_gap if drv.last_gap > 0 else 0,
-                                out_of_order=drv.last_gap < 0, overrun=overrun_prev,
+                out = sup.check(meas, tau, missed_frames=drv.last_gap, stale_ticks=drv.repeats,
+                                out_of_order=drv.went_back, overrun=overrun_prev,
                                 lateness_s=lateness * 1e-9)
                 cmd.tau_nm[0] = out[0]
                 cmd.tau_nm[1] = out[1]

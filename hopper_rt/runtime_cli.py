@@ -97,6 +97,10 @@ def _make_driver(args: argparse.Namespace, rf: Any) -> tuple[Any, Any]:
 
 
 def _driver_kwargs(args: argparse.Namespace, rf: Any) -> dict[str, Any]:
+    if args.driver == "ads":
+        return {"net_id": args.ams_net_id, "ip": args.ads_ip, "port": args.ads_port,
+                "timeout_ms": args.ads_timeout_ms,
+                "torque_limit_nm": rf.safety.stage(args.stage).torque_limit_nm}
     return {"robot": rf.robot, "args": args}
 
 
@@ -343,6 +347,10 @@ def add_commands(sub: Any) -> None:
                    help="(sim, replay) as fast as possible instead of real time")
     r.add_argument("--rt", action="store_true", help="request SCHED_FIFO (needs privileges)")
     r.add_argument("--log", default=None, help="(replay) the log to feed")
+    r.add_argument("--ams-net-id", default="127.0.0.1.1.1", help="(ads) AMS net id of the PLC")
+    r.add_argument("--ads-ip", default="127.0.0.1", help="(ads) IP address of the PLC")
+    r.add_argument("--ads-port", type=int, default=851, help="(ads) AMS port (TwinCAT 3: 851)")
+    r.add_argument("--ads-timeout-ms", type=int, default=50, help="(ads) ADS timeout")
     add_output_args(r, "run")
     r.set_defaults(func=cmd_run, realtime=True)
 
@@ -365,6 +373,12 @@ def add_commands(sub: Any) -> None:
     add_robot_args(fa)
     fa.add_argument("--json", action="store_true")
     fa.set_defaults(func=cmd_faults)
+
+    ps = sub.add_parser("plc-sim", help="emulated PLC (ADS test server + program + plant)")
+    ps.add_argument("--robot", default="ghent")
+    ps.add_argument("--duration", type=float, default=0.0, help="seconds (0: until Ctrl-C)")
+    ps.set_defaults(func=lambda a: __import__("drivers.plc_emulator", fromlist=["serve"]).serve(
+        a.robot, a.duration) or 0)
 
     sg = sub.add_parser("stage", help="staged bring-up: position pattern and torque-trip test")
     sg.add_argument("stage", choices=("dummy", "one-actuator", "hanging", "ground"))

@@ -170,15 +170,18 @@ class Supervisor:
 
     # --- per tick -------------------------------------------------------------------------------
     def check(self, meas: Measurement, command: np.ndarray, *, missed_frames: int = 0,
-              out_of_order: bool = False, overrun: bool = False, lateness_s: float = 0.0,
-              watchdog_ok: bool = True) -> np.ndarray:
+              stale_ticks: int = 0, out_of_order: bool = False, overrun: bool = False,
+              lateness_s: float = 0.0, watchdog_ok: bool = True) -> np.ndarray:
         """Supervise one tick; returns the torque to send (preallocated array).
 
         Args:
             meas: this tick's measurement.
             command: the controller's hip/knee torques.
             missed_frames: frames missed before this measurement.
-            out_of_order: the measurement repeated or went back in sequence.
+            stale_ticks: consecutive ticks that saw the same frame (one now and then is normal
+                with asynchronous PLC and PC clocks; more than ``max_missed_frames`` is a
+                stalled stream).
+            out_of_order: the sequence number went backwards.
             overrun: this tick missed its deadline.
             lateness_s: start lateness of this tick (logged in the ring buffer).
             watchdog_ok: the external watchdog (e.g. PLC heartbeat echo) is alive.
@@ -245,9 +248,9 @@ class Supervisor:
                 prev = self._prev_q[j]
                 if math.isfinite(prev):
                     step_q = abs(x - prev)
-                    if step_q > lim.encoder_jump_rad:
-                        self.trip(TripCode.ENCODER_JUMP, JOINTS[j], step_q, lim.encoder_jump_rad,
-                                  t)
+                    bound = lim.encoder_jump_rad * (1 + max(missed_frames, 0))  # per frame
+                    if step_q > bound:
+                        self.trip(TripCode.ENCODER_JUMP, JOINTS[j], step_q, bound, t)
                     # Frozen: the count does not move although the drive reports speed, or the
                     # torque swings (a static hold under load is not frozen: quantized
                     # encoders repeat there too).
@@ -267,8 +270,11 @@ class Supervisor:
         if missed_frames > lim.max_missed_frames:
             self.trip(TripCode.STALE_DATA, "-", missed_frames, lim.max_missed_frames, t,
                       "missed frames")
+        if stale_ticks > lim.max_missed_frames:
+            self.trip(TripCode.STALE_DATA, "-", stale_ticks, lim.max_missed_frames, t,
+                      "the same frame again: stream stalled")
         if out_of_order:
-            self.trip(TripCode.STALE_DATA, "-", meas.seq, 0, t, "sequence repeated or backwards")
+            self.trip(TripCode.STALE_DATA, "-", meas.seq, 0, t, "sequence went backwards")
         self._overruns = self._overruns + 1 if overrun else 0
         if self._overruns >= lim.overrun_trip_ticks:
             self.trip(TripCode.OVERRUN, "-", self._overruns, lim.overrun_trip_ticks, t)

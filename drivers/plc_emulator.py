@@ -1,0 +1,151 @@
+"""An emulated Beckhoff PLC: pyads's ADS test server + the MAIN program + a simulated plant.
+
+``hopper plc-sim`` (or ``python -m drivers.plc_emulator``) serves ``GVL_Hopper.stCmd``,
+``GVL_Hopper.stState`` and ``GVL_Hopper.aRing`` over real ADS/TCP on 127.0.0.1 (port 48898, AMS
+net id 127.0.0.1.1.1, AMS port 851) and runs, in its own 1 kHz task thread, what
+``drivers/plc/MAIN.st`` does: cycle counter, heartbeat watchdog (latched until a rising enable),
+torque clamp, the plant step, the state struct and the ring buffer. The plant is the hopper
+simulator. Run it in a separate process: a real protocol peer for the ADS driver's tests and a
+rehearsal rig for ``hopper run --driver ads``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from pyads import constants
+from pyads.testserver import AdsTestServer, AdvancedHandler, PLCVariable
+
+from .ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
+
+__all__ = ["PlcEmulator", "main"]
+
+WATCHDOG_CYCLES = 20
+
+
+class PlcEmulator:
+    """The emulated PLC program and its variables.
+
+    Args:
+        robot_name: built-in robot of the simulated plant.
+        start_angle_rad: the plant starts standing at this hip angle.
+    """
+
+    def __init__(self, robot_name: str = "ghent", start_angle_rad: float | None = None) -> None:
+        from hopper_rt.robot import load_robot
+        from hopper_rt.sim import SimOptions, Simulator
+
+        rf = load_robot(robot_name)
+        self.sim = Simulator(rf.robot, SimOptions(actuator_limits="torque"))
+        angle = start_angle_rad if start_angle_rad is not None else \
+            rf.controller.touchdown.start_angle_rad
+        self.sim.reset(self.sim.model.neutral(angle))
+        self.handler = AdvancedHandler()
+        self.v_cmd = PLCVariable(f"{GVL}.stCmd", bytes(CMD.size), constants.ADST_VOID, CMD.name)
+        self.v_state = PLCVariable(f"{GVL}.stState", bytes(STATE.size), constants.ADST_VOID,
+                                   STATE.name)
+        self.v_ring = PLCVariable(f"{GVL}.aRing", bytes(SAMPLE.size * RING_SIZE),
+                                  constants.ADST_VOID, f"ARRAY[0..{RING_SIZE - 1}] OF "
+                                  f"{SAMPLE.name}")
+        for v in (self.v_cmd, self.v_state, self.v_ring):
+            self.handler.add_variable(v)
+        self.ring = bytearray(SAMPLE.size * RING_SIZE)
+        self.cycle = 0
+        self.ring_write = 0
+        self.last_heartbeat = 0
+        self.same_heartbeat = 0
+        self.watchdog_tripped = True
+        self.enable_prev = False
+        self.estop = False
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._task, daemon=True)
+
+    def cycle_once(self) -> None:
+        """One PLC cycle (MAIN.st)."""
+        cmd = dict(zip(CMD.names(), CMD.struct.unpack(self.v_cmd.value), strict=True))
+        self.cycle += 1
+        if cmd["nHeartbeat"] == self.last_heartbeat:
+            self.same_heartbeat += 1
+        else:
+            self.same_heartbeat = 0
+            self.last_heartbeat = cmd["nHeartbeat"]
+        if self.same_heartbeat >= WATCHDOG_CYCLES:
+            self.watchdog_tripped = True
+        if cmd["bEnable"] and not self.enable_prev and self.same_heartbeat == 0:
+            self.watchdog_tripped = False
+        self.enable_prev = bool(cmd["bEnable"])
+        lim = max(float(cmd["fTorqueLimit"]), 0.0)
+        tau = np.clip([cmd["fTauHip"], cmd["fTauKnee"]], -lim, lim)
+        if self.watchdog_tripped or not cmd["bEnable"] or self.estop:
+            tau = np.zeros(2)
+        m = self.sim.step(tau)
+        contact = 0b111 if m.contact else 0
+        self.v_state.value = STATE.struct.pack(
+            self.cycle, self.last_heartbeat, m.q[0], m.q[1], m.dq[0], m.dq[1], tau[0], tau[1],
+            contact, self.estop, self.watchdog_tripped, 0, 0, self.ring_write + 1)
+        k = self.ring_write % RING_SIZE
+        SAMPLE.struct.pack_into(self.ring, k * SAMPLE.size, self.cycle, m.q[0], m.q[1], m.dq[0],
+                                m.dq[1], tau[0], tau[1], contact)
+        self.ring_write += 1
+        self.v_ring.value = bytes(self.ring)
+
+    def _task(self) -> None:
+        # A real PLC task never falls behind; this thread shares an interpreter with the ADS
+        # server, so it catches up on the cycles that are due (the cycle counter follows the
+        # wall clock, as the PLC's would).
+        period = 1_000_000
+        t0 = time.perf_counter_ns()
+        while not self._stop.is_set():
+            due = (time.perf_counter_ns() - t0) // period
+            while self.cycle < due:
+                self.cycle_once()
+            nxt = t0 + (self.cycle + 1) * period
+            wait = nxt - time.perf_counter_ns()
+            if wait > 0:
+                time.sleep(wait * 1e-9)
+
+    def start(self) -> None:
+        """Start the 1 kHz task."""
+        self.thread.start()
+
+    def stop(self) -> None:
+        """Stop the task."""
+        self._stop.set()
+
+
+def serve(robot: str, duration_s: float, ip: str = "127.0.0.1") -> None:
+    """Serve the emulated PLC for ``duration_s`` (0: until interrupted)."""
+    plc = PlcEmulator(robot)
+    server = AdsTestServer(handler=plc.handler, ip_address=ip, logging=False)
+    server.start()
+    plc.start()
+    print("ready", flush=True)
+    t0 = time.monotonic()
+    try:
+        while duration_s <= 0 or time.monotonic() - t0 < duration_s:
+            time.sleep(0.05)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        plc.stop()
+        server.stop()
+        server.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m drivers.plc_emulator``."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--robot", default="ghent")
+    p.add_argument("--duration", type=float, default=0.0, help="seconds (0: until Ctrl-C)")
+    args = p.parse_args(argv)
+    serve(args.robot, args.duration)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
