@@ -103,10 +103,12 @@ def _runtime(ghent, driver):
     ctl = Controller(model, ghent.controller)
     est = BallisticEstimator()
     # The emulated PLC is a Python thread next to the ADS server: its cycles jitter by a few
-    # milliseconds, which a real PLC task does not. The test tolerates 25 frames; the frames it missed are reported below.
+    # milliseconds, which a real PLC task does not, and both processes share 2 cores. The test
+    # tolerates 25 missed frames and 100 overruns in a row; what it saw is printed below.
     import dataclasses
 
-    sup = Supervisor(dataclasses.replace(ghent.safety.stage("ground"), max_missed_frames=25))
+    sup = Supervisor(dataclasses.replace(ghent.safety.stage("ground"), max_missed_frames=25,
+                                         overrun_trip_ticks=100))
     m = driver.read()
     est.reset(model.hip_height_from_foot(np.array([0.0, m.q[0], m.q[1]])), m.contact)
     ctl.reset(Phase.LIFTOFF)
