@@ -44,6 +44,8 @@ class ReplayDriver(Driver):
         self._contact = c["contact"] if "contact" in c else np.zeros(n)
         self._seq = c["seq"].astype(np.int64) if "seq" in c else np.arange(n)
         self._rail = log.q[:, 0]
+        # our logs carry the sample's own time stamp next to the tick time
+        self._t = c["t_meas"] if "t_meas" in c else log.t
 
     @property
     def done(self) -> bool:
@@ -56,7 +58,7 @@ class ReplayDriver(Driver):
     def _read_into(self, m: Measurement) -> Measurement:
         i = min(self.i, len(self.log) - 1)
         lg = self.log
-        m.t_s = float(lg.t[i])
+        m.t_s = float(self._t[i])
         m.seq = int(self._seq[i])
         m.q[0] = lg.q[i, 1]
         m.q[1] = lg.q[i, 2]

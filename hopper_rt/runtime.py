@@ -100,7 +100,7 @@ class FakeClock:
 
 
 LOG_COLUMNS = [
-    "t", "q_rail", "q_hip", "q_knee", "dq_rail", "dq_hip", "dq_knee", "tau_hip", "tau_knee",
+    "t", "t_meas", "q_rail", "q_hip", "q_knee", "dq_rail", "dq_hip", "dq_knee", "tau_hip", "tau_knee",
     "tau_cmd_hip", "tau_cmd_knee", "contact", "tau_out_hip", "tau_out_knee", "phase", "y_est",
     "dy_est", "var_y", "target", "safety_latched", "trip_code", "seq", "lateness_us",
     "compute_us", "driver_us",
@@ -232,6 +232,7 @@ class Runtime:
         next_deadline = clock.now_ns()
         k = 0
         last_overrun = False
+        t_start = float(drv.measurement.t_s) if hasattr(drv, "measurement") else 0.0
         try:
             while k < ticks and not self.stop_requested:
                 if self.realtime:
@@ -266,7 +267,8 @@ class Runtime:
                 t3 = clock.now_ns()
                 if w is not None:
                     r = w.row()
-                    r[ix["t"]] = meas.t_s
+                    r[ix["t"]] = t_start + k * period * 1e-9  # tick time: strictly increasing
+                    r[ix["t_meas"]] = meas.t_s  # the sample's own time stamp (driver clock)
                     if self.truth is not None:
                         r[ix["q_rail"]], r[ix["dq_rail"]] = self.truth()
                     else:

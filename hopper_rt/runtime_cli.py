@@ -46,7 +46,7 @@ def summarize_log(folder: Path, stats: RunStats | None, supervisor: Any) -> dict
 
     log = read_log(folder)
     c = log.columns
-    y = c["q_rail"] if log.has_rail else c["y_est"]
+    y = log.q[:, 0] if log.has_rail else c["y_est"]
     at, ah, ad = apexes_from_log(log.t, y, c["contact"], c["target"])
     out: dict[str, Any] = {
         "apex_heights": [round(float(h), 4) for h in ah],
@@ -66,8 +66,8 @@ def summarize_log(folder: Path, stats: RunStats | None, supervisor: Any) -> dict
             "faults": [f.as_dict() for f in supervisor.faults[:20]],
             "clamps": dict(supervisor.clamp_counts),
         }
-    q = np.column_stack((c["q_rail"], c["q_hip"], c["q_knee"]))
-    plot_run(folder / "plot.png", log.t, height=c["q_rail"] if log.has_rail else None,
+    q = np.column_stack((log.q[:, 0], c["q_hip"], c["q_knee"]))
+    plot_run(folder / "plot.png", log.t, height=log.q[:, 0] if log.has_rail else None,
              height_est=c["y_est"], target=c["target"], q=q,
              tau_cmd=np.column_stack((c["tau_cmd_hip"], c["tau_cmd_knee"])),
              tau_out=np.column_stack((c["tau_out_hip"], c["tau_out_knee"])),
@@ -93,6 +93,20 @@ def _make_driver(args: argparse.Namespace, rf: Any) -> tuple[Any, Any]:
         if not args.log:
             raise SystemExit("hopper run --driver replay needs --log LOG")
         return open_driver("replay", path=args.log), None
+    if args.driver == "can" and args.sim_servos:
+        # rehearsal: simulated moteus servos on the same (virtual) bus, the plant hanging
+        from drivers.can_sim import SimServos
+
+        from .sim import SimOptions, Simulator
+
+        sim = Simulator(rf.robot, SimOptions(actuator_limits="torque", clamped=True))
+        sim.reset(np.array([0.5, rf.controller.flight.angle_rad,
+                            -2 * rf.controller.flight.angle_rad]))
+        servos = SimServos({"interface": args.can_interface, "channel": args.can_channel},
+                           sim, servo_ids=tuple(args.servo_ids)).start()
+        drv = open_driver("can", **_driver_kwargs(args, rf))
+        drv._sim_servos = servos  # kept alive with the driver
+        return drv, (lambda: (float(sim.q[0]), float(sim.v[0])))
     return open_driver(args.driver, **_driver_kwargs(args, rf)), None
 
 
@@ -101,6 +115,11 @@ def _driver_kwargs(args: argparse.Namespace, rf: Any) -> dict[str, Any]:
         return {"net_id": args.ams_net_id, "ip": args.ads_ip, "port": args.ads_port,
                 "timeout_ms": args.ads_timeout_ms,
                 "torque_limit_nm": rf.safety.stage(args.stage).torque_limit_nm}
+    if args.driver == "can":
+        return {"interface": args.can_interface, "channel": args.can_channel,
+                "servo_ids": tuple(args.servo_ids), "record_to": args.can_record,
+                "torque_limit_nm": min(rf.safety.stage(args.stage).torque_limit_nm,
+                                       rf.robot.actuator.clutch_slip_torque_nm)}
     return {"robot": rf.robot, "args": args}
 
 
@@ -351,6 +370,13 @@ def add_commands(sub: Any) -> None:
     r.add_argument("--ads-ip", default="127.0.0.1", help="(ads) IP address of the PLC")
     r.add_argument("--ads-port", type=int, default=851, help="(ads) AMS port (TwinCAT 3: 851)")
     r.add_argument("--ads-timeout-ms", type=int, default=50, help="(ads) ADS timeout")
+    r.add_argument("--can-interface", default="socketcan", help="(can) python-can interface")
+    r.add_argument("--can-channel", default="can0", help="(can) channel")
+    r.add_argument("--servo-ids", type=int, nargs=2, default=(1, 2), metavar=("HIP", "KNEE"))
+    r.add_argument("--sim-servos", action="store_true",
+                   help="(can) simulated moteus servos on the bus (use --can-interface virtual)")
+    r.add_argument("--can-record", default=None, metavar="FILE.blf|.log",
+                   help="(can) record the raw frames with can.Logger")
     add_output_args(r, "run")
     r.set_defaults(func=cmd_run, realtime=True)
 

@@ -1,0 +1,141 @@
+"""The CAN driver against simulated moteus servos on the python-can virtual bus; frames built
+and parsed by the moteus package."""
+
+import math
+import time
+
+import can
+import numpy as np
+import pytest
+from moteus import protocol
+
+from drivers.can import CanDriver
+from drivers.can_sim import SimServos, make_reply
+from hopper_rt.robot import load_robot
+from hopper_rt.sim import SimOptions, Simulator
+from hopper_rt.types import Command
+
+GOLDEN_POSITION_FRAME = ("01000a0c06200000c07f000000000000c03f0000000000000000000020410d27cd"
+                         "cc4c3d11001f01130d")
+
+
+def test_golden_bytes_of_the_command_frame():
+    import moteus
+
+    c = moteus.Controller(id=1)
+    cmd = c.make_position(position=math.nan, velocity=0.0, feedforward_torque=1.5,
+                          kp_scale=0.0, kd_scale=0.0, maximum_torque=10.0,
+                          watchdog_timeout=0.05, query=True)
+    assert cmd.data.hex() == GOLDEN_POSITION_FRAME
+    assert CanDriver.arbitration_id(cmd) == 0x8001  # reply requested, source 0, servo 1
+    parsed = protocol.parse_registers(cmd.data).command
+    assert parsed[protocol.Register.COMMAND_FEEDFORWARD_TORQUE] == 1.5
+
+
+def test_reply_frames_parse_with_moteus():
+    query = [(0, 0), (1, 3), (2, 3), (3, 3), (13, 0), (14, 0), (15, 0)]
+    data = make_reply(query, {0: 10, 1: 0.25, 2: -0.5, 3: 1.5, 13: 24.0, 14: 30.0, 15: 0})
+    assert data.hex() == "21000a2f010000803e000000bf0000c03f230d301e00"
+    assert protocol.parse_registers(data).response[protocol.Register.POSITION] == 0.25
+
+
+@pytest.fixture
+def rig(request):
+    channel = f"test-{request.node.name}"
+    rf = load_robot("dfki")
+    sim = Simulator(rf.robot, SimOptions(actuator_limits="torque", clamped=True))
+    sim.reset(np.array([0.5, 0.4, -0.8]))
+    servos = SimServos({"interface": "virtual", "channel": channel}, sim,
+                       joint_ratio=(1.0, 2.0)).start()
+    drv = CanDriver(interface="virtual", channel=channel, joint_ratio=(1.0, 2.0),
+                    reply_timeout_s=0.005)
+    drv.open()
+    yield drv, servos, sim, rf
+    drv.close()
+    servos.stop()
+
+
+def _ticks(drv, n, tau=(0.0, 0.0)):
+    c = Command()
+    c.tau_nm[:] = tau
+    for _ in range(n):
+        m = drv.read()
+        drv.write(c)
+    return drv.read()
+
+
+def test_units_are_converted_at_the_driver_edge(rig):
+    drv, servos, sim, _ = rig
+    m = _ticks(drv, 20, tau=(0.02, -0.04))
+    assert m.fault == ""
+    # the knee servo turns twice per knee turn (belt): rad at the joint, N m at the joint
+    # (a reply is the servo's state when it was asked: within one tick of the plant's)
+    assert m.q[1] == pytest.approx(sim.q[2], abs=2e-3)
+    assert m.q[0] == pytest.approx(sim.q[1], abs=2e-3)
+    assert m.tau_nm[1] == pytest.approx(-0.04, abs=1e-6)
+    assert servos.torque[1] == pytest.approx(-0.04)  # applied at the joint
+
+
+@pytest.mark.parametrize("inject,words", [
+    ("silent", "silent"), ("fault", "fault 33: motor driver fault"),
+    ("malformed", "malformed reply"), ("timeout", "timeout mode"),
+])
+def test_servo_faults_become_named_driver_faults(rig, inject, words):
+    drv, servos, _, _ = rig
+    assert _ticks(drv, 5).fault == ""
+    if inject == "silent":
+        servos.silent.add(2)
+    elif inject == "fault":
+        servos.fault[2] = 33
+    elif inject == "malformed":
+        servos.malformed.add(2)
+    else:
+        time.sleep(0.15)  # no command within the servo watchdog (50 ms)
+    m = _ticks(drv, 2)
+    assert words in m.fault and "servo 2" in m.fault
+
+
+def test_full_pipeline_trips_safely_on_a_fault(rig):
+    import dataclasses
+
+    from hopper_rt.controller import Controller, Phase
+    from hopper_rt.estimator import BallisticEstimator
+    from hopper_rt.model import HopperModel
+    from hopper_rt.runtime import Runtime
+    from safety import Supervisor
+
+    drv, servos, sim, rf = rig
+    model = HopperModel(rf.robot)
+    ctl = Controller(model, rf.controller)
+    est = BallisticEstimator()
+    sup = Supervisor(dataclasses.replace(rf.safety.stage("ground"), overrun_trip_ticks=100))
+    ctl.reset(Phase.FLIGHT)
+    est.reset(0.5, False)
+    rt = Runtime(drv, ctl, est, sup, None, realtime=True)
+    stats = rt.run(duration_s=2.0)
+    assert stats.ticks == 2000 and not sup.latched, [f.as_dict() for f in sup.faults[:2]]
+    assert abs(sim.q[1] - rf.controller.flight.angle_rad) < 0.1  # the flight PD holds the leg
+    servos.silent.add(1)
+    rt.run(duration_s=0.05)
+    assert sup.latched and sup.first_fault.code.name == "DRIVER"
+    assert "servo 1 silent" in sup.first_fault.detail
+
+
+def test_raw_frames_recorded_and_decoded_again(tmp_path, request):
+    channel = f"rec-{request.node.name}"
+    rf = load_robot("dfki")
+    sim = Simulator(rf.robot, SimOptions(actuator_limits="torque", clamped=True))
+    sim.reset(np.array([0.5, 0.4, -0.8]))
+    servos = SimServos({"interface": "virtual", "channel": channel}, sim).start()
+    path = tmp_path / "traffic.blf"
+    drv = CanDriver(interface="virtual", channel=channel, reply_timeout_s=0.005,
+                    record_to=str(path))
+    drv.open()
+    m = _ticks(drv, 30)
+    drv.close()
+    servos.stop()
+    frames = list(can.LogReader(str(path)))
+    replies = [f for f in frames if (f.arbitration_id >> 8) & 0x7F == 2 and f.is_fd]
+    assert len(frames) >= 60 and replies
+    last = protocol.parse_registers(bytes(replies[-1].data)).response
+    assert last[protocol.Register.POSITION] * 2 * math.pi == pytest.approx(m.q[1], abs=1e-5)
