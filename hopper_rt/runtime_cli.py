@@ -346,8 +346,33 @@ def cmd_stage(args: argparse.Namespace) -> int:
     return 0 if res["passed"] else 1
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """hopper sweep SPEC.toml | hopper sweep plot RESULTS.parquet --x ... [--y ...] --metric ..."""
+    from .cli import emit
+    from .progress import Progress
+    from .sweep import plot_results, run_sweep
+
+    if args.spec == "plot":
+        if not args.results or not args.x or not args.metric:
+            raise SystemExit("hopper sweep plot RESULTS.parquet --x PARAM [--y PARAM] "
+                             "--metric METRIC")
+        out = plot_results(args.results, args.x, args.metric, args.y, args.output)
+        print(f"wrote {out}")
+        return 0
+    out = args.out or str(Path("runs") / (Path(args.spec).stem + ".parquet"))
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    with Progress(f"sweep {Path(args.spec).name}") as prog:
+        res = run_sweep(args.spec, out, scheduler=args.scheduler, workers=args.workers,
+                        serial=args.serial, progress=prog)
+    text = (f"hopper sweep {args.spec}: {res['points']} points ({res['resumed']} resumed, "
+            f"{res['computed']} computed in {res['wall_s']} s, {res['points_per_minute']} "
+            f"points/min)\n  results {res['results']}")
+    emit(args, res, text)
+    return 0
+
+
 def add_commands(sub: Any) -> None:
-    """Register run, bench, replay, log, faults and stage."""
+    """Register run, bench, replay, log, faults, stage and sweep."""
     from .cli import add_output_args, add_robot_args
 
     r = sub.add_parser("run", help="the 1 kHz runtime on a driver (default: the simulated rig)")
@@ -413,6 +438,21 @@ def add_commands(sub: Any) -> None:
     sg.add_argument("--no-pull", action="store_true", help="no scripted pull (expect no trip)")
     add_output_args(sg, "stage")
     sg.set_defaults(func=cmd_stage)
+
+    sw = sub.add_parser("sweep", help="parameter studies on Dask (local cluster by default)")
+    sw.add_argument("spec", help="SPEC.toml, or 'plot'")
+    sw.add_argument("results", nargs="?", default=None, help="(plot) RESULTS.parquet")
+    sw.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                    help="an existing Dask scheduler (default: a local cluster)")
+    sw.add_argument("--workers", type=int, default=None, help="local cluster size (cores)")
+    sw.add_argument("--serial", action="store_true", help="no Dask: one process")
+    sw.add_argument("--out", default=None, help="RESULTS.parquet (default runs/SPEC.parquet)")
+    sw.add_argument("--x", default=None)
+    sw.add_argument("--y", default=None)
+    sw.add_argument("--metric", default=None)
+    sw.add_argument("-o", "--output", default=None, help="(plot) PNG file")
+    sw.add_argument("--json", action="store_true")
+    sw.set_defaults(func=cmd_sweep)
 
     lg = sub.add_parser("log", help="log tools")
     lsub = lg.add_subparsers(dest="log_command", required=True)
