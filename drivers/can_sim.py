@@ -18,7 +18,6 @@ from typing import Any
 
 import can
 import numpy as np
-from moteus import multiplex as mp
 from moteus import protocol
 
 __all__ = ["SimServos"]

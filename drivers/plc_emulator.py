@@ -15,7 +15,6 @@ import argparse
 import sys
 import threading
 import time
-from typing import Any
 
 import numpy as np
 from pyads import constants

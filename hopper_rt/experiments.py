@@ -21,7 +21,7 @@ from .estimator import BallisticEstimator
 from .model import HopperModel
 from .robot import RobotConfig
 from .scenario import nrmse, run_jumping
-from .sim import SLIP_KINDS, SimOptions, Simulator
+from .sim import SimOptions, Simulator
 
 __all__ = ["add_commands", "impedance_step", "max_continuous_apex", "stiffness_experiment",
            "friction_experiment", "drop_experiment", "trampoline_experiment", "THESIS"]

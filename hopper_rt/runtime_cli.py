@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
 import sys
 import time
@@ -173,7 +172,7 @@ def cmd_run(args: argparse.Namespace) -> int:
              f"{t.get('tick_compute_p99_us')} us, max {t.get('tick_compute_max_us')} us",
              f"  start lateness   p99 {t.get('lateness_p99_us')} us",
              f"  missed deadlines {t.get('missed_deadlines')} ({t.get('missed_per_10k')} per 10k)",
-             f"  real-time        " + ", ".join(f"{k} {'on' if v else 'off'}"
+             "  real-time        " + ", ".join(f"{k} {'on' if v else 'off'}"
                                                for k, v in stats.realtime.items()),
              f"  safety           latched {sup.latched}, faults {len(sup.faults)}, clamps "
              f"{sup.clamp_counts}",

@@ -13,7 +13,6 @@ the log: the torque trip fired and both joints got 0 N m within one tick.
 from __future__ import annotations
 
 import dataclasses
-import math
 from pathlib import Path
 from typing import Any
 

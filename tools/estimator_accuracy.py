@@ -11,7 +11,6 @@ the same measurement stream.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 
