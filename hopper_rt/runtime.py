@@ -319,8 +319,22 @@ class Runtime:
                 stats.error = f"zero-torque write failed: {err}"
             if w is not None:
                 w.flush()
+                self._write_trip_dumps(w.folder)
             if gc_was_enabled:
                 gc.enable()
             gc.unfreeze()
         stats.ticks = k
         return stats
+
+    def _write_trip_dumps(self, folder: Any) -> None:
+        """The supervisor's ring buffer (last 200 ticks) at every trip, next to the log."""
+        import numpy as np
+
+        for i, dump in enumerate(getattr(self.supervisor, "dumps", [])):
+            faults = self.supervisor.faults
+            tick = faults[0].tick if faults else i
+            path = folder / f"trip_{i}_tick{tick}.csv"
+            if not path.exists():
+                np.savetxt(path, dump, delimiter=",", fmt="%.9g", comments="",
+                           header="t,q_hip,q_knee,dq_hip,dq_knee,tau_hip,tau_knee,cmd_hip,"
+                                  "cmd_knee,out_hip,out_knee,lateness_s")

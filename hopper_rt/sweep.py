@@ -140,6 +140,11 @@ def _apply(robot_file: Any, params: dict[str, Any]) -> tuple[Any, Any, dict[str,
         for p in parts[:-1]:
             node = node.setdefault(p, {})
         node[parts[-1]] = value
+    tr = ct.get("trampoline", {})
+    if tr.get("enabled") and "controller.trampoline.stiffness_n_m" not in params:
+        # the trampoline controller knows the ground it jumps on
+        tr["stiffness_n_m"] = rt["contact"]["trampoline_stiffness_n_m"]
+        tr["height_m"] = rt["contact"]["trampoline_height_m"]
     robot = from_table(RobotConfig, rt, f"<sweep point {params}>")
     from .effects import validate_effects
 
