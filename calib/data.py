@@ -49,8 +49,14 @@ def _sg(x: np.ndarray, dt: float, window: int, deriv: int) -> np.ndarray:
 
 
 def prepare(log: LogData, model: HopperModel, *, window_s: float = 0.031,
-            guard_s: float = 0.03) -> Segment:
+            guard_s: float = 0.03, zoh_torque: bool = True, step_nm: float = 15.0) -> Segment:
     """Analysis samples of ``log`` (see the module docstring).
+
+    ``zoh_torque``: the logged torque of a row is the one held over the preceding period (the
+    runtime logs the measurement, then writes the new command), so it is re-centred by half a
+    sample; without this, torque steps (phase switches) leave residual spikes.
+    ``step_nm``: samples within the filter window of a torque step larger than this per sample
+    are skipped, like those around contact changes.
 
     Raises:
         CalibrationError: too short, or a stance log whose rail height cannot be reconstructed.
@@ -99,12 +105,22 @@ def prepare(log: LogData, model: HopperModel, *, window_s: float = 0.031,
     qs = _sg(qf, dt, win, 0)
     if not log.hanging and not log.has_rail:
         qs[:, 0] = np.where(np.isfinite(q[:, 0]), qs[:, 0], np.nan)
-    tau = _sg(np.where(np.isfinite(log.tau), log.tau, 0.0), dt, win, 0)
+    tau_raw = np.where(np.isfinite(log.tau), log.tau, 0.0)
+    if zoh_torque:
+        # The torque in row i was held over the period that ended at t_i (zero-order hold of
+        # the previous command): centred on t_i it is the mean of rows i and i+1.
+        tau_raw = np.vstack((0.5 * (tau_raw[:-1] + tau_raw[1:]), tau_raw[-1:]))
+    tau = _sg(tau_raw, dt, win, 0)
     use = np.ones(n, dtype=bool) & finite
     use[:win] = False
     use[-win:] = False
     if contact is not None and not log.hanging:
-        edges = np.flatnonzero(np.diff(contact.astype(int)) != 0)
+        edges = list(np.flatnonzero(np.diff(contact.astype(int)) != 0))
+        if "phase" in log.columns:  # controller switches step the torque: guard them too
+            edges += list(np.flatnonzero(np.diff(log.columns["phase"]) != 0))
+        # torque steps (controller branch switches) smear through the filters: guard them
+        steps = np.max(np.abs(np.diff(tau_raw, axis=0)), axis=1)
+        edges += list(np.flatnonzero(steps > step_nm))
         g = int(round(guard_s / dt)) + win // 2
         for e in edges:
             use[max(0, e - g): e + g + 1] = False

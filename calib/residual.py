@@ -116,6 +116,9 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
     if effects is None:
         effects = make_effects(model.robot.effects)
     others = [e for e in effects if e.kind != "inertial"]
+    act = model.robot.actuator
+    clutch = ((act.clutch_slip_torque_nm, act.inertia_kg_m2) if act.kind == "series_clutched"
+              else None)
     rows_r, rows_name, rows_phase, rows_block, rows_sample, rows_proj = [], [], [], [], [], []
     rows_scale, rows_t, rows_seg, rows_vel = [], [], [], []
     qs, vs, as_, taus, ts = [], [], [], [], []
@@ -138,8 +141,16 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
                 continue
             idv = model.inverse_dynamics(s.q[i], s.v[i], s.a[i])
             rho = idv.copy()
-            rho[1] -= s.tau[i, 0]
-            rho[2] -= s.tau[i, 1]
+            th, tk = s.tau[i, 0], s.tau[i, 1]
+            if clutch is not None:
+                # the clutch carries tau - I_act qdd up to the slip threshold: known actuator
+                # physics, part of every model (thesis 5)
+                t_slip, i_act = clutch
+                rh, rk = i_act * s.a[i, 1], i_act * s.a[i, 2]
+                th = min(max(th, -t_slip + rh), t_slip + rh)
+                tk = min(max(tk, -t_slip + rk), t_slip + rk)
+            rho[1] -= th
+            rho[2] -= tk
             rho -= q_model[i]
             blk = block_base + min(int((s.t[i] - t0) / (t1 - t0 + 1e-12) * blocks_per_segment),
                                    blocks_per_segment - 1)

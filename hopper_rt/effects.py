@@ -396,7 +396,7 @@ class Backlash(Effect):
 
     name = "backlash"
     kind = "sensing"
-    params = _per_joint("rad", 0.0, 0.0, 0.5)
+    params = _per_joint("rad", 0.0, 0.0, 0.05)  # a gearbox with more than 3 deg is broken
     options = {"torque_scale": 2.0, "window_s": 0.031}
     needs_history = True
 

@@ -188,3 +188,13 @@ def test_rail_friction_baseline_and_identification(tmp_path_factory, ghent):
     d = diagnose(eq, model, candidates=["rail_viscous"], min_improvement=-1.0, min_t=0.0,
                  max_effects=1)
     assert d.missing[0].params["b"] == pytest.approx(2.28, rel=0.2)
+
+
+@pytest.mark.slow
+def test_hidden_rail_friction_in_jumping_data(tmp_path_factory, ghent):
+    logs = _make_logs(tmp_path_factory, {"rail_viscous": {"b": 5.0}}, seed=3,
+                      experiments=("jumping",))
+    eq, model = _analyse(logs, ghent.robot)
+    d = diagnose(eq, model)
+    assert d.missing and d.missing[0].effect == "rail_viscous"
+    assert d.missing[0].params["b"] == pytest.approx(5.5, rel=0.2)  # 0.5 nominal + 5 hidden
