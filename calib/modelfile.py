@@ -57,3 +57,25 @@ def write_model(robot_file: Any, effects: dict[str, dict[str, Any]], path: str |
         shutil.copy2(p, p.with_suffix(p.suffix + ".bak"))
     p.write_text(new + "\n")
     return p
+
+
+def replace_table(path: str | Path, name: str, table: dict[str, Any]) -> Path:
+    """Replace (or add) the top-level ``[name]`` table of a robot file, keeping a backup."""
+    p = Path(path)
+    text = p.read_text()
+    lines = text.splitlines()
+    kept, skipping = [], False
+    for line in lines:
+        header = re.match(r"^\s*\[([^\]]+)\]", line)
+        if header:
+            skipping = header.group(1).strip() == name
+        if not skipping:
+            kept.append(line)
+    body = "\n".join(kept).rstrip()
+    block = f"[{name}]\n" + "\n".join(f"{k} = {_value(v)}" for k, v in table.items()) + "\n"
+    m = re.search(r"^\s*\[(effects|controller|safety)", body, flags=re.M)
+    new = body[:m.start()] + block + "\n" + body[m.start():] if m else body + "\n\n" + block
+    parse_robot(new, str(p))  # validate before writing
+    shutil.copy2(p, p.with_suffix(p.suffix + ".bak"))
+    p.write_text(new + "\n")
+    return p

@@ -10,6 +10,7 @@ revolutions) happen inside the subclass, at the driver edge.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from typing import Any
 
 from hopper_rt.errors import HopperError
 from hopper_rt.types import Command, Measurement
@@ -52,6 +53,9 @@ class Driver(ABC):
         self.out_of_order = 0
         self.repeats = 0
         """Consecutive reads that returned the same frame."""
+        self.calibration: Any = None
+        """A :class:`hopper_rt.robot.Calibration` applied to every measured position (zero
+        offset and encoder sign relative to the torque direction)."""
         self.went_back = False
 
     def open(self) -> Driver:
@@ -67,6 +71,12 @@ class Driver(ABC):
         if not self.is_open:
             raise DriverError(f"driver '{self.name}' is not open")
         m = self._read_into(self.measurement)
+        cal = self.calibration
+        if cal is not None:  # bench calibration, at the driver edge
+            m.q[0] = cal.sign_hip * (m.q[0] - cal.zero_hip_rad)
+            m.q[1] = cal.sign_knee * (m.q[1] - cal.zero_knee_rad)
+            m.dq[0] *= cal.sign_hip
+            m.dq[1] *= cal.sign_knee
         seq = m.seq
         self.last_gap = 0
         self.went_back = False

@@ -32,6 +32,7 @@ __all__ = [
     "Actuator",
     "Contact",
     "JointLimits",
+    "Calibration",
     "RobotConfig",
     "RobotFile",
     "load_robot",
@@ -111,6 +112,25 @@ class JointLimits:
 
 
 @dataclass(frozen=True)
+class Calibration:
+    """Bench calibration (``hopper calib zero``/``signs`` write it; drivers apply it).
+
+    The driver reports q_joint = sign * (raw - zero) and dq_joint = sign * raw_dq, at the driver
+    edge: ``sign`` is the encoder's direction relative to positive torque.
+    """
+
+    zero_hip_rad: float = field(0.0, unit="rad", min=-3.2, max=3.2)
+    zero_knee_rad: float = field(0.0, unit="rad", min=-3.2, max=3.2)
+    sign_hip: int = field(1, min=-1, max=1)
+    sign_knee: int = field(1, min=-1, max=1)
+
+    def __post_init__(self) -> None:
+        for name in ("sign_hip", "sign_knee"):
+            if getattr(self, name) not in (-1, 1):
+                raise ValueError(f"{name} must be 1 or -1, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     """The physical description of a rig (everything but the controller)."""
 
@@ -123,6 +143,7 @@ class RobotConfig:
     contact: Contact
     joint_limits: JointLimits
     effects: dict[str, dict[str, Any]] = field(default_factory=dict)
+    calibration: Calibration = field(default_factory=Calibration)
     description: str = ""
     gravity_m_s2: float = field(9.81, unit="m/s^2", gt=0.0, max=20.0)
 

@@ -142,6 +142,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     meta = run_meta(rf, args.driver, {"stage": args.stage, "command": sys.argv,
                                       "period_s": args.period})
     driver, truth = _make_driver(args, rf)
+    driver.calibration = rf.robot.calibration
     rt = realtime_setup(rt_priority=50 if args.rt else None) if args.realtime else {}
     writer = LogWriter(folder, LOG_COLUMNS, meta, background=True)
     with driver:
@@ -370,8 +371,53 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_calib(args: argparse.Namespace) -> int:
+    """hopper calib zero|signs."""
+    from drivers.sim import SimDriver
+
+    from .benchcal import REFERENCE_POSE, calib_signs, calib_zero
+    from .cli import emit, load_robot_args
+    from .sim import SimOptions
+
+    rf = load_robot_args(args)
+    if args.driver != "sim":
+        raise SystemExit("hopper calib: only --driver sim here; on the rig use the same "
+                         "procedure through --driver ads|can (see the README)")
+    plant = rf.robot
+    if args.sim_effect:
+        from calib.synth import parse_effect_spec, truth_robot
+
+        hidden = dict(parse_effect_spec(e) for e in args.sim_effect)
+        plant = truth_robot(rf.robot, hidden)
+    drv = SimDriver(plant, SimOptions(clamped=True),
+                    start_q=np.array([1.2, *REFERENCE_POSE]))
+    drv.calibration = rf.robot.calibration
+    with drv:
+        try:
+            res = calib_zero(drv, rf) if args.what == "zero" else calib_signs(drv, rf)
+        except RuntimeError as err:
+            raise SystemExit(f"hopper calib {args.what}: refused: {err}") from None
+    table = {k: res[k] for k in ("zero_hip_rad", "zero_knee_rad", "sign_hip", "sign_knee")}
+    if args.model and args.write:
+        from calib.modelfile import replace_table
+
+        replace_table(args.model, "calibration", table)
+        res["written"] = args.model
+    text = f"hopper calib {args.what}: " + ", ".join(f"{k} {v:.5g}" if isinstance(v, float)
+                                                       else f"{k} {v}" for k, v in table.items())
+    if args.what == "signs":
+        for j, r in res["joints"].items():
+            text += (f"\n  {j}: moved {r['moved_rad']:+.4f} rad, model {r['expected_rad']:+.4f} "
+                     f"rad, ratio {r['ratio']:.2f} -> sign {'ok' if r['sign_ok'] else 'FLIPPED'},"
+                     f" gear ratio {'ok' if r['gear_ratio_ok'] else 'WRONG'}")
+    if res.get("written"):
+        text += f"\n  written to {res['written']} (backup .bak)"
+    emit(args, res, text)
+    return 0
+
+
 def add_commands(sub: Any) -> None:
-    """Register run, bench, replay, log, faults, stage and sweep."""
+    """Register run, bench, replay, log, faults, stage, sweep and calib."""
     from .cli import add_output_args, add_robot_args
 
     r = sub.add_parser("run", help="the 1 kHz runtime on a driver (default: the simulated rig)")
@@ -452,6 +498,17 @@ def add_commands(sub: Any) -> None:
     sw.add_argument("-o", "--output", default=None, help="(plot) PNG file")
     sw.add_argument("--json", action="store_true")
     sw.set_defaults(func=cmd_sweep)
+
+    cb = sub.add_parser("calib", help="bench calibration: encoder zeros, signs and gear ratio")
+    cb.add_argument("what", choices=("zero", "signs"))
+    add_robot_args(cb)
+    cb.add_argument("--driver", default="sim", choices=("sim",))
+    cb.add_argument("--write", action="store_true", help="write [calibration] into --model FILE")
+    cb.add_argument("--sim-effect", action="append", default=None, metavar="NAME:k=v",
+                    help="(sim) a hidden effect of the simulated plant, e.g. "
+                         "encoder_offset:hip=0.02")
+    cb.add_argument("--json", action="store_true")
+    cb.set_defaults(func=cmd_calib)
 
     lg = sub.add_parser("log", help="log tools")
     lsub = lg.add_subparsers(dest="log_command", required=True)

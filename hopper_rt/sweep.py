@@ -259,7 +259,7 @@ def run_sweep(spec_path: str | Path, out: str | Path, *, scheduler: str | None =
         else:
             n = workers or os.cpu_count() or 1
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=40)
+                                   dashboard_address=":0", silence_logs=40)
             client = Client(cluster)
         try:
             futures = {client.submit(run_point, str(spec_path), p, pure=False, retries=3): p
