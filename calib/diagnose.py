@@ -251,7 +251,7 @@ class _Fitter:
 
 
 def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None = None,
-             min_improvement: float = 0.03, min_t: float = 4.0, max_effects: int = 4
+             min_improvement: float = 0.05, min_t: float = 4.0, max_effects: int = 4
              ) -> Diagnosis:
     """Rank the candidate effects on ``eq`` and add the significant ones greedily."""
     base = {e.name: e for e in make_effects(model.robot.effects)}
