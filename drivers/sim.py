@@ -26,17 +26,20 @@ class SimDriver(Driver):
     name = "sim"
 
     def __init__(self, robot: RobotConfig, options: SimOptions | None = None,
-                 start_q: np.ndarray | None = None, start_angle_rad: float = 1.0) -> None:
+                 start_q: np.ndarray | None = None, start_angle_rad: float = 1.0,
+                 plant: object | None = None) -> None:
         super().__init__()
-        self.sim = Simulator(robot, options)
+        # any plant with reset/step/measurement (the simulator, or the bring-up levers)
+        self.sim = plant if plant is not None else Simulator(robot, options)
         self._start_q = start_q
         self._start_angle = start_angle_rad
         self._zero = np.zeros(2)
 
     def _open(self) -> None:
-        q0 = self._start_q if self._start_q is not None else self.sim.model.neutral(
-            self._start_angle)
-        self.sim.reset(q0)
+        if self._start_q is not None:
+            self.sim.reset(self._start_q)
+        elif hasattr(self.sim, "model") and hasattr(self.sim.model, "neutral"):
+            self.sim.reset(self.sim.model.neutral(self._start_angle))
 
     def _read_into(self, m: Measurement) -> Measurement:
         s = self.sim.measurement

@@ -330,12 +330,17 @@ def cmd_stage(args: argparse.Namespace) -> int:
     from .cli import emit, load_robot_args, out_folder
     from .stage import run_stage
 
-    if args.driver != "sim":
-        raise SystemExit("hopper stage: only --driver sim in this release (the hardware "
-                         "drivers are not included yet)")
     rf = load_robot_args(args)
     folder = out_folder(args, f"stage-{args.stage}")
-    res = run_stage(rf, args.stage, folder, pull=not args.no_pull)
+    driver = None
+    if args.driver != "sim":
+        from drivers import open_driver
+
+        args.stage_limits = args.stage
+        driver = open_driver(args.driver, **_driver_kwargs(args, rf))
+        driver.calibration = rf.robot.calibration
+    res = run_stage(rf, args.stage, folder, pull=not args.no_pull, driver=driver,
+                    say=lambda text: print(f"\n>>> {text}\n", flush=True))
     lines = [f"hopper stage {args.stage} (simulated plant, scripted pull): "
              f"{'PASS' if res['passed'] else 'FAIL'}"]
     for ch in res["checks"]:
@@ -479,7 +484,17 @@ def add_commands(sub: Any) -> None:
     sg = sub.add_parser("stage", help="staged bring-up: position pattern and torque-trip test")
     sg.add_argument("stage", choices=("dummy", "one-actuator", "hanging", "ground"))
     add_robot_args(sg)
-    sg.add_argument("--driver", default="sim", choices=("sim",))
+    sg.add_argument("--driver", default="sim", choices=("sim", "ads", "can"),
+                    help="sim: the stage's simulated rig with a scripted pull; ads/can: the "
+                         "bench, the operator pulls")
+    sg.add_argument("--ams-net-id", default="127.0.0.1.1.1")
+    sg.add_argument("--ads-ip", default="127.0.0.1")
+    sg.add_argument("--ads-port", type=int, default=851)
+    sg.add_argument("--ads-timeout-ms", type=int, default=50)
+    sg.add_argument("--can-interface", default="socketcan")
+    sg.add_argument("--can-channel", default="can0")
+    sg.add_argument("--servo-ids", type=int, nargs=2, default=(1, 2))
+    sg.add_argument("--can-record", default=None)
     sg.add_argument("--no-pull", action="store_true", help="no scripted pull (expect no trip)")
     add_output_args(sg, "stage")
     sg.set_defaults(func=cmd_stage)

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+import math
+
 from .logs import LogWriter, read_log
 
 __all__ = ["STAGE_PATTERNS", "run_stage", "STAGE_COLUMNS"]
@@ -56,25 +58,48 @@ def _plant(rf: Any, stage: str) -> Any:
     return Simulator(rf.robot, SimOptions(actuator_limits="all"))
 
 
+def sim_stage_driver(rf: Any, stage: str) -> Any:
+    """The simulated rig of a stage as a driver (levers, the clamped leg, the leg standing)."""
+    from drivers.sim import SimDriver
+
+    plant = _plant(rf, stage)
+    start = np.array(STAGE_PATTERNS[stage]["poses"][0])
+    if stage == "hanging":
+        q0 = np.array([1.2, start[0], start[1]])
+    elif stage == "ground":
+        q0 = plant.model.neutral(start[0])
+    else:
+        q0 = start
+    return SimDriver(rf.robot, plant=plant, start_q=q0)
+
+
 def run_stage(rf: Any, stage: str, folder: str | Path, *, pull: bool = True,
-              trip_enabled: bool = True, max_s: float = 30.0) -> dict[str, Any]:
-    """Run the stage on its simulated plant; the report is decided from the written log."""
+              trip_enabled: bool = True, max_s: float = 30.0, driver: Any = None,
+              say: Any = None) -> dict[str, Any]:
+    """Run the stage through a driver (default: its simulated rig with a scripted pull); the
+    report is decided from the written log. With a hardware driver the loop runs in real time
+    and ``say`` tells the operator when to pull."""
     from safety import Supervisor
+
+    from .runtime import MonotonicClock
+    from .types import Command
 
     pat = STAGE_PATTERNS[stage]
     limits = dataclasses.replace(rf.safety.stage(stage), trip_action="zero")
     sup = Supervisor(limits)
     if not trip_enabled:
         sup.trip = lambda *a, **k: None  # type: ignore[method-assign]
-    plant = _plant(rf, stage)
+    simulated = driver is None
+    drv = sim_stage_driver(rf, stage) if simulated else driver
+    drv.open()
+    if hasattr(drv, "arm"):
+        drv.arm()
+    plant = drv.sim if simulated else None
+    clock = None if simulated else MonotonicClock()
+    next_deadline = clock.now_ns() if clock else 0
+    command = Command()
+    told = False
     poses = [np.array(p) for p in pat["poses"]]
-    start = poses[0]
-    if stage == "hanging":
-        plant.reset(np.array([1.2, start[0], start[1]]))
-    elif stage == "ground":
-        plant.reset(plant.model.neutral(start[0]))
-    else:
-        plant.reset(start)
     sequence = [poses[1], poses[2], poses[0]]  # first target, second (held), back to start
     ctl = est = None
     if stage == "ground":
@@ -86,7 +111,7 @@ def run_stage(rf: Any, stage: str, folder: str | Path, *, pull: bool = True,
         ctl.reset(Phase.STANDING)
         ctl.state.stand_k, ctl.state.stand_d = pat["kp"], pat["kd"]
         est = BallisticEstimator(rf.robot.gravity_m_s2)
-        est.reset(float(plant.q[0]), True)
+        est.reset(0.9 * math.cos(float(poses[0][0])), True)
     writer = LogWriter(folder, STAGE_COLUMNS, {"stage": stage, "robot_file_text": rf.text})
     kp, kd = pat["kp"], pat["kd"]
     n = int(max_s * 1000)
@@ -95,7 +120,8 @@ def run_stage(rf: Any, stage: str, folder: str | Path, *, pull: bool = True,
     held_since = None
     final_since = None
     threshold = limits.trip_torque_nm
-    m = plant.measurement
+    drv.reset_sequence()
+    m = drv.read()
     prev_cmd = np.zeros(2)
     armed = False
     # a smooth set-point towards each target (synchronised: both joints arrive together)
@@ -131,7 +157,11 @@ def run_stage(rf: Any, stage: str, folder: str | Path, *, pull: bool = True,
             sup.limits = sup.limits.tightened(trip_torque_nm=threshold)
             armed = True
         pulling = pull and final_since is not None and t - final_since >= PULL_START_S
-        if pulling:
+        if pulling and plant is None and not told:
+            if say is not None:
+                say("PULL the lever / the leg now (the torque trip must fire)")
+            told = True
+        if pulling and plant is not None:
             # the operator's hand: a stiff pull towards a pose 0.4 rad away, growing over
             # 0.5 s and never stronger than the stage's pull torque
             ramp = min(1.0, (t - final_since - PULL_START_S) / 0.5)
@@ -139,6 +169,7 @@ def run_stage(rf: Any, stage: str, folder: str | Path, *, pull: bool = True,
             goal = sequence[-1] + 0.4 * np.sign(peak)
             hand = np.clip(PULL_STIFFNESS * (goal - m.q), -np.abs(peak), np.abs(peak))
             plant.external_torque[:] = np.where(peak != 0.0, hand, 0.0) * ramp
+        ext = plant.external_torque if plant is not None else (0.0, 0.0)
         if ctl is not None:
             # on the ground the pattern runs through the leg impedance (foot under the hip,
             # horizontal ground force nulled) rather than a bare joint PD that would slip
@@ -151,13 +182,18 @@ def run_stage(rf: Any, stage: str, folder: str | Path, *, pull: bool = True,
         r = writer.row()
         r[:] = (m.t_s, m.q[0], m.q[1], m.dq[0], m.dq[1], m.tau_nm[0], m.tau_nm[1], cmd[0], cmd[1],
                 out[0], out[1], step_i, 1.0 if sup.latched else 0.0,
-                int(sup.first_fault.code) if sup.first_fault else 0,
-                plant.external_torque[0], plant.external_torque[1], threshold)
+                int(sup.first_fault.code) if sup.first_fault else 0, ext[0], ext[1], threshold)
         writer.commit()
         prev_cmd = cmd
-        m = plant.step(out)
+        command.tau_nm[:] = out
+        drv.write(command)
+        if clock is not None:
+            next_deadline += 1_000_000
+            clock.sleep_until(next_deadline)
+        m = drv.read()
         if final_since is not None and t - final_since > FINAL_HOLD_S:
             break
+    drv.close()
     writer.close()
     return judge(folder, stage)
 
