@@ -1,4 +1,6 @@
-"""CAN-FD servos (mjbots moteus / qdd100, the DFKI rig) over ``python-can``.
+"""CAN servos over ``python-can``: mjbots moteus / qdd100 (CAN-FD, the DFKI rig), or the MIT
+mini-cheetah protocol of T-Motor AK actuators (``protocol="mit"``, classic CAN, see
+:mod:`drivers.mit`).
 
 Frames are built and parsed by the ``moteus`` package's protocol helpers
 (``Controller.make_position`` / the command's own parser): nothing of the register format is
@@ -26,6 +28,7 @@ from moteus import protocol
 
 from hopper_rt.types import Command, Measurement
 
+from . import mit
 from .base import Driver, DriverError
 
 __all__ = ["CanDriver", "SERVO_FAULTS"]
@@ -57,8 +60,12 @@ class CanDriver(Driver):
                  servo_ids: tuple[int, int] = (1, 2), joint_ratio: tuple[float, float] = (1.0, 1.0),
                  torque_limit_nm: float = 16.0, watchdog_timeout_s: float = 0.05,
                  reply_timeout_s: float = 0.0008, record_to: str | None = None,
-                 **_: Any) -> None:
+                 protocol: str = "moteus", **_: Any) -> None:
         super().__init__()
+        if protocol not in ("moteus", "mit"):
+            raise DriverError(f"unknown CAN protocol '{protocol}' (moteus or mit)")
+        self.protocol = protocol
+        self._mit_pending = [False, False]
         self.interface, self.channel = interface, channel
         self.ids = servo_ids
         self.ratio = joint_ratio
@@ -72,6 +79,7 @@ class CanDriver(Driver):
         self._pending: list[Any] = [None, None]
         self._seq = 0
         self.mode = [0, 0]
+        self.mit_ranges = mit.AK80_6
 
     def _open(self) -> None:
         try:
@@ -80,6 +88,10 @@ class CanDriver(Driver):
             raise DriverError(f"CAN bus {self.interface}:{self.channel}: {err}") from err
         if self.record_to:
             self.logger = can.Logger(self.record_to)
+        if self.protocol == "mit":
+            for j in (0, 1):
+                self._send_mit(j, mit.make_special(mit.Special.ENTER_MOTOR_MODE))
+            return
         for j, c in enumerate(self.controllers):  # a first query so read() has replies
             self._send(j, c.make_query())
 
@@ -87,7 +99,10 @@ class CanDriver(Driver):
         if self.bus is not None:
             for j, c in enumerate(self.controllers):
                 try:
-                    self._send(j, c.make_stop())
+                    if self.protocol == "mit":
+                        self._send_mit(j, mit.make_special(mit.Special.EXIT_MOTOR_MODE))
+                    else:
+                        self._send(j, c.make_stop())
                 except DriverError:
                     pass
             self.bus.shutdown()
@@ -114,8 +129,54 @@ class CanDriver(Driver):
             self.logger.on_message_received(msg)
         self._pending[j] = command if command.reply_required else None
 
+    def _send_mit(self, j: int, data: bytes) -> None:
+        assert self.bus is not None
+        msg = can.Message(arbitration_id=self.ids[j], data=data, is_extended_id=False)
+        try:
+            self.bus.send(msg, timeout=self.reply_timeout_s)
+        except can.CanError as err:
+            raise DriverError(f"CAN send to motor {self.ids[j]} failed: {err}") from err
+        if self.logger is not None:
+            self.logger.on_message_received(msg)
+        self._mit_pending[j] = True
+
+    def _read_mit(self, m: Measurement) -> Measurement:
+        assert self.bus is not None
+        want = {j for j in (0, 1) if self._mit_pending[j]}
+        deadline = time.perf_counter() + self.reply_timeout_s
+        faults = []
+        while want:
+            msg = self.bus.recv(timeout=max(deadline - time.perf_counter(), 0.0))
+            if msg is None:
+                break
+            if self.logger is not None:
+                self.logger.on_message_received(msg)
+            data = bytes(msg.data)
+            if not data or data[0] not in self.ids:
+                continue
+            j = self.ids.index(data[0])
+            try:
+                r = mit.parse_reply(data, self.mit_ranges)
+                m.q[j] = r["p"] / self.ratio[j]
+                m.dq[j] = r["v"] / self.ratio[j]
+                m.tau_nm[j] = r["t"] * self.ratio[j]
+            except ValueError as err:
+                faults.append(f"motor {self.ids[j]}: malformed reply ({err})")
+            want.discard(j)
+        for j in want:
+            faults.append(f"motor {self.ids[j]} silent (no reply within "
+                          f"{1e6 * self.reply_timeout_s:.0f} us)")
+        self._mit_pending = [False, False]
+        self._seq += 1
+        m.seq, m.t_s = self._seq, self._seq * 1e-3
+        m.contact, m.q_rail_m = False, math.nan
+        m.fault = "; ".join(faults)
+        return m
+
     def _read_into(self, m: Measurement) -> Measurement:
         assert self.bus is not None
+        if self.protocol == "mit":
+            return self._read_mit(m)
         got: list[Any] = [None, None]
         deadline = time.perf_counter() + self.reply_timeout_s
         want = {j for j in (0, 1) if self._pending[j] is not None}
@@ -172,6 +233,13 @@ class CanDriver(Driver):
 
     def _write(self, command: Command) -> None:
         if self.bus is None:
+            return
+        if self.protocol == "mit":
+            for j in (0, 1):
+                tau = float(command.tau_nm[j]) / self.ratio[j] if command.enable else 0.0
+                lim = self.torque_limit_nm / self.ratio[j]
+                tau = max(-lim, min(lim, tau))
+                self._send_mit(j, mit.make_command(0.0, 0.0, 0.0, 0.0, tau, self.mit_ranges))
             return
         for j, c in enumerate(self.controllers):
             tau_servo = float(command.tau_nm[j]) / self.ratio[j] if command.enable else 0.0

@@ -60,7 +60,9 @@ class SimServos:
     """
 
     def __init__(self, bus_kwargs: dict[str, Any], sim: Any, servo_ids: tuple[int, int] = (1, 2),
-                 joint_ratio: tuple[float, float] = (1.0, 1.0)) -> None:
+                 joint_ratio: tuple[float, float] = (1.0, 1.0),
+                 can_protocol: str = "moteus") -> None:
+        self.protocol = can_protocol
         self.bus = can.Bus(**bus_kwargs)
         self.sim = sim
         self.ids = servo_ids
@@ -95,6 +97,32 @@ class SimServos:
                 R.TORQUE: self.torque[j] / self.ratio[j], R.VOLTAGE: 24.0,
                 R.TEMPERATURE: 30.0, R.FAULT: self.fault.get(self.ids[j], 0)}
 
+    def _handle_mit(self, msg: Any) -> None:
+        from . import mit
+
+        if msg.arbitration_id not in self.ids:
+            return
+        j = self.ids.index(msg.arbitration_id)
+        data = bytes(msg.data)
+        if data[:7] == b"\xff" * 7:  # special frames: motor mode on/off, zero
+            self.mode[j] = int(protocol.Mode.POSITION) if data[7] == mit.Special.ENTER_MOTOR_MODE \
+                else int(protocol.Mode.STOPPED)
+        else:
+            cmd = mit.parse_command(data, mit.AK80_6)
+            self.torque[j] = cmd["t"] * self.ratio[j] if self.mode[j] else 0.0
+            self.have[j] = True
+            if all(self.have):
+                self.sim.step(self.torque.copy())
+                self.have = [False, False]
+        if self.ids[j] in self.silent:
+            return
+        m = self.sim.measurement
+        reply = mit.make_reply(self.ids[j], m.q[j] * self.ratio[j], m.dq[j] * self.ratio[j],
+                               self.torque[j] / self.ratio[j], mit.AK80_6)
+        if self.ids[j] in self.malformed:
+            reply = reply[:3]
+        self.bus.send(can.Message(arbitration_id=self.ids[j], data=reply, is_extended_id=False))
+
     def _run(self) -> None:
         while not self._stop.is_set():
             msg = self.bus.recv(timeout=0.01)
@@ -105,6 +133,9 @@ class SimServos:
                     self.mode[j] = int(protocol.Mode.TIMEOUT)
                     self.torque[j] = 0.0
             if msg is None:
+                continue
+            if self.protocol == "mit":
+                self._handle_mit(msg)
                 continue
             dest = msg.arbitration_id & 0x7F
             if dest not in self.ids:

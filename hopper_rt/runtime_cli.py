@@ -102,7 +102,8 @@ def _make_driver(args: argparse.Namespace, rf: Any) -> tuple[Any, Any]:
         sim.reset(np.array([0.5, rf.controller.flight.angle_rad,
                             -2 * rf.controller.flight.angle_rad]))
         servos = SimServos({"interface": args.can_interface, "channel": args.can_channel},
-                           sim, servo_ids=tuple(args.servo_ids)).start()
+                           sim, servo_ids=tuple(args.servo_ids),
+                           can_protocol=args.can_protocol).start()
         drv = open_driver("can", **_driver_kwargs(args, rf))
         drv._sim_servos = servos  # kept alive with the driver
         return drv, (lambda: (float(sim.q[0]), float(sim.v[0])))
@@ -117,6 +118,7 @@ def _driver_kwargs(args: argparse.Namespace, rf: Any) -> dict[str, Any]:
     if args.driver == "can":
         return {"interface": args.can_interface, "channel": args.can_channel,
                 "servo_ids": tuple(args.servo_ids), "record_to": args.can_record,
+                "protocol": getattr(args, "can_protocol", "moteus"),
                 "torque_limit_nm": min(rf.safety.stage(args.stage).torque_limit_nm,
                                        rf.robot.actuator.clutch_slip_torque_nm)}
     return {"robot": rf.robot, "args": args}
@@ -448,6 +450,8 @@ def add_commands(sub: Any) -> None:
     r.add_argument("--can-interface", default="socketcan", help="(can) python-can interface")
     r.add_argument("--can-channel", default="can0", help="(can) channel")
     r.add_argument("--servo-ids", type=int, nargs=2, default=(1, 2), metavar=("HIP", "KNEE"))
+    r.add_argument("--can-protocol", choices=("moteus", "mit"), default="moteus",
+                   help="(can) moteus (qdd100, CAN-FD) or MIT mini-cheetah (T-Motor AK)")
     r.add_argument("--sim-servos", action="store_true",
                    help="(can) simulated moteus servos on the bus (use --can-interface virtual)")
     r.add_argument("--can-record", default=None, metavar="FILE.blf|.log",
@@ -494,6 +498,7 @@ def add_commands(sub: Any) -> None:
     sg.add_argument("--can-interface", default="socketcan")
     sg.add_argument("--can-channel", default="can0")
     sg.add_argument("--servo-ids", type=int, nargs=2, default=(1, 2))
+    sg.add_argument("--can-protocol", choices=("moteus", "mit"), default="moteus")
     sg.add_argument("--can-record", default=None)
     sg.add_argument("--no-pull", action="store_true", help="no scripted pull (expect no trip)")
     add_output_args(sg, "stage")

@@ -139,3 +139,26 @@ def test_raw_frames_recorded_and_decoded_again(tmp_path, request):
     assert len(frames) >= 60 and replies
     last = protocol.parse_registers(bytes(replies[-1].data)).response
     assert last[protocol.Register.POSITION] * 2 * math.pi == pytest.approx(m.q[1], abs=1e-5)
+
+
+@pytest.mark.parametrize("inject", [None, "silent", "malformed"])
+def test_mit_protocol_on_the_virtual_bus(request, inject):
+    channel = f"mit-{request.node.name}"
+    rf = load_robot("dfki")
+    sim = Simulator(rf.robot, SimOptions(actuator_limits="torque", clamped=True))
+    sim.reset(np.array([0.5, 0.4, -0.8]))
+    servos = SimServos({"interface": "virtual", "channel": channel}, sim,
+                       can_protocol="mit").start()
+    drv = CanDriver(interface="virtual", channel=channel, protocol="mit", reply_timeout_s=0.005)
+    with drv:
+        m = _ticks(drv, 20, tau=(0.02, -0.03))
+        assert m.fault == ""
+        assert m.q[0] == pytest.approx(sim.q[1], abs=2e-3)  # 16-bit position over +-12.5 rad
+        assert m.tau_nm[1] == pytest.approx(-0.03, abs=0.01)  # 12-bit torque over +-12 N m
+        if inject == "silent":
+            servos.silent.add(2)
+            assert "motor 2 silent" in _ticks(drv, 2).fault
+        elif inject == "malformed":
+            servos.malformed.add(1)
+            assert "motor 1: malformed reply" in _ticks(drv, 2).fault
+    servos.stop()
