@@ -18,6 +18,7 @@ DRIVERS: dict[str, tuple[str, str]] = {
     "replay": ("drivers.replay", "ReplayDriver"),
     "ads": ("drivers.ads", "AdsDriver"),
     "can": ("drivers.can", "CanDriver"),
+    "can-replay": ("drivers.can_replay", "CanReplayDriver"),
 }
 """Driver name -> (module, class)."""
 

@@ -91,6 +91,9 @@ def _make_driver(args: argparse.Namespace, rf: Any) -> tuple[Any, Any]:
     if args.driver == "replay":
         if not args.log:
             raise SystemExit("hopper run --driver replay needs --log LOG")
+        if Path(args.log).suffix in (".blf", ".log", ".asc"):  # raw CAN traffic
+            return open_driver("can-replay", path=args.log, protocol=args.can_protocol,
+                               servo_ids=tuple(args.servo_ids)), None
         return open_driver("replay", path=args.log), None
     if args.driver == "can" and args.sim_servos:
         # rehearsal: simulated moteus servos on the same (virtual) bus, the plant hanging

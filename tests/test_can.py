@@ -162,3 +162,35 @@ def test_mit_protocol_on_the_virtual_bus(request, inject):
             servos.malformed.add(1)
             assert "motor 1: malformed reply" in _ticks(drv, 2).fault
     servos.stop()
+
+
+@pytest.mark.parametrize("proto", ["moteus", "mit"])
+def test_recorded_traffic_replays_through_the_same_decoder(tmp_path, request, proto):
+    from drivers.can_replay import CanReplayDriver
+
+    channel = f"rep-{request.node.name}"
+    rf = load_robot("dfki")
+    sim = Simulator(rf.robot, SimOptions(actuator_limits="torque", clamped=True))
+    sim.reset(np.array([0.5, 0.4, -0.8]))
+    servos = SimServos({"interface": "virtual", "channel": channel}, sim,
+                       can_protocol=proto).start()
+    path = tmp_path / "traffic.blf"
+    live = []
+    with CanDriver(interface="virtual", channel=channel, reply_timeout_s=0.005,
+                   record_to=str(path), protocol=proto) as drv:
+        c = Command()
+        c.tau_nm[:] = (0.02, -0.03)
+        drv.read()
+        for _ in range(40):
+            drv.write(c)
+            m = drv.read()
+            live.append(m.q.copy())
+    servos.stop()
+    rep = CanReplayDriver(path, protocol=proto)
+    assert len(rep.ticks) >= 40
+    with rep:
+        seen = []
+        while not rep.done:
+            seen.append(rep.read().q.copy())
+            rep.write(Command())
+    np.testing.assert_allclose(seen[-1], live[-1], atol=1e-9)
