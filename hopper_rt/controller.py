@@ -206,7 +206,7 @@ class Controller:
         s.min_vy_m_s = 0.0
 
     def update(self, t_s: float, q: np.ndarray, dq: np.ndarray, contact: bool,
-               est: HeightEstimate) -> np.ndarray:
+               est: HeightEstimate, kin: LegKinematics | None = None) -> np.ndarray:
         """One control tick.
 
         Args:
@@ -215,12 +215,15 @@ class Controller:
             dq: hip and knee velocities [rad/s].
             contact: debounced foot contact.
             est: the height estimate of this tick.
+            kin: this tick's :meth:`kinematics` of ``q, dq`` if the caller already computed it
+                (the runtime does, for the estimator); computed here otherwise.
 
         Returns:
             The hip and knee torque commands [N m] (the state's preallocated array).
         """
         s = self.state
-        kin = self.kinematics(q, dq)
+        if kin is None or kin is not self.kin:
+            kin = self.kinematics(q, dq)
         ph = s.phase
         # --- transitions ---
         if ph == Phase.FLIGHT and not contact:
@@ -280,7 +283,7 @@ class Controller:
                 # the ground with zero force (and stubbing the foot when the PD extends it).
                 s.takeoff_angle_rad = float(q[0])
                 self._enter(Phase.FLIGHT, t_s)
-                return self.update(t_s, q, dq, contact, est)
+                return self.update(t_s, q, dq, contact, est, kin)
             s.pushed = s.pushed or f > 0.0
             if c.stance_force_mode == "contact":
                 self._contact_consistent(tau, q, dq, kin, f)

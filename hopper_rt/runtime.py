@@ -251,7 +251,7 @@ class Runtime:
                     ctl.state.target_m = self.target(meas.t_s)
                 if sup.latched and ctl.state.phase != Phase.SAFE:
                     ctl.force_safe(meas.t_s)
-                tau = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e)
+                tau = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e, kin)
                 overrun_prev = last_overrun
                 out = sup.check(meas, tau, missed_frames=drv.last_gap, stale_ticks=drv.repeats,
                                 out_of_order=drv.went_back, overrun=overrun_prev,

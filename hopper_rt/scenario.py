@@ -221,7 +221,7 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
         kin = ctl.kinematics(meas.q, meas.dq)
         e = est.update(meas.t_s, meas.contact, kin)
         ctl.state.target_m = target_fn(meas.t_s)
-        tau = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e)
+        tau = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e, kin)
         rec1["t"][i] = meas.t_s
         rec1["contact"][i] = meas.contact
         rec1["phase"][i] = int(ctl.state.phase)
