@@ -29,13 +29,13 @@ from .residual import Equations
 
 __all__ = ["Candidate", "Diagnosis", "diagnose", "SEPARATING_EXPERIMENTS"]
 
+_HANGING_SEPARATES_JOINT_FROM_RAIL = (
+    "a hanging test (base clamped): with the foot pinned the joint and rail speeds are "
+    "proportional, hanging only the joints move")
+
 SEPARATING_EXPERIMENTS: dict[frozenset[str], str] = {
-    frozenset({"joint_coulomb", "rail_coulomb"}):
-        "a hanging test (base clamped): with the foot pinned the joint and rail speeds are "
-        "proportional, hanging only the joints move",
-    frozenset({"joint_viscous", "rail_viscous"}):
-        "a hanging test (base clamped): with the foot pinned the joint and rail speeds are "
-        "proportional, hanging only the joints move",
+    frozenset({"joint_coulomb", "rail_coulomb"}): _HANGING_SEPARATES_JOINT_FROM_RAIL,
+    frozenset({"joint_viscous", "rail_viscous"}): _HANGING_SEPARATES_JOINT_FROM_RAIL,
     frozenset({"payload", "torque_scale"}):
         "a hanging test (base clamped): a payload on the base does not load the joints, a "
         "torque-constant error shows in every joint torque",

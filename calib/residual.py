@@ -155,50 +155,36 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
             blk = block_base + min(int((s.t[i] - t0) / (t1 - t0 + 1e-12) * blocks_per_segment),
                                    blocks_per_segment - 1)
             gi = offset + i
-            if ph == "hanging":
-                for row, nm in ((1, "hip"), (2, "knee")):
-                    p = np.zeros(3)
-                    p[row] = 1.0
-                    rows_r.append(rho[row])
-                    rows_name.append(nm)
-                    rows_proj.append(p)
-                    rows_scale.append(abs(s.tau[i, row - 1]))
-                    rows_phase.append(ph)
-                    rows_block.append(blk)
-                    rows_sample.append(gi)
-                    rows_t.append(s.t[i])
-                    rows_seg.append(si)
-                    rows_vel.append(s.v[i, row])
-            elif ph == "flight":
-                for row, nm in ((0, "rail"), (1, "hip"), (2, "knee")):
-                    p = np.zeros(3)
-                    p[row] = 1.0
-                    rows_r.append(rho[row])
-                    rows_name.append(nm)
-                    rows_proj.append(p)
-                    rows_scale.append(abs(idv[row]) if row == 0 else abs(s.tau[i, row - 1]))
-                    rows_phase.append(ph)
-                    rows_block.append(blk)
-                    rows_sample.append(gi)
-                    rows_t.append(s.t[i])
-                    rows_seg.append(si)
-                    rows_vel.append(s.v[i, row])
-            else:  # stance phases: the contact force drops out along the null vector
-                J = model.jacobian_foot_world(s.q[i])
-                nvec = _null_vector(J)
-                if nvec @ s.v[i] < 0:
-                    nvec = -nvec
-                rows_r.append(float(nvec @ rho))
-                rows_name.append("stance_power")
-                rows_proj.append(nvec)
-                tau3 = np.array([0.0, s.tau[i, 0], s.tau[i, 1]])
-                rows_scale.append(abs(float(nvec @ tau3)))
+
+            def add(r: float, name: str, proj: np.ndarray, scale: float, vel: float) -> None:
+                rows_r.append(r)
+                rows_name.append(name)
+                rows_proj.append(proj)
+                rows_scale.append(scale)
+                rows_vel.append(vel)
                 rows_phase.append(ph)
                 rows_block.append(blk)
                 rows_sample.append(gi)
                 rows_t.append(s.t[i])
                 rows_seg.append(si)
-                rows_vel.append(float(np.linalg.norm(s.v[i])))
+
+            if ph in ("hanging", "flight"):
+                # hanging: the rail row carries the clamp force; flight: no contact force
+                rows = ((1, "hip"), (2, "knee")) if ph == "hanging" else \
+                    ((0, "rail"), (1, "hip"), (2, "knee"))
+                for row, nm in rows:
+                    p = np.zeros(3)
+                    p[row] = 1.0
+                    scale = abs(idv[row]) if row == 0 else abs(s.tau[i, row - 1])
+                    add(rho[row], nm, p, scale, s.v[i, row])
+            else:  # stance phases: the contact force drops out along the null vector
+                J = model.jacobian_foot_world(s.q[i])
+                nvec = _null_vector(J)
+                if nvec @ s.v[i] < 0:
+                    nvec = -nvec
+                tau3 = np.array([0.0, s.tau[i, 0], s.tau[i, 1]])
+                add(float(nvec @ rho), "stance_power", nvec, abs(float(nvec @ tau3)),
+                    float(np.linalg.norm(s.v[i])))
         qs.append(s.q)
         vs.append(s.v)
         as_.append(s.a)
