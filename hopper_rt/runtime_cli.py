@@ -301,6 +301,20 @@ def replay_log_fn() -> Any:
     return replay_log
 
 
+def cmd_log_import_scope(args: argparse.Namespace) -> int:
+    """hopper log import-scope SCOPE.csv -o log.csv."""
+    from .scope_import import DEFAULT_MAP, import_scope, parse_pairs
+
+    try:
+        mapping = {**DEFAULT_MAP, **parse_pairs(args.map, "map")}
+        scales = {k: float(v) for k, v in parse_pairs(args.scale, "scale").items()}
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
+    out = import_scope(args.scope, args.output, mapping, scales)
+    print(f"wrote {out}")
+    return 0
+
+
 def cmd_log_export(args: argparse.Namespace) -> int:
     """hopper log export LOG --to csv|parquet."""
     from .replay import export_log
@@ -535,6 +549,14 @@ def add_commands(sub: Any) -> None:
 
     lg = sub.add_parser("log", help="log tools")
     lsub = lg.add_subparsers(dest="log_command", required=True)
+    im = lsub.add_parser("import-scope", help="TwinCAT Scope CSV -> interchange CSV (pytcs)")
+    im.add_argument("scope")
+    im.add_argument("--map", default=None, metavar="COL=CHANNEL,...",
+                    help="interchange column = Scope channel (default: the PLC reference names)")
+    im.add_argument("--scale", default=None, metavar="COL=FACTOR,...",
+                    help="multiply columns, e.g. q_hip=0.0526315 for a motor-side channel")
+    im.add_argument("-o", "--output", required=True)
+    im.set_defaults(func=cmd_log_import_scope)
     ex = lsub.add_parser("export", help="export a log to CSV or Parquet")
     ex.add_argument("log")
     ex.add_argument("--to", choices=("csv", "parquet"), required=True)
