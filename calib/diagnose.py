@@ -278,7 +278,8 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
             if c.improvement < 0.5 * best.improvement or c.force.size == 0:
                 continue
             corr = np.corrcoef(best.force, c.force)[0, 1] if np.std(c.force) > 0 else 0.0
-            if corr > 0.97 and c.improvement > best.improvement - 0.05:
+            if corr > 0.97 and c.improvement > best.improvement - 0.05 and \
+                    c.effect not in group:
                 group.append(c.effect)
         if len(group) > 1:
             exps = [v for k, v in SEPARATING_EXPERIMENTS.items() if k <= set(group)]

@@ -27,6 +27,10 @@ __all__ = ["Equations", "build_equations", "EQUATIONS"]
 
 EQUATIONS = ("hip", "knee", "rail", "stance_power")
 
+CLUTCH_MARGIN = 0.55
+"""Samples with a joint torque above this fraction of the clutch threshold are skipped: the
+clutch budget depends on the rotor acceleration and the slip is not observed."""
+
 
 @dataclass
 class Equations:
@@ -139,9 +143,11 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
                 continue
             if ph == "flight" and not seg.has_rail:
                 continue
+            th, tk = s.tau[i, 0], s.tau[i, 1]
+            if clutch is not None and max(abs(th), abs(tk)) > CLUTCH_MARGIN * clutch[0]:
+                continue  # near the clutch threshold: whether it slips is not known exactly
             idv = model.inverse_dynamics(s.q[i], s.v[i], s.a[i])
             rho = idv.copy()
-            th, tk = s.tau[i, 0], s.tau[i, 1]
             if clutch is not None:
                 # the clutch carries tau - I_act qdd up to the slip threshold: known actuator
                 # physics, part of every model (thesis 5)

@@ -370,7 +370,7 @@ class EncoderOffset(Effect):
 
     name = "encoder_offset"
     kind = "sensing"
-    params = _per_joint("rad", 0.0, -math.pi, math.pi)
+    params = _per_joint("rad", 0.0, -0.2, 0.2)  # beyond 11 deg it is a mounting error
 
     def regressor(self, s: Samples, model: HopperModel | None = None) -> np.ndarray:
         return _rnea_dq(s, model, (HIP, KNEE))

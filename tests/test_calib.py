@@ -198,3 +198,10 @@ def test_hidden_rail_friction_in_jumping_data(tmp_path_factory, ghent):
     d = diagnose(eq, model)
     assert d.missing and d.missing[0].effect == "rail_viscous"
     assert d.missing[0].params["b"] == pytest.approx(5.5, rel=0.2)  # 0.5 nominal + 5 hidden
+
+
+@pytest.mark.slow
+def test_no_hidden_effect_in_jumping_data_reports_nothing(tmp_path_factory, ghent):
+    logs = _make_logs(tmp_path_factory, {}, seed=4, experiments=("jumping",))
+    eq, model = _analyse(logs, ghent.robot)
+    assert diagnose(eq, model).missing == []
