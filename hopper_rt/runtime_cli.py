@@ -405,8 +405,8 @@ def cmd_calib(args: argparse.Namespace) -> int:
 
     rf = load_robot_args(args)
     if args.driver != "sim":
-        raise SystemExit("hopper calib: only --driver sim here; on the rig use the same "
-                         "procedure through --driver ads|can (see the README)")
+        raise SystemExit("hopper calib: only --driver sim is wired to this command so far (the "
+                         "procedure itself works on any driver: hopper_rt.benchcal)")
     plant = rf.robot
     if args.sim_effect:
         from calib.synth import parse_effect_spec, truth_robot

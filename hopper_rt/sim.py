@@ -480,7 +480,6 @@ class Simulator:
     def _start_slide(self, why: str) -> None:
         J = self.model.jacobian_foot_world(self.q)
         vt = float(J[0] @ self.v)
-        a, _ = self._accel(self.q, self.v, self.tau_applied, STICK)
         # Direction of incipient sliding: the sign of the tangential force excess.
         _, lam = self._accel(self.q, self.v, self.tau_applied, STICK)
         self._slide_sign = math.copysign(1.0, vt if abs(vt) > 1e-6 else -lam[0])
