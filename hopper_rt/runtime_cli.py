@@ -405,8 +405,19 @@ def cmd_calib(args: argparse.Namespace) -> int:
 
     rf = load_robot_args(args)
     if args.driver != "sim":
-        raise SystemExit("hopper calib: only --driver sim is wired to this command so far (the "
-                         "procedure itself works on any driver: hopper_rt.benchcal)")
+        from drivers import open_driver
+
+        args.stage = "hanging"  # the calibration runs with the hanging stage's limits
+        drv = open_driver(args.driver, **_driver_kwargs(args, rf))
+        drv.calibration = rf.robot.calibration
+        with drv:
+            if hasattr(drv, "arm"):
+                drv.arm()
+            try:
+                res = calib_zero(drv, rf) if args.what == "zero" else calib_signs(drv, rf)
+            except RuntimeError as err:
+                raise SystemExit(f"hopper calib {args.what}: refused: {err}") from None
+        return _calib_report(args, res)
     plant = rf.robot
     if args.sim_effect:
         from calib.synth import parse_effect_spec, truth_robot
@@ -421,6 +432,13 @@ def cmd_calib(args: argparse.Namespace) -> int:
             res = calib_zero(drv, rf) if args.what == "zero" else calib_signs(drv, rf)
         except RuntimeError as err:
             raise SystemExit(f"hopper calib {args.what}: refused: {err}") from None
+    return _calib_report(args, res)
+
+
+def _calib_report(args: argparse.Namespace, res: dict[str, Any]) -> int:
+    """Print (and with --write store) a calibration result."""
+    from .cli import emit
+
     table = {k: res[k] for k in ("zero_hip_rad", "zero_knee_rad", "sign_hip", "sign_knee")}
     if args.model and args.write:
         from calib.modelfile import replace_table
@@ -539,7 +557,16 @@ def add_commands(sub: Any) -> None:
     cb = sub.add_parser("calib", help="bench calibration: encoder zeros, signs and gear ratio")
     cb.add_argument("what", choices=("zero", "signs"))
     add_robot_args(cb)
-    cb.add_argument("--driver", default="sim", choices=("sim",))
+    cb.add_argument("--driver", default="sim", choices=("sim", "ads", "can"))
+    cb.add_argument("--ams-net-id", default="127.0.0.1.1.1")
+    cb.add_argument("--ads-ip", default="127.0.0.1")
+    cb.add_argument("--ads-port", type=int, default=851)
+    cb.add_argument("--ads-timeout-ms", type=int, default=50)
+    cb.add_argument("--can-interface", default="socketcan")
+    cb.add_argument("--can-channel", default="can0")
+    cb.add_argument("--servo-ids", type=int, nargs=2, default=(1, 2))
+    cb.add_argument("--can-protocol", choices=("moteus", "mit"), default="moteus")
+    cb.add_argument("--can-record", default=None)
     cb.add_argument("--write", action="store_true", help="write [calibration] into --model FILE")
     cb.add_argument("--sim-effect", action="append", default=None, metavar="NAME:k=v",
                     help="(sim) a hidden effect of the simulated plant, e.g. "
