@@ -400,7 +400,7 @@ def cmd_calib(args: argparse.Namespace) -> int:
     from drivers.sim import SimDriver
 
     from .benchcal import REFERENCE_POSE, calib_signs, calib_zero
-    from .cli import emit, load_robot_args
+    from .cli import load_robot_args
     from .sim import SimOptions
 
     rf = load_robot_args(args)
@@ -458,6 +458,23 @@ def _calib_report(args: argparse.Namespace, res: dict[str, Any]) -> int:
     return 0
 
 
+def add_driver_args(p: argparse.ArgumentParser) -> None:
+    """The hardware drivers' options (ADS and CAN), shared by run, stage and calib."""
+    g = p.add_argument_group("ADS (Beckhoff PLC)")
+    g.add_argument("--ams-net-id", default="127.0.0.1.1.1", help="AMS net id of the PLC")
+    g.add_argument("--ads-ip", default="127.0.0.1", help="IP address of the PLC")
+    g.add_argument("--ads-port", type=int, default=851, help="AMS port (TwinCAT 3: 851)")
+    g.add_argument("--ads-timeout-ms", type=int, default=50, help="ADS timeout")
+    g = p.add_argument_group("CAN (moteus / T-Motor)")
+    g.add_argument("--can-interface", default="socketcan", help="python-can interface")
+    g.add_argument("--can-channel", default="can0", help="channel")
+    g.add_argument("--servo-ids", type=int, nargs=2, default=(1, 2), metavar=("HIP", "KNEE"))
+    g.add_argument("--can-protocol", choices=("moteus", "mit"), default="moteus",
+                   help="moteus (qdd100, CAN-FD) or MIT mini-cheetah (T-Motor AK)")
+    g.add_argument("--can-record", default=None, metavar="FILE.blf|.log",
+                   help="record the raw frames with can.Logger")
+
+
 def add_commands(sub: Any) -> None:
     """Register run, bench, replay, log, faults, stage, sweep and calib."""
     from .cli import add_output_args, add_robot_args
@@ -478,19 +495,9 @@ def add_commands(sub: Any) -> None:
                    help="(sim, replay) as fast as possible instead of real time")
     r.add_argument("--rt", action="store_true", help="request SCHED_FIFO (needs privileges)")
     r.add_argument("--log", default=None, help="(replay) the log to feed")
-    r.add_argument("--ams-net-id", default="127.0.0.1.1.1", help="(ads) AMS net id of the PLC")
-    r.add_argument("--ads-ip", default="127.0.0.1", help="(ads) IP address of the PLC")
-    r.add_argument("--ads-port", type=int, default=851, help="(ads) AMS port (TwinCAT 3: 851)")
-    r.add_argument("--ads-timeout-ms", type=int, default=50, help="(ads) ADS timeout")
-    r.add_argument("--can-interface", default="socketcan", help="(can) python-can interface")
-    r.add_argument("--can-channel", default="can0", help="(can) channel")
-    r.add_argument("--servo-ids", type=int, nargs=2, default=(1, 2), metavar=("HIP", "KNEE"))
-    r.add_argument("--can-protocol", choices=("moteus", "mit"), default="moteus",
-                   help="(can) moteus (qdd100, CAN-FD) or MIT mini-cheetah (T-Motor AK)")
+    add_driver_args(r)
     r.add_argument("--sim-servos", action="store_true",
                    help="(can) simulated moteus servos on the bus (use --can-interface virtual)")
-    r.add_argument("--can-record", default=None, metavar="FILE.blf|.log",
-                   help="(can) record the raw frames with can.Logger")
     add_output_args(r, "run")
     r.set_defaults(func=cmd_run, realtime=True)
 
@@ -526,15 +533,7 @@ def add_commands(sub: Any) -> None:
     sg.add_argument("--driver", default="sim", choices=("sim", "ads", "can"),
                     help="sim: the stage's simulated rig with a scripted pull; ads/can: the "
                          "bench, the operator pulls")
-    sg.add_argument("--ams-net-id", default="127.0.0.1.1.1")
-    sg.add_argument("--ads-ip", default="127.0.0.1")
-    sg.add_argument("--ads-port", type=int, default=851)
-    sg.add_argument("--ads-timeout-ms", type=int, default=50)
-    sg.add_argument("--can-interface", default="socketcan")
-    sg.add_argument("--can-channel", default="can0")
-    sg.add_argument("--servo-ids", type=int, nargs=2, default=(1, 2))
-    sg.add_argument("--can-protocol", choices=("moteus", "mit"), default="moteus")
-    sg.add_argument("--can-record", default=None)
+    add_driver_args(sg)
     sg.add_argument("--no-pull", action="store_true", help="no scripted pull (expect no trip)")
     add_output_args(sg, "stage")
     sg.set_defaults(func=cmd_stage)
@@ -558,15 +557,7 @@ def add_commands(sub: Any) -> None:
     cb.add_argument("what", choices=("zero", "signs"))
     add_robot_args(cb)
     cb.add_argument("--driver", default="sim", choices=("sim", "ads", "can"))
-    cb.add_argument("--ams-net-id", default="127.0.0.1.1.1")
-    cb.add_argument("--ads-ip", default="127.0.0.1")
-    cb.add_argument("--ads-port", type=int, default=851)
-    cb.add_argument("--ads-timeout-ms", type=int, default=50)
-    cb.add_argument("--can-interface", default="socketcan")
-    cb.add_argument("--can-channel", default="can0")
-    cb.add_argument("--servo-ids", type=int, nargs=2, default=(1, 2))
-    cb.add_argument("--can-protocol", choices=("moteus", "mit"), default="moteus")
-    cb.add_argument("--can-record", default=None)
+    add_driver_args(cb)
     cb.add_argument("--write", action="store_true", help="write [calibration] into --model FILE")
     cb.add_argument("--sim-effect", action="append", default=None, metavar="NAME:k=v",
                     help="(sim) a hidden effect of the simulated plant, e.g. "
