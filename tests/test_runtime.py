@@ -84,10 +84,12 @@ def test_log_is_complete_and_replay_reproduces_commands(ghent, tmp_path):
 
 
 WRITER_SCRIPT = textwrap.dedent("""
+    # argv: folder, background (0/1), pause every N rows, pause [s]
     import sys, time
-    import numpy as np
     from hopper_rt.logs import LogWriter
-    w = LogWriter(sys.argv[1], ["t", "q_hip", "q_knee", "tau_hip", "tau_knee"], {{}})
+    w = LogWriter(sys.argv[1], ["t", "q_hip", "q_knee", "tau_hip", "tau_knee"], {},
+                  background=sys.argv[2] == "1")
+    every, pause = int(sys.argv[3]), float(sys.argv[4])
     i = 0
     print("ready", flush=True)
     while True:
@@ -95,14 +97,14 @@ WRITER_SCRIPT = textwrap.dedent("""
         r[:] = (i * 1e-3, 0.1, -0.2, float(i), -float(i))
         w.commit()
         i += 1
-        if i % 100 == 0:
-            time.sleep(0.01)
+        if i % every == 0:
+            time.sleep(pause)
 """)
 
 
 def test_log_survives_kill_9(tmp_path):
     folder = tmp_path / "crash"
-    p = subprocess.Popen([sys.executable, "-c", WRITER_SCRIPT.format(), str(folder)],
+    p = subprocess.Popen([sys.executable, "-c", WRITER_SCRIPT, str(folder), "0", "100", "0.01"],
                          stdout=subprocess.PIPE, text=True)
     assert p.stdout.readline().strip() == "ready"
     time.sleep(0.5)
@@ -115,25 +117,10 @@ def test_log_survives_kill_9(tmp_path):
     np.testing.assert_allclose(log.t, np.arange(n) * 1e-3)
 
 
-LOOP_SCRIPT = textwrap.dedent("""
-    import sys, time
-    from hopper_rt.logs import LogWriter
-    w = LogWriter(sys.argv[1], ["t", "q_hip", "q_knee", "tau_hip", "tau_knee"], {}, background=True)
-    i = 0
-    print("ready", flush=True)
-    while True:
-        r = w.row()
-        r[:] = (i * 1e-3, 0.1, -0.2, float(i), -float(i))
-        w.commit()
-        i += 1
-        time.sleep(0.0002)
-""")
-
-
 def test_background_writer_saves_every_committed_row_when_the_loop_is_killed(tmp_path):
     folder = tmp_path / "crash-bg"
-    p = subprocess.Popen([sys.executable, "-c", LOOP_SCRIPT, str(folder)], stdout=subprocess.PIPE,
-                         text=True)
+    p = subprocess.Popen([sys.executable, "-c", WRITER_SCRIPT, str(folder), "1", "1", "0.0002"],
+                         stdout=subprocess.PIPE, text=True)
     assert p.stdout.readline().strip() == "ready"
     time.sleep(0.8)
     os.kill(p.pid, signal.SIGKILL)
