@@ -102,14 +102,18 @@ WRITER_SCRIPT = textwrap.dedent("""
 """)
 
 
-def test_log_survives_kill_9(tmp_path):
-    folder = tmp_path / "crash"
-    p = subprocess.Popen([sys.executable, "-c", WRITER_SCRIPT, str(folder), "0", "100", "0.01"],
-                         stdout=subprocess.PIPE, text=True)
+def _write_then_kill_9(folder, background, every, pause, seconds):
+    p = subprocess.Popen([sys.executable, "-c", WRITER_SCRIPT, str(folder), background,
+                          str(every), str(pause)], stdout=subprocess.PIPE, text=True)
     assert p.stdout.readline().strip() == "ready"
-    time.sleep(0.5)
+    time.sleep(seconds)
     os.kill(p.pid, signal.SIGKILL)
     p.wait()
+
+
+def test_log_survives_kill_9(tmp_path):
+    folder = tmp_path / "crash"
+    _write_then_kill_9(folder, "0", 100, 0.01, 0.5)
     log = read_log(folder)  # no log.csv: read from the binary blocks
     n = len(log)
     assert n >= 1000 and n % 100 == 0  # whole blocks, nothing torn
@@ -119,12 +123,7 @@ def test_log_survives_kill_9(tmp_path):
 
 def test_background_writer_saves_every_committed_row_when_the_loop_is_killed(tmp_path):
     folder = tmp_path / "crash-bg"
-    p = subprocess.Popen([sys.executable, "-c", WRITER_SCRIPT, str(folder), "1", "1", "0.0002"],
-                         stdout=subprocess.PIPE, text=True)
-    assert p.stdout.readline().strip() == "ready"
-    time.sleep(0.8)
-    os.kill(p.pid, signal.SIGKILL)
-    p.wait()
+    _write_then_kill_9(folder, "1", 1, 0.0002, 0.8)
     deadline = time.time() + 10
     n_prev = -1
     while time.time() < deadline:  # the orphaned writer drains the ring, then exits
