@@ -113,23 +113,26 @@ class AdsDriver(Driver):
         """Zero torque with a live heartbeat until the PLC watchdog is armed (the PLC starts
         tripped and re-arms only on a rising enable with a live heartbeat)."""
         off, on = Command(enable=False), Command(enable=True)
-        self._write(off)
-        time.sleep(0.003)
         t_end = time.monotonic() + timeout_s
         while time.monotonic() < t_end:
-            self._write(on)
-            time.sleep(0.002)
-            if self.conn is None:
-                return  # the connection broke: read() reports it as a fault
-            try:
-                raw = self.conn.read(ADSIGRP_SYM_VALBYHND, self.handles["stState"],
-                                     self._state_t, return_ctypes=True)
-            except pyads.ADSError as err:
-                self._lost(err)
-                return
-            if not STATE.struct.unpack(bytes(raw))[10]:  # bWatchdogTripped
-                self._enable_sent = True
-                return
+            # a falling then a rising enable edge, each seen by at least one PLC cycle; repeated
+            # if a stall of the PC re-tripped the watchdog in between
+            self._write(off)
+            time.sleep(0.003)
+            for _ in range(10):
+                self._write(on)
+                time.sleep(0.002)
+                if self.conn is None:
+                    return  # the connection broke: read() reports it as a fault
+                try:
+                    raw = self.conn.read(ADSIGRP_SYM_VALBYHND, self.handles["stState"],
+                                         self._state_t, return_ctypes=True)
+                except pyads.ADSError as err:
+                    self._lost(err)
+                    return
+                if not STATE.struct.unpack(bytes(raw))[10]:  # bWatchdogTripped
+                    self._enable_sent = True
+                    return
         raise DriverError("the PLC watchdog did not arm within 1 s (is the PLC program "
                           "running and the heartbeat reaching it?)")
 

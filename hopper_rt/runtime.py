@@ -214,7 +214,8 @@ class Runtime:
         stats = RunStats(lateness_us=np.zeros(ticks), compute_us=np.zeros(ticks),
                          driver_us=np.zeros(ticks), realtime=dict(rt or {}))
         w = self.writer
-        ix = w.index if w is not None else {}
+        if w is not None and w.columns != LOG_COLUMNS:
+            raise ValueError("the runtime's log writer must have LOG_COLUMNS")
         ctl, est, sup, drv = self.controller, self.estimator, self.supervisor, self.driver
         cmd = self.command
         clock = self.clock
@@ -266,30 +267,20 @@ class Runtime:
                     stats.error = meas.fault
                 t3 = clock.now_ns()
                 if w is not None:
-                    r = w.row()
-                    r[ix["t"]] = t_start + k * period * 1e-9  # tick time: strictly increasing
-                    r[ix["t_meas"]] = meas.t_s  # the sample's own time stamp (driver clock)
+                    # one row in LOG_COLUMNS order, written with a single slice assignment
                     if self.truth is not None:
-                        r[ix["q_rail"]], r[ix["dq_rail"]] = self.truth()
+                        rail, drail = self.truth()
                     else:
-                        r[ix["q_rail"]] = meas.q_rail_m
-                        r[ix["dq_rail"]] = math.nan
-                    r[ix["q_hip"]], r[ix["q_knee"]] = meas.q[0], meas.q[1]
-                    r[ix["dq_hip"]], r[ix["dq_knee"]] = meas.dq[0], meas.dq[1]
-                    r[ix["tau_hip"]], r[ix["tau_knee"]] = meas.tau_nm[0], meas.tau_nm[1]
-                    r[ix["tau_cmd_hip"]], r[ix["tau_cmd_knee"]] = tau[0], tau[1]
-                    r[ix["contact"]] = 1.0 if meas.contact else 0.0
-                    r[ix["tau_out_hip"]], r[ix["tau_out_knee"]] = out[0], out[1]
-                    r[ix["phase"]] = int(ctl.state.phase)
-                    r[ix["y_est"]], r[ix["dy_est"]], r[ix["var_y"]] = e.y_m, e.dy_m_s, e.var_y
-                    r[ix["target"]] = ctl.state.target_m
-                    r[ix["safety_latched"]] = 1.0 if sup.latched else 0.0
+                        rail, drail = meas.q_rail_m, math.nan
                     ff = sup.first_fault
-                    r[ix["trip_code"]] = int(ff.code) if ff is not None else 0
-                    r[ix["seq"]] = meas.seq
-                    r[ix["lateness_us"]] = lateness * 1e-3
-                    r[ix["compute_us"]] = (t2 - t1) * 1e-3
-                    r[ix["driver_us"]] = (t1 - t0 + t3 - t2) * 1e-3
+                    q, dq, tm = meas.q, meas.dq, meas.tau_nm
+                    w.row()[:] = (
+                        t_start + k * period * 1e-9, meas.t_s, rail, q[0], q[1], drail, dq[0],
+                        dq[1], tm[0], tm[1], tau[0], tau[1], 1.0 if meas.contact else 0.0,
+                        out[0], out[1], int(ctl.state.phase), e.y_m, e.dy_m_s, e.var_y,
+                        ctl.state.target_m, 1.0 if sup.latched else 0.0,
+                        int(ff.code) if ff is not None else 0, meas.seq, lateness * 1e-3,
+                        (t2 - t1) * 1e-3, (t1 - t0 + t3 - t2) * 1e-3)
                     w.commit()
                 t4 = clock.now_ns()
                 compute = (t2 - t1) + (t4 - t3)

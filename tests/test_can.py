@@ -47,8 +47,9 @@ def rig(request):
     sim.reset(np.array([0.5, 0.4, -0.8]))
     servos = SimServos({"interface": "virtual", "channel": channel}, sim,
                        joint_ratio=(1.0, 2.0)).start()
+    # generous reply window: the simulated servos share this process (and this VM's 2 cores)
     drv = CanDriver(interface="virtual", channel=channel, joint_ratio=(1.0, 2.0),
-                    reply_timeout_s=0.005)
+                    reply_timeout_s=0.02)
     drv.open()
     yield drv, servos, sim, rf
     drv.close()
@@ -111,7 +112,9 @@ def test_full_pipeline_trips_safely_on_a_fault(rig):
     sup = Supervisor(dataclasses.replace(rf.safety.stage("ground"), overrun_trip_ticks=100))
     ctl.reset(Phase.FLIGHT)
     est.reset(0.5, False)
-    rt = Runtime(drv, ctl, est, sup, None, realtime=True)
+    # as fast as the servos answer: the simulated servos are a thread of this process, and a
+    # deadline spin would compete with them for the interpreter lock (README, CAN rehearsal)
+    rt = Runtime(drv, ctl, est, sup, None, realtime=False)
     stats = rt.run(duration_s=2.0)
     assert stats.ticks == 2000 and not sup.latched, [f.as_dict() for f in sup.faults[:2]]
     assert abs(sim.q[1] - rf.controller.flight.angle_rad) < 0.1  # the flight PD holds the leg
