@@ -1,10 +1,10 @@
 """The fixed-rate runtime: driver read -> estimator -> controller -> safety -> driver write -> log.
 
 One tick per control period on absolute deadlines of a monotonic clock (``next += period``, no
-drift). Each tick sleeps until shortly before its deadline, then spins. A tick that ends after
-the next deadline is an overrun: it is counted and the loop resynchronises to the next future
-slot of the grid (it never bursts to catch up). Start lateness and compute time of every tick
-go into the log.
+drift). The loop busy-waits to each deadline (or, with ``wait="sleep"``, sleeps until shortly
+before it and then spins). A tick that ends after the next deadline is an overrun: it is
+counted and the loop resynchronises to the next future slot of the grid (it never bursts to
+catch up). Start lateness and compute time of every tick go into the log.
 
 Python hazards and what is done about them:
 
@@ -58,13 +58,21 @@ class Clock(Protocol):
 
 
 class MonotonicClock:
-    """``time.perf_counter_ns`` with sleep-then-spin.
+    """``time.perf_counter_ns``; waits by spinning, or by sleeping and then spinning.
 
     Args:
-        spin_ns: spin this long before the deadline instead of sleeping (OS sleep jitter).
+        wait: ``"spin"`` busy-waits to every deadline: the loop's CPU never goes idle. On this
+            2-core VM that halves the compute tail and removes most missed deadlines (a vCPU
+            that halts between ticks wakes up late and runs the next tick cold; ``hopper bench``
+            measures both). It costs one core at 100 %, which the loop owns anyway (pinned).
+            ``"sleep"`` sleeps to ``spin_ns`` before the deadline, then spins (saves the core).
+        spin_ns: with ``wait="sleep"``, spin this long before the deadline (OS sleep jitter).
     """
 
-    def __init__(self, spin_ns: int = 200_000) -> None:
+    def __init__(self, wait: str = "spin", spin_ns: int = 200_000) -> None:
+        if wait not in ("spin", "sleep"):
+            raise ValueError(f"wait must be 'spin' or 'sleep', not {wait!r}")
+        self.wait = wait
         self.spin_ns = spin_ns
 
     def now_ns(self) -> int:
@@ -72,11 +80,13 @@ class MonotonicClock:
         return time.perf_counter_ns()
 
     def sleep_until(self, deadline_ns: int) -> None:
-        """Sleep to ``deadline - spin_ns``, then spin."""
-        remaining = deadline_ns - time.perf_counter_ns() - self.spin_ns
-        if remaining > 0:
-            time.sleep(remaining * 1e-9)
-        while time.perf_counter_ns() < deadline_ns:
+        """Return at ``deadline_ns`` (spinning; with ``wait="sleep"``, sleeping first)."""
+        now = time.perf_counter_ns
+        if self.wait == "sleep":
+            remaining = deadline_ns - now() - self.spin_ns
+            if remaining > 0:
+                time.sleep(remaining * 1e-9)
+        while now() < deadline_ns:
             pass
 
 

@@ -146,9 +146,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     folder = out_folder(args, "run")
     meta = run_meta(rf, args.driver, {"stage": args.stage, "command": sys.argv,
                                       "period_s": args.period})
+    # pin first: threads the driver starts (ADS router, simulated servos) share the loop's CPU
+    rt = realtime_setup(rt_priority=50 if args.rt else None) if args.realtime else {}
+    if args.realtime:
+        rt["busy_wait"] = args.wait == "spin"
     driver, truth = _make_driver(args, rf)
     driver.calibration = rf.robot.calibration
-    rt = realtime_setup(rt_priority=50 if args.rt else None) if args.realtime else {}
     writer = LogWriter(folder, LOG_COLUMNS, meta, background=True)
     with driver:
         m = driver.read()
@@ -156,7 +159,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             np.array([0.0, m.q[0], m.q[1]])), m.contact)
         ctl.reset(Phase.LIFTOFF if m.contact else Phase.FLIGHT, m.t_s)
         driver.reset_sequence()
-        runtime = Runtime(driver, ctl, est, sup, writer, clock=MonotonicClock(),
+        runtime = Runtime(driver, ctl, est, sup, writer, clock=MonotonicClock(args.wait),
                           period_s=args.period, realtime=args.realtime, truth=truth)
         previous = signal.getsignal(signal.SIGINT)
         with Progress("run") as prog:
@@ -188,15 +191,38 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_bench(args: argparse.Namespace) -> int:
-    """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed."""
+def _bench_loop(rf: Any, ticks: int, wait: str, folder: Path, label: str) -> RunStats:
+    """The real-time loop on the simulated rig (ballistic estimator, ground limits)."""
     from safety import Supervisor
 
     from drivers import open_driver
 
-    from .cli import emit, load_robot_args
     from .progress import Progress
     from .safety_config import load_safety
+    from .sim import SimOptions
+
+    model = HopperModel(rf.robot)
+    ctl = Controller(model, rf.controller)
+    est = BallisticEstimator(rf.robot.gravity_m_s2)
+    sup = Supervisor(load_safety(rf).stage("ground"))
+    drv = open_driver("sim", robot=rf.robot, options=SimOptions(actuator_limits="torque"),
+                      start_angle_rad=rf.controller.touchdown.start_angle_rad)
+    writer = LogWriter(folder, LOG_COLUMNS, {"bench": True, "wait": wait}, background=True)
+    with drv, Progress(label) as prog:
+        m = drv.read()
+        est.reset(float(drv.sim.q[0]), m.contact)
+        ctl.reset(Phase.LIFTOFF)
+        drv.reset_sequence()
+        run = Runtime(drv, ctl, est, sup, writer, clock=MonotonicClock(wait), realtime=True,
+                      truth=lambda: (float(drv.sim.q[0]), float(drv.sim.v[0])))
+        stats = run.run(ticks=ticks, progress=prog)
+    writer.close()
+    return stats
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed."""
+    from .cli import emit, load_robot_args
     from .scenario import run_jumping
     from .sim import SimOptions
 
@@ -204,27 +230,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
     results: dict[str, Any] = {}
     tmp = Path(args.out or "runs/bench")
     tmp.mkdir(parents=True, exist_ok=True)
-    # 1. the real-time loop on the simulated rig
-    model = HopperModel(rf.robot)
-    ctl = Controller(model, rf.controller)
-    est = BallisticEstimator(rf.robot.gravity_m_s2)
-    sup = Supervisor(load_safety(rf).stage("ground"))
-    drv = open_driver("sim", robot=rf.robot, options=SimOptions(actuator_limits="torque"),
-                      start_angle_rad=rf.controller.touchdown.start_angle_rad)
-    writer = LogWriter(tmp / "loop", LOG_COLUMNS, {"bench": True}, background=True)
+    # 1. the real-time loop on the simulated rig, busy-waiting (the default) and sleeping
     rt = realtime_setup()
-    with drv, Progress("bench: loop") as prog:
-        m = drv.read()
-        est.reset(float(drv.sim.q[0]), m.contact)
-        ctl.reset(Phase.LIFTOFF)
-        drv.reset_sequence()
-        run = Runtime(drv, ctl, est, sup, writer, realtime=True,
-                      truth=lambda: (float(drv.sim.q[0]), float(drv.sim.v[0])))
-        stats = run.run(ticks=args.ticks, progress=prog, rt=rt)
-    writer.close()
+    for wait in ("sleep", "spin"):
+        stats = _bench_loop(rf, args.ticks, wait, tmp / f"loop-{wait}", f"bench: loop ({wait})")
+        if wait == "sleep":
+            results["sleep_wait"] = stats.timing()
     results.update(stats.timing())
     results["ticks"] = stats.ticks
-    results["realtime"] = rt
+    results["realtime"] = {**rt, "busy_wait": True}
     # 2. log writer cost per row in the loop's process (background writer vs inline blocks)
     for mode, bg in (("log_writer_us_per_tick", True), ("log_writer_inline_us_per_tick", False)):
         w = LogWriter(tmp / f"logcost-{bg}", LOG_COLUMNS, {}, background=bg)
@@ -249,10 +263,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from .replay import replay_log
 
     t0 = time.perf_counter()
-    rep = replay_log(tmp / "loop", rf, out=tmp / "replay")
+    rep = replay_log(tmp / "loop-spin", rf, out=tmp / "replay")
     wall = time.perf_counter() - t0
     results["replay_speedup"] = round(rep["ticks"] * 1e-3 / wall, 2)
     results["replay_max_command_difference"] = rep["max_command_difference"]
+    sw = results["sleep_wait"]
     lines = ["hopper bench (medians of one run; machine noise applies)",
              f"  tick compute      p50 {results['tick_compute_p50_us']} us, p99 "
              f"{results['tick_compute_p99_us']} us, p99.9 {results['tick_compute_p999_us']} us, "
@@ -260,13 +275,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
              f"  start lateness    p99 {results['lateness_p99_us']} us",
              f"  missed deadlines  {results['missed_deadlines']} in {results['ticks']} ticks "
              f"({results['missed_per_10k']} per 10k)",
+             f"  --wait sleep      compute p99 {sw['tick_compute_p99_us']} us, p99.9 "
+             f"{sw['tick_compute_p999_us']} us, missed {sw['missed_per_10k']} per 10k",
              f"  log writer        {results['log_writer_us_per_tick']} us per tick, max "
              f"{results['log_writer_max_us']} us (background process; inline blocks: "
              f"{results['log_writer_inline_us_per_tick']} us, max "
              f"{results['log_writer_inline_max_us']} us)",
              f"  simulator         {results['sim_realtime_factor']} x real time",
              f"  replay            {results['replay_speedup']} x real time",
-             "  real-time         " + ", ".join(f"{k} {'on' if v else 'off'}" for k, v in rt.items())]
+             "  real-time         " + ", ".join(f"{k} {'on' if v else 'off'}"
+                                               for k, v in results["realtime"].items())]
     emit(args, results, "\n".join(lines))
     return 0
 
@@ -475,6 +493,13 @@ def add_driver_args(p: argparse.ArgumentParser) -> None:
                    help="record the raw frames with can.Logger")
 
 
+def add_wait_arg(p: argparse.ArgumentParser) -> None:
+    """How the loop waits for its next deadline."""
+    p.add_argument("--wait", choices=("spin", "sleep"), default="spin",
+                   help="spin: busy-wait (the loop's CPU never idles; best timing); sleep: sleep, "
+                        "then spin the last 0.2 ms (frees the core between ticks)")
+
+
 def add_commands(sub: Any) -> None:
     """Register run, bench, replay, log, faults, stage, sweep and calib."""
     from .cli import add_output_args, add_robot_args
@@ -494,6 +519,7 @@ def add_commands(sub: Any) -> None:
     r.add_argument("--fast", dest="realtime", action="store_false",
                    help="(sim, replay) as fast as possible instead of real time")
     r.add_argument("--rt", action="store_true", help="request SCHED_FIFO (needs privileges)")
+    add_wait_arg(r)
     r.add_argument("--log", default=None, help="(replay) the log to feed")
     add_driver_args(r)
     r.add_argument("--sim-servos", action="store_true",
