@@ -12,6 +12,7 @@ rehearsal rig for ``hopper run --driver ads``.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import threading
 import time
@@ -22,7 +23,7 @@ from pyads.testserver import AdsTestServer, AdvancedHandler, PLCVariable
 
 from .ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
 
-__all__ = ["PlcEmulator", "main"]
+__all__ = ["PlcEmulator", "keep_off_loop_cpu", "main", "serve"]
 
 WATCHDOG_CYCLES = 20
 
@@ -53,7 +54,10 @@ class PlcEmulator:
                                   f"{SAMPLE.name}")
         for v in (self.v_cmd, self.v_state, self.v_ring):
             self.handler.add_variable(v)
+        # served from one buffer written in place, as the PLC's memory is (not a 120 kB copy
+        # per cycle)
         self.ring = bytearray(SAMPLE.size * RING_SIZE)
+        self.v_ring.value = self.ring
         self.cycle = 0
         self.ring_write = 0
         self.last_heartbeat = 0
@@ -91,7 +95,6 @@ class PlcEmulator:
         SAMPLE.struct.pack_into(self.ring, k * SAMPLE.size, self.cycle, m.q[0], m.q[1], m.dq[0],
                                 m.dq[1], tau[0], tau[1], contact)
         self.ring_write += 1
-        self.v_ring.value = bytes(self.ring)
 
     def _task(self) -> None:
         # A real PLC task never falls behind; this thread shares an interpreter with the ADS
@@ -117,8 +120,23 @@ class PlcEmulator:
         self._stop.set()
 
 
+def keep_off_loop_cpu() -> None:
+    """Run this emulator process on the CPUs the runtime does not use.
+
+    The runtime pins itself to the last CPU and busy-waits there; a peer sharing that CPU would
+    get it only in scheduler slices of milliseconds.
+    """
+    cpus = list(range(os.cpu_count() or 1))  # not our affinity: a child inherits the pin
+    if len(cpus) > 1:
+        try:
+            os.sched_setaffinity(0, set(cpus[:-1]))
+        except (AttributeError, OSError):
+            pass
+
+
 def serve(robot: str, duration_s: float, ip: str = "127.0.0.1") -> None:
     """Serve the emulated PLC for ``duration_s`` (0: until interrupted)."""
+    keep_off_loop_cpu()
     plc = PlcEmulator(robot)
     server = AdsTestServer(handler=plc.handler, ip_address=ip, logging=False)
     server.start()
