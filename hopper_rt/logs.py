@@ -266,8 +266,8 @@ def _resolve(path: str | Path) -> tuple[Path, dict[str, Any]]:
     if p.is_dir():
         if (p / "meta.json").exists():
             meta = json.loads((p / "meta.json").read_text())
-        if not (p / "log.csv").exists() and (p / "log.bin").exists():
-            return p / "log.bin", meta
+        if (p / "log.bin").exists() and meta.get("columns"):
+            return p / "log.bin", meta  # the exact values (log.csv is a copy for viewers)
         p = p / "log.csv"
     elif (p.parent / "meta.json").exists() and p.name == "log.csv":
         meta = json.loads((p.parent / "meta.json").read_text())
@@ -312,6 +312,18 @@ def read_log(path: str | Path) -> LogData:
                                  row=1, column=col)
     if not rows:
         raise LogFormatError(name, "no data rows", row=2)
+    try:  # fast path: a clean rectangular file (numpy parses the cells)
+        data = np.array(rows, dtype=float)
+        if data.ndim != 2 or data.shape[1] != len(header):
+            raise ValueError("ragged")
+    except ValueError:
+        data = _parse_cells(name, header, rows)
+    cols = {h: data[:, j] for j, h in enumerate(header)}
+    return _from_columns(name, cols, meta)
+
+
+def _parse_cells(name: str, header: list[str], rows: list[list[str]]) -> np.ndarray:
+    """Cell by cell (empty cells are NaN), naming the row and column of the first bad cell."""
     data = np.full((len(rows), len(header)), np.nan)
     for i, r in enumerate(rows):
         line = i + 2
@@ -326,8 +338,7 @@ def read_log(path: str | Path) -> LogData:
             except ValueError:
                 raise LogFormatError(name, f"not a number: {cell!r}", row=line,
                                      column=header[j]) from None
-    cols = {h: data[:, j] for j, h in enumerate(header)}
-    return _from_columns(name, cols, meta)
+    return data
 
 
 def _from_columns(name: str, cols: dict[str, np.ndarray], meta: dict[str, Any]) -> LogData:

@@ -99,10 +99,10 @@ class Supervisor:
         self.period_s = period_s
         self.max_records = max_records
         self.out = np.zeros(2)
-        self._prev_out = np.zeros(2)
-        self._prev_q = np.full(2, math.nan)
-        self._frozen = np.zeros(2, dtype=int)
-        self._frozen_tau = np.zeros(2)
+        self._prev_out = [0.0, 0.0]
+        self._prev_q = [math.nan, math.nan]
+        self._frozen = [0, 0]
+        self._frozen_tau = [0.0, 0.0]
         self.faults: list[Fault] = []
         self.clamps: list[Clamp] = []
         self.clamp_counts = {"envelope": 0, "torque": 0, "rate": 0}
@@ -152,8 +152,8 @@ class Supervisor:
             self.faults.clear()
             self.needs_enable = True
             self._overruns = 0
-            self._frozen[:] = 0
-            self._prev_out[:] = 0.0
+            self._frozen = [0, 0]
+            self._prev_out[0] = self._prev_out[1] = 0.0
         return ok
 
     def ring_snapshot(self) -> np.ndarray:
@@ -188,56 +188,62 @@ class Supervisor:
         """
         lim = self.limits
         t = meas.t_s
-        out = self.out
-        q, dq, tm = meas.q, meas.dq, meas.tau_nm
-        # 1. finite values
+        # Plain floats from here on: per-element numpy access costs more than these checks.
+        q0, q1 = meas.q.tolist()
+        v0, v1 = meas.dq.tolist()
+        m0, m1 = meas.tau_nm.tolist()
+        c0, c1 = float(command[0]), float(command[1])
+        # 1. finite values (one sum is finite only if every term is)
         finite = True
-        for j in (0, 1):
-            for name, arr in (("q", q), ("dq", dq), ("tau", tm), ("command", command)):
-                x = float(arr[j])
-                if not math.isfinite(x):
-                    self.trip(TripCode.NON_FINITE, JOINTS[j], x, 0.0, t, f"{name} is {x}")
-                    finite = False
-        cmd0 = float(command[0]) if math.isfinite(float(command[0])) else 0.0
-        cmd1 = float(command[1]) if math.isfinite(float(command[1])) else 0.0
-        out[0], out[1] = cmd0, cmd1
+        if not math.isfinite(q0 + q1 + v0 + v1 + m0 + m1 + c0 + c1):
+            for j, values in ((0, (q0, v0, m0, c0)), (1, (q1, v1, m1, c1))):
+                for name, x in zip(("q", "dq", "tau", "command"), values, strict=True):
+                    if not math.isfinite(x):
+                        self.trip(TripCode.NON_FINITE, JOINTS[j], x, 0.0, t, f"{name} is {x}")
+                        finite = False
+        cmd0 = c0 if math.isfinite(c0) else 0.0
+        cmd1 = c1 if math.isfinite(c1) else 0.0
+        qs, vs, ms, outs = (q0, q1), (v0, v1), (m0, m1), [cmd0, cmd1]
         # 2. envelope
         lims = (lim.hip_rad, lim.knee_rad)
         if finite:
+            d = lim.brake_distance_rad
+            vmax = lim.velocity_limit_rad_s
             for j in (0, 1):
                 lo, hi = lims[j]
-                x, v, u = float(q[j]), float(dq[j]), out[j]
-                d = lim.brake_distance_rad
+                x, v, u = qs[j], vs[j], outs[j]
                 if x >= hi and u > 0.0 or x <= lo and u < 0.0:
                     self._clamp("envelope", j, u, 0.0)
-                    out[j] = 0.0
+                    outs[j] = 0.0
                 elif d > 0.0:
                     # allowed speed towards a limit falls linearly to zero at it
                     room_hi, room_lo = hi - x, x - lo
-                    vmax = lim.velocity_limit_rad_s
                     if v > 0.0 and room_hi < d and v > vmax * room_hi / d and u > 0.0:
                         self._clamp("envelope", j, u, 0.0)
-                        out[j] = 0.0
+                        outs[j] = 0.0
                     elif v < 0.0 and room_lo < d and -v > vmax * room_lo / d and u < 0.0:
                         self._clamp("envelope", j, u, 0.0)
-                        out[j] = 0.0
+                        outs[j] = 0.0
         # 3. torque clamp
         tl = lim.torque_limit_nm
         for j in (0, 1):
-            if out[j] > tl or out[j] < -tl:
-                self._clamp("torque", j, out[j], tl)
-                out[j] = tl if out[j] > 0 else -tl
+            u = outs[j]
+            if u > tl or u < -tl:
+                self._clamp("torque", j, u, tl)
+                outs[j] = tl if u > 0 else -tl
         # 4. rate limit
         step = lim.rate_limit_nm_s * self.period_s
+        prev_out = self._prev_out
         for j in (0, 1):
-            d = out[j] - self._prev_out[j]
+            p = prev_out[j]
+            d = outs[j] - p
             if d > step or d < -step:
-                self._clamp("rate", j, out[j], step)
-                out[j] = self._prev_out[j] + (step if d > 0 else -step)
+                self._clamp("rate", j, outs[j], step)
+                outs[j] = p + (step if d > 0 else -step)
         # 5. trips
         if finite:
             for j in (0, 1):
-                x, v, tau = float(q[j]), float(dq[j]), float(tm[j])
+                x, v, tau = qs[j], vs[j], ms[j]
                 lo, hi = lims[j]
                 if abs(tau) > lim.trip_torque_nm:
                     self.trip(TripCode.TORQUE, JOINTS[j], tau, lim.trip_torque_nm, t)
@@ -285,28 +291,23 @@ class Supervisor:
         if not watchdog_ok:
             self.trip(TripCode.WATCHDOG, "-", 1, 0, t)
         # latch action
+        o0, o1 = outs
         if self.latched:
             since = (self.tick - self.latch_tick) * self.period_s
             if (lim.trip_action == "damp" and since < lim.damp_s and finite):
-                for j in (0, 1):
-                    u = -lim.damp_nm_s_rad * float(dq[j])
-                    out[j] = max(-tl, min(tl, u))
+                o0 = max(-tl, min(tl, -lim.damp_nm_s_rad * v0))
+                o1 = max(-tl, min(tl, -lim.damp_nm_s_rad * v1))
             else:
-                out[0] = 0.0
-                out[1] = 0.0
+                o0 = o1 = 0.0
         elif self.needs_enable:
-            out[0] = 0.0
-            out[1] = 0.0
-        self._prev_out[0], self._prev_out[1] = out[0], out[1]
+            o0 = o1 = 0.0
+        prev_out[0] = o0
+        prev_out[1] = o1
+        out = self.out
+        out[0] = o0
+        out[1] = o1
         # ring buffer
-        r = self.ring[self.ring_pos]
-        r[0] = t
-        r[1:3] = q
-        r[3:5] = dq
-        r[5:7] = tm
-        r[7], r[8] = cmd0, cmd1
-        r[9:11] = out
-        r[11] = lateness_s
+        self.ring[self.ring_pos] = (t, q0, q1, v0, v1, m0, m1, cmd0, cmd1, o0, o1, lateness_s)
         self.ring_pos = (self.ring_pos + 1) % RING_TICKS
         self.tick += 1
         return out
