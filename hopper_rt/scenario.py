@@ -126,6 +126,7 @@ class RunResult:
             "peak_grf": round(self.peak_grf, 1),
             "clutch_slips": counts.get("clutch_slip", 0),
             "bounces": counts.get("bounce", 0),
+            "liftoff_slides": counts.get("liftoff_slide", 0),
             "jumps": int(len(self.apex_heights)),
             "duration_s": round(float(self.t[-1]) if len(self.t) else 0.0, 4),
             "failed": self.failed,

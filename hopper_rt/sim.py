@@ -104,11 +104,14 @@ class SimEvent:
 
     t_s: float
     kind: str
-    """touchdown, takeoff, foot_slip, stick, knee_contact, foot_vibration, clutch_slip,
-    speed_limit."""
+    """touchdown, takeoff, foot_slip, liftoff_slide (a re-touch at take-off that slides off
+    within the step), stick, bounce, knee_contact, foot_vibration, clutch_slip, speed_limit,
+    mode_chatter."""
     detail: str = ""
 
 
+MAX_SWITCHES_PER_STEP = 8  # guard crossings located within one integration step
+SLIDE_START_SPEED_M_S = 1e-6  # below this tangential speed a slide keeps its entry direction
 GUARD_HYSTERESIS_M = 1e-6  # touchdown is the foot 1 um below the surface
 STOP_STIFFNESS = 5000.0  # N m/rad, mechanical end stops at the joint limits
 STOP_DAMPING = 50.0  # N m s/rad
@@ -198,6 +201,7 @@ class Simulator:
         self.tau_applied = np.zeros(2)
         self.tau_reported = np.zeros(2)
         self._last_takeoff = -math.inf
+        self._slide_sign = 0.0
         self._bounces: deque[float] = deque()
         self._flight_clearance = math.inf
         self._clutch_slipping = False
@@ -346,7 +350,8 @@ class Simulator:
         # SLIDE: normal constraint, Coulomb friction opposing the sliding velocity.
         Jf = m.jacobian_foot_world(q)
         vt = float(Jf[0] @ v)
-        s = math.copysign(1.0, vt) if vt != 0.0 else 0.0
+        # At the start of a slide vt is ~0: the direction chosen on entry holds until it moves.
+        s = math.copysign(1.0, vt) if abs(vt) > SLIDE_START_SPEED_M_S else self._slide_sign
         M = m.mass_matrix(q)
         b = m.bias(q, v)
         gamma_n = m.foot_drift_world(q, v)[1]
@@ -402,7 +407,7 @@ class Simulator:
     def _advance(self, h: float, tau: np.ndarray) -> None:
         """Integrate ``h`` seconds, locating mode switches inside the step."""
         remaining = h
-        for _ in range(8):  # at most a few mode switches per substep
+        for _ in range(MAX_SWITCHES_PER_STEP):
             if remaining <= 1e-12:
                 break
             mode = self.mode
@@ -441,6 +446,16 @@ class Simulator:
             self._commit(qs, vs, a, lam, s, mode)
             remaining -= s
             self._switch(tau)
+        else:
+            if remaining > 1e-12:
+                # Out of mode switches for this step: finish it in the current mode rather than
+                # let the plant's clock fall behind the controller's.
+                mode = self.mode
+                qn, vn, a, lam = self._rk4(self.q, self.v, remaining, tau, mode)
+                self._commit(qn, vn, a, lam, remaining, mode)
+                self.events.append(SimEvent(self.t, "mode_chatter",
+                                            f"more than {MAX_SWITCHES_PER_STEP} mode switches in "
+                                            "one step"))
 
     def _commit(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, lam: np.ndarray, h: float,
                 mode: str) -> None:
@@ -553,12 +568,22 @@ class Simulator:
             self._slide_sign = math.copysign(1.0, vt)
             self.mode = SLIDE
             self.events.append(SimEvent(self.t, "foot_slip", "impact impulse outside the cone"))
-        # A leg that pulls up right after the impact takes off again at once.
+        # A leg that pulls up right after the impact takes off again at once, unless the pinned
+        # foot only needs the pull to stay in place: then the ground pushes while the foot
+        # slides. (Taking off there would put the free foot into the ground again within
+        # microseconds: a touchdown every microsecond, up to the step's limit of mode switches.)
         _, lam = self._accel(self.q, self.v, self.tau_applied, self.mode)
         if self.mode == STICK and lam[1] < 0.0:
-            self.mode = FLIGHT
-            self._last_takeoff = self.t
-            self._flight_clearance = 0.0
+            self._slide_sign = math.copysign(1.0, -lam[0])
+            _, lam_slide = self._accel(self.q, self.v, self.tau_applied, SLIDE)
+            if lam_slide[1] >= 0.0:
+                self.mode = SLIDE
+                self.events.append(SimEvent(self.t, "liftoff_slide",
+                                            "the pinned foot would pull: it slides off"))
+            else:
+                self.mode = FLIGHT
+                self._last_takeoff = self.t
+                self._flight_clearance = 0.0
 
     # --- sensing --------------------------------------------------------------------------------
     def _fill_measurement(self, tau_cmd: np.ndarray) -> None:

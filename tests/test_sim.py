@@ -160,3 +160,17 @@ def test_hanging_base_stays_clamped(ghent):
         sim.step(np.array([5.0, -3.0]))
     assert sim.q[0] == pytest.approx(1.2)
     assert sim.mode == "clamped"
+
+
+def test_take_off_does_not_chatter(ghent):
+    # At lift-off the pinned foot can need a pull while the free foot would fall back into
+    # the ground: the simulator must let it slide off, not re-touch every microsecond.
+    from hopper_rt.scenario import run_jumping
+
+    res = run_jumping(ghent.robot, ghent.controller, duration_s=3.0, target=1.5,
+                      options=SimOptions(actuator_limits="torque"))
+    touchdowns = np.array([e.t_s for e in res.events if e.kind == "touchdown"])
+    per_ms = np.bincount(np.floor(touchdowns * 1e3).astype(int))
+    assert touchdowns.size >= 2  # it hops
+    assert per_ms.max() <= 3  # re-touches while sliding off; before the fix: 7 (the cap)
+    assert not any(e.kind == "mode_chatter" for e in res.events)
