@@ -111,6 +111,7 @@ class SimEvent:
 
 
 MAX_SWITCHES_PER_STEP = 8  # guard crossings located within one integration step
+ZERO_TIME_SWITCHES = 3  # switches at one instant that make a cycle (no consistent mode)
 SLIDE_START_SPEED_M_S = 1e-6  # below this tangential speed a slide keeps its entry direction
 GUARD_HYSTERESIS_M = 1e-6  # touchdown is the foot 1 um below the surface
 STOP_STIFFNESS = 5000.0  # N m/rad, mechanical end stops at the joint limits
@@ -407,15 +408,24 @@ class Simulator:
     def _advance(self, h: float, tau: np.ndarray) -> None:
         """Integrate ``h`` seconds, locating mode switches inside the step."""
         remaining = h
+        switches_now = 0  # mode switches at the current instant (no time passed between them)
+        t_switch = math.nan
         for _ in range(MAX_SWITCHES_PER_STEP):
             if remaining <= 1e-12:
                 break
+            if self.t == t_switch:
+                switches_now += 1
+                if switches_now >= ZERO_TIME_SWITCHES:
+                    break  # no consistent contact mode here: finish the step as it is
+            else:
+                switches_now = 0
             mode = self.mode
             qn, vn, a, lam = self._rk4(self.q, self.v, remaining, tau, mode)
             g0 = float(lam[1]) if mode == STICK else self._event_value(self.q, self.v, tau, mode)
             if g0 < -1e-9 and mode in (STICK, SLIDE, TRAMP):
                 # The torque changed at this control step and the ground already pulls:
                 # take off (or stick) now, before integrating.
+                t_switch = self.t
                 self._switch(tau)
                 continue
             g1 = self._event_value(qn, vn, tau, mode)
@@ -445,17 +455,19 @@ class Simulator:
             qs, vs, a, lam = self._rk4(self.q, self.v, s, tau, mode)
             self._commit(qs, vs, a, lam, s, mode)
             remaining -= s
+            t_switch = self.t
             self._switch(tau)
-        else:
-            if remaining > 1e-12:
-                # Out of mode switches for this step: finish it in the current mode rather than
-                # let the plant's clock fall behind the controller's.
-                mode = self.mode
-                qn, vn, a, lam = self._rk4(self.q, self.v, remaining, tau, mode)
-                self._commit(qn, vn, a, lam, remaining, mode)
-                self.events.append(SimEvent(self.t, "mode_chatter",
-                                            f"more than {MAX_SWITCHES_PER_STEP} mode switches in "
-                                            "one step"))
+        if remaining > 1e-12:
+            # Out of mode switches (or cycling through modes at one instant: the pinned foot
+            # needs a pull, the free foot falls back, the slide reverses): finish the step in
+            # the current mode rather than let the plant's clock fall behind the controller's.
+            self.events.append(SimEvent(self.t, "mode_chatter",
+                                        f"{switches_now + 1} mode switches at one instant"
+                                        if switches_now >= ZERO_TIME_SWITCHES else
+                                        f"{MAX_SWITCHES_PER_STEP} mode switches in one step"))
+            mode = self.mode
+            qn, vn, a, lam = self._rk4(self.q, self.v, remaining, tau, mode)
+            self._commit(qn, vn, a, lam, remaining, mode)
 
     def _commit(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, lam: np.ndarray, h: float,
                 mode: str) -> None:

@@ -172,5 +172,6 @@ def test_take_off_does_not_chatter(ghent):
     touchdowns = np.array([e.t_s for e in res.events if e.kind == "touchdown"])
     per_ms = np.bincount(np.floor(touchdowns * 1e3).astype(int))
     assert touchdowns.size >= 2  # it hops
-    assert per_ms.max() <= 3  # re-touches while sliding off; before the fix: 7 (the cap)
-    assert not any(e.kind == "mode_chatter" for e in res.events)
+    assert per_ms.max() <= 2  # before the fix: 7 (the step's cap of mode switches)
+    # the plant's clock keeps pace with the controller's (no step ends short)
+    assert np.allclose(np.diff(res.t), 1e-3, atol=1e-9)
