@@ -110,6 +110,7 @@ class SimEvent:
     detail: str = ""
 
 
+EVENT_TIME_TOL_S = 1e-9  # guard crossings are located to this time
 MAX_SWITCHES_PER_STEP = 8  # guard crossings located within one integration step
 ZERO_TIME_SWITCHES = 3  # switches at one instant that make a cycle (no consistent mode)
 SLIDE_START_SPEED_M_S = 1e-6  # below this tangential speed a slide keeps its entry direction
@@ -436,11 +437,14 @@ class Simulator:
             # Locate the guard crossing by the Illinois (regula falsi) method on the step size.
             lo, hi, glo, ghi = 0.0, remaining, g0, g1
             side = 0
+            # Done when the guard is within 1 ns of its zero (at the guard's mean rate over the
+            # step) or the bracket is that narrow: a force guard never reaches 1e-10 N.
+            g_tol = max(EVENT_TIME_TOL_S * abs(g1 - g0) / remaining, 1e-12)
             for _ in range(30):
                 s = hi - ghi * (hi - lo) / (ghi - glo)
                 qs, vs, _, _ = self._rk4(self.q, self.v, s, tau, mode)
                 gs = self._event_value(qs, vs, tau, mode)
-                if abs(gs) < 1e-10 or hi - lo < 1e-9:
+                if abs(gs) < g_tol or hi - lo < EVENT_TIME_TOL_S:
                     break
                 if gs < 0.0:
                     hi, ghi = s, gs
