@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import signal
 import sys
@@ -220,6 +221,41 @@ def _bench_loop(rf: Any, ticks: int, wait: str, folder: Path, label: str) -> Run
     return stats
 
 
+def _bench_floor(rf: Any, ticks: int) -> dict[str, float]:
+    """What this machine allows any 1 kHz loop: the same clock, CPU and deadline accounting as
+    the runtime, each tick a fixed ~25 us of Pinocchio work (20 ABA calls), no driver, no log."""
+    from .runtime import MonotonicClock
+
+    model = HopperModel(rf.robot)
+    q, v, f = model.neutral(1.0), np.zeros(3), np.zeros(3)
+    clock = MonotonicClock("spin")
+    period = 1_000_000
+    work = np.zeros(ticks)
+    missed = 0
+    gc.collect()
+    gc.disable()
+    try:
+        deadline = clock.now_ns()
+        for k in range(ticks):
+            clock.sleep_until(deadline)
+            t0 = clock.now_ns()
+            for _ in range(20):
+                model.forward_dynamics(q, v, f)
+            work[k] = clock.now_ns() - t0
+            deadline += period
+            now = clock.now_ns()
+            if now > deadline:
+                n = (now - deadline) // period + 1
+                missed += n
+                deadline += n * period
+    finally:
+        gc.enable()
+    us = work * 1e-3
+    return {"floor_work_p50_us": round(float(np.median(us)), 2),
+            "floor_work_p99_us": round(float(np.percentile(us, 99)), 2),
+            "floor_missed_per_10k": round(1e4 * missed / ticks, 3)}
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed."""
     from .cli import emit, load_robot_args
@@ -239,6 +275,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     results.update(stats.timing())
     results["ticks"] = stats.ticks
     results["realtime"] = {**rt, "busy_wait": True}
+    # 1b. the machine's floor for any loop (same clock and CPU, trivial fixed work)
+    results.update(_bench_floor(rf, args.ticks))
     # 2. log writer cost per row in the loop's process (background writer vs inline blocks)
     for mode, bg in (("log_writer_us_per_tick", True), ("log_writer_inline_us_per_tick", False)):
         w = LogWriter(tmp / f"logcost-{bg}", LOG_COLUMNS, {}, background=bg)
@@ -277,6 +315,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
              f"({results['missed_per_10k']} per 10k)",
              f"  --wait sleep      compute p99 {sw['tick_compute_p99_us']} us, p99.9 "
              f"{sw['tick_compute_p999_us']} us, missed {sw['missed_per_10k']} per 10k",
+             f"  machine floor     a loop doing 20 ABA calls a tick ({results['floor_work_p50_us']}"
+             f" us): work p99 {results['floor_work_p99_us']} us, missed "
+             f"{results['floor_missed_per_10k']} per 10k",
              f"  log writer        {results['log_writer_us_per_tick']} us per tick, max "
              f"{results['log_writer_max_us']} us (background process; inline blocks: "
              f"{results['log_writer_inline_us_per_tick']} us, max "
