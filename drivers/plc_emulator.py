@@ -23,9 +23,25 @@ from pyads.testserver import AdsTestServer, AdvancedHandler, PLCVariable
 
 from .ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
 
-__all__ = ["PlcEmulator", "keep_off_loop_cpu", "main", "serve"]
+__all__ = ["PlcEmulator", "add_clock_arg", "keep_off_loop_cpu", "main", "serve"]
 
 WATCHDOG_CYCLES = 20
+
+
+SYNC_FALLBACK_S = 0.005
+"""``clock="sync"``: without a command for this long the task runs free (1 kHz) again."""
+
+
+class _CommandVariable(PLCVariable):
+    """``stCmd``: a write from the PC also wakes the task (synchronous clock)."""
+
+    def __init__(self, *args: object, written: threading.Event) -> None:
+        super().__init__(*args)
+        self.written = written
+
+    def write(self, value: bytes, request: object = None) -> None:
+        super().write(value, request)
+        self.written.set()
 
 
 class PlcEmulator:
@@ -34,9 +50,21 @@ class PlcEmulator:
     Args:
         robot_name: built-in robot of the simulated plant.
         start_angle_rad: the plant starts standing at this hip angle.
+        clock: ``"free"``: the task runs on its own 1 kHz clock, as the PLC's does (this thread
+            shares an interpreter with the ADS server, so on a busy machine it falls behind
+            and catches up, and the PC sees missed frames a real PLC would not cause).
+            ``"sync"``: one cycle per command the PC writes (the PLC task synchronised to the
+            PC, as with a distributed-clock master), free-running again after
+            :data:`SYNC_FALLBACK_S` without a command, so a stalled PC still trips the
+            watchdog. The rehearsal then shows the PC side's own timing.
     """
 
-    def __init__(self, robot_name: str = "ghent", start_angle_rad: float | None = None) -> None:
+    def __init__(self, robot_name: str = "ghent", start_angle_rad: float | None = None,
+                 clock: str = "sync") -> None:
+        if clock not in ("free", "sync"):
+            raise ValueError(f"clock must be 'free' or 'sync', not {clock!r}")
+        self.clock = clock
+        self._written = threading.Event()
         from hopper_rt.robot import load_robot
         from hopper_rt.sim import SimOptions, Simulator
 
@@ -46,7 +74,8 @@ class PlcEmulator:
             rf.controller.touchdown.start_angle_rad
         self.sim.reset(self.sim.model.neutral(angle))
         self.handler = AdvancedHandler()
-        self.v_cmd = PLCVariable(f"{GVL}.stCmd", bytes(CMD.size), constants.ADST_VOID, CMD.name)
+        self.v_cmd = _CommandVariable(f"{GVL}.stCmd", bytes(CMD.size), constants.ADST_VOID,
+                                      CMD.name, written=self._written)
         self.v_state = PLCVariable(f"{GVL}.stState", bytes(STATE.size), constants.ADST_VOID,
                                    STATE.name)
         self.v_ring = PLCVariable(f"{GVL}.aRing", bytes(SAMPLE.size * RING_SIZE),
@@ -97,6 +126,22 @@ class PlcEmulator:
         self.ring_write += 1
 
     def _task(self) -> None:
+        if self.clock == "sync":
+            self._task_sync()
+        else:
+            self._task_free()
+
+    def _task_sync(self) -> None:
+        timeout = SYNC_FALLBACK_S
+        while not self._stop.is_set():
+            if self._written.wait(timeout):
+                self._written.clear()
+                timeout = SYNC_FALLBACK_S
+            else:
+                timeout = 1e-3  # no PC: run free until it writes again
+            self.cycle_once()
+
+    def _task_free(self) -> None:
         # A real PLC task never falls behind; this thread shares an interpreter with the ADS
         # server, so it catches up on the cycles that are due (the cycle counter follows the
         # wall clock, as the PLC's would).
@@ -134,10 +179,10 @@ def keep_off_loop_cpu() -> None:
             pass
 
 
-def serve(robot: str, duration_s: float, ip: str = "127.0.0.1") -> None:
+def serve(robot: str, duration_s: float, ip: str = "127.0.0.1", clock: str = "sync") -> None:
     """Serve the emulated PLC for ``duration_s`` (0: until interrupted)."""
     keep_off_loop_cpu()
-    plc = PlcEmulator(robot)
+    plc = PlcEmulator(robot, clock=clock)
     server = AdsTestServer(handler=plc.handler, ip_address=ip, logging=False)
     server.start()
     plc.start()
@@ -146,6 +191,8 @@ def serve(robot: str, duration_s: float, ip: str = "127.0.0.1") -> None:
     try:
         while duration_s <= 0 or time.monotonic() - t0 < duration_s:
             time.sleep(0.05)
+            # the test server keeps every request it answered (~1 MB/s at 1 kHz): drop them
+            server.request_history.clear()
     except KeyboardInterrupt:
         pass
     finally:
@@ -154,13 +201,21 @@ def serve(robot: str, duration_s: float, ip: str = "127.0.0.1") -> None:
         server.close()
 
 
+def add_clock_arg(p: argparse.ArgumentParser) -> None:
+    """``--clock sync|free`` (see :class:`PlcEmulator`)."""
+    p.add_argument("--clock", choices=("sync", "free"), default="sync",
+                   help="sync: one PLC cycle per PC command (free-running after 5 ms without "
+                        "one); free: the PLC's own 1 kHz clock")
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m drivers.plc_emulator``."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robot", default="ghent")
     p.add_argument("--duration", type=float, default=0.0, help="seconds (0: until Ctrl-C)")
+    add_clock_arg(p)
     args = p.parse_args(argv)
-    serve(args.robot, args.duration)
+    serve(args.robot, args.duration, clock=args.clock)
     return 0
 
 
