@@ -23,7 +23,7 @@ from pyads.testserver import AdsTestServer, AdvancedHandler, PLCVariable
 
 from .ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
 
-__all__ = ["PlcEmulator", "add_clock_arg", "keep_off_loop_cpu", "main", "serve"]
+__all__ = ["PlcEmulator", "keep_off_loop_cpu", "main", "serve"]
 
 WATCHDOG_CYCLES = 20
 
@@ -201,19 +201,13 @@ def serve(robot: str, duration_s: float, ip: str = "127.0.0.1", clock: str = "sy
         server.close()
 
 
-def add_clock_arg(p: argparse.ArgumentParser) -> None:
-    """``--clock sync|free`` (see :class:`PlcEmulator`)."""
-    p.add_argument("--clock", choices=("sync", "free"), default="sync",
-                   help="sync: one PLC cycle per PC command (free-running after 5 ms without "
-                        "one); free: the PLC's own 1 kHz clock")
-
-
 def main(argv: list[str] | None = None) -> int:
     """``python -m drivers.plc_emulator``."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robot", default="ghent")
     p.add_argument("--duration", type=float, default=0.0, help="seconds (0: until Ctrl-C)")
-    add_clock_arg(p)
+    p.add_argument("--clock", choices=("sync", "free"), default="sync",
+                   help="sync: one PLC cycle per PC command; free: its own 1 kHz clock")
     args = p.parse_args(argv)
     serve(args.robot, args.duration, clock=args.clock)
     return 0

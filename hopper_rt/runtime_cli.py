@@ -591,10 +591,11 @@ def add_commands(sub: Any) -> None:
     ps = sub.add_parser("plc-sim", help="emulated PLC (ADS test server + program + plant)")
     ps.add_argument("--robot", default="ghent")
     ps.add_argument("--duration", type=float, default=0.0, help="seconds (0: until Ctrl-C)")
-    from drivers.plc_emulator import add_clock_arg, serve
-
-    add_clock_arg(ps)
-    ps.set_defaults(func=lambda a: serve(a.robot, a.duration, clock=a.clock) or 0)
+    ps.add_argument("--clock", choices=("sync", "free"), default="sync",
+                    help="sync: one PLC cycle per PC command (free-running after 5 ms without "
+                         "one); free: the PLC's own 1 kHz clock")
+    ps.set_defaults(func=lambda a: __import__("drivers.plc_emulator", fromlist=["serve"]).serve(
+        a.robot, a.duration, clock=a.clock) or 0)
 
     sg = sub.add_parser("stage", help="staged bring-up: position pattern and torque-trip test")
     sg.add_argument("stage", choices=("dummy", "one-actuator", "hanging", "ground"))
