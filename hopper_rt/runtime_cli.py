@@ -192,13 +192,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _bench_loop(rf: Any, ticks: int, wait: str, folder: Path, label: str) -> RunStats:
-    """The real-time loop on the simulated rig (ballistic estimator, ground limits)."""
+BENCH_ROUNDS = 5
+"""``hopper bench`` interleaves its loop configurations in this many rounds: the machine's
+noise comes in bursts, and one long run per configuration would compare different moments."""
+
+
+def _bench_loop(rf: Any, ticks: int, wait: str, folder: Path, realtime: bool = True,
+                progress: Any = None) -> RunStats:
+    """The loop on the simulated rig (ballistic estimator, ground limits), logged to folder."""
     from safety import Supervisor
 
     from drivers import open_driver
 
-    from .progress import Progress
     from .safety_config import load_safety
     from .sim import SimOptions
 
@@ -209,29 +214,27 @@ def _bench_loop(rf: Any, ticks: int, wait: str, folder: Path, label: str) -> Run
     drv = open_driver("sim", robot=rf.robot, options=SimOptions(actuator_limits="torque"),
                       start_angle_rad=rf.controller.touchdown.start_angle_rad)
     writer = LogWriter(folder, LOG_COLUMNS, {"bench": True, "wait": wait}, background=True)
-    with drv, Progress(label) as prog:
+    with drv:
         m = drv.read()
         est.reset(float(drv.sim.q[0]), m.contact)
         ctl.reset(Phase.LIFTOFF)
         drv.reset_sequence()
-        run = Runtime(drv, ctl, est, sup, writer, clock=MonotonicClock(wait), realtime=True,
+        run = Runtime(drv, ctl, est, sup, writer, clock=MonotonicClock(wait), realtime=realtime,
                       truth=lambda: (float(drv.sim.q[0]), float(drv.sim.v[0])))
-        stats = run.run(ticks=ticks, progress=prog)
-    writer.close()
+        stats = run.run(ticks=ticks, progress=progress)
+    writer.close(csv=not realtime)
     return stats
 
 
-def _bench_floor(rf: Any, ticks: int) -> dict[str, float]:
+def _bench_floor(rf: Any, ticks: int) -> RunStats:
     """What this machine allows any 1 kHz loop: the same clock, CPU and deadline accounting as
     the runtime, each tick a fixed ~25 us of Pinocchio work (20 ABA calls), no driver, no log."""
-    from .runtime import MonotonicClock
-
     model = HopperModel(rf.robot)
     q, v, f = model.neutral(1.0), np.zeros(3), np.zeros(3)
     clock = MonotonicClock("spin")
     period = 1_000_000
-    work = np.zeros(ticks)
-    missed = 0
+    stats = RunStats(ticks=ticks, lateness_us=np.zeros(ticks), compute_us=np.zeros(ticks),
+                     driver_us=np.zeros(ticks))
     gc.collect()
     gc.disable()
     try:
@@ -241,24 +244,33 @@ def _bench_floor(rf: Any, ticks: int) -> dict[str, float]:
             t0 = clock.now_ns()
             for _ in range(20):
                 model.forward_dynamics(q, v, f)
-            work[k] = clock.now_ns() - t0
+            stats.compute_us[k] = (clock.now_ns() - t0) * 1e-3
+            stats.lateness_us[k] = (t0 - deadline) * 1e-3
             deadline += period
             now = clock.now_ns()
             if now > deadline:
                 n = (now - deadline) // period + 1
-                missed += n
+                stats.overruns += int(n)
                 deadline += n * period
     finally:
         gc.enable()
-    us = work * 1e-3
-    return {"floor_work_p50_us": round(float(np.median(us)), 2),
-            "floor_work_p99_us": round(float(np.percentile(us, 99)), 2),
-            "floor_missed_per_10k": round(1e4 * missed / ticks, 3)}
+    return stats
+
+
+def _merged(runs: list[RunStats]) -> RunStats:
+    """One RunStats of several runs (their ticks in sequence)."""
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(r, name)[: r.ticks] for r in runs])
+
+    return RunStats(ticks=sum(r.ticks for r in runs), overruns=sum(r.overruns for r in runs),
+                    lateness_us=cat("lateness_us"), compute_us=cat("compute_us"),
+                    driver_us=cat("driver_us"))
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
     """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed."""
     from .cli import emit, load_robot_args
+    from .progress import Progress
     from .scenario import run_jumping
     from .sim import SimOptions
 
@@ -266,17 +278,29 @@ def cmd_bench(args: argparse.Namespace) -> int:
     results: dict[str, Any] = {}
     tmp = Path(args.out or "runs/bench")
     tmp.mkdir(parents=True, exist_ok=True)
-    # 1. the real-time loop on the simulated rig, busy-waiting (the default) and sleeping
+    # 1. the real-time loop on the simulated rig, busy-waiting (the default) and sleeping, and
+    # the machine's floor for any loop (same clock and CPU, trivial fixed work); interleaved
     rt = realtime_setup()
-    for wait in ("sleep", "spin"):
-        stats = _bench_loop(rf, args.ticks, wait, tmp / f"loop-{wait}", f"bench: loop ({wait})")
-        if wait == "sleep":
-            results["sleep_wait"] = stats.timing()
+    chunk = max(args.ticks // BENCH_ROUNDS, 1)
+    runs: dict[str, list[RunStats]] = {"spin": [], "sleep": [], "floor": []}
+    with Progress("bench: loop (spin, sleep, floor)") as prog:
+        for r in range(BENCH_ROUNDS):
+            for i, kind in enumerate(runs):
+                if kind == "floor":
+                    runs[kind].append(_bench_floor(rf, chunk))
+                else:
+                    runs[kind].append(_bench_loop(rf, chunk, kind, tmp / f"loop-{kind}"))
+                prog((r * len(runs) + i + 1) / (BENCH_ROUNDS * len(runs)))
+    stats = _merged(runs["spin"])
     results.update(stats.timing())
     results["ticks"] = stats.ticks
     results["realtime"] = {**rt, "busy_wait": True}
-    # 1b. the machine's floor for any loop (same clock and CPU, trivial fixed work)
-    results.update(_bench_floor(rf, args.ticks))
+    results["sleep_wait"] = _merged(runs["sleep"]).timing()
+    floor = _merged(runs["floor"]).timing()
+    results["floor_work_p50_us"] = floor["tick_compute_p50_us"]
+    results["floor_work_p99_us"] = floor["tick_compute_p99_us"]
+    results["floor_missed_per_10k"] = floor["missed_per_10k"]
+    results["bench_rounds"] = BENCH_ROUNDS
     # 2. log writer cost per row in the loop's process (background writer vs inline blocks)
     for mode, bg in (("log_writer_us_per_tick", True), ("log_writer_inline_us_per_tick", False)):
         w = LogWriter(tmp / f"logcost-{bg}", LOG_COLUMNS, {}, background=bg)
@@ -297,16 +321,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
                       options=SimOptions(actuator_limits="torque"))
     wall = time.perf_counter() - t0
     results["sim_realtime_factor"] = round(float(res.t[-1]) / wall, 2)
-    # 4. replay speed of the loop's log
+    # 4. replay speed of a 20 s run's log (recorded as fast as possible)
     from .replay import replay_log
 
+    _bench_loop(rf, 20_000, "spin", tmp / "replay-input", realtime=False)
     t0 = time.perf_counter()
-    rep = replay_log(tmp / "loop-spin", rf, out=tmp / "replay")
+    rep = replay_log(tmp / "replay-input", rf, out=tmp / "replay")
     wall = time.perf_counter() - t0
     results["replay_speedup"] = round(rep["ticks"] * 1e-3 / wall, 2)
     results["replay_max_command_difference"] = rep["max_command_difference"]
     sw = results["sleep_wait"]
-    lines = ["hopper bench (medians of one run; machine noise applies)",
+    lines = [f"hopper bench ({BENCH_ROUNDS} interleaved rounds of each loop; machine noise "
+             "applies)",
              f"  tick compute      p50 {results['tick_compute_p50_us']} us, p99 "
              f"{results['tick_compute_p99_us']} us, p99.9 {results['tick_compute_p999_us']} us, "
              f"max {results['tick_compute_max_us']} us",
