@@ -29,13 +29,23 @@ def test_python_layout_agrees_with_the_st_declaration(layout, file):
     assert layout.size == sum(sizes[t] for _, t in fields)  # packed: no padding
 
 
-def _start_plc(seconds=120):
+def _start_plc(seconds=120, clock="sync"):
     p = subprocess.Popen([sys.executable, "-m", "drivers.plc_emulator", "--duration",
-                          str(seconds)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                         text=True)
+                          str(seconds), "--clock", clock], stdout=subprocess.PIPE,
+                         stderr=subprocess.DEVNULL, text=True)
     assert p.stdout.readline().strip() == "ready"
     time.sleep(0.2)
     return p
+
+
+@pytest.fixture(params=["sync", "free"])
+def plc_clock(request):
+    """The emulated PLC with each of its task clocks."""
+    p = _start_plc(clock=request.param)
+    yield p
+    p.kill()
+    p.wait()
+    time.sleep(0.3)  # the fixed ADS TCP port 48898 must be free for the next test
 
 
 @pytest.fixture
@@ -47,7 +57,7 @@ def plc():
     time.sleep(0.3)  # the fixed ADS TCP port 48898 must be free for the next test
 
 
-def test_round_trip_clamp_and_sequence(plc):
+def test_round_trip_clamp_and_sequence(plc_clock):
     with AdsDriver(torque_limit_nm=50.0) as d:
         d.arm()
         c = Command()
@@ -66,7 +76,7 @@ def test_round_trip_clamp_and_sequence(plc):
         assert np.all(np.diff(ring[:, 0]) == 1)  # every PLC cycle, none lost
 
 
-def test_watchdog_trips_when_the_runtime_stalls(plc):
+def test_watchdog_trips_when_the_runtime_stalls(plc_clock):
     with AdsDriver() as d:
         d.arm()
         c = Command()

@@ -16,7 +16,7 @@ from hopper_rt.estimator import BallisticEstimator
 from hopper_rt.logs import LogWriter, read_log, write_interchange_csv
 from hopper_rt.model import HopperModel
 from hopper_rt.replay import replay_log
-from hopper_rt.runtime import LOG_COLUMNS, FakeClock, Runtime
+from hopper_rt.runtime import LOG_COLUMNS, FakeClock, MonotonicClock, Runtime
 from hopper_rt.sim import SimOptions
 from safety import Supervisor
 
@@ -67,6 +67,19 @@ def test_overrun_is_counted_and_the_loop_resyncs(ghent):
     # no burst: the next tick starts at 13 ms, on the grid, then one per period
     assert stats.lateness_us[11] == 0.0
     assert clock.now_ns() == (29 + 2) * 1_000_000
+
+
+@pytest.mark.parametrize("wait", ["spin", "sleep"])
+def test_monotonic_clock_returns_at_the_deadline_never_before(wait):
+    clock = MonotonicClock(wait)
+    early = []
+    for _ in range(50):
+        deadline = clock.now_ns() + 300_000
+        clock.sleep_until(deadline)
+        early.append(deadline - clock.now_ns())
+    assert max(early) <= 0
+    with pytest.raises(ValueError, match="spin"):
+        MonotonicClock("doze")
 
 
 def test_log_is_complete_and_replay_reproduces_commands(ghent, tmp_path):
