@@ -42,7 +42,7 @@ from .logs import LogWriter
 from .types import Command
 
 __all__ = ["Clock", "MonotonicClock", "FakeClock", "Runtime", "RunStats", "LOG_COLUMNS",
-           "realtime_setup"]
+           "realtime_setup", "rt_throttled"]
 
 
 class Clock(Protocol):
@@ -110,9 +110,9 @@ class FakeClock:
 
 
 LOG_COLUMNS = [
-    "t", "t_meas", "q_rail", "q_hip", "q_knee", "dq_rail", "dq_hip", "dq_knee", "tau_hip", "tau_knee",
-    "tau_cmd_hip", "tau_cmd_knee", "contact", "tau_out_hip", "tau_out_knee", "phase", "y_est",
-    "dy_est", "var_y", "target", "safety_latched", "trip_code", "seq", "lateness_us",
+    "t", "t_meas", "q_rail", "q_hip", "q_knee", "dq_rail", "dq_hip", "dq_knee", "tau_hip",
+    "tau_knee", "tau_cmd_hip", "tau_cmd_knee", "contact", "tau_out_hip", "tau_out_knee", "phase",
+    "y_est", "dy_est", "var_y", "target", "safety_latched", "trip_code", "seq", "lateness_us",
     "compute_us", "driver_us",
 ]
 """Channels of a runtime log (the interchange CSV columns first)."""
@@ -148,6 +148,17 @@ class RunStats:
             "missed_deadlines": int(self.overruns),
             "missed_per_10k": round(1e4 * self.overruns / max(self.ticks, 1), 3),
         }
+
+
+def rt_throttled() -> bool:
+    """Linux caps real-time tasks (``sched_rt_runtime_us`` < period): a SCHED_FIFO loop that
+    busy-waits would be stopped for the rest of every second (50 ms of 1 s by default)."""
+    try:
+        runtime = int(open("/proc/sys/kernel/sched_rt_runtime_us").read())  # noqa: SIM115
+        period = int(open("/proc/sys/kernel/sched_rt_period_us").read())  # noqa: SIM115
+    except (OSError, ValueError):
+        return False
+    return 0 <= runtime < period
 
 
 def realtime_setup(rt_priority: int | None = None, cpu: int | None = None) -> dict[str, bool]:

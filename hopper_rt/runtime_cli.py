@@ -17,7 +17,8 @@ from .controller import Controller, Phase
 from .estimator import BallisticEstimator, HeightEstimator
 from .logs import LogWriter, read_log
 from .model import HopperModel
-from .runtime import LOG_COLUMNS, MonotonicClock, Runtime, RunStats, realtime_setup
+from .runtime import (LOG_COLUMNS, MonotonicClock, Runtime, RunStats, realtime_setup,
+                      rt_throttled)
 
 __all__ = ["add_commands", "build_estimator", "apexes_from_log", "summarize_log"]
 
@@ -149,8 +150,16 @@ def cmd_run(args: argparse.Namespace) -> int:
                                       "period_s": args.period})
     # pin first: threads the driver starts (ADS router, simulated servos) share the loop's CPU
     rt = realtime_setup(rt_priority=50 if args.rt else None) if args.realtime else {}
+    wait = args.wait
+    if rt.get("sched_fifo") and wait == "spin" and rt_throttled():
+        # measured here: 254 missed deadlines in 5 s, the throttle's 50 ms of every second
+        wait = "sleep"
+        print("hopper run: SCHED_FIFO with the kernel's real-time throttle on "
+              "(sched_rt_runtime_us): busy-waiting would be stopped 50 ms every second, so the "
+              "loop sleeps between ticks (set sched_rt_runtime_us to -1 to busy-wait)",
+              file=sys.stderr)
     if args.realtime:
-        rt["busy_wait"] = args.wait == "spin"
+        rt["busy_wait"] = wait == "spin"
     driver, truth = _make_driver(args, rf)
     driver.calibration = rf.robot.calibration
     writer = LogWriter(folder, LOG_COLUMNS, meta, background=True)
@@ -160,7 +169,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             np.array([0.0, m.q[0], m.q[1]])), m.contact)
         ctl.reset(Phase.LIFTOFF if m.contact else Phase.FLIGHT, m.t_s)
         driver.reset_sequence()
-        runtime = Runtime(driver, ctl, est, sup, writer, clock=MonotonicClock(args.wait),
+        runtime = Runtime(driver, ctl, est, sup, writer, clock=MonotonicClock(wait),
                           period_s=args.period, realtime=args.realtime, truth=truth)
         previous = signal.getsignal(signal.SIGINT)
         with Progress("run") as prog:
