@@ -16,6 +16,7 @@ import os
 import sys
 import threading
 import time
+from typing import Any
 
 import numpy as np
 from pyads import constants
@@ -23,7 +24,7 @@ from pyads.testserver import AdsTestServer, AdvancedHandler, PLCVariable
 
 from .ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
 
-__all__ = ["PlcEmulator", "keep_off_loop_cpu", "main", "serve"]
+__all__ = ["EmulatedPlc", "PlcEmulator", "keep_off_loop_cpu", "main", "serve"]
 
 WATCHDOG_CYCLES = 20
 
@@ -33,15 +34,15 @@ SYNC_FALLBACK_S = 0.005
 
 
 class _CommandVariable(PLCVariable):
-    """``stCmd``: a write from the PC also wakes the task (synchronous clock)."""
+    """``stCmd``: a write from the PC also runs a cycle (synchronous clock)."""
 
-    def __init__(self, *args: object, written: threading.Event) -> None:
+    def __init__(self, *args: object, on_write: Any) -> None:
         super().__init__(*args)
-        self.written = written
+        self.on_write = on_write
 
     def write(self, value: bytes, request: object = None) -> None:
         super().write(value, request)
-        self.written.set()
+        self.on_write()
 
 
 class PlcEmulator:
@@ -53,29 +54,30 @@ class PlcEmulator:
         clock: ``"free"``: the task runs on its own 1 kHz clock, as the PLC's does (this thread
             shares an interpreter with the ADS server, so on a busy machine it falls behind
             and catches up, and the PC sees missed frames a real PLC would not cause).
-            ``"sync"``: one cycle per command the PC writes (the PLC task synchronised to the
-            PC, as with a distributed-clock master), free-running again after
-            :data:`SYNC_FALLBACK_S` without a command, so a stalled PC still trips the
-            watchdog. The rehearsal then shows the PC side's own timing.
+            ``"sync"``: one cycle per command the PC writes, run as the write is served (the
+            PLC task synchronised to the PC, as with a distributed-clock master), free-running
+            again after :data:`SYNC_FALLBACK_S` without a command, so a stalled PC still trips
+            the watchdog. The rehearsal then shows the PC side's own timing.
     """
 
-    def __init__(self, robot_name: str = "ghent", start_angle_rad: float | None = None,
+    def __init__(self, robot: str | Any = "ghent", start_angle_rad: float | None = None,
                  clock: str = "sync") -> None:
         if clock not in ("free", "sync"):
             raise ValueError(f"clock must be 'free' or 'sync', not {clock!r}")
         self.clock = clock
-        self._written = threading.Event()
+        self._lock = threading.Lock()
+        self._last_write = time.monotonic()
         from hopper_rt.robot import load_robot
         from hopper_rt.sim import SimOptions, Simulator
 
-        rf = load_robot(robot_name)
+        rf = load_robot(robot) if isinstance(robot, str) else robot
         self.sim = Simulator(rf.robot, SimOptions(actuator_limits="torque"))
         angle = start_angle_rad if start_angle_rad is not None else \
             rf.controller.touchdown.start_angle_rad
         self.sim.reset(self.sim.model.neutral(angle))
         self.handler = AdvancedHandler()
         self.v_cmd = _CommandVariable(f"{GVL}.stCmd", bytes(CMD.size), constants.ADST_VOID,
-                                      CMD.name, written=self._written)
+                                      CMD.name, on_write=self._on_command)
         self.v_state = PLCVariable(f"{GVL}.stState", bytes(STATE.size), constants.ADST_VOID,
                                    STATE.name)
         self.v_ring = PLCVariable(f"{GVL}.aRing", bytes(SAMPLE.size * RING_SIZE),
@@ -125,6 +127,12 @@ class PlcEmulator:
                                 m.dq[1], tau[0], tau[1], contact)
         self.ring_write += 1
 
+    def _on_command(self) -> None:
+        if self.clock == "sync":
+            with self._lock:
+                self.cycle_once()
+                self._last_write = time.monotonic()
+
     def _task(self) -> None:
         if self.clock == "sync":
             self._task_sync()
@@ -132,14 +140,15 @@ class PlcEmulator:
             self._task_free()
 
     def _task_sync(self) -> None:
-        timeout = SYNC_FALLBACK_S
+        # the PC's writes run the cycles; this thread only keeps the PLC alive without them
         while not self._stop.is_set():
-            if self._written.wait(timeout):
-                self._written.clear()
-                timeout = SYNC_FALLBACK_S
-            else:
-                timeout = 1e-3  # no PC: run free until it writes again
-            self.cycle_once()
+            idle = time.monotonic() - self._last_write
+            if idle < SYNC_FALLBACK_S:
+                time.sleep(SYNC_FALLBACK_S - idle)
+                continue
+            with self._lock:
+                self.cycle_once()
+            time.sleep(1e-3)
 
     def _task_free(self) -> None:
         # A real PLC task never falls behind; this thread shares an interpreter with the ADS
@@ -179,26 +188,54 @@ def keep_off_loop_cpu() -> None:
             pass
 
 
+class EmulatedPlc:
+    """The emulated PLC served on 127.0.0.1 from threads of this process.
+
+    ``hopper run --driver ads --sim-plc`` rehearses this way: the ADS server, the PLC program
+    and the plant share the loop's CPU (no wake-up across CPUs), as ``--sim-servos`` does for
+    CAN; ``hopper plc-sim`` is the same in a process of its own.
+    """
+
+    def __init__(self, robot: str | Any = "ghent", clock: str = "sync",
+                 ip: str = "127.0.0.1") -> None:
+        self.plc = PlcEmulator(robot, clock=clock)
+        self.server = AdsTestServer(handler=self.plc.handler, ip_address=ip, logging=False)
+        self._stop = threading.Event()
+        self._janitor = threading.Thread(target=self._clear_history, daemon=True)
+
+    def _clear_history(self) -> None:
+        # the test server keeps every request it answered (~1 MB/s at 1 kHz): drop them
+        while not self._stop.wait(0.05):
+            self.server.request_history.clear()
+
+    def start(self) -> EmulatedPlc:
+        """Serve and run the PLC task."""
+        self.server.start()
+        self.plc.start()
+        self._janitor.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop serving."""
+        self._stop.set()
+        self.plc.stop()
+        self.server.stop()
+        self.server.close()
+
+
 def serve(robot: str, duration_s: float, ip: str = "127.0.0.1", clock: str = "sync") -> None:
     """Serve the emulated PLC for ``duration_s`` (0: until interrupted)."""
     keep_off_loop_cpu()
-    plc = PlcEmulator(robot, clock=clock)
-    server = AdsTestServer(handler=plc.handler, ip_address=ip, logging=False)
-    server.start()
-    plc.start()
+    emulated = EmulatedPlc(robot, clock=clock, ip=ip).start()
     print("ready", flush=True)
     t0 = time.monotonic()
     try:
         while duration_s <= 0 or time.monotonic() - t0 < duration_s:
             time.sleep(0.05)
-            # the test server keeps every request it answered (~1 MB/s at 1 kHz): drop them
-            server.request_history.clear()
     except KeyboardInterrupt:
         pass
     finally:
-        plc.stop()
-        server.stop()
-        server.close()
+        emulated.stop()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -97,6 +97,15 @@ def _make_driver(args: argparse.Namespace, rf: Any) -> tuple[Any, Any]:
             return open_driver("can-replay", path=args.log, protocol=args.can_protocol,
                                servo_ids=tuple(args.servo_ids)), None
         return open_driver("replay", path=args.log), None
+    if args.driver == "ads" and getattr(args, "sim_plc", False):
+        # rehearsal: the emulated PLC served from threads of this process, on the loop's CPU
+        from drivers.plc_emulator import EmulatedPlc
+
+        plc = EmulatedPlc(rf, clock=args.plc_clock).start()
+        drv = open_driver("ads", **_driver_kwargs(args, rf))
+        drv._sim_plc = plc  # kept alive with the driver
+        sim = plc.plc.sim
+        return drv, (lambda: (float(sim.q[0]), float(sim.v[0])))
     if args.driver == "can" and args.sim_servos:
         # rehearsal: simulated moteus servos on the same (virtual) bus, the plant hanging
         from drivers.can_sim import SimServos
@@ -178,6 +187,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             finally:
                 signal.signal(signal.SIGINT, previous)
         writer.close()
+    for peer in (getattr(driver, "_sim_plc", None), getattr(driver, "_sim_servos", None)):
+        if peer is not None:  # the rehearsal's emulated PLC or servos
+            peer.stop()
     summary = summarize_log(folder, stats, sup)
     summary["driver"] = args.driver
     t = summary
@@ -600,6 +612,11 @@ def add_commands(sub: Any) -> None:
     add_driver_args(r)
     r.add_argument("--sim-servos", action="store_true",
                    help="(can) simulated moteus servos on the bus (use --can-interface virtual)")
+    r.add_argument("--sim-plc", action="store_true",
+                   help="(ads) serve the emulated PLC from this process on 127.0.0.1 (as "
+                        "hopper plc-sim does from its own)")
+    r.add_argument("--plc-clock", choices=("sync", "free"), default="sync",
+                   help="(ads --sim-plc) the emulated PLC task's clock (see hopper plc-sim)")
     add_output_args(r, "run")
     r.set_defaults(func=cmd_run, realtime=True)
 

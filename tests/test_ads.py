@@ -2,6 +2,7 @@
 running the emulated PLC program (cycle counter, heartbeat watchdog, clamp, ring buffer) and the
 simulated plant."""
 
+import json
 import re
 import subprocess
 import sys
@@ -13,6 +14,7 @@ import pytest
 
 from drivers.ads import AdsDriver
 from drivers.ads_layout import CMD, SAMPLE, STATE
+from hopper_rt.logs import read_log
 from hopper_rt.types import Command
 
 PLC_DIR = Path(__file__).parents[1] / "drivers" / "plc"
@@ -139,3 +141,21 @@ def test_full_pipeline_on_the_emulated_plc_then_connection_loss(plc, ghent):
         stats = rt.run(duration_s=0.5)
         assert sup.latched and sup.first_fault.code.name == "DRIVER"
         assert "connection lost" in sup.first_fault.detail
+
+
+def test_hopper_run_rehearses_on_the_in_process_plc(tmp_path):
+    # hopper run --driver ads --sim-plc: pyads's ADS server, the PLC program and the plant in
+    # threads of the run's process; real ADS/TCP on 127.0.0.1, and the process exits cleanly
+    out = tmp_path / "ads"
+    r = subprocess.run([sys.executable, "-m", "hopper_rt.cli", "run", "--driver", "ads",
+                        "--sim-plc", "--duration", "1.5", "--out", str(out), "--json"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["ticks"] == 1500 and res["driver"] == "ads"
+    log = read_log(out)
+    assert len(log) == 1500
+    seq = log.columns["seq"]
+    assert seq[-1] - seq[0] > 1000  # the PLC cycled along with the PC
+    assert np.isfinite(log.q[:, 0]).all()  # the emulated plant's rail height, logged as truth
+    time.sleep(0.3)  # the fixed ADS TCP port 48898 must be free for the next test
