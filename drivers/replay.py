@@ -46,6 +46,10 @@ class ReplayDriver(Driver):
         self._rail = log.q[:, 0]
         # our logs carry the sample's own time stamp next to the tick time
         self._t = c["t_meas"] if "t_meas" in c else log.t
+        # one row a tick, read as plain floats: t, seq, q(2), dq(2), tau(2), contact, q_rail
+        self._rows = np.column_stack([self._t, self._seq, log.q[:, 1], log.q[:, 2],
+                                      log.dq[:, 1], log.dq[:, 2], log.tau[:, 0], log.tau[:, 1],
+                                      self._contact, self._rail])
 
     @property
     def done(self) -> bool:
@@ -57,17 +61,14 @@ class ReplayDriver(Driver):
 
     def _read_into(self, m: Measurement) -> Measurement:
         i = min(self.i, len(self.log) - 1)
-        lg = self.log
-        m.t_s = float(self._t[i])
-        m.seq = int(self._seq[i])
-        m.q[0] = lg.q[i, 1]
-        m.q[1] = lg.q[i, 2]
-        m.dq[0] = lg.dq[i, 1]
-        m.dq[1] = lg.dq[i, 2]
-        m.tau_nm[0] = lg.tau[i, 0]
-        m.tau_nm[1] = lg.tau[i, 1]
-        m.contact = bool(self._contact[i] > 0.5)
-        m.q_rail_m = float(self._rail[i])
+        t, seq, q0, q1, v0, v1, t0, t1, contact, rail = self._rows[i].tolist()
+        m.t_s = t
+        m.seq = int(seq)
+        m.q[0], m.q[1] = q0, q1
+        m.dq[0], m.dq[1] = v0, v1
+        m.tau_nm[0], m.tau_nm[1] = t0, t1
+        m.contact = contact > 0.5
+        m.q_rail_m = rail
         m.fault = ""
         return m
 

@@ -57,15 +57,22 @@ def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: 
         ctl.reset(Phase(first_phase) if first_phase in (2, 3, 4) else
                   (Phase.LIFTOFF if m.contact else Phase.FLIGHT), m.t_s)
         if target_col is not None:
-            t_log = log.t
+            t_log, targets = log.t.tolist(), target_col.tolist()
+            cursor = [0]
 
             def target(t: float) -> float:
-                k = int(np.searchsorted(t_log, t, side="right")) - 1
-                return float(target_col[max(k, 0)])
+                """The logged target at t (the last row with t_log <= t)."""
+                k = cursor[0]
+                if k > 0 and t_log[k] > t:  # time went back (out-of-order rows): search
+                    k = max(int(np.searchsorted(t_log, t, side="right")) - 1, 0)
+                while k + 1 < len(t_log) and t_log[k + 1] <= t:
+                    k += 1
+                cursor[0] = k
+                return targets[k]
         else:
             target = None
-        rt = Runtime(drv, ctl, est, sup, writer, clock=MonotonicClock() if realtime else FakeClock(),
-                     realtime=realtime, target=target)
+        clock = MonotonicClock() if realtime else FakeClock()
+        rt = Runtime(drv, ctl, est, sup, writer, clock=clock, realtime=realtime, target=target)
         stats = rt.run(ticks=len(log), progress=progress)
     writer.close()
     new = read_log(out)
