@@ -164,6 +164,7 @@ class Simulator:
                 self._viscous[KNEE] += e.values["knee"]
             elif e.name == "rail_viscous":
                 self._viscous[RAIL] += e.values["b"]
+        self._viscous_f = tuple(float(b) for b in self._viscous)
         self._other_forces = [e for e in self._force_effects
                               if e.name not in ("joint_viscous", "rail_viscous")]
         self.ground = opts.ground or robot.contact.ground
@@ -301,16 +302,24 @@ class Simulator:
         return self.tau_applied
 
     def _gen_force(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        f = -self._viscous * v
-        f[HIP] += tau[0] + self.external_torque[0]
-        f[KNEE] += tau[1] + self.external_torque[1]
+        # plain floats: numpy's per-element overhead is larger than this arithmetic
+        _, qh, qk = q.tolist()
+        vr, vh, vk = v.tolist()
+        br, bh, bk = self._viscous_f
+        ext = self.external_torque
+        fh = -bh * vh + float(tau[0]) + float(ext[0])
+        fk = -bk * vk + float(tau[1]) + float(ext[1])
         # Mechanical end stops at the robot file's joint limits (stiff spring-damper).
-        for j in (HIP, KNEE):
-            x = float(q[j])
-            if x < self._lo[j]:
-                f[j] += STOP_STIFFNESS * (self._lo[j] - x) - STOP_DAMPING * min(float(v[j]), 0.0)
-            elif x > self._hi[j]:
-                f[j] -= STOP_STIFFNESS * (x - self._hi[j]) + STOP_DAMPING * max(float(v[j]), 0.0)
+        lo, hi = self._lo, self._hi
+        if qh < lo[HIP]:
+            fh += STOP_STIFFNESS * (lo[HIP] - qh) - STOP_DAMPING * min(vh, 0.0)
+        elif qh > hi[HIP]:
+            fh -= STOP_STIFFNESS * (qh - hi[HIP]) + STOP_DAMPING * max(vh, 0.0)
+        if qk < lo[KNEE]:
+            fk += STOP_STIFFNESS * (lo[KNEE] - qk) - STOP_DAMPING * min(vk, 0.0)
+        elif qk > hi[KNEE]:
+            fk -= STOP_STIFFNESS * (qk - hi[KNEE]) + STOP_DAMPING * max(vk, 0.0)
+        f = np.array((-br * vr, fh, fk))
         if self._other_forces:
             s = Samples(q[None], v[None], np.zeros((1, 3)), tau[None])
             for e in self._other_forces:
@@ -476,11 +485,11 @@ class Simulator:
     def _commit(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, lam: np.ndarray, h: float,
                 mode: str) -> None:
         if mode == STICK:
-            # Project back onto the constraint manifold (RK4 drifts at O(h^5)).
-            for _ in range(2):
-                err = self.model.foot_position_world(q) - self.contact_point
-                J = self.model.jacobian_foot_world(q)
-                q = q - J.T @ _solve_spd(J @ J.T, err)
+            # Project back onto the constraint manifold (RK4 drifts at O(h^5), ~1e-10 m a
+            # step: one Newton step leaves ~1e-18 m).
+            err = self.model.foot_position_world(q) - self.contact_point
+            J = self.model.jacobian_foot_world(q)
+            q = q - J.T @ _solve_spd(J @ J.T, err)
             J = self.model.jacobian_foot_world(q)
             v = v - self._project_velocity(q, v, J)
         elif mode == CLAMPED:
