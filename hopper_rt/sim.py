@@ -363,17 +363,18 @@ class Simulator:
         vt = float(Jf[0] @ v)
         # At the start of a slide vt is ~0: the direction chosen on entry holds until it moves.
         s = math.copysign(1.0, vt) if abs(vt) > SLIDE_START_SPEED_M_S else self._slide_sign
-        M = m.mass_matrix(q)
+        Mi = m.mass_matrix_inverse(q)  # Pinocchio's ABA-based M^-1 (3x3 numpy solves cost more)
         b = m.bias(q, v)
         gamma_n = m.foot_drift_world(q, v)[1]
         jn, jt = Jf[1], Jf[0]
-        minv_f = np.linalg.solve(M, f - b)
-        minv_d = np.linalg.solve(M, jn - self.mu * s * jt)
+        minv_f = Mi @ (f - b)
+        minv_d = Mi @ (jn - self.mu * s * jt)
+        minv_n = Mi @ jn
         denom = float(jn @ minv_d)
-        if denom < 1e-3 * float(jn @ np.linalg.solve(M, jn)):
+        if denom < 1e-3 * float(jn @ minv_n):
             # Painleve configuration: Coulomb sliding has no consistent solution; slide
             # frictionless for this evaluation rather than divide by ~0.
-            minv_d = np.linalg.solve(M, jn)
+            minv_d = minv_n
             denom = float(jn @ minv_d)
             s = 0.0
         lam_n = -(jn @ minv_f + gamma_n) / denom
