@@ -383,15 +383,24 @@ class Simulator:
 
     def _rk4(self, q: np.ndarray, v: np.ndarray, h: float, tau: np.ndarray, mode: str
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        a1, lam = self._accel(q, v, tau, mode)
-        q2, v2 = q + 0.5 * h * v, v + 0.5 * h * a1
-        a2, _ = self._accel(q2, v2, tau, mode)
-        q3, v3 = q + 0.5 * h * v2, v + 0.5 * h * a2
-        a3, _ = self._accel(q3, v3, tau, mode)
-        q4, v4 = q + h * v3, v + h * a3
-        a4, _ = self._accel(q4, v4, tau, mode)
-        qn = q + h / 6.0 * (v + 2 * v2 + 2 * v3 + v4)
-        vn = v + h / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
+        # The stage arithmetic on plain floats (3 components: numpy's per-call overhead is the
+        # larger cost); Pinocchio gets arrays.
+        accel, arr = self._accel, np.array
+        a1, lam = accel(q, v, tau, mode)
+        q0, v0, k1 = q.tolist(), v.tolist(), a1.tolist()
+        hh = 0.5 * h
+        q2 = [q0[i] + hh * v0[i] for i in range(3)]
+        v2 = [v0[i] + hh * k1[i] for i in range(3)]
+        k2 = accel(arr(q2), arr(v2), tau, mode)[0].tolist()
+        q3 = [q0[i] + hh * v2[i] for i in range(3)]
+        v3 = [v0[i] + hh * k2[i] for i in range(3)]
+        k3 = accel(arr(q3), arr(v3), tau, mode)[0].tolist()
+        q4 = [q0[i] + h * v3[i] for i in range(3)]
+        v4 = [v0[i] + h * k3[i] for i in range(3)]
+        k4 = accel(arr(q4), arr(v4), tau, mode)[0].tolist()
+        h6 = h / 6.0
+        qn = arr([q0[i] + h6 * (v0[i] + 2.0 * v2[i] + 2.0 * v3[i] + v4[i]) for i in range(3)])
+        vn = arr([v0[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) for i in range(3)])
         return qn, vn, a1, lam
 
     def _event_value(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, mode: str) -> float:
