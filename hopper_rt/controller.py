@@ -157,20 +157,20 @@ class Controller:
     def kinematics(self, q: np.ndarray, dq: np.ndarray) -> LegKinematics:
         """Leg height, hip vertical velocity and foot x from the joints (Pinocchio Jacobian)."""
         q3 = self._q3
-        q3[1] = q[0]
-        q3[2] = q[1]
-        foot = self.model.foot_position_in_hip(q3)
+        q3[1:] = q
+        foot_x, foot_y = self.model.foot_position_in_hip(q3).tolist()
         J = self.model.jacobian_foot_world(q3)
         self._J = J
+        (_, jxh, jxk), (_, jyh, jyk) = J.tolist()
+        dh, dk = dq.tolist()
         k = self.kin
-        k.height_m = -float(foot[1])
-        k.vy_m_s = -float(J[1, 1] * dq[0] + J[1, 2] * dq[1])
-        k.foot_x_m = float(foot[0])
-        k.foot_vx_m_s = float(J[0, 1] * dq[0] + J[0, 2] * dq[1])
+        k.height_m = -foot_y
+        k.vy_m_s = -(jyh * dh + jyk * dk)
+        k.foot_x_m = foot_x
+        k.foot_vx_m_s = jxh * dh + jxk * dk
         v3 = self._v3
         v3[0] = 0.0
-        v3[1] = dq[0]
-        v3[2] = dq[1]
+        v3[1:] = dq
         com_y, vcom_y = self.model.com_height_rate(q3, v3)
         k.com_offset_m = com_y
         k.com_rate_m_s = vcom_y
