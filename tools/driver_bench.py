@@ -2,7 +2,8 @@
 
 Paced like the runtime: pinned to the runtime's CPU, one read + write per 1 ms deadline,
 busy-waiting in between. The ADS driver talks to the emulated PLC (pyads test server, separate
-process, 127.0.0.1); the CAN driver to simulated moteus servos on the python-can virtual bus
+process, 127.0.0.1; ``ads_in_process``: served from threads of this process, as ``hopper run
+--sim-plc`` does); the CAN driver to simulated moteus servos on the python-can virtual bus
 (a thread of this process). ``tcp_floor`` is the machine's own floor for any cross-process
 exchange: two Python processes ping-ponging 64 bytes over TCP on 127.0.0.1, paced the same way.
 Reports p50/p99 and the round trips longer than 1 ms and 2 ms per 10 000 (a PC tick that long
@@ -131,6 +132,16 @@ def main() -> None:
     finally:
         plc.kill()
         plc.wait()
+    time.sleep(0.3)  # the ADS TCP port must be free again
+    from drivers.plc_emulator import EmulatedPlc
+
+    emulated = EmulatedPlc("ghent").start()  # as hopper run --sim-plc: threads on this CPU
+    try:
+        with AdsDriver() as d:
+            d.arm()
+            out["ads_in_process"] = _driver(d, args.ticks)
+    finally:
+        emulated.stop()
     from drivers.can import CanDriver
     from drivers.can_sim import SimServos
     from hopper_rt.sim import SimOptions, Simulator
@@ -148,7 +159,7 @@ def main() -> None:
     else:
         for k, v in out.items():
             if isinstance(v, dict):
-                print(f"{k:>9}: round trip p50 {v['p50_us']} us, p99 {v['p99_us']} us, max "
+                print(f"{k:>14}: round trip p50 {v['p50_us']} us, p99 {v['p99_us']} us, max "
                       f"{v['max_us']} us; > 1 ms {v['over_1ms_per_10k']} / 10k, > 2 ms "
                       f"{v['over_2ms_per_10k']} / 10k")
 
