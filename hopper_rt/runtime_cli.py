@@ -213,6 +213,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+BENCH_WARMUP_TICKS = 20
+"""Untimed ticks before each timed loop of ``hopper bench`` (Python's specialising interpreter
+and the first Pinocchio calls make a process's first ticks slow)."""
 BENCH_ROUNDS = 5
 """``hopper bench`` interleaves its loop configurations in this many rounds: the machine's
 noise comes in bursts, and one long run per configuration would compare different moments."""
@@ -242,6 +245,10 @@ def _bench_loop(rf: Any, ticks: int, wait: str, folder: Path, realtime: bool = T
         drv.reset_sequence()
         run = Runtime(drv, ctl, est, sup, writer, clock=MonotonicClock(wait), realtime=realtime,
                       truth=lambda: (float(drv.sim.q[0]), float(drv.sim.v[0])))
+        if realtime:  # warm-up, not timed: the first ticks of a process run cold (~1.3 ms)
+            run.realtime = False
+            run.run(ticks=BENCH_WARMUP_TICKS)
+            run.realtime = True
         stats = run.run(ticks=ticks, progress=progress)
     writer.close(csv=not realtime)
     return stats
