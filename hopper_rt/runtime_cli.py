@@ -183,7 +183,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         previous = signal.getsignal(signal.SIGINT)
         with Progress("run") as prog:
             try:
-                stats = runtime.run(duration_s=args.duration, progress=prog, rt=rt)
+                duration = args.duration
+                if args.driver == "replay" and hasattr(driver, "log"):
+                    # a log ends: run its length at most (the driver would repeat its last row)
+                    duration = min(duration, len(driver.log) * args.period)
+                stats = runtime.run(duration_s=duration, progress=prog, rt=rt)
             finally:
                 signal.signal(signal.SIGINT, previous)
         writer.close()

@@ -218,3 +218,16 @@ def test_hopper_run_cli_end_to_end(tmp_path):
     assert len(res["apex_heights"]) >= 1
     assert (out / "log.csv").exists() and (out / "plot.png").exists()
     assert json.loads((out / "meta.json").read_text())["robot_file_text"].startswith("#")
+
+
+def test_hopper_run_on_the_replay_driver_runs_the_log_length(tmp_path):
+    out = tmp_path / "run"
+    subprocess.run([sys.executable, "-m", "hopper_rt.cli", "run", "--duration", "1.2", "--fast",
+                    "--out", str(out)], check=True, capture_output=True, timeout=300)
+    r = subprocess.run([sys.executable, "-m", "hopper_rt.cli", "run", "--driver", "replay",
+                        "--log", str(out), "--fast", "--out", str(tmp_path / "again"), "--json"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["ticks"] == 1200  # not the default 5 s: the log ends
+    assert not res["safety"]["latched"]  # so no stale-data trip on a repeated last row
