@@ -55,6 +55,10 @@ MIN_TOUCHDOWN_S = 0.01
 MIN_FLIGHT_S = 0.08
 """Shorter flights are bounces: they do not count as a jump (no apex, no adaptation)."""
 
+FLIGHT_GROUNDED_S = 0.1
+"""A flight whose foot never left the ground (lift-off ended without enough energy) becomes a
+touchdown after this long: the flight PD alone cannot carry the body."""
+
 MIN_STROKE_M = 0.03
 """Energy shaping divides by the remaining stroke; below this it is held (no singularity)."""
 
@@ -228,7 +232,8 @@ class Controller:
         # --- transitions ---
         if ph == Phase.FLIGHT and not contact:
             s.airborne = True
-        if ph == Phase.FLIGHT and contact and s.airborne:
+        if ph == Phase.FLIGHT and contact and (
+                s.airborne or t_s - s.phase_start_s >= FLIGHT_GROUNDED_S):
             self._on_touchdown(t_s, est)
             ph = Phase.TOUCHDOWN
         elif (ph in (Phase.TOUCHDOWN, Phase.LIFTOFF) and not contact
@@ -474,7 +479,8 @@ class Controller:
 
     def _on_touchdown(self, t_s: float, est: HeightEstimate) -> None:
         s = self.state
-        if math.isfinite(est.last_apex_m) and t_s - s.phase_start_s >= MIN_FLIGHT_S:
+        if (s.airborne and math.isfinite(est.last_apex_m)
+                and t_s - s.phase_start_s >= MIN_FLIGHT_S):
             c = self.config.liftoff
             if c.adapt_e_mult and math.isfinite(s.last_apex_m):
                 # Improvement: integral correction of E_mult on the apex error.

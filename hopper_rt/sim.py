@@ -602,7 +602,12 @@ class Simulator:
             vt = float(J[0] @ self.v)
             self._slide_sign = math.copysign(1.0, vt)
             self.mode = SLIDE
-            self.events.append(SimEvent(self.t, "foot_slip", "impact impulse outside the cone"))
+            if grazing:  # the foot brushed the ground within the take-off: it slides off
+                self.events.append(SimEvent(self.t, "liftoff_slide",
+                                            "grazing re-touch outside the cone"))
+            else:
+                self.events.append(SimEvent(self.t, "foot_slip",
+                                            "impact impulse outside the cone"))
         # A leg that pulls up right after the impact takes off again at once, unless the pinned
         # foot only needs the pull to stay in place: then the ground pushes while the foot
         # slides. (Taking off there would put the free foot into the ground again within

@@ -9,6 +9,11 @@ def ghent():
     return load_robot("ghent")
 
 
+@pytest.fixture(scope="session")
+def dfki():
+    return load_robot("dfki")
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)

@@ -170,3 +170,25 @@ def test_ballistic_estimator_in_flight():
     assert out.y_m == pytest.approx(0.8 + 3.0 * 0.2 - 0.5 * 9.81 * 0.04)
     out = e.update(0.9, True, LegKinematics(height_m=0.85, vy_m_s=-2.0))
     assert out.last_apex_m == pytest.approx(0.8 + 3.0 ** 2 / (2 * 9.81), rel=2e-3)
+
+
+def test_a_flight_that_never_leaves_the_ground_becomes_a_touchdown(ghent, dfki):
+    # Lift-off can end (the energy target is met) while the foot is still down; if the leg
+    # then never leaves the ground, the flight PD must not be left carrying the body.
+    c = Controller(HopperModel(ghent.robot), ghent.controller)
+    c.reset(Phase.FLIGHT, 0.0)
+    c.state.airborne = False  # entered from lift-off with the foot still down
+    q, dq = np.array([1.0, -2.0]), np.zeros(2)
+    phases = []
+    for k in range(150):
+        c.update(k * 1e-3, q, dq, True, est(apex=1.2))
+        phases.append(c.state.phase)
+    left = next(k for k, p in enumerate(phases) if p != Phase.FLIGHT)
+    assert left == 100  # FLIGHT_GROUNDED_S: a closed switch just after lift-off is no landing
+    assert phases[left] == Phase.TOUCHDOWN
+    assert c.state.apex_count == 0  # and it was no jump: no apex, no E_mult adaptation
+    # the DFKI leg hit exactly this and collapsed after its second hop; now it keeps hopping
+    res = run_jumping(dfki.robot, dfki.controller, duration_s=4.0,
+                      options=SimOptions(actuator_limits="torque"))
+    assert len(res.apex_heights) >= 10
+    assert res.q[-1000:, 0].min() > 0.2  # the hip is never down on the folded leg
