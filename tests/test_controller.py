@@ -187,8 +187,10 @@ def test_a_flight_that_never_leaves_the_ground_becomes_a_touchdown(ghent, dfki):
     assert left == 100  # FLIGHT_GROUNDED_S: a closed switch just after lift-off is no landing
     assert phases[left] == Phase.TOUCHDOWN
     assert c.state.apex_count == 0  # and it was no jump: no apex, no E_mult adaptation
-    # the DFKI leg hit exactly this and collapsed after its second hop; now it keeps hopping
-    res = run_jumping(dfki.robot, dfki.controller, duration_s=4.0,
+    # the untuned DFKI leg hit exactly this and collapsed after its second hop; tuned and with
+    # the fix it keeps hopping near its target
+    res = run_jumping(dfki.robot, dfki.controller, duration_s=8.0,
                       options=SimOptions(actuator_limits="torque"))
-    assert len(res.apex_heights) >= 10
-    assert res.q[-1000:, 0].min() > 0.2  # the hip is never down on the folded leg
+    assert len(res.apex_heights) >= 10 and not res.slips
+    target = dfki.controller.target_height_m
+    assert np.all(np.abs(res.apex_heights[-4:] - target) < 0.1 * target)
