@@ -2,13 +2,14 @@
 
 ``hopper plc-sim`` (or ``python -m drivers.plc_emulator``) serves ``GVL_Hopper.stCmd``,
 ``GVL_Hopper.stState`` and ``GVL_Hopper.aRing`` over real ADS/TCP on 127.0.0.1 (port 48898, AMS
-net id 127.0.0.1.1.1, AMS port 851) and runs, in its own 1 kHz task thread, what
-``drivers/plc/MAIN.st`` does: cycle counter, heartbeat watchdog (latched until a rising enable),
-torque clamp, the plant step, the state struct and the ring buffer. The plant is the hopper
-simulator. Run it in a separate process: a real protocol peer for the ADS driver's tests and a
-rehearsal rig for ``hopper run --driver ads``.
+net id 127.0.0.1.1.1, AMS port 851) and runs what ``drivers/plc/MAIN.st`` does: cycle counter,
+heartbeat watchdog (latched until a rising enable), torque clamp, the plant step, the state
+struct and the ring buffer. The plant is the hopper simulator. The PLC task runs one cycle per
+command the PC writes (``clock="sync"``) or on its own 1 kHz clock (``"free"``), see
+:class:`PlcEmulator`. In a process of its own it is the real protocol peer of the ADS driver's
+tests; :class:`EmulatedPlc` serves it from threads of the calling process (``hopper run
+--driver ads --sim-plc``).
 """
-
 from __future__ import annotations
 
 import argparse
@@ -49,7 +50,7 @@ class PlcEmulator:
     """The emulated PLC program and its variables.
 
     Args:
-        robot_name: built-in robot of the simulated plant.
+        robot: the simulated plant: a built-in robot's name or a loaded robot file.
         start_angle_rad: the plant starts standing at this hip angle.
         clock: ``"free"``: the task runs on its own 1 kHz clock, as the PLC's does (this thread
             shares an interpreter with the ADS server, so on a busy machine it falls behind
