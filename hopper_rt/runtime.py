@@ -42,7 +42,7 @@ from .logs import LogWriter
 from .types import Command
 
 __all__ = ["Clock", "MonotonicClock", "FakeClock", "Runtime", "RunStats", "LOG_COLUMNS",
-           "realtime_setup", "rt_throttled"]
+           "next_slot", "realtime_setup", "rt_throttled"]
 
 
 class Clock(Protocol):
@@ -148,6 +148,16 @@ class RunStats:
             "missed_deadlines": int(self.overruns),
             "missed_per_10k": round(1e4 * self.overruns / max(self.ticks, 1), 3),
         }
+
+
+def next_slot(deadline_ns: int, now_ns: int, period_ns: int) -> tuple[int, int]:
+    """The deadline after ``deadline_ns`` on its grid that is still ahead of ``now_ns``, and how
+    many slots were missed on the way (an overrun resynchronises; it never bursts)."""
+    nxt = deadline_ns + period_ns
+    if now_ns <= nxt:
+        return nxt, 0
+    missed = (now_ns - nxt) // period_ns + 1
+    return nxt + missed * period_ns, int(missed)
 
 
 def rt_throttled() -> bool:
@@ -311,12 +321,9 @@ class Runtime:
                 k += 1
                 last_overrun = False
                 if self.realtime:
-                    next_deadline += period
-                    now = clock.now_ns()
-                    if now > next_deadline:
-                        missed = (now - next_deadline) // period + 1
-                        stats.overruns += int(missed)
-                        next_deadline += int(missed) * period
+                    next_deadline, missed = next_slot(next_deadline, clock.now_ns(), period)
+                    if missed:
+                        stats.overruns += missed
                         last_overrun = True
                 if progress is not None and k % every == 0:
                     progress(k / ticks)

@@ -17,8 +17,8 @@ from .controller import Controller, Phase
 from .estimator import BallisticEstimator, HeightEstimator
 from .logs import LogWriter, read_log
 from .model import HopperModel
-from .runtime import (LOG_COLUMNS, MonotonicClock, Runtime, RunStats, realtime_setup,
-                      rt_throttled)
+from .runtime import (LOG_COLUMNS, MonotonicClock, Runtime, RunStats, next_slot,
+                      realtime_setup, rt_throttled)
 
 __all__ = ["add_commands", "build_estimator", "apexes_from_log", "summarize_log"]
 
@@ -278,12 +278,8 @@ def _bench_floor(rf: Any, ticks: int) -> RunStats:
                 model.forward_dynamics(q, v, f)
             stats.compute_us[k] = (clock.now_ns() - t0) * 1e-3
             stats.lateness_us[k] = (t0 - deadline) * 1e-3
-            deadline += period
-            now = clock.now_ns()
-            if now > deadline:
-                n = (now - deadline) // period + 1
-                stats.overruns += int(n)
-                deadline += n * period
+            deadline, missed = next_slot(deadline, clock.now_ns(), period)
+            stats.overruns += missed
     finally:
         gc.enable()
     return stats

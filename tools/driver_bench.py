@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from hopper_rt.runtime import MonotonicClock, realtime_setup
+from hopper_rt.runtime import MonotonicClock, next_slot, realtime_setup
 from hopper_rt.types import Command
 
 PERIOD_NS = 1_000_000
@@ -45,14 +45,11 @@ def _paced(exchange, ticks: int) -> dict[str, float]:
     per = np.zeros(ticks)
     deadline = time.perf_counter_ns()
     for i in range(ticks):
-        deadline += PERIOD_NS
+        deadline, _ = next_slot(deadline, time.perf_counter_ns(), PERIOD_NS)
         clock.sleep_until(deadline)
         t0 = time.perf_counter_ns()
         exchange()
         per[i] = time.perf_counter_ns() - t0
-        now = time.perf_counter_ns()
-        if now > deadline + PERIOD_NS:
-            deadline = now
     return _stats(per)
 
 
