@@ -161,6 +161,7 @@ class Controller:
     def kinematics(self, q: np.ndarray, dq: np.ndarray) -> LegKinematics:
         """Leg height, hip vertical velocity and foot x from the joints (Pinocchio Jacobian)."""
         q3 = self._q3
+        q3[0] = 0.0  # hip at the origin: the centre of mass comes out relative to the hip
         q3[1:] = q
         foot_x, foot_y = self.model.foot_position_in_hip(q3).tolist()
         J = self.model.jacobian_foot_world(q3)

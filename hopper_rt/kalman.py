@@ -40,12 +40,13 @@ class _RailEKF(ExtendedKalmanFilter):
         self.g = g
         self.dt = 1e-3
         self.flight = False
+        self.ballistic = False
         self.cdot = 0.0
 
     def predict_x(self, u: object = 0) -> None:
         y, v, beta = self.x[0, 0], self.x[1, 0], self.x[2, 0]
         dt = self.dt
-        if self.flight:
+        if self.ballistic:
             a = -self.g - beta * (v - self.cdot)
             self.x[0, 0] = y + v * dt + 0.5 * a * dt * dt
             self.x[1, 0] = v + a * dt
@@ -115,12 +116,18 @@ class KalmanHeightEstimator(HeightEstimator):
         was_flight = kf.flight
         c = self._debounce(contact)
         kf.flight = not c
+        # The switch opening is the end of the ground force: predict ballistically from that
+        # tick (a debounced stance whose switch is open would otherwise add stance velocity
+        # noise, and the flight would start with its speed unknown, so the touchdown's
+        # innovation could not teach the filter the friction). A bounce of the switch costs
+        # one ballistic tick, corrected by the next stance measurement.
+        kf.ballistic = kf.flight or not contact
         kf.dt = dt
         # Jacobian of the prediction and process noise
         beta, v = kf.x[2, 0], kf.x[1, 0]
         kf.cdot = kin.com_rate_m_s
         vr = v - kin.com_rate_m_s
-        if kf.flight:
+        if kf.ballistic:
             kf.F = np.array([[1.0, dt, -0.5 * vr * dt * dt],
                              [0.0, 1.0 - beta * dt, -vr * dt],
                              [0.0, 0.0, 1.0]])

@@ -194,3 +194,20 @@ def test_a_flight_that_never_leaves_the_ground_becomes_a_touchdown(ghent, dfki):
     assert len(res.apex_heights) >= 10 and not res.slips
     target = dfki.controller.target_height_m
     assert np.all(np.abs(res.apex_heights[-4:] - target) < 0.1 * target)
+
+
+def test_kinematics_give_the_centre_of_mass_relative_to_the_hip(ghent):
+    """The centre-of-mass offset the Kalman filter uses must not depend on what the stance
+    computations did before (they place the model's hip at the leg height)."""
+    model = HopperModel(ghent.robot)
+    ctl = Controller(model, ghent.controller)
+    q, dq = np.array([0.5, -1.0]), np.array([0.3, -0.2])
+    fresh = ctl.kinematics(q, dq).com_offset_m
+    ctl.reset(Phase.LIFTOFF)
+    ctl.update(0.0, q, dq, True, est())  # contact-consistent lift-off: the stance model runs
+    assert ctl._q3[0] != 0.0
+    again = ctl.kinematics(q, dq).com_offset_m
+    pin_com = model.com_height_rate(np.array([0.0, *q]), np.array([0.0, *dq]))[0]
+    assert again == pytest.approx(fresh, abs=1e-12)
+    assert again == pytest.approx(pin_com, abs=1e-12)
+    assert -0.5 < again < 0.0  # below the hip axis: the legs hang under it

@@ -45,4 +45,6 @@ def test_filter_is_several_times_better_than_ballistic_with_friction():
     spec.loader.exec_module(mod)
     r = mod.measure(2.28, seconds=10.0)
     assert r["jumps"] >= 5
-    assert r["ratio"] > 3.0
+    assert r["ratio"] > 10.0
+    # it learns the rail friction it was not told (it starts from the nominal 0.5 N s/m)
+    assert r["kalman_rail_friction_n_s_m"] == pytest.approx(2.28, rel=0.15)
