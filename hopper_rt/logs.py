@@ -61,7 +61,9 @@ class LogWriter:
     ``kill -9``) the writer notices its parent is gone, drains the ring and exits, so everything
     committed is on disk. With ``background=False`` blocks of ``block_rows`` rows are written by
     the caller itself (simple, for offline use). :func:`read_log` reads ``log.bin`` when no
-    ``log.csv`` exists; :meth:`close` writes ``log.csv`` for PlotJuggler and spreadsheets.
+    ``log.csv`` exists. ``log.csv`` (for PlotJuggler and spreadsheets) is written by the writer
+    process as the blocks arrive, on its own CPU, and published at :meth:`close`; inline, it is
+    written at :meth:`close`.
 
     Args:
         folder: the log folder (created).
@@ -83,7 +85,7 @@ class LogWriter:
         self.index = {c: i for i, c in enumerate(self.columns)}
         meta = {**meta, "columns": self.columns, "binary": "float64 little-endian rows"}
         (self.folder / "meta.json").write_text(json.dumps(meta, indent=2, default=str))
-        for stale in ("log.csv", "log.bin"):
+        for stale in ("log.csv", "log.csv.part", "log.bin"):
             (self.folder / stale).unlink(missing_ok=True)
         self.path = self.folder / "log.bin"
         self.background = background
@@ -104,8 +106,8 @@ class LogWriter:
             self.committed = 0
             ctx = mp.get_context("fork")
             self._proc = ctx.Process(target=_writer_process, daemon=False,
-                                     args=(self._shm.name, ring_rows, ncol, str(self.path),
-                                           flush_s, os.getpid()))
+                                     args=(self._shm.name, ring_rows, self.columns,
+                                           str(self.path), flush_s, os.getpid()))
             self._proc.start()
             self.block = self.ring  # rows are views into the ring
         else:
@@ -140,18 +142,21 @@ class LogWriter:
         """Drain, close, and write ``log.csv`` (idempotent)."""
         if self.closed:
             return
+        streamed = False
         if self.background:
-            self._ctl[1] = 1.0
-            self._proc.join(timeout=30)
+            # the writer process has been writing log.csv block by block: it only finishes it
+            self._ctl[1] = _CLOSE_WITH_CSV if csv else _CLOSE_WITHOUT_CSV
+            self._proc.join(timeout=60)
             self.rows_written = self.committed
             del self._ctl, self.ring, self.block
             self._shm.close()
             self._shm.unlink()
+            streamed = (self.folder / "log.csv").exists()
         else:
             self.flush()
             self._file.close()
         self.closed = True
-        if csv:
+        if csv and not streamed:
             data = _read_bin(self.path, len(self.columns))
             write_interchange_csv(self.folder / "log.csv", _present_columns(
                 {c: data[:, i] for i, c in enumerate(self.columns)}))
@@ -163,9 +168,65 @@ class LogWriter:
         self.close()
 
 
-def _writer_process(shm_name: str, ring_rows: int, ncol: int, path: str, flush_s: float,
-                    parent_pid: int) -> None:
-    """The log writer process: ring buffer -> log.bin, until closed or orphaned."""
+_CLOSE_WITH_CSV, _CLOSE_WITHOUT_CSV = 1.0, 2.0
+"""Values of the ring's closing flag: the loop's process asks the writer to stop."""
+
+
+class _CsvStream:
+    """``log.csv`` written block by block as rows arrive, in the writer process.
+
+    The CSV leaves out channels that were never measured (all NaN, e.g. ``q_rail`` without a
+    rail encoder). Which ones those are is decided on the first block; should a left-out channel
+    turn finite later, :meth:`finish` rewrites the file from ``log.bin``. Until a clean close the
+    rows go to ``log.csv.part``: after a crash, ``log.bin`` is the record.
+    """
+
+    def __init__(self, path: Path, columns: list[str]) -> None:
+        self.path = path
+        self.part = path.with_name(path.name + ".part")
+        self.columns = columns
+        self.t_col = columns.index("t") if "t" in columns else 0
+        self.present: np.ndarray | None = None
+        self.seen = np.zeros(len(columns), dtype=bool)
+        self.file: Any = None
+
+    def write(self, block: np.ndarray) -> None:
+        """Append rows (n, ncol)."""
+        if not len(block):
+            return
+        finite = np.isfinite(block).any(axis=0)
+        if self.present is None:
+            self.present = finite.copy()
+            self.present[self.t_col] = True
+            self.file = open(self.part, "w", encoding="ascii", newline="")  # noqa: SIM115
+            self.file.write(",".join(c for c, keep in zip(self.columns, self.present,
+                                                            strict=True) if keep) + "\n")
+        self.seen |= finite
+        _write_csv_rows(self.file, block[:, self.present])
+
+    def finish(self, bin_path: Path) -> None:
+        """Close and publish ``log.csv`` (rewritten from ``log.bin`` if a channel came late)."""
+        if self.file is None:
+            return
+        self.file.close()
+        if (self.seen & ~self.present).any():
+            self.part.unlink()
+            data = _read_bin(bin_path, len(self.columns))
+            write_interchange_csv(self.path, _present_columns(
+                {c: data[:, i] for i, c in enumerate(self.columns)}))
+        else:
+            os.replace(self.part, self.path)
+
+    def abandon(self) -> None:
+        """Close and delete the partial CSV (the caller did not want one)."""
+        if self.file is not None:
+            self.file.close()
+            self.part.unlink(missing_ok=True)
+
+
+def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str,
+                    flush_s: float, parent_pid: int) -> None:
+    """The log writer process: ring buffer -> log.bin (and log.csv), until closed or orphaned."""
     import time
     from multiprocessing import shared_memory
 
@@ -176,14 +237,18 @@ def _writer_process(shm_name: str, ring_rows: int, ncol: int, path: str, flush_s
             os.sched_setaffinity(0, all_cpus - mine)
     except (AttributeError, OSError):
         pass
+    ncol = len(columns)
     shm = shared_memory.SharedMemory(name=shm_name)
     buf = np.ndarray((ring_rows * ncol + 2,), dtype="<f8", buffer=shm.buf)
     ctl, ring = buf[:2], buf[2:].reshape(ring_rows, ncol)
+    csv = _CsvStream(Path(path).with_name("log.csv"), columns)
     done = 0
     dropped = 0
+    orphaned = False
     with open(path, "ab") as f:
         while True:
-            closing = ctl[1] != 0.0 or os.getppid() != parent_pid
+            orphaned = os.getppid() != parent_pid
+            closing = ctl[1] != 0.0 or orphaned
             committed = int(ctl[0])
             if committed - done > ring_rows:  # overrun: the oldest rows were overwritten
                 dropped += committed - done - ring_rows
@@ -192,11 +257,19 @@ def _writer_process(shm_name: str, ring_rows: int, ncol: int, path: str, flush_s
                 a = done % ring_rows
                 b = min(ring_rows, a + (committed - done))
                 f.write(ring[a:b].tobytes())
+                f.flush()  # the binary record first: it is what survives a crash
+                csv.write(ring[a:b])
                 done += b - a
             f.flush()
             if closing:
                 break
             time.sleep(flush_s)
+    if ctl[1] == _CLOSE_WITH_CSV and not orphaned:
+        csv.finish(Path(path))
+    elif not orphaned:
+        csv.abandon()
+    elif csv.file is not None:
+        csv.file.close()  # log.csv.part stays next to log.bin, as far as it got
     if dropped:
         with open(path + ".dropped", "w") as g:
             g.write(f"{dropped}\n")
@@ -401,6 +474,11 @@ def write_interchange_csv(path: str | Path, columns: dict[str, np.ndarray]) -> P
     tmp = p.with_suffix(p.suffix + ".tmp")
     with open(tmp, "w", encoding="ascii", newline="") as f:
         f.write(",".join(names) + "\n")
-        np.savetxt(f, data, delimiter=",", fmt="%.17g")
+        _write_csv_rows(f, data)
     os.replace(tmp, p)
     return p
+
+
+def _write_csv_rows(f: Any, data: np.ndarray) -> None:
+    """Rows at full double precision (``%.17g`` round-trips every value)."""
+    np.savetxt(f, data, delimiter=",", fmt="%.17g")

@@ -46,7 +46,7 @@ def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: 
                                                     if k != "robot_file_text"},
             "driver": "replay", "robot_file_text": rf.text}
     out = Path(out)
-    writer = LogWriter(out, LOG_COLUMNS, meta)
+    writer = LogWriter(out, LOG_COLUMNS, meta, background=True)  # log.bin and log.csv off-CPU
     with drv:
         m = drv.read()
         drv.reset_sequence()  # the first real read happens in the loop

@@ -149,6 +149,53 @@ def test_background_writer_saves_every_committed_row_when_the_loop_is_killed(tmp
     n = len(log)
     assert n > 500
     np.testing.assert_array_equal(log.tau[:, 0], np.arange(n, dtype=float))  # no gap, no tear
+    # the CSV the writer was streaming is left as a part file, never as a log.csv
+    assert not (folder / "log.csv").exists()
+    part = np.loadtxt(folder / "log.csv.part", delimiter=",", skiprows=1, ndmin=2)
+    assert 0 < len(part) <= n
+    np.testing.assert_array_equal(part[:, 3], np.arange(len(part), dtype=float))
+
+
+def _fill(w, n, late_from=None):
+    for i in range(n):
+        r = w.row()
+        late = np.nan if late_from is None or i < late_from else float(i)
+        r[:] = (i * 1e-3, 0.1 * i, np.nan, late)
+        w.commit()
+        if i % 500 == 0:
+            time.sleep(0.06)  # let the writer process take several blocks
+
+
+def test_background_writer_streams_the_csv_without_never_measured_channels(tmp_path):
+    cols = ["t", "q_hip", "q_rail", "tau_hip"]
+    w = LogWriter(tmp_path / "a", cols, {}, background=True)
+    _fill(w, 3000)
+    w.close()
+    assert not (tmp_path / "a" / "log.csv.part").exists()
+    header = (tmp_path / "a" / "log.csv").read_text().splitlines()[0]
+    assert header == "t,q_hip"  # q_rail and tau_hip never had a value
+    data = np.loadtxt(tmp_path / "a" / "log.csv", delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(data[:, 1], 0.1 * np.arange(3000))  # %.17g round-trips
+
+
+def test_a_channel_that_starts_late_is_still_in_the_csv(tmp_path):
+    cols = ["t", "q_hip", "q_rail", "tau_hip"]
+    w = LogWriter(tmp_path / "b", cols, {}, background=True)
+    _fill(w, 3000, late_from=2500)  # after the writer decided on its first block
+    w.close()
+    header = (tmp_path / "b" / "log.csv").read_text().splitlines()[0]
+    assert header == "t,q_hip,tau_hip"
+    data = np.loadtxt(tmp_path / "b" / "log.csv", delimiter=",", skiprows=1)
+    assert np.isnan(data[:2500, 2]).all()
+    np.testing.assert_array_equal(data[2500:, 2], np.arange(2500, 3000, dtype=float))
+
+
+def test_close_without_csv_leaves_only_the_binary_log(tmp_path):
+    w = LogWriter(tmp_path / "c", ["t", "q_hip", "q_rail", "tau_hip"], {}, background=True)
+    _fill(w, 1200)
+    w.close(csv=False)
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == ["log.bin", "meta.json"]
+    assert (tmp_path / "c" / "log.bin").stat().st_size == 1200 * 4 * 8
 
 
 def _csv(tmp_path, text, name="bad.csv"):
