@@ -36,14 +36,16 @@ __all__ = ["Phase", "ControllerConfig", "ControllerState", "Controller"]
 START_ANGLE_MARGIN_RAD = 0.1
 """Touchdown ends once the hip angle is this close to the start angle (or the hip rises)."""
 
-_EMPTY = np.zeros(0)
-
-
 def _inv2(A: np.ndarray) -> np.ndarray:
     """Inverse of a 2x2 matrix in closed form."""
     a, b, c, d = A[0, 0], A[0, 1], A[1, 0], A[1, 1]
     det = a * d - b * c
     return np.array([[d, -b], [-c, a]]) / det
+
+
+def _dot3(a: list[float], b: list[float]) -> float:
+    """Dot product of two 3-vectors of plain floats."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
 MIN_STANCE_FORCE_FRACTION = 0.3
@@ -124,13 +126,6 @@ class Controller:
         self.kin = LegKinematics()
         self._q3 = np.zeros(3)
         self._v3 = np.zeros(3)
-        self._lam = np.zeros(2)
-        self._x0 = np.zeros(6)
-        self._x1 = np.zeros(6)
-        self._xf0 = np.zeros(5)
-        self._G = np.zeros((5, 2))
-
-        self._rhs = np.zeros(6)
         self.tau_limit_nm = model.robot.actuator.clutch_slip_torque_nm
         self.i_act = model.robot.actuator.inertia_kg_m2
         from .effects import make_effects
@@ -140,6 +135,8 @@ class Controller:
                 self.viscous[1:] = (e.values["hip"], e.values["knee"])
             elif e.name == "rail_viscous":
                 self.viscous[0] = e.values["b"]
+        self._viscous = tuple(self.viscous.tolist())
+        self._Jx = self._Jy = [0.0, 0.0, 0.0]
 
     # --- gains ---------------------------------------------------------------------------------
     def leg_gains(self, omega: float, zeta: float) -> tuple[float, float]:
@@ -160,23 +157,19 @@ class Controller:
     # --- per tick -----------------------------------------------------------------------------
     def kinematics(self, q: np.ndarray, dq: np.ndarray) -> LegKinematics:
         """Leg height, hip vertical velocity and foot x from the joints (Pinocchio Jacobian)."""
-        q3 = self._q3
-        q3[0] = 0.0  # hip at the origin: the centre of mass comes out relative to the hip
-        q3[1:] = q
-        foot_x, foot_y = self.model.foot_position_in_hip(q3).tolist()
-        J = self.model.jacobian_foot_world(q3)
-        self._J = J
-        (_, jxh, jxk), (_, jyh, jyk) = J.tolist()
+        h, kn = q.tolist()
         dh, dk = dq.tolist()
+        q3, v3 = self._q3, self._v3
+        # hip at the origin: the centre of mass comes out relative to the hip
+        q3[0], q3[1], q3[2] = 0.0, h, kn
+        v3[0], v3[1], v3[2] = 0.0, dh, dk
+        foot_x, foot_y, Jx, Jy, com_y, vcom_y = self.model.leg_terms(q3, v3)
+        self._Jx, self._Jy = Jx, Jy
         k = self.kin
         k.height_m = -foot_y
-        k.vy_m_s = -(jyh * dh + jyk * dk)
+        k.vy_m_s = -(Jy[1] * dh + Jy[2] * dk)
         k.foot_x_m = foot_x
-        k.foot_vx_m_s = jxh * dh + jxk * dk
-        v3 = self._v3
-        v3[0] = 0.0
-        v3[1:] = dq
-        com_y, vcom_y = self.model.com_height_rate(q3, v3)
+        k.foot_vx_m_s = Jx[1] * dh + Jx[2] * dk
         k.com_offset_m = com_y
         k.com_rate_m_s = vcom_y
         return k
@@ -294,71 +287,58 @@ class Controller:
             if c.stance_force_mode == "contact":
                 self._contact_consistent(tau, q, dq, kin, f)
             else:
-                J = self._J
-                tau[0] = -J[1, 1] * f
-                tau[1] = -J[1, 2] * f
+                Jy = self._Jy
+                tau[0] = -Jy[1] * f
+                tau[1] = -Jy[2] * f
                 self._add_foot(tau, kin)
         return tau
 
     def _stance_maps(self, dq: np.ndarray, kin: LegKinematics, lam_x_free: bool
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     ) -> tuple[list[float], list[float], list[float]]:
         """Affine maps of the pinned-foot dynamics at the measured state.
 
         With M a + h = S^T tau + J^T lam and J a = -Jdot v (all from Pinocchio):
 
         - ``lam_x_free`` False: lam = (0, F) is imposed; returns (x0, x1, -) with
           x = (a (3), tau (2), lam_x) = x0 + F x1.
-        - ``lam_x_free`` True: tau is the input; returns (x0, G, -) with x = (a (3), lam (2)) =
-          x0 + G tau (G is 5x2).
+        - ``lam_x_free`` True: tau is the input; returns (x0, G_hip, G_knee) with
+          x = (a (3), lam (2)) = x0 + G_hip tau_hip + G_knee tau_knee (the columns of G).
 
-        Closed-form elimination with M^-1 (2x2 inverses by hand: small numpy solves cost more
-        than the physics here).
+        Closed-form elimination with M^-1 on plain floats (lists): for 3x3 / 2x2 algebra that is
+        several times faster than numpy's per-call overhead.
         """
-        m = self.model
-        q3 = self._q3
-        q3[0] = kin.height_m
-        v3 = self._v3
-        v3[0] = kin.vy_m_s
-        v3[1] = dq[0]
-        v3[2] = dq[1]
-        Mi = m.mass_matrix_inverse(q3)
-        h = m.bias(q3, v3) + self.viscous * v3
-        J = m.jacobian_foot_world(q3)
-        gamma = m.foot_drift_world(q3, v3)
-        # Scalar arithmetic on plain floats: for 3x3 / 2x2 algebra it is several times faster
-        # than numpy's per-call overhead.
-        M = Mi.tolist()
-        hh = h.tolist()
-        Jx, Jy = J[0].tolist(), J[1].tolist()
-        g0, g1 = float(gamma[0]), float(gamma[1])
-        Mih = [M[i][0] * hh[0] + M[i][1] * hh[1] + M[i][2] * hh[2] for i in range(3)]
-        # J Mi (2x3)
-        JMx = [Jx[0] * M[0][k] + Jx[1] * M[1][k] + Jx[2] * M[2][k] for k in range(3)]
-        JMy = [Jy[0] * M[0][k] + Jy[1] * M[1][k] + Jy[2] * M[2][k] for k in range(3)]
-        rx = -g0 + Jx[0] * Mih[0] + Jx[1] * Mih[1] + Jx[2] * Mih[2]
-        ry = -g1 + Jy[0] * Mih[0] + Jy[1] * Mih[1] + Jy[2] * Mih[2]
+        q3, v3 = self._q3, self._v3
+        q3[0] = kin.height_m  # the hip at the leg height over the pinned foot (q3[1:] is q)
+        vy = kin.vy_m_s
+        dh, dk = dq.tolist()
+        v3[0], v3[1], v3[2] = vy, dh, dk
+        M, hh, Jx, Jy, g0, g1 = self.model.pinned_foot_terms(q3, v3)
+        b0, b1, b2 = self._viscous
+        hh = [hh[0] + b0 * vy, hh[1] + b1 * dh, hh[2] + b2 * dk]
+        M0, M1, M2 = M  # rows of the symmetric M^-1 (so also its columns)
+        Mih = [_dot3(M0, hh), _dot3(M1, hh), _dot3(M2, hh)]
+        # J Mi (2x3) and Mi J^T (3x2, its transpose: Mi is symmetric)
+        JMx = [_dot3(Jx, M0), _dot3(Jx, M1), _dot3(Jx, M2)]
+        JMy = [_dot3(Jy, M0), _dot3(Jy, M1), _dot3(Jy, M2)]
+        rx = -g0 + _dot3(Jx, Mih)
+        ry = -g1 + _dot3(Jy, Mih)
         if not lam_x_free:
             # B tau = (rx, ry) - (J Mi J_y^T) F,  B = J Mi S^T
             b00, b01, b10, b11 = JMx[1], JMx[2], JMy[1], JMy[2]
             det = b00 * b11 - b01 * b10
-            cx = JMx[0] * Jy[0] + JMx[1] * Jy[1] + JMx[2] * Jy[2]
-            cy = JMy[0] * Jy[0] + JMy[1] * Jy[1] + JMy[2] * Jy[2]
+            cx = _dot3(JMx, Jy)
+            cy = _dot3(JMy, Jy)
             t0h = (b11 * rx - b01 * ry) / det
             t0k = (-b10 * rx + b00 * ry) / det
             t1h = -(b11 * cx - b01 * cy) / det
             t1k = -(-b10 * cx + b00 * cy) / det
-            x0, x1 = self._x0, self._x1
-            for i in range(3):
-                x0[i] = M[i][1] * t0h + M[i][2] * t0k - Mih[i]
-                x1[i] = (M[i][1] * t1h + M[i][2] * t1k
-                         + M[i][0] * Jy[0] + M[i][1] * Jy[1] + M[i][2] * Jy[2])
-            x0[3], x0[4], x0[5] = t0h, t0k, 0.0
-            x1[3], x1[4], x1[5] = t1h, t1k, 0.0
-            return x0, x1, _EMPTY
+            x0 = [M[i][1] * t0h + M[i][2] * t0k - Mih[i] for i in range(3)]
+            x1 = [M[i][1] * t1h + M[i][2] * t1k + JMy[i] for i in range(3)]
+            return [*x0, t0h, t0k, 0.0], [*x1, t1h, t1k, 0.0], []
         # lam = A^-1 ((rx, ry) - J Mi S^T tau),  A = J Mi J^T
-        a00 = JMx[0] * Jx[0] + JMx[1] * Jx[1] + JMx[2] * Jx[2]
-        a01 = JMx[0] * Jy[0] + JMx[1] * Jy[1] + JMx[2] * Jy[2]
-        a11 = JMy[0] * Jy[0] + JMy[1] * Jy[1] + JMy[2] * Jy[2]
+        a00 = _dot3(JMx, Jx)
+        a01 = _dot3(JMx, Jy)
+        a11 = _dot3(JMy, Jy)
         det = a00 * a11 - a01 * a01
         i00, i01, i11 = a11 / det, -a01 / det, a00 / det
         lx0 = i00 * rx + i01 * ry
@@ -368,16 +348,11 @@ class Controller:
         gxk = -(i00 * JMx[2] + i01 * JMy[2])
         gyh = -(i01 * JMx[1] + i11 * JMy[1])
         gyk = -(i01 * JMx[2] + i11 * JMy[2])
-        x0, G = self._xf0, self._G
-        for i in range(3):
-            mj0 = M[i][0] * Jx[0] + M[i][1] * Jx[1] + M[i][2] * Jx[2]  # (Mi J^T)[i, x]
-            mj1 = M[i][0] * Jy[0] + M[i][1] * Jy[1] + M[i][2] * Jy[2]  # (Mi J^T)[i, y]
-            x0[i] = mj0 * lx0 + mj1 * ly0 - Mih[i]
-            G[i, 0] = M[i][1] + mj0 * gxh + mj1 * gyh
-            G[i, 1] = M[i][2] + mj0 * gxk + mj1 * gyk
-        x0[3], x0[4] = lx0, ly0
-        G[3, 0], G[3, 1], G[4, 0], G[4, 1] = gxh, gxk, gyh, gyk
-        return x0, G, _EMPTY
+        # (Mi J^T)[i] = (JMx[i], JMy[i])
+        x0 = [JMx[i] * lx0 + JMy[i] * ly0 - Mih[i] for i in range(3)]
+        g_hip = [M[i][1] + JMx[i] * gxh + JMy[i] * gyh for i in range(3)]
+        g_knee = [M[i][2] + JMx[i] * gxk + JMy[i] * gyk for i in range(3)]
+        return [*x0, lx0, ly0], [*g_hip, gxh, gyh], [*g_knee, gxk, gyk]
 
     def _null_horizontal_force(self, tau: np.ndarray, dq: np.ndarray, kin: LegKinematics) -> None:
         """Correct the torques so the predicted horizontal ground force is zero.
@@ -386,10 +361,10 @@ class Controller:
         the slip threshold, with qdd from the same affine model); the hip torque then nulls the
         horizontal force.
         """
-        x0, G, _ = self._stance_maps(dq, kin, lam_x_free=True)
+        x0, gh, gk = self._stance_maps(dq, kin, lam_x_free=True)
         limit = 0.95 * self.tau_limit_nm
         i_act = self.i_act
-        lam_y = x0[4] + G[4, 0] * tau[0] + G[4, 1] * tau[1]
+        lam_y = x0[4] + gh[4] * tau[0] + gk[4] * tau[1]
         f_min = MIN_STANCE_FORCE_FRACTION * self.m_tot * self.g
         if lam_y < f_min:
             # The impedance would fold the leg faster than the body falls and lift the foot:
@@ -398,15 +373,15 @@ class Controller:
             return
         for _ in range(3):
             # hip torque that nulls lam_x for the current knee torque
-            if abs(G[3, 0]) > 1e-9:
-                tau[0] = -(x0[3] + G[3, 1] * tau[1]) / G[3, 0]
+            if abs(gh[3]) > 1e-9:
+                tau[0] = -(x0[3] + gk[3] * tau[1]) / gh[3]
             # knee budget: |tau_k - I a_k(tau)| <= limit  (a_k affine in tau)
-            ak = x0[2] + G[2, 0] * tau[0] + G[2, 1] * tau[1]
+            ak = x0[2] + gh[2] * tau[0] + gk[2] * tau[1]
             out = tau[1] - i_act * ak
             if abs(out) <= limit:
                 break
             # scale the knee torque back towards the budget and repeat
-            tau[1] -= (abs(out) - limit) * math.copysign(1.0, out) / max(1.0 - i_act * G[2, 1],
+            tau[1] -= (abs(out) - limit) * math.copysign(1.0, out) / max(1.0 - i_act * gk[2],
                                                                           1e-3)
 
     def _contact_consistent(self, tau: np.ndarray, q: np.ndarray, dq: np.ndarray,
@@ -422,8 +397,8 @@ class Controller:
         limit = 0.95 * self.tau_limit_nm
         i_act = self.i_act
 
-        t0h, t1h, t0k, t1k = float(x0[3]), float(x1[3]), float(x0[4]), float(x1[4])
-        a0h, a1h, a0k, a1k = float(x0[1]), float(x1[1]), float(x0[2]), float(x1[2])
+        t0h, t1h, t0k, t1k = x0[3], x1[3], x0[4], x1[4]
+        a0h, a1h, a0k, a1k = x0[1], x1[1], x0[2], x1[2]
 
         def fits(f: float) -> bool:
             return (abs(t0h + f * t1h) + i_act * abs(a0h + f * a1h) <= limit
@@ -445,9 +420,9 @@ class Controller:
 
     def _add_foot(self, tau: np.ndarray, kin: LegKinematics) -> None:
         fx = self.k_foot * (self.config.foot.offset_m - kin.foot_x_m) - self.d_foot * kin.foot_vx_m_s
-        J = self._J
-        tau[0] += J[0, 1] * fx
-        tau[1] += J[0, 2] * fx
+        Jx = self._Jx
+        tau[0] += Jx[1] * fx
+        tau[1] += Jx[2] * fx
 
     def current_height_m(self, kin: LegKinematics, est: HeightEstimate) -> float:
         """Hip height used by energy shaping (with the trampoline compression solution)."""

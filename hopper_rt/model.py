@@ -185,6 +185,40 @@ class HopperModel:
         acc = pin.getFrameClassicalAcceleration(self.model, self.data, self.foot_frame, _LWA)
         return acc.linear[:2].copy()
 
+    # --- per tick, as plain floats (the controller's 1 kHz calls) ----------------------------
+    def leg_terms(self, q: np.ndarray, v: np.ndarray) -> tuple[float, float, list[float],
+                                                               list[float], float, float]:
+        """Foot relative to the hip, foot Jacobian and centre-of-mass height.
+
+        Three Pinocchio calls; returns ``(foot_x, foot_y, Jx, Jy, com_y, vcom_y)`` with ``Jx``,
+        ``Jy`` the rows of :meth:`jacobian_foot_world` and the centre of mass relative to the
+        rail coordinate ``q[0]``, as lists and floats (numpy element access costs more than
+        these calls).
+        """
+        m, d = self.model, self.data
+        J = pin.computeFrameJacobian(m, d, q, self.foot_frame, _LWA).tolist()
+        x, y, _ = d.oMf[self.foot_frame].translation.tolist()  # placed by the Jacobian's pass
+        com = pin.centerOfMass(m, d, q, v).tolist()
+        rail = float(q[RAIL])
+        return x, y - rail, J[0][:3], J[1][:3], com[1] - rail, d.vcom[0].tolist()[1]
+
+    def pinned_foot_terms(self, q: np.ndarray, v: np.ndarray
+                          ) -> tuple[list[list[float]], list[float], list[float], list[float],
+                                     float, float]:
+        """The pinned-foot dynamics terms as lists: ``(M^-1, h, Jx, Jy, gamma_x, gamma_y)``.
+
+        The same as :meth:`mass_matrix_inverse`, :meth:`bias`, :meth:`jacobian_foot_world` and
+        :meth:`foot_drift_world`.
+        """
+        m, d = self.model, self.data
+        Mi = pin.computeMinverse(m, d, q).tolist()
+        Mi[1][0], Mi[2][0], Mi[2][1] = Mi[0][1], Mi[0][2], Mi[1][2]  # upper triangle only
+        h = pin.nonLinearEffects(m, d, q, v).tolist()
+        J = pin.computeFrameJacobian(m, d, q, self.foot_frame, _LWA).tolist()
+        pin.forwardKinematics(m, d, q, v, self._zero3)
+        gx, gy, _ = pin.getFrameClassicalAcceleration(m, d, self.foot_frame, _LWA).linear.tolist()
+        return Mi, h, J[0][:3], J[1][:3], gx, gy
+
     def hip_height_from_foot(self, q: np.ndarray) -> float:
         """Hip height above the foot [m] from the joint angles (thesis eq. 3.2)."""
         return float(-self.foot_position_in_hip(q)[1])

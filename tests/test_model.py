@@ -80,3 +80,23 @@ def test_urdf_export_loads_in_pinocchio_with_same_dynamics(ghent, tmp_path, rng)
         np.testing.assert_allclose(pin.nonLinearEffects(pm, pd, q, v), bare.bias(q, v),
                                    atol=1e-10)
     assert 'damping="5"' in path.read_text()
+
+
+def test_per_tick_float_terms_match_the_array_methods(ghent):
+    m = HopperModel(ghent.robot)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q = np.array([rng.uniform(0.3, 1.0), rng.uniform(-0.5, 1.2), rng.uniform(-2.2, 0.1)])
+        v = rng.normal(size=3)
+        m.mass_matrix_inverse(q + 0.1)  # leave other placements in pin.Data
+        foot_x, foot_y, jx, jy, com_y, vcom_y = m.leg_terms(q, v)
+        np.testing.assert_allclose((foot_x, foot_y), m.foot_position_in_hip(q), atol=1e-14)
+        np.testing.assert_allclose([jx, jy], m.jacobian_foot_world(q), atol=1e-14)
+        com, vcom = m.com_height_rate(q, v)
+        assert com_y == pytest.approx(com - q[0], abs=1e-14)
+        assert vcom_y == pytest.approx(vcom, abs=1e-14)
+        mi, h, jx, jy, gx, gy = m.pinned_foot_terms(q, v)
+        np.testing.assert_allclose(mi, m.mass_matrix_inverse(q), atol=1e-12)
+        np.testing.assert_allclose(h, m.bias(q, v), atol=1e-12)
+        np.testing.assert_allclose([jx, jy], m.jacobian_foot_world(q), atol=1e-14)
+        np.testing.assert_allclose((gx, gy), m.foot_drift_world(q, v), atol=1e-12)
