@@ -48,6 +48,9 @@ class HeightEstimate:
         var_y: variance of ``y_m`` [m^2] (0 for the ballistic estimator in stance).
         last_apex_m: apex height of the last completed flight (NaN before the first).
         flight: the estimator believes the robot is in flight.
+        var_dy: variance of ``dy_m_s`` [m^2/s^2] (0 for the ballistic estimator).
+        rail_friction_n_s_m: the estimator's rail viscous friction [N s/m] (NaN if it does not
+            estimate one).
     """
 
     y_m: float = 0.0
@@ -55,6 +58,8 @@ class HeightEstimate:
     var_y: float = 0.0
     last_apex_m: float = math.nan
     flight: bool = False
+    var_dy: float = 0.0
+    rail_friction_n_s_m: float = math.nan
 
 
 class HeightEstimator(ABC):

@@ -69,6 +69,7 @@ class KalmanHeightEstimator(HeightEstimator):
                  beta0_1_s: float | None = None, debounce_ticks: int = 2) -> None:
         super().__init__()
         self.g = model.gravity
+        self.mass_kg = model.total_mass_kg
         if beta0_1_s is None:
             b = model.robot.effects.get("rail_viscous", {}).get("b", 0.0)
             beta0_1_s = b / model.total_mass_kg
@@ -97,6 +98,7 @@ class KalmanHeightEstimator(HeightEstimator):
         kf.flight = not contact
         e = self.estimate
         e.y_m, e.dy_m_s, e.var_y, e.last_apex_m, e.flight = y_m, 0.0, 1e-4, math.nan, not contact
+        e.var_dy, e.rail_friction_n_s_m = 1e-2, self.beta0 * self.mass_kg
 
     def _debounce(self, contact: bool) -> bool:
         if contact != self._contact:
@@ -162,6 +164,8 @@ class KalmanHeightEstimator(HeightEstimator):
         e.y_m = y_hip
         e.dy_m_s = float(kf.x[1, 0]) - kin.com_rate_m_s
         e.var_y = float(kf.P[0, 0])
+        e.var_dy = float(kf.P[1, 1])
+        e.rail_friction_n_s_m = float(kf.x[2, 0]) * self.mass_kg
         e.flight = kf.flight
         return e
 

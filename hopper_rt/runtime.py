@@ -113,7 +113,7 @@ LOG_COLUMNS = [
     "t", "t_meas", "q_rail", "q_hip", "q_knee", "dq_rail", "dq_hip", "dq_knee", "tau_hip",
     "tau_knee", "tau_cmd_hip", "tau_cmd_knee", "contact", "tau_out_hip", "tau_out_knee", "phase",
     "y_est", "dy_est", "var_y", "target", "safety_latched", "trip_code", "seq", "lateness_us",
-    "compute_us", "driver_us",
+    "compute_us", "driver_us", "var_dy", "b_rail_est",
 ]
 """Channels of a runtime log (the interchange CSV columns first)."""
 
@@ -311,7 +311,8 @@ class Runtime:
                         out[0], out[1], int(ctl.state.phase), e.y_m, e.dy_m_s, e.var_y,
                         ctl.state.target_m, 1.0 if sup.latched else 0.0,
                         int(ff.code) if ff is not None else 0, meas.seq, lateness * 1e-3,
-                        (t2 - t1) * 1e-3, (t1 - t0 + t3 - t2) * 1e-3)
+                        (t2 - t1) * 1e-3, (t1 - t0 + t3 - t2) * 1e-3, e.var_dy,
+                        e.rail_friction_n_s_m)
                     w.commit()
                 t4 = clock.now_ns()
                 compute = (t2 - t1) + (t4 - t3)

@@ -278,3 +278,24 @@ def test_hopper_run_on_the_replay_driver_runs_the_log_length(tmp_path):
     res = json.loads(r.stdout)
     assert res["ticks"] == 1200  # not the default 5 s: the log ends
     assert not res["safety"]["latched"]  # so no stale-data trip on a repeated last row
+
+
+def test_kalman_run_logs_the_velocity_variance_and_the_rail_friction(tmp_path):
+    out = tmp_path / "kalman"
+    r = subprocess.run([sys.executable, "-m", "hopper_rt.cli", "run", "--duration", "4",
+                        "--fast", "--estimator", "kalman", "--out", str(out), "--json"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    log = read_log(out / "log.csv")
+    b = log.columns["b_rail_est"]
+    assert np.isfinite(b).all()
+    # the nominal plant has 0.5 N s/m; the filter starts there and stays near it
+    assert abs(b[-1] - 0.5) < 0.3
+    var_dy = log.columns["var_dy"]
+    stance = log.columns["contact"] > 0.5
+    assert (var_dy > 0).all() and np.median(var_dy[stance]) < np.median(var_dy[~stance])
+    # a ballistic run has no friction estimate: the channel is left out of the CSV
+    plain = tmp_path / "ballistic"
+    subprocess.run([sys.executable, "-m", "hopper_rt.cli", "run", "--duration", "1", "--fast",
+                    "--out", str(plain)], check=True, capture_output=True, timeout=300)
+    assert "b_rail_est" not in (plain / "log.csv").read_text().splitlines()[0].split(",")
