@@ -100,9 +100,13 @@ def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: 
     return result
 
 
-def export_log(path: str | Path, to: str, output: str | Path | None = None) -> Path:
-    """Export a log to ``csv`` or ``parquet`` with the interchange names plus tau_out_*, phase,
-    safety_latched, y_est, dy_est."""
+def export_log(path: str | Path, to: str, output: str | Path | None = None,
+               progress: Any = None) -> Path:
+    """Export a log to ``csv``, ``parquet`` or ``mcap``.
+
+    CSV and Parquet get the interchange names plus tau_out_*, phase, safety_latched, y_est and
+    dy_est; MCAP (for Foxglove, :mod:`hopper_rt.mcap_export`) gets every channel of the log.
+    """
     log = read_log(path)
     c = log.columns
     cols: dict[str, np.ndarray] = {"t": log.t, "q_rail": log.q[:, 0], "q_hip": log.q[:, 1],
@@ -114,6 +118,16 @@ def export_log(path: str | Path, to: str, output: str | Path | None = None) -> P
         cols[k] = c[k] if k in c else np.full(len(log), np.nan)
     src = Path(path)
     base = src / "export" if src.is_dir() else src.with_suffix("")
+    if to == "mcap":
+        from .mcap_export import write_mcap
+
+        target = Path(output) if output else base.with_name(base.name + ".mcap")
+        # every channel of the log, the measurements in SI (velocities differentiated if absent)
+        measured = {k: cols[k] for k in ("t", "q_hip", "q_knee", "dq_hip", "dq_knee",
+                                         "tau_hip", "tau_knee")}
+        if log.has_rail:
+            measured["q_rail"], measured["dq_rail"] = cols["q_rail"], cols["dq_rail"]
+        return write_mcap(target, {**c, **measured}, log.meta, progress=progress)
     if to == "csv":
         from .logs import write_interchange_csv
 

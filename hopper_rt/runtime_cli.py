@@ -429,10 +429,12 @@ def cmd_log_import_scope(args: argparse.Namespace) -> int:
 
 
 def cmd_log_export(args: argparse.Namespace) -> int:
-    """hopper log export LOG --to csv|parquet."""
+    """hopper log export LOG --to csv|parquet|mcap."""
+    from .progress import Progress
     from .replay import export_log
 
-    path = export_log(args.log, args.to, args.output)
+    with Progress(f"export {args.to}") as prog:
+        path = export_log(args.log, args.to, args.output, progress=prog)
     print(f"wrote {path}")
     return 0
 
@@ -704,8 +706,8 @@ def add_commands(sub: Any) -> None:
                     help="multiply columns, e.g. q_hip=0.0526315 for a motor-side channel")
     im.add_argument("-o", "--output", required=True)
     im.set_defaults(func=cmd_log_import_scope)
-    ex = lsub.add_parser("export", help="export a log to CSV or Parquet")
+    ex = lsub.add_parser("export", help="export a log to CSV, Parquet or MCAP (Foxglove)")
     ex.add_argument("log")
-    ex.add_argument("--to", choices=("csv", "parquet"), required=True)
+    ex.add_argument("--to", choices=("csv", "parquet", "mcap"), required=True)
     ex.add_argument("-o", "--output", default=None)
     ex.set_defaults(func=cmd_log_export)
