@@ -1,3 +1,7 @@
+import json
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -17,3 +21,17 @@ def dfki():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def hopper():
+    """``hopper(*args)`` runs the ``hopper`` command line in a child process and checks that it
+    succeeded (showing its stderr if not); returns the parsed result with ``--json``."""
+
+    def run(*args, timeout=300):
+        r = subprocess.run([sys.executable, "-m", "hopper_rt.cli", *map(str, args)],
+                           capture_output=True, text=True, timeout=timeout)
+        assert r.returncode == 0, r.stderr
+        return json.loads(r.stdout) if "--json" in args else r
+
+    return run

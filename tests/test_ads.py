@@ -2,7 +2,6 @@
 running the emulated PLC program (cycle counter, heartbeat watchdog, clamp, ring buffer) and the
 simulated plant."""
 
-import json
 import re
 import subprocess
 import sys
@@ -143,15 +142,12 @@ def test_full_pipeline_on_the_emulated_plc_then_connection_loss(plc, ghent):
         assert "connection lost" in sup.first_fault.detail
 
 
-def test_hopper_run_rehearses_on_the_in_process_plc(tmp_path):
+def test_hopper_run_rehearses_on_the_in_process_plc(tmp_path, hopper):
     # hopper run --driver ads --sim-plc: pyads's ADS server, the PLC program and the plant in
     # threads of the run's process; real ADS/TCP on 127.0.0.1, and the process exits cleanly
     out = tmp_path / "ads"
-    r = subprocess.run([sys.executable, "-m", "hopper_rt.cli", "run", "--driver", "ads",
-                        "--sim-plc", "--duration", "1.5", "--out", str(out), "--json"],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    res = json.loads(r.stdout)
+    res = hopper("run", "--driver", "ads", "--sim-plc", "--duration", "1.5", "--out", out,
+                 "--json", timeout=120)
     assert res["ticks"] == 1500 and res["driver"] == "ads"
     log = read_log(out)
     assert len(log) == 1500

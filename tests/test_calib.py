@@ -1,7 +1,5 @@
-import json
 import shutil
 import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -66,24 +64,17 @@ def test_no_hidden_effect_reports_nothing(clean_logs, ghent):
     assert all(not c.significant for c in d.candidates)
 
 
-def test_write_model_then_compare_shows_the_error_fall(coulomb_logs, tmp_path):
+def test_write_model_then_compare_shows_the_error_fall(coulomb_logs, tmp_path, hopper):
     out = tmp_path / "fixed.toml"
-    r = subprocess.run([sys.executable, "-m", "hopper_rt.cli", "diagnose", *coulomb_logs,
-                        "--write-model", str(out), "--out", str(tmp_path / "d"), "--json"],
-                       capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-    res = json.loads(r.stdout)
+    res = hopper("diagnose", *coulomb_logs, "--write-model", out, "--out", tmp_path / "d",
+                 "--json", timeout=600)
     for key in ("residual_before", "candidates", "missing", "residual_after", "indistinguishable"):
         assert key in res
     assert res["missing"][0]["effect"] == "joint_coulomb"
     assert set(res["candidates"][0]["params"]) == {"hip", "knee"}
-    before = subprocess.run([sys.executable, "-m", "hopper_rt.cli", "compare", *coulomb_logs,
-                             "--out", str(tmp_path / "c0"), "--json"], capture_output=True,
-                            text=True, timeout=600)
-    after = subprocess.run([sys.executable, "-m", "hopper_rt.cli", "compare", *coulomb_logs,
-                            "--model", str(out), "--out", str(tmp_path / "c1"), "--json"],
-                           capture_output=True, text=True, timeout=600)
-    b, a = json.loads(before.stdout), json.loads(after.stdout)
+    b = hopper("compare", *coulomb_logs, "--out", tmp_path / "c0", "--json", timeout=600)
+    a = hopper("compare", *coulomb_logs, "--model", out, "--out", tmp_path / "c1", "--json",
+               timeout=600)
     for key in ("residual_rms", "nrmse", "by_phase"):
         assert key in a
     for nm in ("hip", "knee", "stance_power"):

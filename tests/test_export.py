@@ -1,7 +1,5 @@
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -14,11 +12,9 @@ from hopper_rt.replay import export_log
 
 
 @pytest.fixture(scope="module")
-def run_log(tmp_path_factory):
+def run_log(tmp_path_factory, hopper):
     out = tmp_path_factory.mktemp("export") / "run"
-    subprocess.run([sys.executable, "-m", "hopper_rt.cli", "run", "--duration", "1.5", "--fast",
-                    "--estimator", "kalman", "--out", str(out)], check=True,
-                   capture_output=True, timeout=300)
+    hopper("run", "--duration", "1.5", "--fast", "--estimator", "kalman", "--out", out)
     return out
 
 

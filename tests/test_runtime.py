@@ -253,13 +253,9 @@ def test_hanging_log_is_detected(tmp_path):
     assert read_log(p).hanging
 
 
-def test_hopper_run_cli_end_to_end(tmp_path):
+def test_hopper_run_cli_end_to_end(tmp_path, hopper):
     out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "hopper_rt.cli", "run", "--duration", "2",
-                        "--fast", "--out", str(out), "--json"], capture_output=True, text=True,
-                       timeout=300)
-    assert r.returncode == 0, r.stderr
-    res = json.loads(r.stdout)
+    res = hopper("run", "--duration", "2", "--fast", "--out", out, "--json")
     for key in ("apex_heights", "nrmse", "tick_compute_p99_us", "missed_deadlines", "safety"):
         assert key in res
     assert len(res["apex_heights"]) >= 1
@@ -267,25 +263,18 @@ def test_hopper_run_cli_end_to_end(tmp_path):
     assert json.loads((out / "meta.json").read_text())["robot_file_text"].startswith("#")
 
 
-def test_hopper_run_on_the_replay_driver_runs_the_log_length(tmp_path):
+def test_hopper_run_on_the_replay_driver_runs_the_log_length(tmp_path, hopper):
     out = tmp_path / "run"
-    subprocess.run([sys.executable, "-m", "hopper_rt.cli", "run", "--duration", "1.2", "--fast",
-                    "--out", str(out)], check=True, capture_output=True, timeout=300)
-    r = subprocess.run([sys.executable, "-m", "hopper_rt.cli", "run", "--driver", "replay",
-                        "--log", str(out), "--fast", "--out", str(tmp_path / "again"), "--json"],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    res = json.loads(r.stdout)
+    hopper("run", "--duration", "1.2", "--fast", "--out", out)
+    res = hopper("run", "--driver", "replay", "--log", out, "--fast", "--out", tmp_path / "again",
+                 "--json")
     assert res["ticks"] == 1200  # not the default 5 s: the log ends
     assert not res["safety"]["latched"]  # so no stale-data trip on a repeated last row
 
 
-def test_kalman_run_logs_the_velocity_variance_and_the_rail_friction(tmp_path):
+def test_kalman_run_logs_the_velocity_variance_and_the_rail_friction(tmp_path, hopper):
     out = tmp_path / "kalman"
-    r = subprocess.run([sys.executable, "-m", "hopper_rt.cli", "run", "--duration", "4",
-                        "--fast", "--estimator", "kalman", "--out", str(out), "--json"],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    hopper("run", "--duration", "4", "--fast", "--estimator", "kalman", "--out", out)
     log = read_log(out / "log.csv")
     b = log.columns["b_rail_est"]
     assert np.isfinite(b).all()
@@ -296,6 +285,5 @@ def test_kalman_run_logs_the_velocity_variance_and_the_rail_friction(tmp_path):
     assert (var_dy > 0).all() and np.median(var_dy[stance]) < np.median(var_dy[~stance])
     # a ballistic run has no friction estimate: the channel is left out of the CSV
     plain = tmp_path / "ballistic"
-    subprocess.run([sys.executable, "-m", "hopper_rt.cli", "run", "--duration", "1", "--fast",
-                    "--out", str(plain)], check=True, capture_output=True, timeout=300)
+    hopper("run", "--duration", "1", "--fast", "--out", plain)
     assert "b_rail_est" not in (plain / "log.csv").read_text().splitlines()[0].split(",")
