@@ -224,6 +224,10 @@ BENCH_ROUNDS = 5
 """``hopper bench`` interleaves its loop configurations in this many rounds: the machine's
 noise comes in bursts, and one long run per configuration would compare different moments."""
 
+BENCH_TARGETS = {"tick_compute_p99_us": ("<=", 150.0), "missed_per_10k": ("<=", 1.0),
+                 "replay_speedup": (">=", 50.0)}
+"""The runtime's targets (issue: 1 kHz runtime); the deadline target is for an idle machine."""
+
 
 def _bench_loop(rf: Any, ticks: int, wait: str, folder: Path, realtime: bool = True,
                 progress: Any = None) -> RunStats:
@@ -358,6 +362,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     results["replay_speedup"] = round(rep["ticks"] * 1e-3 / wall, 2)
     results["replay_max_command_difference"] = rep["max_command_difference"]
+    results["machine_idle"] = results["floor_missed_per_10k"] <= BENCH_TARGETS["missed_per_10k"][1]
+    results["targets"] = {
+        key: {"value": results[key], "target": f"{op} {limit:g}",
+              "met": results[key] <= limit if op == "<=" else results[key] >= limit}
+        for key, (op, limit) in BENCH_TARGETS.items()}
+    verdict = "; ".join(f"{key} {t['target']}: {'met' if t['met'] else 'NOT met'}"
+                        for key, t in results["targets"].items())
+    if not results["machine_idle"]:
+        verdict += (f" (the machine floor alone missed {results['floor_missed_per_10k']} per 10k:"
+                    " the machine was not idle, so the deadline figure is not conclusive)")
     sw = results["sleep_wait"]
     lines = [f"hopper bench ({BENCH_ROUNDS} interleaved rounds of each loop; machine noise "
              "applies)",
@@ -379,7 +393,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
              f"  simulator         {results['sim_realtime_factor']} x real time",
              f"  replay            {results['replay_speedup']} x real time",
              "  real-time         " + ", ".join(f"{k} {'on' if v else 'off'}"
-                                               for k, v in results["realtime"].items())]
+                                               for k, v in results["realtime"].items()),
+             "  targets           " + verdict]
     emit(args, results, "\n".join(lines))
     return 0
 

@@ -287,3 +287,19 @@ def test_kalman_run_logs_the_velocity_variance_and_the_rail_friction(tmp_path, h
     plain = tmp_path / "ballistic"
     hopper("run", "--duration", "1", "--fast", "--out", plain)
     assert "b_rail_est" not in (plain / "log.csv").read_text().splitlines()[0].split(",")
+
+
+def test_hopper_bench_reports_the_issue_keys_and_its_verdict(tmp_path, hopper):
+    res = hopper("bench", "--ticks", "1000", "--out", tmp_path / "bench", "--json")
+    for key in ("tick_compute_p50_us", "tick_compute_p99_us", "tick_compute_p999_us",
+                "lateness_p99_us", "missed_per_10k", "replay_speedup", "sim_realtime_factor",
+                "floor_missed_per_10k", "machine_idle"):
+        assert key in res
+    assert 0 < res["tick_compute_p50_us"] <= res["tick_compute_p99_us"] \
+        <= res["tick_compute_p999_us"]
+    assert res["ticks"] == 1000 and res["replay_speedup"] > 1 and res["sim_realtime_factor"] > 1
+    assert res["replay_max_command_difference"] == 0.0  # the replay reproduces its recording
+    targets = res["targets"]
+    assert set(targets) == {"tick_compute_p99_us", "missed_per_10k", "replay_speedup"}
+    assert targets["replay_speedup"]["met"] == (res["replay_speedup"] >= 50)
+    assert targets["missed_per_10k"]["value"] == res["missed_per_10k"]
