@@ -92,16 +92,19 @@ class LogWriter:
         self.n = 0
         self.rows_written = 0
         self.closed = False
+        self.failed = ""
+        """After :meth:`close`: why the log stopped recording early ("" if it did not)."""
         ncol = len(self.columns)
         if background:
             import multiprocessing as mp
             from multiprocessing import shared_memory
 
-            self._shm = shared_memory.SharedMemory(create=True, size=8 * (ring_rows * ncol + 2))
-            buf = np.ndarray((ring_rows * ncol + 2,), dtype="<f8", buffer=self._shm.buf)
+            self._shm = shared_memory.SharedMemory(create=True,
+                                                   size=8 * (ring_rows * ncol + _CTL_SLOTS))
+            buf = np.ndarray((ring_rows * ncol + _CTL_SLOTS,), dtype="<f8", buffer=self._shm.buf)
             buf[:] = 0.0
-            self._ctl = buf[:2]  # [rows committed, closing flag]
-            self.ring = buf[2:].reshape(ring_rows, ncol)
+            self._ctl = buf[:_CTL_SLOTS]  # [rows committed, closing flag, writer failed]
+            self.ring = buf[_CTL_SLOTS:].reshape(ring_rows, ncol)
             self.ring_rows = ring_rows
             self.committed = 0
             ctx = mp.get_context("fork")
@@ -130,6 +133,25 @@ class LogWriter:
         elif self.n == self.block.shape[0]:
             self.flush()
 
+    def failure_after_exit(self) -> str:
+        """After the writer process ended: its failure, if it had one."""
+        if self._ctl[2] != 0.0:
+            err = Path(str(self.path) + ".error")
+            return err.read_text().strip() if err.exists() else "the log writer could not write"
+        return ""
+
+    def failure(self) -> str:
+        """Why the log stopped recording ("" while it records): the writer process could not
+        write (disk full, file too large) or is gone. Cheap enough to poll every second."""
+        if not self.background or self.closed:
+            return ""
+        failed = self.failure_after_exit()
+        if failed:
+            return failed
+        if not self._proc.is_alive():
+            return f"the log writer process ended (exit code {self._proc.exitcode})"
+        return ""
+
     def flush(self) -> None:
         """Inline mode: append the rows collected so far and flush them to the OS."""
         if not self.background and self.n and not self.closed:
@@ -144,9 +166,13 @@ class LogWriter:
             return
         streamed = False
         if self.background:
+            self.failed = self.failure()
             # the writer process has been writing log.csv block by block: it only finishes it
             self._ctl[1] = _CLOSE_WITH_CSV if csv else _CLOSE_WITHOUT_CSV
             self._proc.join(timeout=60)
+            self.failed = self.failed or self.failure_after_exit()
+            if self.failed:
+                csv = False  # the disk that refused log.bin would refuse log.csv too
             self.rows_written = self.committed
             del self._ctl, self.ring, self.block
             self._shm.close()
@@ -158,8 +184,12 @@ class LogWriter:
         self.closed = True
         if csv and not streamed:
             data = _read_bin(self.path, len(self.columns))
-            write_interchange_csv(self.folder / "log.csv", _present_columns(
-                {c: data[:, i] for i, c in enumerate(self.columns)}))
+            try:
+                write_interchange_csv(self.folder / "log.csv", _present_columns(
+                    {c: data[:, i] for i, c in enumerate(self.columns)}))
+            except OSError as err:  # log.bin is the record; `hopper log export` can retry
+                self.failed = self.failed or f"log.csv: {err}"
+                (self.folder / "log.csv.tmp").unlink(missing_ok=True)
 
     def __enter__(self) -> LogWriter:
         return self
@@ -170,6 +200,9 @@ class LogWriter:
 
 _CLOSE_WITH_CSV, _CLOSE_WITHOUT_CSV = 1.0, 2.0
 """Values of the ring's closing flag: the loop's process asks the writer to stop."""
+
+_CTL_SLOTS = 3
+"""Control words before the ring: rows committed, closing flag, writer failed."""
 
 
 class _CsvStream:
@@ -208,19 +241,28 @@ class _CsvStream:
         """Close and publish ``log.csv`` (rewritten from ``log.bin`` if a channel came late)."""
         if self.file is None:
             return
-        self.file.close()
-        if (self.seen & ~self.present).any():
-            self.part.unlink()
-            data = _read_bin(bin_path, len(self.columns))
-            write_interchange_csv(self.path, _present_columns(
-                {c: data[:, i] for i, c in enumerate(self.columns)}))
-        else:
-            os.replace(self.part, self.path)
+        try:
+            self.file.close()
+            if (self.seen & ~self.present).any():
+                self.part.unlink()
+                data = _read_bin(bin_path, len(self.columns))
+                write_interchange_csv(self.path, _present_columns(
+                    {c: data[:, i] for i, c in enumerate(self.columns)}))
+            else:
+                os.replace(self.part, self.path)
+        except OSError:  # a full disk at the end: log.bin is the record
+            self.file = None
+            self.part.unlink(missing_ok=True)
+            self.path.with_name(self.path.name + ".tmp").unlink(missing_ok=True)
 
     def abandon(self) -> None:
-        """Close and delete the partial CSV (the caller did not want one)."""
+        """Close and delete the partial CSV (not wanted, or it could not be written)."""
         if self.file is not None:
-            self.file.close()
+            try:
+                self.file.close()
+            except OSError:
+                pass
+            self.file = None
             self.part.unlink(missing_ok=True)
 
 
@@ -239,40 +281,66 @@ def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str
         pass
     ncol = len(columns)
     shm = shared_memory.SharedMemory(name=shm_name)
-    buf = np.ndarray((ring_rows * ncol + 2,), dtype="<f8", buffer=shm.buf)
-    ctl, ring = buf[:2], buf[2:].reshape(ring_rows, ncol)
+    buf = np.ndarray((ring_rows * ncol + _CTL_SLOTS,), dtype="<f8", buffer=shm.buf)
+    ctl, ring = buf[:_CTL_SLOTS], buf[_CTL_SLOTS:].reshape(ring_rows, ncol)
     csv = _CsvStream(Path(path).with_name("log.csv"), columns)
     done = 0
     dropped = 0
     orphaned = False
-    with open(path, "ab") as f:
-        while True:
-            orphaned = os.getppid() != parent_pid
-            closing = ctl[1] != 0.0 or orphaned
-            committed = int(ctl[0])
-            if committed - done > ring_rows:  # overrun: the oldest rows were overwritten
-                dropped += committed - done - ring_rows
-                done = committed - ring_rows
-            while done < committed:
-                a = done % ring_rows
-                b = min(ring_rows, a + (committed - done))
+    failed = False
+    f = open(path, "ab")  # noqa: SIM115 - closed below, also after a failed write
+    while True:
+        orphaned = os.getppid() != parent_pid
+        closing = ctl[1] != 0.0 or orphaned
+        committed = int(ctl[0])
+        if committed - done > ring_rows:  # overrun: the oldest rows were overwritten
+            dropped += committed - done - ring_rows
+            done = committed - ring_rows
+        while not failed and done < committed:
+            a = done % ring_rows
+            b = min(ring_rows, a + (committed - done))
+            try:
                 f.write(ring[a:b].tobytes())
                 f.flush()  # the binary record first: it is what survives a crash
-                csv.write(ring[a:b])
-                done += b - a
-            f.flush()
-            if closing:
+            except OSError as err:
+                # disk full, file too large: say so (the loop polls the flag) and stop; what
+                # reached log.bin stays readable
+                failed = True
+                ctl[2] = 1.0
+                try:
+                    with open(path + ".error", "w") as g:
+                        g.write(f"log writer: {err}; log.bin holds the first {done} rows\n")
+                except OSError:
+                    pass
                 break
-            time.sleep(flush_s)
-    if ctl[1] == _CLOSE_WITH_CSV and not orphaned:
+            done += b - a
+            if csv.file is not None or csv.present is None:
+                try:
+                    csv.write(ring[a:b])
+                except OSError:  # the CSV is a convenience: drop it, keep the record going
+                    csv.abandon()
+                    csv.present = np.zeros(0, dtype=bool)  # and do not start it again
+        if closing:
+            break
+        time.sleep(flush_s)
+    try:
+        f.close()
+    except OSError:
+        pass
+    if failed:
+        csv.abandon()
+    elif ctl[1] == _CLOSE_WITH_CSV and not orphaned:
         csv.finish(Path(path))
     elif not orphaned:
         csv.abandon()
     elif csv.file is not None:
         csv.file.close()  # log.csv.part stays next to log.bin, as far as it got
     if dropped:
-        with open(path + ".dropped", "w") as g:
-            g.write(f"{dropped}\n")
+        try:
+            with open(path + ".dropped", "w") as g:
+                g.write(f"{dropped}\n")
+        except OSError:
+            pass
     del ctl, ring, buf
     shm.close()
 

@@ -117,6 +117,9 @@ LOG_COLUMNS = [
 ]
 """Channels of a runtime log (the interchange CSV columns first)."""
 
+LOG_CHECK_TICKS = 1000
+"""The loop asks the log writer whether it still records this often (a system call)."""
+
 
 @dataclass
 class RunStats:
@@ -130,6 +133,8 @@ class RunStats:
     interrupted: bool = False
     realtime: dict[str, bool] = field(default_factory=dict)
     error: str = ""
+    log_error: str = ""
+    """Why the log stopped recording during the run (disk full, writer gone); the run goes on."""
 
     def timing(self) -> dict[str, float]:
         """Percentiles of the tick timing [us]."""
@@ -314,6 +319,8 @@ class Runtime:
                         (t2 - t1) * 1e-3, (t1 - t0 + t3 - t2) * 1e-3, e.var_dy,
                         e.rail_friction_n_s_m)
                     w.commit()
+                    if k % LOG_CHECK_TICKS == 0 and not stats.log_error:
+                        stats.log_error = w.failure()
                 t4 = clock.now_ns()
                 compute = (t2 - t1) + (t4 - t3)
                 stats.lateness_us[k] = lateness * 1e-3
@@ -339,7 +346,11 @@ class Runtime:
                 stats.error = f"zero-torque write failed: {err}"
             if w is not None:
                 w.flush()
-                self._write_trip_dumps(w.folder)
+                stats.log_error = stats.log_error or w.failure()
+                try:
+                    self._write_trip_dumps(w.folder)
+                except OSError as err:
+                    stats.log_error = stats.log_error or f"trip dumps: {err}"
             if gc_was_enabled:
                 gc.enable()
             gc.unfreeze()

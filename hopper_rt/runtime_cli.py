@@ -54,13 +54,14 @@ def summarize_log(folder: Path, stats: RunStats | None, supervisor: Any) -> dict
         "apex_source": "rail" if log.has_rail else "estimator",
         "nrmse": None if len(ah) < 3 else round(nrmse(ad[2:], ah[2:]), 5),
         "ticks": len(log),
-        "log": str(folder / "log.csv"),
+        "log": str(folder / "log.csv") if (folder / "log.csv").exists() else str(folder),
         "plot": str(folder / "plot.png"),
     }
     if stats is not None:
         out.update(stats.timing())
         out["realtime"] = stats.realtime
         out["interrupted"] = stats.interrupted
+        out["log_error"] = stats.log_error
     if supervisor is not None:
         out["safety"] = {
             "latched": supervisor.latched,
@@ -68,13 +69,16 @@ def summarize_log(folder: Path, stats: RunStats | None, supervisor: Any) -> dict
             "clamps": dict(supervisor.clamp_counts),
         }
     q = np.column_stack((log.q[:, 0], c["q_hip"], c["q_knee"]))
-    plot_run(folder / "plot.png", log.t, height=log.q[:, 0] if log.has_rail else None,
-             height_est=c["y_est"], target=c["target"], q=q,
-             tau_cmd=np.column_stack((c["tau_cmd_hip"], c["tau_cmd_knee"])),
-             tau_out=np.column_stack((c["tau_out_hip"], c["tau_out_knee"])),
-             phase=c["phase"].astype(int), apex_t=at, apex_h=ah,
-             title=f"hopper run — {folder.name}")
-    (folder / "summary.json").write_text(json.dumps(out, indent=2))
+    try:
+        plot_run(folder / "plot.png", log.t, height=log.q[:, 0] if log.has_rail else None,
+                 height_est=c["y_est"], target=c["target"], q=q,
+                 tau_cmd=np.column_stack((c["tau_cmd_hip"], c["tau_cmd_knee"])),
+                 tau_out=np.column_stack((c["tau_out_hip"], c["tau_out_knee"])),
+                 phase=c["phase"].astype(int), apex_t=at, apex_h=ah,
+                 title=f"hopper run — {folder.name}")
+        (folder / "summary.json").write_text(json.dumps(out, indent=2))
+    except OSError as err:  # a full disk: the summary still reaches the terminal
+        out["log_error"] = "; ".join(filter(None, (out.get("log_error"), f"plot/summary: {err}")))
     return out
 
 
@@ -213,6 +217,8 @@ def cmd_run(args: argparse.Namespace) -> int:
              f"{sup.clamp_counts}",
              f"  log              {t['log']}",
              f"  plot             {t['plot']}"]
+    if t.get("log_error"):
+        lines.append(f"  LOG INCOMPLETE   {t['log_error']}")
     emit(args, summary, "\n".join(lines))
     return 0
 

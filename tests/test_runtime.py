@@ -303,3 +303,61 @@ def test_hopper_bench_reports_the_issue_keys_and_its_verdict(tmp_path, hopper):
     assert set(targets) == {"tick_compute_p99_us", "missed_per_10k", "replay_speedup"}
     assert targets["replay_speedup"]["met"] == (res["replay_speedup"] >= 50)
     assert targets["missed_per_10k"]["value"] == res["missed_per_10k"]
+
+
+FULL_DISK_SCRIPT = textwrap.dedent("""
+    # the file-size limit makes the writer process's writes fail (EFBIG), as a full disk would
+    import resource, signal, sys
+    from pathlib import Path
+    from hopper_rt.logs import LogWriter
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # fail the write instead of killing
+    resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))  # the writer inherits it
+    w = LogWriter(sys.argv[1], ["t", "q_hip", "q_knee", "tau_hip", "tau_knee"], {},
+                  background=True, flush_s=0.01, ring_rows=1000)  # the ring is a file too
+    import time
+    seen = ""
+    for i in range(20000):
+        r = w.row()
+        r[:] = (i * 1e-3, 0.1, -0.2, float(i), -float(i))
+        w.commit()
+        if i % 500 == 0:
+            seen = seen or w.failure()
+            time.sleep(0.02)
+    w.close()
+    print(repr(seen))
+    print(repr(w.failed))
+""")
+
+
+def test_a_log_writer_that_cannot_write_is_reported_and_the_rows_it_wrote_stay(tmp_path):
+    folder = tmp_path / "full"
+    r = subprocess.run([sys.executable, "-c", FULL_DISK_SCRIPT, str(folder)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    seen, failed = (eval(line) for line in r.stdout.splitlines())  # noqa: S307 - our repr
+    assert "File too large" in seen and "log writer" in seen  # noticed during the run
+    assert failed == seen
+    assert not (folder / "log.csv").exists()  # no CSV claimed to be complete
+    raw = np.fromfile(folder / "log.bin", dtype="<f8")
+    rows = raw[: raw.size // 5 * 5].reshape(-1, 5)
+    assert 0 < len(rows) < 20000
+    np.testing.assert_array_equal(rows[:, 3], np.arange(len(rows), dtype=float))  # no tear
+
+
+def test_hopper_run_says_when_the_disk_stopped_the_log(tmp_path):
+    import resource
+
+    def small_files():  # in the child: 5 MB files at most (the 3.7 MB ring fits)
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (5_000_000, 5_000_000))
+
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "hopper_rt.cli", "run", "--fast", "--duration", "30",
+                        "--out", str(out), "--json"], capture_output=True, text=True,
+                       timeout=300, preexec_fn=small_files)
+    assert r.returncode == 0, r.stderr  # the run itself completed, zero torque at the end
+    res = json.loads(r.stdout)
+    assert "File too large" in res["log_error"]
+    assert res["ticks"] < 30000  # the summary covers what was recorded
+    assert res["log"] == str(out)  # no log.csv: the folder (log.bin) is the record
+    assert len(read_log(out)) == res["ticks"]
