@@ -9,8 +9,11 @@ catch up). Start lateness and compute time of every tick go into the log.
 Python hazards and what is done about them:
 
 - garbage collection: ``gc.collect(); gc.freeze(); gc.disable()`` for the duration of the loop;
-- per-tick allocation: measurements, estimates and commands are preallocated and filled in
-  place; the log row is a view into a preallocated block;
+- per-tick allocation: measurements, estimates, commands and the log ring are preallocated and
+  filled in place; what a tick still creates are short-lived float tuples and lists (the
+  controller's and the supervisor's scalar algebra), freed by reference counting as the tick
+  ends, with the garbage collector off: cheaper than numpy's per-element access (measured: the
+  supervisor went from 10 to 5.5 us);
 - timing: ``compute_us`` in the log is estimator + controller + safety of that tick; the run
   statistics add the log write of the tick; ``driver_us`` is read + write (for the simulated rig
   the write includes the physics step, which on the rig is the PLC's job);
