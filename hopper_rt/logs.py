@@ -74,11 +74,13 @@ class LogWriter:
         ring_rows: capacity of the ring buffer (rows); if the writer falls this far behind, rows
             are dropped and counted (the loop never blocks).
         flush_s: the writer process's period.
+        csv: write ``log.csv`` (False: ``log.bin`` only, for long runs or timing benchmarks;
+            ``hopper log export`` makes the CSV later).
     """
 
     def __init__(self, folder: str | Path, columns: list[str], meta: dict[str, Any],
                  block_rows: int = 100, background: bool = False, ring_rows: int = 16384,
-                 flush_s: float = 0.05) -> None:
+                 flush_s: float = 0.05, csv: bool = True) -> None:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.columns = list(columns)
@@ -92,6 +94,7 @@ class LogWriter:
         self.n = 0
         self.rows_written = 0
         self.closed = False
+        self.csv = csv
         self.failed = ""
         """After :meth:`close`: why the log stopped recording early ("" if it did not)."""
         ncol = len(self.columns)
@@ -110,7 +113,7 @@ class LogWriter:
             ctx = mp.get_context("fork")
             self._proc = ctx.Process(target=_writer_process, daemon=False,
                                      args=(self._shm.name, ring_rows, self.columns,
-                                           str(self.path), flush_s, os.getpid()))
+                                           str(self.path), flush_s, os.getpid(), csv))
             self._proc.start()
             self.block = self.ring  # rows are views into the ring
         else:
@@ -164,6 +167,7 @@ class LogWriter:
         """Drain, close, and write ``log.csv`` (idempotent)."""
         if self.closed:
             return
+        csv = csv and self.csv
         streamed = False
         if self.background:
             self.failed = self.failure()
@@ -267,7 +271,7 @@ class _CsvStream:
 
 
 def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str,
-                    flush_s: float, parent_pid: int) -> None:
+                    flush_s: float, parent_pid: int, stream_csv: bool = True) -> None:
     """The log writer process: ring buffer -> log.bin (and log.csv), until closed or orphaned."""
     import time
     from multiprocessing import shared_memory
@@ -284,6 +288,8 @@ def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str
     buf = np.ndarray((ring_rows * ncol + _CTL_SLOTS,), dtype="<f8", buffer=shm.buf)
     ctl, ring = buf[:_CTL_SLOTS], buf[_CTL_SLOTS:].reshape(ring_rows, ncol)
     csv = _CsvStream(Path(path).with_name("log.csv"), columns)
+    if not stream_csv:
+        csv.present = np.zeros(0, dtype=bool)  # never started
     done = 0
     dropped = 0
     orphaned = False

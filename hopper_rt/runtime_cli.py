@@ -175,7 +175,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         rt["busy_wait"] = wait == "spin"
     driver, truth = _make_driver(args, rf)
     driver.calibration = rf.robot.calibration
-    writer = LogWriter(folder, LOG_COLUMNS, meta, background=True)
+    writer = LogWriter(folder, LOG_COLUMNS, meta, background=True, csv=not args.no_csv)
     with driver:
         m = driver.read()
         est.reset(float(truth()[0]) if truth else model.hip_height_from_foot(
@@ -251,7 +251,8 @@ def _bench_loop(rf: Any, ticks: int, wait: str, folder: Path, realtime: bool = T
     sup = Supervisor(load_safety(rf).stage("ground"))
     drv = open_driver("sim", robot=rf.robot, options=SimOptions(actuator_limits="torque"),
                       start_angle_rad=rf.controller.touchdown.start_angle_rad)
-    writer = LogWriter(folder, LOG_COLUMNS, {"bench": True, "wait": wait}, background=True)
+    writer = LogWriter(folder, LOG_COLUMNS, {"bench": True, "wait": wait}, background=True,
+                       csv=not realtime)  # timed loops: no CSV formatting on the other CPU
     with drv:
         m = drv.read()
         est.reset(float(drv.sim.q[0]), m.contact)
@@ -638,6 +639,9 @@ def add_commands(sub: Any) -> None:
                    help="(sim, replay) as fast as possible instead of real time")
     r.add_argument("--rt", action="store_true", help="request SCHED_FIFO (needs privileges)")
     add_wait_arg(r)
+    r.add_argument("--no-csv", action="store_true",
+                   help="log.bin only (long runs: the CSV takes 2.5x the space); "
+                        "hopper log export LOG --to csv makes it later")
     r.add_argument("--log", default=None, help="(replay) the log to feed")
     add_driver_args(r)
     r.add_argument("--sim-servos", action="store_true",

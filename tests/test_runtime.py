@@ -15,7 +15,7 @@ from hopper_rt.errors import LogFormatError
 from hopper_rt.estimator import BallisticEstimator
 from hopper_rt.logs import LogWriter, read_log, write_interchange_csv
 from hopper_rt.model import HopperModel
-from hopper_rt.replay import replay_log
+from hopper_rt.replay import export_log, replay_log
 from hopper_rt.runtime import LOG_COLUMNS, FakeClock, MonotonicClock, Runtime
 from hopper_rt.sim import SimOptions
 from safety import Supervisor
@@ -361,3 +361,12 @@ def test_hopper_run_says_when_the_disk_stopped_the_log(tmp_path):
     assert res["ticks"] < 30000  # the summary covers what was recorded
     assert res["log"] == str(out)  # no log.csv: the folder (log.bin) is the record
     assert len(read_log(out)) == res["ticks"]
+
+
+def test_hopper_run_no_csv_keeps_only_the_binary_log(tmp_path, hopper):
+    out = tmp_path / "run"
+    res = hopper("run", "--fast", "--duration", "1", "--no-csv", "--out", out, "--json")
+    assert not (out / "log.csv").exists() and not (out / "log.csv.part").exists()
+    assert res["log"] == str(out) and len(read_log(out)) == 1000
+    exported = read_log(export_log(out, "csv", tmp_path / "later.csv"))  # the CSV, later
+    np.testing.assert_array_equal(exported.q, read_log(out).q)
