@@ -640,7 +640,7 @@ def add_commands(sub: Any) -> None:
     r.add_argument("--rt", action="store_true", help="request SCHED_FIFO (needs privileges)")
     add_wait_arg(r)
     r.add_argument("--no-csv", action="store_true",
-                   help="log.bin only (long runs: the CSV takes 2.5x the space); "
+                   help="log.bin only (long runs: the CSV takes about twice its space); "
                         "hopper log export LOG --to csv makes it later")
     r.add_argument("--log", default=None, help="(replay) the log to feed")
     add_driver_args(r)
