@@ -82,3 +82,36 @@ def plot_run(path: str | Path, t: np.ndarray, *, height: np.ndarray | None,
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_replay(path: str | Path, t: np.ndarray, *, logged: np.ndarray, replayed: np.ndarray,
+                phase: np.ndarray, tolerance_nm: float, trips_t: list[float],
+                title: str = "") -> Path:
+    """Logged against recomputed commands (after the safety layer) and where they differ."""
+    fig, axes = plt.subplots(3, 1, figsize=(11, 7.5), sharex=True)
+    for j, (ax, name) in enumerate(zip(axes[:2], ("hip", "knee"), strict=True)):
+        shade_phases(ax, t, phase)
+        ax.plot(t, logged[:, j], color="k", lw=1.6, alpha=0.45, label=f"{name}: logged")
+        ax.plot(t, replayed[:, j], color="tab:blue", lw=0.8, label=f"{name}: replayed")
+        for tt in trips_t:
+            ax.axvline(tt, color="tab:red", lw=1.0, ls="--")
+        ax.set_ylabel("torque [N m]")
+        ax.legend(loc="upper right", fontsize=7, ncol=2)
+    axes[0].set_title(title)
+    ax = axes[2]
+    shade_phases(ax, t, phase)
+    diff = np.abs(np.nan_to_num(replayed - logged, nan=0.0)).max(axis=1)
+    ax.semilogy(t, np.maximum(diff, 1e-16), color="tab:purple", lw=0.8,
+                label="|replayed - logged|, worse joint")
+    ax.axhline(tolerance_nm, color="tab:red", lw=0.8, ls=":", label="counted as a difference")
+    for tt in trips_t:
+        ax.axvline(tt, color="tab:red", lw=1.0, ls="--")
+    ax.set_ylim(1e-16, max(1.0, float(diff.max()) * 2))
+    ax.set_ylabel("difference [N m]")
+    ax.set_xlabel("time [s]")
+    ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

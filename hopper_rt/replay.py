@@ -20,12 +20,18 @@ from .logs import LogWriter, read_log
 from .model import HopperModel
 from .runtime import LOG_COLUMNS, FakeClock, MonotonicClock, Runtime
 
-__all__ = ["replay_log", "export_log"]
+__all__ = ["replay_log", "export_log", "COMMAND_TOLERANCE_NM"]
+
+COMMAND_TOLERANCE_NM = 1e-9
+"""A replayed command that differs from the logged one by more than this counts as different."""
 
 
 def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: bool = False,
-               stage: str = "ground", progress: Any = None) -> dict[str, Any]:
-    """Replay ``path``; returns the JSON result (ticks, trips, max_command_difference, ...)."""
+               stage: str = "ground", progress: Any = None, plot: bool = True) -> dict[str, Any]:
+    """Replay ``path``; returns the JSON result (ticks, trips, max_command_difference, ...).
+
+    With ``plot``, ``plot.png`` shows the logged and the replayed commands and their difference.
+    """
     from safety import Supervisor
 
     from drivers.replay import ReplayDriver
@@ -89,13 +95,35 @@ def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: 
     result["max_command_difference"] = max(diffs.values()) if diffs else None
     result["command_difference_by_column"] = diffs
     if diffs:
-        worst = max(diffs, key=diffs.get)
-        a, b = c[worst][: stats.ticks], new.columns[worst][: stats.ticks]
-        bad = np.flatnonzero(np.abs(np.nan_to_num(a - b)) > 1e-9)
+        # a tick differs where any compared column does (or only one of the two is NaN)
+        differs = np.zeros(stats.ticks, dtype=bool)
+        for col in diffs:
+            a, b = c[col][: stats.ticks], new.columns[col][: stats.ticks]
+            differs |= (np.abs(np.nan_to_num(a - b)) > COMMAND_TOLERANCE_NM) | (
+                np.isnan(a) != np.isnan(b))
+        bad = np.flatnonzero(differs)
+        result["differing_ticks"] = int(bad.size)
         result["first_difference_tick"] = int(bad[0]) if bad.size else None
+        if bad.size:
+            result["first_difference_t"] = float(new.t[bad[0]])
+            if "phase" in c and math.isfinite(c["phase"][bad[0]]):
+                result["first_difference_phase"] = Phase(int(c["phase"][bad[0]])).name
     result["trips"] = [{"tick": f.tick, "t": f.t_s, "code": f.code.name, "joint": f.joint,
                         "value": f.value, "limit": f.limit} for f in sup.faults]
     result["latched"] = sup.latched
+    pre = "tau_out" if "tau_out_hip" in c else "tau_cmd"
+    if plot and f"{pre}_hip" in c:
+        from .plots import plot_replay
+
+        n = stats.ticks
+        result["plot"] = str(plot_replay(
+            out / "plot.png", new.t[:n],
+            logged=np.column_stack((c[f"{pre}_hip"][:n], c[f"{pre}_knee"][:n])),
+            replayed=np.column_stack((new.columns[f"{pre}_hip"][:n],
+                                      new.columns[f"{pre}_knee"][:n])),
+            phase=np.nan_to_num(new.columns["phase"][:n]).astype(int),
+            tolerance_nm=COMMAND_TOLERANCE_NM, trips_t=[f.t_s for f in sup.faults[:20]],
+            title=f"hopper replay — {Path(path).name}: {pre} logged vs replayed"))
     (out / "summary.json").write_text(json.dumps(result, indent=2))
     return result
 

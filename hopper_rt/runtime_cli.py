@@ -365,7 +365,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     _bench_loop(rf, 20_000, "spin", tmp / "replay-input", realtime=False)
     t0 = time.perf_counter()
-    rep = replay_log(tmp / "replay-input", rf, out=tmp / "replay")
+    rep = replay_log(tmp / "replay-input", rf, out=tmp / "replay", plot=False)
     wall = time.perf_counter() - t0
     results["replay_speedup"] = round(rep["ticks"] * 1e-3 / wall, 2)
     results["replay_max_command_difference"] = rep["max_command_difference"]
@@ -410,21 +410,29 @@ def cmd_replay(args: argparse.Namespace) -> int:
     """hopper replay LOG."""
     from .cli import emit, load_robot_args, out_folder
     from .progress import Progress
+    from .replay import COMMAND_TOLERANCE_NM
 
     rf = load_robot_args(args)
     folder = out_folder(args, "replay")
     with Progress("replay") as prog:
         res = replay_log_fn()(args.log, rf, out=folder, realtime=args.realtime, stage=args.stage,
                               progress=prog)
+    first = res.get("first_difference_tick")
     lines = [f"hopper replay: {res['ticks']} ticks of {args.log}",
-             f"  max command difference {res['max_command_difference']} N m"
-             + (f" (first at tick {res.get('first_difference_tick')})"
-                if res.get("first_difference_tick") is not None else ""),
+             f"  max command difference {res['max_command_difference']} N m",
+             "  differing ticks        " + (
+                 f"{res['differing_ticks']} (more than {COMMAND_TOLERANCE_NM:g} N m), the first "
+                 f"at tick {first}, t = {res['first_difference_t']:.3f} s"
+                 + (f", in {res['first_difference_phase']}"
+                    if "first_difference_phase" in res else "")
+                 if first is not None else "none: the commands are reproduced"),
              f"  safety trips           {len(res['trips'])}"]
     for tr in res["trips"][:10]:
         lines.append(f"    tick {tr['tick']} t={tr['t']:.4f} s {tr['code']} joint {tr['joint']} "
                      f"value {tr['value']:.4g} limit {tr['limit']:.4g}")
     lines.append(f"  output log             {res['output_log']}")
+    if "plot" in res:
+        lines.append(f"  plot                   {res['plot']}")
     emit(args, res, "\n".join(lines))
     return 0
 

@@ -94,6 +94,30 @@ def test_log_is_complete_and_replay_reproduces_commands(ghent, tmp_path):
     assert res["ticks"] == 1500
     assert res["max_command_difference"] == 0.0
     assert res["trips"] == []
+    assert res["differing_ticks"] == 0 and res["first_difference_tick"] is None
+    assert (tmp_path / "replay" / "plot.png").stat().st_size > 10_000
+
+
+def test_replay_locates_where_a_controller_change_alters_the_commands(ghent, tmp_path):
+    import dataclasses
+
+    clock = FakeClock(0)
+    w = LogWriter(tmp_path / "run", LOG_COLUMNS, {"test": True})
+    rt, _ = make_runtime(ghent, clock, costs={}, writer=w, realtime=False)
+    rt.run(ticks=1500)
+    w.close()
+    log = read_log(tmp_path / "run")
+    # the same robot with a stiffer flight PD: only flight ticks may change
+    ctl = dataclasses.replace(ghent.controller, flight=dataclasses.replace(
+        ghent.controller.flight, kp_nm_rad=ghent.controller.flight.kp_nm_rad * 1.5))
+    changed = dataclasses.replace(ghent, controller=ctl)
+    res = replay_log(tmp_path / "run", changed, out=tmp_path / "replay")
+    first = res["first_difference_tick"]
+    phase = log.columns["phase"]
+    assert first == int(np.flatnonzero(phase == int(Phase.FLIGHT))[0])  # the first flight tick
+    assert res["first_difference_phase"] == "FLIGHT"
+    assert res["first_difference_t"] == pytest.approx(log.t[first])
+    assert 0 < res["differing_ticks"] < 1500 and res["max_command_difference"] > 1.0
 
 
 WRITER_SCRIPT = textwrap.dedent("""
