@@ -175,6 +175,10 @@ class LogWriter:
             self._ctl[1] = _CLOSE_WITH_CSV if csv else _CLOSE_WITHOUT_CSV
             self._proc.join(timeout=60)
             self.failed = self.failed or self.failure_after_exit()
+            dropped = Path(str(self.path) + ".dropped")
+            if dropped.exists() and not self.failed:  # the writer fell a whole ring behind
+                self.failed = (f"{dropped.read_text().strip()} rows dropped: the log writer "
+                               "fell a whole ring behind the loop")
             if self.failed:
                 csv = False  # the disk that refused log.bin would refuse log.csv too
             self.rows_written = self.committed

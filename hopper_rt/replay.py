@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from .controller import Controller, Phase
+from .errors import HopperError
 from .logs import LogWriter, read_log
 from .model import HopperModel
 from .runtime import LOG_COLUMNS, FakeClock, MonotonicClock, Runtime
@@ -81,6 +82,9 @@ def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: 
         rt = Runtime(drv, ctl, est, sup, writer, clock=clock, realtime=realtime, target=target)
         stats = rt.run(ticks=len(log), progress=progress)
     writer.close()
+    if writer.failed:
+        raise HopperError(f"{out}: the replay's log is incomplete ({writer.failed}); its "
+                          "commands cannot be compared with the input's")
     new = read_log(out)
     result: dict[str, Any] = {"ticks": stats.ticks, "input_log": str(path),
                               "output_log": str(out / "log.csv")}

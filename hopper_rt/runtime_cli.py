@@ -195,6 +195,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             finally:
                 signal.signal(signal.SIGINT, previous)
         writer.close()
+        stats.log_error = stats.log_error or writer.failed
     for peer in (getattr(driver, "_sim_plc", None), getattr(driver, "_sim_servos", None)):
         if peer is not None:  # the rehearsal's emulated PLC or servos
             peer.stop()

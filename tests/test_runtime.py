@@ -394,3 +394,13 @@ def test_hopper_run_no_csv_keeps_only_the_binary_log(tmp_path, hopper):
     assert res["log"] == str(out) and len(read_log(out)) == 1000
     exported = read_log(export_log(out, "csv", tmp_path / "later.csv"))  # the CSV, later
     np.testing.assert_array_equal(exported.q, read_log(out).q)
+
+
+def test_rows_the_writer_could_not_keep_are_reported(tmp_path):
+    w = LogWriter(tmp_path / "slow", ["t", "q_hip", "q_knee", "tau_hip", "tau_knee"], {},
+                  background=True, ring_rows=100, flush_s=0.5)
+    for i in range(1000):  # ten rings' worth before the writer looks again
+        w.row()[:] = (i * 1e-3, 0.0, 0.0, float(i), 0.0)
+        w.commit()
+    w.close()
+    assert "900 rows dropped" in w.failed
