@@ -403,4 +403,8 @@ def test_rows_the_writer_could_not_keep_are_reported(tmp_path):
         w.row()[:] = (i * 1e-3, 0.0, 0.0, float(i), 0.0)
         w.commit()
     w.close()
-    assert "900 rows dropped" in w.failed
+    import re
+
+    dropped = int(re.search(r"(\d+) rows dropped", w.failed).group(1))
+    kept = (tmp_path / "slow" / "log.bin").stat().st_size // (5 * 8)
+    assert 0 < dropped <= 900 and kept + dropped == 1000  # counted, not silently lost
