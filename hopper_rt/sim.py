@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -134,6 +135,30 @@ def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([d * b[0] - c * b[1], a * b[1] - c * b[0]]) / det
 
 
+def _illinois(g: Callable[[float], float], lo: float, hi: float, glo: float, ghi: float,
+              g_tol: float, iterations: int = 30) -> tuple[float, float]:
+    """Zero of ``g`` in ``[lo, hi]`` (``glo >= 0 > ghi``) by the Illinois (regula falsi)
+    method: ``(s, g(s))`` once ``|g(s)| < g_tol`` or the bracket is narrower than
+    ``EVENT_TIME_TOL_S``; the last point evaluated is the one returned."""
+    s, gs, side = hi, ghi, 0
+    for _ in range(iterations):
+        s = hi - ghi * (hi - lo) / (ghi - glo)
+        gs = g(s)
+        if abs(gs) < g_tol or hi - lo < EVENT_TIME_TOL_S:
+            break
+        if gs < 0.0:
+            hi, ghi = s, gs
+            if side == -1:
+                glo *= 0.5
+            side = -1
+        else:
+            lo, glo = s, gs
+            if side == 1:
+                ghi *= 0.5
+            side = 1
+    return s, gs
+
+
 class Simulator:
     """The simulated rig. Step it one control period at a time with :meth:`step`.
 
@@ -177,6 +202,8 @@ class Simulator:
         self.tau_slip = act.clutch_slip_torque_nm
         self.i_act = act.inertia_kg_m2
         self.speed_max = act.speed_limit_rpm * 2 * math.pi / 60
+        self.integrations = 0
+        """RK4 steps taken so far (event location adds to the one a control step needs)."""
         self._weight = self.model.total_mass_kg * robot.gravity_m_s2
         self.clutch_decouples_on_impact = (act.kind == "series_clutched"
                                            and opts.actuator_limits != "none")
@@ -385,6 +412,7 @@ class Simulator:
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         # The stage arithmetic on plain floats (3 components: numpy's per-call overhead is the
         # larger cost); Pinocchio gets arrays.
+        self.integrations += 1
         accel, arr = self._accel, np.array
         a1, lam = accel(q, v, tau, mode)
         q0, v0, k1 = q.tolist(), v.tolist(), a1.tolist()
@@ -453,29 +481,7 @@ class Simulator:
                 self._commit(qn, vn, a, lam, remaining, mode)
                 remaining = 0.0
                 break
-            # Locate the guard crossing by the Illinois (regula falsi) method on the step size.
-            lo, hi, glo, ghi = 0.0, remaining, g0, g1
-            side = 0
-            # Done when the guard is within 1 ns of its zero (at the guard's mean rate over the
-            # step) or the bracket is that narrow: a force guard never reaches 1e-10 N.
-            g_tol = max(EVENT_TIME_TOL_S * abs(g1 - g0) / remaining, 1e-12)
-            for _ in range(30):
-                s = hi - ghi * (hi - lo) / (ghi - glo)
-                qs, vs, _, _ = self._rk4(self.q, self.v, s, tau, mode)
-                gs = self._event_value(qs, vs, tau, mode)
-                if abs(gs) < g_tol or hi - lo < EVENT_TIME_TOL_S:
-                    break
-                if gs < 0.0:
-                    hi, ghi = s, gs
-                    if side == -1:
-                        glo *= 0.5
-                    side = -1
-                else:
-                    lo, glo = s, gs
-                    if side == 1:
-                        ghi *= 0.5
-                    side = 1
-            qs, vs, a, lam = self._rk4(self.q, self.v, s, tau, mode)
+            s, qs, vs = self._locate(tau, mode, remaining, g0, g1, qn, vn, a)
             self._commit(qs, vs, a, lam, s, mode)
             remaining -= s
             t_switch = self.t
@@ -491,6 +497,61 @@ class Simulator:
             mode = self.mode
             qn, vn, a, lam = self._rk4(self.q, self.v, remaining, tau, mode)
             self._commit(qn, vn, a, lam, remaining, mode)
+
+    def _locate(self, tau: np.ndarray, mode: str, h: float, g0: float, g1: float,
+                qn: np.ndarray, vn: np.ndarray, a0: np.ndarray
+                ) -> tuple[float, np.ndarray, np.ndarray]:
+        """Where the guard of ``mode`` crosses zero inside the step ``h``; returns the step
+        size to it and the RK4 state there.
+
+        Done when the guard of the RK4 state is within 1 ns of its zero (at the guard's mean
+        rate over the step) or the bracket is that narrow: a force guard never reaches 1e-10 N.
+        The Illinois (regula falsi) search runs first on the step's cubic Hermite interpolant
+        (positions from the velocities, velocities from the accelerations at both ends), which
+        costs no integration, then on RK4 states from the bracket that leaves: 2-4 RK4 steps
+        where a search on RK4 states alone took 5-14.
+        """
+        g_tol = max(EVENT_TIME_TOL_S * abs(g1 - g0) / h, 1e-12)
+        q0, v0 = self.q, self.v
+        an = self._accel(qn, vn, tau, mode)[0] if mode != FLIGHT else None
+
+        def interpolated(s: float) -> float:
+            th = s / h
+            t2, t3 = th * th, th * th * th
+            h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + th, 3 * t2 - 2 * t3, t3 - t2
+            q = h00 * q0 + h10 * h * v0 + h01 * qn + h11 * h * vn
+            v = (h00 * v0 + h10 * h * a0 + h01 * vn + h11 * h * an if an is not None
+                 else (1 - th) * v0 + th * vn)  # the flight guard reads positions only
+            return self._event_value(q, v, tau, mode)
+
+        s_est = _illinois(interpolated, 0.0, h, g0, g1, g_tol)[0]
+        # polish on RK4 states: the estimate, then a point just across the zero from it
+        lo, hi, glo, ghi = 0.0, h, g0, g1
+        rate = (g1 - g0) / h
+        s = s_est
+        for _ in range(2):
+            qs, vs, _, _ = self._rk4(q0, v0, s, tau, mode)
+            gs = self._event_value(qs, vs, tau, mode)
+            if abs(gs) < g_tol:
+                return s, qs, vs
+            if gs < 0.0:
+                hi, ghi = s, gs
+            else:
+                lo, glo = s, gs
+            if hi - lo < EVENT_TIME_TOL_S:
+                return s, qs, vs
+            s = s - 2.0 * gs / rate if rate != 0.0 else 0.5 * (lo + hi)
+            if not lo < s < hi:
+                s = 0.5 * (lo + hi)
+        state: list[np.ndarray] = []
+
+        def integrated(s: float) -> float:
+            qs, vs, _, _ = self._rk4(q0, v0, s, tau, mode)
+            state[:] = [qs, vs]
+            return self._event_value(qs, vs, tau, mode)
+
+        s = _illinois(integrated, lo, hi, glo, ghi, g_tol)[0]
+        return s, state[0], state[1]
 
     def _commit(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, lam: np.ndarray, h: float,
                 mode: str) -> None:

@@ -175,3 +175,31 @@ def test_take_off_does_not_chatter(ghent):
     assert per_ms.max() <= 2  # before the fix: 7 (the step's cap of mode switches)
     # the plant's clock keeps pace with the controller's (no step ends short)
     assert np.allclose(np.diff(res.t), 1e-3, atol=1e-9)
+
+
+def test_contact_events_cost_a_few_integrations(ghent):
+    """Events are located on the step's interpolant first: a touchdown or take-off costs at most
+    6 RK4 integrations (it took 5-14 when every trial point was integrated)."""
+    from hopper_rt.controller import Controller, Phase
+    from hopper_rt.estimator import BallisticEstimator
+    from hopper_rt.model import HopperModel
+    from hopper_rt.sim import Simulator
+
+    sim = Simulator(ghent.robot, SimOptions(actuator_limits="torque"))
+    ctl = Controller(HopperModel(ghent.robot), ghent.controller)
+    est = BallisticEstimator()
+    sim.reset(sim.model.neutral(ghent.controller.touchdown.start_angle_rad))
+    est.reset(float(sim.q[0]), True)
+    ctl.reset(Phase.LIFTOFF)
+    worst = {}
+    m = sim.measurement
+    for _ in range(4000):
+        kin = ctl.kinematics(m.q, m.dq)
+        tau = ctl.update(m.t_s, m.q, m.dq, m.contact, est.update(m.t_s, m.contact, kin), kin)
+        n_events, n_rk4 = len(sim.events), sim.integrations
+        sim.step(tau)
+        for ev in sim.events[n_events:]:
+            if ev.kind in ("touchdown", "takeoff") and len(sim.events) - n_events == 1:
+                worst[ev.kind] = max(worst.get(ev.kind, 0), sim.integrations - n_rk4)
+    assert set(worst) == {"touchdown", "takeoff"}
+    assert max(worst.values()) <= 6, worst
