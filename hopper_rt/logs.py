@@ -76,11 +76,14 @@ class LogWriter:
         flush_s: the writer process's period.
         csv: write ``log.csv`` (False: ``log.bin`` only, for long runs or timing benchmarks;
             ``hopper log export`` makes the CSV later).
+        start_method: how the writer process starts (``multiprocessing``'s ``fork`` or
+            ``spawn``; default fork where the OS has it, else spawn).
     """
 
     def __init__(self, folder: str | Path, columns: list[str], meta: dict[str, Any],
                  block_rows: int = 100, background: bool = False, ring_rows: int = 16384,
-                 flush_s: float = 0.05, csv: bool = True) -> None:
+                 flush_s: float = 0.05, csv: bool = True, start_method: str | None = None
+                 ) -> None:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.columns = list(columns)
@@ -110,7 +113,10 @@ class LogWriter:
             self.ring = buf[_CTL_SLOTS:].reshape(ring_rows, ncol)
             self.ring_rows = ring_rows
             self.committed = 0
-            ctx = mp.get_context("fork")
+            # fork where the OS has it (no re-import: the writer is up at once); spawn on
+            # Windows (the writer is a module-level function with plain arguments)
+            ctx = mp.get_context(start_method or (
+                "fork" if "fork" in mp.get_all_start_methods() else "spawn"))
             self._proc = ctx.Process(target=_writer_process, daemon=False,
                                      args=(self._shm.name, ring_rows, self.columns,
                                            str(self.path), flush_s, os.getpid(), csv))

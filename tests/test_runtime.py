@@ -121,11 +121,11 @@ def test_replay_locates_where_a_controller_change_alters_the_commands(ghent, tmp
 
 
 WRITER_SCRIPT = textwrap.dedent("""
-    # argv: folder, background (0/1), pause every N rows, pause [s]
+    # argv: folder, background (0/1), pause every N rows, pause [s], writer start method
     import sys, time
     from hopper_rt.logs import LogWriter
     w = LogWriter(sys.argv[1], ["t", "q_hip", "q_knee", "tau_hip", "tau_knee"], {},
-                  background=sys.argv[2] == "1")
+                  background=sys.argv[2] == "1", start_method=sys.argv[5])
     every, pause = int(sys.argv[3]), float(sys.argv[4])
     i = 0
     print("ready", flush=True)
@@ -139,9 +139,9 @@ WRITER_SCRIPT = textwrap.dedent("""
 """)
 
 
-def _write_then_kill_9(folder, background, every, pause, seconds):
+def _write_then_kill_9(folder, background, every, pause, seconds, start="fork"):
     p = subprocess.Popen([sys.executable, "-c", WRITER_SCRIPT, str(folder), background,
-                          str(every), str(pause)], stdout=subprocess.PIPE, text=True)
+                          str(every), str(pause), start], stdout=subprocess.PIPE, text=True)
     assert p.stdout.readline().strip() == "ready"
     time.sleep(seconds)
     os.kill(p.pid, signal.SIGKILL)
@@ -158,9 +158,10 @@ def test_log_survives_kill_9(tmp_path):
     np.testing.assert_allclose(log.t, np.arange(n) * 1e-3)
 
 
-def test_background_writer_saves_every_committed_row_when_the_loop_is_killed(tmp_path):
+@pytest.mark.parametrize("start", ["fork", "spawn"])
+def test_background_writer_saves_every_committed_row_when_the_loop_is_killed(tmp_path, start):
     folder = tmp_path / "crash-bg"
-    _write_then_kill_9(folder, "1", 1, 0.0002, 0.8)
+    _write_then_kill_9(folder, "1", 1, 0.0002, 0.8, start)
     deadline = time.time() + 10
     n_prev = -1
     while time.time() < deadline:  # the orphaned writer drains the ring, then exits
@@ -190,9 +191,10 @@ def _fill(w, n, late_from=None):
             time.sleep(0.06)  # let the writer process take several blocks
 
 
-def test_background_writer_streams_the_csv_without_never_measured_channels(tmp_path):
+@pytest.mark.parametrize("start", ["fork", "spawn"])  # spawn: how the writer starts on Windows
+def test_background_writer_streams_the_csv_without_never_measured_channels(tmp_path, start):
     cols = ["t", "q_hip", "q_rail", "tau_hip"]
-    w = LogWriter(tmp_path / "a", cols, {}, background=True)
+    w = LogWriter(tmp_path / "a", cols, {}, background=True, start_method=start)
     _fill(w, 3000)
     w.close()
     assert not (tmp_path / "a" / "log.csv.part").exists()
