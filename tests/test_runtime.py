@@ -82,13 +82,17 @@ def test_monotonic_clock_returns_at_the_deadline_never_before(wait):
         MonotonicClock("doze")
 
 
-def test_log_is_complete_and_replay_reproduces_commands(ghent, tmp_path):
-    clock = FakeClock(0)
-    w = LogWriter(tmp_path / "run", LOG_COLUMNS, {"test": True})
-    rt, _ = make_runtime(ghent, clock, costs={}, writer=w, realtime=False)
-    rt.run(ticks=1500)
+def _record_sim_run(ghent, folder, ticks=1500):
+    """A run of the simulated rig as fast as possible, logged to ``folder``."""
+    w = LogWriter(folder, LOG_COLUMNS, {"test": True})
+    rt, _ = make_runtime(ghent, FakeClock(0), costs={}, writer=w, realtime=False)
+    rt.run(ticks=ticks)
     w.close()
-    log = read_log(tmp_path / "run")
+    return read_log(folder)
+
+
+def test_log_is_complete_and_replay_reproduces_commands(ghent, tmp_path):
+    log = _record_sim_run(ghent, tmp_path / "run")
     assert len(log) == 1500
     res = replay_log(tmp_path / "run", ghent, out=tmp_path / "replay")
     assert res["ticks"] == 1500
@@ -101,12 +105,7 @@ def test_log_is_complete_and_replay_reproduces_commands(ghent, tmp_path):
 def test_replay_locates_where_a_controller_change_alters_the_commands(ghent, tmp_path):
     import dataclasses
 
-    clock = FakeClock(0)
-    w = LogWriter(tmp_path / "run", LOG_COLUMNS, {"test": True})
-    rt, _ = make_runtime(ghent, clock, costs={}, writer=w, realtime=False)
-    rt.run(ticks=1500)
-    w.close()
-    log = read_log(tmp_path / "run")
+    log = _record_sim_run(ghent, tmp_path / "run")
     # the same robot with a stiffer flight PD: only flight ticks may change
     ctl = dataclasses.replace(ghent.controller, flight=dataclasses.replace(
         ghent.controller.flight, kp_nm_rad=ghent.controller.flight.kp_nm_rad * 1.5))
