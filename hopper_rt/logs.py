@@ -142,8 +142,8 @@ class LogWriter:
         elif self.n == self.block.shape[0]:
             self.flush()
 
-    def failure_after_exit(self) -> str:
-        """After the writer process ended: its failure, if it had one."""
+    def _reported_failure(self) -> str:
+        """The failure the writer process flagged (also after it ended), or ""."""
         if self._ctl[2] != 0.0:
             err = Path(str(self.path) + ".error")
             return err.read_text().strip() if err.exists() else "the log writer could not write"
@@ -154,7 +154,7 @@ class LogWriter:
         write (disk full, file too large) or is gone. Cheap enough to poll every second."""
         if not self.background or self.closed:
             return ""
-        failed = self.failure_after_exit()
+        failed = self._reported_failure()
         if failed:
             return failed
         if not self._proc.is_alive():
@@ -180,7 +180,7 @@ class LogWriter:
             # the writer process has been writing log.csv block by block: it only finishes it
             self._ctl[1] = _CLOSE_WITH_CSV if csv else _CLOSE_WITHOUT_CSV
             self._proc.join(timeout=60)
-            self.failed = self.failed or self.failure_after_exit()
+            self.failed = self.failed or self._reported_failure()
             dropped = Path(str(self.path) + ".dropped")
             if dropped.exists() and not self.failed:  # the writer fell a whole ring behind
                 self.failed = (f"{dropped.read_text().strip()} rows dropped: the log writer "
@@ -197,10 +197,8 @@ class LogWriter:
             self._file.close()
         self.closed = True
         if csv and not streamed:
-            data = _read_bin(self.path, len(self.columns))
             try:
-                write_interchange_csv(self.folder / "log.csv", _present_columns(
-                    {c: data[:, i] for i, c in enumerate(self.columns)}))
+                _csv_from_bin(self.path, self.columns, self.folder / "log.csv")
             except OSError as err:  # log.bin is the record; `hopper log export` can retry
                 self.failed = self.failed or f"log.csv: {err}"
                 (self.folder / "log.csv.tmp").unlink(missing_ok=True)
@@ -228,7 +226,9 @@ class _CsvStream:
     rows go to ``log.csv.part``: after a crash, ``log.bin`` is the record.
     """
 
-    def __init__(self, path: Path, columns: list[str]) -> None:
+    def __init__(self, path: Path, columns: list[str], enabled: bool = True) -> None:
+        self.enabled = enabled
+        """False: not wanted, or stopped after a failed write (never started again)."""
         self.path = path
         self.part = path.with_name(path.name + ".part")
         self.columns = columns
@@ -238,9 +238,15 @@ class _CsvStream:
         self.file: Any = None
 
     def write(self, block: np.ndarray) -> None:
-        """Append rows (n, ncol)."""
-        if not len(block):
+        """Append rows (n, ncol); a failed write drops the CSV (``log.bin`` goes on)."""
+        if not self.enabled or not len(block):
             return
+        try:
+            self._append(block)
+        except OSError:
+            self.abandon()
+
+    def _append(self, block: np.ndarray) -> None:
         finite = np.isfinite(block).any(axis=0)
         if self.present is None:
             self.present = finite.copy()
@@ -259,9 +265,7 @@ class _CsvStream:
             self.file.close()
             if (self.seen & ~self.present).any():
                 self.part.unlink()
-                data = _read_bin(bin_path, len(self.columns))
-                write_interchange_csv(self.path, _present_columns(
-                    {c: data[:, i] for i, c in enumerate(self.columns)}))
+                _csv_from_bin(bin_path, self.columns, self.path)
             else:
                 os.replace(self.part, self.path)
         except OSError:  # a full disk at the end: log.bin is the record
@@ -271,6 +275,7 @@ class _CsvStream:
 
     def abandon(self) -> None:
         """Close and delete the partial CSV (not wanted, or it could not be written)."""
+        self.enabled = False
         if self.file is not None:
             try:
                 self.file.close()
@@ -297,9 +302,7 @@ def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str
     shm = shared_memory.SharedMemory(name=shm_name)
     buf = np.ndarray((ring_rows * ncol + _CTL_SLOTS,), dtype="<f8", buffer=shm.buf)
     ctl, ring = buf[:_CTL_SLOTS], buf[_CTL_SLOTS:].reshape(ring_rows, ncol)
-    csv = _CsvStream(Path(path).with_name("log.csv"), columns)
-    if not stream_csv:
-        csv.present = np.zeros(0, dtype=bool)  # never started
+    csv = _CsvStream(Path(path).with_name("log.csv"), columns, enabled=stream_csv)
     done = 0
     dropped = 0
     orphaned = False
@@ -330,12 +333,7 @@ def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str
                     pass
                 break
             done += b - a
-            if csv.file is not None or csv.present is None:
-                try:
-                    csv.write(ring[a:b])
-                except OSError:  # the CSV is a convenience: drop it, keep the record going
-                    csv.abandon()
-                    csv.present = np.zeros(0, dtype=bool)  # and do not start it again
+            csv.write(ring[a:b])  # a convenience: a failed CSV write drops only the CSV
         if closing:
             break
         time.sleep(flush_s)
@@ -370,6 +368,17 @@ def _read_bin(path: Path, ncols: int) -> np.ndarray:
     raw = np.fromfile(path, dtype="<f8")
     rows = raw.size // ncols  # a partial row at a crash is dropped
     return raw[: rows * ncols].reshape(rows, ncols)
+
+
+def _bin_columns(bin_path: Path, columns: list[str]) -> dict[str, np.ndarray]:
+    """The measured channels of ``log.bin`` (those never measured left out)."""
+    data = _read_bin(bin_path, len(columns))
+    return _present_columns({c: data[:, i] for i, c in enumerate(columns)})
+
+
+def _csv_from_bin(bin_path: Path, columns: list[str], csv_path: Path) -> None:
+    """``log.csv`` from ``log.bin``."""
+    write_interchange_csv(csv_path, _bin_columns(bin_path, columns))
 
 
 @dataclass
@@ -450,9 +459,7 @@ def read_log(path: str | Path) -> LogData:
         cols_meta = meta.get("columns")
         if not cols_meta:
             raise LogFormatError(name, "binary log without a column list in meta.json")
-        data = _read_bin(p, len(cols_meta))
-        return _from_columns(name, _present_columns(
-            {c: data[:, i] for i, c in enumerate(cols_meta)}), meta)
+        return _from_columns(name, _bin_columns(p, cols_meta), meta)
     with open(p, encoding="utf-8", newline="") as f:
         reader = csv.reader(f)
         try:
