@@ -524,32 +524,30 @@ class Simulator:
                  else (1 - th) * v0 + th * vn)  # the flight guard reads positions only
             return self._event_value(q, v, tau, mode)
 
-        s_est = _illinois(interpolated, 0.0, h, g0, g1, g_tol)[0]
-        # polish on RK4 states: the estimate, then a point just across the zero from it
-        lo, hi, glo, ghi = 0.0, h, g0, g1
-        rate = (g1 - g0) / h
-        s = s_est
-        for _ in range(2):
-            qs, vs, _, _ = self._rk4(q0, v0, s, tau, mode)
-            gs = self._event_value(qs, vs, tau, mode)
-            if abs(gs) < g_tol:
-                return s, qs, vs
-            if gs < 0.0:
-                hi, ghi = s, gs
-            else:
-                lo, glo = s, gs
-            if hi - lo < EVENT_TIME_TOL_S:
-                return s, qs, vs
-            s = s - 2.0 * gs / rate if rate != 0.0 else 0.5 * (lo + hi)
-            if not lo < s < hi:
-                s = 0.5 * (lo + hi)
-        state: list[np.ndarray] = []
+        state: list[np.ndarray] = []  # the RK4 state of the last point integrated
 
         def integrated(s: float) -> float:
             qs, vs, _, _ = self._rk4(q0, v0, s, tau, mode)
             state[:] = [qs, vs]
             return self._event_value(qs, vs, tau, mode)
 
+        s = _illinois(interpolated, 0.0, h, g0, g1, g_tol)[0]
+        # polish on RK4 states: the estimate, then a point just across the zero from it
+        lo, hi, glo, ghi = 0.0, h, g0, g1
+        rate = (g1 - g0) / h
+        for _ in range(2):
+            gs = integrated(s)
+            if abs(gs) < g_tol:
+                return s, state[0], state[1]
+            if gs < 0.0:
+                hi, ghi = s, gs
+            else:
+                lo, glo = s, gs
+            if hi - lo < EVENT_TIME_TOL_S:
+                return s, state[0], state[1]
+            s = s - 2.0 * gs / rate if rate != 0.0 else 0.5 * (lo + hi)
+            if not lo < s < hi:
+                s = 0.5 * (lo + hi)
         s = _illinois(integrated, lo, hi, glo, ghi, g_tol)[0]
         return s, state[0], state[1]
 
