@@ -129,13 +129,14 @@ class Controller:
         self.tau_limit_nm = model.robot.actuator.clutch_slip_torque_nm
         self.i_act = model.robot.actuator.inertia_kg_m2
         from .effects import make_effects
-        self.viscous = np.zeros(3)
+        rail = hip = knee = 0.0
         for e in make_effects(model.robot.effects):
             if e.name == "joint_viscous":
-                self.viscous[1:] = (e.values["hip"], e.values["knee"])
+                hip, knee = float(e.values["hip"]), float(e.values["knee"])
             elif e.name == "rail_viscous":
-                self.viscous[0] = e.values["b"]
-        self._viscous = tuple(self.viscous.tolist())
+                rail = float(e.values["b"])
+        self.viscous = (rail, hip, knee)
+        """Viscous friction of rail, hip and knee [N s/m, N m s/rad] (in the stance dynamics)."""
         self._Jx = self._Jy = [0.0, 0.0, 0.0]
 
     # --- gains ---------------------------------------------------------------------------------
@@ -313,7 +314,7 @@ class Controller:
         dh, dk = dq.tolist()
         v3[0], v3[1], v3[2] = vy, dh, dk
         M, hh, Jx, Jy, g0, g1 = self.model.pinned_foot_terms(q3, v3)
-        b0, b1, b2 = self._viscous
+        b0, b1, b2 = self.viscous
         hh = [hh[0] + b0 * vy, hh[1] + b1 * dh, hh[2] + b2 * dk]
         M0, M1, M2 = M  # rows of the symmetric M^-1 (so also its columns)
         Mih = [_dot3(M0, hh), _dot3(M1, hh), _dot3(M2, hh)]

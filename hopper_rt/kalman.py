@@ -168,8 +168,3 @@ class KalmanHeightEstimator(HeightEstimator):
         e.rail_friction_n_s_m = float(kf.x[2, 0]) * self.mass_kg
         e.flight = kf.flight
         return e
-
-    @property
-    def rail_friction_per_mass(self) -> float:
-        """The estimated b_rail / m [1/s]."""
-        return float(self.kf.x[2, 0])

@@ -67,7 +67,7 @@ def measure(rail_friction: float, seconds: float = 20.0, seed: int = 0) -> dict[
             "ballistic_apex_error_mean_m": float(tb.mean()),
             "kalman_apex_error_mean_m": float(tk.mean()),
             "ratio": float(tb.mean() / max(tk.mean(), 1e-9)),
-            "kalman_rail_friction_n_s_m": kal.rail_friction_per_mass * model.total_mass_kg}
+            "kalman_rail_friction_n_s_m": kal.estimate.rail_friction_n_s_m}
 
 
 def main() -> None:
