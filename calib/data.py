@@ -13,10 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_filter
 
-from hopper_rt.effects import Samples
-from hopper_rt.errors import CalibrationError
-from hopper_rt.logs import LogData
-from hopper_rt.model import HopperModel
+from hopper_rt.core.effects import Samples
+from hopper_rt.core.errors import CalibrationError
+from hopper_rt.core.model import HopperModel
+from hopper_rt.logs.store import LogData
 
 __all__ = ["Segment", "prepare", "PHASES"]
 

@@ -21,11 +21,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from hopper_rt.calib.residual import Equations
 
-from hopper_rt.effects import EFFECTS, Effect, make_effect, make_effects
-from hopper_rt.model import HopperModel
-
-from .residual import Equations
+from hopper_rt.core.effects import EFFECTS, Effect, make_effect, make_effects
+from hopper_rt.core.model import HopperModel
 
 __all__ = ["Candidate", "Diagnosis", "diagnose", "SEPARATING_EXPERIMENTS"]
 
@@ -225,7 +224,7 @@ class _Fitter:
     def _totals(self, name: str, delta: np.ndarray, existing: Effect | None) -> dict[str, float]:
         cls = EFFECTS[name]
         if name == "joint_spring":
-            from hopper_rt.effects import JointSpring
+            from hopper_rt.core.effects import JointSpring
 
             cur = np.zeros(4)
             if existing is not None:

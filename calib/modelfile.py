@@ -8,7 +8,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from hopper_rt.robot import parse_robot
+from hopper_rt.robots import parse_robot
 
 __all__ = ["write_model", "effects_toml"]
 

@@ -9,11 +9,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from hopper_rt.calib.residual import EQUATIONS, Equations
 
-from hopper_rt.effects import make_effect
-from hopper_rt.plots import PHASE_COLORS, plt
-
-from .residual import EQUATIONS, Equations
+from hopper_rt.core.effects import make_effect
+from hopper_rt.core.plots import PHASE_COLORS, plt
 
 __all__ = ["write_report", "residual_figures"]
 

@@ -17,11 +17,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from hopper_rt.calib.data import Segment
 
-from hopper_rt.effects import Effect, Samples, make_effects
-from hopper_rt.model import HopperModel
-
-from .data import Segment
+from hopper_rt.core.effects import Effect, Samples, make_effects
+from hopper_rt.core.model import HopperModel
 
 __all__ = ["Equations", "build_equations", "EQUATIONS"]
 

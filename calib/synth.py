@@ -20,14 +20,14 @@ from typing import Any
 
 import numpy as np
 
-from hopper_rt.controller import Controller, Phase
-from hopper_rt.effects import EFFECTS, validate_effects
-from hopper_rt.estimator import BallisticEstimator
-from hopper_rt.logs import write_interchange_csv
-from hopper_rt.model import HopperModel
-from hopper_rt.robot import RobotConfig
-from hopper_rt.scenario import run_jumping
-from hopper_rt.sim import SensorNoise, SimOptions, Simulator
+from hopper_rt.control.controller import Controller, Phase
+from hopper_rt.control.estimator import BallisticEstimator
+from hopper_rt.core.effects import EFFECTS, validate_effects
+from hopper_rt.core.model import HopperModel
+from hopper_rt.core.robot import RobotConfig
+from hopper_rt.core.sim import SensorNoise, SimOptions, Simulator
+from hopper_rt.logs.store import write_interchange_csv
+from hopper_rt.studies.scenario import run_jumping
 
 __all__ = ["parse_effect_spec", "truth_robot", "synthesize", "EXPERIMENTS"]
 

@@ -9,16 +9,16 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from .base import Driver, DriverError, DriverTimeout, StaleData
+from hopper_rt.drivers.base import Driver, DriverError, DriverTimeout, StaleData
 
 __all__ = ["Driver", "DriverError", "DriverTimeout", "StaleData", "DRIVERS", "open_driver"]
 
 DRIVERS: dict[str, tuple[str, str]] = {
-    "sim": ("drivers.sim", "SimDriver"),
-    "replay": ("drivers.replay", "ReplayDriver"),
-    "ads": ("drivers.ads", "AdsDriver"),
-    "can": ("drivers.can", "CanDriver"),
-    "can-replay": ("drivers.can_replay", "CanReplayDriver"),
+    "sim": ("hopper_rt.drivers.sim", "SimDriver"),
+    "replay": ("hopper_rt.drivers.replay", "ReplayDriver"),
+    "ads": ("hopper_rt.drivers.ads", "AdsDriver"),
+    "can": ("hopper_rt.drivers.can", "CanDriver"),
+    "can-replay": ("hopper_rt.drivers.can_replay", "CanReplayDriver"),
 }
 """Driver name -> (module, class)."""
 

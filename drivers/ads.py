@@ -21,12 +21,11 @@ from typing import Any
 
 import numpy as np
 import pyads
+from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
+from hopper_rt.drivers.base import Driver, DriverError, DriverTimeout
 from pyads.constants import ADSIGRP_SYM_VALBYHND
 
-from hopper_rt.types import Command, Measurement
-
-from .ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
-from .base import Driver, DriverError, DriverTimeout
+from hopper_rt.core.types import Command, Measurement
 
 __all__ = ["AdsDriver", "ads_error"]
 

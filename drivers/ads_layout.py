@@ -3,7 +3,7 @@
 Both sides come from this table: the Python driver packs/unpacks with :data:`CMD`, :data:`STATE`
 and :data:`SAMPLE` (``struct`` formats, little endian, no padding = TwinCAT ``pack_mode 1``),
 and ``drivers/plc/*.TcDUT``/``GVL_Hopper.TcGVL`` are generated from it
-(``python -m drivers.ads_layout --write``). A test parses the ST declarations and checks that
+(``python -m hopper_rt.drivers.ads_layout --write``). A test parses the ST declarations and checks that
 they agree with this table, field by field.
 
 Units: SI at the actuator output. The PLC converts from and to its motor-side axes

@@ -12,8 +12,8 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from typing import Any
 
-from hopper_rt.errors import HopperError
-from hopper_rt.types import Command, Measurement
+from hopper_rt.core.errors import HopperError
+from hopper_rt.core.types import Command, Measurement
 
 __all__ = ["Driver", "DriverError", "DriverTimeout", "StaleData"]
 

@@ -12,12 +12,11 @@ from pathlib import Path
 from typing import Any
 
 import can
+from hopper_rt.drivers import mit
+from hopper_rt.drivers.base import Driver, DriverError
 from moteus import protocol
 
-from hopper_rt.types import Command, Measurement
-
-from . import mit
-from .base import Driver, DriverError
+from hopper_rt.core.types import Command, Measurement
 
 __all__ = ["CanReplayDriver", "decode_ticks"]
 

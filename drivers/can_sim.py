@@ -98,7 +98,7 @@ class SimServos:
                 R.TEMPERATURE: 30.0, R.FAULT: self.fault.get(self.ids[j], 0)}
 
     def _handle_mit(self, msg: Any) -> None:
-        from . import mit
+        from hopper_rt.drivers import mit
 
         if msg.arbitration_id not in self.ids:
             return

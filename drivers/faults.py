@@ -13,9 +13,9 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from hopper_rt.types import Command, Measurement
+from hopper_rt.drivers.base import Driver, DriverError
 
-from .base import Driver, DriverError
+from hopper_rt.core.types import Command, Measurement
 
 __all__ = ["FaultSpec", "FaultInjector", "FAULT_KINDS"]
 

@@ -1,6 +1,6 @@
 """An emulated Beckhoff PLC: pyads's ADS test server + the MAIN program + a simulated plant.
 
-``hopper plc-sim`` (or ``python -m drivers.plc_emulator``) serves ``GVL_Hopper.stCmd``,
+``hopper plc-sim`` (or ``python -m hopper_rt.drivers.plc_emulator``) serves ``GVL_Hopper.stCmd``,
 ``GVL_Hopper.stState`` and ``GVL_Hopper.aRing`` over real ADS/TCP on 127.0.0.1 (port 48898, AMS
 net id 127.0.0.1.1.1, AMS port 851) and runs what ``drivers/plc/MAIN.st`` does: cycle counter,
 heartbeat watchdog (latched until a rising enable), torque clamp, the plant step, the state
@@ -20,10 +20,9 @@ import time
 from typing import Any
 
 import numpy as np
+from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
 from pyads import constants
 from pyads.testserver import AdsTestServer, AdvancedHandler, PLCVariable
-
-from .ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
 
 __all__ = ["EmulatedPlc", "PlcEmulator", "keep_off_loop_cpu", "main", "serve"]
 
@@ -68,8 +67,8 @@ class PlcEmulator:
         self.clock = clock
         self._lock = threading.Lock()
         self._last_write = time.monotonic()
-        from hopper_rt.robot import load_robot
-        from hopper_rt.sim import SimOptions, Simulator
+        from hopper_rt.core.sim import SimOptions, Simulator
+        from hopper_rt.robots import load_robot
 
         rf = load_robot(robot) if isinstance(robot, str) else robot
         self.sim = Simulator(rf.robot, SimOptions(actuator_limits="torque"))
@@ -240,7 +239,7 @@ def serve(robot: str, duration_s: float, ip: str = "127.0.0.1", clock: str = "sy
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m drivers.plc_emulator``."""
+    """``python -m hopper_rt.drivers.plc_emulator``."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robot", default="ghent")
     p.add_argument("--duration", type=float, default=0.0, help="seconds (0: until Ctrl-C)")

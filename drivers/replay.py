@@ -11,11 +11,10 @@ import math
 from pathlib import Path
 
 import numpy as np
+from hopper_rt.drivers.base import Driver, DriverError
 
-from hopper_rt.logs import LogData, read_log
-from hopper_rt.types import Command, Measurement
-
-from .base import Driver, DriverError
+from hopper_rt.core.types import Command, Measurement
+from hopper_rt.logs.store import LogData, read_log
 
 __all__ = ["ReplayDriver"]
 

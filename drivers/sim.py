@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+from hopper_rt.drivers.base import Driver
 
-from hopper_rt.robot import RobotConfig
-from hopper_rt.sim import SimOptions, Simulator
-from hopper_rt.types import Command, Measurement
-
-from .base import Driver
+from hopper_rt.core.robot import RobotConfig
+from hopper_rt.core.sim import SimOptions, Simulator
+from hopper_rt.core.types import Command, Measurement
 
 __all__ = ["SimDriver"]
 

@@ -7,7 +7,7 @@ listed in the README.
 
 from __future__ import annotations
 
-from .config import SafetyConfig, StageLimits
-from .supervisor import Fault, Supervisor, TripCode
+from hopper_rt.safety.config import SafetyConfig, StageLimits
+from hopper_rt.safety.supervisor import Fault, Supervisor, TripCode
 
 __all__ = ["SafetyConfig", "StageLimits", "Supervisor", "Fault", "TripCode"]

@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from hopper_rt.config import field
+from hopper_rt.core.config import field
 
 __all__ = ["StageLimits", "SafetyConfig", "STAGES"]
 

@@ -27,10 +27,9 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
+from hopper_rt.safety.config import StageLimits
 
-from hopper_rt.types import Measurement
-
-from .config import StageLimits
+from hopper_rt.core.types import Measurement
 
 __all__ = ["TripCode", "Fault", "Clamp", "Supervisor", "RING_TICKS"]
 

@@ -5,7 +5,7 @@ import sys
 import numpy as np
 import pytest
 
-from hopper_rt.robot import load_robot
+from hopper_rt.robots import load_robot
 
 
 @pytest.fixture(scope="session")
@@ -29,7 +29,7 @@ def hopper():
     succeeded (showing its stderr if not); returns the parsed result with ``--json``."""
 
     def run(*args, timeout=300):
-        r = subprocess.run([sys.executable, "-m", "hopper_rt.cli", *map(str, args)],
+        r = subprocess.run([sys.executable, "-m", "hopper_rt.app.main", *map(str, args)],
                            capture_output=True, text=True, timeout=timeout)
         assert r.returncode == 0, r.stderr
         return json.loads(r.stdout) if "--json" in args else r

@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hopper_rt.drivers.ads import AdsDriver
+from hopper_rt.drivers.ads_layout import CMD, SAMPLE, STATE
 
-from drivers.ads import AdsDriver
-from drivers.ads_layout import CMD, SAMPLE, STATE
-from hopper_rt.logs import read_log
-from hopper_rt.types import Command
+from hopper_rt.core.types import Command
+from hopper_rt.logs.store import read_log
 
 PLC_DIR = Path(__file__).parents[1] / "drivers" / "plc"
 
@@ -31,7 +31,7 @@ def test_python_layout_agrees_with_the_st_declaration(layout, file):
 
 
 def _start_plc(seconds=120, clock="sync"):
-    p = subprocess.Popen([sys.executable, "-m", "drivers.plc_emulator", "--duration",
+    p = subprocess.Popen([sys.executable, "-m", "hopper_rt.drivers.plc_emulator", "--duration",
                           str(seconds), "--clock", clock], stdout=subprocess.PIPE,
                          stderr=subprocess.DEVNULL, text=True)
     assert p.stdout.readline().strip() == "ready"
@@ -104,11 +104,12 @@ def test_watchdog_trips_when_the_runtime_stalls(plc_clock):
 
 
 def _runtime(ghent, driver):
-    from hopper_rt.controller import Controller, Phase
-    from hopper_rt.estimator import BallisticEstimator
-    from hopper_rt.model import HopperModel
-    from hopper_rt.runtime import Runtime
-    from safety import Supervisor
+    from hopper_rt.safety import Supervisor
+
+    from hopper_rt.control.controller import Controller, Phase
+    from hopper_rt.control.estimator import BallisticEstimator
+    from hopper_rt.core.model import HopperModel
+    from hopper_rt.runtime.loop import Runtime
 
     model = HopperModel(ghent.robot)
     ctl = Controller(model, ghent.controller)

@@ -2,14 +2,14 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hopper_rt.calib.modelfile import replace_table
+from hopper_rt.calib.synth import truth_robot
+from hopper_rt.drivers.faults import FaultInjector, FaultSpec
+from hopper_rt.drivers.sim import SimDriver
 
-from calib.modelfile import replace_table
-from calib.synth import truth_robot
-from drivers.faults import FaultInjector, FaultSpec
-from drivers.sim import SimDriver
-from hopper_rt.benchcal import calib_signs, calib_zero
-from hopper_rt.robot import load_robot
-from hopper_rt.sim import SimOptions
+from hopper_rt.bringup.zeroing import calib_signs, calib_zero
+from hopper_rt.core.sim import SimOptions
+from hopper_rt.robots import load_robot
 
 
 def _driver(robot, calibration=None):

@@ -3,14 +3,14 @@ import subprocess
 
 import numpy as np
 import pytest
+from hopper_rt.calib.data import prepare
+from hopper_rt.calib.diagnose import diagnose
+from hopper_rt.calib.residual import build_equations
+from hopper_rt.calib.synth import parse_effect_spec, synthesize, truth_robot, write_synth
 
-from calib.data import prepare
-from calib.diagnose import diagnose
-from calib.residual import build_equations
-from calib.synth import parse_effect_spec, synthesize, truth_robot, write_synth
-from hopper_rt.logs import read_log
-from hopper_rt.model import HopperModel
-from hopper_rt.robot import load_robot
+from hopper_rt.core.model import HopperModel
+from hopper_rt.logs.store import read_log
+from hopper_rt.robots import load_robot
 
 SECONDS = 20.0
 
@@ -136,7 +136,7 @@ def _chromium():
 
 
 def test_report_renders_in_headless_chromium(coulomb_logs, tmp_path):
-    from calib.report import residual_figures, staircase_figure, write_report
+    from hopper_rt.calib.report import residual_figures, staircase_figure, write_report
 
     rf = load_robot("ghent")
     eq, model = _analyse(coulomb_logs, rf.robot)
@@ -167,7 +167,7 @@ def test_report_renders_in_headless_chromium(coulomb_logs, tmp_path):
 
 
 def test_rail_friction_baseline_and_identification(tmp_path_factory, ghent):
-    from calib.cli import rail_friction
+    from hopper_rt.app.calib import rail_friction
 
     logs = _make_logs(tmp_path_factory, {"rail_viscous": {"b": 1.78}}, seed=5,
                       experiments=("squat",))

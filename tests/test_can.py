@@ -7,13 +7,13 @@ import time
 import can
 import numpy as np
 import pytest
+from hopper_rt.drivers.can import CanDriver
+from hopper_rt.drivers.can_sim import SimServos, make_reply
 from moteus import protocol
 
-from drivers.can import CanDriver
-from drivers.can_sim import SimServos, make_reply
-from hopper_rt.robot import load_robot
-from hopper_rt.sim import SimOptions, Simulator
-from hopper_rt.types import Command
+from hopper_rt.core.sim import SimOptions, Simulator
+from hopper_rt.core.types import Command
+from hopper_rt.robots import load_robot
 
 GOLDEN_POSITION_FRAME = ("01000a0c06200000c07f000000000000c03f0000000000000000000020410d27cd"
                          "cc4c3d11001f01130d")
@@ -99,11 +99,12 @@ def test_servo_faults_become_named_driver_faults(rig, inject, words):
 def test_full_pipeline_trips_safely_on_a_fault(rig):
     import dataclasses
 
-    from hopper_rt.controller import Controller, Phase
-    from hopper_rt.estimator import BallisticEstimator
-    from hopper_rt.model import HopperModel
-    from hopper_rt.runtime import Runtime
-    from safety import Supervisor
+    from hopper_rt.safety import Supervisor
+
+    from hopper_rt.control.controller import Controller, Phase
+    from hopper_rt.control.estimator import BallisticEstimator
+    from hopper_rt.core.model import HopperModel
+    from hopper_rt.runtime.loop import Runtime
 
     drv, servos, sim, rf = rig
     model = HopperModel(rf.robot)
@@ -169,7 +170,7 @@ def test_mit_protocol_on_the_virtual_bus(request, inject):
 
 @pytest.mark.parametrize("proto", ["moteus", "mit"])
 def test_recorded_traffic_replays_through_the_same_decoder(tmp_path, request, proto):
-    from drivers.can_replay import CanReplayDriver
+    from hopper_rt.drivers.can_replay import CanReplayDriver
 
     channel = f"rep-{request.node.name}"
     rf = load_robot("dfki")

@@ -4,11 +4,12 @@ import math
 import numpy as np
 import pytest
 
-from hopper_rt.controller import Controller, Phase
-from hopper_rt.estimator import BallisticEstimator, HeightEstimate
-from hopper_rt.model import HopperModel
-from hopper_rt.scenario import nrmse, run_jumping
-from hopper_rt.sim import SimOptions
+from hopper_rt.control.controller import Controller, Phase
+from hopper_rt.control.estimator import BallisticEstimator, HeightEstimate
+from hopper_rt.core.metrics import nrmse
+from hopper_rt.core.model import HopperModel
+from hopper_rt.core.sim import SimOptions
+from hopper_rt.studies.scenario import run_jumping
 
 
 @pytest.fixture
@@ -162,7 +163,7 @@ def test_nrmse_definition():
 
 def test_ballistic_estimator_in_flight():
     e = BallisticEstimator(9.81)
-    from hopper_rt.estimator import LegKinematics
+    from hopper_rt.control.estimator import LegKinematics
     kin = LegKinematics(height_m=0.8, vy_m_s=3.0)
     e.reset(0.8, True)
     e.update(0.0, True, kin)

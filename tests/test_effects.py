@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from hopper_rt.effects import EFFECTS, Samples, make_effect
-from hopper_rt.model import HopperModel
-from hopper_rt.robot import load_robot
+from hopper_rt.core.effects import EFFECTS, Samples, make_effect
+from hopper_rt.core.model import HopperModel
+from hopper_rt.robots import load_robot
 
 VALUES = {
     "joint_viscous": {"hip": 4.0, "knee": 6.0},

@@ -4,9 +4,9 @@ import pathlib
 import numpy as np
 import pytest
 
-from hopper_rt.estimator import LegKinematics
-from hopper_rt.kalman import KalmanHeightEstimator
-from hopper_rt.model import HopperModel
+from hopper_rt.control.estimator import LegKinematics
+from hopper_rt.control.kalman import KalmanHeightEstimator
+from hopper_rt.core.model import HopperModel
 
 
 def test_stance_tracks_kinematics(ghent):

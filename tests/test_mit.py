@@ -1,7 +1,14 @@
 import pytest
-
-from drivers.mit import (AK80_6, Ranges, Special, make_command, make_reply, make_special,
-                         parse_command, parse_reply)
+from hopper_rt.drivers.mit import (
+    AK80_6,
+    Ranges,
+    Special,
+    make_command,
+    make_reply,
+    make_special,
+    parse_command,
+    parse_reply,
+)
 
 
 def test_golden_bytes():

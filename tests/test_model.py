@@ -2,8 +2,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from hopper_rt.model import HopperModel
-from hopper_rt.urdf import to_urdf
+from hopper_rt.core.model import HopperModel
+from hopper_rt.core.urdf import to_urdf
 
 
 def thesis_jacobian_transpose(qh, qk, lu, ll):

@@ -1,7 +1,7 @@
 import pytest
 
-from hopper_rt.errors import ModelFileError
-from hopper_rt.robot import builtin_robots, load_robot
+from hopper_rt.core.errors import ModelFileError
+from hopper_rt.robots import builtin_robots, load_robot
 
 
 def test_builtin_robots_load():

@@ -8,17 +8,17 @@ import time
 
 import numpy as np
 import pytest
+from hopper_rt.drivers.sim import SimDriver
+from hopper_rt.safety import Supervisor
 
-from drivers.sim import SimDriver
-from hopper_rt.controller import Controller, Phase
-from hopper_rt.errors import LogFormatError
-from hopper_rt.estimator import BallisticEstimator
-from hopper_rt.logs import LogWriter, read_log, write_interchange_csv
-from hopper_rt.model import HopperModel
-from hopper_rt.replay import export_log, replay_log
-from hopper_rt.runtime import LOG_COLUMNS, FakeClock, MonotonicClock, Runtime
-from hopper_rt.sim import SimOptions
-from safety import Supervisor
+from hopper_rt.control.controller import Controller, Phase
+from hopper_rt.control.estimator import BallisticEstimator
+from hopper_rt.core.errors import LogFormatError
+from hopper_rt.core.model import HopperModel
+from hopper_rt.core.sim import SimOptions
+from hopper_rt.logs.store import LogWriter, read_log, write_interchange_csv
+from hopper_rt.runtime.loop import LOG_COLUMNS, FakeClock, MonotonicClock, Runtime
+from hopper_rt.runtime.replay import export_log, replay_log
 
 
 class SlowSimDriver(SimDriver):
@@ -122,7 +122,7 @@ def test_replay_locates_where_a_controller_change_alters_the_commands(ghent, tmp
 WRITER_SCRIPT = textwrap.dedent("""
     # argv: folder, background (0/1), pause every N rows, pause [s], writer start method
     import sys, time
-    from hopper_rt.logs import LogWriter
+    from hopper_rt.logs.store import LogWriter
     w = LogWriter(sys.argv[1], ["t", "q_hip", "q_knee", "tau_hip", "tau_knee"], {},
                   background=sys.argv[2] == "1", start_method=sys.argv[5])
     every, pause = int(sys.argv[3]), float(sys.argv[4])
@@ -334,7 +334,7 @@ FULL_DISK_SCRIPT = textwrap.dedent("""
     # the file-size limit makes the writer process's writes fail (EFBIG), as a full disk would
     import resource, signal, sys
     from pathlib import Path
-    from hopper_rt.logs import LogWriter
+    from hopper_rt.logs.store import LogWriter
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # fail the write instead of killing
     resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))  # the writer inherits it
     w = LogWriter(sys.argv[1], ["t", "q_hip", "q_knee", "tau_hip", "tau_knee"], {},
@@ -377,7 +377,7 @@ def test_hopper_run_says_when_the_disk_stopped_the_log(tmp_path):
         resource.setrlimit(resource.RLIMIT_FSIZE, (5_000_000, 5_000_000))
 
     out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "hopper_rt.cli", "run", "--fast", "--duration", "30",
+    r = subprocess.run([sys.executable, "-m", "hopper_rt.app.main", "run", "--fast", "--duration", "30",
                         "--out", str(out), "--json"], capture_output=True, text=True,
                        timeout=300, preexec_fn=small_files)
     assert r.returncode == 0, r.stderr  # the run itself completed, zero torque at the end

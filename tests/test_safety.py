@@ -3,13 +3,13 @@ import math
 
 import numpy as np
 import pytest
+from hopper_rt.safety import Supervisor, TripCode
+from hopper_rt.safety.config import StageLimits
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hopper_rt.faults import CASES, run_case, run_matrix
-from hopper_rt.types import Measurement
-from safety import Supervisor, TripCode
-from safety.config import StageLimits
+from hopper_rt.bringup.fault_matrix import CASES, run_case, run_matrix
+from hopper_rt.core.types import Measurement
 
 LIM = StageLimits(torque_limit_nm=100.0, trip_torque_nm=150.0, velocity_limit_rad_s=6.0,
                   rate_limit_nm_s=50000.0, hip_rad=(-0.5, 1.5), knee_rad=(-2.8, 0.3),
@@ -174,7 +174,7 @@ def test_fault_matrix_fails_when_the_trip_is_disabled(ghent):
 
 @pytest.mark.parametrize("stage", ["dummy", "one-actuator", "hanging", "ground"])
 def test_stage_passes_with_the_trip_and_fails_without(ghent, tmp_path, stage):
-    from hopper_rt.stage import run_stage
+    from hopper_rt.bringup.stage import run_stage
 
     ok = run_stage(ghent, stage, tmp_path / "on")
     assert ok["passed"], ok["checks"]
@@ -184,7 +184,7 @@ def test_stage_passes_with_the_trip_and_fails_without(ghent, tmp_path, stage):
 
 
 def test_stage_without_pull_does_not_trip(ghent, tmp_path):
-    from hopper_rt.stage import run_stage
+    from hopper_rt.bringup.stage import run_stage
 
     res = run_stage(ghent, "hanging", tmp_path / "nopull", pull=False)
     trip = next(c for c in res["checks"] if c["check"].startswith("torque trip"))
@@ -193,13 +193,11 @@ def test_stage_without_pull_does_not_trip(ghent, tmp_path):
 
 def test_replay_shows_a_nan_at_exactly_its_tick(ghent, tmp_path):
     import numpy as np
-
-    from hopper_rt.logs import read_log, write_interchange_csv
-    from hopper_rt.replay import replay_log
     from test_runtime import make_runtime
 
-    from hopper_rt.logs import LogWriter
-    from hopper_rt.runtime import LOG_COLUMNS, FakeClock
+    from hopper_rt.logs.store import LogWriter, read_log, write_interchange_csv
+    from hopper_rt.runtime.loop import LOG_COLUMNS, FakeClock
+    from hopper_rt.runtime.replay import replay_log
 
     w = LogWriter(tmp_path / "run", LOG_COLUMNS, {})
     rt, _ = make_runtime(ghent, FakeClock(0), costs={}, writer=w, realtime=False)

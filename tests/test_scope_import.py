@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from hopper_rt.errors import LogFormatError
-from hopper_rt.logs import read_log
-from hopper_rt.scope_import import import_scope
+from hopper_rt.core.errors import LogFormatError
+from hopper_rt.logs.scope import import_scope
+from hopper_rt.logs.store import read_log
 
 HEADER = ["Name\tHopperScope", "File\tC:\\scope\\hopper.tcscopex",
           "StartTime\t133795000000000000", "EndTime\t133795000100000000", ""]

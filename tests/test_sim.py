@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from hopper_rt.errors import SimulationError
-from hopper_rt.sim import SensorNoise, SimOptions, Simulator
+from hopper_rt.core.errors import SimulationError
+from hopper_rt.core.sim import SensorNoise, SimOptions, Simulator
 
 
 @pytest.fixture
@@ -165,7 +165,7 @@ def test_hanging_base_stays_clamped(ghent):
 def test_take_off_does_not_chatter(ghent):
     # At lift-off the pinned foot can need a pull while the free foot would fall back into
     # the ground: the simulator must let it slide off, not re-touch every microsecond.
-    from hopper_rt.scenario import run_jumping
+    from hopper_rt.studies.scenario import run_jumping
 
     res = run_jumping(ghent.robot, ghent.controller, duration_s=3.0, target=1.5,
                       options=SimOptions(actuator_limits="torque"))
@@ -180,10 +180,10 @@ def test_take_off_does_not_chatter(ghent):
 def test_contact_events_cost_a_few_integrations(ghent):
     """Events are located on the step's interpolant first: a touchdown or take-off costs at most
     6 RK4 integrations (it took 5-14 when every trial point was integrated)."""
-    from hopper_rt.controller import Controller, Phase
-    from hopper_rt.estimator import BallisticEstimator
-    from hopper_rt.model import HopperModel
-    from hopper_rt.sim import Simulator
+    from hopper_rt.control.controller import Controller, Phase
+    from hopper_rt.control.estimator import BallisticEstimator
+    from hopper_rt.core.model import HopperModel
+    from hopper_rt.core.sim import Simulator
 
     sim = Simulator(ghent.robot, SimOptions(actuator_limits="torque"))
     ctl = Controller(HopperModel(ghent.robot), ghent.controller)

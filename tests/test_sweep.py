@@ -9,8 +9,8 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from hopper_rt.errors import ModelFileError
-from hopper_rt.sweep import load_spec, points, run_sweep
+from hopper_rt.core.errors import ModelFileError
+from hopper_rt.studies.sweep import load_spec, points, run_sweep
 
 SPEC = """
 experiment = "sim"

@@ -24,8 +24,8 @@ import time
 
 import numpy as np
 
-from hopper_rt.runtime import MonotonicClock, next_slot, realtime_setup
-from hopper_rt.types import Command
+from hopper_rt.core.types import Command
+from hopper_rt.runtime.loop import MonotonicClock, next_slot, realtime_setup
 
 PERIOD_NS = 1_000_000
 
@@ -65,7 +65,7 @@ def _driver(drv, ticks: int) -> dict[str, float]:
 
 def _echo_server(port: int) -> None:
     """The peer of the TCP floor measurement (run as ``--echo PORT``)."""
-    from drivers.plc_emulator import keep_off_loop_cpu
+    from hopper_rt.drivers.plc_emulator import keep_off_loop_cpu
 
     keep_off_loop_cpu()
     srv = socket.create_server(("127.0.0.1", port))
@@ -111,17 +111,18 @@ def main() -> None:
         return
     realtime_setup()
     out = {"tcp_floor": _tcp_floor(args.ticks)}
-    from drivers.sim import SimDriver
-    from hopper_rt.robot import load_robot
+    from hopper_rt.drivers.sim import SimDriver
+
+    from hopper_rt.robots import load_robot
 
     rf = load_robot("ghent")
     with SimDriver(rf.robot) as d:
         out["sim"] = _driver(d, args.ticks)
-    plc = subprocess.Popen([sys.executable, "-m", "drivers.plc_emulator", "--duration", "300"],
+    plc = subprocess.Popen([sys.executable, "-m", "hopper_rt.drivers.plc_emulator", "--duration", "300"],
                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         plc.stdout.readline()
-        from drivers.ads import AdsDriver
+        from hopper_rt.drivers.ads import AdsDriver
 
         with AdsDriver() as d:
             d.arm()
@@ -130,7 +131,7 @@ def main() -> None:
         plc.kill()
         plc.wait()
     time.sleep(0.3)  # the ADS TCP port must be free again
-    from drivers.plc_emulator import EmulatedPlc
+    from hopper_rt.drivers.plc_emulator import EmulatedPlc
 
     emulated = EmulatedPlc("ghent").start()  # as hopper run --sim-plc: threads on this CPU
     try:
@@ -139,9 +140,10 @@ def main() -> None:
             out["ads_in_process"] = _driver(d, args.ticks)
     finally:
         emulated.stop()
-    from drivers.can import CanDriver
-    from drivers.can_sim import SimServos
-    from hopper_rt.sim import SimOptions, Simulator
+    from hopper_rt.drivers.can import CanDriver
+    from hopper_rt.drivers.can_sim import SimServos
+
+    from hopper_rt.core.sim import SimOptions, Simulator
 
     drf = load_robot("dfki")
     sim = Simulator(drf.robot, SimOptions(clamped=True))

@@ -16,13 +16,13 @@ import math
 
 import numpy as np
 
-from hopper_rt.controller import Controller, Phase
-from hopper_rt.estimator import BallisticEstimator
-from hopper_rt.kalman import KalmanHeightEstimator
-from hopper_rt.model import HopperModel
-from hopper_rt.robot import load_robot
-from hopper_rt.scenario import _apexes
-from hopper_rt.sim import SensorNoise, SimOptions, Simulator
+from hopper_rt.control.controller import Controller, Phase
+from hopper_rt.control.estimator import BallisticEstimator
+from hopper_rt.control.kalman import KalmanHeightEstimator
+from hopper_rt.core.metrics import apexes
+from hopper_rt.core.model import HopperModel
+from hopper_rt.core.sim import SensorNoise, SimOptions, Simulator
+from hopper_rt.robots import load_robot
 
 
 def measure(rail_friction: float, seconds: float = 20.0, seed: int = 0) -> dict[str, float]:
@@ -58,7 +58,7 @@ def measure(rail_friction: float, seconds: float = 20.0, seed: int = 0) -> dict[
         y[i] = sim.q[0]
         c[i] = sim.in_contact
         sim.step(tau)
-    _, true_apex, _ = _apexes(np.arange(n) * 1e-3, y, c, np.zeros(n))
+    _, true_apex, _ = apexes(np.arange(n) * 1e-3, y, c, np.zeros(n))
     k = min(len(true_apex), len(apex_bal), len(apex_kal))
     skip = 2  # the filter learns the friction over the first jumps
     tb = np.abs(np.array(apex_bal[:k]) - true_apex[:k])[skip:]

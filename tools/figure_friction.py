@@ -10,7 +10,7 @@ import sys
 
 import pyarrow.parquet as pq
 
-from hopper_rt.plots import plt
+from hopper_rt.core.plots import plt
 
 THESIS = {0.0: 2.8 * 0.9, 1.5: 1.5 * 0.9, 2.28: 1.15}  # h_bar * leg length, and 1.15 m
 

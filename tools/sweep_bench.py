@@ -10,7 +10,7 @@ import json
 import tempfile
 from pathlib import Path
 
-from hopper_rt.sweep import run_sweep
+from hopper_rt.studies.sweep import run_sweep
 
 SPEC = """
 experiment = "sim"

@@ -1,0 +1,225 @@
+"""``hopper compare | diagnose | rail-friction | synth``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+from hopper_rt.calib.compare import compare, rail_friction, resimulate
+from hopper_rt.calib.data import prepare
+from hopper_rt.calib.residual import build_equations
+from hopper_rt.core.model import HopperModel
+from hopper_rt.logs.store import read_log
+
+__all__ = ["add_commands"]
+
+
+def _load(args: argparse.Namespace) -> tuple[Any, HopperModel, list[Any]]:
+    from hopper_rt.app.common import load_robot_args
+
+    rf = load_robot_args(args)
+    model = HopperModel(rf.robot)
+    segments = [prepare(read_log(p), model) for p in args.logs]
+    return rf, model, segments
+
+
+def _resim_figure(resims: list[dict[str, Any]]) -> str:
+    from hopper_rt.calib.report import _png
+    from hopper_rt.core.plots import plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(11, 4.5), sharex=True)
+    for r in resims:
+        for j, nm in enumerate(("hip", "knee")):
+            axes[j].plot(r["_t"], r["_meas"][:, j], color="k", lw=1, label="measured")
+            axes[j].plot(r["_t"], r["_sim"][:, j], color="tab:orange", lw=1, ls="--",
+                         label="re-simulated (logged torques, 0.5 s windows)")
+            axes[j].set_ylabel(f"{nm} [rad]")
+    axes[0].legend(fontsize=7)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle("forward re-simulation vs measurement (thesis Fig. 6.9)")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    """hopper compare LOG..."""
+    from hopper_rt.app.common import emit, out_folder
+    from hopper_rt.calib.report import residual_figures, write_report
+
+    rf, model, segments = _load(args)
+    res, eq = compare(segments, model)
+    resims = [r for r in (resimulate(p, rf.robot) for p in args.logs) if r is not None]
+    if resims:
+        res["resimulation"] = [{"log": p, "window_s": r["window_s"], "rms_rad": r["rms_rad"]}
+                               for p, r in zip(args.logs, resims, strict=False)]
+    folder = out_folder(args, "compare")
+    figs = residual_figures(eq, eq.r, model)
+    if resims:
+        figs["resimulation"] = _resim_figure(resims)
+    report = write_report(folder / "report.html", f"hopper compare — {rf.robot.name}",
+                          res, figs, notes=[f"logs: {', '.join(args.logs)}",
+                                            f"model: {rf.path}"])
+    res["report"] = str(report)
+    (folder / "compare.json").write_text(json.dumps(res, indent=2))
+    lines = [f"hopper compare: {len(args.logs)} log(s) against {rf.robot.name} ({rf.path})",
+             f"  {'equation':<13} {'RMS [N m]':>10} {'NRMSE':>8}"]
+    for nm, v in res["residual_rms"].items():
+        lines.append(f"  {nm:<13} {v:>10.4f} {res['nrmse'][nm]:>8.4f}")
+    lines.append("  by phase: " + "; ".join(f"{p}: " + ", ".join(f"{k} {v:.3f}"
+                                                                  for k, v in d.items())
+                                             for p, d in res["by_phase"].items()))
+    for r in res.get("resimulation", []):
+        lines.append(f"  re-simulation {r['log']}: RMS hip {r['rms_rad']['hip']:.4f} rad, "
+                     f"knee {r['rms_rad']['knee']:.4f} rad")
+    lines.append(f"  report: {report}")
+    emit(args, res, "\n".join(lines))
+    return 0
+
+
+def cmd_diagnose(args: argparse.Namespace) -> int:
+    """hopper diagnose LOG... [--write-model OUT.toml]."""
+    from hopper_rt.app.common import emit, out_folder
+    from hopper_rt.calib.diagnose import diagnose
+    from hopper_rt.calib.modelfile import write_model
+    from hopper_rt.calib.report import residual_figures, staircase_figure, write_report
+
+    rf, model, segments = _load(args)
+    eq = build_equations(segments, model)
+    d = diagnose(eq, model)
+    res: dict[str, Any] = {
+        "residual_before": {k: round(v, 5) for k, v in d.residual_before.items()},
+        "candidates": [c.as_dict() for c in d.candidates],
+        "missing": [c.as_dict() for c in d.missing],
+        "residual_after": {k: round(v, 5) for k, v in d.residual_after.items()},
+        "indistinguishable": d.indistinguishable,
+        "steps": [{"added": s["added"], "residual": {k: round(v, 5)
+                                                     for k, v in s["residual"].items()}}
+                  for s in d.steps],
+    }
+    if args.write_model:
+        out = write_model(rf, d.corrected_effects, args.write_model,
+                          note=f"corrected by hopper diagnose from {', '.join(args.logs)}")
+        res["written_model"] = str(out)
+    folder = out_folder(args, "diagnose")
+    figs = {"staircase": staircase_figure(d.steps)}
+    figs.update({f"before: {k}": v for k, v in residual_figures(eq, eq.r, model).items()
+                 if k in ("time", "velocity", "acceleration", "position", "torque", "lag",
+                          "heatmap")})
+    figs.update({f"after: {k}": v for k, v in residual_figures(eq, d.final_residual,
+                                                               model).items()
+                 if k in ("time", "heatmap")})
+    report = write_report(folder / "report.html", f"hopper diagnose — {rf.robot.name}", {
+        "missing (in order added)": [c.effect for c in d.missing],
+        "residual before": res["residual_before"], "residual after": res["residual_after"],
+        "candidates": res["candidates"], "indistinguishable": res["indistinguishable"]}, figs)
+    res["report"] = str(report)
+    (folder / "diagnose.json").write_text(json.dumps(res, indent=2))
+    lines = [f"hopper diagnose: {len(args.logs)} log(s), model {rf.robot.name} ({rf.path})",
+             "  residual before: " + ", ".join(f"{k} {v:.4f}"
+                                               for k, v in res["residual_before"].items()),
+             f"  {'candidate':<18} {'held-out':>8} {'signif.':>7}  parameters (totals)"]
+    for c in d.candidates:
+        lines.append(f"  {c.effect:<18} {c.improvement:>8.3f} {'yes' if c.significant else 'no':>7}"
+                     f"  " + ", ".join(f"{k}={v:.4g}" for k, v in c.params.items()))
+    lines.append("  missing effects: " + (", ".join(
+        f"{c.effect} ({', '.join(f'{k}={v:.4g}' for k, v in c.params.items())})"
+        for c in d.missing) or "none"))
+    for g in d.indistinguishable:
+        lines.append(f"  indistinguishable: {' / '.join(g['effects'])} - separate them with "
+                     f"{g['experiment']}")
+    lines.append("  residual after:  " + ", ".join(f"{k} {v:.4f}"
+                                                  for k, v in res["residual_after"].items()))
+    if args.write_model:
+        lines.append(f"  corrected model: {res['written_model']}")
+    lines.append(f"  report: {report}")
+    emit(args, res, "\n".join(lines))
+    return 0
+
+
+def cmd_rail_friction(args: argparse.Namespace) -> int:
+    """hopper rail-friction LOG."""
+    from hopper_rt.app.common import emit
+    from hopper_rt.calib.diagnose import diagnose
+
+    rf, model, segments = _load(args)
+    seg = segments[0]
+    if seg.kind != "stance" or not seg.has_rail:
+        raise SystemExit(f"{args.logs[0]}: the power balance needs a stance log (foot on the "
+                         "ground the whole time)")
+    base = rail_friction(seg, model)
+    eq = build_equations(segments, model)
+    d = diagnose(eq, model, candidates=["rail_viscous"], min_improvement=-1.0, min_t=0.0,
+                 max_effects=1)
+    ident = d.missing[0].params["b"] if d.missing else None
+    res = {"thesis_power_balance_n_s_m": round(base["thesis_power_balance"], 4),
+           "thesis_power_balance_median_n_s_m": round(base["thesis_power_balance_median"], 4),
+           "identified_n_s_m": None if ident is None else round(ident, 4),
+           "model_n_s_m": rf.robot.effects.get("rail_viscous", {}).get("b", 0.0)}
+    text = "\n".join([
+        f"hopper rail-friction: {args.logs[0]}",
+        f"  thesis power balance (6.1.4) mean   {res['thesis_power_balance_n_s_m']} N s/m"
+        f" (median {res['thesis_power_balance_median_n_s_m']})",
+        f"  identification (null-space residual) {res['identified_n_s_m']} N s/m "
+        f"(the model file has {res['model_n_s_m']})"])
+    emit(args, res, text)
+    return 0
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    """hopper synth --effect NAME:k=v,... --experiment E --seconds S --seed N -o FILE."""
+    from hopper_rt.app.common import load_robot_args
+    from hopper_rt.app.progress import Progress
+    from hopper_rt.calib.synth import parse_effect_spec, synthesize, write_synth
+
+    rf = load_robot_args(args)
+    hidden: dict[str, dict[str, float]] = {}
+    for spec in args.effect or []:
+        try:
+            name, params = parse_effect_spec(spec)
+        except ValueError as err:
+            raise SystemExit(str(err)) from None
+        hidden[name] = params
+    with Progress("synth") as prog:
+        cols = synthesize(rf.robot, rf.controller, args.experiment, args.seconds, args.seed,
+                          hidden, with_rail=args.with_rail, progress=prog)
+    out = write_synth(args.output, cols)
+    print(f"wrote {out}: {args.experiment}, {args.seconds} s, hidden effects "
+          f"{hidden or 'none'}, seed {args.seed}")
+    return 0
+
+
+def add_commands(sub: Any) -> None:
+    """Register the calibration commands."""
+    from hopper_rt.app.common import add_output_args, add_robot_args
+
+    c = sub.add_parser("compare", help="residual of the model against measured logs")
+    c.add_argument("logs", nargs="+", metavar="LOG")
+    add_robot_args(c)
+    add_output_args(c, "compare")
+    c.set_defaults(func=cmd_compare)
+
+    d = sub.add_parser("diagnose", help="rank the physical effects the model is missing")
+    d.add_argument("logs", nargs="+", metavar="LOG")
+    add_robot_args(d)
+    d.add_argument("--write-model", default=None, metavar="OUT.toml",
+                   help="write the corrected robot file")
+    add_output_args(d, "diagnose")
+    d.set_defaults(func=cmd_diagnose)
+
+    r = sub.add_parser("rail-friction", help="rail friction: thesis power balance vs identification")
+    r.add_argument("logs", nargs=1, metavar="LOG")
+    add_robot_args(r)
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(func=cmd_rail_friction)
+
+    s = sub.add_parser("synth", help="simulate a data set with hidden effects")
+    add_robot_args(s)
+    s.add_argument("--effect", action="append", metavar="NAME:k=v,...",
+                   help="hidden effect, e.g. joint_coulomb:hip=3,knee=7 (repeatable)")
+    s.add_argument("--experiment", choices=("hanging", "squat", "jumping"), default="hanging")
+    s.add_argument("--seconds", type=float, default=40.0)
+    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--with-rail", action="store_true", help="also log the rail height")
+    s.add_argument("-o", "--output", required=True, metavar="FILE.csv")
+    s.set_defaults(func=cmd_synth)

@@ -1,0 +1,98 @@
+"""Options and helpers every ``hopper`` command shares: robot selection, output folder, JSON."""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+from pathlib import Path
+from typing import Any
+
+from hopper_rt import __version__
+
+__all__ = ["add_robot_args", "add_sim_args", "add_output_args", "load_robot_args", "out_folder",
+           "run_meta", "emit", "parse_trajectory"]
+
+
+# --- shared options ----------------------------------------------------------------------------
+def add_robot_args(p: argparse.ArgumentParser) -> None:
+    """--robot NAME | --model FILE."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--robot", default=None, help="built-in robot (ghent, dfki); default ghent")
+    g.add_argument("--model", default=None, metavar="FILE", help="robot TOML file")
+
+
+def add_sim_args(p: argparse.ArgumentParser) -> None:
+    """Simulated-plant options shared by sim and the experiments."""
+    p.add_argument("--actuator-limits", choices=("all", "torque", "none"), default="all",
+                   help="actuator limits the simulated plant enforces (default all)")
+    p.add_argument("--rail-friction", type=float, default=None, metavar="N_S_M",
+                   help="override the rail viscous friction [N s/m]")
+    p.add_argument("--added-mass", type=float, default=0.0, metavar="KG",
+                   help="mass added to the hip base [kg]")
+
+
+def add_output_args(p: argparse.ArgumentParser, default_prefix: str) -> None:
+    """--out DIR and --json."""
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help=f"output folder (default runs/{default_prefix}-<time>)")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+
+
+def load_robot_args(args: argparse.Namespace) -> Any:
+    """The RobotFile selected by --robot/--model."""
+    from hopper_rt.robots import load_robot
+
+    if getattr(args, "model", None):
+        return load_robot(path=args.model)
+    return load_robot(name=getattr(args, "robot", None) or "ghent")
+
+
+def out_folder(args: argparse.Namespace, prefix: str) -> Path:
+    """The output folder of a command (created)."""
+    if args.out:
+        p = Path(args.out)
+    else:
+        stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+        p = Path("runs") / f"{prefix}-{stamp}"
+    p.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+def run_meta(rf: Any, driver: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Metadata every log carries."""
+    from hopper_rt.core.config import to_table
+
+    return {
+        "software": f"hopper_rt {__version__}",
+        "start_time": dt.datetime.now(dt.timezone.utc).isoformat(),
+        "driver": driver,
+        "robot_name": rf.robot.name,
+        "robot_file": rf.path,
+        "robot_file_text": rf.text,
+        "controller": to_table(rf.controller),
+        **(extra or {}),
+    }
+
+
+def emit(args: argparse.Namespace, result: dict[str, Any], text: str) -> None:
+    """Print JSON or the human summary."""
+    if getattr(args, "json", False):
+        print(json.dumps(result, indent=2))
+    else:
+        print(text)
+
+
+def parse_trajectory(text: str, duration_s: float) -> Any:
+    """'1.1/1.5/1.3' -> a function of time: equal thirds of the run (thesis 5.5)."""
+    try:
+        levels = [float(x) for x in text.split("/")]
+    except ValueError:
+        raise SystemExit(f"--trajectory: expected heights like 1.1/1.5/1.3, got {text!r}") from None
+    n = len(levels)
+
+    def target(t: float) -> float:
+        k = min(int(t / duration_s * n), n - 1)
+        return levels[k]
+
+    return target

@@ -1,0 +1,573 @@
+"""The rig commands: ``hopper run``, ``bench``, ``replay``, ``faults``, ``plc-sim``, ``stage``,
+``calib zero|signs`` and ``log``: the runtime on a driver, bring-up, and the log tools."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hopper_rt.control.controller import Controller, Phase
+from hopper_rt.core.model import HopperModel
+from hopper_rt.logs.store import LogWriter
+from hopper_rt.runtime.bench import (
+    BENCH_ROUNDS,
+    BENCH_TARGETS,
+    bench_floor,
+    bench_loop,
+    merged_stats,
+)
+from hopper_rt.runtime.loop import (
+    LOG_COLUMNS,
+    MonotonicClock,
+    RunStats,
+    Runtime,
+    realtime_setup,
+    rt_throttled,
+)
+from hopper_rt.runtime.pipeline import build_estimator, summarize_log
+
+__all__ = ["add_commands"]
+
+
+def _make_driver(args: argparse.Namespace, rf: Any) -> tuple[Any, Any]:
+    """The driver and (for the simulated rig) a truth callable."""
+    from hopper_rt.drivers import open_driver
+
+    if args.driver == "sim":
+        from hopper_rt.core.sim import SimOptions
+
+        opts = SimOptions(actuator_limits=args.actuator_limits)
+        drv = open_driver("sim", robot=rf.robot, options=opts,
+                          start_angle_rad=rf.controller.touchdown.start_angle_rad)
+        sim = drv.sim
+        return drv, (lambda: (float(sim.q[0]), float(sim.v[0])))
+    if args.driver == "replay":
+        if not args.log:
+            raise SystemExit("hopper run --driver replay needs --log LOG")
+        if Path(args.log).suffix in (".blf", ".log", ".asc"):  # raw CAN traffic
+            return open_driver("can-replay", path=args.log, protocol=args.can_protocol,
+                               servo_ids=tuple(args.servo_ids)), None
+        return open_driver("replay", path=args.log), None
+    if args.driver == "ads" and getattr(args, "sim_plc", False):
+        # rehearsal: the emulated PLC served from threads of this process, on the loop's CPU
+        from hopper_rt.drivers.plc_emulator import EmulatedPlc
+
+        plc = EmulatedPlc(rf, clock=args.plc_clock).start()
+        drv = open_driver("ads", **_driver_kwargs(args, rf))
+        drv._sim_plc = plc  # kept alive with the driver
+        sim = plc.plc.sim
+        return drv, (lambda: (float(sim.q[0]), float(sim.v[0])))
+    if args.driver == "can" and args.sim_servos:
+        # rehearsal: simulated moteus servos on the same (virtual) bus, the plant hanging
+        from hopper_rt.core.sim import SimOptions, Simulator
+        from hopper_rt.drivers.can_sim import SimServos
+
+        sim = Simulator(rf.robot, SimOptions(actuator_limits="torque", clamped=True))
+        sim.reset(np.array([0.5, rf.controller.flight.angle_rad,
+                            -2 * rf.controller.flight.angle_rad]))
+        servos = SimServos({"interface": args.can_interface, "channel": args.can_channel},
+                           sim, servo_ids=tuple(args.servo_ids),
+                           can_protocol=args.can_protocol).start()
+        drv = open_driver("can", **_driver_kwargs(args, rf))
+        drv._sim_servos = servos  # kept alive with the driver
+        return drv, (lambda: (float(sim.q[0]), float(sim.v[0])))
+    return open_driver(args.driver, **_driver_kwargs(args, rf)), None
+
+
+def _driver_kwargs(args: argparse.Namespace, rf: Any) -> dict[str, Any]:
+    if args.driver == "ads":
+        return {"net_id": args.ams_net_id, "ip": args.ads_ip, "port": args.ads_port,
+                "timeout_ms": args.ads_timeout_ms,
+                "torque_limit_nm": rf.safety.stage(args.stage).torque_limit_nm}
+    if args.driver == "can":
+        return {"interface": args.can_interface, "channel": args.can_channel,
+                "servo_ids": tuple(args.servo_ids), "record_to": args.can_record,
+                "protocol": getattr(args, "can_protocol", "moteus"),
+                "torque_limit_nm": min(rf.safety.stage(args.stage).torque_limit_nm,
+                                       rf.robot.actuator.clutch_slip_torque_nm)}
+    return {"robot": rf.robot, "args": args}
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """hopper run: the fixed-rate runtime on a driver."""
+    from hopper_rt.app.common import emit, load_robot_args, out_folder, run_meta
+    from hopper_rt.app.progress import Progress
+    from hopper_rt.safety import Supervisor
+
+    rf = load_robot_args(args)
+    model = HopperModel(rf.robot)
+    ctl = Controller(model, rf.controller)
+    if args.target is not None:
+        ctl.state.target_m = args.target
+    est = build_estimator(args.estimator or rf.controller.estimator, rf.robot, model)
+    limits = rf.safety.stage(args.stage)
+    sup = Supervisor(limits, period_s=args.period)
+    folder = out_folder(args, "run")
+    meta = run_meta(rf, args.driver, {"stage": args.stage, "command": sys.argv,
+                                      "period_s": args.period})
+    # pin first: threads the driver starts (ADS router, simulated servos) share the loop's CPU
+    rt = realtime_setup(rt_priority=50 if args.rt else None) if args.realtime else {}
+    wait = args.wait
+    if rt.get("sched_fifo") and wait == "spin" and rt_throttled():
+        # measured here: 254 missed deadlines in 5 s, the throttle's 50 ms of every second
+        wait = "sleep"
+        print("hopper run: SCHED_FIFO with the kernel's real-time throttle on "
+              "(sched_rt_runtime_us): busy-waiting would be stopped 50 ms every second, so the "
+              "loop sleeps between ticks (set sched_rt_runtime_us to -1 to busy-wait)",
+              file=sys.stderr)
+    if args.realtime:
+        rt["busy_wait"] = wait == "spin"
+    driver, truth = _make_driver(args, rf)
+    driver.calibration = rf.robot.calibration
+    writer = LogWriter(folder, LOG_COLUMNS, meta, background=True, csv=not args.no_csv)
+    with driver:
+        m = driver.read()
+        est.reset(float(truth()[0]) if truth else model.hip_height_from_foot(
+            np.array([0.0, m.q[0], m.q[1]])), m.contact)
+        ctl.reset(Phase.LIFTOFF if m.contact else Phase.FLIGHT, m.t_s)
+        driver.reset_sequence()
+        runtime = Runtime(driver, ctl, est, sup, writer, clock=MonotonicClock(wait),
+                          period_s=args.period, realtime=args.realtime, truth=truth)
+        previous = signal.getsignal(signal.SIGINT)
+        with Progress("run") as prog:
+            try:
+                duration = args.duration
+                if args.driver == "replay" and hasattr(driver, "log"):
+                    # a log ends: run its length at most (the driver would repeat its last row)
+                    duration = min(duration, len(driver.log) * args.period)
+                stats = runtime.run(duration_s=duration, progress=prog, rt=rt)
+            finally:
+                signal.signal(signal.SIGINT, previous)
+        writer.close()
+        stats.log_error = stats.log_error or writer.failed
+    for peer in (getattr(driver, "_sim_plc", None), getattr(driver, "_sim_servos", None)):
+        if peer is not None:  # the rehearsal's emulated PLC or servos
+            peer.stop()
+    summary = summarize_log(folder, stats, sup)
+    summary["driver"] = args.driver
+    t = summary
+    lines = [f"hopper run: {rf.robot.name} on '{args.driver}', {t['ticks']} ticks "
+             f"({'real time' if args.realtime else 'as fast as possible'})"
+             + (", interrupted (zero torque written)" if stats.interrupted else ""),
+             "  apex heights [m] " + " ".join(f"{h:.3f}" for h in t["apex_heights"])
+             + f"  ({t['apex_source']})",
+             f"  NRMSE            {t['nrmse']}",
+             f"  tick compute     p50 {t.get('tick_compute_p50_us')} us, p99 "
+             f"{t.get('tick_compute_p99_us')} us, max {t.get('tick_compute_max_us')} us",
+             f"  start lateness   p99 {t.get('lateness_p99_us')} us",
+             f"  missed deadlines {t.get('missed_deadlines')} ({t.get('missed_per_10k')} per 10k)",
+             "  real-time        " + ", ".join(f"{k} {'on' if v else 'off'}"
+                                               for k, v in stats.realtime.items()),
+             f"  safety           latched {sup.latched}, faults {len(sup.faults)}, clamps "
+             f"{sup.clamp_counts}",
+             f"  log              {t['log']}",
+             f"  plot             {t['plot']}"]
+    if t.get("log_error"):
+        lines.append(f"  LOG INCOMPLETE   {t['log_error']}")
+    emit(args, summary, "\n".join(lines))
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed."""
+    from hopper_rt.app.common import emit, load_robot_args
+    from hopper_rt.app.progress import Progress
+    from hopper_rt.core.sim import SimOptions
+    from hopper_rt.studies.scenario import run_jumping
+
+    rf = load_robot_args(args)
+    results: dict[str, Any] = {}
+    tmp = Path(args.out or "runs/bench")
+    tmp.mkdir(parents=True, exist_ok=True)
+    # 1. the real-time loop on the simulated rig, busy-waiting (the default) and sleeping, and
+    # the machine's floor for any loop (same clock and CPU, trivial fixed work); interleaved
+    rt = realtime_setup()
+    chunk = max(args.ticks // BENCH_ROUNDS, 1)
+    runs: dict[str, list[RunStats]] = {"spin": [], "sleep": [], "floor": []}
+    with Progress("bench: loop (spin, sleep, floor)") as prog:
+        for r in range(BENCH_ROUNDS):
+            for i, kind in enumerate(runs):
+                if kind == "floor":
+                    runs[kind].append(bench_floor(rf, chunk))
+                else:
+                    runs[kind].append(bench_loop(rf, chunk, kind, tmp / f"loop-{kind}"))
+                prog((r * len(runs) + i + 1) / (BENCH_ROUNDS * len(runs)))
+    stats = merged_stats(runs["spin"])
+    results.update(stats.timing())
+    results["ticks"] = stats.ticks
+    results["realtime"] = {**rt, "busy_wait": True}
+    results["sleep_wait"] = merged_stats(runs["sleep"]).timing()
+    floor = merged_stats(runs["floor"]).timing()
+    results["floor_work_p50_us"] = floor["tick_compute_p50_us"]
+    results["floor_work_p99_us"] = floor["tick_compute_p99_us"]
+    results["floor_missed_per_10k"] = floor["missed_per_10k"]
+    results["bench_rounds"] = BENCH_ROUNDS
+    # 2. log writer cost per row in the loop's process (background writer vs inline blocks)
+    for mode, bg in (("log_writer_us_per_tick", True), ("log_writer_inline_us_per_tick", False)):
+        w = LogWriter(tmp / f"logcost-{bg}", LOG_COLUMNS, {}, background=bg)
+        n = 20000
+        per = np.zeros(n)
+        for i in range(n):
+            t0 = time.perf_counter_ns()
+            r = w.row()
+            r[:] = 1.2345
+            w.commit()
+            per[i] = time.perf_counter_ns() - t0
+        w.close(csv=False)
+        results[mode] = round(float(np.median(per)) * 1e-3, 3)
+        results[mode.replace("_us_per_tick", "_max_us")] = round(float(per.max()) * 1e-3, 1)
+    # 3. simulator real-time factor: 10 s of jumping as fast as possible
+    t0 = time.perf_counter()
+    res = run_jumping(rf.robot, rf.controller, duration_s=10.0,
+                      options=SimOptions(actuator_limits="torque"))
+    wall = time.perf_counter() - t0
+    results["sim_realtime_factor"] = round(float(res.t[-1]) / wall, 2)
+    # 4. replay speed of a 20 s run's log (recorded as fast as possible)
+    from hopper_rt.runtime.replay import replay_log
+
+    bench_loop(rf, 20_000, "spin", tmp / "replay-input", realtime=False)
+    t0 = time.perf_counter()
+    rep = replay_log(tmp / "replay-input", rf, out=tmp / "replay", plot=False)
+    wall = time.perf_counter() - t0
+    results["replay_speedup"] = round(rep["ticks"] * 1e-3 / wall, 2)
+    results["replay_max_command_difference"] = rep["max_command_difference"]
+    results["machine_idle"] = results["floor_missed_per_10k"] <= BENCH_TARGETS["missed_per_10k"][1]
+    results["targets"] = {
+        key: {"value": results[key], "target": f"{op} {limit:g}",
+              "met": results[key] <= limit if op == "<=" else results[key] >= limit}
+        for key, (op, limit) in BENCH_TARGETS.items()}
+    verdict = "; ".join(f"{key} {t['target']}: {'met' if t['met'] else 'NOT met'}"
+                        for key, t in results["targets"].items())
+    if not results["machine_idle"]:
+        verdict += (f" (the machine floor alone missed {results['floor_missed_per_10k']} per 10k:"
+                    " the machine was not idle, so the deadline figure is not conclusive)")
+    sw = results["sleep_wait"]
+    lines = [f"hopper bench ({BENCH_ROUNDS} interleaved rounds of each loop; machine noise "
+             "applies)",
+             f"  tick compute      p50 {results['tick_compute_p50_us']} us, p99 "
+             f"{results['tick_compute_p99_us']} us, p99.9 {results['tick_compute_p999_us']} us, "
+             f"max {results['tick_compute_max_us']} us",
+             f"  start lateness    p99 {results['lateness_p99_us']} us",
+             f"  missed deadlines  {results['missed_deadlines']} in {results['ticks']} ticks "
+             f"({results['missed_per_10k']} per 10k)",
+             f"  --wait sleep      compute p99 {sw['tick_compute_p99_us']} us, p99.9 "
+             f"{sw['tick_compute_p999_us']} us, missed {sw['missed_per_10k']} per 10k",
+             f"  machine floor     a loop doing 20 ABA calls a tick ({results['floor_work_p50_us']}"
+             f" us): work p99 {results['floor_work_p99_us']} us, missed "
+             f"{results['floor_missed_per_10k']} per 10k",
+             f"  log writer        {results['log_writer_us_per_tick']} us per tick, max "
+             f"{results['log_writer_max_us']} us (background process; inline blocks: "
+             f"{results['log_writer_inline_us_per_tick']} us, max "
+             f"{results['log_writer_inline_max_us']} us)",
+             f"  simulator         {results['sim_realtime_factor']} x real time",
+             f"  replay            {results['replay_speedup']} x real time",
+             "  real-time         " + ", ".join(f"{k} {'on' if v else 'off'}"
+                                               for k, v in results["realtime"].items()),
+             "  targets           " + verdict]
+    emit(args, results, "\n".join(lines))
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """hopper replay LOG."""
+    from hopper_rt.app.common import emit, load_robot_args, out_folder
+    from hopper_rt.app.progress import Progress
+    from hopper_rt.runtime.replay import COMMAND_TOLERANCE_NM
+
+    rf = load_robot_args(args)
+    folder = out_folder(args, "replay")
+    with Progress("replay") as prog:
+        res = replay_log_fn()(args.log, rf, out=folder, realtime=args.realtime, stage=args.stage,
+                              progress=prog)
+    first = res.get("first_difference_tick")
+    lines = [f"hopper replay: {res['ticks']} ticks of {args.log}",
+             f"  max command difference {res['max_command_difference']} N m",
+             "  differing ticks        " + (
+                 f"{res['differing_ticks']} (more than {COMMAND_TOLERANCE_NM:g} N m), the first "
+                 f"at tick {first}, t = {res['first_difference_t']:.3f} s"
+                 + (f", in {res['first_difference_phase']}"
+                    if "first_difference_phase" in res else "")
+                 if first is not None else "none: the commands are reproduced"),
+             f"  safety trips           {len(res['trips'])}"]
+    for tr in res["trips"][:10]:
+        lines.append(f"    tick {tr['tick']} t={tr['t']:.4f} s {tr['code']} joint {tr['joint']} "
+                     f"value {tr['value']:.4g} limit {tr['limit']:.4g}")
+    lines.append(f"  output log             {res['output_log']}")
+    if "plot" in res:
+        lines.append(f"  plot                   {res['plot']}")
+    emit(args, res, "\n".join(lines))
+    return 0
+
+
+def replay_log_fn() -> Any:
+    """The replay implementation (imported lazily)."""
+    from hopper_rt.runtime.replay import replay_log
+
+    return replay_log
+
+
+def cmd_log_import_scope(args: argparse.Namespace) -> int:
+    """hopper log import-scope SCOPE.csv -o log.csv."""
+    from hopper_rt.logs.scope import DEFAULT_MAP, import_scope, parse_pairs
+
+    try:
+        mapping = {**DEFAULT_MAP, **parse_pairs(args.map, "map")}
+        scales = {k: float(v) for k, v in parse_pairs(args.scale, "scale").items()}
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
+    out = import_scope(args.scope, args.output, mapping, scales)
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_log_export(args: argparse.Namespace) -> int:
+    """hopper log export LOG --to csv|parquet|mcap."""
+    from hopper_rt.app.progress import Progress
+    from hopper_rt.runtime.replay import export_log
+
+    with Progress(f"export {args.to}") as prog:
+        path = export_log(args.log, args.to, args.output, progress=prog)
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_faults(args: argparse.Namespace) -> int:
+    """hopper faults: the fault-injection matrix."""
+    from hopper_rt.app.common import emit, load_robot_args
+    from hopper_rt.app.progress import Progress
+    from hopper_rt.bringup.fault_matrix import run_matrix
+
+    rf = load_robot_args(args)
+    with Progress("faults") as prog:
+        rows = run_matrix(rf, progress=prog)
+    ok = all(r["passed"] for r in rows)
+    lines = [f"hopper faults: {sum(r['passed'] for r in rows)}/{len(rows)} cases pass"]
+    for r in rows:
+        lines.append(f"  {'PASS' if r['passed'] else 'FAIL'}  {r['case']:<30} {r['criterion']:<55}"
+                     f" -> {r['tripped'] or 'no trip'}"
+                     + (f" after {r['latency_ticks']} tick(s)" if r["latency_ticks"] is not None
+                        else ""))
+    emit(args, {"passed": ok, "cases": rows}, "\n".join(lines))
+    return 0 if ok else 1
+
+
+def cmd_stage(args: argparse.Namespace) -> int:
+    """hopper stage STAGE."""
+    from hopper_rt.app.common import emit, load_robot_args, out_folder
+    from hopper_rt.bringup.stage import run_stage
+
+    rf = load_robot_args(args)
+    folder = out_folder(args, f"stage-{args.stage}")
+    driver = None
+    if args.driver != "sim":
+        from hopper_rt.drivers import open_driver
+
+        args.stage_limits = args.stage
+        driver = open_driver(args.driver, **_driver_kwargs(args, rf))
+        driver.calibration = rf.robot.calibration
+    res = run_stage(rf, args.stage, folder, pull=not args.no_pull, driver=driver,
+                    say=lambda text: print(f"\n>>> {text}\n", flush=True))
+    lines = [f"hopper stage {args.stage} (simulated plant, scripted pull): "
+             f"{'PASS' if res['passed'] else 'FAIL'}"]
+    for ch in res["checks"]:
+        lines.append(f"  {'PASS' if ch['passed'] else 'FAIL'}  {ch['check']}"
+                     + (f" (tick {ch['tick']})" if ch.get("tick") is not None else ""))
+    lines += [f"  log  {res['log']}", f"  plot {res['plot']}"]
+    emit(args, res, "\n".join(lines))
+    return 0 if res["passed"] else 1
+
+
+def cmd_calib(args: argparse.Namespace) -> int:
+    """hopper calib zero|signs."""
+    from hopper_rt.app.common import load_robot_args
+    from hopper_rt.bringup.zeroing import REFERENCE_POSE, calib_signs, calib_zero
+    from hopper_rt.core.sim import SimOptions
+    from hopper_rt.drivers.sim import SimDriver
+
+    rf = load_robot_args(args)
+    if args.driver != "sim":
+        from hopper_rt.drivers import open_driver
+
+        args.stage = "hanging"  # the calibration runs with the hanging stage's limits
+        drv = open_driver(args.driver, **_driver_kwargs(args, rf))
+        drv.calibration = rf.robot.calibration
+        with drv:
+            if hasattr(drv, "arm"):
+                drv.arm()
+            try:
+                res = calib_zero(drv, rf) if args.what == "zero" else calib_signs(drv, rf)
+            except RuntimeError as err:
+                raise SystemExit(f"hopper calib {args.what}: refused: {err}") from None
+        return _calib_report(args, res)
+    plant = rf.robot
+    if args.sim_effect:
+        from hopper_rt.calib.synth import parse_effect_spec, truth_robot
+
+        hidden = dict(parse_effect_spec(e) for e in args.sim_effect)
+        plant = truth_robot(rf.robot, hidden)
+    drv = SimDriver(plant, SimOptions(clamped=True),
+                    start_q=np.array([1.2, *REFERENCE_POSE]))
+    drv.calibration = rf.robot.calibration
+    with drv:
+        try:
+            res = calib_zero(drv, rf) if args.what == "zero" else calib_signs(drv, rf)
+        except RuntimeError as err:
+            raise SystemExit(f"hopper calib {args.what}: refused: {err}") from None
+    return _calib_report(args, res)
+
+
+def _calib_report(args: argparse.Namespace, res: dict[str, Any]) -> int:
+    """Print (and with --write store) a calibration result."""
+    from hopper_rt.app.common import emit
+
+    table = {k: res[k] for k in ("zero_hip_rad", "zero_knee_rad", "sign_hip", "sign_knee")}
+    if args.model and args.write:
+        from hopper_rt.calib.modelfile import replace_table
+
+        replace_table(args.model, "calibration", table)
+        res["written"] = args.model
+    text = f"hopper calib {args.what}: " + ", ".join(f"{k} {v:.5g}" if isinstance(v, float)
+                                                       else f"{k} {v}" for k, v in table.items())
+    if args.what == "signs":
+        for j, r in res["joints"].items():
+            text += (f"\n  {j}: moved {r['moved_rad']:+.4f} rad, model {r['expected_rad']:+.4f} "
+                     f"rad, ratio {r['ratio']:.2f} -> sign {'ok' if r['sign_ok'] else 'FLIPPED'},"
+                     f" gear ratio {'ok' if r['gear_ratio_ok'] else 'WRONG'}")
+    if res.get("written"):
+        text += f"\n  written to {res['written']} (backup .bak)"
+    emit(args, res, text)
+    return 0
+
+
+def add_driver_args(p: argparse.ArgumentParser) -> None:
+    """The hardware drivers' options (ADS and CAN), shared by run, stage and calib."""
+    g = p.add_argument_group("ADS (Beckhoff PLC)")
+    g.add_argument("--ams-net-id", default="127.0.0.1.1.1", help="AMS net id of the PLC")
+    g.add_argument("--ads-ip", default="127.0.0.1", help="IP address of the PLC")
+    g.add_argument("--ads-port", type=int, default=851, help="AMS port (TwinCAT 3: 851)")
+    g.add_argument("--ads-timeout-ms", type=int, default=50, help="ADS timeout")
+    g = p.add_argument_group("CAN (moteus / T-Motor)")
+    g.add_argument("--can-interface", default="socketcan", help="python-can interface")
+    g.add_argument("--can-channel", default="can0", help="channel")
+    g.add_argument("--servo-ids", type=int, nargs=2, default=(1, 2), metavar=("HIP", "KNEE"))
+    g.add_argument("--can-protocol", choices=("moteus", "mit"), default="moteus",
+                   help="moteus (qdd100, CAN-FD) or MIT mini-cheetah (T-Motor AK)")
+    g.add_argument("--can-record", default=None, metavar="FILE.blf|.log",
+                   help="record the raw frames with can.Logger")
+
+
+def add_wait_arg(p: argparse.ArgumentParser) -> None:
+    """How the loop waits for its next deadline."""
+    p.add_argument("--wait", choices=("spin", "sleep"), default="spin",
+                   help="spin: busy-wait (the loop's CPU never idles; best timing); sleep: sleep, "
+                        "then spin the last 0.2 ms (frees the core between ticks)")
+
+
+def add_commands(sub: Any) -> None:
+    """Register run, bench, replay, log, faults, stage, sweep and calib."""
+    from hopper_rt.app.common import add_output_args, add_robot_args
+
+    r = sub.add_parser("run", help="the 1 kHz runtime on a driver (default: the simulated rig)")
+    add_robot_args(r)
+    r.add_argument("--driver", choices=("sim", "ads", "can", "replay"), default="sim")
+    r.add_argument("--target", type=float, default=None, metavar="M", help="apex height [m]")
+    r.add_argument("--duration", type=float, default=5.0, metavar="S")
+    r.add_argument("--period", type=float, default=1e-3, metavar="S", help="control period")
+    r.add_argument("--stage", default="ground",
+                   choices=("dummy", "one-actuator", "hanging", "ground"),
+                   help="safety limits of this bring-up stage")
+    r.add_argument("--estimator", choices=("ballistic", "kalman"), default=None)
+    r.add_argument("--actuator-limits", choices=("all", "torque", "none"), default="torque",
+                   help="(sim) limits the simulated plant enforces")
+    r.add_argument("--fast", dest="realtime", action="store_false",
+                   help="(sim, replay) as fast as possible instead of real time")
+    r.add_argument("--rt", action="store_true", help="request SCHED_FIFO (needs privileges)")
+    add_wait_arg(r)
+    r.add_argument("--no-csv", action="store_true",
+                   help="log.bin only (long runs: the CSV takes about twice its space); "
+                        "hopper log export LOG --to csv makes it later")
+    r.add_argument("--log", default=None, help="(replay) the log to feed")
+    add_driver_args(r)
+    r.add_argument("--sim-servos", action="store_true",
+                   help="(can) simulated moteus servos on the bus (use --can-interface virtual)")
+    r.add_argument("--sim-plc", action="store_true",
+                   help="(ads) serve the emulated PLC from this process on 127.0.0.1 (as "
+                        "hopper plc-sim does from its own)")
+    r.add_argument("--plc-clock", choices=("sync", "free"), default="sync",
+                   help="(ads --sim-plc) the emulated PLC task's clock (see hopper plc-sim)")
+    add_output_args(r, "run")
+    r.set_defaults(func=cmd_run, realtime=True)
+
+    b = sub.add_parser("bench", help="measure tick timing, log cost, replay and simulator speed")
+    add_robot_args(b)
+    b.add_argument("--ticks", type=int, default=20000)
+    add_output_args(b, "bench")
+    b.set_defaults(func=cmd_bench)
+
+    rp = sub.add_parser("replay", help="feed a recorded log through the tick pipeline")
+    rp.add_argument("log", help="log folder, log.csv or interchange CSV")
+    add_robot_args(rp)
+    rp.add_argument("--realtime", action="store_true", help="replay at 1 kHz instead of fast")
+    rp.add_argument("--stage", default="ground",
+                    choices=("dummy", "one-actuator", "hanging", "ground"))
+    add_output_args(rp, "replay")
+    rp.set_defaults(func=cmd_replay)
+
+    fa = sub.add_parser("faults", help="run the fault-injection matrix on the simulated rig")
+    add_robot_args(fa)
+    fa.add_argument("--json", action="store_true")
+    fa.set_defaults(func=cmd_faults)
+
+    ps = sub.add_parser("plc-sim", help="emulated PLC (ADS test server + program + plant)")
+    ps.add_argument("--robot", default="ghent")
+    ps.add_argument("--duration", type=float, default=0.0, help="seconds (0: until Ctrl-C)")
+    ps.add_argument("--clock", choices=("sync", "free"), default="sync",
+                    help="sync: one PLC cycle per PC command (free-running after 5 ms without "
+                         "one); free: the PLC's own 1 kHz clock")
+    ps.set_defaults(func=lambda a: __import__("hopper_rt.drivers.plc_emulator", fromlist=["serve"]).serve(
+        a.robot, a.duration, clock=a.clock) or 0)
+
+    sg = sub.add_parser("stage", help="staged bring-up: position pattern and torque-trip test")
+    sg.add_argument("stage", choices=("dummy", "one-actuator", "hanging", "ground"))
+    add_robot_args(sg)
+    sg.add_argument("--driver", default="sim", choices=("sim", "ads", "can"),
+                    help="sim: the stage's simulated rig with a scripted pull; ads/can: the "
+                         "bench, the operator pulls")
+    add_driver_args(sg)
+    sg.add_argument("--no-pull", action="store_true", help="no scripted pull (expect no trip)")
+    add_output_args(sg, "stage")
+    sg.set_defaults(func=cmd_stage)
+
+    cb = sub.add_parser("calib", help="bench calibration: encoder zeros, signs and gear ratio")
+    cb.add_argument("what", choices=("zero", "signs"))
+    add_robot_args(cb)
+    cb.add_argument("--driver", default="sim", choices=("sim", "ads", "can"))
+    add_driver_args(cb)
+    cb.add_argument("--write", action="store_true", help="write [calibration] into --model FILE")
+    cb.add_argument("--sim-effect", action="append", default=None, metavar="NAME:k=v",
+                    help="(sim) a hidden effect of the simulated plant, e.g. "
+                         "encoder_offset:hip=0.02")
+    cb.add_argument("--json", action="store_true")
+    cb.set_defaults(func=cmd_calib)
+
+    lg = sub.add_parser("log", help="log tools")
+    lsub = lg.add_subparsers(dest="log_command", required=True)
+    im = lsub.add_parser("import-scope", help="TwinCAT Scope CSV -> interchange CSV (pytcs)")
+    im.add_argument("scope")
+    im.add_argument("--map", default=None, metavar="COL=CHANNEL,...",
+                    help="interchange column = Scope channel (default: the PLC reference names)")
+    im.add_argument("--scale", default=None, metavar="COL=FACTOR,...",
+                    help="multiply columns, e.g. q_hip=0.0526315 for a motor-side channel")
+    im.add_argument("-o", "--output", required=True)
+    im.set_defaults(func=cmd_log_import_scope)
+    ex = lsub.add_parser("export", help="export a log to CSV, Parquet or MCAP (Foxglove)")
+    ex.add_argument("log")
+    ex.add_argument("--to", choices=("csv", "parquet", "mcap"), required=True)
+    ex.add_argument("-o", "--output", default=None)
+    ex.set_defaults(func=cmd_log_export)

@@ -1,0 +1,276 @@
+"""``hopper sim``, ``hopper experiment`` and ``hopper sweep``: studies on the simulated plant."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hopper_rt.app.common import (
+    add_output_args,
+    add_robot_args,
+    add_sim_args,
+    emit,
+    load_robot_args,
+    out_folder,
+    parse_trajectory,
+    run_meta,
+)
+from hopper_rt.core.sim import SimOptions
+from hopper_rt.studies.experiments import (
+    THESIS,
+    drop_experiment,
+    friction_experiment,
+    stiffness_experiment,
+    trampoline_experiment,
+)
+
+__all__ = ["add_commands"]
+
+
+def _options(args: argparse.Namespace, **extra: Any) -> SimOptions:
+    return SimOptions(actuator_limits=args.actuator_limits, rail_friction_n_s_m=args.rail_friction,
+                      extra_payload_kg=args.added_mass, **extra)
+
+
+
+def _strip(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _strip(v) for k, v in obj.items() if not k.startswith("_")}
+    if isinstance(obj, list):
+        return [_strip(v) for v in obj]
+    return obj
+
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    """hopper sim: continuous jumping on the simulated plant, as fast as possible."""
+    from hopper_rt.app.progress import Progress
+    from hopper_rt.core.sim import SimOptions
+    from hopper_rt.studies.scenario import run_jumping
+
+    rf = load_robot_args(args)
+    ctl = rf.controller
+    if args.trajectory:
+        target: Any = parse_trajectory(args.trajectory, args.duration)
+    else:
+        target = args.target if args.target is not None else ctl.target_height_m
+    opts = SimOptions(actuator_limits=args.actuator_limits, rail_friction_n_s_m=args.rail_friction,
+                      extra_payload_kg=args.added_mass, seed=args.seed,
+                      ground="trampoline" if args.trampoline else None)
+    with Progress("sim") as prog:
+        res = run_jumping(rf.robot, ctl, duration_s=args.duration, options=opts, target=target,
+                          progress=prog)
+    folder = out_folder(args, "sim")
+    meta = run_meta(rf, "sim", {"sim_options": dataclasses.asdict(opts), "command": sys.argv})
+    res.save(folder, meta, title=f"hopper sim — {rf.robot.name}, limits {args.actuator_limits}")
+    summary = res.summary()
+    summary.update({"target": args.trajectory or target, "actuator_limits": args.actuator_limits,
+                    "log": str(folder / "log.csv"), "plot": str(folder / "plot.png")})
+    lines = [f"hopper sim: {rf.robot.name}, target {summary['target']} m, "
+             f"limits {args.actuator_limits}, {summary['duration_s']:.1f} s simulated",
+             f"  jumps            {summary['jumps']}",
+             "  apex heights [m] " + " ".join(f"{h:.3f}" for h in summary["apex_heights"]),
+             f"  NRMSE            {summary['nrmse']} (after {summary['nrmse_skip_jumps']} jumps)",
+             f"  slip events      {len(summary['slips'])}"
+             + "".join(f"\n    t={s['t']:.3f} s {s['kind']}: {s['detail']}"
+                       for s in summary["slips"][:5]),
+             f"  peak GRF         {summary['peak_grf']:.0f} N",
+             f"  clutch slips     {summary['clutch_slips']}",
+             f"  log              {summary['log']}",
+             f"  plot             {summary['plot']}"]
+    if res.failed:
+        lines.append(f"  FAILED: {res.failed}")
+    emit(args, summary, "\n".join(lines))
+    return 0
+
+
+def _plot_xy(path: Path, xs: list[Any], series: dict[str, list[Any]], xlabel: str, ylabel: str,
+             title: str, logx: bool = False) -> None:
+    from hopper_rt.core.plots import plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, ys in series.items():
+        pts = [(x, y) for x, y in zip(xs, ys, strict=False) if y is not None]
+        if pts:
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=name)
+    if logx:
+        ax.set_xscale("log")
+    if not ax.lines:
+        ax.text(0.5, 0.5, "no successful case", transform=ax.transAxes, ha="center")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    if ax.lines:
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    """hopper experiment NAME."""
+    from hopper_rt.app.common import emit, load_robot_args, out_folder
+    from hopper_rt.app.progress import Progress
+
+    rf = load_robot_args(args)
+    opts = _options(args)
+    folder = out_folder(args, f"experiment-{args.name}")
+    robot, ctl = rf.robot, rf.controller
+    lines: list[str] = []
+    with Progress(f"experiment {args.name}") as prog:
+        if args.name == "stiffness":
+            res = stiffness_experiment(robot, ctl, opts, progress=prog)
+            th = THESIS["stiffness"]
+            lines.append(f"impedance step 0.35 -> 0.8 m without damping "
+                         f"(limits {args.actuator_limits})")
+            lines.append(f"  {'added kg':>8} {'stiffness':>10} {'k_bar':>7} {'NRMSE':>7}   thesis")
+            thesis_rows = {r[0]: r for r in th["rows"]}
+            for r in res["rows"]:
+                t = thesis_rows.get(r["added_mass"])
+                ts = f"{t[1]:>6} N/m  k_bar {t[2]}" if t else ""
+                if r["success"]:
+                    lines.append(f"  {r['added_mass']:>8.0f} {r['stiffness']:>10.0f} "
+                                 f"{r['k_bar']:>7.2f} {r['nrmse']:>7.3f}   {ts}")
+                else:
+                    lines.append(f"  {r['added_mass']:>8.0f} {'fails':>10}")
+            lines.append(f"  max added mass {res['max_added_mass']} kg, k_bar {res['k_bar']} "
+                         f"(thesis: 50 kg, 2116 N/m, k_bar 14.25; k_bar = k l / (m g) with the "
+                         f"leg's own mass m = {res['k_bar_mass_kg']:.2f} kg, as the thesis "
+                         "computes it)")
+            ok = [r for r in res["rows"] if r["success"]]
+            _plot_xy(folder / "plot.png", [r["added_mass"] for r in ok],
+                     {"ours": [r["k_bar"] for r in ok],
+                      "thesis": [thesis_rows[r["added_mass"]][2] if r["added_mass"] in thesis_rows
+                                 else None for r in ok]},
+                     "added mass [kg]", "dimensionless stiffness k_bar", "Table 5.2")
+            for r in ok:
+                tr = r["_trace"]
+                np.savetxt(folder / f"step_{int(r['added_mass'])}kg.csv",
+                           np.column_stack((tr["t"], tr["y"], tr["y_des"])), delimiter=",",
+                           header="t,y,y_des", comments="")
+        elif args.name == "friction":
+            res = friction_experiment(robot, ctl, opts, progress=prog)
+            lines.append(f"max continuous apex vs rail friction (target 3 m, limits "
+                         f"{args.actuator_limits})")
+            lines.append(f"  {'b [N s/m]':>9} {'added kg':>8} {'apex [m]':>8} {'h_bar':>6} "
+                         f"{'slips':>5}  thesis h_bar")
+            for r in res["rows"]:
+                lines.append(f"  {r['rail_friction']:>9.2f} {r['added_mass']:>8.0f} "
+                             f"{r['max_apex']:>8.3f} {r['h_bar']:>6.2f} {r['slips']:>5}  "
+                             f"{r['thesis_h_bar'] if r['thesis_h_bar'] is not None else ''}")
+                r["_result"].save(folder / f"b{r['rail_friction']}_m{r['added_mass']:.0f}",
+                                  {"experiment": "friction", "row": _strip(r)})
+            fr = sorted({r["rail_friction"] for r in res["rows"]})
+            _plot_xy(folder / "plot.png", fr,
+                     {f"{m:.0f} kg added": [next(r["max_apex"] for r in res["rows"]
+                                                 if r["rail_friction"] == b and
+                                                 r["added_mass"] == m) for b in fr]
+                      for m in sorted({r["added_mass"] for r in res["rows"]})},
+                     "rail friction [N s/m]", "max continuous apex [m]", "Fig. 5.7")
+        elif args.name == "drop":
+            res = drop_experiment(robot, ctl, opts, progress=prog)
+            lines.append("maximum drop height with a controlled landing and jump (Table 5.3)")
+            lines.append(f"  {'b [N s/m]':>9} {'added kg':>8} {'ours [m]':>9}  thesis [m]")
+            for r in res["rows"]:
+                th = "inf" if r["thesis_unbounded"] else r["thesis_max_drop_height"]
+                ours = r["max_drop_height"]
+                ours_s = (f">={ours}" if ours == r["tested_up_to"] else str(ours))
+                lines.append(f"  {r['rail_friction']:>9.2f} {r['added_mass']:>8.0f} "
+                             f"{ours_s:>9}  {th}")
+        elif args.name == "trampoline":
+            res = trampoline_experiment(robot, ctl, opts, progress=prog)
+            lines.append(f"max apex on a trampoline vs stiffness (rigid ground: "
+                         f"{res['ground_max_apex']:.3f} m)")
+            lines.append(f"  {'K [N/m]':>8} {'apex [m]':>8} {'improvement':>11}")
+            for r in res["rows"]:
+                lines.append(f"  {r['stiffness']:>8.0f} {r['max_apex']:>8.3f} "
+                             f"{r['improvement_pct']:>10.1f}%")
+            lines.append(f"  best: {res['best_stiffness']} N/m ({res['best_improvement_pct']}%)"
+                         + (" - an optimum inside the range" if res["optimum_inside_range"]
+                            else " - at the edge of the range"))
+            _plot_xy(folder / "plot.png", [r["stiffness"] for r in res["rows"]],
+                     {"improvement [%]": [r["improvement_pct"] for r in res["rows"]]},
+                     "trampoline stiffness [N/m]", "improvement of max apex [%]", "Fig. 5.23",
+                     logx=True)
+        else:  # pragma: no cover - argparse choices
+            raise SystemExit(f"unknown experiment {args.name}")
+    clean = _strip(res)
+    clean["output"] = str(folder)
+    (folder / "results.json").write_text(json.dumps(clean, indent=2, default=str))
+    lines.append(f"  results in {folder}")
+    emit(args, clean, "\n".join(lines))
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """hopper sweep SPEC.toml | hopper sweep plot RESULTS.parquet --x ... [--y ...] --metric ..."""
+    from hopper_rt.app.common import emit
+    from hopper_rt.app.progress import Progress
+    from hopper_rt.studies.sweep import plot_results, run_sweep
+
+    if args.spec == "plot":
+        if not args.results or not args.x or not args.metric:
+            raise SystemExit("hopper sweep plot RESULTS.parquet --x PARAM [--y PARAM] "
+                             "--metric METRIC")
+        out = plot_results(args.results, args.x, args.metric, args.y, args.output)
+        print(f"wrote {out}")
+        return 0
+    out = args.out or str(Path("runs") / (Path(args.spec).stem + ".parquet"))
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    with Progress(f"sweep {Path(args.spec).name}") as prog:
+        res = run_sweep(args.spec, out, scheduler=args.scheduler, workers=args.workers,
+                        serial=args.serial, progress=prog)
+    text = (f"hopper sweep {args.spec}: {res['points']} points ({res['resumed']} resumed, "
+            f"{res['computed']} computed in {res['wall_s']} s, {res['points_per_minute']} "
+            f"points/min)\n  results {res['results']}")
+    emit(args, res, text)
+    return 0
+
+
+def add_commands(sub: Any) -> None:
+    """Register ``hopper sim``, ``hopper experiment`` and ``hopper sweep``."""
+    s = sub.add_parser("sim", help="continuous jumping on the simulated plant (as fast as possible)")
+    add_robot_args(s)
+    add_sim_args(s)
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--target", type=float, default=None, metavar="M", help="apex height [m]")
+    g.add_argument("--trajectory", default=None, metavar="H1/H2/...",
+                   help="apex heights for equal thirds of the run, e.g. 1.1/1.5/1.3")
+    s.add_argument("--duration", type=float, default=12.0, metavar="S")
+    s.add_argument("--trampoline", action="store_true", help="jump on the robot file's trampoline")
+    s.add_argument("--seed", type=int, default=0)
+    add_output_args(s, "sim")
+    s.set_defaults(func=cmd_sim)
+
+
+    """Register ``hopper experiment NAME``."""
+
+    e = sub.add_parser("experiment", help="the thesis's simulation experiments (chapter 5)")
+    e.add_argument("name", choices=("stiffness", "friction", "drop", "trampoline"))
+    add_robot_args(e)
+    add_sim_args(e)
+    add_output_args(e, "experiment")
+    e.set_defaults(func=cmd_experiment)
+
+    sw = sub.add_parser("sweep", help="parameter studies on Dask (local cluster by default)")
+    sw.add_argument("spec", help="SPEC.toml, or 'plot'")
+    sw.add_argument("results", nargs="?", default=None, help="(plot) RESULTS.parquet")
+    sw.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                    help="an existing Dask scheduler (default: a local cluster)")
+    sw.add_argument("--workers", type=int, default=None, help="local cluster size (cores)")
+    sw.add_argument("--serial", action="store_true", help="no Dask: one process")
+    sw.add_argument("--out", default=None, help="RESULTS.parquet (default runs/SPEC.parquet)")
+    sw.add_argument("--x", default=None)
+    sw.add_argument("--y", default=None)
+    sw.add_argument("--metric", default=None)
+    sw.add_argument("-o", "--output", default=None, help="(plot) PNG file")
+    sw.add_argument("--json", action="store_true")
+    sw.set_defaults(func=cmd_sweep)
+

@@ -1,0 +1,234 @@
+"""The Pinocchio model of the hopper: one wrapper owns the ``pin.Model`` and its ``pin.Data``.
+
+Kinematic tree: a prismatic joint along world y (the rail, carrying the hip base), a revolute
+joint about z at the hip, a revolute joint about z at the knee, and an operational frame at the
+foot. Each segment points along its local -y axis, so a positive rotation swings the foot forward
+(+x): foot relative to hip = (l_upp sin q_hip + l_low sin(q_hip + q_knee),
+-(l_upp cos q_hip + l_low cos(q_hip + q_knee))). Gravity is -y.
+
+Inertial effects of the robot file (``armature``, ``payload``) are built into the model: the
+armature as Pinocchio's rotor inertia, the payload as extra base mass.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from hopper_rt.core.effects import make_effects
+from hopper_rt.core.robot import RobotConfig
+
+__all__ = ["HopperModel", "RAIL", "HIP", "KNEE"]
+
+RAIL, HIP, KNEE = 0, 1, 2
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+_TINY_INERTIA = 1e-4  # kg m^2 about the out-of-plane axes (irrelevant in the plane)
+
+
+def _symmetrize_upper(A: np.ndarray) -> np.ndarray:
+    """Pinocchio fills the upper triangle only; mirror it (np.triu costs ~5 us here)."""
+    A[1, 0] = A[0, 1]
+    A[2, 0] = A[0, 2]
+    A[2, 1] = A[1, 2]
+    return A
+
+
+def _segment_inertia(mass: float, com_along: float, izz: float) -> pin.Inertia:
+    com = np.array([0.0, -com_along, 0.0])
+    inertia = np.diag([_TINY_INERTIA + izz, _TINY_INERTIA + izz, izz])
+    return pin.Inertia(mass, com, inertia)
+
+
+class HopperModel:
+    """Dynamics and kinematics of one robot, all computed by Pinocchio.
+
+    Args:
+        robot: the robot description.
+        inertial_effects: build the ``armature`` and ``payload`` effects of the robot file into
+            the model (True for simulation and for the controller).
+        extra_payload_kg: mass added to the hip base on top of the file's payload effect.
+    """
+
+    def __init__(self, robot: RobotConfig, *, inertial_effects: bool = True,
+                 extra_payload_kg: float = 0.0) -> None:
+        self.robot = robot
+        effects = {e.name: e for e in make_effects(robot.effects)}
+        payload = extra_payload_kg
+        armature = np.zeros(3)
+        if inertial_effects:
+            if "payload" in effects:
+                payload += effects["payload"].values["mass"]
+            if "armature" in effects:
+                armature[HIP] = effects["armature"].values["hip"]
+                armature[KNEE] = effects["armature"].values["knee"]
+        self.payload_kg = payload
+        self.gravity = robot.gravity_m_s2
+        self.upper_length_m = robot.geometry.upper_length_m
+        self.lower_length_m = robot.geometry.lower_length_m
+
+        m = pin.Model()
+        m.name = robot.name
+        base_mass = robot.base.mass_kg + payload
+        rail = m.addJoint(0, pin.JointModelPY(), pin.SE3.Identity(), "rail")
+        m.appendBodyToJoint(rail, pin.Inertia(base_mass, np.zeros(3),
+                                              np.eye(3) * _TINY_INERTIA), pin.SE3.Identity())
+        hip = m.addJoint(rail, pin.JointModelRZ(), pin.SE3.Identity(), "hip")
+        up = robot.upper_leg
+        m.appendBodyToJoint(hip, _segment_inertia(up.mass_kg, up.com_from_joint_m,
+                                                  up.inertia_com_kg_m2), pin.SE3.Identity())
+        knee_place = pin.SE3(np.eye(3), np.array([0.0, -self.upper_length_m, 0.0]))
+        knee = m.addJoint(hip, pin.JointModelRZ(), knee_place, "knee")
+        lo = robot.lower_leg
+        m.appendBodyToJoint(knee, _segment_inertia(lo.mass_kg, lo.com_from_joint_m,
+                                                   lo.inertia_com_kg_m2), pin.SE3.Identity())
+        foot_place = pin.SE3(np.eye(3), np.array([0.0, -self.lower_length_m, 0.0]))
+        self.foot_frame = m.addFrame(pin.Frame("foot", knee, foot_place, pin.FrameType.OP_FRAME))
+        self.knee_frame = m.addFrame(pin.Frame("knee", knee, pin.SE3.Identity(),
+                                               pin.FrameType.OP_FRAME))
+        self.hip_frame = m.addFrame(pin.Frame("hip", hip, pin.SE3.Identity(),
+                                              pin.FrameType.OP_FRAME))
+        m.gravity.linear = np.array([0.0, -self.gravity, 0.0])
+        m.armature = armature
+        lim = robot.joint_limits
+        m.lowerPositionLimit = np.array([lim.rail_m[0], lim.hip_rad[0], lim.knee_rad[0]])
+        m.upperPositionLimit = np.array([lim.rail_m[1], lim.hip_rad[1], lim.knee_rad[1]])
+        speed = robot.actuator.speed_limit_rpm * 2 * np.pi / 60
+        m.velocityLimit = np.array([20.0, speed, speed])
+        m.effortLimit = np.array([0.0, robot.actuator.clutch_slip_torque_nm,
+                                  robot.actuator.clutch_slip_torque_nm])
+        self.model = m
+        self.data = m.createData()
+        # The same tree without rotor inertia: a series clutched actuator slips during an
+        # impact impulse, so the rotors do not take part in it.
+        self.model_no_rotor = m.copy()
+        self.model_no_rotor.armature = np.zeros(3)
+        self.data_no_rotor = self.model_no_rotor.createData()
+        self.total_mass_kg = float(sum(i.mass for i in m.inertias[1:]))
+        self._zero3 = np.zeros(3)
+
+    # --- dynamics -----------------------------------------------------------------------------
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """Joint-space inertia matrix M(q) (3x3), armature included."""
+        M = pin.crba(self.model, self.data, q).copy()
+        return _symmetrize_upper(M)
+
+    def mass_matrix_inverse(self, q: np.ndarray) -> np.ndarray:
+        """M(q)^-1 (3x3) by Pinocchio's ABA-based algorithm."""
+        Mi = pin.computeMinverse(self.model, self.data, q).copy()
+        return _symmetrize_upper(Mi)
+
+    def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Coriolis, centrifugal and gravity terms h(q, v)."""
+        return pin.nonLinearEffects(self.model, self.data, q, v).copy()
+
+    def gravity_force(self, q: np.ndarray) -> np.ndarray:
+        """Generalized gravity g(q)."""
+        return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
+
+    def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """M(q) a + h(q, v), by RNEA."""
+        return pin.rnea(self.model, self.data, q, v, a).copy()
+
+    def inverse_dynamics_dq(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """d(M a + h)/dq (3x3), by Pinocchio's analytical RNEA derivatives."""
+        pin.computeRNEADerivatives(self.model, self.data, q, v, a)
+        return self.data.dtau_dq.copy()
+
+    def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """Free (flight) accelerations for generalized force ``tau`` (3,), by ABA."""
+        return pin.aba(self.model, self.data, q, v, tau)
+
+    def com_height_rate(self, q: np.ndarray, v: np.ndarray) -> tuple[float, float]:
+        """Height of the centre of mass and its rate (world y) [m, m/s]."""
+        pin.centerOfMass(self.model, self.data, q, v)
+        return float(self.data.com[0][1]), float(self.data.vcom[0][1])
+
+    def energy(self, q: np.ndarray, v: np.ndarray) -> float:
+        """Total mechanical energy [J] (potential zero at y = 0), rotor energy included."""
+        kin = pin.computeKineticEnergy(self.model, self.data, q, v)
+        kin += 0.5 * float(np.dot(self.model.armature * v, v))
+        pot = pin.computePotentialEnergy(self.model, self.data, q)
+        return float(kin + pot)
+
+    # --- kinematics ---------------------------------------------------------------------------
+    def _placement(self, q: np.ndarray, frame: int) -> np.ndarray:
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf[frame].translation[:2].copy()
+
+    def foot_position_world(self, q: np.ndarray) -> np.ndarray:
+        """Foot (x, y) in the world [m]; y is the height above the ground."""
+        return self._placement(q, self.foot_frame)
+
+    def knee_position_world(self, q: np.ndarray) -> np.ndarray:
+        """Knee (x, y) in the world [m]."""
+        return self._placement(q, self.knee_frame)
+
+    def foot_position_in_hip(self, q: np.ndarray) -> np.ndarray:
+        """Foot (x, y) relative to the hip axis [m]."""
+        p = self.foot_position_world(q)
+        p[1] -= q[RAIL]
+        return p
+
+    def jacobian_foot_world(self, q: np.ndarray) -> np.ndarray:
+        """Foot Jacobian (2x3): world (x, y) velocity of the foot from v."""
+        J = pin.computeFrameJacobian(self.model, self.data, q, self.foot_frame, _LWA)
+        return J[:2].copy()
+
+    def jacobian_hip_world(self, q: np.ndarray) -> np.ndarray:
+        """Hip Jacobian (2x3): world (x, y) velocity of the hip axis from v (thesis J_hip)."""
+        J = pin.computeFrameJacobian(self.model, self.data, q, self.hip_frame, _LWA)
+        return J[:2].copy()
+
+    def foot_drift_world(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Foot acceleration at zero joint acceleration, J_dot v (2,)."""
+        pin.forwardKinematics(self.model, self.data, q, v, self._zero3)
+        acc = pin.getFrameClassicalAcceleration(self.model, self.data, self.foot_frame, _LWA)
+        return acc.linear[:2].copy()
+
+    # --- per tick, as plain floats (the controller's 1 kHz calls) ----------------------------
+    def leg_terms(self, q: np.ndarray, v: np.ndarray) -> tuple[float, float, list[float],
+                                                               list[float], float, float]:
+        """Foot relative to the hip, foot Jacobian and centre-of-mass height.
+
+        Three Pinocchio calls; returns ``(foot_x, foot_y, Jx, Jy, com_y, vcom_y)`` with ``Jx``,
+        ``Jy`` the rows of :meth:`jacobian_foot_world` and the centre of mass relative to the
+        rail coordinate ``q[0]``, as lists and floats (numpy element access costs more than
+        these calls).
+        """
+        m, d = self.model, self.data
+        J = pin.computeFrameJacobian(m, d, q, self.foot_frame, _LWA).tolist()
+        x, y, _ = d.oMf[self.foot_frame].translation.tolist()  # placed by the Jacobian's pass
+        com = pin.centerOfMass(m, d, q, v).tolist()
+        rail = float(q[RAIL])
+        return x, y - rail, J[0][:3], J[1][:3], com[1] - rail, d.vcom[0].tolist()[1]
+
+    def pinned_foot_terms(self, q: np.ndarray, v: np.ndarray
+                          ) -> tuple[list[list[float]], list[float], list[float], list[float],
+                                     float, float]:
+        """The pinned-foot dynamics terms as lists: ``(M^-1, h, Jx, Jy, gamma_x, gamma_y)``.
+
+        The same as :meth:`mass_matrix_inverse`, :meth:`bias`, :meth:`jacobian_foot_world` and
+        :meth:`foot_drift_world`.
+        """
+        m, d = self.model, self.data
+        Mi = pin.computeMinverse(m, d, q).tolist()
+        Mi[1][0], Mi[2][0], Mi[2][1] = Mi[0][1], Mi[0][2], Mi[1][2]  # upper triangle only
+        h = pin.nonLinearEffects(m, d, q, v).tolist()
+        J = pin.computeFrameJacobian(m, d, q, self.foot_frame, _LWA).tolist()
+        pin.forwardKinematics(m, d, q, v, self._zero3)
+        gx, gy, _ = pin.getFrameClassicalAcceleration(m, d, self.foot_frame, _LWA).linear.tolist()
+        return Mi, h, J[0][:3], J[1][:3], gx, gy
+
+    def hip_height_from_foot(self, q: np.ndarray) -> float:
+        """Hip height above the foot [m] from the joint angles (thesis eq. 3.2)."""
+        return float(-self.foot_position_in_hip(q)[1])
+
+    def neutral(self, hip_rad: float, height_m: float | None = None) -> np.ndarray:
+        """A configuration with the foot under the hip (q_knee = -2 q_hip).
+
+        With ``height_m`` None the foot touches the ground.
+        """
+        q = np.array([0.0, hip_rad, -2.0 * hip_rad])
+        leg = self.hip_height_from_foot(q)
+        q[RAIL] = leg if height_m is None else height_m
+        return q

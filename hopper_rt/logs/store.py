@@ -1,0 +1,575 @@
+"""Run logs and the interchange CSV.
+
+A log is a folder: ``meta.json`` (robot file text, controller parameters, driver, software
+version, start time, the column list; written before the first sample), ``log.bin`` (the
+crash-safe recording, see :class:`LogWriter`), and after a clean stop ``log.csv`` (what
+PlotJuggler and spreadsheets open directly), ``summary.json`` and ``plot.png``. After a crash,
+``hopper log export LOG --to csv|parquet`` recovers everything up to the last flushed block.
+
+The **interchange CSV** (read by replay and calibration; our ``log.csv`` is a superset):
+
+====================  ======  ==========================================================
+column                unit    notes
+====================  ======  ==========================================================
+t                     s       required, strictly increasing
+q_rail                m       optional (no rail encoder); constant = hanging test
+q_hip, q_knee         rad     required
+dq_rail, dq_hip,      m/s,    optional: differentiated from the positions when absent
+dq_knee               rad/s
+tau_hip, tau_knee     N m     required, measured at the actuator output
+tau_cmd_hip,          N m     optional
+tau_cmd_knee
+contact               0/1     optional
+====================  ======  ==========================================================
+
+Bad files raise :class:`~hopper_rt.errors.LogFormatError` naming file, row (the file's line
+number) and column. NaN and inf *values* pass through: they are measurements, and the safety
+layer must see them.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hopper_rt.core.errors import LogFormatError
+
+__all__ = ["LogWriter", "LogData", "read_log", "INTERCHANGE_REQUIRED", "INTERCHANGE_OPTIONAL",
+           "write_interchange_csv"]
+
+INTERCHANGE_REQUIRED = ("t", "q_hip", "q_knee", "tau_hip", "tau_knee")
+INTERCHANGE_OPTIONAL = ("q_rail", "dq_rail", "dq_hip", "dq_knee", "tau_cmd_hip", "tau_cmd_knee",
+                        "contact")
+_ANGLE_COLUMNS = ("q_hip", "q_knee")
+_MAX_PLAUSIBLE_RAD = 2 * math.pi
+
+
+class LogWriter:
+    """Crash-safe log writer; the 1 kHz loop never touches the disk.
+
+    The loop fills rows in place (:meth:`row`, :meth:`commit`). With ``background=True`` (the
+    runtime's default) the rows go into a shared-memory ring buffer and a separate *process*
+    appends them to ``log.bin`` every ``flush_s`` and flushes them to the operating system: no
+    system call, no lock and no thread in the loop's process. If the loop's process dies (even by
+    ``kill -9``) the writer notices its parent is gone, drains the ring and exits, so everything
+    committed is on disk. With ``background=False`` blocks of ``block_rows`` rows are written by
+    the caller itself (simple, for offline use). :func:`read_log` reads ``log.bin`` when no
+    ``log.csv`` exists. ``log.csv`` (for PlotJuggler and spreadsheets) is written by the writer
+    process as the blocks arrive, on its own CPU, and published at :meth:`close`; inline, it is
+    written at :meth:`close`.
+
+    Args:
+        folder: the log folder (created).
+        columns: channel names, in order.
+        meta: metadata written to ``meta.json`` before the first sample.
+        block_rows: rows per block (inline mode) and the ring's slack granularity.
+        background: use the writer process.
+        ring_rows: capacity of the ring buffer (rows); if the writer falls this far behind, rows
+            are dropped and counted (the loop never blocks).
+        flush_s: the writer process's period.
+        csv: write ``log.csv`` (False: ``log.bin`` only, for long runs or timing benchmarks;
+            ``hopper log export`` makes the CSV later).
+        start_method: how the writer process starts (``multiprocessing``'s ``fork`` or
+            ``spawn``; default fork where the OS has it, else spawn).
+    """
+
+    def __init__(self, folder: str | Path, columns: list[str], meta: dict[str, Any],
+                 block_rows: int = 100, background: bool = False, ring_rows: int = 16384,
+                 flush_s: float = 0.05, csv: bool = True, start_method: str | None = None
+                 ) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.columns = list(columns)
+        self.index = {c: i for i, c in enumerate(self.columns)}
+        meta = {**meta, "columns": self.columns, "binary": "float64 little-endian rows"}
+        (self.folder / "meta.json").write_text(json.dumps(meta, indent=2, default=str))
+        for stale in ("log.csv", "log.csv.part", "log.bin"):
+            (self.folder / stale).unlink(missing_ok=True)
+        self.path = self.folder / "log.bin"
+        self.background = background
+        self.n = 0
+        self.rows_written = 0
+        self.closed = False
+        self.csv = csv
+        self.failed = ""
+        """After :meth:`close`: why the log stopped recording early ("" if it did not)."""
+        ncol = len(self.columns)
+        if background:
+            import multiprocessing as mp
+            from multiprocessing import shared_memory
+
+            self._shm = shared_memory.SharedMemory(create=True,
+                                                   size=8 * (ring_rows * ncol + _CTL_SLOTS))
+            buf = np.ndarray((ring_rows * ncol + _CTL_SLOTS,), dtype="<f8", buffer=self._shm.buf)
+            buf[:] = 0.0
+            self._ctl = buf[:_CTL_SLOTS]  # [rows committed, closing flag, writer failed]
+            self.ring = buf[_CTL_SLOTS:].reshape(ring_rows, ncol)
+            self.ring_rows = ring_rows
+            self.committed = 0
+            # fork where the OS has it (no re-import: the writer is up at once); spawn on
+            # Windows (the writer is a module-level function with plain arguments)
+            ctx = mp.get_context(start_method or (
+                "fork" if "fork" in mp.get_all_start_methods() else "spawn"))
+            self._proc = ctx.Process(target=_writer_process, daemon=False,
+                                     args=(self._shm.name, ring_rows, self.columns,
+                                           str(self.path), flush_s, os.getpid(), csv))
+            self._proc.start()
+            self.block = self.ring  # rows are views into the ring
+        else:
+            self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+            self.block = np.zeros((block_rows, ncol), dtype="<f8")
+
+    def row(self) -> np.ndarray:
+        """The next row, to be filled in place (no allocation)."""
+        if self.background:
+            return self.ring[self.committed % self.ring_rows]
+        r = self.block[self.n]
+        self.n += 1
+        return r
+
+    def commit(self) -> None:
+        """Call after filling a row (background: publishes it; inline: writes full blocks)."""
+        if self.background:
+            self.committed += 1
+            self._ctl[0] = self.committed
+        elif self.n == self.block.shape[0]:
+            self.flush()
+
+    def _reported_failure(self) -> str:
+        """The failure the writer process flagged (also after it ended), or ""."""
+        if self._ctl[2] != 0.0:
+            err = Path(str(self.path) + ".error")
+            return err.read_text().strip() if err.exists() else "the log writer could not write"
+        return ""
+
+    def failure(self) -> str:
+        """Why the log stopped recording ("" while it records): the writer process could not
+        write (disk full, file too large) or is gone. Cheap enough to poll every second."""
+        if not self.background or self.closed:
+            return ""
+        failed = self._reported_failure()
+        if failed:
+            return failed
+        if not self._proc.is_alive():
+            return f"the log writer process ended (exit code {self._proc.exitcode})"
+        return ""
+
+    def flush(self) -> None:
+        """Inline mode: append the rows collected so far and flush them to the OS."""
+        if not self.background and self.n and not self.closed:
+            self._file.write(self.block[: self.n].tobytes())
+            self._file.flush()
+            self.rows_written += self.n
+            self.n = 0
+
+    def close(self, csv: bool = True) -> None:
+        """Drain, close, and write ``log.csv`` (idempotent)."""
+        if self.closed:
+            return
+        csv = csv and self.csv
+        streamed = False
+        if self.background:
+            self.failed = self.failure()
+            # the writer process has been writing log.csv block by block: it only finishes it
+            self._ctl[1] = _CLOSE_WITH_CSV if csv else _CLOSE_WITHOUT_CSV
+            self._proc.join(timeout=60)
+            self.failed = self.failed or self._reported_failure()
+            dropped = Path(str(self.path) + ".dropped")
+            if dropped.exists() and not self.failed:  # the writer fell a whole ring behind
+                self.failed = (f"{dropped.read_text().strip()} rows dropped: the log writer "
+                               "fell a whole ring behind the loop")
+            if self.failed:
+                csv = False  # the disk that refused log.bin would refuse log.csv too
+            self.rows_written = self.committed
+            del self._ctl, self.ring, self.block
+            self._shm.close()
+            self._shm.unlink()
+            streamed = (self.folder / "log.csv").exists()
+        else:
+            self.flush()
+            self._file.close()
+        self.closed = True
+        if csv and not streamed:
+            try:
+                _csv_from_bin(self.path, self.columns, self.folder / "log.csv")
+            except OSError as err:  # log.bin is the record; `hopper log export` can retry
+                self.failed = self.failed or f"log.csv: {err}"
+                (self.folder / "log.csv.tmp").unlink(missing_ok=True)
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+_CLOSE_WITH_CSV, _CLOSE_WITHOUT_CSV = 1.0, 2.0
+"""Values of the ring's closing flag: the loop's process asks the writer to stop."""
+
+_CTL_SLOTS = 3
+"""Control words before the ring: rows committed, closing flag, writer failed."""
+
+
+class _CsvStream:
+    """``log.csv`` written block by block as rows arrive, in the writer process.
+
+    The CSV leaves out channels that were never measured (all NaN, e.g. ``q_rail`` without a
+    rail encoder). Which ones those are is decided on the first block; should a left-out channel
+    turn finite later, :meth:`finish` rewrites the file from ``log.bin``. Until a clean close the
+    rows go to ``log.csv.part``: after a crash, ``log.bin`` is the record.
+    """
+
+    def __init__(self, path: Path, columns: list[str], enabled: bool = True) -> None:
+        self.enabled = enabled
+        """False: not wanted, or stopped after a failed write (never started again)."""
+        self.path = path
+        self.part = path.with_name(path.name + ".part")
+        self.columns = columns
+        self.t_col = columns.index("t") if "t" in columns else 0
+        self.present: np.ndarray | None = None
+        self.seen = np.zeros(len(columns), dtype=bool)
+        self.file: Any = None
+
+    def write(self, block: np.ndarray) -> None:
+        """Append rows (n, ncol); a failed write drops the CSV (``log.bin`` goes on)."""
+        if not self.enabled or not len(block):
+            return
+        try:
+            self._append(block)
+        except OSError:
+            self.abandon()
+
+    def _append(self, block: np.ndarray) -> None:
+        finite = np.isfinite(block).any(axis=0)
+        if self.present is None:
+            self.present = finite.copy()
+            self.present[self.t_col] = True
+            self.file = open(self.part, "w", encoding="ascii", newline="")  # noqa: SIM115
+            self.file.write(",".join(c for c, keep in zip(self.columns, self.present,
+                                                            strict=True) if keep) + "\n")
+        self.seen |= finite
+        _write_csv_rows(self.file, block[:, self.present])
+
+    def finish(self, bin_path: Path) -> None:
+        """Close and publish ``log.csv`` (rewritten from ``log.bin`` if a channel came late)."""
+        if self.file is None:
+            return
+        try:
+            self.file.close()
+            if (self.seen & ~self.present).any():
+                self.part.unlink()
+                _csv_from_bin(bin_path, self.columns, self.path)
+            else:
+                os.replace(self.part, self.path)
+        except OSError:  # a full disk at the end: log.bin is the record
+            self.file = None
+            self.part.unlink(missing_ok=True)
+            self.path.with_name(self.path.name + ".tmp").unlink(missing_ok=True)
+
+    def abandon(self) -> None:
+        """Close and delete the partial CSV (not wanted, or it could not be written)."""
+        self.enabled = False
+        if self.file is not None:
+            try:
+                self.file.close()
+            except OSError:
+                pass
+            self.file = None
+            self.part.unlink(missing_ok=True)
+
+
+def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str,
+                    flush_s: float, parent_pid: int, stream_csv: bool = True) -> None:
+    """The log writer process: ring buffer -> log.bin (and log.csv), until closed or orphaned."""
+    import time
+    from multiprocessing import shared_memory
+
+    try:  # stay off the loop's CPU (the fork inherited its affinity)
+        all_cpus = set(range(os.cpu_count() or 1))
+        mine = os.sched_getaffinity(0)
+        if len(all_cpus) > 1 and len(mine) == 1:
+            os.sched_setaffinity(0, all_cpus - mine)
+    except (AttributeError, OSError):
+        pass
+    ncol = len(columns)
+    shm = shared_memory.SharedMemory(name=shm_name)
+    buf = np.ndarray((ring_rows * ncol + _CTL_SLOTS,), dtype="<f8", buffer=shm.buf)
+    ctl, ring = buf[:_CTL_SLOTS], buf[_CTL_SLOTS:].reshape(ring_rows, ncol)
+    csv = _CsvStream(Path(path).with_name("log.csv"), columns, enabled=stream_csv)
+    done = 0
+    dropped = 0
+    orphaned = False
+    failed = False
+    f = open(path, "ab")  # noqa: SIM115 - closed below, also after a failed write
+    while True:
+        orphaned = os.getppid() != parent_pid
+        closing = ctl[1] != 0.0 or orphaned
+        committed = int(ctl[0])
+        if committed - done > ring_rows:  # overrun: the oldest rows were overwritten
+            dropped += committed - done - ring_rows
+            done = committed - ring_rows
+        while not failed and done < committed:
+            a = done % ring_rows
+            b = min(ring_rows, a + (committed - done))
+            try:
+                f.write(ring[a:b].tobytes())
+                f.flush()  # the binary record first: it is what survives a crash
+            except OSError as err:
+                # disk full, file too large: say so (the loop polls the flag) and stop; what
+                # reached log.bin stays readable
+                failed = True
+                ctl[2] = 1.0
+                try:
+                    with open(path + ".error", "w") as g:
+                        g.write(f"log writer: {err}; log.bin holds the first {done} rows\n")
+                except OSError:
+                    pass
+                break
+            done += b - a
+            csv.write(ring[a:b])  # a convenience: a failed CSV write drops only the CSV
+        if closing:
+            break
+        time.sleep(flush_s)
+    try:
+        f.close()
+    except OSError:
+        pass
+    if failed:
+        csv.abandon()
+    elif ctl[1] == _CLOSE_WITH_CSV and not orphaned:
+        csv.finish(Path(path))
+    elif not orphaned:
+        csv.abandon()
+    elif csv.file is not None:
+        csv.file.close()  # log.csv.part stays next to log.bin, as far as it got
+    if dropped:
+        try:
+            with open(path + ".dropped", "w") as g:
+                g.write(f"{dropped}\n")
+        except OSError:
+            pass
+    del ctl, ring, buf
+    shm.close()
+
+
+def _present_columns(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Drop channels that were never measured (all NaN), e.g. q_rail without a rail encoder."""
+    return {k: v for k, v in cols.items() if k == "t" or np.any(np.isfinite(v))}
+
+
+def _read_bin(path: Path, ncols: int) -> np.ndarray:
+    raw = np.fromfile(path, dtype="<f8")
+    rows = raw.size // ncols  # a partial row at a crash is dropped
+    return raw[: rows * ncols].reshape(rows, ncols)
+
+
+def _bin_columns(bin_path: Path, columns: list[str]) -> dict[str, np.ndarray]:
+    """The measured channels of ``log.bin`` (those never measured left out)."""
+    data = _read_bin(bin_path, len(columns))
+    return _present_columns({c: data[:, i] for i, c in enumerate(columns)})
+
+
+def _csv_from_bin(bin_path: Path, columns: list[str], csv_path: Path) -> None:
+    """``log.csv`` from ``log.bin``."""
+    write_interchange_csv(csv_path, _bin_columns(bin_path, columns))
+
+
+@dataclass
+class LogData:
+    """A log or interchange CSV in memory (SI units).
+
+    Attributes:
+        path: where it came from.
+        t: times (N,).
+        q: positions (N, 3) with q_rail NaN when not logged.
+        dq: velocities (N, 3) (differentiated when not logged; dq_rail NaN without q_rail).
+        tau: measured hip/knee torques (N, 2).
+        tau_cmd: commanded torques (N, 2) or None.
+        contact: contact flags (N,) or None.
+        columns: every column by name (N,).
+        meta: ``meta.json`` content when the log is one of ours.
+        differentiated: names of velocity columns computed here.
+    """
+
+    path: str
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    tau: np.ndarray
+    tau_cmd: np.ndarray | None
+    contact: np.ndarray | None
+    columns: dict[str, np.ndarray]
+    meta: dict[str, Any] = field(default_factory=dict)
+    differentiated: list[str] = field(default_factory=list)
+
+    @property
+    def has_rail(self) -> bool:
+        """The log has a rail height channel."""
+        return bool(np.any(np.isfinite(self.q[:, 0])))
+
+    @property
+    def hanging(self) -> bool:
+        """The base was clamped (q_rail logged and constant)."""
+        if not self.has_rail:
+            return False
+        r = self.q[:, 0][np.isfinite(self.q[:, 0])]
+        return bool(np.ptp(r) < 1e-6)
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+
+def _resolve(path: str | Path) -> tuple[Path, dict[str, Any]]:
+    p = Path(path)
+    meta: dict[str, Any] = {}
+    if p.is_dir():
+        if (p / "meta.json").exists():
+            meta = json.loads((p / "meta.json").read_text())
+        if (p / "log.bin").exists() and meta.get("columns"):
+            return p / "log.bin", meta  # the exact values (log.csv is a copy for viewers)
+        p = p / "log.csv"
+    elif (p.parent / "meta.json").exists() and p.name == "log.csv":
+        meta = json.loads((p.parent / "meta.json").read_text())
+    if not p.exists():
+        raise FileNotFoundError(f"{path}: no such log")
+    return p, meta
+
+
+def _differentiate(t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return np.gradient(x, t)
+
+
+def read_log(path: str | Path) -> LogData:
+    """Read one of our logs (folder or ``log.csv``) or an interchange CSV, validated.
+
+    Raises:
+        LogFormatError: missing column, an all-empty/NaN column, a non-numeric cell,
+            non-increasing time, or angles that look like degrees.
+    """
+    p, meta = _resolve(path)
+    name = str(p)
+    if p.suffix == ".bin":
+        cols_meta = meta.get("columns")
+        if not cols_meta:
+            raise LogFormatError(name, "binary log without a column list in meta.json")
+        return _from_columns(name, _bin_columns(p, cols_meta), meta)
+    with open(p, encoding="utf-8", newline="") as f:
+        reader = csv.reader(f)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise LogFormatError(name, "empty file (no header row)", row=1) from None
+        rows = list(reader)
+    if len(set(header)) != len(header):
+        dup = sorted({h for h in header if header.count(h) > 1})
+        raise LogFormatError(name, f"duplicate columns {dup}", row=1)
+    for col in INTERCHANGE_REQUIRED:
+        if col not in header:
+            raise LogFormatError(name, f"missing required column; the header has {header}",
+                                 row=1, column=col)
+    if not rows:
+        raise LogFormatError(name, "no data rows", row=2)
+    try:  # fast path: a clean rectangular file (numpy parses the cells)
+        data = np.array(rows, dtype=float)
+        if data.ndim != 2 or data.shape[1] != len(header):
+            raise ValueError("ragged")
+    except ValueError:
+        data = _parse_cells(name, header, rows)
+    cols = {h: data[:, j] for j, h in enumerate(header)}
+    return _from_columns(name, cols, meta)
+
+
+def _parse_cells(name: str, header: list[str], rows: list[list[str]]) -> np.ndarray:
+    """Cell by cell (empty cells are NaN), naming the row and column of the first bad cell."""
+    data = np.full((len(rows), len(header)), np.nan)
+    for i, r in enumerate(rows):
+        line = i + 2
+        if len(r) != len(header):
+            raise LogFormatError(name, f"{len(r)} cells, the header has {len(header)}", row=line)
+        for j, cell in enumerate(r):
+            cell = cell.strip()
+            if cell == "":
+                continue
+            try:
+                data[i, j] = float(cell)
+            except ValueError:
+                raise LogFormatError(name, f"not a number: {cell!r}", row=line,
+                                     column=header[j]) from None
+    return data
+
+
+def _from_columns(name: str, cols: dict[str, np.ndarray], meta: dict[str, Any]) -> LogData:
+    for col in INTERCHANGE_REQUIRED:
+        if col not in cols:
+            raise LogFormatError(name, f"missing required column; the file has {list(cols)}",
+                                 row=1, column=col)
+    if len(cols["t"]) == 0:
+        raise LogFormatError(name, "no data rows", row=2)
+    for h, x in cols.items():
+        if (h in INTERCHANGE_REQUIRED or h in INTERCHANGE_OPTIONAL) and not np.any(np.isfinite(x)):
+            raise LogFormatError(name, "column is entirely empty or NaN", column=h)
+    t = cols["t"]
+    bad_t = np.flatnonzero(~np.isfinite(t))
+    if bad_t.size:
+        raise LogFormatError(name, "time is empty or not finite", row=int(bad_t[0]) + 2,
+                             column="t")
+    dt = np.diff(t)
+    nonmono = np.flatnonzero(dt <= 0)
+    if nonmono.size:
+        k = int(nonmono[0]) + 1
+        raise LogFormatError(name, f"time is not increasing ({t[k - 1]:.6g} s then {t[k]:.6g} s)",
+                             row=k + 2, column="t")
+    for h in _ANGLE_COLUMNS:
+        x = cols[h]
+        finite = x[np.isfinite(x)]
+        if finite.size and np.max(np.abs(finite)) > _MAX_PLAUSIBLE_RAD:
+            k = int(np.flatnonzero(np.abs(x) > _MAX_PLAUSIBLE_RAD)[0])
+            raise LogFormatError(
+                name, f"value {x[k]:.4g} is beyond 2 pi: this column looks like degrees, "
+                      "the interchange CSV is in radians", row=k + 2, column=h)
+    n = len(t)
+    q = np.full((n, 3), np.nan)
+    q[:, 1] = cols["q_hip"]
+    q[:, 2] = cols["q_knee"]
+    if "q_rail" in cols:
+        q[:, 0] = cols["q_rail"]
+    dq = np.full((n, 3), np.nan)
+    differentiated = []
+    for k, nm in enumerate(("dq_rail", "dq_hip", "dq_knee")):
+        if nm in cols:
+            dq[:, k] = cols[nm]
+        elif np.all(np.isfinite(q[:, k])):
+            dq[:, k] = _differentiate(t, q[:, k])
+            differentiated.append(nm)
+    tau = np.column_stack((cols["tau_hip"], cols["tau_knee"]))
+    tau_cmd = None
+    if "tau_cmd_hip" in cols and "tau_cmd_knee" in cols:
+        tau_cmd = np.column_stack((cols["tau_cmd_hip"], cols["tau_cmd_knee"]))
+    contact = cols.get("contact")
+    return LogData(path=name, t=t, q=q, dq=dq, tau=tau, tau_cmd=tau_cmd, contact=contact,
+                   columns=cols, meta=meta, differentiated=differentiated)
+
+
+def write_interchange_csv(path: str | Path, columns: dict[str, np.ndarray]) -> Path:
+    """Write columns (name -> (N,) array) as an interchange CSV."""
+    p = Path(path)
+    names = list(columns)
+    data = np.column_stack([np.asarray(columns[k], dtype=float) for k in names])
+    tmp = p.with_suffix(p.suffix + ".tmp")
+    with open(tmp, "w", encoding="ascii", newline="") as f:
+        f.write(",".join(names) + "\n")
+        _write_csv_rows(f, data)
+    os.replace(tmp, p)
+    return p
+
+
+def _write_csv_rows(f: Any, data: np.ndarray) -> None:
+    """Rows at full double precision (``%.17g`` round-trips every value)."""
+    np.savetxt(f, data, delimiter=",", fmt="%.17g")

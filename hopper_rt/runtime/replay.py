@@ -1,0 +1,175 @@
+"""Offline replay: a recorded log through the same tick pipeline, compared with itself.
+
+``hopper replay LOG`` feeds the log's measurements to a fresh estimator, controller and safety
+supervisor (as fast as possible, or in real time), writes the recomputed run as a new log, and
+reports where the recomputed commands differ from the logged ones (a regression check for
+controller changes) and every safety trip, at the tick it happened.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hopper_rt.control.controller import Controller, Phase
+from hopper_rt.core.errors import HopperError
+from hopper_rt.core.model import HopperModel
+from hopper_rt.logs.store import LogWriter, read_log
+from hopper_rt.runtime.loop import LOG_COLUMNS, FakeClock, MonotonicClock, Runtime
+
+__all__ = ["replay_log", "export_log", "COMMAND_TOLERANCE_NM"]
+
+COMMAND_TOLERANCE_NM = 1e-9
+"""A replayed command that differs from the logged one by more than this counts as different."""
+
+
+def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: bool = False,
+               stage: str = "ground", progress: Any = None, plot: bool = True) -> dict[str, Any]:
+    """Replay ``path``; returns the JSON result (ticks, trips, max_command_difference, ...).
+
+    With ``plot``, ``plot.png`` shows the logged and the replayed commands and their difference.
+    """
+    from hopper_rt.drivers.replay import ReplayDriver
+    from hopper_rt.runtime.pipeline import build_estimator
+    from hopper_rt.safety import Supervisor
+
+    log = read_log(path)
+    rf = robot_file
+    model = HopperModel(rf.robot)
+    ctl = Controller(model, rf.controller)
+    est = build_estimator(rf.controller.estimator, rf.robot, model)
+    sup = Supervisor(rf.safety.stage(stage))
+    drv = ReplayDriver(log=log)
+    c = log.columns
+    target_col = c.get("target")
+    meta = {"replay_of": str(path), "source_meta": {k: v for k, v in log.meta.items()
+                                                    if k != "robot_file_text"},
+            "driver": "replay", "robot_file_text": rf.text}
+    out = Path(out)
+    writer = LogWriter(out, LOG_COLUMNS, meta, background=True)  # log.bin and log.csv off-CPU
+    with drv:
+        m = drv.read()
+        drv.reset_sequence()  # the first real read happens in the loop
+        y0 = float(log.q[0, 0]) if math.isfinite(log.q[0, 0]) else model.hip_height_from_foot(
+            np.array([0.0, m.q[0], m.q[1]]))
+        est.reset(y0, m.contact)
+        first_phase = int(c["phase"][0]) if "phase" in c else None
+        ctl.reset(Phase(first_phase) if first_phase in (2, 3, 4) else
+                  (Phase.LIFTOFF if m.contact else Phase.FLIGHT), m.t_s)
+        if target_col is not None:
+            t_log, targets = log.t.tolist(), target_col.tolist()
+            cursor = [0]
+
+            def target(t: float) -> float:
+                """The logged target at t (the last row with t_log <= t)."""
+                k = cursor[0]
+                if k > 0 and t_log[k] > t:  # time went back (out-of-order rows): search
+                    k = max(int(np.searchsorted(t_log, t, side="right")) - 1, 0)
+                while k + 1 < len(t_log) and t_log[k + 1] <= t:
+                    k += 1
+                cursor[0] = k
+                return targets[k]
+        else:
+            target = None
+        clock = MonotonicClock() if realtime else FakeClock()
+        rt = Runtime(drv, ctl, est, sup, writer, clock=clock, realtime=realtime, target=target)
+        stats = rt.run(ticks=len(log), progress=progress)
+    writer.close()
+    if writer.failed:
+        raise HopperError(f"{out}: the replay's log is incomplete ({writer.failed}); its "
+                          "commands cannot be compared with the input's")
+    new = read_log(out)
+    result: dict[str, Any] = {"ticks": stats.ticks, "input_log": str(path),
+                              "output_log": str(out / "log.csv")}
+    diffs = {}
+    for pre, post in (("tau_cmd", "tau_out"),):
+        for j in ("hip", "knee"):
+            for col in (f"{pre}_{j}", f"{post}_{j}"):
+                if col in c:
+                    a, b = c[col][: stats.ticks], new.columns[col][: stats.ticks]
+                    both = np.isfinite(a) & np.isfinite(b)
+                    diffs[col] = float(np.max(np.abs(a[both] - b[both]))) if both.any() else 0.0
+    result["max_command_difference"] = max(diffs.values()) if diffs else None
+    result["command_difference_by_column"] = diffs
+    if diffs:
+        # a tick differs where any compared column does (or only one of the two is NaN)
+        differs = np.zeros(stats.ticks, dtype=bool)
+        for col in diffs:
+            a, b = c[col][: stats.ticks], new.columns[col][: stats.ticks]
+            differs |= (np.abs(np.nan_to_num(a - b)) > COMMAND_TOLERANCE_NM) | (
+                np.isnan(a) != np.isnan(b))
+        bad = np.flatnonzero(differs)
+        result["differing_ticks"] = int(bad.size)
+        result["first_difference_tick"] = int(bad[0]) if bad.size else None
+        if bad.size:
+            result["first_difference_t"] = float(new.t[bad[0]])
+            if "phase" in c and math.isfinite(c["phase"][bad[0]]):
+                result["first_difference_phase"] = Phase(int(c["phase"][bad[0]])).name
+    result["trips"] = [{"tick": f.tick, "t": f.t_s, "code": f.code.name, "joint": f.joint,
+                        "value": f.value, "limit": f.limit} for f in sup.faults]
+    result["latched"] = sup.latched
+    pre = "tau_out" if "tau_out_hip" in c else "tau_cmd"
+    if plot and f"{pre}_hip" in c:
+        from hopper_rt.core.plots import plot_replay
+
+        n = stats.ticks
+        result["plot"] = str(plot_replay(
+            out / "plot.png", new.t[:n],
+            logged=np.column_stack((c[f"{pre}_hip"][:n], c[f"{pre}_knee"][:n])),
+            replayed=np.column_stack((new.columns[f"{pre}_hip"][:n],
+                                      new.columns[f"{pre}_knee"][:n])),
+            phase=np.nan_to_num(new.columns["phase"][:n]).astype(int),
+            tolerance_nm=COMMAND_TOLERANCE_NM, trips_t=[f.t_s for f in sup.faults[:20]],
+            title=f"hopper replay — {Path(path).name}: {pre} logged vs replayed"))
+    (out / "summary.json").write_text(json.dumps(result, indent=2))
+    return result
+
+
+def export_log(path: str | Path, to: str, output: str | Path | None = None,
+               progress: Any = None) -> Path:
+    """Export a log to ``csv``, ``parquet`` or ``mcap``.
+
+    CSV and Parquet get the interchange names plus tau_out_*, phase, safety_latched, y_est and
+    dy_est; MCAP (for Foxglove, :mod:`hopper_rt.mcap_export`) gets every channel of the log.
+    """
+    log = read_log(path)
+    c = log.columns
+    cols: dict[str, np.ndarray] = {"t": log.t, "q_rail": log.q[:, 0], "q_hip": log.q[:, 1],
+                                   "q_knee": log.q[:, 2], "dq_rail": log.dq[:, 0],
+                                   "dq_hip": log.dq[:, 1], "dq_knee": log.dq[:, 2],
+                                   "tau_hip": log.tau[:, 0], "tau_knee": log.tau[:, 1]}
+    for k in ("tau_cmd_hip", "tau_cmd_knee", "contact", "tau_out_hip", "tau_out_knee", "phase",
+              "safety_latched", "y_est", "dy_est"):
+        cols[k] = c[k] if k in c else np.full(len(log), np.nan)
+    src = Path(path)
+    base = src / "export" if src.is_dir() else src.with_suffix("")
+    if to == "mcap":
+        from hopper_rt.logs.mcap import write_mcap
+
+        target = Path(output) if output else base.with_name(base.name + ".mcap")
+        # every channel of the log, the measurements in SI (velocities differentiated if absent)
+        measured = {k: cols[k] for k in ("t", "q_hip", "q_knee", "dq_hip", "dq_knee",
+                                         "tau_hip", "tau_knee")}
+        if log.has_rail:
+            measured["q_rail"], measured["dq_rail"] = cols["q_rail"], cols["dq_rail"]
+        return write_mcap(target, {**c, **measured}, log.meta, progress=progress)
+    if to == "csv":
+        from hopper_rt.logs.store import write_interchange_csv
+
+        target = Path(output) if output else base.with_name(base.name + ".csv")
+        return write_interchange_csv(target, cols)
+    if to == "parquet":
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ModuleNotFoundError as err:
+            raise SystemExit("parquet export needs pyarrow: pip install pyarrow") from err
+        target = Path(output) if output else base.with_name(base.name + ".parquet")
+        table = pa.table({k: pa.array(np.asarray(v, dtype=float)) for k, v in cols.items()})
+        pq.write_table(table, target)
+        return target
+    raise ValueError(f"unknown export format '{to}' (csv or parquet)")
