@@ -9,32 +9,51 @@ Fixed order every tick:
 4. torque-rate limit;
 5. trip checks: measured torque above the threshold, position or velocity beyond the hard
    limits, encoder jump, frozen encoder under torque, stale or out-of-order data (missed
-   frames), consecutive deadline overruns, e-stop, driver fault, watchdog.
+   frames), consecutive deadline overruns, a stall longer than the stall limit, e-stop, driver
+   fault, watchdog.
 
-A trip latches: from the same tick on, both joints get 0 N m (or, with ``trip_action = damp``,
-joint damping for ``damp_s`` then 0 N m). The first fault is recorded (code, joint, value, limit,
-tick); later faults are appended. Only :meth:`Supervisor.request_reset` (an operator's rising
-edge) clears the latch, and only with zero commands, low speeds, fresh data and the e-stop
-released; the controller then needs a fresh enable. Every clamp is counted and recorded.
-Nothing that leaves :meth:`Supervisor.check` is non-finite, outside the limits, or non-zero
-after a latch (except the bounded damping of the ``damp`` action).
+A trip latches. With ``trip_action = "zero"`` both joints get 0 N m from the same tick on (thesis
+6.1). With ``"damp"`` a joint is damped (``-damp_nm_s_rad * dq``) only while its velocity is
+still trusted: finite, from a fresh frame, consistent with the velocity its positions show, not
+jumping or frozen, and not the signal that tripped; a joint that loses that trust gets 0 N m for
+good. The damping torque never adds energy (its sign is checked against the velocity from the
+positions), never exceeds the damping budget ``damp_max_nm`` nor the torque the joint had before
+the trip, falls linearly to zero over ``damp_s``, and never steps away from zero faster than the
+rate limit.
+
+The first fault is recorded (code, joint, value, limit, tick); later faults are appended. Only
+:meth:`Supervisor.request_reset` (an operator's rising edge) clears the latch, and only with zero
+commands, low speeds, fresh data and the e-stop released; the controller then needs a fresh
+enable. Every clamp is counted and recorded. Nothing that leaves :meth:`Supervisor.check` is
+non-finite, outside the limits, or (after a latch) anything but zero or that bounded damping.
+
+Each check sits between ``# check: NAME`` and ``# end check: NAME`` comments: the mutation test
+removes them one at a time and requires the tests to notice.
 """
 
 from __future__ import annotations
 
 import math
+from collections import Counter
 from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
-from hopper_rt.safety.config import StageLimits
 
 from hopper_rt.core.types import Measurement
+from hopper_rt.safety.config import StageLimits
 
-__all__ = ["TripCode", "Fault", "Clamp", "Supervisor", "RING_TICKS"]
+__all__ = ["TripCode", "Fault", "Clamp", "Supervisor", "RING_TICKS", "summarize_faults"]
 
 JOINTS = ("hip", "knee")
 RING_TICKS = 200
+
+TRUST_TOLERANCE_RAD_S = 0.5
+"""The reported velocity of a joint is trusted for damping only while it agrees with the
+velocity its positions show (finite difference over one period) within this plus
+:data:`TRUST_TOLERANCE_REL` of it (encoder quantization, drive filtering, the difference between
+a sample and a one-period average)."""
+TRUST_TOLERANCE_REL = 0.25
 
 
 class TripCode(IntEnum):
@@ -54,6 +73,13 @@ class TripCode(IntEnum):
     WATCHDOG = 11
 
 
+_UNTRUST_JOINT = (TripCode.NON_FINITE, TripCode.VELOCITY, TripCode.ENCODER_JUMP,
+                  TripCode.ENCODER_FROZEN)
+"""A fault of these codes makes its joint's velocity untrusted (no damping from it)."""
+_UNTRUST_ALL = (TripCode.STALE_DATA, TripCode.DRIVER, TripCode.WATCHDOG)
+"""A fault of these codes makes the whole frame untrusted."""
+
+
 @dataclass(frozen=True)
 class Fault:
     """One trip cause."""
@@ -70,6 +96,36 @@ class Fault:
         """JSON form."""
         return {"code": self.code.name, "joint": self.joint, "value": self.value,
                 "limit": self.limit, "tick": self.tick, "t": self.t_s, "detail": self.detail}
+
+    def describe(self) -> str:
+        """The cause in words, e.g. ``OVERRUN, 5 consecutive ticks over 1 ms``."""
+        c, j, v, lim = self.code, self.joint, self.value, self.limit
+        if c == TripCode.NON_FINITE:
+            text = f"{j} {self.detail}"
+        elif c == TripCode.TORQUE:
+            text = f"measured {j} torque {v:.1f} N m beyond {lim:g} N m"
+        elif c == TripCode.POSITION:
+            text = f"{j} at {v:.3f} rad, beyond its limit {lim:g} rad (and the braking distance)"
+        elif c == TripCode.VELOCITY:
+            text = f"{j} velocity {v:.2f} rad/s beyond {lim:g} rad/s"
+        elif c == TripCode.ENCODER_JUMP:
+            text = f"{j} encoder jumped {v:.3f} rad in one tick (limit {lim:g} rad)"
+        elif c == TripCode.ENCODER_FROZEN:
+            text = f"{j} encoder frozen for {v:.0f} ticks ({self.detail})"
+        elif c == TripCode.ESTOP:
+            text = "e-stop pressed"
+        elif c == TripCode.WATCHDOG:
+            text = "external watchdog not alive"
+        elif c == TripCode.DRIVER:
+            text = f"driver fault: {self.detail}"
+        else:
+            text = self.detail or f"value {v:g}, limit {lim:g}"
+        return f"{c.name}, {text}"
+
+
+def summarize_faults(faults: list[Fault]) -> dict[str, int]:
+    """How many faults of each code (a flood of one code collapses to one count)."""
+    return dict(Counter(f.code.name for f in faults))
 
 
 @dataclass(frozen=True)
@@ -88,7 +144,8 @@ class Supervisor:
 
     Args:
         limits: the stage's limits.
-        period_s: control period (for the rate limit and damping time).
+        period_s: control period (for the rate limit, the damping time and the velocity from
+            positions).
         max_records: clamps kept in memory (all are counted).
     """
 
@@ -111,6 +168,10 @@ class Supervisor:
         self._overruns = 0
         self._reset_prev = False
         self.needs_enable = False
+        self._trusted = [True, True]
+        """Per joint: its velocity is still trusted for damping (after a trip)."""
+        self._pre_trip = [0.0, 0.0]
+        """|torque| of each joint on the tick before the trip."""
         self.ring = np.zeros((RING_TICKS, 12))
         """Last ticks: t, q(2), dq(2), tau_meas(2), cmd(2), out(2), lateness."""
         self.ring_pos = 0
@@ -118,13 +179,25 @@ class Supervisor:
 
     # --- latch ----------------------------------------------------------------------------------
     def trip(self, code: TripCode, joint: str, value: float, limit: float, t_s: float,
-             detail: str = "") -> None:
+             detail: str = "", tick: int | None = None) -> None:
         """Record a fault and latch (the first fault is kept first)."""
-        self.faults.append(Fault(code, joint, float(value), float(limit), self.tick, t_s, detail))
+        tick = self.tick if tick is None else tick
+        self.faults.append(Fault(code, joint, float(value), float(limit), tick, t_s, detail))
+        if code in _UNTRUST_ALL:
+            self._trusted[0] = self._trusted[1] = False
+        elif code in _UNTRUST_JOINT and joint in JOINTS:
+            self._trusted[JOINTS.index(joint)] = False
         if not self.latched:
             self.latched = True
-            self.latch_tick = self.tick
+            self.latch_tick = tick
+            self._pre_trip[0] = abs(self._prev_out[0])
+            self._pre_trip[1] = abs(self._prev_out[1])
             self.dumps.append(self.ring_snapshot())
+
+    def report_driver_fault(self, detail: str, t_s: float) -> None:
+        """A driver failure found after this tick's :meth:`check` (a failed write): it trips on
+        the tick it happened, not when the next read comes back."""
+        self.trip(TripCode.DRIVER, "-", 1, 0, t_s, detail, tick=max(self.tick - 1, 0))
 
     @property
     def first_fault(self) -> Fault | None:
@@ -153,7 +226,17 @@ class Supervisor:
             self._overruns = 0
             self._frozen = [0, 0]
             self._prev_out[0] = self._prev_out[1] = 0.0
+            self._trusted = [True, True]
         return ok
+
+    def hold(self) -> None:
+        """Zero torque until :meth:`enable` (the runtime's warm-up ticks)."""
+        self.needs_enable = True
+
+    def enable(self) -> None:
+        """The fresh enable that must follow a reset (or a warm-up)."""
+        if not self.latched:
+            self.needs_enable = False
 
     def ring_snapshot(self) -> np.ndarray:
         """The ring buffer in time order (oldest first)."""
@@ -170,7 +253,8 @@ class Supervisor:
     # --- per tick -------------------------------------------------------------------------------
     def check(self, meas: Measurement, command: np.ndarray, *, missed_frames: int = 0,
               stale_ticks: int = 0, out_of_order: bool = False, overrun: bool = False,
-              lateness_s: float = 0.0, watchdog_ok: bool = True) -> np.ndarray:
+              lateness_s: float = 0.0, watchdog_ok: bool = True,
+              stall_s: float = 0.0) -> np.ndarray:
         """Supervise one tick; returns the torque to send (preallocated array).
 
         Args:
@@ -181,19 +265,24 @@ class Supervisor:
                 with asynchronous PLC and PC clocks; more than ``max_missed_frames`` is a
                 stalled stream).
             out_of_order: the sequence number went backwards.
-            overrun: this tick missed its deadline.
+            overrun: the previous tick missed its deadline.
             lateness_s: start lateness of this tick (logged in the ring buffer).
             watchdog_ok: the external watchdog (e.g. PLC heartbeat echo) is alive.
+            stall_s: how much later than one period after the previous tick this one started
+                [s] (the loop stalled, or the previous tick took that long).
         """
         lim = self.limits
         t = meas.t_s
+        dt = self.period_s
         # Plain floats from here on: per-element numpy access costs more than these checks.
         q0, q1 = meas.q.tolist()
         v0, v1 = meas.dq.tolist()
         m0, m1 = meas.tau_nm.tolist()
         c0, c1 = float(command[0]), float(command[1])
-        # 1. finite values (one sum is finite only if every term is)
         finite = True
+        cmd0, cmd1 = c0, c1
+        # 1. finite values (one sum is finite only if every term is)
+        # check: finite
         if not math.isfinite(q0 + q1 + v0 + v1 + m0 + m1 + c0 + c1):
             for j, values in ((0, (q0, v0, m0, c0)), (1, (q1, v1, m1, c1))):
                 for name, x in zip(("q", "dq", "tau", "command"), values, strict=True):
@@ -202,6 +291,7 @@ class Supervisor:
                         finite = False
         cmd0 = c0 if math.isfinite(c0) else 0.0
         cmd1 = c1 if math.isfinite(c1) else 0.0
+        # end check: finite
         qs, vs, ms, outs = (q0, q1), (v0, v1), (m0, m1), [cmd0, cmd1]
         # 2. envelope
         lims = (lim.hip_rad, lim.knee_rad)
@@ -211,10 +301,14 @@ class Supervisor:
             for j in (0, 1):
                 lo, hi = lims[j]
                 x, v, u = qs[j], vs[j], outs[j]
+                # check: envelope_limit
                 if x >= hi and u > 0.0 or x <= lo and u < 0.0:
                     self._clamp("envelope", j, u, 0.0)
                     outs[j] = 0.0
-                elif d > 0.0:
+                    continue
+                # end check: envelope_limit
+                # check: envelope_brake
+                if d > 0.0:
                     # allowed speed towards a limit falls linearly to zero at it
                     room_hi, room_lo = hi - x, x - lo
                     if v > 0.0 and room_hi < d and v > vmax * room_hi / d and u > 0.0:
@@ -223,39 +317,57 @@ class Supervisor:
                     elif v < 0.0 and room_lo < d and -v > vmax * room_lo / d and u < 0.0:
                         self._clamp("envelope", j, u, 0.0)
                         outs[j] = 0.0
+                # end check: envelope_brake
         # 3. torque clamp
         tl = lim.torque_limit_nm
+        # check: torque_clamp
         for j in (0, 1):
             u = outs[j]
             if u > tl or u < -tl:
                 self._clamp("torque", j, u, tl)
                 outs[j] = tl if u > 0 else -tl
+        # end check: torque_clamp
         # 4. rate limit
-        step = lim.rate_limit_nm_s * self.period_s
+        step = lim.rate_limit_nm_s * dt
         prev_out = self._prev_out
+        # check: rate_limit
         for j in (0, 1):
             p = prev_out[j]
             d = outs[j] - p
             if d > step or d < -step:
                 self._clamp("rate", j, outs[j], step)
                 outs[j] = p + (step if d > 0 else -step)
+        # end check: rate_limit
         # 5. trips
+        v_pos = [math.nan, math.nan]
+        """Velocity from the positions over the last period (for the damping's trust)."""
+        fresh = stale_ticks == 0 and missed_frames == 0 and not out_of_order
         if finite:
             for j in (0, 1):
                 x, v, tau = qs[j], vs[j], ms[j]
                 lo, hi = lims[j]
+                # check: trip_torque
                 if abs(tau) > lim.trip_torque_nm:
                     self.trip(TripCode.TORQUE, JOINTS[j], tau, lim.trip_torque_nm, t)
+                # end check: trip_torque
+                # check: trip_position
                 if x > hi + lim.brake_distance_rad or x < lo - lim.brake_distance_rad:
                     self.trip(TripCode.POSITION, JOINTS[j], x, hi if x > hi else lo, t)
+                # end check: trip_position
+                # check: trip_velocity
                 if abs(v) > lim.velocity_limit_rad_s:
                     self.trip(TripCode.VELOCITY, JOINTS[j], v, lim.velocity_limit_rad_s, t)
+                # end check: trip_velocity
                 prev = self._prev_q[j]
                 if math.isfinite(prev):
                     step_q = abs(x - prev)
+                    if fresh:
+                        v_pos[j] = (x - prev) / dt
                     bound = lim.encoder_jump_rad * (1 + max(missed_frames, 0))  # per frame
+                    # check: trip_encoder_jump
                     if step_q > bound:
                         self.trip(TripCode.ENCODER_JUMP, JOINTS[j], step_q, bound, t)
+                    # end check: trip_encoder_jump
                     # Frozen: the count does not move although the drive reports speed, or the
                     # torque swings (a static hold under load is not frozen: quantized
                     # encoders repeat there too).
@@ -265,41 +377,71 @@ class Supervisor:
                         self._frozen[j] += 1
                         inconsistent = (abs(v) > lim.frozen_speed_rad_s
                                         or abs(tau - self._frozen_tau[j]) > lim.frozen_torque_nm)
+                        # check: trip_frozen
                         if self._frozen[j] >= lim.frozen_ticks and inconsistent:
                             self.trip(TripCode.ENCODER_FROZEN, JOINTS[j], self._frozen[j],
                                       lim.frozen_ticks, t,
                                       f"reported speed {v:.3f} rad/s, torque {tau:.1f} N m")
+                        # end check: trip_frozen
                     else:
                         self._frozen[j] = 0
                 self._prev_q[j] = x
+        else:
+            for j in (0, 1):  # a non-finite position has no successor to compare with
+                self._prev_q[j] = qs[j] if math.isfinite(qs[j]) else math.nan
+        # check: trip_missed_frames
         if missed_frames > lim.max_missed_frames:
             self.trip(TripCode.STALE_DATA, "-", missed_frames, lim.max_missed_frames, t,
                       "missed frames")
+        # end check: trip_missed_frames
+        # check: trip_stale
         if stale_ticks > lim.max_missed_frames:
             self.trip(TripCode.STALE_DATA, "-", stale_ticks, lim.max_missed_frames, t,
                       "the same frame again: stream stalled")
+        # end check: trip_stale
+        # check: trip_out_of_order
         if out_of_order:
             self.trip(TripCode.STALE_DATA, "-", meas.seq, 0, t, "sequence went backwards")
+        # end check: trip_out_of_order
         self._overruns = self._overruns + 1 if overrun else 0
+        # check: trip_overrun
         if self._overruns >= lim.overrun_trip_ticks:
-            self.trip(TripCode.OVERRUN, "-", self._overruns, lim.overrun_trip_ticks, t)
+            self.trip(TripCode.OVERRUN, "-", self._overruns, lim.overrun_trip_ticks, t,
+                      f"{self._overruns} consecutive ticks over {dt * 1e3:g} ms")
+        # end check: trip_overrun
+        # check: trip_stall
+        if stall_s > lim.stall_limit_s:
+            self.trip(TripCode.OVERRUN, "-", stall_s, lim.stall_limit_s, t,
+                      f"the loop stalled {stall_s * 1e3:.1f} ms (stall limit "
+                      f"{lim.stall_limit_s * 1e3:g} ms): the last command was held that long")
+        # end check: trip_stall
+        # check: trip_estop
         if meas.estop:
             self.trip(TripCode.ESTOP, "-", 1, 0, t)
+        # end check: trip_estop
+        # check: trip_driver
         if meas.fault:
             self.trip(TripCode.DRIVER, "-", 1, 0, t, meas.fault)
+        # end check: trip_driver
+        # check: trip_watchdog
         if not watchdog_ok:
             self.trip(TripCode.WATCHDOG, "-", 1, 0, t)
+        # end check: trip_watchdog
         # latch action
         o0, o1 = outs
         if self.latched:
-            since = (self.tick - self.latch_tick) * self.period_s
-            if (lim.trip_action == "damp" and since < lim.damp_s and finite):
-                o0 = max(-tl, min(tl, -lim.damp_nm_s_rad * v0))
-                o1 = max(-tl, min(tl, -lim.damp_nm_s_rad * v1))
-            else:
-                o0 = o1 = 0.0
-        elif self.needs_enable:
             o0 = o1 = 0.0
+            # check: latch_damp
+            since = (self.tick - self.latch_tick) * dt
+            if lim.trip_action == "damp" and since < lim.damp_s:
+                decay = 1.0 - since / lim.damp_s
+                o0, o1 = (self._damp(j, qs[j], vs[j], v_pos[j], fresh and watchdog_ok
+                                     and not meas.fault, decay, step) for j in (0, 1))
+            # end check: latch_damp
+        elif self.needs_enable:
+            # check: needs_enable
+            o0 = o1 = 0.0
+            # end check: needs_enable
         prev_out[0] = o0
         prev_out[1] = o1
         out = self.out
@@ -311,7 +453,31 @@ class Supervisor:
         self.tick += 1
         return out
 
-    def enable(self) -> None:
-        """The fresh enable that must follow a reset."""
-        if not self.latched:
-            self.needs_enable = False
+    def _damp(self, j: int, x: float, v: float, v_pos: float, fresh: bool, decay: float,
+              step: float) -> float:
+        """The damping torque of joint ``j`` after a trip (see the module docstring)."""
+        lim = self.limits
+        # check: damp_trust
+        tol = TRUST_TOLERANCE_RAD_S + TRUST_TOLERANCE_REL * abs(v)
+        if not (fresh and math.isfinite(x) and math.isfinite(v) and math.isfinite(v_pos)
+                and abs(v - v_pos) <= tol):
+            self._trusted[j] = False
+        if not self._trusted[j]:
+            return 0.0
+        # end check: damp_trust
+        u = -lim.damp_nm_s_rad * v
+        # check: damp_energy
+        if u * v_pos > 0.0 or v * v_pos <= 0.0:
+            return 0.0  # it would push along the motion the positions show
+        # end check: damp_energy
+        # check: damp_bound
+        bound = min(lim.damp_max_nm, self._pre_trip[j]) * decay
+        u = max(-bound, min(bound, u))
+        # end check: damp_bound
+        p = self._prev_out[j]
+        # check: damp_rate
+        towards_zero = u * p >= 0.0 and abs(u) <= abs(p)
+        if not towards_zero:
+            u = max(p - step, min(p + step, u))
+        # end check: damp_rate
+        return u

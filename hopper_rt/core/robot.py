@@ -41,15 +41,15 @@ JOINTS = ("rail", "hip", "knee")
 class Geometry:
     """Segment lengths [m]."""
 
-    upper_length_m: float = field(unit="m", gt=0.0, max=5.0)
-    lower_length_m: float = field(unit="m", gt=0.0, max=5.0)
+    upper_length_m: float = field(unit="m", min=0.02, max=2.0)
+    lower_length_m: float = field(unit="m", min=0.02, max=2.0)
 
 
 @dataclass(frozen=True)
 class Body:
     """The hip base: everything that slides on the rail with the hip axis."""
 
-    mass_kg: float = field(unit="kg", gt=0.0)
+    mass_kg: float = field(unit="kg", gt=0.0, max=500.0)
 
 
 @dataclass(frozen=True)
@@ -62,19 +62,19 @@ class Link:
     as in a URDF.
     """
 
-    mass_kg: float = field(unit="kg", gt=0.0)
-    inertia_com_kg_m2: float = field(unit="kg m^2", min=0.0)
-    com_from_joint_m: float = field(unit="m", min=-5.0, max=5.0)
+    mass_kg: float = field(unit="kg", gt=0.0, max=100.0)
+    inertia_com_kg_m2: float = field(unit="kg m^2", min=0.0, max=50.0)
+    com_from_joint_m: float = field(unit="m", min=-2.0, max=2.0)
 
 
 @dataclass(frozen=True)
 class Actuator:
     """Hip and knee actuators (identical), all figures at the actuator output."""
 
-    clutch_slip_torque_nm: float = field(unit="N m", gt=0.0)
-    speed_limit_rpm: float = field(unit="rpm", gt=0.0)
-    inertia_kg_m2: float = field(unit="kg m^2", min=0.0)
-    gear_ratio: float = field(unit="-", gt=0.0)
+    clutch_slip_torque_nm: float = field(unit="N m", gt=0.0, max=5000.0)
+    speed_limit_rpm: float = field(unit="rpm", gt=0.0, max=20000.0)
+    inertia_kg_m2: float = field(unit="kg m^2", min=0.0, max=50.0)
+    gear_ratio: float = field(unit="-", gt=0.0, max=1000.0)
     kind: str = field("series_clutched", choices=("series_clutched", "qdd"))
 
 
@@ -139,6 +139,14 @@ class RobotConfig:
     calibration: Calibration = field(default_factory=Calibration)
     description: str = ""
     gravity_m_s2: float = field(9.81, unit="m/s^2", gt=0.0, max=20.0)
+
+    def __post_init__(self) -> None:
+        for seg, length in (("upper_leg", self.geometry.upper_length_m),
+                            ("lower_leg", self.geometry.lower_length_m)):
+            com = getattr(self, seg).com_from_joint_m
+            if abs(com) > length:
+                raise ValueError(f"{seg}.com_from_joint_m: {com} m puts the centre of mass "
+                                 f"beyond the segment's length {length} m")
 
     @property
     def total_mass_kg(self) -> float:

@@ -49,7 +49,8 @@ def load_robot(name: str | None = None, path: str | Path | None = None) -> Robot
     """Load a built-in robot by ``name`` or a robot file by ``path``.
 
     Raises:
-        ModelFileError: the file is malformed (the message names file and key).
+        ModelFileError: the file is malformed or not text (the message names file and key), or
+            a safety limit is outside the robot's ratings.
         FileNotFoundError: no such file or built-in robot.
     """
     if (name is None) == (path is None):
@@ -64,7 +65,13 @@ def load_robot(name: str | None = None, path: str | Path | None = None) -> Robot
         where = f"hopper_rt/robots/{name}.toml"
     else:
         where = str(path)
-        text = Path(path).read_text(encoding="utf-8")  # type: ignore[arg-type]
+        raw = Path(path).read_bytes()  # type: ignore[arg-type]
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as err:
+            raise ModelFileError(where, "<file>", f"not a UTF-8 text file (byte {err.start}: "
+                                 f"{raw[err.start:err.start + 1]!r}); a robot file is TOML "
+                                 "text") from None
     return parse_robot(text, where)
 
 
@@ -79,7 +86,13 @@ def parse_robot(text: str, where: str) -> RobotFile:
     robot = from_table(RobotConfig, robot_table, where)
     validate_effects(robot.effects, where)
     controller = from_table(ControllerConfig, controller_table, where, "controller")
+    if not safety_table:
+        raise ModelFileError(where, "safety", "missing required tables [safety.dummy], "
+                             "[safety.one_actuator], [safety.hanging], [safety.ground] (the "
+                             "limits of each bring-up stage; copy them from a built-in robot "
+                             "file and set them for this robot)")
     safety = from_table(SafetyConfig, safety_table, where, "safety")
+    safety.check_ratings(robot, where)
     return RobotFile(robot=robot, controller=controller, path=where, text=text, safety=safety)
 
 
