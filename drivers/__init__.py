@@ -1,7 +1,8 @@
 """Drivers: the transports between the runtime and a rig, chosen by name, imported lazily.
 
-``open_driver("sim", ...)`` imports only the simulated rig; ``pyads`` is imported only when the
-ADS driver is used, ``can``/``moteus`` only for the CAN driver.
+``driver_class("sim")`` imports only the simulated rig's module; ``pyads`` is imported only when
+the ADS driver connects, ``can``/``moteus`` only when the CAN driver opens. Each driver class
+adds its own command-line options (``add_args``) and builds itself from them (``from_args``).
 """
 
 from __future__ import annotations
@@ -9,9 +10,10 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from hopper_rt.drivers.base import Driver, DriverError, DriverTimeout, StaleData
+from hopper_rt.drivers.base import Driver, DriverError, DriverTimeout, Plant, StaleData
 
-__all__ = ["Driver", "DriverError", "DriverTimeout", "StaleData", "DRIVERS", "open_driver"]
+__all__ = ["Driver", "DriverError", "DriverTimeout", "StaleData", "Plant", "DRIVERS",
+           "driver_class", "open_driver"]
 
 DRIVERS: dict[str, tuple[str, str]] = {
     "sim": ("hopper_rt.drivers.sim", "SimDriver"),
@@ -23,8 +25,8 @@ DRIVERS: dict[str, tuple[str, str]] = {
 """Driver name -> (module, class)."""
 
 
-def open_driver(name: str, **kwargs: Any) -> Driver:
-    """Instantiate (not yet open) the driver ``name`` with ``kwargs``."""
+def driver_class(name: str) -> type[Driver]:
+    """The driver class registered as ``name`` (its module imported now)."""
     if name not in DRIVERS:
         raise DriverError(f"unknown driver '{name}'; available: {sorted(DRIVERS)}")
     module, cls = DRIVERS[name]
@@ -32,4 +34,10 @@ def open_driver(name: str, **kwargs: Any) -> Driver:
         mod = importlib.import_module(module)
     except ModuleNotFoundError as err:
         raise DriverError(f"driver '{name}' is not available here: {err}") from err
-    return getattr(mod, cls)(**kwargs)
+    return getattr(mod, cls)
+
+
+def open_driver(name: str, **kwargs: Any) -> Driver:
+    """Instantiate (not yet open) the driver ``name`` with ``kwargs`` (an unknown keyword is a
+    TypeError naming it: a misspelled option is never ignored)."""
+    return driver_class(name)(**kwargs)

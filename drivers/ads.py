@@ -15,19 +15,28 @@ change, i.e. an online change on the PLC).
 
 from __future__ import annotations
 
+import argparse
 import ctypes
 import time
 from typing import Any
 
 import numpy as np
-import pyads
-from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
-from hopper_rt.drivers.base import Driver, DriverError, DriverTimeout
-from pyads.constants import ADSIGRP_SYM_VALBYHND
 
 from hopper_rt.core.types import Command, Measurement
+from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
+from hopper_rt.drivers.base import Driver, DriverError, DriverTimeout
 
-__all__ = ["AdsDriver", "ads_error"]
+__all__ = ["AdsDriver", "ads_error", "ADS_TCP_PORT"]
+
+ADS_TCP_PORT = 48898
+"""The ADS/TCP port of a TwinCAT router (and of pyads's test server)."""
+
+
+def _pyads() -> Any:
+    """pyads, imported on first use (so the command line does not load it)."""
+    import pyads
+
+    return pyads
 
 _ADS_ERRORS = {
     6: "target port not found (is the PLC runtime on AMS port {port} running?)",
@@ -60,17 +69,24 @@ class AdsDriver(Driver):
         port: AMS port of the PLC runtime (851 for TwinCAT 3).
         timeout_ms: ADS timeout.
         torque_limit_nm: the PLC-side clamp sent with every command.
+        tcp_port: the ADS/TCP port of the PLC's router (48898; an emulated PLC may serve on
+            another, e.g. an ephemeral one).
     """
 
     name = "ads"
 
     def __init__(self, net_id: str = "127.0.0.1.1.1", ip: str = "127.0.0.1", port: int = 851,
-                 timeout_ms: int = 50, torque_limit_nm: float = 270.0, **_: Any) -> None:
+                 timeout_ms: int = 50, torque_limit_nm: float = 270.0,
+                 tcp_port: int = ADS_TCP_PORT) -> None:
         super().__init__()
         self.net_id, self.ip, self.port = net_id, ip, port
+        self.tcp_port = tcp_port
         self.timeout_ms = timeout_ms
         self.torque_limit_nm = torque_limit_nm
-        self.conn: pyads.Connection | None = None
+        self.conn: Any = None
+        """The ``pyads.Connection`` while connected."""
+        self._ADSError: type[Exception] = DriverError  # pyads.ADSError once connected
+        self._VALBYHND = 0
         self.heartbeat = 0
         self._enable_sent = False
         self._backoff_s = 0.1
@@ -82,18 +98,49 @@ class AdsDriver(Driver):
         self.handles: dict[str, int] = {}
         self.fault = ""
 
+    @classmethod
+    def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
+        """The PLC's address and the ADS timeout."""
+        g = parser.add_argument_group("ADS (Beckhoff PLC)")
+        g.add_argument("--ams-net-id", default="127.0.0.1.1.1", help="AMS net id of the PLC")
+        g.add_argument("--ads-ip", default="127.0.0.1", help="IP address of the PLC")
+        g.add_argument("--ads-port", type=int, default=851, help="AMS port (TwinCAT 3: 851)")
+        g.add_argument("--ads-tcp-port", type=int, default=ADS_TCP_PORT,
+                       help=f"ADS/TCP port of the PLC's router (default {ADS_TCP_PORT})")
+        g.add_argument("--ads-timeout-ms", type=int, default=50, help="ADS timeout [ms]")
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> AdsDriver:
+        """The PLC driver; the PLC clamps to the stage's torque limit."""
+        return cls(net_id=args.ams_net_id, ip=args.ads_ip, port=args.ads_port,
+                   timeout_ms=args.ads_timeout_ms, torque_limit_nm=limits.torque_limit_nm,
+                   tcp_port=args.ads_tcp_port)
+
     def _ctx(self) -> dict[str, Any]:
         return {"port": self.port, "net_id": self.net_id, "gvl": GVL,
                 "timeout_ms": self.timeout_ms}
 
     def _connect(self) -> None:
-        self.conn = pyads.Connection(self.net_id, self.port, self.ip)
+        pyads = _pyads()
+        self._ADSError = pyads.ADSError
+        self._VALBYHND = pyads.constants.ADSIGRP_SYM_VALBYHND
+        host = self.ip if self.tcp_port == ADS_TCP_PORT else f"{self.ip}:{self.tcp_port}"
+        self.conn = pyads.Connection(self.net_id, self.port, host)
         try:
             self.conn.open()
             self.conn.set_timeout(self.timeout_ms)
             self._acquire_handles()
-        except pyads.ADSError as err:
+        except self._ADSError as err:
+            self._drop_connection()
             raise ads_error(err, **self._ctx()) from err
+
+    def _drop_connection(self) -> None:
+        try:
+            if self.conn is not None:
+                self.conn.close()
+        except Exception:  # noqa: BLE001 - already broken
+            pass
+        self.conn = None
 
     def _acquire_handles(self) -> None:
         assert self.conn is not None
@@ -124,9 +171,9 @@ class AdsDriver(Driver):
                 if self.conn is None:
                     return  # the connection broke: read() reports it as a fault
                 try:
-                    raw = self.conn.read(ADSIGRP_SYM_VALBYHND, self.handles["stState"],
+                    raw = self.conn.read(self._VALBYHND, self.handles["stState"],
                                          self._state_t, return_ctypes=True)
-                except pyads.ADSError as err:
+                except self._ADSError as err:
                     self._lost(err)
                     return
                 if not STATE.struct.unpack(bytes(raw))[10]:  # bWatchdogTripped
@@ -140,20 +187,15 @@ class AdsDriver(Driver):
             try:
                 for h in self.handles.values():
                     self.conn.release_handle(h)
-            except pyads.ADSError:
+            except self._ADSError:
                 pass
             self.conn.close()
             self.conn = None
 
     def _lost(self, err: Exception) -> None:
-        self.fault = str(ads_error(err, **self._ctx()) if isinstance(err, pyads.ADSError)
+        self.fault = str(ads_error(err, **self._ctx()) if isinstance(err, self._ADSError)
                          else err)
-        try:
-            if self.conn is not None:
-                self.conn.close()
-        except Exception:  # noqa: BLE001 - already broken
-            pass
-        self.conn = None
+        self._drop_connection()
         self._next_retry = time.monotonic() + self._backoff_s
         self._backoff_s = min(2.0, self._backoff_s * 2)
 
@@ -169,12 +211,12 @@ class AdsDriver(Driver):
                 m.fault = f"connection lost: {self.fault}"
                 return m
         try:
-            raw = self.conn.read(ADSIGRP_SYM_VALBYHND, self.handles["stState"],
+            raw = self.conn.read(self._VALBYHND, self.handles["stState"],
                                  self._state_t, return_ctypes=True)
-        except pyads.ADSError as err:
+        except self._ADSError as err:
             if getattr(err, "err_code", None) == 1809:  # online change: new handles
                 self._acquire_handles()
-                raw = self.conn.read(ADSIGRP_SYM_VALBYHND, self.handles["stState"],
+                raw = self.conn.read(self._VALBYHND, self.handles["stState"],
                                      self._state_t, return_ctypes=True)
             else:
                 self._lost(err)
@@ -206,10 +248,10 @@ class AdsDriver(Driver):
         data = CMD.struct.pack(self.heartbeat, enable, 0, float(command.tau_nm[0]),
                                float(command.tau_nm[1]), 0.0, 0.0, self.torque_limit_nm)
         try:
-            self.conn.write(ADSIGRP_SYM_VALBYHND, self.handles["stCmd"],
+            self.conn.write(self._VALBYHND, self.handles["stCmd"],
                             self._cmd_t.from_buffer_copy(data), self._cmd_t)
             self._enable_sent = self._enable_sent or enable
-        except pyads.ADSError as err:
+        except self._ADSError as err:
             self._lost(err)
 
     def drain_ring(self) -> np.ndarray:
@@ -218,9 +260,9 @@ class AdsDriver(Driver):
             return np.zeros((0, len(SAMPLE.fields)))
         # the write index first, then the ring: every slot below the index is then complete
         state = STATE.struct.unpack(bytes(self.conn.read(
-            ADSIGRP_SYM_VALBYHND, self.handles["stState"], self._state_t,
+            self._VALBYHND, self.handles["stState"], self._state_t,
             return_ctypes=True)))
-        raw = bytes(self.conn.read(ADSIGRP_SYM_VALBYHND, self.handles["aRing"],
+        raw = bytes(self.conn.read(self._VALBYHND, self.handles["aRing"],
                                    self._ring_t, return_ctypes=True))
         written = int(state[-1])
         start = max(self._ring_read, written - RING_SIZE)

@@ -3,19 +3,54 @@
 The base class does the shared work once: sequence-number checks (gaps are missed frames,
 repeats or decreases are out-of-order data), state tracking, idempotent close, the context
 manager. Subclasses implement the transport in ``_open``, ``_read_into``, ``_write`` and
-``_close``. Units at this boundary are SI at the actuator output; conversions (gear ratio,
-revolutions) happen inside the subclass, at the driver edge.
+``_close``, and their command-line options in :meth:`Driver.add_args` /
+:meth:`Driver.from_args` (as moteus transports do). Units at this boundary are SI at the
+actuator output; conversions (gear ratio, revolutions) happen inside the subclass, at the driver
+edge. A driver whose device has no clock of its own stamps its samples with the runtime's
+:class:`~hopper_rt.core.clock.Clock` (:meth:`Driver.use_clock`).
+
+:class:`Plant` is what a simulated rig offers a driver (the hybrid simulator, the bring-up
+levers): reset, one step per control period, the measurement and the true state.
 """
 
 from __future__ import annotations
 
+import argparse
+import math
 from abc import ABC, abstractmethod
-from typing import Any
+from typing import Any, Protocol
 
+import numpy as np
+
+from hopper_rt.core.clock import Clock, MonotonicClock
 from hopper_rt.core.errors import HopperError
 from hopper_rt.core.types import Command, Measurement
 
-__all__ = ["Driver", "DriverError", "DriverTimeout", "StaleData"]
+__all__ = ["Driver", "DriverError", "DriverTimeout", "StaleData", "Plant"]
+
+
+class Plant(Protocol):
+    """A simulated rig behind a driver.
+
+    Attributes:
+        q: the true generalized positions (the rail first when it has one).
+        v: the true generalized velocities.
+        measurement: what its sensors show now (filled in place by :meth:`step`).
+        external_torque: hip/knee torques from outside (an operator's hand) [N m].
+    """
+
+    q: np.ndarray
+    v: np.ndarray
+    measurement: Measurement
+    external_torque: np.ndarray
+
+    def reset(self, q: np.ndarray) -> None:
+        """Place the plant at rest at ``q``."""
+        ...
+
+    def step(self, tau_cmd_nm: np.ndarray) -> Measurement:
+        """Advance one control period with the hip/knee torques ``tau_cmd_nm``."""
+        ...
 
 
 class DriverError(HopperError, RuntimeError):
@@ -44,6 +79,8 @@ class Driver(ABC):
     name = "base"
 
     def __init__(self) -> None:
+        self.clock: Clock = MonotonicClock()
+        """Time source for samples without a device clock (the runtime injects its own)."""
         self.measurement = Measurement()
         self.is_open = False
         self._closed = False
@@ -57,6 +94,34 @@ class Driver(ABC):
         """A :class:`hopper_rt.robot.Calibration` applied to every measured position (zero
         offset and encoder sign relative to the torque direction)."""
         self.went_back = False
+
+    # --- command line ---------------------------------------------------------------------------
+    @classmethod
+    def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
+        """Add this driver's command-line options (an argument group of its own)."""
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> Driver:
+        """The driver configured from the parsed options, the robot file and the stage limits.
+
+        Raises:
+            DriverError: this driver cannot be built from the command line.
+        """
+        raise DriverError(f"driver '{cls.name}' has no command-line construction")
+
+    # --- life cycle -----------------------------------------------------------------------------
+    def use_clock(self, clock: Clock) -> None:
+        """Stamp samples that have no device time with ``clock`` (the runtime's)."""
+        self.clock = clock
+
+    def truth(self) -> tuple[float, float]:
+        """The rail height and speed of the plant at the last read [m, m/s] (what a simulated
+        rig knows and a real one does not: the rail encoder if any, else NaN)."""
+        return self.measurement.q_rail_m, math.nan
+
+    def ticks_available(self) -> int | None:
+        """How many ticks the source holds (a recorded log); None: it runs as long as asked."""
+        return None
 
     def open(self) -> Driver:
         """Connect. Returns self."""

@@ -3,7 +3,8 @@
 ``FaultInjector(inner, faults)`` passes everything through except what the active
 :class:`FaultSpec` changes: dropped frames (a sequence gap), delayed frames (the previous sample
 again), the stream stopping, NaN/inf values, an encoder jump, a frozen encoder, a replayed
-sequence, slow ticks (the injected clock advances) and driver exceptions.
+sequence, slow ticks or one long stall (the injected clock advances), driver exceptions on
+read and failed writes.
 """
 
 from __future__ import annotations
@@ -11,16 +12,14 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
-from typing import Any
-
-from hopper_rt.drivers.base import Driver, DriverError
-
+from hopper_rt.core.clock import Clock, FakeClock
 from hopper_rt.core.types import Command, Measurement
+from hopper_rt.drivers.base import Driver, DriverError
 
 __all__ = ["FaultSpec", "FaultInjector", "FAULT_KINDS"]
 
 FAULT_KINDS = ("drop", "delay", "stream_stop", "nan", "inf", "encoder_jump", "frozen_encoder",
-               "sequence_replay", "slow_tick", "exception", "estop")
+               "sequence_replay", "slow_tick", "exception", "write_exception", "estop")
 
 
 @dataclass(frozen=True)
@@ -32,7 +31,8 @@ class FaultSpec:
         tick: first tick it acts on.
         ticks: how many ticks it lasts (stream_stop, frozen_encoder, slow_tick, delay).
         joint: 0 (hip) or 1 (knee) where it matters.
-        value: size (frames dropped, jump in rad, slow-tick length in s).
+        value: size (frames dropped, jump in rad, slow-tick length in s: one tick of 2 s is a
+            stall).
     """
 
     kind: str
@@ -49,7 +49,7 @@ class FaultSpec:
 class FaultInjector(Driver):
     """Wraps ``inner`` and applies ``faults``; ``clock`` (a FakeClock) is advanced by slow ticks."""
 
-    def __init__(self, inner: Driver, faults: list[FaultSpec], clock: Any = None) -> None:
+    def __init__(self, inner: Driver, faults: list[FaultSpec], clock: FakeClock | None = None) -> None:
         super().__init__()
         for f in faults:
             if f.kind not in FAULT_KINDS:
@@ -57,11 +57,24 @@ class FaultInjector(Driver):
         self.name = f"faults({inner.name})"
         self.inner = inner
         self.faults = faults
-        self.clock = clock
+        self.fake_clock = clock
         self.k = 0
         self._prev: Measurement | None = None
         self._frozen_q: tuple[float, float] | None = None
         self._seq_offset = 0
+
+    def use_clock(self, clock: Clock) -> None:
+        """The inner driver stamps with the runtime's clock too."""
+        super().use_clock(clock)
+        self.inner.use_clock(clock)
+
+    def truth(self) -> tuple[float, float]:
+        """The inner driver's plant state."""
+        return self.inner.truth()
+
+    def ticks_available(self) -> int | None:
+        """The inner driver's."""
+        return self.inner.ticks_available()
 
     def _open(self) -> None:
         self.inner.open()
@@ -107,14 +120,11 @@ class FaultInjector(Driver):
         return m
 
     def _write(self, command: Command) -> None:
+        k = self.k
+        self.k += 1
+        if any(f.kind == "write_exception" and f.active(k) for f in self.faults):
+            raise DriverError(f"injected write failure at tick {k}")
         self.inner.write(command)
         for f in self.faults:
-            if f.kind == "slow_tick" and f.active(self.k) and self.clock is not None:
-                self.clock.advance(int((f.value or 3e-3) * 1e9))
-        self.k += 1
-
-    def __getattr__(self, name: str) -> Any:
-        # expose the inner driver's extras (e.g. the simulator of the sim driver)
-        if name == "inner":
-            raise AttributeError(name)
-        return getattr(self.inner, name)
+            if f.kind == "slow_tick" and f.active(k) and self.fake_clock is not None:
+                self.fake_clock.advance(int((f.value or 3e-3) * 1e9))

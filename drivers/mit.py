@@ -6,15 +6,76 @@ kp 12 bit, kd 12 bit, feed-forward torque 12 bit, each mapped linearly onto its 
 (6 bytes): motor id, position 16 bit, velocity 12 bit, torque (current) 12 bit. Special frames
 enter/leave motor mode and set the zero. There is no well-kept Python package for this format,
 so it lives here, pinned by golden-byte tests.
+
+:class:`MitProtocol` is how the CAN driver and the traffic replay speak it, through the same
+:class:`ServoProtocol` face as the moteus servos (:mod:`hopper_rt.drivers.moteus_frames`): the
+driver never branches on the protocol.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import NamedTuple, Protocol
 
 __all__ = ["Special", "Ranges", "AK80_6", "make_command", "parse_command", "make_reply",
-           "parse_reply", "make_special", "float_to_uint", "uint_to_float"]
+           "parse_reply", "make_special", "float_to_uint", "uint_to_float", "Frame",
+           "ServoReply", "ServoProtocol", "MitProtocol", "MalformedReply"]
+
+
+class MalformedReply(ValueError):
+    """A frame from one of our servos that does not decode (``joint``: which one)."""
+
+    def __init__(self, joint: int, message: str) -> None:
+        self.joint = joint
+        super().__init__(message)
+
+
+class Frame(NamedTuple):
+    """A CAN frame to send (the transport wraps it into a ``can.Message``)."""
+
+    arbitration_id: int
+    data: bytes
+    extended: bool
+    fd: bool
+
+
+class ServoReply(NamedTuple):
+    """One servo's reply, at the servo output: position [rad], velocity [rad/s], torque [N m],
+    and its fault in words ("" when healthy)."""
+
+    joint: int
+    position_rad: float
+    velocity_rad_s: float
+    torque_nm: float
+    fault: str
+
+
+class ServoProtocol(Protocol):
+    """What the CAN driver needs of a servo protocol (pure: frames in, replies out)."""
+
+    name: str
+    fd: bool
+    unit: str
+    """What the fault texts call a servo ("servo", "motor")."""
+    ids: tuple[int, int]
+
+    def open_frames(self) -> list[Frame]:
+        """Frames to send at open (each answered by a reply)."""
+        ...
+
+    def close_frames(self) -> list[Frame]:
+        """Frames to send at close."""
+        ...
+
+    def command_frames(self, tau_nm: tuple[float, float], max_torque_nm: tuple[float, float],
+                       watchdog_s: float) -> list[Frame]:
+        """One torque command per servo (each answered by a reply)."""
+        ...
+
+    def decode(self, arbitration_id: int, data: bytes) -> ServoReply | None:
+        """A reply of one of our servos, or None (raises :class:`MalformedReply`)."""
+        ...
 
 
 class Special(IntEnum):
@@ -100,3 +161,51 @@ def parse_reply(data: bytes, r: Ranges = Ranges()) -> dict[str, float]:
 def make_special(kind: Special) -> bytes:
     """Enter/exit motor mode, set zero."""
     return bytes([0xFF] * 7 + [int(kind)])
+
+
+class MitProtocol:
+    """T-Motor AK motors with CAN ids ``servo_ids`` (hip, knee), classic CAN.
+
+    The motor has no watchdog field and reports no fault codes; the torque is sent as the
+    feed-forward of a command with zero stiffness and damping, clamped to ``max_torque_nm``.
+    """
+
+    name = "mit"
+    fd = False
+    unit = "motor"
+
+    def __init__(self, servo_ids: tuple[int, int], ranges: Ranges = AK80_6) -> None:
+        self.ids = servo_ids
+        self.ranges = ranges
+
+    def open_frames(self) -> list[Frame]:
+        """Enter motor mode (the motors answer with their state)."""
+        return [Frame(i, make_special(Special.ENTER_MOTOR_MODE), False, False) for i in self.ids]
+
+    def close_frames(self) -> list[Frame]:
+        """Leave motor mode."""
+        return [Frame(i, make_special(Special.EXIT_MOTOR_MODE), False, False) for i in self.ids]
+
+    def command_frames(self, tau_nm: tuple[float, float], max_torque_nm: tuple[float, float],
+                       watchdog_s: float) -> list[Frame]:
+        """Torque-only commands (p = v = kp = kd = 0)."""
+        out = []
+        for j, i in enumerate(self.ids):
+            tau = max(-max_torque_nm[j], min(max_torque_nm[j], tau_nm[j]))
+            out.append(Frame(i, make_command(0.0, 0.0, 0.0, 0.0, tau, self.ranges), False, False))
+        return out
+
+    def decode(self, arbitration_id: int, data: bytes) -> ServoReply | None:
+        """A motor's 6-byte reply (8-byte frames are commands; other ids are not ours).
+
+        Raises:
+            MalformedReply: a short reply.
+        """
+        if len(data) == 8 or not data or data[0] not in self.ids:
+            return None
+        j = self.ids.index(data[0])
+        try:
+            r = parse_reply(data, self.ranges)
+        except ValueError as err:
+            raise MalformedReply(j, str(err)) from None
+        return ServoReply(j, r["p"], r["v"], r["t"], "")

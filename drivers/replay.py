@@ -1,20 +1,24 @@
 """Replay driver: feeds a recorded log's measurements through the tick pipeline.
 
-Reads our logs and the interchange CSV (:func:`hopper_rt.logs.read_log`). Values are passed
-through as recorded, NaN and jumps included: they are measurements, and the safety layer must
-see them. Commands written are recorded for comparison with the logged ones.
+Reads our logs and the interchange CSV (:func:`hopper_rt.logs.store.read_log`); an interchange
+CSV must be sampled at the control period (:func:`hopper_rt.logs.store.check_sample_times`), or
+be resampled onto it explicitly. Values are passed through as recorded, NaN and jumps included:
+they are measurements, and the safety layer must see them. Commands written are recorded for
+comparison with the logged ones.
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from hopper_rt.drivers.base import Driver, DriverError
 
 from hopper_rt.core.types import Command, Measurement
-from hopper_rt.logs.store import LogData, read_log
+from hopper_rt.drivers.base import Driver, DriverError
+from hopper_rt.logs.store import LogData, check_sample_times, read_log, resample_log
 
 __all__ = ["ReplayDriver"]
 
@@ -25,16 +29,25 @@ class ReplayDriver(Driver):
     Args:
         path: a log folder, ``log.csv`` or interchange CSV.
         log: an already read log (instead of ``path``).
+        period_s: the control period the rows must be sampled at (an interchange CSV is
+            checked; our own logs carry their missed slots as gaps of the tick time).
+        resample: resample an interchange CSV onto ``period_s`` instead of refusing another
+            sample rate, gaps or uneven steps.
     """
 
     name = "replay"
 
-    def __init__(self, path: str | Path | None = None, log: LogData | None = None) -> None:
+    def __init__(self, path: str | Path | None = None, log: LogData | None = None,
+                 period_s: float = 1e-3, resample: bool = False) -> None:
         super().__init__()
         if log is None:
             if path is None:
                 raise DriverError("replay driver needs a log")
             log = read_log(path)
+        if resample:
+            log = resample_log(log, period_s)
+        elif not log.meta.get("columns"):  # an interchange CSV, not one of our logs
+            check_sample_times(log, period_s)
         self.log = log
         self.i = 0
         n = len(log)
@@ -49,6 +62,33 @@ class ReplayDriver(Driver):
         self._rows = np.column_stack([self._t, self._seq, log.q[:, 1], log.q[:, 2],
                                       log.dq[:, 1], log.dq[:, 2], log.tau[:, 0], log.tau[:, 1],
                                       self._contact, self._rail])
+
+    @classmethod
+    def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
+        """``--log``, and ``--resample`` for data at another rate."""
+        g = parser.add_argument_group("replay")
+        g.add_argument("--log", default=None,
+                       help="(replay) the log to feed: a log folder, log.csv, an interchange "
+                            "CSV, or recorded CAN traffic (.blf, .log, .asc)")
+        g.add_argument("--resample", action="store_true",
+                       help="(replay) resample an interchange CSV onto the control period "
+                            "(other rates, gaps, uneven steps) instead of refusing it")
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> Driver:
+        """The recorded log of ``--log`` (recorded CAN traffic replays through the CAN
+        protocol decoders)."""
+        from hopper_rt.drivers.can_replay import RAW_CAN_SUFFIXES, CanReplayDriver
+
+        if not args.log:
+            raise DriverError("the replay driver needs --log LOG")
+        if Path(args.log).suffix in RAW_CAN_SUFFIXES:
+            return CanReplayDriver.from_args(args, robot_file, limits)
+        return cls(args.log, period_s=args.period, resample=args.resample)
+
+    def ticks_available(self) -> int:
+        """One tick per row."""
+        return len(self.log)
 
     @property
     def done(self) -> bool:

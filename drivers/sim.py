@@ -1,44 +1,72 @@
-"""The simulated rig as a driver: each ``write`` advances the simulator one control period."""
+"""The simulated rig as a driver: each ``write`` advances the plant one control period."""
 
 from __future__ import annotations
 
+import argparse
+from typing import Any
+
 import numpy as np
-from hopper_rt.drivers.base import Driver
 
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sim import SimOptions, Simulator
 from hopper_rt.core.types import Command, Measurement
+from hopper_rt.drivers.base import Driver, DriverError, Plant
 
 __all__ = ["SimDriver"]
 
 
 class SimDriver(Driver):
-    """Driver over :class:`hopper_rt.sim.Simulator`.
+    """Driver over a :class:`~hopper_rt.drivers.base.Plant`: by default the hybrid simulator
+    (:class:`hopper_rt.core.sim.Simulator`) standing at ``start_angle_rad``.
 
     Args:
-        robot: the plant.
-        options: simulator options.
-        start_q: initial configuration (default: standing at ``start_angle_rad``).
+        robot: the plant's robot (for the default simulator).
+        options: simulator options (for the default simulator).
+        start_q: initial configuration (default: standing at ``start_angle_rad``; required
+            with ``plant``).
         start_angle_rad: hip angle of the default standing start.
+        plant: another plant (the bring-up levers, a prepared simulator).
     """
 
     name = "sim"
 
-    def __init__(self, robot: RobotConfig, options: SimOptions | None = None,
+    def __init__(self, robot: RobotConfig | None = None, options: SimOptions | None = None,
                  start_q: np.ndarray | None = None, start_angle_rad: float = 1.0,
-                 plant: object | None = None) -> None:
+                 plant: Plant | None = None) -> None:
         super().__init__()
-        # any plant with reset/step/measurement (the simulator, or the bring-up levers)
-        self.sim = plant if plant is not None else Simulator(robot, options)
-        self._start_q = start_q
-        self._start_angle = start_angle_rad
+        if plant is None:
+            if robot is None:
+                raise DriverError("the sim driver needs a robot or a plant")
+            sim = Simulator(robot, options)
+            if start_q is None:
+                start_q = sim.model.neutral(start_angle_rad)
+            plant = sim
+        elif start_q is None:
+            raise DriverError("the sim driver needs start_q with a plant of its own")
+        self.sim: Plant = plant
+        self._start_q = np.array(start_q, dtype=float)
         self._zero = np.zeros(2)
+        self._truth = (float("nan"), float("nan"))
+
+    @classmethod
+    def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
+        """``--actuator-limits``: what the simulated plant enforces."""
+        parser.add_argument("--actuator-limits", choices=("all", "torque", "none"),
+                            default="torque", help="(sim) limits the simulated plant enforces")
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> SimDriver:
+        """The simulated rig standing at the controller's start angle."""
+        return cls(robot_file.robot, SimOptions(actuator_limits=args.actuator_limits,
+                                                control_period_s=args.period),
+                   start_angle_rad=robot_file.controller.touchdown.start_angle_rad)
+
+    def truth(self) -> tuple[float, float]:
+        """The plant's rail height and speed at the last read (NaN for a plant without one)."""
+        return self._truth
 
     def _open(self) -> None:
-        if self._start_q is not None:
-            self.sim.reset(self._start_q)
-        elif hasattr(self.sim, "model") and hasattr(self.sim.model, "neutral"):
-            self.sim.reset(self.sim.model.neutral(self._start_angle))
+        self.sim.reset(self._start_q)
 
     def _read_into(self, m: Measurement) -> Measurement:
         s = self.sim.measurement
@@ -51,6 +79,8 @@ class SimDriver(Driver):
         m.estop = False
         m.q_rail_m = s.q_rail_m
         m.fault = ""
+        q, v = self.sim.q, self.sim.v
+        self._truth = (float(q[0]), float(v[0])) if len(q) == 3 else (float("nan"),) * 2
         return m
 
     def _write(self, command: Command) -> None:
