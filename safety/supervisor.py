@@ -196,8 +196,11 @@ class Supervisor:
 
     def report_driver_fault(self, detail: str, t_s: float) -> None:
         """A driver failure found after this tick's :meth:`check` (a failed write): it trips on
-        the tick it happened, not when the next read comes back."""
+        the tick it happened, not when the next read comes back, and this tick's output becomes
+        0 N m (what the caller should try to send instead)."""
         self.trip(TripCode.DRIVER, "-", 1, 0, t_s, detail, tick=max(self.tick - 1, 0))
+        self.out[:] = 0.0
+        self._prev_out[0] = self._prev_out[1] = 0.0
 
     @property
     def first_fault(self) -> Fault | None:

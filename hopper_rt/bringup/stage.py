@@ -6,22 +6,23 @@ Each runs the thesis's position pattern with the stage's limits: start position,
 second target held, return to the start and hold. The move to the next target waits until both
 joints have reached the current one (synchronised). During the final hold the trip threshold is
 tightened to the stage's test threshold (tightening is allowed at run time) and the operator
-pulls a lever / the leg; on the simulated rig a scripted pull does it. The verdict is read from
-the log: the torque trip fired and both joints got 0 N m within one tick.
+pulls a lever / the leg; on the simulated rig a scripted pull does it. The stage runs through
+the runtime (:class:`StagePattern` is its controller): every supervisor check runs, with the
+stage's limits. The verdict is read from the log: the pattern completed, the torque trip fired,
+the torque reacted as the stage's trip action promises (``zero``: 0 N m from the trip's tick;
+``damp``: falling from its pre-trip value to 0 N m), and the latch held to the end.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from hopper_rt.logs.store import LogWriter, read_log
+from hopper_rt.logs.store import read_log
 
-__all__ = ["STAGE_PATTERNS", "run_stage", "STAGE_COLUMNS"]
+__all__ = ["STAGE_PATTERNS", "StagePattern", "run_stage", "judge", "sim_stage_driver"]
 
 # (start, first target, second target) as (hip, knee) [rad]; thesis Fig. 6.1, 6.3, 6.4
 STAGE_PATTERNS: dict[str, dict[str, Any]] = {
@@ -34,14 +35,13 @@ STAGE_PATTERNS: dict[str, dict[str, Any]] = {
     "ground": {"poses": [(1.1, -2.2), (0.5, -1.0), (0.8, -1.6)], "test_nm": 1.0,
                "pull_nm": (0.0, -60.0), "kp": 1500.0, "kd": 80.0},
 }
-STAGE_COLUMNS = ["t", "q_hip", "q_knee", "dq_hip", "dq_knee", "tau_hip", "tau_knee",
-                 "tau_cmd_hip", "tau_cmd_knee", "tau_out_hip", "tau_out_knee", "step",
-                 "safety_latched", "trip_code", "pull_hip", "pull_knee", "trip_threshold"]
 REACHED_RAD = 0.03
 HOLD_S = 2.0
 FINAL_HOLD_S = 3.0
 PULL_START_S = 1.0
 PULL_STIFFNESS = 200.0  # N m/rad
+SETPOINT_SPEED_RAD_S = 0.8
+"""The set-point's speed along the slower joint."""
 
 
 def _plant(rf: Any, stage: str) -> Any:
@@ -72,132 +72,190 @@ def sim_stage_driver(rf: Any, stage: str) -> Any:
     return SimDriver(rf.robot, plant=plant, start_q=q0)
 
 
-def run_stage(rf: Any, stage: str, folder: str | Path, *, pull: bool = True,
-              trip_enabled: bool = True, max_s: float = 30.0, driver: Any = None,
-              say: Any = None) -> dict[str, Any]:
-    """Run the stage through a driver (default: its simulated rig with a scripted pull); the
-    report is decided from the written log. With a hardware driver the loop runs in real time
-    and ``say`` tells the operator when to pull."""
-    from hopper_rt.core.types import Command
-    from hopper_rt.runtime.loop import MonotonicClock
-    from hopper_rt.safety import Supervisor
+class StagePattern:
+    """The stage's position pattern as the runtime's controller (and the log's extra channels).
 
-    pat = STAGE_PATTERNS[stage]
-    limits = dataclasses.replace(rf.safety.stage(stage), trip_action="zero")
-    sup = Supervisor(limits)
-    if not trip_enabled:
-        sup.trip = lambda *a, **k: None  # type: ignore[method-assign]
-    simulated = driver is None
-    drv = sim_stage_driver(rf, stage) if simulated else driver
-    drv.open()
-    if hasattr(drv, "arm"):
-        drv.arm()
-    plant = drv.sim if simulated else None
-    clock = None if simulated else MonotonicClock()
-    next_deadline = clock.now_ns() if clock else 0
-    command = Command()
-    told = False
-    poses = [np.array(p) for p in pat["poses"]]
-    sequence = [poses[1], poses[2], poses[0]]  # first target, second (held), back to start
-    ctl = est = None
-    if stage == "ground":
+    Start position -> first target -> second target (held) -> back to the start and hold; the
+    set-point moves smoothly and both joints arrive together; the next target waits until both
+    joints reached the current one. Once the final hold has settled, the supervisor's trip
+    threshold is tightened to the stage's test value above the holding torque, and the pull
+    starts: on a simulated plant a scripted hand, on the rig the operator (``say``). On the
+    ground the pattern runs through the leg impedance (foot under the hip, horizontal ground
+    force nulled) rather than a bare joint PD that would slip.
+    """
+
+    columns = ["step", "pull_hip", "pull_knee", "trip_threshold"]
+
+    def __init__(self, rf: Any, stage: str, supervisor: Any, *, plant: Any = None,
+                 pull: bool = True, say: Any = None) -> None:
         from hopper_rt.control.controller import Controller, Phase
-        from hopper_rt.control.estimator import BallisticEstimator
         from hopper_rt.core.model import HopperModel
 
-        ctl = Controller(HopperModel(rf.robot), rf.controller)
-        ctl.reset(Phase.STANDING)
-        ctl.state.stand_k, ctl.state.stand_d = pat["kp"], pat["kd"]
-        est = BallisticEstimator(rf.robot.gravity_m_s2)
-        est.reset(0.9 * math.cos(float(poses[0][0])), True)
-    writer = LogWriter(folder, STAGE_COLUMNS, {"stage": stage, "robot_file_text": rf.text})
-    kp, kd = pat["kp"], pat["kd"]
-    n = int(max_s * 1000)
-    step_i = 0
-    target = sequence[0]
-    held_since = None
-    final_since = None
-    threshold = limits.trip_torque_nm
-    drv.reset_sequence()
-    m = drv.read()
-    prev_cmd = np.zeros(2)
-    armed = False
-    # a smooth set-point towards each target (synchronised: both joints arrive together)
-    setpoint = np.array(m.q, dtype=float)
-    speed = 0.8  # rad/s along the slower joint
-    for k in range(n):
-        t = k * 1e-3
+        self.pat = STAGE_PATTERNS[stage]
+        self.stage = stage
+        self.sup = supervisor
+        self.plant = plant
+        self.pull = pull
+        self.say = say
+        self.leg = Controller(HopperModel(rf.robot), rf.controller)
+        if stage == "ground":
+            self.leg.reset(Phase.STANDING)
+            self.leg.state.stand_k, self.leg.state.stand_d = self.pat["kp"], self.pat["kd"]
+        self.state = self.leg.state
+        poses = [np.array(p) for p in self.pat["poses"]]
+        self.sequence = [poses[1], poses[2], poses[0]]  # first target, second (held), start
+        self.step_i = 0
+        self.target = self.sequence[0]
+        self.setpoint: np.ndarray | None = None
+        self.held_since: float | None = None
+        self.final_since: float | None = None
+        self.threshold = supervisor.limits.trip_torque_nm
+        self.prev_cmd = np.zeros(2)
+        self.armed = False
+        self.told = False
+        self.t0: float | None = None
+        self.t = 0.0
+        self.safe = False
+        self.tau = np.zeros(2)
+        self._ext = np.zeros(2)
+
+    def kinematics(self, q: np.ndarray, dq: np.ndarray) -> Any:
+        """The leg kinematics of the joint angles (fed to the estimator)."""
+        return self.leg.kinematics(q, dq)
+
+    def reset(self, phase: Any, t_s: float = 0.0) -> None:
+        """Start the pattern (the ground stage's leg impedance stays in STANDING)."""
+        from hopper_rt.control.controller import Phase
+
+        self.safe = phase == Phase.SAFE
+        if self.stage == "ground" and not self.safe:
+            self.leg.reset(Phase.STANDING, t_s)
+        self.t0 = None
+
+    def force_safe(self, t_s: float) -> None:
+        """Zero torque from now on."""
+        self.safe = True
+        self.leg.force_safe(t_s)
+
+    @property
+    def done(self) -> bool:
+        """The final hold (with the pull) is over."""
+        return self.final_since is not None and self.t - self.final_since > FINAL_HOLD_S
+
+    def values(self) -> tuple[float, float, float, float]:
+        """The extra channels of this tick's row."""
+        return (float(self.step_i), float(self._ext[0]), float(self._ext[1]), self.threshold)
+
+    def update(self, t_s: float, q: np.ndarray, dq: np.ndarray, contact: bool, est: Any,
+               kin: Any = None) -> np.ndarray:
+        """One tick of the pattern."""
+        if self.t0 is None:
+            self.t0 = t_s
+        t = self.t = t_s - self.t0
+        pat = self.pat
+        if self.setpoint is None:
+            self.setpoint = np.array(q, dtype=float)
         # trajectory: move the set-point towards the target, both joints in proportion
-        d = target - setpoint
+        d = self.target - self.setpoint
         dist = float(np.max(np.abs(d)))
         if dist > 1e-9:
-            setpoint = setpoint + d * min(1.0, speed * 1e-3 / dist)
-        reached = bool(np.all(np.abs(target - m.q) < REACHED_RAD))
-        if reached and step_i < len(sequence):
-            if step_i == 1:  # second target: hold it for a while
-                held_since = t if held_since is None else held_since
-                if t - held_since >= HOLD_S:
-                    step_i += 1
+            self.setpoint = self.setpoint + d * min(1.0, SETPOINT_SPEED_RAD_S * 1e-3 / dist)
+        reached = bool(np.all(np.abs(self.target - q) < REACHED_RAD))
+        seq = self.sequence
+        if reached and self.step_i < len(seq):
+            if self.step_i == 1:  # second target: hold it for a while
+                self.held_since = t if self.held_since is None else self.held_since
+                if t - self.held_since >= HOLD_S:
+                    self.step_i += 1
             else:
-                step_i += 1
-            if step_i < len(sequence):
-                target = sequence[step_i]
-            elif final_since is None:
-                final_since = t  # back at the start: the final hold
-        if step_i >= len(sequence) and final_since is None:
-            final_since = t
-        if final_since is not None and not armed and t - final_since >= 0.5 * PULL_START_S:
+                self.step_i += 1
+            if self.step_i < len(seq):
+                self.target = seq[self.step_i]
+            elif self.final_since is None:
+                self.final_since = t  # back at the start: the final hold
+        if self.step_i >= len(seq) and self.final_since is None:
+            self.final_since = t
+        since = None if self.final_since is None else t - self.final_since
+        if since is not None and not self.armed and since >= 0.5 * PULL_START_S:
             # The safety test: once settled in the final hold, the trip threshold is tightened
             # to the thesis's test value above the holding torque (a real actuator holding the
             # leg needs more than the thesis's 1 N m; it measured at the motor side).
-            hold = float(np.max(np.abs(prev_cmd)))
-            threshold = min(hold + pat["test_nm"] + 2.0, limits.trip_torque_nm)
-            sup.limits = sup.limits.tightened(trip_torque_nm=threshold)
-            armed = True
-        pulling = pull and final_since is not None and t - final_since >= PULL_START_S
-        if pulling and plant is None and not told:
-            if say is not None:
-                say("PULL the lever / the leg now (the torque trip must fire)")
-            told = True
-        if pulling and plant is not None:
+            hold = float(np.max(np.abs(self.prev_cmd)))
+            self.threshold = min(hold + pat["test_nm"] + 2.0, self.sup.limits.trip_torque_nm)
+            self.sup.limits = self.sup.limits.tightened(trip_torque_nm=self.threshold)
+            self.armed = True
+        pulling = self.pull and since is not None and since >= PULL_START_S
+        if pulling and self.plant is None and not self.told:
+            if self.say is not None:
+                self.say("PULL the lever / the leg now (the torque trip must fire)")
+            self.told = True
+        if pulling and self.plant is not None:
             # the operator's hand: a stiff pull towards a pose 0.4 rad away, growing over
             # 0.5 s and never stronger than the stage's pull torque
-            ramp = min(1.0, (t - final_since - PULL_START_S) / 0.5)
+            ramp = min(1.0, (since - PULL_START_S) / 0.5)
             peak = np.array(pat["pull_nm"])
-            goal = sequence[-1] + 0.4 * np.sign(peak)
-            hand = np.clip(PULL_STIFFNESS * (goal - m.q), -np.abs(peak), np.abs(peak))
-            plant.external_torque[:] = np.where(peak != 0.0, hand, 0.0) * ramp
-        ext = plant.external_torque if plant is not None else (0.0, 0.0)
-        if ctl is not None:
-            # on the ground the pattern runs through the leg impedance (foot under the hip,
-            # horizontal ground force nulled) rather than a bare joint PD that would slip
-            ctl.state.stand_angle_rad = float(setpoint[0])
-            kin = ctl.kinematics(m.q, m.dq)
-            cmd = ctl.update(m.t_s, m.q, m.dq, True, est.update(m.t_s, True, kin)).copy()
+            goal = seq[-1] + 0.4 * np.sign(peak)
+            hand = np.clip(PULL_STIFFNESS * (goal - q), -np.abs(peak), np.abs(peak))
+            self.plant.external_torque[:] = np.where(peak != 0.0, hand, 0.0) * ramp
+        if self.plant is not None:
+            self._ext[:] = self.plant.external_torque
+        tau = self.tau
+        if self.safe:
+            tau[:] = 0.0
+        elif self.stage == "ground":
+            self.leg.state.stand_angle_rad = float(self.setpoint[0])
+            tau[:] = self.leg.update(t_s, q, dq, True, est, kin)
         else:
-            cmd = kp * (setpoint - m.q) - kd * m.dq
-        out = sup.check(m, cmd).copy()
-        r = writer.row()
-        r[:] = (m.t_s, m.q[0], m.q[1], m.dq[0], m.dq[1], m.tau_nm[0], m.tau_nm[1], cmd[0], cmd[1],
-                out[0], out[1], step_i, 1.0 if sup.latched else 0.0,
-                int(sup.first_fault.code) if sup.first_fault else 0, ext[0], ext[1], threshold)
-        writer.commit()
-        prev_cmd = cmd
-        command.tau_nm[:] = out
-        drv.write(command)
-        if clock is not None:
-            next_deadline += 1_000_000
-            clock.sleep_until(next_deadline)
-        m = drv.read()
-        if final_since is not None and t - final_since > FINAL_HOLD_S:
-            break
-    drv.close()
-    writer.close()
-    return judge(folder, stage)
+            tau[:] = pat["kp"] * (self.setpoint - q) - pat["kd"] * dq
+        self.prev_cmd[:] = tau
+        return tau
 
 
-def judge(folder: str | Path, stage: str) -> dict[str, Any]:
-    """Pass/fail of each check, from the log alone."""
+def run_stage(rf: Any, stage: str, folder: str | Path, *, pull: bool = True,
+              trip_enabled: bool = True, max_s: float = 30.0, driver: Any = None,
+              say: Any = None, handle_signals: bool = False) -> dict[str, Any]:
+    """Run the stage through the runtime on a driver (default: its simulated rig with a
+    scripted pull, on a fake clock as fast as possible); the report is decided from the written
+    log. With a hardware driver the loop runs in real time and ``say`` tells the operator when
+    to pull."""
+    from hopper_rt.runtime.loop import WARMUP_TICKS
+    from hopper_rt.runtime.pipeline import build_runtime, open_log
+    from hopper_rt.safety.supervisor import Supervisor
+
+    limits = rf.safety.stage(stage)
+    simulated = driver is None
+    drv = sim_stage_driver(rf, stage) if simulated else driver
+    warmup = 0 if simulated else WARMUP_TICKS
+    sup = Supervisor(limits)  # the pattern tightens its trip threshold during the final hold
+    pattern = StagePattern(rf, stage, sup, plant=drv.sim if simulated else None, pull=pull,
+                           say=say)
+    writer = None
+    drv.open()
+    try:
+        writer = open_log(folder, {"stage": stage, "robot_file_text": rf.text,
+                                   "warmup_ticks": warmup}, extras=pattern)
+        rt = build_runtime(rf, drv, supervisor=sup, controller=pattern, sink=writer,
+                           extras=pattern, realtime=not simulated, warmup_ticks=warmup,
+                           handle_signals=handle_signals)
+        if not trip_enabled:  # a "test build" whose latch is disabled: must fail the stage
+            sup.trip = lambda *a, **k: None  # type: ignore[method-assign]
+        rt.start()
+        stats = rt.run(duration_s=max_s, until=lambda: pattern.done)
+    finally:
+        drv.close()
+        if writer is not None:
+            writer.close()
+    res = judge(folder, stage, limits)
+    res["interrupted"] = stats.interrupted
+    return res
+
+
+def judge(folder: str | Path, stage: str, limits: Any) -> dict[str, Any]:
+    """Pass/fail of each check, from the log alone (the reaction as the stage's trip action
+    promises it: :mod:`hopper_rt.bringup.reaction`)."""
+    from hopper_rt.bringup.reaction import reaction_criterion, reaction_problem
+    from hopper_rt.safety.supervisor import TripCode
+
     log = read_log(folder)
     c = log.columns
     checks = []
@@ -205,19 +263,20 @@ def judge(folder: str | Path, stage: str) -> dict[str, Any]:
     checks.append({"check": "position pattern completed (start, 1st, 2nd held, start)",
                    "passed": reached >= 3})
     latched = np.flatnonzero(c["safety_latched"] > 0)
-    torque_trip = bool(latched.size and c["trip_code"][latched[0]] == 2)
+    torque_trip = bool(latched.size and c["trip_code"][latched[0]] == TripCode.TORQUE)
     checks.append({"check": "torque trip fired during the final hold", "passed": torque_trip,
                    "tick": int(latched[0]) if latched.size else None})
+    reaction = f"{limits.trip_action} reaction: {reaction_criterion(limits)}"
     if latched.size:
         k = int(latched[0])
         out = np.column_stack((c["tau_out_hip"], c["tau_out_knee"]))
-        zero_next = bool(np.all(out[k:] == 0.0))
-        checks.append({"check": "both joints 0 N m within one tick of the trip",
-                       "passed": zero_next, "tick": k})
+        problem = reaction_problem(out, k, limits, float(np.median(np.diff(log.t))))
+        checks.append({"check": reaction, "passed": not problem, "tick": k,
+                       "problem": problem})
         checks.append({"check": "latched to the end", "passed": bool(np.all(c["safety_latched"][k:]
                                                                            > 0))})
     else:
-        checks.append({"check": "both joints 0 N m within one tick of the trip", "passed": False})
+        checks.append({"check": reaction, "passed": False})
     ok = all(ch["passed"] for ch in checks)
     _plot(folder, log, stage)
     return {"stage": stage, "passed": ok, "checks": checks, "log": str(Path(folder) / "log.csv"),

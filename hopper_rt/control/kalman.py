@@ -63,11 +63,15 @@ class KalmanHeightEstimator(HeightEstimator):
         sigma_v_m_s: standard deviation of the kinematic velocity measurement.
         beta0_1_s: initial guess of b_rail / m (default: the robot file's rail friction).
         debounce_ticks: equal contact samples needed to change the contact state.
+        period_s: the control period (the first prediction's step; later ones use the
+            samples' time stamps).
     """
 
     def __init__(self, model: HopperModel, *, sigma_y_m: float = 2e-4, sigma_v_m_s: float = 0.01,
-                 beta0_1_s: float | None = None, debounce_ticks: int = 2) -> None:
+                 beta0_1_s: float | None = None, debounce_ticks: int = 2,
+                 period_s: float = 1e-3) -> None:
         super().__init__()
+        self.period_s = period_s
         self.g = model.gravity
         self.mass_kg = model.total_mass_kg
         if beta0_1_s is None:
@@ -76,6 +80,7 @@ class KalmanHeightEstimator(HeightEstimator):
         self.beta0 = beta0_1_s
         self.sigma_beta0 = 2.0 / model.total_mass_kg  # +-2 N s/m before the first landing
         self.kf = _RailEKF(self.g)
+        self.kf.dt = period_s
         self.R = np.diag([sigma_y_m ** 2, sigma_v_m_s ** 2])
         self.debounce_ticks = debounce_ticks
         self._z = np.zeros((2, 1))
@@ -113,7 +118,7 @@ class KalmanHeightEstimator(HeightEstimator):
     def update(self, t_s: float, contact: bool, kin: LegKinematics) -> HeightEstimate:
         """One tick (see the module docstring)."""
         kf = self.kf
-        dt = 1e-3 if self._t is None else max(t_s - self._t, 1e-6)
+        dt = self.period_s if self._t is None else max(t_s - self._t, 1e-6)
         self._t = t_s
         was_flight = kf.flight
         c = self._debounce(contact)

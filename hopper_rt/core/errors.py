@@ -13,6 +13,8 @@ __all__ = [
     "LogFormatError",
     "SimulationError",
     "CalibrationError",
+    "HopperWarning",
+    "LogFormatWarning",
 ]
 
 
@@ -51,3 +53,11 @@ class SimulationError(HopperError, RuntimeError):
 
 class CalibrationError(HopperError, ValueError):
     """The model-vs-measurement analysis cannot proceed with the given data."""
+
+
+class HopperWarning(UserWarning):
+    """Root of the warnings hopper_rt gives (the command line prints them as ``hopper: warning``)."""
+
+
+class LogFormatWarning(HopperWarning):
+    """A log or interchange CSV is readable but suspicious (an unknown column, a likely typo)."""

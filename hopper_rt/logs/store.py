@@ -22,33 +22,159 @@ tau_cmd_knee
 contact               0/1     optional
 ====================  ======  ==========================================================
 
-Bad files raise :class:`~hopper_rt.errors.LogFormatError` naming file, row (the file's line
-number) and column. NaN and inf *values* pass through: they are measurements, and the safety
-layer must see them.
+Bad files raise :class:`~hopper_rt.core.errors.LogFormatError` naming file, row (the file's line
+number) and column; a file that is not text is one too, never a decoding traceback. A column
+the format does not know (a typo such as ``tau_cmd_hipp``) is warned about
+(:class:`~hopper_rt.core.errors.LogFormatWarning`), naming the closest known column. NaN and inf
+*values* pass through: they are measurements, and the safety layer must see them; a velocity
+differentiated from the positions is NaN only at the NaN itself (each finite stretch is
+differentiated on its own). What feeds a tick pipeline must be sampled at the control period
+(:func:`check_sample_times`: gaps, uneven steps, another rate, time in milliseconds are errors),
+or be resampled onto it explicitly (:func:`resample_log`).
 """
 
 from __future__ import annotations
 
 import csv
+import difflib
 import json
 import math
 import os
+import signal
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
-from hopper_rt.core.errors import LogFormatError
+from hopper_rt.core.errors import LogFormatError, LogFormatWarning
 
-__all__ = ["LogWriter", "LogData", "read_log", "INTERCHANGE_REQUIRED", "INTERCHANGE_OPTIONAL",
-           "write_interchange_csv"]
+__all__ = ["LogWriter", "LogData", "LogSink", "MemoryLog", "read_log", "INTERCHANGE_REQUIRED",
+           "INTERCHANGE_OPTIONAL", "LOG_COLUMNS", "KNOWN_COLUMNS", "write_interchange_csv",
+           "check_sample_times", "resample_log", "TRIP_DUMP_TICKS"]
 
 INTERCHANGE_REQUIRED = ("t", "q_hip", "q_knee", "tau_hip", "tau_knee")
 INTERCHANGE_OPTIONAL = ("q_rail", "dq_rail", "dq_hip", "dq_knee", "tau_cmd_hip", "tau_cmd_knee",
                         "contact")
+LOG_COLUMNS = [
+    "t", "t_meas", "q_rail", "q_hip", "q_knee", "dq_rail", "dq_hip", "dq_knee", "tau_hip",
+    "tau_knee", "tau_cmd_hip", "tau_cmd_knee", "contact", "tau_out_hip", "tau_out_knee", "phase",
+    "y_est", "dy_est", "var_y", "target", "safety_latched", "trip_code", "seq", "lateness_us",
+    "compute_us", "driver_us", "var_dy", "b_rail_est",
+]
+"""Channels of a runtime log (the interchange CSV columns first). ``t`` is the tick's slot on
+the control period's grid: a missed slot shows as a gap; ``t_meas`` is the sample's own time."""
+KNOWN_COLUMNS = frozenset((*INTERCHANGE_REQUIRED, *INTERCHANGE_OPTIONAL, *LOG_COLUMNS,
+                           "tau_applied_hip", "tau_applied_knee", "grf_x", "grf_y",
+                           "true_q_hip", "true_q_knee", "true_dq_hip", "true_dq_knee",
+                           "step", "pull_hip", "pull_knee", "trip_threshold"))
+"""Every column a log of ours or an interchange CSV may have (others are warned about)."""
 _ANGLE_COLUMNS = ("q_hip", "q_knee")
 _MAX_PLAUSIBLE_RAD = 2 * math.pi
+STEP_TOLERANCE = 0.1
+"""A sample step may differ from the control period by this fraction of it."""
+
+TRIP_DUMP_TICKS = 200
+"""Rows before (and including) a trip that the log writer dumps to ``trip_<n>_tick<k>.csv``."""
+TRIP_DUMP_COLUMNS = (("t", "t", 1.0), ("q_hip", "q_hip", 1.0), ("q_knee", "q_knee", 1.0),
+                     ("dq_hip", "dq_hip", 1.0), ("dq_knee", "dq_knee", 1.0),
+                     ("tau_hip", "tau_hip", 1.0), ("tau_knee", "tau_knee", 1.0),
+                     ("cmd_hip", "tau_cmd_hip", 1.0), ("cmd_knee", "tau_cmd_knee", 1.0),
+                     ("out_hip", "tau_out_hip", 1.0), ("out_knee", "tau_out_knee", 1.0),
+                     ("lateness_s", "lateness_us", 1e-6), ("trip_code", "trip_code", 1.0))
+"""Dump column <- log column, scale."""
+
+
+class LogSink(Protocol):
+    """Where the runtime puts its rows: :class:`LogWriter` (a log folder) or :class:`MemoryLog`."""
+
+    columns: list[str]
+
+    def row(self) -> np.ndarray:
+        """The next row, to be filled in place."""
+        ...
+
+    def commit(self) -> None:
+        """Publish the row just filled."""
+        ...
+
+    def failure(self) -> str:
+        """Why the log stopped recording ("" while it records)."""
+        ...
+
+    def flush(self) -> None:
+        """Hand what was committed to the operating system (where that applies)."""
+        ...
+
+
+class MemoryLog:
+    """Rows kept in memory, for the offline studies (the same ``row``/``commit`` as a log).
+
+    Args:
+        columns: channel names, in order.
+        capacity: rows at most.
+    """
+
+    def __init__(self, columns: list[str], capacity: int) -> None:
+        self.columns = list(columns)
+        self.index = {c: i for i, c in enumerate(self.columns)}
+        self.data = np.full((capacity, len(self.columns)), np.nan)
+        self.n = 0
+
+    def row(self) -> np.ndarray:
+        """The next row (IndexError beyond the capacity)."""
+        return self.data[self.n]
+
+    def commit(self) -> None:
+        """Count the row just filled."""
+        self.n += 1
+
+    def failure(self) -> str:
+        """Memory does not fail: always ""."""
+        return ""
+
+    def flush(self) -> None:
+        """Nothing to flush."""
+
+    def column(self, name: str) -> np.ndarray:
+        """The committed values of channel ``name``."""
+        return self.data[: self.n, self.index[name]]
+
+
+class _TripDumper:
+    """Writes the rows around every trip (a rising edge of ``safety_latched``) next to the log:
+    the last :data:`TRIP_DUMP_TICKS` rows up to the trip. Runs where the rows are written (the
+    writer process), so the dump exists even when the loop's process is killed right after."""
+
+    def __init__(self, folder: Path, columns: list[str]) -> None:
+        self.folder = folder
+        self.latch = columns.index("safety_latched")
+        self.pick = [columns.index(src) for _, src, _ in TRIP_DUMP_COLUMNS]
+        self.scale = np.array([k for _, _, k in TRIP_DUMP_COLUMNS])
+        self.header = ",".join(name for name, _, _ in TRIP_DUMP_COLUMNS)
+        self.tail = np.zeros((0, len(columns)))
+        self.latched = False
+        self.rows = 0
+        self.count = 0
+
+    def feed(self, block: np.ndarray) -> None:
+        """Look at the next rows (in order)."""
+        latched = block[:, self.latch] > 0.5
+        prev = np.concatenate(([self.latched], latched[:-1]))
+        for e in np.flatnonzero(latched & ~prev):
+            rows = np.concatenate((self.tail, block[: e + 1]))[-TRIP_DUMP_TICKS:]
+            path = self.folder / f"trip_{self.count}_tick{self.rows + int(e)}.csv"
+            try:
+                np.savetxt(path, rows[:, self.pick] * self.scale, delimiter=",", fmt="%.9g",
+                           comments="", header=self.header)
+            except OSError:
+                pass  # a full disk: log.bin is the record, and it says so
+            self.count += 1
+        if len(block):
+            self.latched = bool(latched[-1])
+        self.tail = np.concatenate((self.tail, block))[-TRIP_DUMP_TICKS:]
+        self.rows += len(block)
 
 
 class LogWriter:
@@ -78,12 +204,18 @@ class LogWriter:
             ``hopper log export`` makes the CSV later).
         start_method: how the writer process starts (``multiprocessing``'s ``fork`` or
             ``spawn``; default fork where the OS has it, else spawn).
+        trip_dumps: write ``trip_<n>_tick<k>.csv`` (the rows before every trip) where the rows
+            are written; needs the runtime's columns (:data:`LOG_COLUMNS`).
+
+    The writer process ignores SIGINT, SIGTERM and SIGHUP: a Ctrl-C or a stop request reaches
+    the loop's process, which stops and closes the log; the writer ends when told, or when its
+    parent is gone (after draining the ring).
     """
 
     def __init__(self, folder: str | Path, columns: list[str], meta: dict[str, Any],
                  block_rows: int = 100, background: bool = False, ring_rows: int = 16384,
-                 flush_s: float = 0.05, csv: bool = True, start_method: str | None = None
-                 ) -> None:
+                 flush_s: float = 0.05, csv: bool = True, start_method: str | None = None,
+                 trip_dumps: bool = False) -> None:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.columns = list(columns)
@@ -119,12 +251,14 @@ class LogWriter:
                 "fork" if "fork" in mp.get_all_start_methods() else "spawn"))
             self._proc = ctx.Process(target=_writer_process, daemon=False,
                                      args=(self._shm.name, ring_rows, self.columns,
-                                           str(self.path), flush_s, os.getpid(), csv))
+                                           str(self.path), flush_s, os.getpid(), csv,
+                                           trip_dumps))
             self._proc.start()
             self.block = self.ring  # rows are views into the ring
         else:
             self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
             self.block = np.zeros((block_rows, ncol), dtype="<f8")
+            self._dumper = _TripDumper(self.folder, self.columns) if trip_dumps else None
 
     def row(self) -> np.ndarray:
         """The next row, to be filled in place (no allocation)."""
@@ -166,6 +300,8 @@ class LogWriter:
         if not self.background and self.n and not self.closed:
             self._file.write(self.block[: self.n].tobytes())
             self._file.flush()
+            if self._dumper is not None:
+                self._dumper.feed(self.block[: self.n])
             self.rows_written += self.n
             self.n = 0
 
@@ -286,11 +422,17 @@ class _CsvStream:
 
 
 def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str,
-                    flush_s: float, parent_pid: int, stream_csv: bool = True) -> None:
-    """The log writer process: ring buffer -> log.bin (and log.csv), until closed or orphaned."""
+                    flush_s: float, parent_pid: int, stream_csv: bool = True,
+                    trip_dumps: bool = False) -> None:
+    """The log writer process: ring buffer -> log.bin (and log.csv, and the trip dumps), until
+    closed or orphaned."""
     import time
     from multiprocessing import shared_memory
 
+    for sig in ("SIGINT", "SIGTERM", "SIGHUP"):  # the loop's process decides when to stop
+        if hasattr(signal, sig):
+            signal.signal(getattr(signal, sig), signal.SIG_IGN)
+    dumper = _TripDumper(Path(path).parent, columns) if trip_dumps else None
     try:  # stay off the loop's CPU (the fork inherited its affinity)
         all_cpus = set(range(os.cpu_count() or 1))
         mine = os.sched_getaffinity(0)
@@ -333,6 +475,8 @@ def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str
                     pass
                 break
             done += b - a
+            if dumper is not None:
+                dumper.feed(ring[a:b])
             csv.write(ring[a:b])  # a convenience: a failed CSV write drops only the CSV
         if closing:
             break
@@ -431,19 +575,36 @@ def _resolve(path: str | Path) -> tuple[Path, dict[str, Any]]:
     meta: dict[str, Any] = {}
     if p.is_dir():
         if (p / "meta.json").exists():
-            meta = json.loads((p / "meta.json").read_text())
+            meta = _read_meta(p / "meta.json")
         if (p / "log.bin").exists() and meta.get("columns"):
             return p / "log.bin", meta  # the exact values (log.csv is a copy for viewers)
         p = p / "log.csv"
     elif (p.parent / "meta.json").exists() and p.name == "log.csv":
-        meta = json.loads((p.parent / "meta.json").read_text())
+        meta = _read_meta(p.parent / "meta.json")
     if not p.exists():
         raise FileNotFoundError(f"{path}: no such log")
     return p, meta
 
 
+def _read_meta(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise LogFormatError(str(path), f"not a readable meta.json ({err})") from None
+
+
 def _differentiate(t: np.ndarray, x: np.ndarray) -> np.ndarray:
-    return np.gradient(x, t)
+    """dx/dt, each finite stretch on its own: NaN only where x is NaN (and on stretches of one
+    sample), not spread to the whole column or to the neighbours."""
+    ok = np.isfinite(x)
+    if ok.all():
+        return np.gradient(x, t)
+    out = np.full_like(x, np.nan)
+    edges = np.flatnonzero(np.diff(np.concatenate(([False], ok, [False])).astype(int)))
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        if b - a >= 2:
+            out[a:b] = np.gradient(x[a:b], t[a:b])
+    return out
 
 
 def read_log(path: str | Path) -> LogData:
@@ -460,13 +621,22 @@ def read_log(path: str | Path) -> LogData:
         if not cols_meta:
             raise LogFormatError(name, "binary log without a column list in meta.json")
         return _from_columns(name, _bin_columns(p, cols_meta), meta)
-    with open(p, encoding="utf-8", newline="") as f:
-        reader = csv.reader(f)
-        try:
-            header = [h.strip() for h in next(reader)]
-        except StopIteration:
-            raise LogFormatError(name, "empty file (no header row)", row=1) from None
-        rows = list(reader)
+    raw = p.read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise LogFormatError(name, f"not a text CSV: byte {err.start} ({raw[err.start:err.start + 1]!r}) "
+                                   "is not UTF-8 (a binary file? a log is a folder with log.bin, "
+                                   "or a CSV with a header row)") from None
+    if "\x00" in text:
+        raise LogFormatError(name, "not a text CSV: it contains NUL bytes (a binary file? a log "
+                                   "is a folder with log.bin, or a CSV with a header row)")
+    reader = csv.reader(text.splitlines())
+    try:
+        header = [h.strip() for h in next(reader)]
+    except StopIteration:
+        raise LogFormatError(name, "empty file (no header row)", row=1) from None
+    rows = list(reader)
     if len(set(header)) != len(header):
         dup = sorted({h for h in header if header.count(h) > 1})
         raise LogFormatError(name, f"duplicate columns {dup}", row=1)
@@ -483,7 +653,18 @@ def read_log(path: str | Path) -> LogData:
     except ValueError:
         data = _parse_cells(name, header, rows)
     cols = {h: data[:, j] for j, h in enumerate(header)}
+    if not meta:
+        _warn_unknown_columns(name, header)
     return _from_columns(name, cols, meta)
+
+
+def _warn_unknown_columns(name: str, header: list[str]) -> None:
+    for h in header:
+        if h not in KNOWN_COLUMNS:
+            near = difflib.get_close_matches(h, sorted(KNOWN_COLUMNS), n=1)
+            hint = f" (did you mean '{near[0]}'?)" if near else ""
+            warnings.warn(LogFormatWarning(f"{name}, column '{h}': not an interchange or log "
+                                           f"column; it is ignored{hint}"), stacklevel=3)
 
 
 def _parse_cells(name: str, header: list[str], rows: list[list[str]]) -> np.ndarray:
@@ -545,7 +726,7 @@ def _from_columns(name: str, cols: dict[str, np.ndarray], meta: dict[str, Any]) 
     for k, nm in enumerate(("dq_rail", "dq_hip", "dq_knee")):
         if nm in cols:
             dq[:, k] = cols[nm]
-        elif np.all(np.isfinite(q[:, k])):
+        elif np.any(np.isfinite(q[:, k])):
             dq[:, k] = _differentiate(t, q[:, k])
             differentiated.append(nm)
     tau = np.column_stack((cols["tau_hip"], cols["tau_knee"]))
@@ -573,3 +754,57 @@ def write_interchange_csv(path: str | Path, columns: dict[str, np.ndarray]) -> P
 def _write_csv_rows(f: Any, data: np.ndarray) -> None:
     """Rows at full double precision (``%.17g`` round-trips every value)."""
     np.savetxt(f, data, delimiter=",", fmt="%.17g")
+
+
+def check_sample_times(log: LogData, period_s: float) -> None:
+    """Refuse a log that is not sampled at the control period, naming file and row.
+
+    A replay feeds one row per tick: a gap, uneven steps or another sample rate would run the
+    controller and the supervisor on a time that is not the rig's. Our own logs are exempt
+    (their ``t`` shows missed slots as gaps on purpose).
+
+    Raises:
+        LogFormatError: time in milliseconds, another sample rate, a gap over 1.5 periods, or a
+            step off the period by more than :data:`STEP_TOLERANCE` of it.
+    """
+    t = log.t
+    if len(t) < 2:
+        return
+    dt = np.diff(t)
+    ms = period_s * 1e3
+    med = float(np.median(dt))
+    if abs(med - period_s) > STEP_TOLERANCE * period_s:
+        if abs(med * 1e-3 - period_s) <= STEP_TOLERANCE * period_s:
+            raise LogFormatError(log.path, f"time steps of {med:g} look like milliseconds; the "
+                                           "interchange CSV's t is in seconds", row=3, column="t")
+        raise LogFormatError(log.path, f"sampled every {med * 1e3:.4g} ms, the control period is "
+                                       f"{ms:g} ms: resample it onto the period (hopper replay "
+                                       "--resample) or record at the control period",
+                             row=3, column="t")
+    bad = np.flatnonzero(np.abs(dt - period_s) > STEP_TOLERANCE * period_s)
+    if bad.size:
+        k = int(bad[0])
+        step = float(dt[k])
+        if step > 1.5 * period_s:
+            what = (f"a gap of {step * 1e3:.4g} ms ({round(step / period_s) - 1} missing "
+                    f"samples) between t = {t[k]:.6g} s and {t[k + 1]:.6g} s")
+        else:
+            what = f"an uneven time step of {step * 1e3:.4g} ms"
+        raise LogFormatError(log.path, f"{what}; the control period is {ms:g} ms (resample "
+                                       "with hopper replay --resample if that is intended)",
+                             row=k + 3, column="t")
+
+
+def resample_log(log: LogData, period_s: float) -> LogData:
+    """The log linearly interpolated onto the control period's grid (contact held from the
+    previous sample); only the interchange columns are kept."""
+    t = log.t
+    grid = t[0] + period_s * np.arange(int(math.floor((t[-1] - t[0]) / period_s + 1e-9)) + 1)
+    prev = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, len(t) - 1)
+    cols: dict[str, np.ndarray] = {"t": grid}
+    for name in (*INTERCHANGE_REQUIRED, *INTERCHANGE_OPTIONAL):
+        if name == "t" or name not in log.columns:
+            continue
+        x = log.columns[name]
+        cols[name] = x[prev] if name == "contact" else np.interp(grid, t, x)
+    return _from_columns(f"{log.path} (resampled to {period_s * 1e3:g} ms)", cols, {})

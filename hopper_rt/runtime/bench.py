@@ -1,4 +1,5 @@
-"""The loops ``hopper bench`` times: the runtime on the simulated rig and the machine's floor."""
+"""The loops ``hopper bench`` times (the runtime on the simulated rig, the machine's floor) and
+the preflight of real-time runs (``hopper run --driver ads|can``, ``hopper bench --check``)."""
 
 from __future__ import annotations
 
@@ -8,19 +9,17 @@ from typing import Any
 
 import numpy as np
 
-from hopper_rt.control.controller import Controller, Phase
-from hopper_rt.control.estimator import BallisticEstimator
+from hopper_rt.core.clock import MonotonicClock
 from hopper_rt.core.model import HopperModel
-from hopper_rt.logs.store import LogWriter
-from hopper_rt.runtime.loop import LOG_COLUMNS, MonotonicClock, RunStats, Runtime, next_slot
+from hopper_rt.runtime.loop import WARMUP_TICKS, RunStats, next_slot
+from hopper_rt.runtime.pipeline import build_runtime, open_log
 
 __all__ = ["BENCH_ROUNDS", "BENCH_TARGETS", "BENCH_WARMUP_TICKS", "bench_loop", "bench_floor",
-           "merged_stats"]
+           "machine_floor", "merged_stats", "FLOOR_MAX_MISSED_PER_10K"]
 
 
-BENCH_WARMUP_TICKS = 20
-"""Untimed ticks before each timed loop of ``hopper bench`` (Python's specialising interpreter
-and the first Pinocchio calls make a process's first ticks slow)."""
+BENCH_WARMUP_TICKS = WARMUP_TICKS
+"""Untimed ticks before each timed loop of ``hopper bench`` (the runtime's own warm-up)."""
 BENCH_ROUNDS = 5
 """``hopper bench`` interleaves its loop configurations in this many rounds: the machine's
 noise comes in bursts, and one long run per configuration would compare different moments."""
@@ -29,29 +28,25 @@ BENCH_TARGETS = {"tick_compute_p99_us": ("<=", 150.0), "missed_per_10k": ("<=", 
                  "replay_speedup": (">=", 50.0)}
 """The runtime's targets (issue: 1 kHz runtime); the deadline target is for an idle machine."""
 
+FLOOR_MAX_MISSED_PER_10K = 10.0
+"""The preflight says this machine cannot hold 1 kHz when a trivial 1 kHz loop misses more
+deadlines than this (or stalls longer than the stage's stall limit)."""
+
 
 def bench_loop(rf: Any, ticks: int, wait: str, folder: Path, realtime: bool = True,
-                progress: Any = None) -> RunStats:
+               progress: Any = None) -> RunStats:
     """The loop on the simulated rig (ballistic estimator, ground limits), logged to folder."""
     from hopper_rt.core.sim import SimOptions
-    from hopper_rt.drivers import open_driver
-    from hopper_rt.safety import Supervisor
+    from hopper_rt.drivers.sim import SimDriver
 
-    model = HopperModel(rf.robot)
-    ctl = Controller(model, rf.controller)
-    est = BallisticEstimator(rf.robot.gravity_m_s2)
-    sup = Supervisor(rf.safety.stage("ground"))
-    drv = open_driver("sim", robot=rf.robot, options=SimOptions(actuator_limits="torque"),
-                      start_angle_rad=rf.controller.touchdown.start_angle_rad)
-    writer = LogWriter(folder, LOG_COLUMNS, {"bench": True, "wait": wait}, background=True,
-                       csv=not realtime)  # timed loops: no CSV formatting on the other CPU
+    drv = SimDriver(rf.robot, SimOptions(actuator_limits="torque"),
+                    start_angle_rad=rf.controller.touchdown.start_angle_rad)
+    writer = open_log(folder, {"bench": True, "wait": wait},
+                      csv=not realtime)  # timed loops: no CSV formatting on the other CPU
     with drv:
-        m = drv.read()
-        est.reset(float(drv.sim.q[0]), m.contact)
-        ctl.reset(Phase.LIFTOFF)
-        drv.reset_sequence()
-        run = Runtime(drv, ctl, est, sup, writer, clock=MonotonicClock(wait), realtime=realtime,
-                      truth=lambda: (float(drv.sim.q[0]), float(drv.sim.v[0])))
+        run = build_runtime(rf, drv, estimator="ballistic", sink=writer, realtime=realtime,
+                            clock=MonotonicClock(wait), warmup_ticks=0)
+        run.start()
         if realtime:  # warm-up, not timed: the first ticks of a process run cold (~1.3 ms)
             run.realtime = False
             run.run(ticks=BENCH_WARMUP_TICKS)
@@ -86,6 +81,28 @@ def bench_floor(rf: Any, ticks: int) -> RunStats:
     finally:
         gc.enable()
     return stats
+
+
+def machine_floor(rf: Any, seconds: float = 1.0) -> dict[str, Any]:
+    """The preflight: :func:`bench_floor` for ``seconds``, and whether this machine holds 1 kHz
+    now (missed deadlines at most :data:`FLOOR_MAX_MISSED_PER_10K` per 10 000, and no start
+    later than the ground stage's stall limit)."""
+    ticks = max(int(seconds * 1000), 100)
+    bench_floor(rf, 20)  # warm
+    st = bench_floor(rf, ticks)
+    t = st.timing()
+    worst_ms = float(np.max(st.lateness_us)) * 1e-3
+    stall_ms = rf.safety.stage("ground").stall_limit_s * 1e3
+    holds = t["missed_per_10k"] <= FLOOR_MAX_MISSED_PER_10K and worst_ms < stall_ms
+    text = (f"a 1 kHz loop doing 25 us of work missed {t['missed_deadlines']} of {ticks} "
+            f"deadlines, its latest start {worst_ms:.2f} ms late (work p99 "
+            f"{t['tick_compute_p99_us']} us)")
+    text += (": this machine can hold 1 kHz now" if holds else
+             ": THIS MACHINE CANNOT HOLD 1 kHz NOW (other load, a virtual CPU, power saving); "
+             "expect overrun trips, or run on an isolated core")
+    return {"ticks": ticks, "missed_deadlines": t["missed_deadlines"],
+            "missed_per_10k": t["missed_per_10k"], "worst_lateness_ms": round(worst_ms, 3),
+            "work_p99_us": t["tick_compute_p99_us"], "holds_1khz": bool(holds), "text": text}
 
 
 def merged_stats(runs: list[RunStats]) -> RunStats:

@@ -1,10 +1,22 @@
 """The fixed-rate runtime: driver read -> estimator -> controller -> safety -> driver write -> log.
 
+Every loop of hopper_rt runs through :class:`Runtime`: ``hopper run`` on every driver, replay,
+the bring-up stages, the bench zeroing and sign test, the fault matrix, the bench timing, and
+the offline studies (on a :class:`FakeClock`, as fast as possible). So every check of the
+supervisor runs everywhere; :mod:`hopper_rt.runtime.pipeline` assembles the parts.
+
 One tick per control period on absolute deadlines of a monotonic clock (``next += period``, no
 drift). The loop busy-waits to each deadline (or, with ``wait="sleep"``, sleeps until shortly
 before it and then spins). A tick that ends after the next deadline is an overrun: it is
 counted and the loop resynchronises to the next future slot of the grid (it never bursts to
-catch up). Start lateness and compute time of every tick go into the log.
+catch up); the logged ``t`` is the tick's slot, so a missed slot shows as a gap. A tick that
+starts more than the stall limit after the previous one trips the supervisor on that tick. In
+real time the first ``warmup_ticks`` run the whole pipeline at zero torque (the supervisor
+holds, overruns are not counted: a process's first ticks run cold), then the controller starts
+afresh.
+A failed driver write trips the supervisor on the same tick. SIGINT, SIGTERM and SIGHUP (with
+``handle_signals``) end the loop like its end: zero torque is written, the caller then closes
+the driver (disable) and the log.
 
 Python hazards and what is done about them:
 
@@ -17,8 +29,7 @@ Python hazards and what is done about them:
 - timing: ``compute_us`` in the log is estimator + controller + safety of that tick; the run
   statistics add the log write of the tick; ``driver_us`` is read + write (for the simulated rig
   the write includes the physics step, which on the rig is the PLC's job);
-- threads: none in the loop's process (the log writer formats its block in the tick that fills
-  it, every 100 ms, and its cost is measured by ``hopper bench``);
+- threads: none in the loop's process (the log writer is a process of its own);
 - scheduling: CPU affinity, locked memory and (with ``--rt``) SCHED_FIFO when the OS permits;
   the run summary says which were in force.
 
@@ -32,93 +43,73 @@ import ctypes.util
 import gc
 import math
 import os
-import time
-from collections.abc import Callable
+import signal
+import threading
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
-from hopper_rt.control.controller import Controller, Phase
-from hopper_rt.control.estimator import HeightEstimator
-from hopper_rt.core.types import Command
-from hopper_rt.logs.store import LogWriter
+from hopper_rt.control.controller import Phase
+from hopper_rt.control.estimator import HeightEstimator, LegKinematics
+from hopper_rt.core.clock import Clock, FakeClock, MonotonicClock
+from hopper_rt.core.types import Command, Measurement
+from hopper_rt.drivers.base import Driver
+from hopper_rt.logs.store import LOG_COLUMNS, LogSink
+from hopper_rt.safety.supervisor import Supervisor
 
 __all__ = ["Clock", "MonotonicClock", "FakeClock", "Runtime", "RunStats", "LOG_COLUMNS",
-           "next_slot", "realtime_setup", "rt_throttled"]
+           "TickController", "Extras", "WARMUP_TICKS", "next_slot", "realtime_setup",
+           "rt_throttled"]
+
+WARMUP_TICKS = 20
+"""Ticks at zero torque before the controller starts, in real time (a process's first ticks
+take ~1.3 ms: Python's specialising interpreter and the first Pinocchio calls warm up)."""
+
+STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
+"""Signals that end a run like its end (zero torque, disable, log closed, summary)."""
 
 
-class Clock(Protocol):
-    """Time source of the loop (nanoseconds, monotonic)."""
+class TickController(Protocol):
+    """What the runtime needs of a controller: the phase controller of chapter 4, the bring-up
+    position pattern, the bench zeroing's torque program.
 
-    def now_ns(self) -> int:
-        """Current time [ns]."""
-        ...
-
-    def sleep_until(self, deadline_ns: int) -> None:
-        """Return at (or just after) ``deadline_ns``."""
-        ...
-
-
-class MonotonicClock:
-    """``time.perf_counter_ns``; waits by spinning, or by sleeping and then spinning.
-
-    Args:
-        wait: ``"spin"`` busy-waits to every deadline: the loop's CPU never goes idle. On this
-            2-core VM that halves the compute tail and removes most missed deadlines (a vCPU
-            that halts between ticks wakes up late and runs the next tick cold; ``hopper bench``
-            measures both). It costs one core at 100 %, which the loop owns anyway (pinned).
-            ``"sleep"`` sleeps to ``spin_ns`` before the deadline, then spins (saves the core).
-        spin_ns: with ``wait="sleep"``, spin this long before the deadline (OS sleep jitter).
+    Attributes:
+        state: has ``phase`` (a :class:`~hopper_rt.control.controller.Phase`) and
+            ``target_m`` (logged).
     """
 
-    def __init__(self, wait: str = "spin", spin_ns: int = 200_000) -> None:
-        if wait not in ("spin", "sleep"):
-            raise ValueError(f"wait must be 'spin' or 'sleep', not {wait!r}")
-        self.wait = wait
-        self.spin_ns = spin_ns
+    state: Any
 
-    def now_ns(self) -> int:
-        """Current time [ns]."""
-        return time.perf_counter_ns()
+    def kinematics(self, q: np.ndarray, dq: np.ndarray) -> LegKinematics:
+        """This tick's leg kinematics (also fed to the estimator)."""
+        ...
 
-    def sleep_until(self, deadline_ns: int) -> None:
-        """Return at ``deadline_ns`` (spinning; with ``wait="sleep"``, sleeping first)."""
-        now = time.perf_counter_ns
-        if self.wait == "sleep":
-            remaining = deadline_ns - now() - self.spin_ns
-            if remaining > 0:
-                time.sleep(remaining * 1e-9)
-        while now() < deadline_ns:
-            pass
+    def update(self, t_s: float, q: np.ndarray, dq: np.ndarray, contact: bool,
+               est: Any, kin: LegKinematics | None = None) -> np.ndarray:
+        """The hip and knee torque commands [N m]."""
+        ...
 
+    def force_safe(self, t_s: float) -> None:
+        """Zero torque from now on (the supervisor latched)."""
+        ...
 
-class FakeClock:
-    """A clock for tests: time advances only by sleeping or by :meth:`advance`."""
-
-    def __init__(self, start_ns: int = 0) -> None:
-        self.t = start_ns
-
-    def now_ns(self) -> int:
-        """Current fake time [ns]."""
-        return self.t
-
-    def sleep_until(self, deadline_ns: int) -> None:
-        """Jump to the deadline (if in the future)."""
-        self.t = max(self.t, deadline_ns)
-
-    def advance(self, dt_ns: int) -> None:
-        """Let time pass (simulated work)."""
-        self.t += dt_ns
+    def reset(self, phase: Phase, t_s: float = 0.0) -> None:
+        """Start in ``phase``."""
+        ...
 
 
-LOG_COLUMNS = [
-    "t", "t_meas", "q_rail", "q_hip", "q_knee", "dq_rail", "dq_hip", "dq_knee", "tau_hip",
-    "tau_knee", "tau_cmd_hip", "tau_cmd_knee", "contact", "tau_out_hip", "tau_out_knee", "phase",
-    "y_est", "dy_est", "var_y", "target", "safety_latched", "trip_code", "seq", "lateness_us",
-    "compute_us", "driver_us", "var_dy", "b_rail_est",
-]
-"""Channels of a runtime log (the interchange CSV columns first)."""
+class Extras(Protocol):
+    """More channels for each log row, read after the tick's write (e.g. the simulated plant's
+    applied torque and ground force, a bring-up stage's step)."""
+
+    columns: list[str]
+
+    def values(self) -> Sequence[float]:
+        """This tick's values, in :attr:`columns` order."""
+        ...
+
 
 LOG_CHECK_TICKS = 1000
 """The loop asks the log writer whether it still records this often (a system call)."""
@@ -138,6 +129,16 @@ class RunStats:
     error: str = ""
     log_error: str = ""
     """Why the log stopped recording during the run (disk full, writer gone); the run goes on."""
+    warmup_ticks: int = 0
+    """The first ticks, at zero torque before the controller started (real time)."""
+    warmup_overruns: int = 0
+    """Slots missed during the warm-up (not counted as overruns)."""
+    slots: int = 0
+    """Control periods the run spanned (ticks plus missed slots)."""
+    stop_signal: str = ""
+    """The signal that stopped the run ("" if none)."""
+    zero_torque_written: bool = False
+    """The final zero-torque command reached the driver."""
 
     def timing(self) -> dict[str, float]:
         """Percentiles of the tick timing [us]."""
@@ -214,23 +215,31 @@ class Runtime:
     """The tick pipeline.
 
     Args:
-        driver: an opened :class:`drivers.Driver`.
-        controller: the phase controller.
+        driver: an opened driver.
+        controller: the controller.
         estimator: the height estimator.
         supervisor: the safety supervisor.
-        writer: log writer with :data:`LOG_COLUMNS` (or None).
-        clock: time source (default :class:`MonotonicClock`).
+        writer: where the rows go (:data:`LOG_COLUMNS`, then the extras' columns), or None.
+        clock: time source (default :class:`MonotonicClock`); also the driver's.
         period_s: control period.
         realtime: wait for each deadline (False: as fast as possible, e.g. replay).
         target: apex target as a function of time (default: the controller's).
-        truth: callable returning (q_rail, dq_rail) of the plant, for logs of simulated runs.
+        truth: (q_rail, dq_rail) of the plant at the tick's read, for logs of simulated runs
+            (default: the driver's :meth:`~hopper_rt.drivers.base.Driver.truth`).
+        extras: more channels per row.
+        warmup_ticks: ticks at zero torque before the controller starts (overruns are not
+            counted during them); a replay of a run repeats that run's warm-up.
+        handle_signals: SIGINT, SIGTERM and SIGHUP stop the loop cleanly (the main thread
+            only; the previous handlers are restored after the run).
     """
 
-    def __init__(self, driver: Any, controller: Controller, estimator: HeightEstimator,
-                 supervisor: Any, writer: LogWriter | None = None, clock: Clock | None = None,
-                 period_s: float = 1e-3, realtime: bool = True,
+    def __init__(self, driver: Driver, controller: TickController, estimator: HeightEstimator,
+                 supervisor: Supervisor, writer: LogSink | None = None,
+                 clock: Clock | None = None, period_s: float = 1e-3, realtime: bool = True,
                  target: Callable[[float], float] | None = None,
-                 truth: Callable[[], tuple[float, float]] | None = None) -> None:
+                 truth: Callable[[], tuple[float, float]] | None = None,
+                 extras: Extras | None = None, warmup_ticks: int = 0,
+                 handle_signals: bool = False) -> None:
         self.driver = driver
         self.controller = controller
         self.estimator = estimator
@@ -238,52 +247,101 @@ class Runtime:
         self.writer = writer
         self.clock = clock or MonotonicClock()
         self.period_ns = int(round(period_s * 1e9))
+        self.period_s = period_s
         self.realtime = realtime
         self.target = target
-        self.truth = truth
+        self.truth = truth or driver.truth
+        self.extras = extras
+        self.warmup_ticks = warmup_ticks
+        self.handle_signals = handle_signals
         self.command = Command()
         self.stop_requested = False
+        self.stop_signal = ""
+        self.start_phase: Phase | None = None
+        if writer is not None:
+            want = LOG_COLUMNS + (extras.columns if extras is not None else [])
+            if writer.columns != want:
+                raise ValueError("the runtime's log must have LOG_COLUMNS and then the extras' "
+                                 f"columns, not {writer.columns}")
+
+    def start(self, phase: Phase | None = None, height_m: float | None = None) -> Measurement:
+        """Read a first measurement and start the estimator and the controller from it.
+
+        Args:
+            phase: the controller's first phase (default: lift-off on the ground, else flight).
+            height_m: the estimator's start height (default: the plant's true rail height, or
+                the hip height the joint angles give with the foot on the ground).
+        """
+        drv, ctl = self.driver, self.controller
+        drv.use_clock(self.clock)
+        m = drv.read()
+        if height_m is None:
+            rail = self.truth()[0]
+            if math.isfinite(rail):
+                height_m = rail
+            else:
+                height_m = ctl.kinematics(m.q, m.dq).height_m
+        self.estimator.reset(float(height_m), m.contact)
+        self.start_phase = phase if phase is not None else (
+            Phase.LIFTOFF if m.contact else Phase.FLIGHT)
+        ctl.reset(self.start_phase, m.t_s)
+        drv.reset_sequence()
+        return m
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        self.stop_requested = True
+        self.stop_signal = signal.Signals(signum).name
 
     def run(self, duration_s: float | None = None, ticks: int | None = None,
             progress: Callable[[float], None] | None = None,
-            rt: dict[str, bool] | None = None) -> RunStats:
-        """Run until ``duration_s``/``ticks`` or :attr:`stop_requested` (Ctrl-C stops cleanly)."""
+            rt: dict[str, bool] | None = None,
+            until: Callable[[], bool] | None = None) -> RunStats:
+        """Run until ``duration_s``/``ticks``, ``until()`` or :attr:`stop_requested`."""
         if ticks is None:
             ticks = int(round((duration_s or 0.0) * 1e9 / self.period_ns))
         stats = RunStats(lateness_us=np.zeros(ticks), compute_us=np.zeros(ticks),
                          driver_us=np.zeros(ticks), realtime=dict(rt or {}))
         w = self.writer
-        if w is not None and w.columns != LOG_COLUMNS:
-            raise ValueError("the runtime's log writer must have LOG_COLUMNS")
+        extras = self.extras
         ctl, est, sup, drv = self.controller, self.estimator, self.supervisor, self.driver
         cmd = self.command
         clock = self.clock
+        drv.use_clock(clock)
+        truth = self.truth
         period = self.period_ns
+        realtime = self.realtime
+        warmup = self.warmup_ticks
+        stats.warmup_ticks = min(warmup, ticks)
         every = max(1, ticks // 100)
+        previous = self._install_signals()
         gc.collect()
         gc.freeze()
         gc_was_enabled = gc.isenabled()
         gc.disable()
-        arm = getattr(drv, "arm", None)
-        if arm is not None:
-            arm()
-            if hasattr(drv, "reset_sequence"):
-                drv.reset_sequence()
+        drv.arm()
+        drv.reset_sequence()
+        if warmup:
+            sup.hold()
         next_deadline = clock.now_ns()
+        prev_t0 = next_deadline
         k = 0
+        slot = 0
         last_overrun = False
-        t_start = float(drv.measurement.t_s) if hasattr(drv, "measurement") else 0.0
+        t_start = float(drv.measurement.t_s)
         try:
             while k < ticks and not self.stop_requested:
-                if self.realtime:
+                if realtime:
                     clock.sleep_until(next_deadline)
                 t0 = clock.now_ns()
-                lateness = t0 - next_deadline if self.realtime else 0
+                lateness = t0 - next_deadline if realtime else 0
+                stall = (t0 - prev_t0 - period) * 1e-9 if realtime and k > warmup else 0.0
+                prev_t0 = t0
                 try:
                     meas = drv.read()
                 except Exception as err:  # noqa: BLE001 - any driver failure trips the latch
                     meas = drv.measurement
                     meas.fault = f"read failed: {err}"
+                rail, drail = truth()
                 t1 = clock.now_ns()
                 kin = ctl.kinematics(meas.q, meas.dq)
                 e = est.update(meas.t_s, meas.contact, kin)
@@ -292,35 +350,41 @@ class Runtime:
                 if sup.latched and ctl.state.phase != Phase.SAFE:
                     ctl.force_safe(meas.t_s)
                 tau = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e, kin)
-                overrun_prev = last_overrun
+                warming = k < warmup
                 out = sup.check(meas, tau, missed_frames=drv.last_gap, stale_ticks=drv.repeats,
-                                out_of_order=drv.went_back, overrun=overrun_prev,
-                                lateness_s=lateness * 1e-9)
+                                out_of_order=drv.went_back,
+                                overrun=last_overrun and not warming,
+                                lateness_s=lateness * 1e-9, stall_s=stall if stall > 0 else 0.0)
                 cmd.tau_nm[0] = out[0]
                 cmd.tau_nm[1] = out[1]
                 t2 = clock.now_ns()
                 try:
                     drv.write(cmd)
-                except Exception as err:  # noqa: BLE001
+                except Exception as err:  # noqa: BLE001 - a failed write trips on this tick
                     meas.fault = f"write failed: {err}"
+                    sup.report_driver_fault(meas.fault, meas.t_s)
                     stats.error = meas.fault
+                    cmd.tau_nm[:] = 0.0  # and zero torque is tried at once
+                    try:
+                        drv.write(cmd)
+                    except Exception:  # noqa: BLE001, S110 - it has tripped already
+                        pass
                 t3 = clock.now_ns()
                 if w is not None:
                     # one row in LOG_COLUMNS order, written with a single slice assignment
-                    if self.truth is not None:
-                        rail, drail = self.truth()
-                    else:
-                        rail, drail = meas.q_rail_m, math.nan
                     ff = sup.first_fault
                     q, dq, tm = meas.q, meas.dq, meas.tau_nm
-                    w.row()[:] = (
-                        t_start + k * period * 1e-9, meas.t_s, rail, q[0], q[1], drail, dq[0],
-                        dq[1], tm[0], tm[1], tau[0], tau[1], 1.0 if meas.contact else 0.0,
-                        out[0], out[1], int(ctl.state.phase), e.y_m, e.dy_m_s, e.var_y,
-                        ctl.state.target_m, 1.0 if sup.latched else 0.0,
-                        int(ff.code) if ff is not None else 0, meas.seq, lateness * 1e-3,
-                        (t2 - t1) * 1e-3, (t1 - t0 + t3 - t2) * 1e-3, e.var_dy,
-                        e.rail_friction_n_s_m)
+                    row = w.row()
+                    row[:28] = (
+                        t_start + slot * period * 1e-9, meas.t_s, rail, q[0], q[1], drail,
+                        dq[0], dq[1], tm[0], tm[1], tau[0], tau[1],
+                        1.0 if meas.contact else 0.0, out[0], out[1], int(ctl.state.phase),
+                        e.y_m, e.dy_m_s, e.var_y, ctl.state.target_m,
+                        1.0 if sup.latched else 0.0, int(ff.code) if ff is not None else 0,
+                        meas.seq, lateness * 1e-3, (t2 - t1) * 1e-3, (t1 - t0 + t3 - t2) * 1e-3,
+                        e.var_dy, e.rail_friction_n_s_m)
+                    if extras is not None:
+                        row[28:] = extras.values()
                     w.commit()
                     if k % LOG_CHECK_TICKS == 0 and not stats.log_error:
                         stats.log_error = w.failure()
@@ -330,45 +394,57 @@ class Runtime:
                 stats.compute_us[k] = compute * 1e-3
                 stats.driver_us[k] = (t1 - t0 + t3 - t2) * 1e-3
                 k += 1
+                slot += 1
+                if warmup and k == warmup:  # warm: the controller starts now
+                    sup.enable()
+                    if self.start_phase is not None and not sup.latched:
+                        ctl.reset(self.start_phase, meas.t_s)
                 last_overrun = False
-                if self.realtime:
+                if realtime:
                     next_deadline, missed = next_slot(next_deadline, clock.now_ns(), period)
                     if missed:
-                        stats.overruns += missed
-                        last_overrun = True
+                        slot += missed
+                        if k > warmup:
+                            stats.overruns += missed
+                            last_overrun = True
+                        else:
+                            stats.warmup_overruns += missed
                 if progress is not None and k % every == 0:
                     progress(k / ticks)
-        except KeyboardInterrupt:
-            stats.interrupted = True
+                if until is not None and until():
+                    break
         finally:
             # zero torque out, whatever happened
             cmd.tau_nm[:] = 0.0
             try:
                 drv.write(cmd)
+                stats.zero_torque_written = True
             except Exception as err:  # noqa: BLE001 - the driver may be the thing that broke
                 stats.error = f"zero-torque write failed: {err}"
             if w is not None:
                 w.flush()
                 stats.log_error = stats.log_error or w.failure()
-                try:
-                    self._write_trip_dumps(w.folder)
-                except OSError as err:
-                    stats.log_error = stats.log_error or f"trip dumps: {err}"
             if gc_was_enabled:
                 gc.enable()
             gc.unfreeze()
+            self._restore_signals(previous)
         stats.ticks = k
+        stats.slots = slot
+        stats.interrupted = self.stop_requested
+        stats.stop_signal = self.stop_signal
         return stats
 
-    def _write_trip_dumps(self, folder: Any) -> None:
-        """The supervisor's ring buffer (last 200 ticks) at every trip, next to the log."""
-        import numpy as np
+    def _install_signals(self) -> dict[int, Any]:
+        previous: dict[int, Any] = {}
+        if not self.handle_signals or threading.current_thread() is not threading.main_thread():
+            return previous
+        for name in STOP_SIGNALS:
+            sig = getattr(signal, name, None)
+            if sig is not None:
+                previous[sig] = signal.signal(sig, self._on_signal)
+        return previous
 
-        for i, dump in enumerate(getattr(self.supervisor, "dumps", [])):
-            faults = self.supervisor.faults
-            tick = faults[0].tick if faults else i
-            path = folder / f"trip_{i}_tick{tick}.csv"
-            if not path.exists():
-                np.savetxt(path, dump, delimiter=",", fmt="%.9g", comments="",
-                           header="t,q_hip,q_knee,dq_hip,dq_knee,tau_hip,tau_knee,cmd_hip,"
-                                  "cmd_knee,out_hip,out_knee,lateness_s")
+    @staticmethod
+    def _restore_signals(previous: dict[int, Any]) -> None:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -15,11 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from hopper_rt.control.controller import Controller, Phase
+from hopper_rt.control.controller import Phase
 from hopper_rt.core.errors import HopperError
-from hopper_rt.core.model import HopperModel
-from hopper_rt.logs.store import LogWriter, read_log
-from hopper_rt.runtime.loop import LOG_COLUMNS, FakeClock, MonotonicClock, Runtime
+from hopper_rt.logs.store import read_log
 
 __all__ = ["replay_log", "export_log", "COMMAND_TOLERANCE_NM"]
 
@@ -28,38 +26,31 @@ COMMAND_TOLERANCE_NM = 1e-9
 
 
 def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: bool = False,
-               stage: str = "ground", progress: Any = None, plot: bool = True) -> dict[str, Any]:
+               stage: str = "ground", progress: Any = None, plot: bool = True,
+               period_s: float = 1e-3, resample: bool = False) -> dict[str, Any]:
     """Replay ``path``; returns the JSON result (ticks, trips, max_command_difference, ...).
 
-    With ``plot``, ``plot.png`` shows the logged and the replayed commands and their difference.
+    The replay runs through the same pipeline as the run (:func:`build_runtime`), with the
+    stage's limits and the source run's warm-up. An interchange CSV must be sampled at
+    ``period_s`` (or be resampled onto it with ``resample``). With ``plot``, ``plot.png`` shows
+    the logged and the replayed commands and their difference.
     """
     from hopper_rt.drivers.replay import ReplayDriver
-    from hopper_rt.runtime.pipeline import build_estimator
-    from hopper_rt.safety import Supervisor
+    from hopper_rt.runtime.pipeline import build_runtime, open_log
 
     log = read_log(path)
     rf = robot_file
-    model = HopperModel(rf.robot)
-    ctl = Controller(model, rf.controller)
-    est = build_estimator(rf.controller.estimator, rf.robot, model)
-    sup = Supervisor(rf.safety.stage(stage))
-    drv = ReplayDriver(log=log)
+    drv = ReplayDriver(log=log, period_s=period_s, resample=resample)
+    log = drv.log
     c = log.columns
     target_col = c.get("target")
+    warmup = int(log.meta.get("warmup_ticks", 0) or 0)
     meta = {"replay_of": str(path), "source_meta": {k: v for k, v in log.meta.items()
                                                     if k != "robot_file_text"},
-            "driver": "replay", "robot_file_text": rf.text}
+            "driver": "replay", "robot_file_text": rf.text, "warmup_ticks": warmup,
+            "period_s": period_s}
     out = Path(out)
-    writer = LogWriter(out, LOG_COLUMNS, meta, background=True)  # log.bin and log.csv off-CPU
     with drv:
-        m = drv.read()
-        drv.reset_sequence()  # the first real read happens in the loop
-        y0 = float(log.q[0, 0]) if math.isfinite(log.q[0, 0]) else model.hip_height_from_foot(
-            np.array([0.0, m.q[0], m.q[1]]))
-        est.reset(y0, m.contact)
-        first_phase = int(c["phase"][0]) if "phase" in c else None
-        ctl.reset(Phase(first_phase) if first_phase in (2, 3, 4) else
-                  (Phase.LIFTOFF if m.contact else Phase.FLIGHT), m.t_s)
         if target_col is not None:
             t_log, targets = log.t.tolist(), target_col.tolist()
             cursor = [0]
@@ -75,10 +66,18 @@ def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: 
                 return targets[k]
         else:
             target = None
-        clock = MonotonicClock() if realtime else FakeClock()
-        rt = Runtime(drv, ctl, est, sup, writer, clock=clock, realtime=realtime, target=target)
-        stats = rt.run(ticks=len(log), progress=progress)
-    writer.close()
+        writer = open_log(out, meta)  # log.bin and log.csv off-CPU
+        try:
+            rt = build_runtime(rf, drv, stage=stage, period_s=period_s, sink=writer,
+                               realtime=realtime, target=target, warmup_ticks=warmup)
+            first = c["phase"][0] if "phase" in c else math.nan
+            in_motion = math.isfinite(first) and int(first) in (Phase.TOUCHDOWN, Phase.LIFTOFF,
+                                                                Phase.FLIGHT)
+            rt.start(Phase(int(first)) if in_motion else None)
+            stats = rt.run(ticks=len(log), progress=progress)
+        finally:
+            writer.close()
+    sup = rt.supervisor
     if writer.failed:
         raise HopperError(f"{out}: the replay's log is incomplete ({writer.failed}); its "
                           "commands cannot be compared with the input's")
