@@ -9,6 +9,9 @@ and writes an interchange CSV. Experiments:
 - ``squat``: foot on the ground, the hip height follows a multi-sine through the leg impedance
   (the no-lift-off squat of thesis 6.1.4); no rail encoder, as on the rig;
 - ``jumping``: continuous jumping with the robot file's controller; no rail encoder.
+
+Every experiment runs through the tick pipeline with the safety supervisor (the limits the
+caller gives, normally the robot file's ground stage), on a fake clock as fast as possible.
 """
 
 from __future__ import annotations
@@ -21,12 +24,13 @@ from typing import Any
 import numpy as np
 
 from hopper_rt.control.controller import Controller, Phase
-from hopper_rt.control.estimator import BallisticEstimator
 from hopper_rt.core.effects import EFFECTS, validate_effects
+from hopper_rt.core.errors import SafetyTrip
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sim import SensorNoise, SimOptions, Simulator
 from hopper_rt.logs.store import write_interchange_csv
+from hopper_rt.safety.config import StageLimits
 from hopper_rt.studies.scenario import run_jumping
 
 __all__ = ["parse_effect_spec", "truth_robot", "synthesize", "EXPERIMENTS"]
@@ -71,18 +75,42 @@ def _multisine(t: float, parts: list[tuple[float, float, float]]) -> float:
     return sum(a * math.sin(2 * math.pi * f * t + p) for a, f, p in parts)
 
 
+class _SquatTarget:
+    """The squat's set-point: the hip height follows a multi-sine through the leg impedance."""
+
+    def __init__(self, ctl: Controller, parts: list[tuple[float, float, float]]) -> None:
+        self.ctl, self.parts = ctl, parts
+
+    def __call__(self, t: float) -> float:
+        self.ctl.stand(0.55 + _multisine(t, self.parts), k=3000.0, d=150.0)
+        return self.ctl.state.target_m
+
+
 def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: float, seed: int,
-               hidden: dict[str, dict[str, float]], *, noise: SensorNoise | None = None,
-               with_rail: bool = False, progress: Any = None) -> dict[str, np.ndarray]:
-    """Simulate ``experiment`` on the truth model; returns interchange-CSV columns."""
+               hidden: dict[str, dict[str, float]], *, limits: StageLimits,
+               noise: SensorNoise | None = None, with_rail: bool = False,
+               progress: Any = None) -> dict[str, np.ndarray]:
+    """Simulate ``experiment`` on the truth model through the tick pipeline (the supervisor
+    with ``limits``, a fake clock); returns interchange-CSV columns.
+
+    Raises:
+        SafetyTrip: the supervisor tripped (the data would show a collapsing leg).
+    """
+    from hopper_rt.control.joint_pd import JointPD
+    from hopper_rt.drivers.sim import SimDriver
+    from hopper_rt.logs.store import LOG_COLUMNS, MemoryLog
+    from hopper_rt.runtime.pipeline import build_estimator, build_runtime
+
     truth = truth_robot(robot, hidden)
     noise = noise if noise is not None else SensorNoise.realistic(robot.actuator.gear_ratio)
     rng = np.random.default_rng(seed + 1000)
     phase_shift = rng.uniform(0, 2 * math.pi, 6)
     if experiment == "jumping":
-        res = run_jumping(truth, controller, duration_s=seconds,
+        res = run_jumping(truth, controller, duration_s=seconds, limits=limits,
                           options=SimOptions(actuator_limits="torque", noise=noise, seed=seed),
                           progress=progress, stop_on_knee_contact=False)
+        if res.failed.startswith("safety"):
+            raise SafetyTrip(f"synth jumping: {res.failed}")
         cols = {"t": res.t, "q_hip": res.q_meas[:, 0], "q_knee": res.q_meas[:, 1],
                 "dq_hip": res.dq_meas[:, 0], "dq_knee": res.dq_meas[:, 1],
                 "tau_hip": res.tau_meas[:, 0], "tau_knee": res.tau_meas[:, 1],
@@ -95,63 +123,52 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
         raise ValueError(f"unknown experiment '{experiment}'; choose from {list(EXPERIMENTS)}")
     hanging = experiment == "hanging"
     opts = SimOptions(actuator_limits="torque", noise=noise, seed=seed, clamped=hanging)
+    period = opts.control_period_s
     sim = Simulator(truth, opts)
-    n = int(round(seconds / opts.control_period_s))
-    out = {k: np.zeros(n) for k in ("t", "q_rail", "q_hip", "q_knee", "dq_hip", "dq_knee",
-                                    "tau_hip", "tau_knee", "tau_cmd_hip", "tau_cmd_knee",
-                                    "contact")}
-    meas = sim.measurement
+    n = int(round(seconds / period))
+    model = HopperModel(robot)
+    est = build_estimator("ballistic", robot, model, period)
+    target = None
     if hanging:
         hip_parts = [(0.45, 0.23, phase_shift[0]), (0.15, 0.71, phase_shift[1]),
                      (0.05, 1.9, phase_shift[2])]
         knee_parts = [(0.7, 0.31, phase_shift[3]), (0.2, 0.97, phase_shift[4]),
                       (0.06, 2.3, phase_shift[5])]
-        sim.reset(np.array([1.2, 0.55 + _multisine(0.0, hip_parts),
-                            -1.2 + _multisine(0.0, knee_parts)]))
-        kp, kd = 400.0, 25.0
-        for i in range(n):
-            t = i * opts.control_period_s
-            qd = np.array([0.55 + _multisine(t, hip_parts), -1.2 + _multisine(t, knee_parts)])
-            tau = kp * (qd - meas.q) - kd * meas.dq
-            _record(out, i, sim, meas, tau)
-            sim.step(tau)
-            if progress is not None and i % 2000 == 0:
-                progress(i / n)
+
+        def setpoint(t: float) -> tuple[float, float]:
+            return 0.55 + _multisine(t, hip_parts), -1.2 + _multisine(t, knee_parts)
+
+        ctl: Any = JointPD(model, controller, kp=400.0, kd=25.0, setpoint=setpoint)
+        q0 = np.array([1.2, *setpoint(0.0)])
+        phase = None
     else:
-        model = HopperModel(robot)
         cfg = dataclasses.replace(controller, stance_force_mode="contact")
         ctl = Controller(model, cfg)
-        est = BallisticEstimator(robot.gravity_m_s2)
         parts = [(0.16, 0.21, phase_shift[0]), (0.05, 0.67, phase_shift[1]),
                  (0.02, 1.6, phase_shift[2])]
-        ctl.stand(0.55 + _multisine(0.0, parts), k=3000.0, d=150.0)
-        sim.reset(sim.model.neutral(ctl.state.stand_angle_rad))
-        ctl.reset(Phase.STANDING)
-        est.reset(float(sim.q[0]), True)
-        for i in range(n):
-            t = i * opts.control_period_s
-            ctl.stand(0.55 + _multisine(t, parts), k=3000.0, d=150.0)
-            kin = ctl.kinematics(meas.q, meas.dq)
-            e = est.update(meas.t_s, meas.contact, kin)
-            tau = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e).copy()
-            _record(out, i, sim, meas, tau)
-            sim.step(tau)
-            if progress is not None and i % 2000 == 0:
-                progress(i / n)
+        target = _SquatTarget(ctl, parts)
+        target(0.0)
+        q0 = sim.model.neutral(ctl.state.stand_angle_rad)
+        phase = Phase.STANDING
+    drv = SimDriver(plant=sim, start_q=q0)
+    log = MemoryLog(LOG_COLUMNS, n)
+    with drv:
+        rt = build_runtime(None, drv, limits=limits, period_s=period, estimator=est,
+                           controller=ctl, model=model, sink=log, target=target)
+        rt.start(phase, height_m=float(sim.q[0]))
+        rt.run(ticks=n, until=lambda: rt.supervisor.latched, progress=progress)
+    if rt.supervisor.latched:
+        raise SafetyTrip(f"synth {experiment}: the supervisor tripped: "
+                         f"{rt.supervisor.first_fault.describe()}")
+    out = {"t": log.column("t_meas"), "q_rail": log.column("q_rail"),
+           "q_hip": log.column("q_hip"), "q_knee": log.column("q_knee"),
+           "dq_hip": log.column("dq_hip"), "dq_knee": log.column("dq_knee"),
+           "tau_hip": log.column("tau_hip"), "tau_knee": log.column("tau_knee"),
+           "tau_cmd_hip": log.column("tau_cmd_hip"), "tau_cmd_knee": log.column("tau_cmd_knee"),
+           "contact": log.column("contact")}
     if not (hanging or with_rail):
         del out["q_rail"]
     return out
-
-
-def _record(out: dict[str, np.ndarray], i: int, sim: Simulator, meas: Any,
-            tau_cmd: np.ndarray) -> None:
-    out["t"][i] = meas.t_s
-    out["q_rail"][i] = sim.q[0]
-    out["q_hip"][i], out["q_knee"][i] = meas.q
-    out["dq_hip"][i], out["dq_knee"][i] = meas.dq
-    out["tau_hip"][i], out["tau_knee"][i] = meas.tau_nm
-    out["tau_cmd_hip"][i], out["tau_cmd_knee"][i] = tau_cmd
-    out["contact"][i] = 1.0 if sim.in_contact else 0.0
 
 
 def write_synth(path: str | Path, cols: dict[str, np.ndarray]) -> Path:

@@ -111,7 +111,8 @@ class Driver(ABC):
 
     # --- life cycle -----------------------------------------------------------------------------
     def use_clock(self, clock: Clock) -> None:
-        """Stamp samples that have no device time with ``clock`` (the runtime's)."""
+        """Stamp samples that have no device time with ``clock`` (the runtime's; set it before
+        the first read)."""
         self.clock = clock
 
     def truth(self) -> tuple[float, float]:
@@ -183,9 +184,11 @@ class Driver(ABC):
         if self.is_open:
             try:
                 self._write(Command(enable=False))
-            except DriverError:
+            except Exception:  # noqa: BLE001, S110 - the transport is released regardless
                 pass
-            self._close()
+            finally:
+                self.is_open = False
+                self._close()
         self.is_open = False
 
     def __enter__(self) -> Driver:

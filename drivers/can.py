@@ -89,7 +89,8 @@ class CanDriver(Driver):
         self.logger: Any = None
         self._pending = [False, False]
         self._seq = 0
-        self._t0_ns = 0
+        self._t0_ns: int | None = None
+        """The clock at the first read (samples are stamped from there)."""
 
     @classmethod
     def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
@@ -123,7 +124,7 @@ class CanDriver(Driver):
             raise DriverError(f"CAN bus {self.interface}:{self.channel}: {err}") from err
         if self.record_to:
             self.logger = can.Logger(self.record_to)
-        self._t0_ns = self.clock.now_ns()
+        self._t0_ns = None
         self._send(self.proto.open_frames())
 
     def _close(self) -> None:
@@ -181,7 +182,10 @@ class CanDriver(Driver):
         self._pending = [False, False]  # answered (or given up): next replies follow next write
         self._seq += 1
         m.seq = self._seq
-        m.t_s = (self.clock.now_ns() - self._t0_ns) * 1e-9
+        now = self.clock.now_ns()
+        if self._t0_ns is None:
+            self._t0_ns = now
+        m.t_s = (now - self._t0_ns) * 1e-9
         m.contact = False
         m.q_rail_m = math.nan
         m.fault = "; ".join(faults)

@@ -1,14 +1,16 @@
 """An emulated Beckhoff PLC: pyads's ADS test server + the MAIN program + a simulated plant.
 
 ``hopper plc-sim`` (or ``python -m hopper_rt.drivers.plc_emulator``) serves ``GVL_Hopper.stCmd``,
-``GVL_Hopper.stState`` and ``GVL_Hopper.aRing`` over real ADS/TCP on 127.0.0.1 (port 48898, AMS
-net id 127.0.0.1.1.1, AMS port 851) and runs what ``drivers/plc/MAIN.st`` does: cycle counter,
-heartbeat watchdog (latched until a rising enable), torque clamp, the plant step, the state
-struct and the ring buffer. The plant is the hopper simulator. The PLC task runs one cycle per
-command the PC writes (``clock="sync"``) or on its own 1 kHz clock (``"free"``), see
+``GVL_Hopper.stState`` and ``GVL_Hopper.aRing`` over real ADS/TCP on 127.0.0.1 (TCP port 48898
+by default, or any other, 0 for an ephemeral one; AMS net id 127.0.0.1.1.1, AMS port 851) and
+runs what ``drivers/plc/MAIN.st`` does: cycle counter, heartbeat watchdog (latched until a
+rising enable), torque clamp, the plant step, the state struct and the ring buffer. The plant is
+the hopper simulator. The PLC task runs one cycle per command the PC writes (``clock="sync"``,
+free-running again without commands; ``"lockstep"``, never free-running: deterministic, for
+tests and as-fast-as-possible rehearsals) or on its own 1 kHz clock (``"free"``), see
 :class:`PlcEmulator`. In a process of its own it is the real protocol peer of the ADS driver's
-tests; :class:`EmulatedPlc` serves it from threads of the calling process (``hopper run
---driver ads --sim-plc``).
+tests (it prints ``ready PORT`` once it accepts connections); :class:`EmulatedPlc` serves it
+from threads of the calling process (``hopper run --driver ads --sim-plc``).
 """
 from __future__ import annotations
 
@@ -20,29 +22,30 @@ import time
 from typing import Any
 
 import numpy as np
+from hopper_rt.drivers.ads import ADS_TCP_PORT
 from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
-from pyads import constants
-from pyads.testserver import AdsTestServer, AdvancedHandler, PLCVariable
 
-__all__ = ["EmulatedPlc", "PlcEmulator", "keep_off_loop_cpu", "main", "serve"]
+__all__ = ["EmulatedPlc", "PlcEmulator", "keep_off_loop_cpu", "main", "serve", "CLOCKS"]
 
 WATCHDOG_CYCLES = 20
+CLOCKS = ("sync", "lockstep", "free")
 
 
 SYNC_FALLBACK_S = 0.005
 """``clock="sync"``: without a command for this long the task runs free (1 kHz) again."""
 
 
-class _CommandVariable(PLCVariable):
-    """``stCmd``: a write from the PC also runs a cycle (synchronous clock)."""
+def _command_variable(*args: object, on_write: Any) -> Any:
+    """``stCmd``: a pyads test-server variable whose write from the PC also runs a cycle
+    (synchronous clock). pyads is imported here, on first use."""
+    from pyads.testserver import PLCVariable
 
-    def __init__(self, *args: object, on_write: Any) -> None:
-        super().__init__(*args)
-        self.on_write = on_write
+    class _CommandVariable(PLCVariable):
+        def write(self, value: bytes, request: object = None) -> None:
+            super().write(value, request)
+            on_write()
 
-    def write(self, value: bytes, request: object = None) -> None:
-        super().write(value, request)
-        self.on_write()
+    return _CommandVariable(*args)
 
 
 class PlcEmulator:
@@ -57,13 +60,17 @@ class PlcEmulator:
             ``"sync"``: one cycle per command the PC writes, run as the write is served (the
             PLC task synchronised to the PC, as with a distributed-clock master), free-running
             again after :data:`SYNC_FALLBACK_S` without a command, so a stalled PC still trips
-            the watchdog. The rehearsal then shows the PC side's own timing.
+            the watchdog. The rehearsal then shows the PC side's own timing. ``"lockstep"``:
+            one cycle per command and none without (the watchdog then never trips on time:
+            deterministic, for tests and as-fast-as-possible rehearsals).
+        watchdog_cycles: heartbeat watchdog (cycles without a new heartbeat).
     """
 
     def __init__(self, robot: str | Any = "ghent", start_angle_rad: float | None = None,
-                 clock: str = "sync") -> None:
-        if clock not in ("free", "sync"):
-            raise ValueError(f"clock must be 'free' or 'sync', not {clock!r}")
+                 clock: str = "sync", watchdog_cycles: int = WATCHDOG_CYCLES) -> None:
+        if clock not in CLOCKS:
+            raise ValueError(f"clock must be one of {CLOCKS}, not {clock!r}")
+        self.watchdog_cycles = watchdog_cycles
         self.clock = clock
         self._lock = threading.Lock()
         self._last_write = time.monotonic()
@@ -75,9 +82,12 @@ class PlcEmulator:
         angle = start_angle_rad if start_angle_rad is not None else \
             rf.controller.touchdown.start_angle_rad
         self.sim.reset(self.sim.model.neutral(angle))
+        from pyads import constants
+        from pyads.testserver import AdvancedHandler, PLCVariable
+
         self.handler = AdvancedHandler()
-        self.v_cmd = _CommandVariable(f"{GVL}.stCmd", bytes(CMD.size), constants.ADST_VOID,
-                                      CMD.name, on_write=self._on_command)
+        self.v_cmd = _command_variable(f"{GVL}.stCmd", bytes(CMD.size), constants.ADST_VOID,
+                                       CMD.name, on_write=self._on_command)
         self.v_state = PLCVariable(f"{GVL}.stState", bytes(STATE.size), constants.ADST_VOID,
                                    STATE.name)
         self.v_ring = PLCVariable(f"{GVL}.aRing", bytes(SAMPLE.size * RING_SIZE),
@@ -108,7 +118,7 @@ class PlcEmulator:
         else:
             self.same_heartbeat = 0
             self.last_heartbeat = cmd["nHeartbeat"]
-        if self.same_heartbeat >= WATCHDOG_CYCLES:
+        if self.same_heartbeat >= self.watchdog_cycles:
             self.watchdog_tripped = True
         if cmd["bEnable"] and not self.enable_prev and self.same_heartbeat == 0:
             self.watchdog_tripped = False
@@ -128,7 +138,7 @@ class PlcEmulator:
         self.ring_write += 1
 
     def _on_command(self) -> None:
-        if self.clock == "sync":
+        if self.clock in ("sync", "lockstep"):
             with self._lock:
                 self.cycle_once()
                 self._last_write = time.monotonic()
@@ -136,7 +146,7 @@ class PlcEmulator:
     def _task(self) -> None:
         if self.clock == "sync":
             self._task_sync()
-        else:
+        elif self.clock == "free":
             self._task_free()
 
     def _task_sync(self) -> None:
@@ -197,9 +207,16 @@ class EmulatedPlc:
     """
 
     def __init__(self, robot: str | Any = "ghent", clock: str = "sync",
-                 ip: str = "127.0.0.1") -> None:
-        self.plc = PlcEmulator(robot, clock=clock)
-        self.server = AdsTestServer(handler=self.plc.handler, ip_address=ip, logging=False)
+                 ip: str = "127.0.0.1", port: int = ADS_TCP_PORT,
+                 watchdog_cycles: int = WATCHDOG_CYCLES) -> None:
+        from pyads.testserver import AdsTestServer
+
+        self.plc = PlcEmulator(robot, clock=clock, watchdog_cycles=watchdog_cycles)
+        self.server = AdsTestServer(handler=self.plc.handler, ip_address=ip, port=port,
+                                    logging=False)
+        self.ip = ip
+        self.port = int(self.server.server.getsockname()[1])
+        """The TCP port it serves on (the ephemeral one the OS chose for ``port=0``)."""
         self._stop = threading.Event()
         self._janitor = threading.Thread(target=self._clear_history, daemon=True)
 
@@ -209,7 +226,8 @@ class EmulatedPlc:
             self.server.request_history.clear()
 
     def start(self) -> EmulatedPlc:
-        """Serve and run the PLC task."""
+        """Serve and run the PLC task (connections are accepted from this call on)."""
+        self.server.server.listen(5)  # the server thread listens too; clients may queue now
         self.server.start()
         self.plc.start()
         self._janitor.start()
@@ -223,11 +241,14 @@ class EmulatedPlc:
         self.server.close()
 
 
-def serve(robot: str, duration_s: float, ip: str = "127.0.0.1", clock: str = "sync") -> None:
-    """Serve the emulated PLC for ``duration_s`` (0: until interrupted)."""
+def serve(robot: str, duration_s: float, ip: str = "127.0.0.1", clock: str = "sync",
+          port: int = ADS_TCP_PORT, watchdog_cycles: int = WATCHDOG_CYCLES) -> None:
+    """Serve the emulated PLC for ``duration_s`` (0: until interrupted); prints ``ready PORT``
+    once it accepts connections."""
     keep_off_loop_cpu()
-    emulated = EmulatedPlc(robot, clock=clock, ip=ip).start()
-    print("ready", flush=True)
+    emulated = EmulatedPlc(robot, clock=clock, ip=ip, port=port,
+                           watchdog_cycles=watchdog_cycles).start()
+    print(f"ready {emulated.port}", flush=True)
     t0 = time.monotonic()
     try:
         while duration_s <= 0 or time.monotonic() - t0 < duration_s:
@@ -238,15 +259,29 @@ def serve(robot: str, duration_s: float, ip: str = "127.0.0.1", clock: str = "sy
         emulated.stop()
 
 
+def add_args(p: argparse.ArgumentParser) -> None:
+    """The emulator's options (``hopper plc-sim`` and ``python -m ...plc_emulator``)."""
+    p.add_argument("--clock", choices=CLOCKS, default="sync",
+                   help="sync: one PLC cycle per PC command (free-running after 5 ms without "
+                        "one); lockstep: one per command and none without; free: the PLC's own "
+                        "1 kHz clock")
+    p.add_argument("--tcp-port", type=int, default=ADS_TCP_PORT,
+                   help=f"ADS/TCP port to serve on (default {ADS_TCP_PORT}; 0: an ephemeral "
+                        "one, printed as 'ready PORT')")
+    p.add_argument("--watchdog-cycles", type=int, default=WATCHDOG_CYCLES,
+                   help=f"heartbeat watchdog: PLC cycles without a new heartbeat (default "
+                        f"{WATCHDOG_CYCLES})")
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m hopper_rt.drivers.plc_emulator``."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robot", default="ghent")
     p.add_argument("--duration", type=float, default=0.0, help="seconds (0: until Ctrl-C)")
-    p.add_argument("--clock", choices=("sync", "free"), default="sync",
-                   help="sync: one PLC cycle per PC command; free: its own 1 kHz clock")
+    add_args(p)
     args = p.parse_args(argv)
-    serve(args.robot, args.duration, clock=args.clock)
+    serve(args.robot, args.duration, clock=args.clock, port=args.tcp_port,
+          watchdog_cycles=args.watchdog_cycles)
     return 0
 
 

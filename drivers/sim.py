@@ -47,6 +47,10 @@ class SimDriver(Driver):
         self._start_q = np.array(start_q, dtype=float)
         self._zero = np.zeros(2)
         self._truth = (float("nan"), float("nan"))
+        self.true_q = np.array(plant.q, dtype=float)
+        """The plant's true positions at the last read (what its sensors measured then)."""
+        self.true_v = np.array(plant.v, dtype=float)
+        """The plant's true velocities at the last read."""
 
     @classmethod
     def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
@@ -80,6 +84,8 @@ class SimDriver(Driver):
         m.q_rail_m = s.q_rail_m
         m.fault = ""
         q, v = self.sim.q, self.sim.v
+        self.true_q[:] = q
+        self.true_v[:] = v
         self._truth = (float(q[0]), float(v[0])) if len(q) == 3 else (float("nan"),) * 2
         return m
 

@@ -4,7 +4,8 @@ Fixed order every tick:
 
 1. finite-value check of measurements and commands;
 2. position/velocity envelope: near a position limit the allowed speed towards it falls to zero
-   (braking envelope); torque pushing outward at a limit is removed;
+   (braking envelope); torque pushing outward at a limit is removed, also from what the rate
+   limit lets through (at once: this zero is not rate-limited);
 3. torque clamp;
 4. torque-rate limit;
 5. trip checks: measured torque above the threshold, position or velocity beyond the hard
@@ -296,31 +297,35 @@ class Supervisor:
         cmd1 = c1 if math.isfinite(c1) else 0.0
         # end check: finite
         qs, vs, ms, outs = (q0, q1), (v0, v1), (m0, m1), [cmd0, cmd1]
-        # 2. envelope
+        # 2. envelope: torque towards a limit is blocked at the limit, and inside the braking
+        # distance once the speed towards it exceeds what the remaining room allows
         lims = (lim.hip_rad, lim.knee_rad)
+        block = [0, 0]
+        """Per joint: +1 positive torque blocked, -1 negative, 0 none."""
         if finite:
             d = lim.brake_distance_rad
             vmax = lim.velocity_limit_rad_s
             for j in (0, 1):
                 lo, hi = lims[j]
-                x, v, u = qs[j], vs[j], outs[j]
+                x, v = qs[j], vs[j]
                 # check: envelope_limit
-                if x >= hi and u > 0.0 or x <= lo and u < 0.0:
-                    self._clamp("envelope", j, u, 0.0)
-                    outs[j] = 0.0
-                    continue
+                if x >= hi:
+                    block[j] = 1
+                elif x <= lo:
+                    block[j] = -1
                 # end check: envelope_limit
                 # check: envelope_brake
-                if d > 0.0:
+                if d > 0.0 and not block[j]:
                     # allowed speed towards a limit falls linearly to zero at it
                     room_hi, room_lo = hi - x, x - lo
-                    if v > 0.0 and room_hi < d and v > vmax * room_hi / d and u > 0.0:
-                        self._clamp("envelope", j, u, 0.0)
-                        outs[j] = 0.0
-                    elif v < 0.0 and room_lo < d and -v > vmax * room_lo / d and u < 0.0:
-                        self._clamp("envelope", j, u, 0.0)
-                        outs[j] = 0.0
+                    if v > 0.0 and room_hi < d and v > vmax * room_hi / d:
+                        block[j] = 1
+                    elif v < 0.0 and room_lo < d and -v > vmax * room_lo / d:
+                        block[j] = -1
                 # end check: envelope_brake
+                if block[j] and outs[j] * block[j] > 0.0:
+                    self._clamp("envelope", j, outs[j], 0.0)
+                    outs[j] = 0.0
         # 3. torque clamp
         tl = lim.torque_limit_nm
         # check: torque_clamp
@@ -330,7 +335,8 @@ class Supervisor:
                 self._clamp("torque", j, u, tl)
                 outs[j] = tl if u > 0 else -tl
         # end check: torque_clamp
-        # 4. rate limit
+        # 4. rate limit; then the envelope again on what it let through (its zero is never
+        # rate-limited: 0 N m is always safe)
         step = lim.rate_limit_nm_s * dt
         prev_out = self._prev_out
         # check: rate_limit
@@ -341,6 +347,9 @@ class Supervisor:
                 self._clamp("rate", j, outs[j], step)
                 outs[j] = p + (step if d > 0 else -step)
         # end check: rate_limit
+        for j in (0, 1):
+            if block[j] and outs[j] * block[j] > 0.0:
+                outs[j] = 0.0
         # 5. trips
         v_pos = [math.nan, math.nan]
         """Velocity from the positions over the last period (for the damping's trust)."""

@@ -20,7 +20,8 @@ def _make_logs(tmp_path_factory, hidden, seed, experiments=("hanging", "squat"))
     folder = tmp_path_factory.mktemp("synth")
     paths = []
     for exp in experiments:
-        cols = synthesize(rf.robot, rf.controller, exp, SECONDS, seed, hidden)
+        cols = synthesize(rf.robot, rf.controller, exp, SECONDS, seed, hidden,
+                          limits=rf.safety.stage("ground"))
         paths.append(str(write_synth(folder / f"{exp}.csv", cols)))
     return paths
 

@@ -148,7 +148,7 @@ def test_controller_has_no_hidden_state_between_instances(ghent):
 
 
 def test_short_closed_loop_jump(ghent):
-    res = run_jumping(ghent.robot, ghent.controller, duration_s=4.0,
+    res = run_jumping(ghent.robot, ghent.controller, duration_s=4.0, limits=ghent.safety.ground,
                       options=SimOptions(actuator_limits="torque"), target=1.3)
     assert len(res.apex_heights) >= 2
     assert not res.slips
@@ -190,7 +190,7 @@ def test_a_flight_that_never_leaves_the_ground_becomes_a_touchdown(ghent, dfki):
     assert c.state.apex_count == 0  # and it was no jump: no apex, no E_mult adaptation
     # the untuned DFKI leg hit exactly this and collapsed after its second hop; tuned and with
     # the fix it keeps hopping near its target
-    res = run_jumping(dfki.robot, dfki.controller, duration_s=8.0,
+    res = run_jumping(dfki.robot, dfki.controller, duration_s=8.0, limits=dfki.safety.ground,
                       options=SimOptions(actuator_limits="torque"))
     assert len(res.apex_heights) >= 10 and not res.slips
     target = dfki.controller.target_height_m

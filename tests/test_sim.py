@@ -168,6 +168,7 @@ def test_take_off_does_not_chatter(ghent):
     from hopper_rt.studies.scenario import run_jumping
 
     res = run_jumping(ghent.robot, ghent.controller, duration_s=3.0, target=1.5,
+                      limits=ghent.safety.ground,
                       options=SimOptions(actuator_limits="torque"))
     touchdowns = np.array([e.t_s for e in res.events if e.kind == "touchdown"])
     per_ms = np.bincount(np.floor(touchdowns * 1e3).astype(int))

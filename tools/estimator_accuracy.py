@@ -17,12 +17,43 @@ import math
 import numpy as np
 
 from hopper_rt.control.controller import Controller, Phase
-from hopper_rt.control.estimator import BallisticEstimator
+from hopper_rt.control.estimator import BallisticEstimator, HeightEstimate, HeightEstimator
 from hopper_rt.control.kalman import KalmanHeightEstimator
 from hopper_rt.core.metrics import apexes
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.sim import SensorNoise, SimOptions, Simulator
+from hopper_rt.drivers.sim import SimDriver
+from hopper_rt.logs.store import LOG_COLUMNS, MemoryLog
 from hopper_rt.robots import load_robot
+from hopper_rt.runtime.pipeline import build_runtime
+
+
+class WatchedBallistic(HeightEstimator):
+    """The ballistic estimate drives the controller; a Kalman filter watches the same stream.
+    Both estimators' apexes are collected as each flight ends."""
+
+    def __init__(self, model: HopperModel) -> None:
+        super().__init__()
+        self.bal = BallisticEstimator(model.gravity)
+        self.kal = KalmanHeightEstimator(model)
+        self.apex_bal: list[float] = []
+        self.apex_kal: list[float] = []
+
+    def reset(self, y_m: float, contact: bool) -> None:
+        self.bal.reset(y_m, contact)
+        self.kal.reset(y_m, contact)
+
+    def update(self, t_s, contact, kin) -> HeightEstimate:  # noqa: ANN001 - the interface's
+        eb = self.bal.update(t_s, contact, kin)
+        prev = self.kal.estimate.last_apex_m
+        ek = self.kal.update(t_s, contact, kin)
+        if ek.last_apex_m is not prev and math.isfinite(ek.last_apex_m) and \
+                (not self.apex_kal or ek.last_apex_m != self.apex_kal[-1]):
+            self.apex_kal.append(ek.last_apex_m)
+        if math.isfinite(eb.last_apex_m) and (not self.apex_bal or
+                                              eb.last_apex_m != self.apex_bal[-1]):
+            self.apex_bal.append(eb.last_apex_m)
+        return eb
 
 
 def measure(rail_friction: float, seconds: float = 20.0, seed: int = 0) -> dict[str, float]:
@@ -32,33 +63,18 @@ def measure(rail_friction: float, seconds: float = 20.0, seed: int = 0) -> dict[
                                       noise=SensorNoise.realistic()))
     # the estimators and controller know only the nominal model (0.5 N s/m)
     model = HopperModel(rf.robot)
-    ctl = Controller(model, rf.controller)
-    bal = BallisticEstimator(model.gravity)
-    kal = KalmanHeightEstimator(model)
-    sim.reset(sim.model.neutral(rf.controller.touchdown.start_angle_rad))
-    for e in (bal, kal):
-        e.reset(float(sim.q[0]), True)
-    ctl.reset(Phase.LIFTOFF)
+    est = WatchedBallistic(model)
     n = int(seconds * 1000)
-    y = np.zeros(n)
-    c = np.zeros(n)
-    apex_bal, apex_kal = [], []
-    m = sim.measurement
-    for i in range(n):
-        kin = ctl.kinematics(m.q, m.dq)
-        eb = bal.update(m.t_s, m.contact, kin)
-        prev = kal.estimate.last_apex_m
-        ek = kal.update(m.t_s, m.contact, kin)
-        if ek.last_apex_m is not prev and math.isfinite(ek.last_apex_m) and \
-                (not apex_kal or ek.last_apex_m != apex_kal[-1]):
-            apex_kal.append(ek.last_apex_m)
-        if math.isfinite(eb.last_apex_m) and (not apex_bal or eb.last_apex_m != apex_bal[-1]):
-            apex_bal.append(eb.last_apex_m)
-        tau = ctl.update(m.t_s, m.q, m.dq, m.contact, eb)
-        y[i] = sim.q[0]
-        c[i] = sim.in_contact
-        sim.step(tau)
-    _, true_apex, _ = apexes(np.arange(n) * 1e-3, y, c, np.zeros(n))
+    log = MemoryLog(LOG_COLUMNS, n)
+    drv = SimDriver(plant=sim, start_q=sim.model.neutral(rf.controller.touchdown.start_angle_rad))
+    with drv:  # the tick pipeline (supervisor included) on a fake clock, as fast as possible
+        rt = build_runtime(rf, drv, estimator=est, controller=Controller(model, rf.controller),
+                           sink=log)
+        rt.start(Phase.LIFTOFF)
+        rt.run(ticks=n)
+    y, c = log.column("q_rail"), log.column("contact")
+    _, true_apex, _ = apexes(np.arange(len(y)) * 1e-3, y, c, np.zeros(len(y)))
+    apex_bal, apex_kal = est.apex_bal, est.apex_kal
     k = min(len(true_apex), len(apex_bal), len(apex_kal))
     skip = 2  # the filter learns the friction over the first jumps
     tb = np.abs(np.array(apex_bal[:k]) - true_apex[:k])[skip:]
@@ -67,7 +83,8 @@ def measure(rail_friction: float, seconds: float = 20.0, seed: int = 0) -> dict[
             "ballistic_apex_error_mean_m": float(tb.mean()),
             "kalman_apex_error_mean_m": float(tk.mean()),
             "ratio": float(tb.mean() / max(tk.mean(), 1e-9)),
-            "kalman_rail_friction_n_s_m": kal.estimate.rail_friction_n_s_m}
+            "kalman_rail_friction_n_s_m": est.kal.estimate.rail_friction_n_s_m,
+            "safety_latched": rt.supervisor.latched}
 
 
 def main() -> None:

@@ -182,7 +182,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
         hidden[name] = params
     with Progress("synth") as prog:
         cols = synthesize(rf.robot, rf.controller, args.experiment, args.seconds, args.seed,
-                          hidden, with_rail=args.with_rail, progress=prog)
+                          hidden, limits=rf.safety.stage("ground"), with_rail=args.with_rail,
+                          progress=prog)
     out = write_synth(args.output, cols)
     print(f"wrote {out}: {args.experiment}, {args.seconds} s, hidden effects "
           f"{hidden or 'none'}, seed {args.seed}")

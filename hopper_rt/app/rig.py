@@ -1,9 +1,16 @@
 """The rig commands: ``hopper run``, ``bench``, ``replay``, ``faults``, ``plc-sim``, ``stage``,
-``calib zero|signs`` and ``log``: the runtime on a driver, bring-up, and the log tools."""
+``calib zero|signs`` and ``log``: the runtime on a driver, bring-up, and the log tools.
+
+Every loop here is the one tick pipeline (:func:`hopper_rt.runtime.pipeline.build_runtime`).
+Each driver adds its own options (``add_args``) and builds itself from them (``from_args``);
+the rehearsal peers (the emulated PLC, the simulated servos) travel with the driver in a
+:class:`~hopper_rt.runtime.pipeline.Rig` and stop with it.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import sys
 import time
@@ -12,58 +19,46 @@ from typing import Any
 
 import numpy as np
 
-from hopper_rt.control.controller import Controller, Phase
-from hopper_rt.core.model import HopperModel
-from hopper_rt.logs.store import LogWriter
+from hopper_rt.logs.store import LOG_COLUMNS, LogWriter
 from hopper_rt.runtime.bench import (
     BENCH_ROUNDS,
     BENCH_TARGETS,
     bench_floor,
     bench_loop,
+    machine_floor,
     merged_stats,
 )
-from hopper_rt.runtime.loop import (
-    LOG_COLUMNS,
-    MonotonicClock,
-    RunStats,
-    Runtime,
-    realtime_setup,
-    rt_throttled,
-)
-from hopper_rt.runtime.pipeline import build_estimator, summarize_log
+from hopper_rt.runtime.loop import MonotonicClock, RunStats, realtime_setup, rt_throttled
+from hopper_rt.runtime.pipeline import Rig, build_runtime, open_log, summarize_log
 
-__all__ = ["add_commands"]
+__all__ = ["add_commands", "make_rig"]
+
+DRIVER_CHOICES = ("sim", "ads", "can", "replay")
+"""What ``hopper run --driver`` offers (``replay`` also reads recorded CAN traffic)."""
 
 
-def _make_driver(args: argparse.Namespace, rf: Any) -> tuple[Any, Any]:
-    """The driver and (for the simulated rig) a truth callable."""
-    from hopper_rt.drivers import open_driver
+def make_rig(args: argparse.Namespace, rf: Any, limits: Any) -> Rig:
+    """The driver of ``--driver`` (not yet open) with what it needs around it: for a rehearsal
+    the emulated PLC (``--sim-plc``, on an ephemeral port) or the simulated servos
+    (``--sim-servos``), and the simulated plant's true rail state for the log."""
+    from hopper_rt.drivers import driver_class
 
-    if args.driver == "sim":
-        from hopper_rt.core.sim import SimOptions
-
-        opts = SimOptions(actuator_limits=args.actuator_limits)
-        drv = open_driver("sim", robot=rf.robot, options=opts,
-                          start_angle_rad=rf.controller.touchdown.start_angle_rad)
-        sim = drv.sim
-        return drv, (lambda: (float(sim.q[0]), float(sim.v[0])))
-    if args.driver == "replay":
-        if not args.log:
-            raise SystemExit("hopper run --driver replay needs --log LOG")
-        if Path(args.log).suffix in (".blf", ".log", ".asc"):  # raw CAN traffic
-            return open_driver("can-replay", path=args.log, protocol=args.can_protocol,
-                               servo_ids=tuple(args.servo_ids)), None
-        return open_driver("replay", path=args.log), None
-    if args.driver == "ads" and getattr(args, "sim_plc", False):
+    name = args.driver
+    if name == "ads" and getattr(args, "sim_plc", False):
         # rehearsal: the emulated PLC served from threads of this process, on the loop's CPU
         from hopper_rt.drivers.plc_emulator import EmulatedPlc
 
-        plc = EmulatedPlc(rf, clock=args.plc_clock).start()
-        drv = open_driver("ads", **_driver_kwargs(args, rf))
-        drv._sim_plc = plc  # kept alive with the driver
+        plc = EmulatedPlc(rf, clock=args.plc_clock, port=0).start()
+        try:
+            drv = driver_class("ads").from_args(
+                argparse.Namespace(**{**vars(args), "ads_ip": plc.ip, "ads_tcp_port": plc.port}),
+                rf, limits)
+        except BaseException:
+            plc.stop()
+            raise
         sim = plc.plc.sim
-        return drv, (lambda: (float(sim.q[0]), float(sim.v[0])))
-    if args.driver == "can" and args.sim_servos:
+        return Rig(drv, truth=lambda: (float(sim.q[0]), float(sim.v[0])), peers=[plc])
+    if name == "can" and getattr(args, "sim_servos", False):
         # rehearsal: simulated moteus servos on the same (virtual) bus, the plant hanging
         from hopper_rt.core.sim import SimOptions, Simulator
         from hopper_rt.drivers.can_sim import SimServos
@@ -74,114 +69,154 @@ def _make_driver(args: argparse.Namespace, rf: Any) -> tuple[Any, Any]:
         servos = SimServos({"interface": args.can_interface, "channel": args.can_channel},
                            sim, servo_ids=tuple(args.servo_ids),
                            can_protocol=args.can_protocol).start()
-        drv = open_driver("can", **_driver_kwargs(args, rf))
-        drv._sim_servos = servos  # kept alive with the driver
-        return drv, (lambda: (float(sim.q[0]), float(sim.v[0])))
-    return open_driver(args.driver, **_driver_kwargs(args, rf)), None
+        try:
+            drv = driver_class("can").from_args(args, rf, limits)
+        except BaseException:
+            servos.stop()
+            raise
+        return Rig(drv, truth=lambda: (float(sim.q[0]), float(sim.v[0])), peers=[servos])
+    return Rig(driver_class(name).from_args(args, rf, limits))
 
 
-def _driver_kwargs(args: argparse.Namespace, rf: Any) -> dict[str, Any]:
-    if args.driver == "ads":
-        return {"net_id": args.ams_net_id, "ip": args.ads_ip, "port": args.ads_port,
-                "timeout_ms": args.ads_timeout_ms,
-                "torque_limit_nm": rf.safety.stage(args.stage).torque_limit_nm}
-    if args.driver == "can":
-        return {"interface": args.can_interface, "channel": args.can_channel,
-                "servo_ids": tuple(args.servo_ids), "record_to": args.can_record,
-                "protocol": getattr(args, "can_protocol", "moteus"),
-                "torque_limit_nm": min(rf.safety.stage(args.stage).torque_limit_nm,
-                                       rf.robot.actuator.clutch_slip_torque_nm)}
-    return {"robot": rf.robot, "args": args}
+def _interrupt(signum: int, _frame: object) -> None:
+    """SIGTERM/SIGHUP outside the loop: abort the setup like Ctrl-C (cleanly)."""
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+@contextlib.contextmanager
+def _stop_signals_interrupt() -> Any:
+    """While a command sets up or winds down, SIGTERM and SIGHUP act like Ctrl-C (the loop
+    itself handles all three: it stops like its end)."""
+    previous = {}
+    for name in ("SIGTERM", "SIGHUP"):
+        sig = getattr(signal, name, None)
+        if sig is not None:
+            previous[sig] = signal.signal(sig, _interrupt)
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def preflight(args: argparse.Namespace, rf: Any) -> dict[str, Any] | None:
+    """``hopper run`` on ads/can in real time: measure the machine's floor for a second first
+    and say plainly (stderr) whether this machine can hold 1 kHz now."""
+    if not args.realtime or args.driver not in ("ads", "can"):
+        return None
+    floor = machine_floor(rf, 1.0)
+    print(f"hopper run: preflight: {floor['text']}", file=sys.stderr, flush=True)
+    return floor
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    """hopper run: the fixed-rate runtime on a driver."""
+    """hopper run: the fixed-rate runtime on a driver (exit code 1 when the supervisor
+    latched)."""
     from hopper_rt.app.common import emit, load_robot_args, out_folder, run_meta
     from hopper_rt.app.progress import Progress
-    from hopper_rt.safety import Supervisor
 
     rf = load_robot_args(args)
-    model = HopperModel(rf.robot)
-    ctl = Controller(model, rf.controller)
-    if args.target is not None:
-        ctl.state.target_m = args.target
-    est = build_estimator(args.estimator or rf.controller.estimator, rf.robot, model)
     limits = rf.safety.stage(args.stage)
-    sup = Supervisor(limits, period_s=args.period)
-    folder = out_folder(args, "run")
-    meta = run_meta(rf, args.driver, {"stage": args.stage, "command": sys.argv,
-                                      "period_s": args.period})
-    # pin first: threads the driver starts (ADS router, simulated servos) share the loop's CPU
-    rt = realtime_setup(rt_priority=50 if args.rt else None) if args.realtime else {}
-    wait = args.wait
-    if rt.get("sched_fifo") and wait == "spin" and rt_throttled():
-        # measured here: 254 missed deadlines in 5 s, the throttle's 50 ms of every second
-        wait = "sleep"
-        print("hopper run: SCHED_FIFO with the kernel's real-time throttle on "
-              "(sched_rt_runtime_us): busy-waiting would be stopped 50 ms every second, so the "
-              "loop sleeps between ticks (set sched_rt_runtime_us to -1 to busy-wait)",
-              file=sys.stderr)
-    if args.realtime:
-        rt["busy_wait"] = wait == "spin"
-    driver, truth = _make_driver(args, rf)
-    driver.calibration = rf.robot.calibration
-    writer = LogWriter(folder, LOG_COLUMNS, meta, background=True, csv=not args.no_csv)
-    with driver:
-        m = driver.read()
-        est.reset(float(truth()[0]) if truth else model.hip_height_from_foot(
-            np.array([0.0, m.q[0], m.q[1]])), m.contact)
-        ctl.reset(Phase.LIFTOFF if m.contact else Phase.FLIGHT, m.t_s)
-        driver.reset_sequence()
-        runtime = Runtime(driver, ctl, est, sup, writer, clock=MonotonicClock(wait),
-                          period_s=args.period, realtime=args.realtime, truth=truth)
-        previous = signal.getsignal(signal.SIGINT)
-        with Progress("run") as prog:
-            try:
-                duration = args.duration
-                if args.driver == "replay" and hasattr(driver, "log"):
-                    # a log ends: run its length at most (the driver would repeat its last row)
-                    duration = min(duration, len(driver.log) * args.period)
+    with _stop_signals_interrupt():
+        warmup = None  # the pipeline's default: a warm-up in real time
+        # pin first: threads the driver starts (ADS router, simulated servos) share the CPU
+        rt = realtime_setup(rt_priority=50 if args.rt else None) if args.realtime else {}
+        wait = args.wait
+        if rt.get("sched_fifo") and wait == "spin" and rt_throttled():
+            # measured here: 254 missed deadlines in 5 s, the throttle's 50 ms of every second
+            wait = "sleep"
+            print("hopper run: SCHED_FIFO with the kernel's real-time throttle on "
+                  "(sched_rt_runtime_us): busy-waiting would be stopped 50 ms every second, so "
+                  "the loop sleeps between ticks (set sched_rt_runtime_us to -1 to busy-wait)",
+                  file=sys.stderr)
+        if args.realtime:
+            rt["busy_wait"] = wait == "spin"
+        with contextlib.ExitStack() as stack:
+            rig = make_rig(args, rf, limits)
+            stack.callback(rig.close)  # zero torque and disable, then the peers stop
+            driver = rig.driver
+            driver.calibration = rf.robot.calibration
+            driver.open()  # a driver that cannot open ends the command here, nothing left
+            floor = preflight(args, rf)
+            folder = out_folder(args, "run")
+            runtime = build_runtime(rf, driver, limits=limits, period_s=args.period,
+                                    estimator=args.estimator, clock=MonotonicClock(wait),
+                                    realtime=args.realtime, truth=rig.truth,
+                                    warmup_ticks=warmup, handle_signals=True)
+            meta = run_meta(rf, args.driver, {"stage": args.stage, "command": sys.argv,
+                                              "period_s": args.period,
+                                              "warmup_ticks": runtime.warmup_ticks})
+            writer = open_log(folder, meta, csv=not args.no_csv)
+            stack.callback(writer.close)
+            runtime.writer = writer
+            if args.target is not None:
+                runtime.controller.state.target_m = args.target
+            runtime.start()
+            duration = args.duration
+            available = driver.ticks_available()
+            if available is not None:
+                # a log ends: run its length at most (the driver would repeat its last row)
+                duration = min(duration, available * args.period)
+            with Progress("run") as prog:
                 stats = runtime.run(duration_s=duration, progress=prog, rt=rt)
-            finally:
-                signal.signal(signal.SIGINT, previous)
-        writer.close()
-        stats.log_error = stats.log_error or writer.failed
-    for peer in (getattr(driver, "_sim_plc", None), getattr(driver, "_sim_servos", None)):
-        if peer is not None:  # the rehearsal's emulated PLC or servos
-            peer.stop()
-    summary = summarize_log(folder, stats, sup)
+            writer.close()
+            stats.log_error = stats.log_error or writer.failed
+        sup = runtime.supervisor
+        first = sup.first_fault
+        simulated = args.driver == "sim" or bool(getattr(args, "sim_plc", False)
+                                                 or getattr(args, "sim_servos", False))
+        if (first is not None and first.code.name == "OVERRUN" and args.realtime
+                and floor is None):
+            floor = machine_floor(rf, 1.0)  # was it this machine? (the run is over)
+        summary = summarize_log(folder, stats, sup, floor=floor, simulated=simulated)
     summary["driver"] = args.driver
+    if floor is not None:
+        summary["preflight"] = floor
     t = summary
+    stop = ""
+    if stats.interrupted:
+        stop = (f", stopped by {stats.stop_signal or 'request'} (zero torque "
+                f"{'written' if stats.zero_torque_written else 'NOT written'}, disable sent)")
     lines = [f"hopper run: {rf.robot.name} on '{args.driver}', {t['ticks']} ticks "
-             f"({'real time' if args.realtime else 'as fast as possible'})"
-             + (", interrupted (zero torque written)" if stats.interrupted else ""),
+             f"({'real time' if args.realtime else 'as fast as possible'})" + stop,
              "  apex heights [m] " + " ".join(f"{h:.3f}" for h in t["apex_heights"])
-             + f"  ({t['apex_source']})",
+             + f"  ({t['apex_source']}"
+             + (f", before the trip at t = {t['apexes_until_t']} s" if first is not None
+                else "") + ")",
              f"  NRMSE            {t['nrmse']}",
              f"  tick compute     p50 {t.get('tick_compute_p50_us')} us, p99 "
              f"{t.get('tick_compute_p99_us')} us, max {t.get('tick_compute_max_us')} us",
              f"  start lateness   p99 {t.get('lateness_p99_us')} us",
-             f"  missed deadlines {t.get('missed_deadlines')} ({t.get('missed_per_10k')} per 10k)",
+             f"  missed deadlines {t.get('missed_deadlines')} ({t.get('missed_per_10k')} per 10k"
+             f"; warm-up {stats.warmup_ticks} ticks not counted)",
              "  real-time        " + ", ".join(f"{k} {'on' if v else 'off'}"
                                                for k, v in stats.realtime.items()),
-             f"  safety           latched {sup.latched}, faults {len(sup.faults)}, clamps "
-             f"{sup.clamp_counts}",
+             f"  safety           latched {sup.latched}, faults "
+             + (", ".join(f"{k} x{n}" for k, n in t["safety"]["fault_counts"].items())
+                or "none") + f", clamps {sup.clamp_counts}",
              f"  log              {t['log']}",
              f"  plot             {t['plot']}"]
     if t.get("log_error"):
         lines.append(f"  LOG INCOMPLETE   {t['log_error']}")
+    if first is not None:
+        lines.append(f"  {t['verdict']}")
     emit(args, summary, "\n".join(lines))
-    return 0
+    return 1 if sup.latched else 0
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed."""
+    """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed;
+    ``--check``: the machine's floor alone (exit code 1 when it cannot hold 1 kHz)."""
     from hopper_rt.app.common import emit, load_robot_args
     from hopper_rt.app.progress import Progress
     from hopper_rt.core.sim import SimOptions
     from hopper_rt.studies.scenario import run_jumping
 
     rf = load_robot_args(args)
+    if args.check:  # the preflight alone: can this machine hold 1 kHz now?
+        floor = machine_floor(rf, 1.0)
+        emit(args, floor, f"hopper bench --check: {floor['text']}")
+        return 0 if floor["holds_1khz"] else 1
     results: dict[str, Any] = {}
     tmp = Path(args.out or "runs/bench")
     tmp.mkdir(parents=True, exist_ok=True)
@@ -224,7 +259,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         results[mode.replace("_us_per_tick", "_max_us")] = round(float(per.max()) * 1e-3, 1)
     # 3. simulator real-time factor: 10 s of jumping as fast as possible
     t0 = time.perf_counter()
-    res = run_jumping(rf.robot, rf.controller, duration_s=10.0,
+    res = run_jumping(rf.robot, rf.controller, duration_s=10.0, limits=rf.safety.stage("ground"),
                       options=SimOptions(actuator_limits="torque"))
     wall = time.perf_counter() - t0
     results["sim_realtime_factor"] = round(float(res.t[-1]) / wall, 2)
@@ -284,7 +319,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     folder = out_folder(args, "replay")
     with Progress("replay") as prog:
         res = replay_log_fn()(args.log, rf, out=folder, realtime=args.realtime, stage=args.stage,
-                              progress=prog)
+                              progress=prog, resample=args.resample)
     first = res.get("first_difference_tick")
     lines = [f"hopper replay: {res['ticks']} ticks of {args.log}",
              f"  max command difference {res['max_command_difference']} N m",
@@ -338,21 +373,28 @@ def cmd_log_export(args: argparse.Namespace) -> int:
 
 
 def cmd_faults(args: argparse.Namespace) -> int:
-    """hopper faults: the fault-injection matrix."""
+    """hopper faults: the fault-injection matrix, on every stage with its shipped limits."""
     from hopper_rt.app.common import emit, load_robot_args
     from hopper_rt.app.progress import Progress
     from hopper_rt.bringup.fault_matrix import run_matrix
+    from hopper_rt.safety.config import STAGES
 
     rf = load_robot_args(args)
+    stages = tuple(args.stage) if args.stage else STAGES
     with Progress("faults") as prog:
-        rows = run_matrix(rf, progress=prog)
+        rows = run_matrix(rf, progress=prog, stages=stages)
     ok = all(r["passed"] for r in rows)
-    lines = [f"hopper faults: {sum(r['passed'] for r in rows)}/{len(rows)} cases pass"]
+    lines = [f"hopper faults: {sum(r['passed'] for r in rows)}/{len(rows)} cases pass "
+             f"({rf.robot.name}, stages {', '.join(stages)}, each with its trip action)"]
     for r in rows:
-        lines.append(f"  {'PASS' if r['passed'] else 'FAIL'}  {r['case']:<30} {r['criterion']:<55}"
-                     f" -> {r['tripped'] or 'no trip'}"
+        lines.append(f"  {'PASS' if r['passed'] else 'FAIL'}  {r['stage']:<12} {r['trip_action']:<4}"
+                     f" {r['case']:<30} -> {r['tripped'] or 'no trip'}"
                      + (f" after {r['latency_ticks']} tick(s)" if r["latency_ticks"] is not None
-                        else ""))
+                        else "")
+                     + (f" ({r['reaction_problem']})" if r["reaction_problem"] else ""))
+    lines.append("  criteria: " + "; ".join(sorted({f"{r['trip_action']}: "
+                                                   + r["criterion"].split("; ", 1)[-1]
+                                                   for r in rows if r["expected"]})))
     emit(args, {"passed": ok, "cases": rows}, "\n".join(lines))
     return 0 if ok else 1
 
@@ -364,20 +406,25 @@ def cmd_stage(args: argparse.Namespace) -> int:
 
     rf = load_robot_args(args)
     folder = out_folder(args, f"stage-{args.stage}")
-    driver = None
-    if args.driver != "sim":
-        from hopper_rt.drivers import open_driver
-
-        args.stage_limits = args.stage
-        driver = open_driver(args.driver, **_driver_kwargs(args, rf))
-        driver.calibration = rf.robot.calibration
-    res = run_stage(rf, args.stage, folder, pull=not args.no_pull, driver=driver,
-                    say=lambda text: print(f"\n>>> {text}\n", flush=True))
-    lines = [f"hopper stage {args.stage} (simulated plant, scripted pull): "
-             f"{'PASS' if res['passed'] else 'FAIL'}"]
+    limits = rf.safety.stage(args.stage)
+    with _stop_signals_interrupt():
+        rig = None
+        if args.driver != "sim":
+            rig = make_rig(args, rf, limits)
+            rig.driver.calibration = rf.robot.calibration
+        try:
+            res = run_stage(rf, args.stage, folder, pull=not args.no_pull,
+                            driver=rig.driver if rig else None, handle_signals=rig is not None,
+                            say=lambda text: print(f"\n>>> {text}\n", flush=True))
+        finally:
+            if rig is not None:
+                rig.close()
+    where = "simulated plant, scripted pull" if rig is None else f"driver {args.driver}"
+    lines = [f"hopper stage {args.stage} ({where}): {'PASS' if res['passed'] else 'FAIL'}"]
     for ch in res["checks"]:
         lines.append(f"  {'PASS' if ch['passed'] else 'FAIL'}  {ch['check']}"
-                     + (f" (tick {ch['tick']})" if ch.get("tick") is not None else ""))
+                     + (f" (tick {ch['tick']})" if ch.get("tick") is not None else "")
+                     + (f": {ch['problem']}" if ch.get("problem") else ""))
     lines += [f"  log  {res['log']}", f"  plot {res['plot']}"]
     emit(args, res, "\n".join(lines))
     return 0 if res["passed"] else 1
@@ -386,24 +433,21 @@ def cmd_stage(args: argparse.Namespace) -> int:
 def cmd_calib(args: argparse.Namespace) -> int:
     """hopper calib zero|signs."""
     from hopper_rt.app.common import load_robot_args
-    from hopper_rt.bringup.zeroing import REFERENCE_POSE, calib_signs, calib_zero
+    from hopper_rt.bringup.zeroing import CALIB_STAGE, REFERENCE_POSE, calib_signs, calib_zero
     from hopper_rt.core.sim import SimOptions
     from hopper_rt.drivers.sim import SimDriver
 
     rf = load_robot_args(args)
+    run = calib_zero if args.what == "zero" else calib_signs
     if args.driver != "sim":
-        from hopper_rt.drivers import open_driver
-
-        args.stage = "hanging"  # the calibration runs with the hanging stage's limits
-        drv = open_driver(args.driver, **_driver_kwargs(args, rf))
-        drv.calibration = rf.robot.calibration
-        with drv:
-            if hasattr(drv, "arm"):
-                drv.arm()
+        with _stop_signals_interrupt():
+            rig = make_rig(args, rf, rf.safety.stage(CALIB_STAGE))
+            rig.driver.calibration = rf.robot.calibration
             try:
-                res = calib_zero(drv, rf) if args.what == "zero" else calib_signs(drv, rf)
-            except RuntimeError as err:
-                raise SystemExit(f"hopper calib {args.what}: refused: {err}") from None
+                with rig.driver:
+                    res = run(rig.driver, rf, realtime=True, handle_signals=True)
+            finally:
+                rig.close()
         return _calib_report(args, res)
     plant = rf.robot
     if args.sim_effect:
@@ -411,14 +455,10 @@ def cmd_calib(args: argparse.Namespace) -> int:
 
         hidden = dict(parse_effect_spec(e) for e in args.sim_effect)
         plant = truth_robot(rf.robot, hidden)
-    drv = SimDriver(plant, SimOptions(clamped=True),
-                    start_q=np.array([1.2, *REFERENCE_POSE]))
+    drv = SimDriver(plant, SimOptions(clamped=True), start_q=np.array([1.2, *REFERENCE_POSE]))
     drv.calibration = rf.robot.calibration
     with drv:
-        try:
-            res = calib_zero(drv, rf) if args.what == "zero" else calib_signs(drv, rf)
-        except RuntimeError as err:
-            raise SystemExit(f"hopper calib {args.what}: refused: {err}") from None
+        res = run(drv, rf)
     return _calib_report(args, res)
 
 
@@ -446,20 +486,12 @@ def _calib_report(args: argparse.Namespace, res: dict[str, Any]) -> int:
 
 
 def add_driver_args(p: argparse.ArgumentParser) -> None:
-    """The hardware drivers' options (ADS and CAN), shared by run, stage and calib."""
-    g = p.add_argument_group("ADS (Beckhoff PLC)")
-    g.add_argument("--ams-net-id", default="127.0.0.1.1.1", help="AMS net id of the PLC")
-    g.add_argument("--ads-ip", default="127.0.0.1", help="IP address of the PLC")
-    g.add_argument("--ads-port", type=int, default=851, help="AMS port (TwinCAT 3: 851)")
-    g.add_argument("--ads-timeout-ms", type=int, default=50, help="ADS timeout")
-    g = p.add_argument_group("CAN (moteus / T-Motor)")
-    g.add_argument("--can-interface", default="socketcan", help="python-can interface")
-    g.add_argument("--can-channel", default="can0", help="channel")
-    g.add_argument("--servo-ids", type=int, nargs=2, default=(1, 2), metavar=("HIP", "KNEE"))
-    g.add_argument("--can-protocol", choices=("moteus", "mit"), default="moteus",
-                   help="moteus (qdd100, CAN-FD) or MIT mini-cheetah (T-Motor AK)")
-    g.add_argument("--can-record", default=None, metavar="FILE.blf|.log",
-                   help="record the raw frames with can.Logger")
+    """The hardware drivers' options, each added by its driver (ADS, CAN), shared by run, stage
+    and calib."""
+    from hopper_rt.drivers import driver_class
+
+    for name in ("ads", "can"):
+        driver_class(name).add_args(p)
 
 
 def add_wait_arg(p: argparse.ArgumentParser) -> None:
@@ -475,7 +507,9 @@ def add_commands(sub: Any) -> None:
 
     r = sub.add_parser("run", help="the 1 kHz runtime on a driver (default: the simulated rig)")
     add_robot_args(r)
-    r.add_argument("--driver", choices=("sim", "ads", "can", "replay"), default="sim")
+    r.add_argument("--driver", choices=DRIVER_CHOICES, default="sim",
+                   help="sim: the simulated rig; ads: the Ghent PLC; can: CAN servos; replay: "
+                        "a recorded log or CAN traffic")
     r.add_argument("--target", type=float, default=None, metavar="M", help="apex height [m]")
     r.add_argument("--duration", type=float, default=5.0, metavar="S")
     r.add_argument("--period", type=float, default=1e-3, metavar="S", help="control period")
@@ -483,8 +517,6 @@ def add_commands(sub: Any) -> None:
                    choices=("dummy", "one-actuator", "hanging", "ground"),
                    help="safety limits of this bring-up stage")
     r.add_argument("--estimator", choices=("ballistic", "kalman"), default=None)
-    r.add_argument("--actuator-limits", choices=("all", "torque", "none"), default="torque",
-                   help="(sim) limits the simulated plant enforces")
     r.add_argument("--fast", dest="realtime", action="store_false",
                    help="(sim, replay) as fast as possible instead of real time")
     r.add_argument("--rt", action="store_true", help="request SCHED_FIFO (needs privileges)")
@@ -492,14 +524,17 @@ def add_commands(sub: Any) -> None:
     r.add_argument("--no-csv", action="store_true",
                    help="log.bin only (long runs: the CSV takes about twice its space); "
                         "hopper log export LOG --to csv makes it later")
-    r.add_argument("--log", default=None, help="(replay) the log to feed")
+    from hopper_rt.drivers import driver_class
+
+    for name in ("sim", "replay"):
+        driver_class(name).add_args(r)
     add_driver_args(r)
     r.add_argument("--sim-servos", action="store_true",
                    help="(can) simulated moteus servos on the bus (use --can-interface virtual)")
     r.add_argument("--sim-plc", action="store_true",
                    help="(ads) serve the emulated PLC from this process on 127.0.0.1 (as "
                         "hopper plc-sim does from its own)")
-    r.add_argument("--plc-clock", choices=("sync", "free"), default="sync",
+    r.add_argument("--plc-clock", choices=("sync", "lockstep", "free"), default="sync",
                    help="(ads --sim-plc) the emulated PLC task's clock (see hopper plc-sim)")
     add_output_args(r, "run")
     r.set_defaults(func=cmd_run, realtime=True)
@@ -507,6 +542,9 @@ def add_commands(sub: Any) -> None:
     b = sub.add_parser("bench", help="measure tick timing, log cost, replay and simulator speed")
     add_robot_args(b)
     b.add_argument("--ticks", type=int, default=20000)
+    b.add_argument("--check", action="store_true",
+                   help="only the preflight: a second of a trivial 1 kHz loop, and whether this "
+                        "machine can hold 1 kHz now (exit code 1 if not)")
     add_output_args(b, "bench")
     b.set_defaults(func=cmd_bench)
 
@@ -516,22 +554,30 @@ def add_commands(sub: Any) -> None:
     rp.add_argument("--realtime", action="store_true", help="replay at 1 kHz instead of fast")
     rp.add_argument("--stage", default="ground",
                     choices=("dummy", "one-actuator", "hanging", "ground"))
+    rp.add_argument("--resample", action="store_true",
+                    help="resample an interchange CSV onto the control period (another rate, "
+                         "gaps, uneven steps) instead of refusing it")
     add_output_args(rp, "replay")
     rp.set_defaults(func=cmd_replay)
 
     fa = sub.add_parser("faults", help="run the fault-injection matrix on the simulated rig")
     add_robot_args(fa)
+    fa.add_argument("--stage", action="append", default=None,
+                    choices=("dummy", "one-actuator", "hanging", "ground"),
+                    help="only this stage (repeatable; default: every stage, each with the "
+                         "robot file's limits and trip action)")
     fa.add_argument("--json", action="store_true")
     fa.set_defaults(func=cmd_faults)
 
     ps = sub.add_parser("plc-sim", help="emulated PLC (ADS test server + program + plant)")
     ps.add_argument("--robot", default="ghent")
     ps.add_argument("--duration", type=float, default=0.0, help="seconds (0: until Ctrl-C)")
-    ps.add_argument("--clock", choices=("sync", "free"), default="sync",
-                    help="sync: one PLC cycle per PC command (free-running after 5 ms without "
-                         "one); free: the PLC's own 1 kHz clock")
-    ps.set_defaults(func=lambda a: __import__("hopper_rt.drivers.plc_emulator", fromlist=["serve"]).serve(
-        a.robot, a.duration, clock=a.clock) or 0)
+    from hopper_rt.drivers import plc_emulator
+
+    plc_emulator.add_args(ps)
+    ps.set_defaults(func=lambda a: plc_emulator.serve(
+        a.robot, a.duration, clock=a.clock, port=a.tcp_port,
+        watchdog_cycles=a.watchdog_cycles) or 0)
 
     sg = sub.add_parser("stage", help="staged bring-up: position pattern and torque-trip test")
     sg.add_argument("stage", choices=("dummy", "one-actuator", "hanging", "ground"))

@@ -65,7 +65,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
                       ground="trampoline" if args.trampoline else None)
     with Progress("sim") as prog:
         res = run_jumping(rf.robot, ctl, duration_s=args.duration, options=opts, target=target,
-                          progress=prog)
+                          limits=rf.safety.stage("ground"), progress=prog)
     folder = out_folder(args, "sim")
     meta = run_meta(rf, "sim", {"sim_options": dataclasses.asdict(opts), "command": sys.argv})
     res.save(folder, meta, title=f"hopper sim — {rf.robot.name}, limits {args.actuator_limits}")
@@ -123,10 +123,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     opts = _options(args)
     folder = out_folder(args, f"experiment-{args.name}")
     robot, ctl = rf.robot, rf.controller
+    limits = rf.safety.stage("ground")  # every study runs through the supervisor
     lines: list[str] = []
     with Progress(f"experiment {args.name}") as prog:
         if args.name == "stiffness":
-            res = stiffness_experiment(robot, ctl, opts, progress=prog)
+            res = stiffness_experiment(robot, ctl, opts, limits, progress=prog)
             th = THESIS["stiffness"]
             lines.append(f"impedance step 0.35 -> 0.8 m without damping "
                          f"(limits {args.actuator_limits})")
@@ -156,7 +157,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                            np.column_stack((tr["t"], tr["y"], tr["y_des"])), delimiter=",",
                            header="t,y,y_des", comments="")
         elif args.name == "friction":
-            res = friction_experiment(robot, ctl, opts, progress=prog)
+            res = friction_experiment(robot, ctl, opts, limits, progress=prog)
             lines.append(f"max continuous apex vs rail friction (target 3 m, limits "
                          f"{args.actuator_limits})")
             lines.append(f"  {'b [N s/m]':>9} {'added kg':>8} {'apex [m]':>8} {'h_bar':>6} "
@@ -175,7 +176,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                       for m in sorted({r["added_mass"] for r in res["rows"]})},
                      "rail friction [N s/m]", "max continuous apex [m]", "Fig. 5.7")
         elif args.name == "drop":
-            res = drop_experiment(robot, ctl, opts, progress=prog)
+            res = drop_experiment(robot, ctl, opts, limits, progress=prog)
             lines.append("maximum drop height with a controlled landing and jump (Table 5.3)")
             lines.append(f"  {'b [N s/m]':>9} {'added kg':>8} {'ours [m]':>9}  thesis [m]")
             for r in res["rows"]:
@@ -185,7 +186,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                 lines.append(f"  {r['rail_friction']:>9.2f} {r['added_mass']:>8.0f} "
                              f"{ours_s:>9}  {th}")
         elif args.name == "trampoline":
-            res = trampoline_experiment(robot, ctl, opts, progress=prog)
+            res = trampoline_experiment(robot, ctl, opts, limits, progress=prog)
             lines.append(f"max apex on a trampoline vs stiffness (rigid ground: "
                          f"{res['ground_max_apex']:.3f} m)")
             lines.append(f"  {'K [N/m]':>8} {'apex [m]':>8} {'improvement':>11}")

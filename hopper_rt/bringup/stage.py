@@ -213,11 +213,13 @@ class StagePattern:
 
 def run_stage(rf: Any, stage: str, folder: str | Path, *, pull: bool = True,
               trip_enabled: bool = True, max_s: float = 30.0, driver: Any = None,
-              say: Any = None, handle_signals: bool = False) -> dict[str, Any]:
+              say: Any = None, handle_signals: bool = False,
+              realtime: bool | None = None) -> dict[str, Any]:
     """Run the stage through the runtime on a driver (default: its simulated rig with a
     scripted pull, on a fake clock as fast as possible); the report is decided from the written
-    log. With a hardware driver the loop runs in real time and ``say`` tells the operator when
-    to pull."""
+    log. With a hardware driver the loop runs in real time (``realtime``: override) and ``say``
+    tells the operator when to pull. The driver is closed and the log written whatever
+    happens."""
     from hopper_rt.runtime.loop import WARMUP_TICKS
     from hopper_rt.runtime.pipeline import build_runtime, open_log
     from hopper_rt.safety.supervisor import Supervisor
@@ -225,7 +227,8 @@ def run_stage(rf: Any, stage: str, folder: str | Path, *, pull: bool = True,
     limits = rf.safety.stage(stage)
     simulated = driver is None
     drv = sim_stage_driver(rf, stage) if simulated else driver
-    warmup = 0 if simulated else WARMUP_TICKS
+    realtime = not simulated if realtime is None else realtime
+    warmup = WARMUP_TICKS if realtime else 0
     sup = Supervisor(limits)  # the pattern tightens its trip threshold during the final hold
     pattern = StagePattern(rf, stage, sup, plant=drv.sim if simulated else None, pull=pull,
                            say=say)
@@ -235,7 +238,7 @@ def run_stage(rf: Any, stage: str, folder: str | Path, *, pull: bool = True,
         writer = open_log(folder, {"stage": stage, "robot_file_text": rf.text,
                                    "warmup_ticks": warmup}, extras=pattern)
         rt = build_runtime(rf, drv, supervisor=sup, controller=pattern, sink=writer,
-                           extras=pattern, realtime=not simulated, warmup_ticks=warmup,
+                           extras=pattern, realtime=realtime, warmup_ticks=warmup,
                            handle_signals=handle_signals)
         if not trip_enabled:  # a "test build" whose latch is disabled: must fail the stage
             sup.trip = lambda *a, **k: None  # type: ignore[method-assign]

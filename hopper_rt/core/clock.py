@@ -15,7 +15,14 @@ __all__ = ["Clock", "MonotonicClock", "FakeClock"]
 
 
 class Clock(Protocol):
-    """Time source of the loop (nanoseconds, monotonic)."""
+    """Time source of the loop (nanoseconds, monotonic).
+
+    Attributes:
+        virtual: time moves only when the loop waits (a fake clock): as fast as possible, the
+            loop still steps it one period a tick, so whatever reads it sees the run's time.
+    """
+
+    virtual: bool
 
     def now_ns(self) -> int:
         """Current time [ns]."""
@@ -37,6 +44,8 @@ class MonotonicClock:
             ``"sleep"`` sleeps to ``spin_ns`` before the deadline, then spins (saves the core).
         spin_ns: with ``wait="sleep"``, spin this long before the deadline (OS sleep jitter).
     """
+
+    virtual = False
 
     def __init__(self, wait: str = "spin", spin_ns: int = 200_000) -> None:
         if wait not in ("spin", "sleep"):
@@ -61,6 +70,8 @@ class MonotonicClock:
 
 class FakeClock:
     """A clock for tests: time advances only by sleeping or by :meth:`advance`."""
+
+    virtual = True
 
     def __init__(self, start_ns: int = 0) -> None:
         self.t = start_ns

@@ -15,6 +15,7 @@ __all__ = [
     "CalibrationError",
     "HopperWarning",
     "LogFormatWarning",
+    "SafetyTrip",
 ]
 
 
@@ -61,3 +62,7 @@ class HopperWarning(UserWarning):
 
 class LogFormatWarning(HopperWarning):
     """A log or interchange CSV is readable but suspicious (an unknown column, a likely typo)."""
+
+
+class SafetyTrip(HopperError, RuntimeError):
+    """A procedure stopped (or refused to start) because the safety supervisor latched."""

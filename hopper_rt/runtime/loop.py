@@ -258,6 +258,7 @@ class Runtime:
         self.stop_requested = False
         self.stop_signal = ""
         self.start_phase: Phase | None = None
+        self._warmed = warmup_ticks == 0
         if writer is not None:
             want = LOG_COLUMNS + (extras.columns if extras is not None else [])
             if writer.columns != want:
@@ -310,7 +311,8 @@ class Runtime:
         truth = self.truth
         period = self.period_ns
         realtime = self.realtime
-        warmup = self.warmup_ticks
+        virtual = clock.virtual  # as fast as possible on a fake clock: one period a tick
+        warmup = 0 if self._warmed else self.warmup_ticks  # once, on the first run
         stats.warmup_ticks = min(warmup, ticks)
         every = max(1, ticks // 100)
         previous = self._install_signals()
@@ -330,7 +332,7 @@ class Runtime:
         t_start = float(drv.measurement.t_s)
         try:
             while k < ticks and not self.stop_requested:
-                if realtime:
+                if realtime or virtual:
                     clock.sleep_until(next_deadline)
                 t0 = clock.now_ns()
                 lateness = t0 - next_deadline if realtime else 0
@@ -396,11 +398,14 @@ class Runtime:
                 k += 1
                 slot += 1
                 if warmup and k == warmup:  # warm: the controller starts now
+                    self._warmed = True
                     sup.enable()
                     if self.start_phase is not None and not sup.latched:
                         ctl.reset(self.start_phase, meas.t_s)
                 last_overrun = False
-                if realtime:
+                if not realtime:
+                    next_deadline += period
+                else:
                     next_deadline, missed = next_slot(next_deadline, clock.now_ns(), period)
                     if missed:
                         slot += missed
@@ -421,13 +426,14 @@ class Runtime:
                 stats.zero_torque_written = True
             except Exception as err:  # noqa: BLE001 - the driver may be the thing that broke
                 stats.error = f"zero-torque write failed: {err}"
-            if w is not None:
-                w.flush()
-                stats.log_error = stats.log_error or w.failure()
-            if gc_was_enabled:
-                gc.enable()
-            gc.unfreeze()
-            self._restore_signals(previous)
+            finally:
+                if w is not None:
+                    w.flush()
+                    stats.log_error = stats.log_error or w.failure()
+                if gc_was_enabled:
+                    gc.enable()
+                gc.unfreeze()
+                self._restore_signals(previous)
         stats.ticks = k
         stats.slots = slot
         stats.interrupted = self.stop_requested

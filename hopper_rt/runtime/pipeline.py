@@ -58,7 +58,8 @@ def build_runtime(rf: Any, driver: Driver, *, stage: str = "ground",
     """Assemble the tick pipeline for ``driver`` from a robot file.
 
     Args:
-        rf: the robot file (robot, controller parameters, safety limits).
+        rf: the robot file (robot, controller parameters, safety limits); None when the
+            controller, the estimator and the limits are all given (a study's modified robot).
         driver: the driver (opened by the caller).
         stage: whose safety limits (``limits`` overrides them).
         limits: explicit limits (e.g. tightened ones).
@@ -78,12 +79,19 @@ def build_runtime(rf: Any, driver: Driver, *, stage: str = "ground",
             on the machine's clock, none on a fake clock).
         handle_signals: SIGINT/SIGTERM/SIGHUP stop the loop cleanly (commands on hardware).
     """
-    model = model or HopperModel(rf.robot)
-    ctl = controller if controller is not None else Controller(model, rf.controller)
-    if estimator is None or isinstance(estimator, str):
-        est = build_estimator(estimator or rf.controller.estimator, rf.robot, model, period_s)
-    else:
+    if rf is None and (controller is None or not isinstance(estimator, HeightEstimator)
+                       or (limits is None and supervisor is None)):
+        raise ValueError("build_runtime without a robot file needs the controller, the "
+                         "estimator and the limits")
+    if isinstance(estimator, HeightEstimator):
         est = estimator
+    else:
+        model = model or HopperModel(rf.robot)
+        est = build_estimator(estimator or rf.controller.estimator, rf.robot, model, period_s)
+    if controller is None:
+        ctl: TickController = Controller(model or HopperModel(rf.robot), rf.controller)
+    else:
+        ctl = controller
     sup = supervisor if supervisor is not None else Supervisor(
         limits if limits is not None else rf.safety.stage(stage), period_s=period_s)
     if clock is None:

@@ -14,11 +14,11 @@ from typing import Any
 import numpy as np
 
 from hopper_rt.control.controller import Controller, Phase
-from hopper_rt.control.estimator import BallisticEstimator
 from hopper_rt.core.metrics import nrmse
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sim import SimOptions, Simulator
+from hopper_rt.safety.config import StageLimits
 from hopper_rt.studies.scenario import run_jumping
 
 __all__ = ["impedance_step", "max_continuous_apex", "stiffness_experiment",
@@ -36,53 +36,90 @@ THESIS: dict[str, Any] = {
 
 
 # --- impedance step (thesis 5.3.2) ------------------------------------------------------------
+class _RailAfterStep:
+    """The hip height after each tick's plant step (what the step experiment is judged on)."""
+
+    columns = ["q_rail_after_step"]
+
+    def __init__(self, sim: Simulator) -> None:
+        self.sim = sim
+
+    def values(self) -> tuple[float]:
+        return (float(self.sim.q[0]),)
+
+
+class _StepTarget:
+    """Low stand for ``n_hold`` ticks, then the high one (the controller's set-point)."""
+
+    def __init__(self, ctl: Controller, n_hold: int, high_m: float, stiffness: float) -> None:
+        self.ctl, self.n_hold, self.high, self.k = ctl, n_hold, high_m, stiffness
+        self.i = 0
+
+    def __call__(self, t: float) -> float:
+        if self.i == self.n_hold:
+            self.ctl.stand(self.high, k=self.k, d=0.0)
+        self.i += 1
+        return self.ctl.state.target_m
+
+
 def impedance_step(robot: RobotConfig, controller: Any, *, added_mass_kg: float,
-                   stiffness: float, options: SimOptions, low_m: float = 0.35,
-                   high_m: float = 0.8, hold_s: float = 1.0, step_s: float = 2.0
-                   ) -> dict[str, Any]:
-    """Impedance-only step low -> high without damping (thesis 5.3.2).
+                   stiffness: float, options: SimOptions, limits: StageLimits,
+                   low_m: float = 0.35, high_m: float = 0.8, hold_s: float = 1.0,
+                   step_s: float = 2.0) -> dict[str, Any]:
+    """Impedance-only step low -> high without damping (thesis 5.3.2), through the tick
+    pipeline (supervisor with ``limits``) on a fake clock.
 
     Returns NRMSE of the hip height over the step, whether it succeeded (NRMSE < 0.2, no slip,
-    no knee contact) and the trace.
+    no knee contact, no safety trip) and the trace.
     """
+    from hopper_rt.drivers.sim import SimDriver
+    from hopper_rt.logs.store import LOG_COLUMNS, MemoryLog
+    from hopper_rt.runtime.pipeline import build_estimator, build_runtime
+
     opts = dataclasses.replace(options, extra_payload_kg=options.extra_payload_kg + added_mass_kg)
+    period = opts.control_period_s
     sim = Simulator(robot, opts)
     model = HopperModel(robot, extra_payload_kg=opts.extra_payload_kg)
     ctl = Controller(model, controller)
     ctl.stand(low_m, k=stiffness, d=0.0)
-    q0 = sim.model.neutral(ctl.state.stand_angle_rad)
-    sim.reset(q0)
-    ctl.reset(Phase.STANDING)
-    est = BallisticEstimator(robot.gravity_m_s2)
-    est.reset(float(sim.q[0]), True)
-    n_hold = int(hold_s / opts.control_period_s)
-    n = n_hold + int(step_s / opts.control_period_s)
+    drv = SimDriver(plant=sim, start_q=sim.model.neutral(ctl.state.stand_angle_rad))
+    n_hold = int(hold_s / period)
+    n = n_hold + int(step_s / period)
+    rail = _RailAfterStep(sim)
+    log = MemoryLog(LOG_COLUMNS + rail.columns, n)
+    with drv:
+        rt = build_runtime(None, drv, limits=limits, period_s=period, controller=ctl,
+                           model=model, sink=log, extras=rail,
+                           estimator=build_estimator(controller.estimator, robot, model, period),
+                           target=_StepTarget(ctl, n_hold, high_m, stiffness))
+        rt.start(Phase.STANDING, height_m=float(sim.q[0]))
+        collapsed = []
+
+        def stop() -> bool:
+            if any(ev.kind == "knee_contact" for ev in sim.events[-2:]) or rt.supervisor.latched:
+                collapsed.append(log.n - 1)  # this tick's row is the last
+                return True
+            return False
+
+        rt.run(ticks=n, until=stop)
     y = np.zeros(n)
-    yd = np.zeros(n)
-    m = sim.measurement
-    for i in range(n):
-        if i == n_hold:
-            ctl.stand(high_m, k=stiffness, d=0.0)
-        kin = ctl.kinematics(m.q, m.dq)
-        e = est.update(m.t_s, m.contact, kin)
-        tau = ctl.update(m.t_s, m.q, m.dq, m.contact, e)
-        sim.step(tau)
-        y[i] = sim.q[0]
-        yd[i] = low_m if i < n_hold else high_m
-        if any(ev.kind == "knee_contact" for ev in sim.events[-2:]):
-            y[i:] = 0.0
-            yd[i:] = high_m
-            break
+    yd = np.where(np.arange(n) < n_hold, low_m, high_m)
+    y[:log.n] = log.column("q_rail_after_step")
+    if collapsed:
+        y[collapsed[0]:] = 0.0
     seg = slice(n_hold, n)
     err = nrmse(yd[seg], y[seg]) if np.mean(y[seg]) > 0 else math.inf
     # The thesis's slip criteria (5.2.2): knee-ground contact and foot vibration.
     slips = [ev for ev in sim.events if ev.kind in ("knee_contact", "foot_vibration")]
-    ok = bool(err < 0.2 and not slips and sim.in_contact)
+    tripped = rt.supervisor.latched
+    ok = bool(err < 0.2 and not slips and sim.in_contact and not tripped)
     return {"nrmse": err, "success": ok, "slips": len(slips), "y": y, "y_des": yd,
-            "t": np.arange(n) * opts.control_period_s}
+            "t": np.arange(n) * opts.control_period_s,
+            "safety_trip": rt.supervisor.first_fault.describe() if tripped else None}
 
 
 def stiffness_experiment(robot: RobotConfig, controller: Any, options: SimOptions,
+                         limits: StageLimits,
                          masses: list[float] | None = None,
                          stiffnesses: list[float] | None = None,
                          progress: Any = None) -> dict[str, Any]:
@@ -95,7 +132,8 @@ def stiffness_experiment(robot: RobotConfig, controller: Any, options: SimOption
 
     def softest(ma: float) -> tuple[float, dict[str, Any]] | None:
         for k in ks:
-            r = impedance_step(robot, controller, added_mass_kg=ma, stiffness=k, options=options)
+            r = impedance_step(robot, controller, added_mass_kg=ma, stiffness=k, options=options,
+                               limits=limits)
             if r["success"]:
                 return k, r
         return None
@@ -140,10 +178,12 @@ def stiffness_experiment(robot: RobotConfig, controller: Any, options: SimOption
 
 
 # --- continuous jumping limits ---------------------------------------------------------------
-def max_continuous_apex(robot: RobotConfig, controller: Any, options: SimOptions, *,
+def max_continuous_apex(robot: RobotConfig, controller: Any, options: SimOptions,
+                        limits: StageLimits, *,
                         duration_s: float = 10.0, target_m: float = 3.0) -> dict[str, Any]:
     """Thesis 5.4.1: aim at 3 m; the apex the leg repeats without slipping."""
-    res = run_jumping(robot, controller, duration_s=duration_s, options=options, target=target_m)
+    res = run_jumping(robot, controller, duration_s=duration_s, options=options, target=target_m,
+                      limits=limits)
     apexes = res.apex_heights
     steady = apexes[2:] if len(apexes) > 3 else apexes
     slips = len(res.slips)
@@ -153,6 +193,7 @@ def max_continuous_apex(robot: RobotConfig, controller: Any, options: SimOptions
 
 
 def friction_experiment(robot: RobotConfig, controller: Any, options: SimOptions,
+                        limits: StageLimits,
                         frictions: list[float] | None = None, masses: list[float] | None = None,
                         progress: Any = None) -> dict[str, Any]:
     """Fig. 5.7: max continuous apex vs rail friction for 0 and 15 kg added."""
@@ -163,7 +204,7 @@ def friction_experiment(robot: RobotConfig, controller: Any, options: SimOptions
     for i, (ma, b) in enumerate((ma, b) for ma in masses for b in frictions):
         opts = dataclasses.replace(options, rail_friction_n_s_m=b,
                                    extra_payload_kg=options.extra_payload_kg + ma)
-        r = max_continuous_apex(robot, controller, opts)
+        r = max_continuous_apex(robot, controller, opts, limits)
         th = THESIS["friction"].get(b) if ma == 0 else None
         rows.append({"rail_friction": b, "added_mass": ma, "max_apex": r["max_apex"],
                      "h_bar": round(r["max_apex"] / robot.leg_length_m, 3), "slips": r["slips"],
@@ -174,6 +215,7 @@ def friction_experiment(robot: RobotConfig, controller: Any, options: SimOptions
 
 
 def drop_experiment(robot: RobotConfig, controller: Any, options: SimOptions,
+                    limits: StageLimits,
                     cases: list[tuple[float, float]] | None = None,
                     heights: list[float] | None = None, progress: Any = None) -> dict[str, Any]:
     """Table 5.3: the highest drop with a slip-free landing followed by a controlled jump."""
@@ -186,6 +228,7 @@ def drop_experiment(robot: RobotConfig, controller: Any, options: SimOptions,
         best = None
         for h in heights:
             res = run_jumping(robot, controller, duration_s=h ** 0.5 * 0.7 + 3.0, options=opts,
+                              limits=limits,
                               target=1.5, start_height_m=h)
             ok = not res.slips and not res.failed and len(res.apex_heights) >= 1
             if not ok:
@@ -202,12 +245,13 @@ def drop_experiment(robot: RobotConfig, controller: Any, options: SimOptions,
 
 
 def trampoline_experiment(robot: RobotConfig, controller: Any, options: SimOptions,
+                          limits: StageLimits,
                           stiffnesses: list[float] | None = None, progress: Any = None
                           ) -> dict[str, Any]:
     """Fig. 5.23: improvement of the max apex on a trampoline vs ground stiffness."""
     ks = stiffnesses if stiffnesses is not None else [1000, 1500, 2000, 3000, 5000, 8000, 12000,
                                                       20000, 35000, 60000, 100000]
-    ground = max_continuous_apex(robot, controller, options)["max_apex"]
+    ground = max_continuous_apex(robot, controller, options, limits)["max_apex"]
     rows = []
     for i, k in enumerate(ks):
         r_tr = dataclasses.replace(robot, contact=dataclasses.replace(
@@ -215,7 +259,8 @@ def trampoline_experiment(robot: RobotConfig, controller: Any, options: SimOptio
         c_tr = dataclasses.replace(controller, trampoline=dataclasses.replace(
             controller.trampoline, enabled=True, stiffness_n_m=float(k),
             height_m=robot.contact.trampoline_height_m))
-        r = max_continuous_apex(r_tr, c_tr, dataclasses.replace(options, ground="trampoline"))
+        r = max_continuous_apex(r_tr, c_tr, dataclasses.replace(options, ground="trampoline"),
+                                limits)
         imp = (r["max_apex"] - ground) / ground * 100 if ground > 0 else math.nan
         rows.append({"stiffness": k, "max_apex": r["max_apex"], "improvement_pct": round(imp, 2),
                      "slips": r["slips"]})

@@ -1,7 +1,8 @@
 """Whole simulated runs: the simulator, an estimator and the controller in closed loop.
 
-This is the offline (as-fast-as-possible) twin of the 1 kHz runtime, used by ``hopper sim``,
-the experiments and the tests. Apex heights are the true hip heights at each flight's top.
+The 1 kHz runtime itself on a fake clock, as fast as possible (the same pipeline, supervisor
+included), used by ``hopper sim``, the experiments, the sweeps and the tests. Apex heights are
+the true hip heights at each flight's top.
 """
 
 from __future__ import annotations
@@ -17,11 +18,13 @@ from typing import Any
 import numpy as np
 
 from hopper_rt.control.controller import Controller, ControllerConfig, Phase
-from hopper_rt.control.estimator import BallisticEstimator, HeightEstimator
+from hopper_rt.control.estimator import HeightEstimator
 from hopper_rt.core.metrics import apexes, nrmse
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sim import SLIP_KINDS, SimEvent, SimOptions, Simulator
+from hopper_rt.drivers.sim import SimDriver
+from hopper_rt.safety.config import StageLimits
 
 __all__ = ["RunResult", "run_jumping", "nrmse", "Trajectory"]
 
@@ -52,6 +55,10 @@ class RunResult:
     apex_heights: np.ndarray = field(default_factory=lambda: np.zeros(0))
     apex_targets: np.ndarray = field(default_factory=lambda: np.zeros(0))
     failed: str = ""
+    tau_out: np.ndarray | None = None
+    """The torques the safety supervisor let through (what the plant was commanded)."""
+    clamps: dict[str, int] = field(default_factory=dict)
+    """The supervisor's clamp counts."""
 
     @property
     def slips(self) -> list[SimEvent]:
@@ -118,6 +125,7 @@ class RunResult:
             "jumps": int(len(self.apex_heights)),
             "duration_s": round(float(self.t[-1]) if len(self.t) else 0.0, 4),
             "failed": self.failed,
+            "clamps": dict(self.clamps),
         }
 
     def save(self, folder: str | Path, meta: dict[str, Any], title: str = "") -> Path:
@@ -137,84 +145,101 @@ class RunResult:
         return out
 
 
+class _PlantChannels:
+    """The simulated plant's channels for a study's record: its true state at the tick's read,
+    and the torque it applied and the ground force of the step the tick's write made."""
+
+    columns = ["true_q_hip", "true_q_knee", "true_dq_hip", "true_dq_knee", "tau_applied_hip",
+               "tau_applied_knee", "grf_x", "grf_y"]
+
+    def __init__(self, driver: SimDriver, sim: Simulator) -> None:
+        self.drv = driver
+        self.sim = sim
+
+    def values(self) -> tuple[float, ...]:
+        q, v, ta, f = self.drv.true_q, self.drv.true_v, self.sim.tau_applied, self.sim.grf
+        return (float(q[1]), float(q[2]), float(v[1]), float(v[2]), float(ta[0]), float(ta[1]),
+                float(f[0]), float(f[1]))
+
+
 def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s: float,
-                options: SimOptions | None = None, target: float | Trajectory | None = None,
-                start_height_m: float | None = None, estimator: HeightEstimator | None = None,
+                limits: StageLimits, options: SimOptions | None = None,
+                target: float | Trajectory | None = None, start_height_m: float | None = None,
+                estimator: HeightEstimator | None = None,
                 progress: Callable[[float], None] | None = None,
                 stop_on_knee_contact: bool = True) -> RunResult:
-    """Run the closed loop from standing (or dropped from ``start_height_m``).
+    """Run the closed loop from standing (or dropped from ``start_height_m``), through the tick
+    pipeline on a fake clock, as fast as possible.
 
     Args:
         robot: the plant (its effects are simulated).
         controller: controller parameters.
         duration_s: simulated time [s].
-        options: simulator options.
+        limits: the safety supervisor's limits (the robot file's ground stage); a trip ends the
+            run (``failed`` says which).
+        options: simulator options (its control period is the pipeline's).
         target: a constant apex height [m] or a function of time; default the config's.
         start_height_m: drop from this hip height instead of starting on the ground.
-        estimator: height estimator (default: the ballistic baseline).
-        progress: called with the fraction done, every 0.5 s of simulated time.
+        estimator: height estimator (default: the controller config's).
+        progress: called with the fraction done.
         stop_on_knee_contact: end the run at the first knee-ground contact (the leg collapsed).
     """
+    from hopper_rt.logs.store import LOG_COLUMNS, MemoryLog
+    from hopper_rt.runtime.pipeline import build_estimator, build_runtime
+
     options = options or SimOptions()
+    period = options.control_period_s
     sim = Simulator(robot, options)
     ctl_model = HopperModel(robot, extra_payload_kg=options.extra_payload_kg)
     if target is None:
         target = controller.target_height_m
     target_fn: Trajectory = target if callable(target) else (lambda _t, h=float(target): h)
     ctl = Controller(ctl_model, dataclasses.replace(controller, target_height_m=target_fn(0.0)))
-    est = estimator or BallisticEstimator(robot.gravity_m_s2,
-                                          sim.h_tramp if sim.ground == "trampoline" else 0.0)
-    th = controller.touchdown.start_angle_rad
+    est = estimator or build_estimator(controller.estimator, robot, ctl_model, period,
+                                       sim.h_tramp if sim.ground == "trampoline" else 0.0)
     if start_height_m is None:
-        q0 = sim.model.neutral(th)
+        q0 = sim.model.neutral(controller.touchdown.start_angle_rad)
         if sim.ground == "trampoline":
             q0[0] += sim.h_tramp - sim.model.total_mass_kg * robot.gravity_m_s2 / sim.k_tramp
-        sim.reset(q0)
-        ctl.reset(Phase.LIFTOFF)
+        phase = Phase.LIFTOFF
     else:
         q0 = sim.model.neutral(controller.flight.angle_rad, height_m=start_height_m)
-        sim.reset(q0)
-        ctl.reset(Phase.FLIGHT)
-    est.reset(float(sim.q[0]), sim.in_contact)
-    n = int(round(duration_s / options.control_period_s))
-    rec = {k: np.zeros((n, 3)) for k in ("q", "v")}
-    rec2 = {k: np.zeros((n, 2)) for k in ("tau_cmd", "tau_applied", "tau_meas", "q_meas",
-                                          "dq_meas", "grf")}
-    rec1 = {k: np.zeros(n) for k in ("t", "contact", "phase", "y_est", "dy_est", "target")}
-    meas = sim.measurement
-    failed = ""
-    every = max(1, int(0.5 / options.control_period_s))
-    i = 0
-    for i in range(n):
-        kin = ctl.kinematics(meas.q, meas.dq)
-        e = est.update(meas.t_s, meas.contact, kin)
-        ctl.state.target_m = target_fn(meas.t_s)
-        tau = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e, kin)
-        rec1["t"][i] = meas.t_s
-        rec1["contact"][i] = meas.contact
-        rec1["phase"][i] = int(ctl.state.phase)
-        rec1["y_est"][i] = e.y_m
-        rec1["dy_est"][i] = e.dy_m_s
-        rec1["target"][i] = ctl.state.target_m
-        rec2["tau_cmd"][i] = tau
-        rec2["tau_meas"][i] = meas.tau_nm
-        rec2["q_meas"][i] = meas.q
-        rec2["dq_meas"][i] = meas.dq
-        rec["q"][i] = sim.q
-        rec["v"][i] = sim.v
-        sim.step(tau)
-        rec2["tau_applied"][i] = sim.tau_applied
-        rec2["grf"][i] = sim.grf
-        if progress is not None and i % every == 0:
-            progress(i / n)
+        phase = Phase.FLIGHT
+    drv = SimDriver(plant=sim, start_q=q0)
+    n = int(round(duration_s / period))
+    channels = _PlantChannels(drv, sim)
+    log = MemoryLog(LOG_COLUMNS + channels.columns, n)
+    knee = [False]
+
+    def stop() -> bool:
         if stop_on_knee_contact and any(ev.kind == "knee_contact" for ev in sim.events[-3:]):
-            failed = f"knee touched the ground at t={sim.t:.3f} s"
-            i += 1
-            break
-    else:
-        i = n
-    cut = {k: v[:i] for k, v in {**rec, **rec2, **rec1}.items()}
-    res = RunResult(events=list(sim.events), failed=failed, **cut)
+            knee[0] = True
+        return knee[0] or rt.supervisor.latched
+
+    with drv:
+        rt = build_runtime(None, drv, limits=limits, period_s=period, estimator=est,
+                           controller=ctl, model=ctl_model, sink=log, target=target_fn,
+                           extras=channels)
+        rt.start(phase, height_m=float(sim.q[0]))
+        rt.run(ticks=n, progress=progress, until=stop)
+    failed = ""
+    first = rt.supervisor.first_fault
+    if first is not None:
+        failed = f"safety supervisor tripped at t={first.t_s:.3f} s: {first.describe()}"
+    elif knee[0]:
+        failed = f"knee touched the ground at t={sim.t:.3f} s"
+    c = {name: log.column(name) for name in log.columns}
+    two = (lambda a, b: np.column_stack((c[a], c[b])))
+    res = RunResult(
+        t=c["t_meas"], q=np.column_stack((c["q_rail"], c["true_q_hip"], c["true_q_knee"])),
+        v=np.column_stack((c["dq_rail"], c["true_dq_hip"], c["true_dq_knee"])),
+        tau_cmd=two("tau_cmd_hip", "tau_cmd_knee"),
+        tau_applied=two("tau_applied_hip", "tau_applied_knee"),
+        tau_meas=two("tau_hip", "tau_knee"), q_meas=two("q_hip", "q_knee"),
+        dq_meas=two("dq_hip", "dq_knee"), contact=c["contact"], phase=c["phase"],
+        grf=two("grf_x", "grf_y"), y_est=c["y_est"], dy_est=c["dy_est"], target=c["target"],
+        events=list(sim.events), failed=failed, tau_out=two("tau_out_hip", "tau_out_knee"),
+        clamps=dict(rt.supervisor.clamp_counts))
     res.apex_t, res.apex_heights, res.apex_targets = apexes(res.t, res.q[:, 0], res.contact,
                                                              res.target)
     if progress is not None:

@@ -170,6 +170,7 @@ def run_point(spec_path: str, point: dict[str, Any]) -> dict[str, Any]:
     metrics: dict[str, Any] = {}
     if spec.experiment in ("sim", "max_apex", "drop"):
         res = run_jumping(robot, ctl, duration_s=spec.duration_s, options=opts,
+                          limits=rf.safety.stage("ground"),
                           target=float(o.get("target", 3.0 if spec.experiment == "max_apex"
                                                else ctl.target_height_m)),
                           start_height_m=o.get("start_height"))
@@ -182,7 +183,8 @@ def run_point(spec_path: str, point: dict[str, Any]) -> dict[str, Any]:
     elif spec.experiment == "stiffness_step":
         r = impedance_step(robot, ctl, added_mass_kg=float(o.get("added_mass", 0.0)),
                            stiffness=float(point["params"].get("stiffness", 1000.0)),
-                           options=SimOptions(actuator_limits=opts.actuator_limits))
+                           options=SimOptions(actuator_limits=opts.actuator_limits),
+                           limits=rf.safety.stage("ground"))
         k = float(point["params"].get("stiffness", 1000.0))
         metrics = {"nrmse": r["nrmse"], "success": r["success"], "slips": r["slips"],
                    "k_bar": k * robot.leg_length_m / (robot.total_mass_kg * robot.gravity_m_s2)}
