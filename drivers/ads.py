@@ -71,14 +71,16 @@ class AdsDriver(Driver):
         torque_limit_nm: the PLC-side clamp sent with every command.
         tcp_port: the ADS/TCP port of the PLC's router (48898; an emulated PLC may serve on
             another, e.g. an ephemeral one).
+        arm_timeout_s: how long :meth:`arm` tries to arm the PLC watchdog.
     """
 
     name = "ads"
 
     def __init__(self, net_id: str = "127.0.0.1.1.1", ip: str = "127.0.0.1", port: int = 851,
                  timeout_ms: int = 50, torque_limit_nm: float = 270.0,
-                 tcp_port: int = ADS_TCP_PORT) -> None:
+                 tcp_port: int = ADS_TCP_PORT, arm_timeout_s: float = 1.0) -> None:
         super().__init__()
+        self.arm_timeout_s = arm_timeout_s
         self.net_id, self.ip, self.port = net_id, ip, port
         self.tcp_port = tcp_port
         self.timeout_ms = timeout_ms
@@ -153,9 +155,9 @@ class AdsDriver(Driver):
     def arm(self) -> None:
         """Right before the loop: arm the PLC watchdog (see :meth:`_enable_handshake`)."""
         if self.conn is not None:
-            self._enable_handshake()
+            self._enable_handshake(self.arm_timeout_s)
 
-    def _enable_handshake(self, timeout_s: float = 1.0) -> None:
+    def _enable_handshake(self, timeout_s: float) -> None:
         """Zero torque with a live heartbeat until the PLC watchdog is armed (the PLC starts
         tripped and re-arms only on a rising enable with a live heartbeat)."""
         off, on = Command(enable=False), Command(enable=True)
@@ -179,8 +181,8 @@ class AdsDriver(Driver):
                 if not STATE.struct.unpack(bytes(raw))[10]:  # bWatchdogTripped
                     self._enable_sent = True
                     return
-        raise DriverError("the PLC watchdog did not arm within 1 s (is the PLC program "
-                          "running and the heartbeat reaching it?)")
+        raise DriverError(f"the PLC watchdog did not arm within {timeout_s:g} s (is the PLC "
+                          "program running and the heartbeat reaching it?)")
 
     def _close(self) -> None:
         if self.conn is not None:

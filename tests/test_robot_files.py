@@ -73,3 +73,59 @@ def test_syntax_error_names_file(tmp_path):
     p = _write(tmp_path, "name = \n")
     with pytest.raises(ModelFileError, match="robot.toml"):
         load_robot(path=p)
+
+
+# --- limits: required, and within what the robot is rated for ------------------------------
+def _without_safety(text):
+    return text[: text.index("# Safety limits per bring-up stage")]
+
+
+def test_a_file_without_its_safety_tables_does_not_load(tmp_path):
+    # before: a dfki file without [safety] loaded with Ghent's 20/40/120/270 N m limits
+    from importlib import resources
+
+    dfki = (resources.files("hopper_rt") / "robots" / "dfki.toml").read_text()
+    p = _write(tmp_path, _without_safety(dfki))
+    with pytest.raises(ModelFileError, match=r"key 'safety': missing required tables"):
+        load_robot(path=p)
+    p = _write(tmp_path, dfki.replace("[safety.hanging]", "[safety.hanging_]"))
+    with pytest.raises(ModelFileError, match=r"safety\.(hanging_.*unknown|hanging.*missing)"):
+        load_robot(path=p)
+    i = dfki.index("[safety.ground]")
+    p = _write(tmp_path, dfki[:i] + dfki[i:].replace("stall_limit_s = 0.05", "", 1))
+    with pytest.raises(ModelFileError, match=r"safety\.ground\.stall_limit_s.*missing"):
+        load_robot(path=p)
+
+
+@pytest.mark.parametrize("stage,old,new,key,words", [
+    ("ground", "torque_limit_nm = 270.0", "torque_limit_nm = 1e9", "torque_limit_nm",
+     "above the actuator's rated 270.0 N m"),
+    ("hanging", "trip_torque_nm = 150.0", "trip_torque_nm = 300.0", "trip_torque_nm",
+     "above the actuator's rated"),
+    ("hanging", "velocity_limit_rad_s = 3.0", "velocity_limit_rad_s = 10.0",
+     "velocity_limit_rad_s", "above the actuator's rated 5.969 rad/s"),
+    ("ground", "velocity_limit_rad_s = 20.0", "velocity_limit_rad_s = 30.0",
+     "velocity_limit_rad_s", "above 4 x the actuator's rated"),
+    ("dummy", "hip_rad = [-0.6, 1.6]", "hip_rad = [-0.6, 2.0]", "hip_rad",
+     "outside the joint limits"),
+])
+def test_limits_outside_the_ratings_are_refused(tmp_path, ghent_text, stage, old, new, key,
+                                                 words):
+    # before: a ground torque limit of 1e9 N m (actuator rated 270) was accepted
+    i = ghent_text.index(f"[safety.{stage}]")
+    j = ghent_text.index(old, i)
+    p = _write(tmp_path, ghent_text[:j] + new + ghent_text[j + len(old):])
+    with pytest.raises(ModelFileError) as e:
+        load_robot(path=p)
+    assert f"safety.{stage}.{key}" in str(e.value) and words in str(e.value)
+
+
+@pytest.mark.parametrize("old,new,key", [
+    ("mass_kg = 6.66", "mass_kg = 6.66e6", "base.mass_kg"),
+    ("upper_length_m = 0.45", "upper_length_m = 45.0", "geometry.upper_length_m"),
+    ("com_from_joint_m = 0.17863", "com_from_joint_m = 0.9", "lower_leg.com_from_joint_m"),
+])
+def test_absurd_masses_and_lengths_are_refused_with_the_key(tmp_path, ghent_text, old, new, key):
+    p = _write(tmp_path, ghent_text.replace(old, new))
+    with pytest.raises(ModelFileError, match=key.replace(".", r"\.")):
+        load_robot(path=p)

@@ -404,3 +404,313 @@ def test_rows_the_writer_could_not_keep_are_reported(tmp_path):
     dropped = int(re.search(r"(\d+) rows dropped", w.failed).group(1))
     kept = (tmp_path / "slow" / "log.bin").stat().st_size // (5 * 8)
     assert 0 < dropped <= 900 and kept + dropped == 1000  # counted, not silently lost
+
+
+# --- one pipeline: time, warm-up, stop signals, failed writes, verdicts ---------------------
+def test_a_missed_slot_shows_in_the_logged_time(ghent, tmp_path):
+    # before: the log's t was tick x period, whatever slots were missed
+    clock = FakeClock(0)
+    w = LogWriter(tmp_path / "late", LOG_COLUMNS, {})
+    rt, _ = make_runtime(ghent, clock, costs={10: 2_500_000}, writer=w)
+    stats = rt.run(ticks=30)
+    w.close()
+    t = read_log(tmp_path / "late").t
+    dt = np.round(np.diff(t) * 1e3, 9)
+    assert dt[10] == 3.0 and np.all(np.delete(dt, 10) == 1.0)  # slots 11 and 12 missed
+    assert stats.slots == 32 and stats.overruns == 2
+
+
+def test_warm_up_ticks_are_at_zero_torque_and_their_overruns_do_not_count(ghent):
+    # before: the first, slow ticks of a process latched OVERRUN at tick 5
+    slow_start = {k: 3_000_000 for k in range(10)}  # 3 ms each
+    rt, _ = make_runtime(ghent, FakeClock(0), costs=slow_start)
+    rt.run(ticks=50)
+    assert rt.supervisor.latched and rt.supervisor.first_fault.code.name == "OVERRUN"
+    from hopper_rt.logs.store import MemoryLog
+
+    log = MemoryLog(LOG_COLUMNS, 200)
+    rt, _ = make_runtime(ghent, FakeClock(0), costs=slow_start, writer=log, warmup_ticks=20)
+    stats = rt.run(ticks=200)
+    assert not rt.supervisor.latched and stats.overruns == 0 and stats.warmup_overruns > 0
+    out = np.column_stack((log.column("tau_out_hip"), log.column("tau_out_knee")))
+    assert np.all(out[:20] == 0.0) and np.any(out[20:] != 0.0)
+
+
+class RecordingSimDriver(SimDriver):
+    """The simulated rig recording every command it was sent; sends itself ``signum`` on the
+    write of tick ``at`` (the outside world stopping the run)."""
+
+    def __init__(self, signum=None, at=100, **kw):
+        super().__init__(**kw)
+        self.sent, self.signum, self.at = [], signum, at
+
+    def _write(self, command):
+        self.sent.append((command.enable, *command.tau_nm))
+        if self.signum is not None and len(self.sent) == self.at:
+            os.kill(os.getpid(), self.signum)
+        super()._write(command)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
+def test_a_stop_signal_ends_the_loop_with_zero_torque_then_disable(ghent, signum):
+    # before: SIGTERM ended hopper run without zero torque or disable
+    drv = RecordingSimDriver(signum, robot=ghent.robot, options=SimOptions(actuator_limits="torque"),
+                             start_angle_rad=ghent.controller.touchdown.start_angle_rad)
+    with drv:
+        rt = build_runtime(ghent, drv, handle_signals=True)
+        rt.start()
+        previous = signal.getsignal(signum)
+        stats = rt.run(ticks=5000)
+        assert signal.getsignal(signum) is previous  # restored
+    assert stats.interrupted and stats.stop_signal == signal.Signals(signum).name
+    assert 100 <= stats.ticks <= 101
+    enable, *last = drv.sent[-2]
+    assert enable and last == [0.0, 0.0] and stats.zero_torque_written  # zero torque...
+    assert drv.sent[-1] == (False, 0.0, 0.0)  # ... then the disable, as the driver closed
+
+
+def test_a_failed_write_trips_on_the_same_tick(ghent):
+    # before: 100 failed writes in a row never latched (the fault was set after the check)
+    from hopper_rt.drivers.faults import FaultInjector, FaultSpec
+
+    inner = SimDriver(ghent.robot, SimOptions(actuator_limits="torque"),
+                      start_angle_rad=ghent.controller.touchdown.start_angle_rad)
+    drv = FaultInjector(inner, [FaultSpec("write_exception", 0, ticks=100)])
+    with drv:
+        rt = build_runtime(ghent, drv)
+        rt.start()
+        stats = rt.run(ticks=100)
+    f = rt.supervisor.first_fault
+    assert f.code.name == "DRIVER" and f.tick == 0 and "write failed" in f.detail
+    assert "write failed" in stats.error
+
+
+def test_the_robot_files_estimator_and_the_period_reach_every_part(ghent):
+    import dataclasses
+
+    from hopper_rt.control.kalman import KalmanHeightEstimator
+
+    rf = dataclasses.replace(ghent, controller=dataclasses.replace(ghent.controller,
+                                                                   estimator="kalman"))
+    drv = SimDriver(ghent.robot, SimOptions(control_period_s=2e-3))
+    rt = build_runtime(rf, drv, period_s=2e-3)
+    assert isinstance(rt.estimator, KalmanHeightEstimator) and rt.estimator.period_s == 2e-3
+    assert rt.supervisor.period_s == 2e-3 and rt.period_ns == 2_000_000
+
+
+def test_hopper_run_period_reaches_the_plant_and_the_log(tmp_path, hopper):
+    out = tmp_path / "p2"
+    res = hopper("run", "--fast", "--duration", "0.6", "--period", "0.002", "--estimator",
+                 "kalman", "--out", out, "--json")
+    log = read_log(out)
+    assert res["ticks"] == 300 == len(log)
+    np.testing.assert_allclose(np.diff(log.t), 0.002)
+    np.testing.assert_allclose(np.diff(log.columns["t_meas"]), 0.002)  # the plant's own step
+    assert np.isfinite(log.columns["b_rail_est"]).all()  # the Kalman filter ran
+
+
+def _wait_for_rows(folder, rows=500, timeout_s=120):
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        p = folder / "log.bin"
+        if p.exists() and p.stat().st_size >= rows * len(LOG_COLUMNS) * 8:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"{folder}: the run did not start within {timeout_s} s")
+
+
+@pytest.mark.parametrize("how", ["SIGTERM", "Ctrl-C"])
+def test_hopper_run_stopped_from_outside_closes_everything_quietly(tmp_path, how):
+    out = tmp_path / "stop"
+    p = subprocess.Popen([sys.executable, "-m", "hopper_rt.app.main", "run", "--fast",
+                          "--duration", "600", "--out", str(out), "--json"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    try:
+        _wait_for_rows(out)
+        if how == "SIGTERM":
+            p.send_signal(signal.SIGTERM)
+        else:  # a terminal's Ctrl-C reaches the whole process group
+            os.killpg(p.pid, signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr
+    res = json.loads(stdout)
+    assert res["interrupted"] and res["zero_torque_written"]
+    assert res["stop_signal"] == ("SIGTERM" if how == "SIGTERM" else "SIGINT")
+    names = {q.name for q in out.iterdir()}
+    assert {"log.csv", "log.bin", "summary.json", "plot.png"} <= names
+    assert "log.csv.part" not in names
+    assert len(read_log(out / "log.csv")) == res["ticks"]
+
+
+TRIP_THEN_KILL = textwrap.dedent("""
+    # argv: folder. A run that trips (e-stop at tick 100) and is killed (-9) at tick 400,
+    # before the loop could write anything at its end
+    import os, signal, sys
+    from hopper_rt.core.sim import SimOptions
+    from hopper_rt.drivers.faults import FaultInjector, FaultSpec
+    from hopper_rt.drivers.sim import SimDriver
+    from hopper_rt.robots import load_robot
+    from hopper_rt.runtime.pipeline import build_runtime, open_log
+
+    class Killed(SimDriver):
+        n = 0
+        def _write(self, command):
+            self.n += 1
+            if self.n == 400:
+                os.kill(os.getpid(), signal.SIGKILL)
+            super()._write(command)
+
+    rf = load_robot("ghent")
+    inner = Killed(rf.robot, SimOptions(actuator_limits="torque"), start_angle_rad=1.3)
+    drv = FaultInjector(inner, [FaultSpec("estop", 100, ticks=10)])
+    drv.open()
+    log = open_log(sys.argv[1], {})
+    rt = build_runtime(rf, drv, sink=log)
+    rt.start()
+    rt.run(ticks=1000)
+""")
+
+
+def test_trip_dumps_are_written_by_the_log_writer_and_survive_kill_9(tmp_path):
+    folder = tmp_path / "killed"
+    r = subprocess.run([sys.executable, "-c", TRIP_THEN_KILL, str(folder)], timeout=180)
+    assert r.returncode == -signal.SIGKILL
+    t_end = time.monotonic() + 60  # the orphaned writer drains the ring, then exits
+    dumps = []
+    while time.monotonic() < t_end and not dumps:
+        dumps = sorted(folder.glob("trip_*_tick*.csv"))
+        time.sleep(0.05)
+    assert [d.name for d in dumps] == ["trip_0_tick100.csv"]
+    rows = np.genfromtxt(dumps[0], delimiter=",", names=True)
+    assert len(rows) == 101  # ticks 0..100: all there were, up to the trip
+    assert rows["trip_code"][-1] == 9 and np.all(rows["trip_code"][:-1] == 0)  # ESTOP
+    for name in ("t", "cmd_hip", "out_knee", "lateness_s"):
+        assert name in rows.dtype.names
+
+
+def test_a_latched_run_exits_non_zero_and_names_the_first_fault(tmp_path, hopper):
+    # before: a latched run printed apexes of a collapsed leg and exited 0 without saying why
+    out = tmp_path / "ref"
+    hopper("run", "--fast", "--duration", "3", "--out", out)
+    cols = dict(read_log(out).columns)
+    cols["q_knee"] = cols["q_knee"].copy()
+    cols["q_knee"][2000:] = np.nan  # the knee encoder dies at t = 2 s
+    bad = write_interchange_csv(tmp_path / "bad.csv", cols)
+    r = subprocess.run([sys.executable, "-m", "hopper_rt.app.main", "run", "--driver", "replay",
+                        "--log", str(bad), "--fast", "--out", str(tmp_path / "rep"), "--json"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1, r.stderr
+    res = json.loads(r.stdout)
+    assert res["verdict"].startswith("TRIPPED at t=2.000 s (tick 2000): NON_FINITE, knee q is nan")
+    assert res["safety"]["first_fault"]["code"] == "NON_FINITE"
+    assert res["apexes_until_t"] < 2.0  # apexes only from before the trip
+    text = subprocess.run([sys.executable, "-m", "hopper_rt.app.main", "run", "--driver",
+                           "replay", "--log", str(bad), "--fast", "--out", str(tmp_path / "r2")],
+                          capture_output=True, text=True, timeout=300)
+    assert text.returncode == 1 and "TRIPPED at t=2.000 s" in text.stdout
+
+
+def test_no_hand_written_tick_remains():
+    """Only the runtime calls the supervisor's check and ticks a controller: every other loop
+    goes through it (a hand-written loop is where safety goes missing)."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    allowed = {root / "hopper_rt" / "runtime" / "loop.py"}
+    offenders = []
+    for folder in ("hopper_rt", "drivers", "calib", "safety", "tools"):
+        for path in (root / folder).rglob("*.py"):
+            if path in allowed or path.parent.name == "control":
+                continue
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute):
+                    recv = node.func.value
+                    name = recv.id if isinstance(recv, ast.Name) else (
+                        recv.attr if isinstance(recv, ast.Attribute) else "")
+                    if node.func.attr == "check" and "sup" in name.lower():
+                        offenders.append(f"{path.relative_to(root)}:{node.lineno} {name}.check")
+                    if node.func.attr == "update" and name in ("ctl", "controller", "leg"):
+                        offenders.append(f"{path.relative_to(root)}:{node.lineno} {name}.update")
+    # the bring-up pattern delegates to the leg impedance inside its own update (one tick)
+    offenders = [o for o in offenders if not o.startswith("hopper_rt/bringup/stage.py")
+                 or "leg.update" not in o]
+    assert not offenders, offenders
+
+
+# --- the interchange CSV: time and text ----------------------------------------------------
+def _series(tmp_path, t, name="x.csv", **extra):
+    n = len(t)
+    cols = {"t": np.asarray(t, dtype=float), "q_hip": np.full(n, 0.5), "q_knee": np.full(n, -1.0),
+            "tau_hip": np.zeros(n), "tau_knee": np.zeros(n), **extra}
+    return write_interchange_csv(tmp_path / name, cols)
+
+
+@pytest.mark.parametrize("t,row,words", [
+    (np.r_[np.arange(1000), np.arange(1050, 2000)] * 1e-3, 1002, "a gap of 51 ms"),
+    (np.arange(1000) * 1.0, 3, "look like milliseconds"),
+    (np.arange(1000) * 1e-2, 3, "sampled every 10 ms"),
+    (np.cumsum(np.r_[np.full(500, 1e-3), 1.3e-3, np.full(500, 1e-3)]), 502,
+     "uneven time step of 1.3 ms"),
+])
+def test_replay_input_time_is_checked_naming_the_row(ghent, tmp_path, t, row, words):
+    # before: a 50 ms gap, t in milliseconds and 100 Hz data were accepted silently
+    from hopper_rt.drivers.replay import ReplayDriver
+
+    p = _series(tmp_path, t)
+    with pytest.raises(LogFormatError) as e:
+        ReplayDriver(p)
+    msg = str(e.value)
+    assert str(p) in msg and words in msg and f"row {row}" in msg and "column 't'" in msg
+
+
+def test_another_rate_replays_when_resampled_explicitly(ghent, tmp_path, hopper):
+    p = _series(tmp_path, np.arange(200) * 1e-2, contact=np.ones(200))
+    r = subprocess.run([sys.executable, "-m", "hopper_rt.app.main", "replay", str(p), "--out",
+                        str(tmp_path / "no")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "resample" in r.stderr and "Traceback" not in r.stderr
+    res = hopper("replay", p, "--resample", "--out", tmp_path / "yes", "--json")
+    assert res["ticks"] == 1991  # 1.99 s at 1 ms
+
+
+def test_binary_files_are_clear_errors_not_tracebacks(tmp_path):
+    # before: a UnicodeDecodeError traceback (for a log, and for a robot file)
+    from hopper_rt.core.errors import ModelFileError
+    from hopper_rt.robots import load_robot
+
+    blob = tmp_path / "blob.csv"
+    blob.write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(LogFormatError, match="not a text CSV"):
+        read_log(blob)
+    robot = tmp_path / "robot.toml"
+    robot.write_bytes(b"\xff\xfe\x00binary")
+    with pytest.raises(ModelFileError, match="not a UTF-8 text file"):
+        load_robot(path=robot)
+    for argv in (["replay", str(blob)], ["run", "--model", str(robot), "--fast"]):
+        r = subprocess.run([sys.executable, "-m", "hopper_rt.app.main", *argv,
+                            "--out", str(tmp_path / "o")], capture_output=True, text=True,
+                           timeout=300)
+        assert r.returncode == 2 and r.stderr.startswith("hopper: error:"), r.stderr
+        assert "Traceback" not in r.stderr
+
+
+def test_unknown_columns_are_warned_with_the_likely_name(tmp_path):
+    from hopper_rt.core.errors import LogFormatWarning
+
+    p = _series(tmp_path, np.arange(10) * 1e-3, tau_cmd_hipp=np.zeros(10))
+    with pytest.warns(LogFormatWarning, match="column 'tau_cmd_hipp'.*did you mean 'tau_cmd_hip'"):
+        read_log(p)
+
+
+def test_hopper_bench_check_says_whether_this_machine_holds_1_khz(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "hopper_rt.app.main", "bench", "--check", "--json"],
+                       capture_output=True, text=True, timeout=120)
+    res = json.loads(r.stdout)
+    assert set(res) >= {"missed_per_10k", "worst_lateness_ms", "holds_1khz", "text"}
+    assert r.returncode == (0 if res["holds_1khz"] else 1)  # the verdict, not a timing test
+    assert ("CANNOT HOLD 1 kHz" in res["text"]) != res["holds_1khz"]
