@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from hopper_rt.safety.config import StageLimits
 
 from hopper_rt.control.controller import Controller, Phase
 from hopper_rt.core.effects import EFFECTS, validate_effects
@@ -30,7 +31,6 @@ from hopper_rt.core.model import HopperModel
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sim import SensorNoise, SimOptions, Simulator
 from hopper_rt.logs.store import write_interchange_csv
-from hopper_rt.safety.config import StageLimits
 from hopper_rt.studies.scenario import run_jumping
 
 __all__ = ["parse_effect_spec", "truth_robot", "synthesize", "EXPERIMENTS"]
@@ -95,9 +95,11 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
 
     Raises:
         SafetyTrip: the supervisor tripped (the data would show a collapsing leg).
+
     """
-    from hopper_rt.control.joint_pd import JointPD
     from hopper_rt.drivers.sim import SimDriver
+
+    from hopper_rt.control.joint_pd import JointPD
     from hopper_rt.logs.store import LOG_COLUMNS, MemoryLog
     from hopper_rt.runtime.pipeline import build_estimator, build_runtime
 

@@ -39,5 +39,6 @@ def driver_class(name: str) -> type[Driver]:
 
 def open_driver(name: str, **kwargs: Any) -> Driver:
     """Instantiate (not yet open) the driver ``name`` with ``kwargs`` (an unknown keyword is a
-    TypeError naming it: a misspelled option is never ignored)."""
+    TypeError naming it: a misspelled option is never ignored).
+    """
     return driver_class(name)(**kwargs)

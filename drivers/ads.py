@@ -21,10 +21,10 @@ import time
 from typing import Any
 
 import numpy as np
-
-from hopper_rt.core.types import Command, Measurement
 from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
 from hopper_rt.drivers.base import Driver, DriverError, DriverTimeout
+
+from hopper_rt.core.types import Command, Measurement
 
 __all__ = ["AdsDriver", "ads_error", "ADS_TCP_PORT"]
 
@@ -72,6 +72,7 @@ class AdsDriver(Driver):
         tcp_port: the ADS/TCP port of the PLC's router (48898; an emulated PLC may serve on
             another, e.g. an ephemeral one).
         arm_timeout_s: how long :meth:`arm` tries to arm the PLC watchdog.
+
     """
 
     name = "ads"
@@ -159,7 +160,8 @@ class AdsDriver(Driver):
 
     def _enable_handshake(self, timeout_s: float) -> None:
         """Zero torque with a live heartbeat until the PLC watchdog is armed (the PLC starts
-        tripped and re-arms only on a rising enable with a live heartbeat)."""
+        tripped and re-arms only on a rising enable with a live heartbeat).
+        """
         off, on = Command(enable=False), Command(enable=True)
         t_end = time.monotonic() + timeout_s
         while time.monotonic() < t_end:

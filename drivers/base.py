@@ -37,6 +37,7 @@ class Plant(Protocol):
         v: the true generalized velocities.
         measurement: what its sensors show now (filled in place by :meth:`step`).
         external_torque: hip/knee torques from outside (an operator's hand) [N m].
+
     """
 
     q: np.ndarray
@@ -74,6 +75,7 @@ class Driver(ABC):
         last_gap: frames missed before the last measurement.
         repeats: consecutive reads of the same frame (stale data when it grows).
         went_back: the last sequence number was lower than the one before.
+
     """
 
     name = "base"
@@ -106,18 +108,21 @@ class Driver(ABC):
 
         Raises:
             DriverError: this driver cannot be built from the command line.
+
         """
         raise DriverError(f"driver '{cls.name}' has no command-line construction")
 
     # --- life cycle -----------------------------------------------------------------------------
     def use_clock(self, clock: Clock) -> None:
         """Stamp samples that have no device time with ``clock`` (the runtime's; set it before
-        the first read)."""
+        the first read).
+        """
         self.clock = clock
 
     def truth(self) -> tuple[float, float]:
         """The rail height and speed of the plant at the last read [m, m/s] (what a simulated
-        rig knows and a real one does not: the rail encoder if any, else NaN)."""
+        rig knows and a real one does not: the rail encoder if any, else NaN).
+        """
         return self.measurement.q_rail_m, math.nan
 
     def ticks_available(self) -> int | None:
@@ -163,7 +168,8 @@ class Driver(ABC):
 
     def arm(self) -> None:  # noqa: B027 - optional hook
         """Called by the runtime right before its loop starts (e.g. to arm a PLC watchdog whose
-        heartbeat must not pause between here and the first tick)."""
+        heartbeat must not pause between here and the first tick).
+        """
 
     def reset_sequence(self) -> None:
         """Forget the last sequence number (after a read outside the loop, e.g. at start-up)."""

@@ -22,7 +22,6 @@ import math
 import time
 from typing import Any
 
-from hopper_rt.core.types import Command, Measurement
 from hopper_rt.drivers.base import Driver, DriverError
 from hopper_rt.drivers.mit import (
     Frame,
@@ -31,6 +30,8 @@ from hopper_rt.drivers.mit import (
     ServoProtocol,
     ServoReply,
 )
+
+from hopper_rt.core.types import Command, Measurement
 
 __all__ = ["CanDriver", "make_protocol", "PROTOCOLS", "to_joint"]
 
@@ -67,6 +68,7 @@ class CanDriver(Driver):
         reply_timeout_s: how long read() waits for the replies within the tick.
         record_to: a ``.blf``/``.log`` file to record the raw frames into.
         protocol: ``moteus`` or ``mit``.
+
     """
 
     name = "can"

@@ -12,9 +12,11 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
+
+from hopper_rt.drivers.base import Driver, DriverError
+
 from hopper_rt.core.clock import Clock, FakeClock
 from hopper_rt.core.types import Command, Measurement
-from hopper_rt.drivers.base import Driver, DriverError
 
 __all__ = ["FaultSpec", "FaultInjector", "FAULT_KINDS"]
 
@@ -33,6 +35,7 @@ class FaultSpec:
         joint: 0 (hip) or 1 (knee) where it matters.
         value: size (frames dropped, jump in rad, slow-tick length in s: one tick of 2 s is a
             stall).
+
     """
 
     kind: str

@@ -42,7 +42,8 @@ class Frame(NamedTuple):
 
 class ServoReply(NamedTuple):
     """One servo's reply, at the servo output: position [rad], velocity [rad/s], torque [N m],
-    and its fault in words ("" when healthy)."""
+    and its fault in words ("" when healthy).
+    """
 
     joint: int
     position_rad: float
@@ -200,6 +201,7 @@ class MitProtocol:
 
         Raises:
             MalformedReply: a short reply.
+
         """
         if len(data) == 8 or not data or data[0] not in self.ids:
             return None

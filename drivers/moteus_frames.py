@@ -63,7 +63,8 @@ class MoteusProtocol:
     def command_frames(self, tau_nm: tuple[float, float], max_torque_nm: tuple[float, float],
                        watchdog_s: float) -> list[Frame]:
         """One position-mode frame per servo: no stiffness, the torque as feed-forward [N m at
-        the servo output], the servo's own clamp and watchdog, and a query."""
+        the servo output], the servo's own clamp and watchdog, and a query.
+        """
         return [self._frame(c.make_position(
             position=math.nan, velocity=0.0, feedforward_torque=tau_nm[j], kp_scale=0.0,
             kd_scale=0.0, maximum_torque=max_torque_nm[j], watchdog_timeout=watchdog_s,
@@ -74,6 +75,7 @@ class MoteusProtocol:
 
         Raises:
             MalformedReply: registers missing or unreadable.
+
         """
         src = (arbitration_id >> 8) & 0x7F
         if src not in self.ids or arbitration_id & 0x7F != 0:

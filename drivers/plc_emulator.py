@@ -37,7 +37,8 @@ SYNC_FALLBACK_S = 0.005
 
 def _command_variable(*args: object, on_write: Any) -> Any:
     """``stCmd``: a pyads test-server variable whose write from the PC also runs a cycle
-    (synchronous clock). pyads is imported here, on first use."""
+    (synchronous clock). pyads is imported here, on first use.
+    """
     from pyads.testserver import PLCVariable
 
     class _CommandVariable(PLCVariable):
@@ -64,6 +65,7 @@ class PlcEmulator:
             one cycle per command and none without (the watchdog then never trips on time:
             deterministic, for tests and as-fast-as-possible rehearsals).
         watchdog_cycles: heartbeat watchdog (cycles without a new heartbeat).
+
     """
 
     def __init__(self, robot: str | Any = "ghent", start_angle_rad: float | None = None,
@@ -244,7 +246,8 @@ class EmulatedPlc:
 def serve(robot: str, duration_s: float, ip: str = "127.0.0.1", clock: str = "sync",
           port: int = ADS_TCP_PORT, watchdog_cycles: int = WATCHDOG_CYCLES) -> None:
     """Serve the emulated PLC for ``duration_s`` (0: until interrupted); prints ``ready PORT``
-    once it accepts connections."""
+    once it accepts connections.
+    """
     keep_off_loop_cpu()
     emulated = EmulatedPlc(robot, clock=clock, ip=ip, port=port,
                            watchdog_cycles=watchdog_cycles).start()

@@ -15,9 +15,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from hopper_rt.drivers.base import Driver, DriverError
 
 from hopper_rt.core.types import Command, Measurement
-from hopper_rt.drivers.base import Driver, DriverError
 from hopper_rt.logs.store import LogData, check_sample_times, read_log, resample_log
 
 __all__ = ["ReplayDriver"]
@@ -33,6 +33,7 @@ class ReplayDriver(Driver):
             checked; our own logs carry their missed slots as gaps of the tick time).
         resample: resample an interchange CSV onto ``period_s`` instead of refusing another
             sample rate, gaps or uneven steps.
+
     """
 
     name = "replay"
@@ -77,7 +78,8 @@ class ReplayDriver(Driver):
     @classmethod
     def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> Driver:
         """The recorded log of ``--log`` (recorded CAN traffic replays through the CAN
-        protocol decoders)."""
+        protocol decoders).
+        """
         from hopper_rt.drivers.can_replay import RAW_CAN_SUFFIXES, CanReplayDriver
 
         if not args.log:

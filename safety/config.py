@@ -127,6 +127,7 @@ class SafetyConfig:
 
         Raises:
             ModelFileError: naming the file, the dotted key, the value and the rating.
+
         """
         act = robot.actuator
         rated_torque = act.clutch_slip_torque_nm

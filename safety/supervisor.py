@@ -40,9 +40,9 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
+from hopper_rt.safety.config import StageLimits
 
 from hopper_rt.core.types import Measurement
-from hopper_rt.safety.config import StageLimits
 
 __all__ = ["TripCode", "Fault", "Clamp", "Supervisor", "RING_TICKS", "summarize_faults"]
 
@@ -100,28 +100,24 @@ class Fault:
 
     def describe(self) -> str:
         """The cause in words, e.g. ``OVERRUN, 5 consecutive ticks over 1 ms``."""
-        c, j, v, lim = self.code, self.joint, self.value, self.limit
-        if c == TripCode.NON_FINITE:
-            text = f"{j} {self.detail}"
-        elif c == TripCode.TORQUE:
-            text = f"measured {j} torque {v:.1f} N m beyond {lim:g} N m"
-        elif c == TripCode.POSITION:
-            text = f"{j} at {v:.3f} rad, beyond its limit {lim:g} rad (and the braking distance)"
-        elif c == TripCode.VELOCITY:
-            text = f"{j} velocity {v:.2f} rad/s beyond {lim:g} rad/s"
-        elif c == TripCode.ENCODER_JUMP:
-            text = f"{j} encoder jumped {v:.3f} rad in one tick (limit {lim:g} rad)"
-        elif c == TripCode.ENCODER_FROZEN:
-            text = f"{j} encoder frozen for {v:.0f} ticks ({self.detail})"
-        elif c == TripCode.ESTOP:
-            text = "e-stop pressed"
-        elif c == TripCode.WATCHDOG:
-            text = "external watchdog not alive"
-        elif c == TripCode.DRIVER:
-            text = f"driver fault: {self.detail}"
-        else:
-            text = self.detail or f"value {v:g}, limit {lim:g}"
-        return f"{c.name}, {text}"
+        template = _DESCRIPTIONS.get(self.code, "{detail}")
+        text = template.format(j=self.joint, v=self.value, lim=self.limit, detail=self.detail)
+        return f"{self.code.name}, {text or f'value {self.value:g}, limit {self.limit:g}'}"
+
+
+_DESCRIPTIONS = {
+    TripCode.NON_FINITE: "{j} {detail}",
+    TripCode.TORQUE: "measured {j} torque {v:.1f} N m beyond {lim:g} N m",
+    TripCode.POSITION: "{j} at {v:.3f} rad, beyond its limit {lim:g} rad (and the braking "
+                       "distance)",
+    TripCode.VELOCITY: "{j} velocity {v:.2f} rad/s beyond {lim:g} rad/s",
+    TripCode.ENCODER_JUMP: "{j} encoder jumped {v:.3f} rad in one tick (limit {lim:g} rad)",
+    TripCode.ENCODER_FROZEN: "{j} encoder frozen for {v:.0f} ticks ({detail})",
+    TripCode.ESTOP: "e-stop pressed",
+    TripCode.WATCHDOG: "external watchdog not alive",
+    TripCode.DRIVER: "driver fault: {detail}",
+}
+"""How :meth:`Fault.describe` words each code (the others: their detail)."""
 
 
 def summarize_faults(faults: list[Fault]) -> dict[str, int]:
@@ -148,6 +144,7 @@ class Supervisor:
         period_s: control period (for the rate limit, the damping time and the velocity from
             positions).
         max_records: clamps kept in memory (all are counted).
+
     """
 
     def __init__(self, limits: StageLimits, period_s: float = 1e-3,
@@ -198,7 +195,8 @@ class Supervisor:
     def report_driver_fault(self, detail: str, t_s: float) -> None:
         """A driver failure found after this tick's :meth:`check` (a failed write): it trips on
         the tick it happened, not when the next read comes back, and this tick's output becomes
-        0 N m (what the caller should try to send instead)."""
+        0 N m (what the caller should try to send instead).
+        """
         self.trip(TripCode.DRIVER, "-", 1, 0, t_s, detail, tick=max(self.tick - 1, 0))
         self.out[:] = 0.0
         self._prev_out[0] = self._prev_out[1] = 0.0
@@ -215,6 +213,7 @@ class Supervisor:
         Returns:
             True if the latch was cleared. Conditions: commands zero, joint speeds below
             ``reset_speed_rad_s``, fresh data, e-stop released.
+
         """
         edge = pressed and not self._reset_prev
         self._reset_prev = pressed
@@ -274,6 +273,7 @@ class Supervisor:
             watchdog_ok: the external watchdog (e.g. PLC heartbeat echo) is alive.
             stall_s: how much later than one period after the previous tick this one started
                 [s] (the loop stalled, or the previous tick took that long).
+
         """
         lim = self.limits
         t = meas.t_s

@@ -249,8 +249,13 @@ def test_interchange_good_file_differentiates_velocities(tmp_path):
 ])
 def test_interchange_bad_files_name_file_row_and_column(tmp_path, text, row, column, words):
     p = _csv(tmp_path, text)
+    assert_names(read_log, p, row, column, words)
+
+
+def assert_names(reader, p, row, column, words):
+    """``reader(p)`` raises a LogFormatError naming the file, the row, the column and why."""
     with pytest.raises(LogFormatError) as e:
-        read_log(p)
+        reader(p)
     msg = str(e.value)
     assert str(p) in msg and words in msg and f"column '{column}'" in msg
     if row is not None:
@@ -662,11 +667,7 @@ def test_replay_input_time_is_checked_naming_the_row(ghent, tmp_path, t, row, wo
     # before: a 50 ms gap, t in milliseconds and 100 Hz data were accepted silently
     from hopper_rt.drivers.replay import ReplayDriver
 
-    p = _series(tmp_path, t)
-    with pytest.raises(LogFormatError) as e:
-        ReplayDriver(p)
-    msg = str(e.value)
-    assert str(p) in msg and words in msg and f"row {row}" in msg and "column 't'" in msg
+    assert_names(ReplayDriver, _series(tmp_path, t), row, "t", words)
 
 
 def test_another_rate_replays_when_resampled_explicitly(ghent, tmp_path, hopper):

@@ -15,6 +15,7 @@ import json
 import math
 
 import numpy as np
+from hopper_rt.drivers.sim import SimDriver
 
 from hopper_rt.control.controller import Controller, Phase
 from hopper_rt.control.estimator import BallisticEstimator, HeightEstimate, HeightEstimator
@@ -22,7 +23,6 @@ from hopper_rt.control.kalman import KalmanHeightEstimator
 from hopper_rt.core.metrics import apexes
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.sim import SensorNoise, SimOptions, Simulator
-from hopper_rt.drivers.sim import SimDriver
 from hopper_rt.logs.store import LOG_COLUMNS, MemoryLog
 from hopper_rt.robots import load_robot
 from hopper_rt.runtime.pipeline import build_runtime
@@ -30,7 +30,8 @@ from hopper_rt.runtime.pipeline import build_runtime
 
 class WatchedBallistic(HeightEstimator):
     """The ballistic estimate drives the controller; a Kalman filter watches the same stream.
-    Both estimators' apexes are collected as each flight ends."""
+    Both estimators' apexes are collected as each flight ends.
+    """
 
     def __init__(self, model: HopperModel) -> None:
         super().__init__()

@@ -40,7 +40,8 @@ DRIVER_CHOICES = ("sim", "ads", "can", "replay")
 def make_rig(args: argparse.Namespace, rf: Any, limits: Any) -> Rig:
     """The driver of ``--driver`` (not yet open) with what it needs around it: for a rehearsal
     the emulated PLC (``--sim-plc``, on an ephemeral port) or the simulated servos
-    (``--sim-servos``), and the simulated plant's true rail state for the log."""
+    (``--sim-servos``), and the simulated plant's true rail state for the log.
+    """
     from hopper_rt.drivers import driver_class
 
     name = args.driver
@@ -86,7 +87,8 @@ def _interrupt(signum: int, _frame: object) -> None:
 @contextlib.contextmanager
 def _stop_signals_interrupt() -> Any:
     """While a command sets up or winds down, SIGTERM and SIGHUP act like Ctrl-C (the loop
-    itself handles all three: it stops like its end)."""
+    itself handles all three: it stops like its end).
+    """
     previous = {}
     for name in ("SIGTERM", "SIGHUP"):
         sig = getattr(signal, name, None)
@@ -101,7 +103,8 @@ def _stop_signals_interrupt() -> Any:
 
 def preflight(args: argparse.Namespace, rf: Any) -> dict[str, Any] | None:
     """``hopper run`` on ads/can in real time: measure the machine's floor for a second first
-    and say plainly (stderr) whether this machine can hold 1 kHz now."""
+    and say plainly (stderr) whether this machine can hold 1 kHz now.
+    """
     if not args.realtime or args.driver not in ("ads", "can"):
         return None
     floor = machine_floor(rf, 1.0)
@@ -111,7 +114,8 @@ def preflight(args: argparse.Namespace, rf: Any) -> dict[str, Any] | None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """hopper run: the fixed-rate runtime on a driver (exit code 1 when the supervisor
-    latched)."""
+    latched).
+    """
     from hopper_rt.app.common import emit, load_robot_args, out_folder, run_meta
     from hopper_rt.app.progress import Progress
 
@@ -206,7 +210,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed;
-    ``--check``: the machine's floor alone (exit code 1 when it cannot hold 1 kHz)."""
+    ``--check``: the machine's floor alone (exit code 1 when it cannot hold 1 kHz).
+    """
     from hopper_rt.app.common import emit, load_robot_args
     from hopper_rt.app.progress import Progress
     from hopper_rt.core.sim import SimOptions
@@ -487,7 +492,8 @@ def _calib_report(args: argparse.Namespace, res: dict[str, Any]) -> int:
 
 def add_driver_args(p: argparse.ArgumentParser) -> None:
     """The hardware drivers' options, each added by its driver (ADS, CAN), shared by run, stage
-    and calib."""
+    and calib.
+    """
     from hopper_rt.drivers import driver_class
 
     for name in ("ads", "can"):

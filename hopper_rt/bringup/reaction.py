@@ -40,6 +40,7 @@ def reaction_problem(out: np.ndarray, trip_tick: int, limits: StageLimits, perio
         limits: the stage's limits (its trip action, rate limit and damping time).
         period_s: the control period.
         untrusted: per joint, the fault made its velocity untrusted (damp: 0 N m at once).
+
     """
     after = out[trip_tick:]
     if not len(after):

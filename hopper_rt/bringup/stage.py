@@ -219,7 +219,8 @@ def run_stage(rf: Any, stage: str, folder: str | Path, *, pull: bool = True,
     scripted pull, on a fake clock as fast as possible); the report is decided from the written
     log. With a hardware driver the loop runs in real time (``realtime``: override) and ``say``
     tells the operator when to pull. The driver is closed and the log written whatever
-    happens."""
+    happens.
+    """
     from hopper_rt.runtime.loop import WARMUP_TICKS
     from hopper_rt.runtime.pipeline import build_runtime, open_log
     from hopper_rt.safety.supervisor import Supervisor
@@ -255,7 +256,8 @@ def run_stage(rf: Any, stage: str, folder: str | Path, *, pull: bool = True,
 
 def judge(folder: str | Path, stage: str, limits: Any) -> dict[str, Any]:
     """Pass/fail of each check, from the log alone (the reaction as the stage's trip action
-    promises it: :mod:`hopper_rt.bringup.reaction`)."""
+    promises it: :mod:`hopper_rt.bringup.reaction`).
+    """
     from hopper_rt.bringup.reaction import reaction_criterion, reaction_problem
     from hopper_rt.safety.supervisor import TripCode
 

@@ -41,6 +41,7 @@ class JointPD:
         kd: damping [N m s/rad].
         setpoint: desired (hip, knee) angles [rad] at time t [s] from the run's start.
         feedforward: extra (hip, knee) torques [N m] at time t [s] from the run's start.
+
     """
 
     def __init__(self, model: HopperModel, config: ControllerConfig, *, kp: float = 0.0,

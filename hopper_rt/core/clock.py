@@ -20,6 +20,7 @@ class Clock(Protocol):
     Attributes:
         virtual: time moves only when the loop waits (a fake clock): as fast as possible, the
             loop still steps it one period a tick, so whatever reads it sees the run's time.
+
     """
 
     virtual: bool
@@ -43,6 +44,7 @@ class MonotonicClock:
             measures both). It costs one core at 100 %, which the loop owns anyway (pinned).
             ``"sleep"`` sleeps to ``spin_ns`` before the deadline, then spins (saves the core).
         spin_ns: with ``wait="sleep"``, spin this long before the deadline (OS sleep jitter).
+
     """
 
     virtual = False

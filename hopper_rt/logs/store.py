@@ -114,6 +114,7 @@ class MemoryLog:
     Args:
         columns: channel names, in order.
         capacity: rows at most.
+
     """
 
     def __init__(self, columns: list[str], capacity: int) -> None:
@@ -145,7 +146,8 @@ class MemoryLog:
 class _TripDumper:
     """Writes the rows around every trip (a rising edge of ``safety_latched``) next to the log:
     the last :data:`TRIP_DUMP_TICKS` rows up to the trip. Runs where the rows are written (the
-    writer process), so the dump exists even when the loop's process is killed right after."""
+    writer process), so the dump exists even when the loop's process is killed right after.
+    """
 
     def __init__(self, folder: Path, columns: list[str]) -> None:
         self.folder = folder
@@ -210,6 +212,7 @@ class LogWriter:
     The writer process ignores SIGINT, SIGTERM and SIGHUP: a Ctrl-C or a stop request reaches
     the loop's process, which stops and closes the log; the writer ends when told, or when its
     parent is gone (after draining the ring).
+
     """
 
     def __init__(self, folder: str | Path, columns: list[str], meta: dict[str, Any],
@@ -285,7 +288,8 @@ class LogWriter:
 
     def failure(self) -> str:
         """Why the log stopped recording ("" while it records): the writer process could not
-        write (disk full, file too large) or is gone. Cheap enough to poll every second."""
+        write (disk full, file too large) or is gone. Cheap enough to poll every second.
+        """
         if not self.background or self.closed:
             return ""
         failed = self._reported_failure()
@@ -425,7 +429,8 @@ def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str
                     flush_s: float, parent_pid: int, stream_csv: bool = True,
                     trip_dumps: bool = False) -> None:
     """The log writer process: ring buffer -> log.bin (and log.csv, and the trip dumps), until
-    closed or orphaned."""
+    closed or orphaned.
+    """
     import time
     from multiprocessing import shared_memory
 
@@ -540,6 +545,7 @@ class LogData:
         columns: every column by name (N,).
         meta: ``meta.json`` content when the log is one of ours.
         differentiated: names of velocity columns computed here.
+
     """
 
     path: str
@@ -595,7 +601,8 @@ def _read_meta(path: Path) -> dict[str, Any]:
 
 def _differentiate(t: np.ndarray, x: np.ndarray) -> np.ndarray:
     """dx/dt, each finite stretch on its own: NaN only where x is NaN (and on stretches of one
-    sample), not spread to the whole column or to the neighbours."""
+    sample), not spread to the whole column or to the neighbours.
+    """
     ok = np.isfinite(x)
     if ok.all():
         return np.gradient(x, t)
@@ -613,6 +620,7 @@ def read_log(path: str | Path) -> LogData:
     Raises:
         LogFormatError: missing column, an all-empty/NaN column, a non-numeric cell,
             non-increasing time, or angles that look like degrees.
+
     """
     p, meta = _resolve(path)
     name = str(p)
@@ -766,6 +774,7 @@ def check_sample_times(log: LogData, period_s: float) -> None:
     Raises:
         LogFormatError: time in milliseconds, another sample rate, a gap over 1.5 periods, or a
             step off the period by more than :data:`STEP_TOLERANCE` of it.
+
     """
     t = log.t
     if len(t) < 2:
@@ -797,7 +806,8 @@ def check_sample_times(log: LogData, period_s: float) -> None:
 
 def resample_log(log: LogData, period_s: float) -> LogData:
     """The log linearly interpolated onto the control period's grid (contact held from the
-    previous sample); only the interchange columns are kept."""
+    previous sample); only the interchange columns are kept.
+    """
     t = log.t
     grid = t[0] + period_s * np.arange(int(math.floor((t[-1] - t[0]) / period_s + 1e-9)) + 1)
     prev = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, len(t) - 1)

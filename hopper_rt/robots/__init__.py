@@ -52,6 +52,7 @@ def load_robot(name: str | None = None, path: str | Path | None = None) -> Robot
         ModelFileError: the file is malformed or not text (the message names file and key), or
             a safety limit is outside the robot's ratings.
         FileNotFoundError: no such file or built-in robot.
+
     """
     if (name is None) == (path is None):
         raise ValueError("give exactly one of name= or path=")

@@ -1,5 +1,6 @@
 """The loops ``hopper bench`` times (the runtime on the simulated rig, the machine's floor) and
-the preflight of real-time runs (``hopper run --driver ads|can``, ``hopper bench --check``)."""
+the preflight of real-time runs (``hopper run --driver ads|can``, ``hopper bench --check``).
+"""
 
 from __future__ import annotations
 
@@ -58,7 +59,8 @@ def bench_loop(rf: Any, ticks: int, wait: str, folder: Path, realtime: bool = Tr
 
 def bench_floor(rf: Any, ticks: int) -> RunStats:
     """What this machine allows any 1 kHz loop: the same clock, CPU and deadline accounting as
-    the runtime, each tick a fixed ~25 us of Pinocchio work (20 ABA calls), no driver, no log."""
+    the runtime, each tick a fixed ~25 us of Pinocchio work (20 ABA calls), no driver, no log.
+    """
     model = HopperModel(rf.robot)
     q, v, f = model.neutral(1.0), np.zeros(3), np.zeros(3)
     clock = MonotonicClock("spin")
@@ -86,7 +88,8 @@ def bench_floor(rf: Any, ticks: int) -> RunStats:
 def machine_floor(rf: Any, seconds: float = 1.0) -> dict[str, Any]:
     """The preflight: :func:`bench_floor` for ``seconds``, and whether this machine holds 1 kHz
     now (missed deadlines at most :data:`FLOOR_MAX_MISSED_PER_10K` per 10 000, and no start
-    later than the ground stage's stall limit)."""
+    later than the ground stage's stall limit).
+    """
     ticks = max(int(seconds * 1000), 100)
     bench_floor(rf, 20)  # warm
     st = bench_floor(rf, ticks)

@@ -78,6 +78,7 @@ class TickController(Protocol):
     Attributes:
         state: has ``phase`` (a :class:`~hopper_rt.control.controller.Phase`) and
             ``target_m`` (logged).
+
     """
 
     state: Any
@@ -102,7 +103,8 @@ class TickController(Protocol):
 
 class Extras(Protocol):
     """More channels for each log row, read after the tick's write (e.g. the simulated plant's
-    applied torque and ground force, a bring-up stage's step)."""
+    applied torque and ground force, a bring-up stage's step).
+    """
 
     columns: list[str]
 
@@ -161,7 +163,8 @@ class RunStats:
 
 def next_slot(deadline_ns: int, now_ns: int, period_ns: int) -> tuple[int, int]:
     """The deadline after ``deadline_ns`` on its grid that is still ahead of ``now_ns``, and how
-    many slots were missed on the way (an overrun resynchronises; it never bursts)."""
+    many slots were missed on the way (an overrun resynchronises; it never bursts).
+    """
     nxt = deadline_ns + period_ns
     if now_ns <= nxt:
         return nxt, 0
@@ -171,7 +174,8 @@ def next_slot(deadline_ns: int, now_ns: int, period_ns: int) -> tuple[int, int]:
 
 def rt_throttled() -> bool:
     """Linux caps real-time tasks (``sched_rt_runtime_us`` < period): a SCHED_FIFO loop that
-    busy-waits would be stopped for the rest of every second (50 ms of 1 s by default)."""
+    busy-waits would be stopped for the rest of every second (50 ms of 1 s by default).
+    """
     try:
         runtime = int(open("/proc/sys/kernel/sched_rt_runtime_us").read())  # noqa: SIM115
         period = int(open("/proc/sys/kernel/sched_rt_period_us").read())  # noqa: SIM115
@@ -186,6 +190,7 @@ def realtime_setup(rt_priority: int | None = None, cpu: int | None = None) -> di
     Args:
         rt_priority: SCHED_FIFO priority (None: leave the scheduler alone).
         cpu: pin the process to this CPU (None: the last one, when there are several).
+
     """
     state = {"sched_fifo": False, "cpu_affinity": False, "mlockall": False, "gc_frozen": True}
     try:
@@ -231,6 +236,7 @@ class Runtime:
             counted during them); a replay of a run repeats that run's warm-up.
         handle_signals: SIGINT, SIGTERM and SIGHUP stop the loop cleanly (the main thread
             only; the previous handlers are restored after the run).
+
     """
 
     def __init__(self, driver: Driver, controller: TickController, estimator: HeightEstimator,
@@ -272,6 +278,7 @@ class Runtime:
             phase: the controller's first phase (default: lift-off on the ground, else flight).
             height_m: the estimator's start height (default: the plant's true rail height, or
                 the hip height the joint angles give with the foot on the ground).
+
         """
         drv, ctl = self.driver, self.controller
         drv.use_clock(self.clock)

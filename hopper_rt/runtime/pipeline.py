@@ -78,6 +78,7 @@ def build_runtime(rf: Any, driver: Driver, *, stage: str = "ground",
         warmup_ticks: ticks at zero torque first (default: :data:`WARMUP_TICKS` in real time
             on the machine's clock, none on a fake clock).
         handle_signals: SIGINT/SIGTERM/SIGHUP stop the loop cleanly (commands on hardware).
+
     """
     if rf is None and (controller is None or not isinstance(estimator, HeightEstimator)
                        or (limits is None and supervisor is None)):
@@ -121,7 +122,8 @@ class Peer(Protocol):
 @dataclass
 class Rig:
     """A driver and what it needs around it: the plant's true state (rehearsals) and the
-    rehearsal peers, stopped with it."""
+    rehearsal peers, stopped with it.
+    """
 
     driver: Driver
     truth: Callable[[], tuple[float, float]] | None = None
@@ -147,6 +149,7 @@ def trip_verdict(supervisor: Supervisor, *, floor: dict[str, Any] | None = None,
             timing trip.
         simulated: the rig was simulated (a timing trip there is the machine's, not the
             rig's: ``--fast`` runs it without deadlines).
+
     """
     first = supervisor.first_fault
     if first is None:

@@ -124,7 +124,8 @@ def stiffness_experiment(robot: RobotConfig, controller: Any, options: SimOption
                          stiffnesses: list[float] | None = None,
                          progress: Any = None) -> dict[str, Any]:
     """Table 5.2: for each added mass the softest stiffness that completes the step; the
-    heaviest mass some stiffness still completes."""
+    heaviest mass some stiffness still completes.
+    """
     masses = masses if masses is not None else [0, 15, 30, 45, 50, 55, 60, 65, 70, 80, 90]
     ks = stiffnesses if stiffnesses is not None else list(np.geomspace(60, 6000, 41))
     m_leg = robot.total_mass_kg

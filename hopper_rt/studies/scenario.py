@@ -147,7 +147,8 @@ class RunResult:
 
 class _PlantChannels:
     """The simulated plant's channels for a study's record: its true state at the tick's read,
-    and the torque it applied and the ground force of the step the tick's write made."""
+    and the torque it applied and the ground force of the step the tick's write made.
+    """
 
     columns = ["true_q_hip", "true_q_knee", "true_dq_hip", "true_dq_knee", "tau_applied_hip",
                "tau_applied_knee", "grf_x", "grf_y"]
@@ -183,6 +184,7 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
         estimator: height estimator (default: the controller config's).
         progress: called with the fraction done.
         stop_on_knee_contact: end the run at the first knee-ground contact (the leg collapsed).
+
     """
     from hopper_rt.logs.store import LOG_COLUMNS, MemoryLog
     from hopper_rt.runtime.pipeline import build_estimator, build_runtime
