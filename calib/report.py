@@ -12,21 +12,61 @@ import numpy as np
 from hopper_rt.calib.residual import EQUATIONS, Equations
 
 from hopper_rt.core.effects import make_effect
-from hopper_rt.core.plots import PHASE_COLORS, plt
+from hopper_rt.core.plots import plt
 
-__all__ = ["write_report", "residual_figures"]
+__all__ = ["write_report", "residual_figures", "comparison_heatmap", "staircase_figure", "png",
+           "CAPTIONS"]
 
-_PHASE_CODES = {"flight": 2, "touchdown": 3, "liftoff": 4, "stance": 3, "hanging": 0}
+PHASES = ("hanging", "stance", "flight", "touchdown", "liftoff")
+"""The analysis phases, in the order plots list them."""
+
+PHASE_POINT_COLORS = {"hanging": "tab:gray", "stance": "tab:green", "flight": "tab:blue",
+                      "touchdown": "tab:orange", "liftoff": "tab:purple"}
+
+_UNITS = {"velocity": ("rad/s", "m/s"), "acceleration": ("rad/s²", "m/s²"),
+          "position": ("rad", "m"), "measured torque": ("N m", "N")}
+"""(joint rows, rail row) units of each plotted quantity."""
+
+RESIDUAL_UNITS = {"hip": "N m", "knee": "N m", "rail": "N", "stance_power": "N m"}
+"""Units of each equation's residual (the stance equation is the null-space projection of the
+generalized force; with the foot pinned its hip and knee parts dominate: N m)."""
+
+CAPTIONS = {
+    "time": "Residual over time, coloured by phase (the logs one after another).",
+    "velocity": "Residual against velocity: a step at zero is Coulomb friction, a slope viscous "
+                "friction.",
+    "acceleration": "Residual against acceleration: a slope is a missing inertia (armature).",
+    "position": "Residual against position: a slope or an offset is a spring, an encoder offset "
+                "or a gravity error.",
+    "torque": "Residual against the measured torque: a slope is a torque-gain error, a knee a "
+              "saturation.",
+    "lag": "Lag scan: the fraction of the residual a pure actuation delay would remove.",
+    "heatmap": "Where the error sits: RMS residual by phase and equation.",
+    "before and after": "RMS residual by phase and equation, before and after, on one colour "
+                        "scale; the after panel gives the fall in %.",
+    "staircase": "Error staircase: the RMS residual as each effect is added.",
+    "resimulation": "Forward re-simulation with the logged torques against the measured angles "
+                    "(thesis Fig. 6.9).",
+}
+"""Figure captions by figure key (a ``before: `` or ``after: `` prefix is kept in front)."""
 
 
-def _png(fig: Any) -> str:
+def png(fig: Any) -> str:
+    """Render ``fig`` as a base64 PNG (and close it)."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90)
     plt.close(fig)
     return base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def _scatter(eq: Equations, r: np.ndarray, x_of: Any, xlabel: str, title: str) -> str:
+def _xlabel(nm: str, quantity: str) -> str:
+    joint_unit, rail_unit = _UNITS[quantity]
+    if nm == "stance_power":
+        return f"{quantity} along the stance null space [{joint_unit}, {rail_unit}]"
+    return f"{nm} {quantity} [{rail_unit if nm == 'rail' else joint_unit}]"
+
+
+def _scatter(eq: Equations, r: np.ndarray, x_of: Any, quantity: str, title: str) -> str:
     names = [n for n in EQUATIONS if np.any(eq.name == n)]
     fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.2), squeeze=False)
     for ax, nm in zip(axes[0], names, strict=True):
@@ -41,34 +81,129 @@ def _scatter(eq: Equations, r: np.ndarray, x_of: Any, xlabel: str, title: str) -
             cy = [r[m][idx == k].mean() for k in range(1, len(bins)) if np.sum(idx == k) > 5]
             ax.plot(cx, cy, "-", color="tab:red", lw=2, label="binned mean")
         ax.axhline(0, color="k", lw=0.5)
-        ax.set_xlabel(xlabel)
+        ax.set_xlabel(_xlabel(nm, quantity))
+        ax.set_ylabel(f"{nm} residual [{RESIDUAL_UNITS[nm]}]")
         ax.set_title(nm)
-    axes[0][0].set_ylabel("residual [N m]")
     fig.suptitle(title)
     fig.tight_layout()
-    return _png(fig)
+    return png(fig)
 
 
-def residual_figures(eq: Equations, r: np.ndarray, model: Any) -> dict[str, str]:
-    """The diagnostic plots of a residual (name -> base64 PNG)."""
-    s = eq.samples
-    figs: dict[str, str] = {}
-    # 1. residual over time, phases shaded
+def _time_figure(eq: Equations, r: np.ndarray) -> str:
+    """Plot the residual over time, points coloured by phase, the logs one after another."""
     names = [n for n in EQUATIONS if np.any(eq.name == n)]
-    fig, axes = plt.subplots(len(names), 1, figsize=(11, 2.2 * len(names)), squeeze=False)
+    # each log starts where the previous one ended (plus a gap), so logs do not overlap
+    t = eq.t.astype(float).copy()
+    starts = []
+    offset = 0.0
+    for seg in np.unique(eq.segment):
+        m = eq.segment == seg
+        t0, t1 = float(eq.t[m].min()), float(eq.t[m].max())
+        t[m] = eq.t[m] - t0 + offset
+        starts.append(offset)
+        offset += (t1 - t0) * 1.02 + 1e-3
+    fig, axes = plt.subplots(len(names), 1, figsize=(11, 2.2 * len(names) + 0.6),
+                             squeeze=False, sharex=True)
     for ax, nm in zip(axes[:, 0], names, strict=True):
         m = eq.name == nm
-        for ph, color in (("flight", PHASE_COLORS[2]), ("touchdown", PHASE_COLORS[3]),
-                          ("liftoff", PHASE_COLORS[4])):
+        for ph in PHASES:
             pm = m & (eq.phase == ph)
             if pm.any():
-                ax.plot(eq.t[pm], np.zeros(pm.sum()), "|", color=color, ms=20, alpha=0.6)
-        ax.plot(eq.t[m], r[m], ".", ms=1.5, color="tab:blue")
-        ax.set_ylabel(f"{nm} [N m]")
-    axes[-1, 0].set_xlabel("time [s] (each log from its own start)")
-    fig.suptitle("residual over time (phases marked)")
+                ax.plot(t[pm], r[pm], ".", ms=1.5, color=PHASE_POINT_COLORS[ph], label=ph)
+        for x in starts[1:]:
+            ax.axvline(x, color="k", lw=0.8, ls=":")
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_ylabel(f"{nm} [{RESIDUAL_UNITS[nm]}]")
+    handles = {h.get_label(): h for ax in axes[:, 0] for h in ax.lines if h.get_marker() == "."}
+    axes[0, 0].legend([plt.Line2D([], [], ls="", marker="o", color=h.get_color())
+                       for h in handles.values()], list(handles), fontsize=8, ncol=len(handles),
+                      loc="upper right", title="phase", title_fontsize=8)
+    axes[-1, 0].set_xlabel("time [s] (the logs one after another, dotted lines between them)")
+    fig.suptitle("residual over time, coloured by phase")
     fig.tight_layout()
-    figs["time"] = _png(fig)
+    return png(fig)
+
+
+def _phase_table(eq: Equations, r: np.ndarray, phases: list[str], names: list[str]
+                 ) -> np.ndarray:
+    """RMS residual (phases x equations), NaN where a phase has no such equation."""
+    H = np.full((len(phases), len(names)), np.nan)
+    for i, p in enumerate(phases):
+        for j, nm in enumerate(names):
+            m = (eq.phase == p) & (eq.name == nm)
+            if m.any():
+                H[i, j] = np.sqrt(np.mean(r[m] ** 2))
+    return H
+
+
+def _heat_panel(ax: Any, H: np.ndarray, phases: list[str], names: list[str], norm: Any,
+                text: Any) -> Any:
+    im = ax.imshow(H, cmap="magma_r", aspect="auto", norm=norm)
+    ax.set_xticks(range(len(names)), names)
+    ax.set_yticks(range(len(phases)), phases)
+    for i in range(len(phases)):
+        for j in range(len(names)):
+            if np.isfinite(H[i, j]):
+                dark = norm(H[i, j]) > 0.55
+                ax.text(j, i, text(i, j), ha="center", va="center", fontsize=9,
+                        color="white" if dark else "black")
+    return im
+
+
+def comparison_heatmap(eq_before: Equations, r_before: np.ndarray, eq_after: Equations,
+                       r_after: np.ndarray, labels: tuple[str, str] = ("before", "after")
+                       ) -> str:
+    """Before and after side by side: RMS residual by phase and equation on one colour scale.
+
+    Args:
+        eq_before: the equations of the "before" model.
+        r_before: their residual.
+        eq_after: the equations of the "after" model (the same logs).
+        r_after: their residual.
+        labels: the panel titles.
+
+    Returns:
+        A base64 PNG; each "after" cell carries the fall of its error in %.
+
+    """
+    from matplotlib.colors import Normalize
+
+    phases = [p for p in PHASES if np.any(eq_before.phase == p) or np.any(eq_after.phase == p)]
+    names = [n for n in EQUATIONS if np.any(eq_before.name == n) or np.any(eq_after.name == n)]
+    before = _phase_table(eq_before, r_before, phases, names)
+    after = _phase_table(eq_after, r_after, phases, names)
+    top = float(np.nanmax(np.concatenate((before.ravel(), after.ravel()))))
+    norm = Normalize(vmin=0.0, vmax=top if np.isfinite(top) and top > 0 else 1.0)
+    fig, axes = plt.subplots(1, 2, figsize=(3.6 * len(names) + 2.5, 0.8 * len(phases) + 2.2),
+                             sharey=True, layout="constrained")
+    _heat_panel(axes[0], before, phases, names, norm, lambda i, j: f"{before[i, j]:.2f}")
+
+    def after_text(i: int, j: int) -> str:
+        b, a = before[i, j], after[i, j]
+        fall = f"\n({100 * (a / b - 1):+.0f} %)" if np.isfinite(b) and b > 0 else ""
+        return f"{a:.2f}{fall}"
+
+    im = _heat_panel(axes[1], after, phases, names, norm, after_text)
+    for ax, label in zip(axes, labels, strict=True):
+        ax.set_title(label if len(label) < 60 else "..." + label[-57:], fontsize=9)
+        ax.set_xlabel("equation")
+    axes[0].set_ylabel("phase")
+    fig.colorbar(im, ax=list(axes), label="RMS residual [N m; rail N] (one scale)")
+    fig.suptitle("where the error sits, before and after")
+    return png(fig)
+
+
+def residual_figures(eq: Equations, r: np.ndarray, model: Any,
+                     only: tuple[str, ...] | None = None) -> dict[str, str]:
+    """Plot the diagnostics of a residual (name -> base64 PNG; ``only`` picks some)."""
+    s = eq.samples
+    figs: dict[str, str] = {}
+
+    def want(key: str) -> bool:
+        return only is None or key in only
+
+    if want("time"):
+        figs["time"] = _time_figure(eq, r)
     row = {"hip": 1, "knee": 2, "rail": 0}
 
     def col(arr: np.ndarray) -> Any:
@@ -78,16 +213,42 @@ def residual_figures(eq: Equations, r: np.ndarray, model: Any) -> dict[str, str]
             return np.einsum("mi,mi->m", eq.proj[m], arr[eq.sample[m]])
         return f
 
-    figs["velocity"] = _scatter(eq, r, col(s.v), "velocity", "residual vs velocity "
-                                "(a Coulomb step at zero, a viscous slope)")
-    figs["acceleration"] = _scatter(eq, r, col(s.a), "acceleration",
-                                    "residual vs acceleration (inertia / armature slope)")
-    figs["position"] = _scatter(eq, r, col(s.q), "position",
-                                "residual vs position (spring, offset or gravity error)")
-    tau3 = np.column_stack((np.zeros(len(s)), s.tau))
-    figs["torque"] = _scatter(eq, r, col(tau3), "measured torque [N m]",
-                              "residual vs measured torque (gain error, saturation knee)")
-    # lag scan: how much a pure delay d would remove
+    if want("velocity"):
+        figs["velocity"] = _scatter(eq, r, col(s.v), "velocity", "residual vs velocity "
+                                    "(a Coulomb step at zero, a viscous slope)")
+    if want("acceleration"):
+        figs["acceleration"] = _scatter(eq, r, col(s.a), "acceleration",
+                                        "residual vs acceleration (inertia / armature slope)")
+    if want("position"):
+        figs["position"] = _scatter(eq, r, col(s.q), "position",
+                                    "residual vs position (spring, offset or gravity error)")
+    if want("torque"):
+        tau3 = np.column_stack((np.zeros(len(s)), s.tau))
+        figs["torque"] = _scatter(eq, r, col(tau3), "measured torque",
+                                  "residual vs measured torque (gain error, saturation knee)")
+    if want("lag"):
+        figs["lag"] = _lag_figure(eq, r, model)
+    if want("heatmap"):
+        phases = [p for p in PHASES if np.any(eq.phase == p)]
+        names = [n for n in EQUATIONS if np.any(eq.name == n)]
+        H = _phase_table(eq, r, phases, names)
+        from matplotlib.colors import Normalize
+
+        top = float(np.nanmax(H)) if np.isfinite(H).any() else 1.0
+        norm = Normalize(vmin=0.0, vmax=top if top > 0 else 1.0)
+        fig, ax = plt.subplots(figsize=(1.8 * len(names) + 2, 0.8 * len(phases) + 1.5))
+        im = _heat_panel(ax, H, phases, names, norm, lambda i, j: f"{H[i, j]:.2f}")
+        fig.colorbar(im, ax=ax, label="RMS residual [N m; rail N]")
+        ax.set_xlabel("equation")
+        ax.set_ylabel("phase")
+        ax.set_title("where the error sits (phase x equation)")
+        fig.tight_layout()
+        figs["heatmap"] = png(fig)
+    return figs
+
+
+def _lag_figure(eq: Equations, r: np.ndarray, model: Any) -> str:
+    """How much of the residual a pure actuation delay would remove."""
     lags = np.array([0, 1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30]) * 1e-3
     base = float(np.sum(r ** 2))
     imp = []
@@ -101,29 +262,7 @@ def residual_figures(eq: Equations, r: np.ndarray, model: Any) -> dict[str, str]
     ax.set_ylabel("fraction of residual removed")
     ax.set_title("lag scan of residual vs torque (delay)")
     fig.tight_layout()
-    figs["lag"] = _png(fig)
-    # phase x equation heat map
-    phases = [p for p in ("hanging", "flight", "touchdown", "liftoff", "stance")
-              if np.any(eq.phase == p)]
-    H = np.full((len(phases), len(names)), np.nan)
-    for i, p in enumerate(phases):
-        for j, nm in enumerate(names):
-            m = (eq.phase == p) & (eq.name == nm)
-            if m.any():
-                H[i, j] = np.sqrt(np.mean(r[m] ** 2))
-    fig, ax = plt.subplots(figsize=(1.8 * len(names) + 2, 0.8 * len(phases) + 1.5))
-    im = ax.imshow(H, cmap="magma_r", aspect="auto")
-    ax.set_xticks(range(len(names)), names)
-    ax.set_yticks(range(len(phases)), phases)
-    for i in range(len(phases)):
-        for j in range(len(names)):
-            if np.isfinite(H[i, j]):
-                ax.text(j, i, f"{H[i, j]:.2f}", ha="center", va="center", color="tab:cyan")
-    fig.colorbar(im, ax=ax, label="RMS residual [N m]")
-    ax.set_title("where the error sits (phase x equation)")
-    fig.tight_layout()
-    figs["heatmap"] = _png(fig)
-    return figs
+    return png(fig)
 
 
 def staircase_figure(steps: list[dict[str, Any]]) -> str:
@@ -141,7 +280,7 @@ def staircase_figure(steps: list[dict[str, Any]]) -> str:
     ax.set_title("error staircase")
     ax.legend()
     fig.tight_layout()
-    return _png(fig)
+    return png(fig)
 
 
 def _fmt(v: Any) -> str:
@@ -165,6 +304,13 @@ def _cell(v: Any) -> str:
     return html.escape(_fmt(v))
 
 
+def caption(key: str) -> str:
+    """Caption a figure key: ``before: velocity`` -> ``Before: Residual against ...``."""
+    prefix, sep, base = key.rpartition(": ")
+    text = CAPTIONS.get(base, base)
+    return f"{prefix.capitalize()}: {text}" if sep else text
+
+
 def write_report(path: str | Path, title: str, summary: dict[str, Any], figures: dict[str, str],
                  notes: list[str] | None = None) -> Path:
     """Write the HTML page: a summary table, notes and the figures (inline PNG)."""
@@ -172,7 +318,7 @@ def write_report(path: str | Path, title: str, summary: dict[str, Any], figures:
     for k, v in summary.items():
         rows.append(f"<tr><th>{html.escape(k)}</th><td>{_cell(v)}</td></tr>")
     imgs = "\n".join(f'<figure><img alt="{html.escape(k)}" src="data:image/png;base64,{v}">'
-                     f"<figcaption>{html.escape(k)}</figcaption></figure>"
+                     f"<figcaption>{html.escape(caption(k))}</figcaption></figure>"
                      for k, v in figures.items())
     note_html = "".join(f"<li>{html.escape(n)}</li>" for n in (notes or []))
     page = f"""<!doctype html>

@@ -34,22 +34,31 @@ __all__ = ["parse_effect_spec", "truth_robot", "synthesize", "EXPERIMENTS"]
 EXPERIMENTS = ("hanging", "squat", "jumping")
 
 
-def parse_effect_spec(spec: str) -> tuple[str, dict[str, float]]:
-    """``joint_coulomb:hip=3,knee=7`` -> ("joint_coulomb", {"hip": 3.0, "knee": 7.0})."""
+def parse_effect_spec(spec: str, option: str = "--effect") -> tuple[str, dict[str, float]]:
+    """``joint_coulomb:hip=3,knee=7`` -> ("joint_coulomb", {"hip": 3.0, "knee": 7.0}).
+
+    Args:
+        spec: ``NAME:key=value,...``.
+        option: the command-line option the spec came from, named in errors.
+
+    Raises:
+        ValueError: an unknown effect, a malformed pair or a value that is not a number.
+
+    """
     name, _, rest = spec.partition(":")
     name = name.strip()
     if name not in EFFECTS:
-        raise ValueError(f"--effect {spec!r}: unknown effect '{name}'; the library has "
+        raise ValueError(f"{option} {spec!r}: unknown effect '{name}'; the library has "
                          f"{sorted(EFFECTS)}")
     params: dict[str, float] = {}
     for item in filter(None, (x.strip() for x in rest.split(","))):
         k, eq, v = item.partition("=")
         if not eq:
-            raise ValueError(f"--effect {spec!r}: expected key=value, got {item!r}")
+            raise ValueError(f"{option} {spec!r}: expected key=value, got {item!r}")
         try:
             params[k.strip()] = float(v)
         except ValueError:
-            raise ValueError(f"--effect {spec!r}: {k}={v!r} is not a number") from None
+            raise ValueError(f"{option} {spec!r}: {k}={v!r} is not a number") from None
     return name, params
 
 

@@ -17,7 +17,7 @@ import os
 import sys
 import threading
 import time
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
@@ -223,11 +223,25 @@ class EmulatedPlc:
         self.server.close()
 
 
-def serve(robot: str, duration_s: float, ip: str = "127.0.0.1", clock: str = "sync") -> None:
-    """Serve the emulated PLC for ``duration_s`` (0: until interrupted)."""
+def serve(robot: str, duration_s: float, ip: str = "127.0.0.1", clock: str = "sync",
+          ready_to: TextIO | None = None) -> dict[str, Any]:
+    """Serve the emulated PLC for ``duration_s`` (0: until interrupted).
+
+    Args:
+        robot: robot name or file of the plant.
+        duration_s: how long [s]; 0 serves until Ctrl-C.
+        ip: the address to serve on.
+        clock: ``sync`` or ``free`` (see :class:`PlcEmulator`).
+        ready_to: where ``ready`` is printed once the server listens (default stdout).
+
+    Returns:
+        What was served: ``served_s``, ``cycles``, ``watchdog_tripped``, ``clock``, ``ip``,
+        ``robot``.
+
+    """
     keep_off_loop_cpu()
     emulated = EmulatedPlc(robot, clock=clock, ip=ip).start()
-    print("ready", flush=True)
+    print("ready", file=ready_to or sys.stdout, flush=True)
     t0 = time.monotonic()
     try:
         while duration_s <= 0 or time.monotonic() - t0 < duration_s:
@@ -236,6 +250,9 @@ def serve(robot: str, duration_s: float, ip: str = "127.0.0.1", clock: str = "sy
         pass
     finally:
         emulated.stop()
+    return {"served_s": round(time.monotonic() - t0, 3), "cycles": emulated.plc.cycle,
+            "watchdog_tripped": bool(emulated.plc.watchdog_tripped), "clock": clock, "ip": ip,
+            "robot": robot}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,10 +10,9 @@ import dataclasses
 from dataclasses import dataclass
 
 from hopper_rt.core.config import field
+from hopper_rt.core.names import STAGES
 
 __all__ = ["StageLimits", "SafetyConfig", "STAGES"]
-
-STAGES = ("dummy", "one-actuator", "hanging", "ground")
 
 
 @dataclass(frozen=True)

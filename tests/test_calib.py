@@ -167,7 +167,7 @@ def test_report_renders_in_headless_chromium(coulomb_logs, tmp_path):
 
 
 def test_rail_friction_baseline_and_identification(tmp_path_factory, ghent):
-    from hopper_rt.app.calib import rail_friction
+    from hopper_rt.calib.compare import rail_friction
 
     logs = _make_logs(tmp_path_factory, {"rail_viscous": {"b": 1.78}}, seed=5,
                       experiments=("squat",))

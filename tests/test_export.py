@@ -6,9 +6,9 @@ import pyarrow.parquet as pq
 import pytest
 from mcap.reader import make_reader
 
+from hopper_rt.logs.export import export_log
 from hopper_rt.logs.mcap import TOPICS
 from hopper_rt.logs.store import read_log, write_interchange_csv
-from hopper_rt.runtime.replay import export_log
 
 
 @pytest.fixture(scope="module")

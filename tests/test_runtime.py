@@ -16,9 +16,10 @@ from hopper_rt.control.estimator import BallisticEstimator
 from hopper_rt.core.errors import LogFormatError
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.sim import SimOptions
+from hopper_rt.logs.export import export_log
 from hopper_rt.logs.store import LogWriter, read_log, write_interchange_csv
 from hopper_rt.runtime.loop import LOG_COLUMNS, FakeClock, MonotonicClock, Runtime
-from hopper_rt.runtime.replay import export_log, replay_log
+from hopper_rt.runtime.replay import replay_log
 
 
 class SlowSimDriver(SimDriver):

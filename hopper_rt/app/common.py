@@ -1,17 +1,28 @@
-"""Options and helpers every ``hopper`` command shares: robot selection, output folder, JSON."""
+"""Options and helpers every ``hopper`` command shares: robot selection, output folder, JSON.
+
+Nothing here imports numpy or Pinocchio at module level: ``hopper --help`` builds every parser.
+"""
 
 from __future__ import annotations
 
 import argparse
 import datetime as dt
 import json
+import os
 from pathlib import Path
 from typing import Any
 
 from hopper_rt import __version__
+from hopper_rt.core.errors import UsageError
+from hopper_rt.core.names import ACTUATOR_LIMITS, ACTUATOR_LIMITS_HELP, DEFAULT_ACTUATOR_LIMITS
 
-__all__ = ["add_robot_args", "add_sim_args", "add_output_args", "load_robot_args", "out_folder",
-           "run_meta", "emit", "parse_trajectory"]
+__all__ = ["add_robot_args", "add_sim_args", "add_actuator_limits_arg", "add_output_args",
+           "add_json_arg", "load_robot_args", "out_folder", "discard_unused_outputs", "run_meta",
+           "emit", "parse_trajectory"]
+
+_CREATED: list[Path] = []
+"""Output folders this process created (:func:`discard_unused_outputs` removes the empty ones
+when a command fails)."""
 
 
 # --- shared options ----------------------------------------------------------------------------
@@ -22,21 +33,34 @@ def add_robot_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--model", default=None, metavar="FILE", help="robot TOML file")
 
 
+def add_actuator_limits_arg(p: argparse.ArgumentParser, prefix: str = "") -> None:
+    """--actuator-limits all|torque|none, one default for every command (``prefix`` marks the
+    driver the option applies to, e.g. ``(sim) ``)."""
+    p.add_argument("--actuator-limits", choices=ACTUATOR_LIMITS, default=DEFAULT_ACTUATOR_LIMITS,
+                   help=prefix + ACTUATOR_LIMITS_HELP)
+
+
 def add_sim_args(p: argparse.ArgumentParser) -> None:
     """Simulated-plant options shared by sim and the experiments."""
-    p.add_argument("--actuator-limits", choices=("all", "torque", "none"), default="all",
-                   help="actuator limits the simulated plant enforces (default all)")
+    add_actuator_limits_arg(p)
     p.add_argument("--rail-friction", type=float, default=None, metavar="N_S_M",
                    help="override the rail viscous friction [N s/m]")
     p.add_argument("--added-mass", type=float, default=0.0, metavar="KG",
                    help="mass added to the hip base [kg]")
 
 
+def add_json_arg(p: argparse.ArgumentParser) -> None:
+    """--json: the results as JSON on stdout (stable keys) instead of the summary."""
+    p.add_argument("--json", action="store_true",
+                   help="print the results as JSON on stdout (stable keys) instead of the "
+                        "human summary")
+
+
 def add_output_args(p: argparse.ArgumentParser, default_prefix: str) -> None:
     """--out DIR and --json."""
     p.add_argument("--out", default=None, metavar="DIR",
                    help=f"output folder (default runs/{default_prefix}-<time>)")
-    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    add_json_arg(p)
 
 
 def load_robot_args(args: argparse.Namespace) -> Any:
@@ -49,14 +73,33 @@ def load_robot_args(args: argparse.Namespace) -> Any:
 
 
 def out_folder(args: argparse.Namespace, prefix: str) -> Path:
-    """The output folder of a command (created)."""
+    """The output folder of a command (created; removed again if the command fails before
+    writing into it)."""
     if args.out:
         p = Path(args.out)
     else:
         stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
         p = Path("runs") / f"{prefix}-{stamp}"
+    # the folders this creates, outermost first (runs/ itself too, on a fresh clone)
+    new = [d for d in (p, *p.parents) if not d.exists()][::-1]
     p.mkdir(parents=True, exist_ok=True)
+    _CREATED.extend(new)
     return p
+
+
+def discard_unused_outputs() -> list[Path]:
+    """Remove the output folders this process created that are still empty (a command that
+    failed leaves no empty ``runs/replay-*``); returns the removed ones."""
+    removed = []
+    for d in reversed(_CREATED):  # innermost first
+        try:
+            if d.is_dir() and not any(os.scandir(d)):
+                d.rmdir()
+                removed.append(d)
+        except OSError:
+            pass
+    _CREATED.clear()
+    return removed
 
 
 def run_meta(rf: Any, driver: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -88,7 +131,8 @@ def parse_trajectory(text: str, duration_s: float) -> Any:
     try:
         levels = [float(x) for x in text.split("/")]
     except ValueError:
-        raise SystemExit(f"--trajectory: expected heights like 1.1/1.5/1.3, got {text!r}") from None
+        raise UsageError(f"--trajectory: expected heights like 1.1/1.5/1.3, got {text!r}"
+                         ) from None
     n = len(levels)
 
     def target(t: float) -> float:

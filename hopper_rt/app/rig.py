@@ -4,39 +4,21 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from hopper_rt.control.controller import Controller, Phase
-from hopper_rt.core.model import HopperModel
-from hopper_rt.logs.store import LogWriter
-from hopper_rt.runtime.bench import (
-    BENCH_ROUNDS,
-    BENCH_TARGETS,
-    bench_floor,
-    bench_loop,
-    merged_stats,
-)
-from hopper_rt.runtime.loop import (
-    LOG_COLUMNS,
-    MonotonicClock,
-    RunStats,
-    Runtime,
-    realtime_setup,
-    rt_throttled,
-)
-from hopper_rt.runtime.pipeline import build_estimator, summarize_log
+from hopper_rt.app.common import add_actuator_limits_arg, add_json_arg
+from hopper_rt.core.errors import CalibrationError, UsageError
+from hopper_rt.core.names import STAGES
 
 __all__ = ["add_commands"]
 
 
 def _make_driver(args: argparse.Namespace, rf: Any) -> tuple[Any, Any]:
     """The driver and (for the simulated rig) a truth callable."""
+    import numpy as np
+
     from hopper_rt.drivers import open_driver
 
     if args.driver == "sim":
@@ -49,7 +31,7 @@ def _make_driver(args: argparse.Namespace, rf: Any) -> tuple[Any, Any]:
         return drv, (lambda: (float(sim.q[0]), float(sim.v[0])))
     if args.driver == "replay":
         if not args.log:
-            raise SystemExit("hopper run --driver replay needs --log LOG")
+            raise UsageError("hopper run --driver replay needs --log LOG")
         if Path(args.log).suffix in (".blf", ".log", ".asc"):  # raw CAN traffic
             return open_driver("can-replay", path=args.log, protocol=args.can_protocol,
                                servo_ids=tuple(args.servo_ids)), None
@@ -96,8 +78,23 @@ def _driver_kwargs(args: argparse.Namespace, rf: Any) -> dict[str, Any]:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """hopper run: the fixed-rate runtime on a driver."""
+    import signal
+
+    import numpy as np
+
     from hopper_rt.app.common import emit, load_robot_args, out_folder, run_meta
     from hopper_rt.app.progress import Progress
+    from hopper_rt.control.controller import Controller, Phase
+    from hopper_rt.core.model import HopperModel
+    from hopper_rt.logs.store import LogWriter
+    from hopper_rt.runtime.loop import (
+        LOG_COLUMNS,
+        MonotonicClock,
+        Runtime,
+        realtime_setup,
+        rt_throttled,
+    )
+    from hopper_rt.runtime.pipeline import build_estimator, summarize_log
     from hopper_rt.safety import Supervisor
 
     rf = load_robot_args(args)
@@ -176,9 +173,22 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed."""
+    import time
+
+    import numpy as np
+
     from hopper_rt.app.common import emit, load_robot_args
     from hopper_rt.app.progress import Progress
     from hopper_rt.core.sim import SimOptions
+    from hopper_rt.logs.store import LogWriter
+    from hopper_rt.runtime.bench import (
+        BENCH_ROUNDS,
+        BENCH_TARGETS,
+        bench_floor,
+        bench_loop,
+        merged_stats,
+    )
+    from hopper_rt.runtime.loop import LOG_COLUMNS, RunStats, realtime_setup
     from hopper_rt.studies.scenario import run_jumping
 
     rf = load_robot_args(args)
@@ -314,26 +324,59 @@ def replay_log_fn() -> Any:
 
 def cmd_log_import_scope(args: argparse.Namespace) -> int:
     """hopper log import-scope SCOPE.csv -o log.csv."""
+    from hopper_rt.app.common import emit
     from hopper_rt.logs.scope import DEFAULT_MAP, import_scope, parse_pairs
+    from hopper_rt.logs.store import read_log
 
     try:
         mapping = {**DEFAULT_MAP, **parse_pairs(args.map, "map")}
-        scales = {k: float(v) for k, v in parse_pairs(args.scale, "scale").items()}
+        scales: dict[str, float] = {}
+        for k, v in parse_pairs(args.scale, "scale").items():
+            try:
+                scales[k] = float(v)
+            except ValueError:
+                raise UsageError(f"--scale {k}={v!r}: the factor is not a number") from None
     except ValueError as err:
-        raise SystemExit(str(err)) from None
+        raise UsageError(str(err)) from None
     out = import_scope(args.scope, args.output, mapping, scales)
-    print(f"wrote {out}")
+    log = read_log(out)
+    res = {"output": str(out), "source": args.scope, "rows": len(log),
+           "duration_s": float(log.t[-1] - log.t[0]), "columns": list(log.columns),
+           "channels": {k: v for k, v in mapping.items() if k in log.columns},
+           "scales": scales}
+    emit(args, res, f"hopper log import-scope: wrote {out}: {res['rows']} rows, "
+                    f"{res['duration_s']:.3f} s, columns {', '.join(res['columns'])}")
     return 0
 
 
 def cmd_log_export(args: argparse.Namespace) -> int:
     """hopper log export LOG --to csv|parquet|mcap."""
+    from hopper_rt.app.common import emit
     from hopper_rt.app.progress import Progress
-    from hopper_rt.runtime.replay import export_log
+    from hopper_rt.logs.export import export_columns, export_log
+    from hopper_rt.logs.store import read_log
 
+    log = read_log(args.log)
     with Progress(f"export {args.to}") as prog:
-        path = export_log(args.log, args.to, args.output, progress=prog)
-    print(f"wrote {path}")
+        path = export_log(log, args.to, args.output, progress=prog)
+    cols = list(export_columns(log))
+    res = {"output": str(path), "source": args.log, "format": args.to, "rows": len(log),
+           "columns": cols}
+    emit(args, res, f"hopper log export: wrote {path} ({args.to}, {len(log)} rows, "
+                    f"{len(cols)} channels)")
+    return 0
+
+
+def cmd_plc_sim(args: argparse.Namespace) -> int:
+    """hopper plc-sim: the emulated PLC on 127.0.0.1 until --duration or Ctrl-C."""
+    from hopper_rt.app.common import emit
+    from hopper_rt.drivers.plc_emulator import serve
+
+    res = serve(args.robot, args.duration, clock=args.clock,
+                ready_to=sys.stderr if args.json else sys.stdout)
+    emit(args, res, f"hopper plc-sim: served {res['served_s']:.1f} s, {res['cycles']} PLC "
+                    f"cycles ({res['clock']} clock), watchdog "
+                    f"{'tripped' if res['watchdog_tripped'] else 'armed'} at the end")
     return 0
 
 
@@ -385,11 +428,16 @@ def cmd_stage(args: argparse.Namespace) -> int:
 
 def cmd_calib(args: argparse.Namespace) -> int:
     """hopper calib zero|signs."""
+    import numpy as np
+
     from hopper_rt.app.common import load_robot_args
-    from hopper_rt.bringup.zeroing import REFERENCE_POSE, calib_signs, calib_zero
+    from hopper_rt.bringup.zeroing import REFERENCE_POSE
     from hopper_rt.core.sim import SimOptions
     from hopper_rt.drivers.sim import SimDriver
 
+    if args.write and not args.model:
+        raise UsageError("hopper calib --write needs --model FILE, the robot file to write "
+                         "(make an editable copy first: hopper model copy ghent my_ghent.toml)")
     rf = load_robot_args(args)
     if args.driver != "sim":
         from hopper_rt.drivers import open_driver
@@ -400,26 +448,31 @@ def cmd_calib(args: argparse.Namespace) -> int:
         with drv:
             if hasattr(drv, "arm"):
                 drv.arm()
-            try:
-                res = calib_zero(drv, rf) if args.what == "zero" else calib_signs(drv, rf)
-            except RuntimeError as err:
-                raise SystemExit(f"hopper calib {args.what}: refused: {err}") from None
-        return _calib_report(args, res)
+            return _calib_report(args, _calibrate(args, drv, rf))
     plant = rf.robot
     if args.sim_effect:
         from hopper_rt.calib.synth import parse_effect_spec, truth_robot
 
-        hidden = dict(parse_effect_spec(e) for e in args.sim_effect)
+        try:
+            hidden = dict(parse_effect_spec(e, option="--sim-effect") for e in args.sim_effect)
+        except ValueError as err:
+            raise UsageError(str(err)) from None
         plant = truth_robot(rf.robot, hidden)
     drv = SimDriver(plant, SimOptions(clamped=True),
                     start_q=np.array([1.2, *REFERENCE_POSE]))
     drv.calibration = rf.robot.calibration
     with drv:
-        try:
-            res = calib_zero(drv, rf) if args.what == "zero" else calib_signs(drv, rf)
-        except RuntimeError as err:
-            raise SystemExit(f"hopper calib {args.what}: refused: {err}") from None
-    return _calib_report(args, res)
+        return _calib_report(args, _calibrate(args, drv, rf))
+
+
+def _calibrate(args: argparse.Namespace, drv: Any, rf: Any) -> dict[str, Any]:
+    """Run ``calib zero`` or ``calib signs`` on an open driver; a refusal is an error."""
+    from hopper_rt.bringup.zeroing import calib_signs, calib_zero
+
+    try:
+        return calib_zero(drv, rf) if args.what == "zero" else calib_signs(drv, rf)
+    except RuntimeError as err:
+        raise CalibrationError(f"hopper calib {args.what}: refused: {err}") from None
 
 
 def _calib_report(args: argparse.Namespace, res: dict[str, Any]) -> int:
@@ -427,7 +480,7 @@ def _calib_report(args: argparse.Namespace, res: dict[str, Any]) -> int:
     from hopper_rt.app.common import emit
 
     table = {k: res[k] for k in ("zero_hip_rad", "zero_knee_rad", "sign_hip", "sign_knee")}
-    if args.model and args.write:
+    if args.write:
         from hopper_rt.calib.modelfile import replace_table
 
         replace_table(args.model, "calibration", table)
@@ -447,15 +500,20 @@ def _calib_report(args: argparse.Namespace, res: dict[str, Any]) -> int:
 
 def add_driver_args(p: argparse.ArgumentParser) -> None:
     """The hardware drivers' options (ADS and CAN), shared by run, stage and calib."""
-    g = p.add_argument_group("ADS (Beckhoff PLC)")
-    g.add_argument("--ams-net-id", default="127.0.0.1.1.1", help="AMS net id of the PLC")
+    g = p.add_argument_group("ADS (Beckhoff PLC, --driver ads)")
+    g.add_argument("--ams-net-id", default="127.0.0.1.1.1",
+                   help="AMS net id of the PLC (default %(default)s: the emulated PLC)")
     g.add_argument("--ads-ip", default="127.0.0.1", help="IP address of the PLC")
     g.add_argument("--ads-port", type=int, default=851, help="AMS port (TwinCAT 3: 851)")
-    g.add_argument("--ads-timeout-ms", type=int, default=50, help="ADS timeout")
-    g = p.add_argument_group("CAN (moteus / T-Motor)")
-    g.add_argument("--can-interface", default="socketcan", help="python-can interface")
-    g.add_argument("--can-channel", default="can0", help="channel")
-    g.add_argument("--servo-ids", type=int, nargs=2, default=(1, 2), metavar=("HIP", "KNEE"))
+    g.add_argument("--ads-timeout-ms", type=int, default=50, metavar="MS",
+                   help="ADS timeout [ms] (always set; default %(default)s)")
+    g = p.add_argument_group("CAN (moteus / T-Motor, --driver can)")
+    g.add_argument("--can-interface", default="socketcan",
+                   help="python-can interface (socketcan; virtual for rehearsals)")
+    g.add_argument("--can-channel", default="can0",
+                   help="python-can channel (can0; any name on the virtual bus)")
+    g.add_argument("--servo-ids", type=int, nargs=2, default=(1, 2), metavar=("HIP", "KNEE"),
+                   help="CAN ids of the hip and knee servos (default 1 2)")
     g.add_argument("--can-protocol", choices=("moteus", "mit"), default="moteus",
                    help="moteus (qdd100, CAN-FD) or MIT mini-cheetah (T-Motor AK)")
     g.add_argument("--can-record", default=None, metavar="FILE.blf|.log",
@@ -470,21 +528,27 @@ def add_wait_arg(p: argparse.ArgumentParser) -> None:
 
 
 def add_commands(sub: Any) -> None:
-    """Register run, bench, replay, log, faults, stage, sweep and calib."""
+    """Register run, bench, replay, faults, plc-sim, stage, calib and log."""
     from hopper_rt.app.common import add_output_args, add_robot_args
 
-    r = sub.add_parser("run", help="the 1 kHz runtime on a driver (default: the simulated rig)")
+    r = sub.add_parser("run", help="the 1 kHz runtime on a driver (default: the simulated rig)",
+                       description="The fixed-rate runtime on a driver: summary, log and plot "
+                                   "in runs/run-<time>/.")
     add_robot_args(r)
-    r.add_argument("--driver", choices=("sim", "ads", "can", "replay"), default="sim")
-    r.add_argument("--target", type=float, default=None, metavar="M", help="apex height [m]")
-    r.add_argument("--duration", type=float, default=5.0, metavar="S")
-    r.add_argument("--period", type=float, default=1e-3, metavar="S", help="control period")
-    r.add_argument("--stage", default="ground",
-                   choices=("dummy", "one-actuator", "hanging", "ground"),
-                   help="safety limits of this bring-up stage")
-    r.add_argument("--estimator", choices=("ballistic", "kalman"), default=None)
-    r.add_argument("--actuator-limits", choices=("all", "torque", "none"), default="torque",
-                   help="(sim) limits the simulated plant enforces")
+    r.add_argument("--driver", choices=("sim", "ads", "can", "replay"), default="sim",
+                   help="sim: the simulated rig (default); ads: Beckhoff PLC; can: moteus or "
+                        "T-Motor servos; replay: a recorded log (--log)")
+    r.add_argument("--target", type=float, default=None, metavar="M",
+                   help="apex height [m] (default: the robot file's)")
+    r.add_argument("--duration", type=float, default=5.0, metavar="S",
+                   help="run time [s] (default %(default)s)")
+    r.add_argument("--period", type=float, default=1e-3, metavar="S",
+                   help="control period [s] (default %(default)s)")
+    r.add_argument("--stage", default="ground", choices=STAGES,
+                   help="safety limits of this bring-up stage (default %(default)s)")
+    r.add_argument("--estimator", choices=("ballistic", "kalman"), default=None,
+                   help="height estimator (default: the robot file's)")
+    add_actuator_limits_arg(r, "(sim) ")
     r.add_argument("--fast", dest="realtime", action="store_false",
                    help="(sim, replay) as fast as possible instead of real time")
     r.add_argument("--rt", action="store_true", help="request SCHED_FIFO (needs privileges)")
@@ -492,7 +556,8 @@ def add_commands(sub: Any) -> None:
     r.add_argument("--no-csv", action="store_true",
                    help="log.bin only (long runs: the CSV takes about twice its space); "
                         "hopper log export LOG --to csv makes it later")
-    r.add_argument("--log", default=None, help="(replay) the log to feed")
+    r.add_argument("--log", default=None, metavar="LOG",
+                   help="(replay) the log to feed: a log folder, CSV or CAN traffic (.blf)")
     add_driver_args(r)
     r.add_argument("--sim-servos", action="store_true",
                    help="(can) simulated moteus servos on the bus (use --can-interface virtual)")
@@ -506,7 +571,9 @@ def add_commands(sub: Any) -> None:
 
     b = sub.add_parser("bench", help="measure tick timing, log cost, replay and simulator speed")
     add_robot_args(b)
-    b.add_argument("--ticks", type=int, default=20000)
+    b.add_argument("--ticks", type=int, default=20000,
+                   help="ticks of each timed loop, split over the interleaved rounds "
+                        "(default %(default)s)")
     add_output_args(b, "bench")
     b.set_defaults(func=cmd_bench)
 
@@ -514,27 +581,28 @@ def add_commands(sub: Any) -> None:
     rp.add_argument("log", help="log folder, log.csv or interchange CSV")
     add_robot_args(rp)
     rp.add_argument("--realtime", action="store_true", help="replay at 1 kHz instead of fast")
-    rp.add_argument("--stage", default="ground",
-                    choices=("dummy", "one-actuator", "hanging", "ground"))
+    rp.add_argument("--stage", default="ground", choices=STAGES,
+                    help="safety limits of this bring-up stage (default %(default)s)")
     add_output_args(rp, "replay")
     rp.set_defaults(func=cmd_replay)
 
     fa = sub.add_parser("faults", help="run the fault-injection matrix on the simulated rig")
     add_robot_args(fa)
-    fa.add_argument("--json", action="store_true")
+    add_json_arg(fa)
     fa.set_defaults(func=cmd_faults)
 
     ps = sub.add_parser("plc-sim", help="emulated PLC (ADS test server + program + plant)")
-    ps.add_argument("--robot", default="ghent")
-    ps.add_argument("--duration", type=float, default=0.0, help="seconds (0: until Ctrl-C)")
+    ps.add_argument("--robot", default="ghent", help="robot of the plant (default ghent)")
+    ps.add_argument("--duration", type=float, default=0.0, metavar="S",
+                    help="seconds to serve (0: until Ctrl-C; default %(default)s)")
     ps.add_argument("--clock", choices=("sync", "free"), default="sync",
                     help="sync: one PLC cycle per PC command (free-running after 5 ms without "
                          "one); free: the PLC's own 1 kHz clock")
-    ps.set_defaults(func=lambda a: __import__("hopper_rt.drivers.plc_emulator", fromlist=["serve"]).serve(
-        a.robot, a.duration, clock=a.clock) or 0)
+    add_json_arg(ps)
+    ps.set_defaults(func=cmd_plc_sim)
 
     sg = sub.add_parser("stage", help="staged bring-up: position pattern and torque-trip test")
-    sg.add_argument("stage", choices=("dummy", "one-actuator", "hanging", "ground"))
+    sg.add_argument("stage", choices=STAGES, help="the bring-up stage (thesis 6.1.1-6.1.3)")
     add_robot_args(sg)
     sg.add_argument("--driver", default="sim", choices=("sim", "ads", "can"),
                     help="sim: the stage's simulated rig with a scripted pull; ads/can: the "
@@ -545,29 +613,40 @@ def add_commands(sub: Any) -> None:
     sg.set_defaults(func=cmd_stage)
 
     cb = sub.add_parser("calib", help="bench calibration: encoder zeros, signs and gear ratio")
-    cb.add_argument("what", choices=("zero", "signs"))
+    cb.add_argument("what", choices=("zero", "signs"),
+                    help="zero: encoder offsets in the reference pose; signs: torque pulses, "
+                         "sign and gear ratio per joint")
     add_robot_args(cb)
-    cb.add_argument("--driver", default="sim", choices=("sim", "ads", "can"))
+    cb.add_argument("--driver", default="sim", choices=("sim", "ads", "can"),
+                    help="sim: the simulated hanging leg (default); ads/can: the bench")
     add_driver_args(cb)
-    cb.add_argument("--write", action="store_true", help="write [calibration] into --model FILE")
+    cb.add_argument("--write", action="store_true",
+                    help="write the [calibration] table into --model FILE (comments and layout "
+                         "kept; backup FILE.bak)")
     cb.add_argument("--sim-effect", action="append", default=None, metavar="NAME:k=v",
                     help="(sim) a hidden effect of the simulated plant, e.g. "
-                         "encoder_offset:hip=0.02")
-    cb.add_argument("--json", action="store_true")
+                         "encoder_offset:hip=0.02 (repeatable)")
+    add_json_arg(cb)
     cb.set_defaults(func=cmd_calib)
 
-    lg = sub.add_parser("log", help="log tools")
-    lsub = lg.add_subparsers(dest="log_command", required=True)
+    lg = sub.add_parser("log", help="log tools: export, TwinCAT Scope import")
+    lsub = lg.add_subparsers(dest="log_command", required=True, metavar="TOOL")
     im = lsub.add_parser("import-scope", help="TwinCAT Scope CSV -> interchange CSV (pytcs)")
-    im.add_argument("scope")
+    im.add_argument("scope", help="the Scope View CSV export")
     im.add_argument("--map", default=None, metavar="COL=CHANNEL,...",
                     help="interchange column = Scope channel (default: the PLC reference names)")
     im.add_argument("--scale", default=None, metavar="COL=FACTOR,...",
                     help="multiply columns, e.g. q_hip=0.0526315 for a motor-side channel")
-    im.add_argument("-o", "--output", required=True)
+    im.add_argument("-o", "--output", required=True, metavar="FILE.csv",
+                    help="the interchange CSV to write")
+    add_json_arg(im)
     im.set_defaults(func=cmd_log_import_scope)
     ex = lsub.add_parser("export", help="export a log to CSV, Parquet or MCAP (Foxglove)")
-    ex.add_argument("log")
-    ex.add_argument("--to", choices=("csv", "parquet", "mcap"), required=True)
-    ex.add_argument("-o", "--output", default=None)
+    ex.add_argument("log", help="log folder (log.bin after a crash too), log.csv or "
+                                "interchange CSV")
+    ex.add_argument("--to", choices=("csv", "parquet", "mcap"), required=True,
+                    help="format: every channel of the log in each")
+    ex.add_argument("-o", "--output", default=None, metavar="FILE",
+                    help="file to write (default LOG/export.<format>)")
+    add_json_arg(ex)
     ex.set_defaults(func=cmd_log_export)

@@ -9,9 +9,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from hopper_rt.app.common import (
+    add_json_arg,
     add_output_args,
     add_robot_args,
     add_sim_args,
@@ -21,22 +20,19 @@ from hopper_rt.app.common import (
     parse_trajectory,
     run_meta,
 )
-from hopper_rt.core.sim import SimOptions
-from hopper_rt.studies.experiments import (
-    THESIS,
-    drop_experiment,
-    friction_experiment,
-    stiffness_experiment,
-    trampoline_experiment,
-)
+from hopper_rt.core.errors import UsageError
 
 __all__ = ["add_commands"]
 
+EXPERIMENTS = ("stiffness", "friction", "drop", "trampoline")
 
-def _options(args: argparse.Namespace, **extra: Any) -> SimOptions:
+
+def _options(args: argparse.Namespace, **extra: Any) -> Any:
+    """Build the SimOptions of --actuator-limits, --rail-friction and --added-mass."""
+    from hopper_rt.core.sim import SimOptions
+
     return SimOptions(actuator_limits=args.actuator_limits, rail_friction_n_s_m=args.rail_friction,
                       extra_payload_kg=args.added_mass, **extra)
-
 
 
 def _strip(obj: Any) -> Any:
@@ -51,7 +47,6 @@ def _strip(obj: Any) -> Any:
 def cmd_sim(args: argparse.Namespace) -> int:
     """hopper sim: continuous jumping on the simulated plant, as fast as possible."""
     from hopper_rt.app.progress import Progress
-    from hopper_rt.core.sim import SimOptions
     from hopper_rt.studies.scenario import run_jumping
 
     rf = load_robot_args(args)
@@ -60,9 +55,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         target: Any = parse_trajectory(args.trajectory, args.duration)
     else:
         target = args.target if args.target is not None else ctl.target_height_m
-    opts = SimOptions(actuator_limits=args.actuator_limits, rail_friction_n_s_m=args.rail_friction,
-                      extra_payload_kg=args.added_mass, seed=args.seed,
-                      ground="trampoline" if args.trampoline else None)
+    opts = _options(args, seed=args.seed, ground="trampoline" if args.trampoline else None)
     with Progress("sim") as prog:
         res = run_jumping(rf.robot, ctl, duration_s=args.duration, options=opts, target=target,
                           progress=prog)
@@ -116,8 +109,16 @@ def _plot_xy(path: Path, xs: list[Any], series: dict[str, list[Any]], xlabel: st
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     """hopper experiment NAME."""
-    from hopper_rt.app.common import emit, load_robot_args, out_folder
+    import numpy as np
+
     from hopper_rt.app.progress import Progress
+    from hopper_rt.studies.experiments import (
+        THESIS,
+        drop_experiment,
+        friction_experiment,
+        stiffness_experiment,
+        trampoline_experiment,
+    )
 
     rf = load_robot_args(args)
     opts = _options(args)
@@ -200,7 +201,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                      "trampoline stiffness [N/m]", "improvement of max apex [%]", "Fig. 5.23",
                      logx=True)
         else:  # pragma: no cover - argparse choices
-            raise SystemExit(f"unknown experiment {args.name}")
+            raise UsageError(f"unknown experiment {args.name}")
     clean = _strip(res)
     clean["output"] = str(folder)
     (folder / "results.json").write_text(json.dumps(clean, indent=2, default=str))
@@ -211,17 +212,21 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """hopper sweep SPEC.toml | hopper sweep plot RESULTS.parquet --x ... [--y ...] --metric ..."""
-    from hopper_rt.app.common import emit
     from hopper_rt.app.progress import Progress
     from hopper_rt.studies.sweep import plot_results, run_sweep
 
     if args.spec == "plot":
         if not args.results or not args.x or not args.metric:
-            raise SystemExit("hopper sweep plot RESULTS.parquet --x PARAM [--y PARAM] "
+            raise UsageError("hopper sweep plot RESULTS.parquet --x PARAM [--y PARAM] "
                              "--metric METRIC")
         out = plot_results(args.results, args.x, args.metric, args.y, args.output)
-        print(f"wrote {out}")
+        emit(args, {"plot": str(out), "results": args.results, "x": args.x, "y": args.y,
+                    "metric": args.metric}, f"hopper sweep plot: wrote {out}")
         return 0
+    if args.results:
+        raise UsageError(f"hopper sweep {args.spec}: unexpected argument {args.results!r} "
+                         "(RESULTS.parquet is for 'hopper sweep plot'; --out sets where a "
+                         "sweep writes)")
     out = args.out or str(Path("runs") / (Path(args.spec).stem + ".parquet"))
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     with Progress(f"sweep {Path(args.spec).name}") as prog:
@@ -240,20 +245,21 @@ def add_commands(sub: Any) -> None:
     add_robot_args(s)
     add_sim_args(s)
     g = s.add_mutually_exclusive_group()
-    g.add_argument("--target", type=float, default=None, metavar="M", help="apex height [m]")
+    g.add_argument("--target", type=float, default=None, metavar="M",
+                   help="apex height [m] (default: the robot file's)")
     g.add_argument("--trajectory", default=None, metavar="H1/H2/...",
                    help="apex heights for equal thirds of the run, e.g. 1.1/1.5/1.3")
-    s.add_argument("--duration", type=float, default=12.0, metavar="S")
+    s.add_argument("--duration", type=float, default=12.0, metavar="S",
+                   help="simulated time [s] (default %(default)s)")
     s.add_argument("--trampoline", action="store_true", help="jump on the robot file's trampoline")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
     add_output_args(s, "sim")
     s.set_defaults(func=cmd_sim)
 
-
-    """Register ``hopper experiment NAME``."""
-
     e = sub.add_parser("experiment", help="the thesis's simulation experiments (chapter 5)")
-    e.add_argument("name", choices=("stiffness", "friction", "drop", "trampoline"))
+    e.add_argument("name", choices=EXPERIMENTS,
+                   help="stiffness (Table 5.2), friction (Fig. 5.7), drop (Table 5.3), "
+                        "trampoline (Fig. 5.23)")
     add_robot_args(e)
     add_sim_args(e)
     add_output_args(e, "experiment")
@@ -264,13 +270,15 @@ def add_commands(sub: Any) -> None:
     sw.add_argument("results", nargs="?", default=None, help="(plot) RESULTS.parquet")
     sw.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                     help="an existing Dask scheduler (default: a local cluster)")
-    sw.add_argument("--workers", type=int, default=None, help="local cluster size (cores)")
+    sw.add_argument("--workers", type=int, default=None,
+                    help="local cluster size (default: one worker per core)")
     sw.add_argument("--serial", action="store_true", help="no Dask: one process")
-    sw.add_argument("--out", default=None, help="RESULTS.parquet (default runs/SPEC.parquet)")
-    sw.add_argument("--x", default=None)
-    sw.add_argument("--y", default=None)
-    sw.add_argument("--metric", default=None)
-    sw.add_argument("-o", "--output", default=None, help="(plot) PNG file")
-    sw.add_argument("--json", action="store_true")
+    sw.add_argument("--out", default=None, metavar="RESULTS.parquet",
+                    help="where the sweep writes (default runs/SPEC.parquet)")
+    sw.add_argument("--x", default=None, metavar="PARAM", help="(plot) parameter on the x axis")
+    sw.add_argument("--y", default=None, metavar="PARAM",
+                    help="(plot) parameter on the y axis (a heat map; default a line plot)")
+    sw.add_argument("--metric", default=None, help="(plot) the metric to show, e.g. nrmse")
+    sw.add_argument("-o", "--output", default=None, metavar="FILE.png", help="(plot) PNG file")
+    add_json_arg(sw)
     sw.set_defaults(func=cmd_sweep)
-

@@ -13,6 +13,8 @@ __all__ = [
     "LogFormatError",
     "SimulationError",
     "CalibrationError",
+    "UsageError",
+    "MissingDependencyError",
 ]
 
 
@@ -51,3 +53,11 @@ class SimulationError(HopperError, RuntimeError):
 
 class CalibrationError(HopperError, ValueError):
     """The model-vs-measurement analysis cannot proceed with the given data."""
+
+
+class UsageError(HopperError, ValueError):
+    """A command-line value is invalid or options do not fit together: names the option."""
+
+
+class MissingDependencyError(HopperError, ModuleNotFoundError):
+    """An optional package a command needs is not installed: names the ``pip install`` line."""

@@ -38,6 +38,7 @@ import pinocchio as pin
 from hopper_rt.core.effects import Effect, Samples, make_effects
 from hopper_rt.core.errors import SimulationError
 from hopper_rt.core.model import HIP, KNEE, RAIL, HopperModel
+from hopper_rt.core.names import ACTUATOR_LIMITS, DEFAULT_ACTUATOR_LIMITS
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.types import Measurement
 
@@ -69,7 +70,8 @@ class SimOptions:
     Attributes:
         control_period_s: one :meth:`Simulator.step` advances this much [s].
         substeps: integration steps per control period.
-        actuator_limits: ``all``, ``torque`` or ``none`` (see the module docstring).
+        actuator_limits: ``all``, ``torque`` or ``none`` (see the module docstring); the
+            default is :data:`hopper_rt.core.names.DEFAULT_ACTUATOR_LIMITS`.
         ground: ``rigid``/``trampoline``; None takes the robot file's.
         seed: seed of the sensor noise.
         noise: sensor noise.
@@ -82,7 +84,7 @@ class SimOptions:
 
     control_period_s: float = 1e-3
     substeps: int = 1
-    actuator_limits: str = "all"
+    actuator_limits: str = DEFAULT_ACTUATOR_LIMITS
     ground: str | None = None
     seed: int = 0
     noise: SensorNoise = field(default_factory=SensorNoise)
@@ -92,7 +94,7 @@ class SimOptions:
     vibration_window_s: float = 0.05
 
     def __post_init__(self) -> None:
-        if self.actuator_limits not in ("all", "torque", "none"):
+        if self.actuator_limits not in ACTUATOR_LIMITS:
             raise ValueError(f"actuator_limits must be all|torque|none, got "
                              f"'{self.actuator_limits}'")
         if self.substeps < 1:

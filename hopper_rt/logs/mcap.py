@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from hopper_rt.core.errors import MissingDependencyError
+
 __all__ = ["TOPICS", "write_mcap"]
 
 TOPICS: dict[str, tuple[str, ...]] = {
@@ -86,7 +88,7 @@ def write_mcap(target: str | Path, columns: dict[str, np.ndarray], meta: dict[st
     try:
         from mcap.writer import Writer
     except ModuleNotFoundError as err:
-        raise SystemExit("MCAP export needs the mcap package: pip install mcap") from err
+        raise MissingDependencyError("MCAP export needs the mcap package: pip install mcap") from err
     target = Path(target)
     t = np.asarray(columns["t"], dtype=float)
     # integer nanoseconds: an epoch time in float64 would round to 256 ns

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hopper_rt.core.errors import LogFormatError
+from hopper_rt.core.errors import LogFormatError, MissingDependencyError
 from hopper_rt.logs.store import read_log, write_interchange_csv
 
 __all__ = ["import_scope", "DEFAULT_MAP", "parse_pairs"]
@@ -40,11 +40,22 @@ def import_scope(path: str | Path, out: str | Path, mapping: dict[str, str] | No
     try:
         import pytcs
     except ModuleNotFoundError as err:
-        raise SystemExit("TwinCAT Scope import needs pytcs: pip install 'hopper_rt[scope]'"
+        raise MissingDependencyError("TwinCAT Scope import needs pytcs: pip install 'hopper_rt[scope]'"
                          ) from err
     mapping = dict(DEFAULT_MAP if mapping is None else mapping)
-    sf = pytcs.ScopeFile(str(path))
-    names = dict(sf.items())
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    try:
+        sf = pytcs.ScopeFile(str(path))
+        names = dict(sf.items())
+    except (IndexError, ValueError, KeyError, UnicodeDecodeError) as err:
+        with open(path, encoding="utf-8", errors="replace") as f:
+            first = f.readline().strip()
+        hint = (" (it looks like an interchange CSV already: replay and calibration read it "
+                "as it is)" if first.startswith("t,") else "")
+        raise LogFormatError(str(path), "not a TwinCAT Scope CSV export: its header has no "
+                             f"'Name', 'StartTime', channel and 'SampleTime' rows{hint} "
+                             f"(pytcs: {type(err).__name__}: {err})", row=1) from err
     present = {col: ch for col, ch in mapping.items() if ch in names}
     for col in ("q_hip", "q_knee", "tau_hip", "tau_knee"):
         if col not in present:

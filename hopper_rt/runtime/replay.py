@@ -21,7 +21,7 @@ from hopper_rt.core.model import HopperModel
 from hopper_rt.logs.store import LogWriter, read_log
 from hopper_rt.runtime.loop import LOG_COLUMNS, FakeClock, MonotonicClock, Runtime
 
-__all__ = ["replay_log", "export_log", "COMMAND_TOLERANCE_NM"]
+__all__ = ["replay_log", "COMMAND_TOLERANCE_NM"]
 
 COMMAND_TOLERANCE_NM = 1e-9
 """A replayed command that differs from the logged one by more than this counts as different."""
@@ -127,49 +127,3 @@ def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: 
             title=f"hopper replay — {Path(path).name}: {pre} logged vs replayed"))
     (out / "summary.json").write_text(json.dumps(result, indent=2))
     return result
-
-
-def export_log(path: str | Path, to: str, output: str | Path | None = None,
-               progress: Any = None) -> Path:
-    """Export a log to ``csv``, ``parquet`` or ``mcap``.
-
-    CSV and Parquet get the interchange names plus tau_out_*, phase, safety_latched, y_est and
-    dy_est; MCAP (for Foxglove, :mod:`hopper_rt.mcap_export`) gets every channel of the log.
-    """
-    log = read_log(path)
-    c = log.columns
-    cols: dict[str, np.ndarray] = {"t": log.t, "q_rail": log.q[:, 0], "q_hip": log.q[:, 1],
-                                   "q_knee": log.q[:, 2], "dq_rail": log.dq[:, 0],
-                                   "dq_hip": log.dq[:, 1], "dq_knee": log.dq[:, 2],
-                                   "tau_hip": log.tau[:, 0], "tau_knee": log.tau[:, 1]}
-    for k in ("tau_cmd_hip", "tau_cmd_knee", "contact", "tau_out_hip", "tau_out_knee", "phase",
-              "safety_latched", "y_est", "dy_est"):
-        cols[k] = c[k] if k in c else np.full(len(log), np.nan)
-    src = Path(path)
-    base = src / "export" if src.is_dir() else src.with_suffix("")
-    if to == "mcap":
-        from hopper_rt.logs.mcap import write_mcap
-
-        target = Path(output) if output else base.with_name(base.name + ".mcap")
-        # every channel of the log, the measurements in SI (velocities differentiated if absent)
-        measured = {k: cols[k] for k in ("t", "q_hip", "q_knee", "dq_hip", "dq_knee",
-                                         "tau_hip", "tau_knee")}
-        if log.has_rail:
-            measured["q_rail"], measured["dq_rail"] = cols["q_rail"], cols["dq_rail"]
-        return write_mcap(target, {**c, **measured}, log.meta, progress=progress)
-    if to == "csv":
-        from hopper_rt.logs.store import write_interchange_csv
-
-        target = Path(output) if output else base.with_name(base.name + ".csv")
-        return write_interchange_csv(target, cols)
-    if to == "parquet":
-        try:
-            import pyarrow as pa
-            import pyarrow.parquet as pq
-        except ModuleNotFoundError as err:
-            raise SystemExit("parquet export needs pyarrow: pip install pyarrow") from err
-        target = Path(output) if output else base.with_name(base.name + ".parquet")
-        table = pa.table({k: pa.array(np.asarray(v, dtype=float)) for k, v in cols.items()})
-        pq.write_table(table, target)
-        return target
-    raise ValueError(f"unknown export format '{to}' (csv or parquet)")
