@@ -1,3 +1,4 @@
+import os
 import shutil
 import subprocess
 
@@ -127,15 +128,49 @@ def test_parse_effect_spec():
         parse_effect_spec("delay:seconds=abc")
 
 
-def _chromium():
-    for name in ("chromium", "chromium-browser", "google-chrome"):
+BROWSERS = ("chromium", "chromium-browser", "google-chrome")
+
+
+def find_chromium():
+    """The headless browser: $HOPPER_CHROMIUM if set (empty: hide it), else the first on PATH.
+
+    Without one the report test skips, except under CI (which installs Chromium and sets
+    CI=true): there a missing browser fails, so the test cannot silently stop running."""
+    names = [os.environ["HOPPER_CHROMIUM"]] if "HOPPER_CHROMIUM" in os.environ else BROWSERS
+    for name in filter(None, names):
         path = shutil.which(name)
         if path:
             return path
-    return None
+    if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+        pytest.fail("CI=true but no headless Chromium on PATH (.ci/run installs the Debian "
+                    "package 'chromium')")
+    pytest.skip("no headless Chromium found (Debian package 'chromium', or set "
+                "HOPPER_CHROMIUM=/path/to/chrome); .ci/run installs it")
 
 
-def test_report_renders_in_headless_chromium(coulomb_logs, tmp_path):
+@pytest.fixture(scope="session")  # session scope: looked up before the logs are synthesized
+def chromium():
+    return find_chromium()
+
+
+@pytest.mark.parametrize("ci", ["", "true"])
+def test_a_missing_browser_skips_here_and_fails_on_ci(monkeypatch, tmp_path, ci):
+    monkeypatch.delenv("HOPPER_CHROMIUM", raising=False)
+    monkeypatch.setenv("PATH", str(tmp_path))  # no browser on it
+    monkeypatch.setenv("CI", ci)
+    expected = pytest.fail.Exception if ci else pytest.skip.Exception
+    with pytest.raises(expected, match="Chromium"):
+        find_chromium()
+    fake = tmp_path / "chromium"  # and one on PATH is found
+    fake.write_text("#!/bin/sh\n")
+    fake.chmod(0o755)
+    assert find_chromium() == str(fake)
+    monkeypatch.setenv("HOPPER_CHROMIUM", "")  # hidden although one is on PATH
+    with pytest.raises(expected, match="Chromium"):
+        find_chromium()
+
+
+def test_report_renders_in_headless_chromium(chromium, coulomb_logs, tmp_path):
     from hopper_rt.calib.report import residual_figures, staircase_figure, write_report
 
     rf = load_robot("ghent")
@@ -145,8 +180,7 @@ def test_report_renders_in_headless_chromium(coulomb_logs, tmp_path):
     figs["staircase"] = staircase_figure(d.steps)
     page = write_report(tmp_path / "report.html", "test", {"missing": [c.effect for c in
                                                                        d.missing]}, figs)
-    browser = _chromium()
-    assert browser, "headless Chromium is needed (Debian package 'chromium'; .ci/run installs it)"
+    browser = chromium
     r = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu",
                         "--disable-background-networking", "--disable-component-update",
                         "--no-first-run", f"--user-data-dir={tmp_path / 'profile'}",

@@ -1,4 +1,4 @@
-"""``hopper model``: what is loaded, and the model exported for other tools."""
+"""``hopper model``: what is loaded, an editable copy, and the model exported for other tools."""
 
 from __future__ import annotations
 
@@ -7,27 +7,32 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from hopper_rt.app.common import add_robot_args, emit, load_robot_args
+from hopper_rt.app.common import add_json_arg, add_robot_args, emit, load_robot_args
+from hopper_rt.core.errors import UsageError
 
 __all__ = ["add_commands"]
 
 
 def cmd_model_export_urdf(args: argparse.Namespace) -> int:
-    """hopper model export-urdf."""
+    """Write the URDF of the model (stdout by default)."""
     from hopper_rt.core.urdf import to_urdf
 
     rf = load_robot_args(args)
     text = to_urdf(rf.robot)
-    if args.output in (None, "-"):
+    to_stdout = args.output in (None, "-")
+    if to_stdout and args.json:
+        raise UsageError("hopper model export-urdf --json needs -o FILE (stdout carries the JSON)")
+    if to_stdout:
         sys.stdout.write(text)
-    else:
-        Path(args.output).write_text(text)
-        print(f"wrote {args.output}", file=sys.stderr)
+        return 0
+    Path(args.output).write_text(text)
+    emit(args, {"output": args.output, "robot": rf.robot.name, "file": rf.path,
+                "bytes": len(text.encode())}, f"hopper model export-urdf: wrote {args.output}")
     return 0
 
 
 def cmd_model_show(args: argparse.Namespace) -> int:
-    """hopper model show: the loaded model, its effects and derived figures."""
+    """Print the loaded model, its effects and derived figures."""
     from hopper_rt.core.effects import make_effects
     from hopper_rt.core.model import HopperModel
 
@@ -44,15 +49,46 @@ def cmd_model_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_model_copy(args: argparse.Namespace) -> int:
+    """Write an editable copy of a robot file (built-in name or file) to OUT.toml."""
+    from hopper_rt.calib.modelfile import copy_model
+    from hopper_rt.robots import builtin_robots, load_robot
+
+    if args.source in builtin_robots():
+        rf = load_robot(name=args.source)
+    elif Path(args.source).is_file():
+        rf = load_robot(path=args.source)
+    else:
+        raise UsageError(f"hopper model copy: '{args.source}' is neither a built-in robot "
+                    f"({', '.join(builtin_robots())}) nor a file")
+    try:
+        out = copy_model(rf, args.output, force=args.force)
+    except FileExistsError as err:
+        raise UsageError(str(err)) from None
+    emit(args, {"output": str(out), "robot": rf.robot.name, "source": rf.path},
+         f"hopper model copy: wrote {out} (a copy of {rf.robot.name}); edit it and pass it with "
+         f"--model {out}")
+    return 0
+
+
 def add_commands(sub: Any) -> None:
-    """Register ``hopper model export-urdf|show``."""
-    m = sub.add_parser("model", help="robot model tools")
-    msub = m.add_subparsers(dest="model_command", required=True)
+    """Register ``hopper model export-urdf|show|copy``."""
+    m = sub.add_parser("model", help="robot model tools: show, copy, export-urdf")
+    msub = m.add_subparsers(dest="model_command", required=True, metavar="TOOL")
     u = msub.add_parser("export-urdf", help="write a URDF of the model")
     add_robot_args(u)
-    u.add_argument("-o", "--output", default=None, metavar="FILE", help="default stdout")
+    u.add_argument("-o", "--output", default=None, metavar="FILE",
+                   help="the URDF file (default stdout)")
+    add_json_arg(u)
     u.set_defaults(func=cmd_model_export_urdf)
     sh = msub.add_parser("show", help="print the model and its effects")
     add_robot_args(sh)
-    sh.add_argument("--json", action="store_true")
+    add_json_arg(sh)
     sh.set_defaults(func=cmd_model_show)
+    cp = msub.add_parser("copy", help="write an editable copy of a robot file")
+    cp.add_argument("source", metavar="ROBOT", help="a built-in robot (ghent, dfki) or a file")
+    cp.add_argument("output", metavar="OUT.toml", help="the copy to write")
+    cp.add_argument("--force", action="store_true",
+                    help="overwrite OUT.toml if it exists (the old one is kept as OUT.toml.bak)")
+    add_json_arg(cp)
+    cp.set_defaults(func=cmd_model_copy)
