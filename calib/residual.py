@@ -20,6 +20,7 @@ import numpy as np
 from hopper_rt.calib.data import Segment
 
 from hopper_rt.core.effects import Effect, Samples, make_effects
+from hopper_rt.core.errors import CalibrationError
 from hopper_rt.core.model import HopperModel
 
 __all__ = ["Equations", "build_equations", "EQUATIONS"]
@@ -197,6 +198,11 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
         ts.append(s.t)
         offset += n
         block_base += blocks_per_segment
+    if not rows_r:
+        raise CalibrationError(
+            f"{', '.join(sg.name for sg in segments)}: no usable equation: a log needs a "
+            "constant q_rail (hanging, base clamped; hopper log import-scope --hanging M writes "
+            "one), foot contact (stance), or a measured q_rail (flight)")
     allsamples = Samples(np.concatenate(qs), np.concatenate(vs), np.concatenate(as_),
                          np.concatenate(taus), np.concatenate(ts))
     offsets = list(np.cumsum([0] + [len(sg.samples) for sg in segments])[:-1])

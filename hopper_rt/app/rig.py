@@ -338,12 +338,13 @@ def cmd_log_import_scope(args: argparse.Namespace) -> int:
                 raise UsageError(f"--scale {k}={v!r}: the factor is not a number") from None
     except ValueError as err:
         raise UsageError(str(err)) from None
-    out = import_scope(args.scope, args.output, mapping, scales)
+    out = import_scope(args.scope, args.output, mapping, scales,
+                       hanging_height_m=args.hanging)
     log = read_log(out)
     res = {"output": str(out), "source": args.scope, "rows": len(log),
            "duration_s": float(log.t[-1] - log.t[0]), "columns": list(log.columns),
            "channels": {k: v for k, v in mapping.items() if k in log.columns},
-           "scales": scales}
+           "scales": scales, "hanging_height_m": args.hanging}
     emit(args, res, f"hopper log import-scope: wrote {out}: {res['rows']} rows, "
                     f"{res['duration_s']:.3f} s, columns {', '.join(res['columns'])}")
     return 0
@@ -637,6 +638,9 @@ def add_commands(sub: Any) -> None:
                     help="interchange column = Scope channel (default: the PLC reference names)")
     im.add_argument("--scale", default=None, metavar="COL=FACTOR,...",
                     help="multiply columns, e.g. q_hip=0.0526315 for a motor-side channel")
+    im.add_argument("--hanging", type=float, default=None, metavar="M",
+                    help="the base was clamped at M metres (a hanging test): writes a constant "
+                         "q_rail, which marks the log as hanging for compare and diagnose")
     im.add_argument("-o", "--output", required=True, metavar="FILE.csv",
                     help="the interchange CSV to write")
     add_json_arg(im)

@@ -35,8 +35,19 @@ def parse_pairs(text: str | None, what: str) -> dict[str, str]:
 
 
 def import_scope(path: str | Path, out: str | Path, mapping: dict[str, str] | None = None,
-                 scales: dict[str, float] | None = None) -> Path:
-    """Convert a Scope export to an interchange CSV; returns the written path."""
+                 scales: dict[str, float] | None = None,
+                 hanging_height_m: float | None = None) -> Path:
+    """Convert a Scope export to an interchange CSV; returns the written path.
+
+    Args:
+        path: the Scope View CSV export.
+        out: the interchange CSV to write.
+        mapping: interchange column -> Scope channel (default :data:`DEFAULT_MAP`).
+        scales: factors per interchange column (e.g. 1/19 for a motor-side channel).
+        hanging_height_m: the base was clamped at this height (a hanging test): a constant
+            ``q_rail`` is written, which is how the interchange CSV says "hanging" [m].
+
+    """
     try:
         import pytcs
     except ModuleNotFoundError as err:
@@ -71,6 +82,8 @@ def import_scope(path: str | Path, out: str | Path, mapping: dict[str, str] | No
         cols[col] = x * float((scales or {}).get(col, 1.0))
     if "contact" in cols:
         cols["contact"] = (cols["contact"] != 0).astype(float)
+    if hanging_height_m is not None:
+        cols["q_rail"] = np.full(len(t), float(hanging_height_m))
     written = write_interchange_csv(out, cols)
     read_log(written)  # the same validation as every log (units, time, empty columns)
     return written
