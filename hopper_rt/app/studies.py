@@ -213,7 +213,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     """hopper sweep SPEC.toml | hopper sweep plot RESULTS.parquet --x ... [--y ...] --metric ..."""
     from hopper_rt.app.progress import Progress
-    from hopper_rt.studies.sweep import plot_results, run_sweep
+    from hopper_rt.studies.sweep import load_spec, plot_results, run_sweep
 
     if args.spec == "plot":
         if not args.results or not args.x or not args.metric:
@@ -227,6 +227,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UsageError(f"hopper sweep {args.spec}: unexpected argument {args.results!r} "
                          "(RESULTS.parquet is for 'hopper sweep plot'; --out sets where a "
                          "sweep writes)")
+    load_spec(args.spec)  # a bad spec fails before anything is created
     out = args.out or str(Path("runs") / (Path(args.spec).stem + ".parquet"))
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     with Progress(f"sweep {Path(args.spec).name}") as prog:
