@@ -289,8 +289,16 @@ def cmd_synth(args: argparse.Namespace) -> int:
     res = {"output": str(out), "experiment": args.experiment, "seconds": args.seconds,
            "seed": args.seed, "hidden_effects": hidden, "rows": int(len(cols["t"])),
            "columns": list(cols)}
+    if args.write_truth:
+        from hopper_rt.calib.modelfile import write_model
+        from hopper_rt.calib.synth import truth_robot
+
+        truth = truth_robot(rf.robot, hidden)
+        res["truth_model"] = str(write_model(rf, truth.effects, args.write_truth,
+                                             note=f"the truth of hopper synth ({args.output})"))
     emit(args, res, f"hopper synth: wrote {out}: {args.experiment}, {args.seconds:g} s, hidden "
-                    f"effects {hidden or 'none'}, seed {args.seed}")
+                    f"effects {hidden or 'none'}, seed {args.seed}"
+                    + (f"; the truth model in {res['truth_model']}" if args.write_truth else ""))
     return 0
 
 
@@ -335,5 +343,8 @@ def add_commands(sub: Any) -> None:
     s.add_argument("--with-rail", action="store_true", help="also log the rail height")
     s.add_argument("-o", "--output", required=True, metavar="FILE.csv",
                    help="the interchange CSV to write")
+    s.add_argument("--write-truth", default=None, metavar="TRUE.toml",
+                   help="also write the truth: the robot file plus the hidden effects (compare "
+                        "with it for the noise floor)")
     add_json_arg(s)
     s.set_defaults(func=cmd_synth)
