@@ -74,12 +74,20 @@ def test_write_model_then_compare_shows_the_error_fall(coulomb_logs, tmp_path, h
     assert res["missing"][0]["effect"] == "joint_coulomb"
     assert set(res["candidates"][0]["params"]) == {"hip", "knee"}
     b = hopper("compare", *coulomb_logs, "--out", tmp_path / "c0", "--json", timeout=600)
-    a = hopper("compare", *coulomb_logs, "--model", out, "--out", tmp_path / "c1", "--json",
-               timeout=600)
+    a = hopper("compare", *coulomb_logs, "--model", out, "--against", "ghent", "--out",
+               tmp_path / "c1", "--json", timeout=600)
     for key in ("residual_rms", "nrmse", "by_phase"):
         assert key in a
     for nm in ("hip", "knee", "stance_power"):
         assert a["residual_rms"][nm] < 0.2 * b["residual_rms"][nm]
+        # --against: the old model's figures next to the new, and the fall in %
+        assert a["against"]["residual_rms"][nm] == b["residual_rms"][nm]
+        fall = a["fall"]["residual_rms"][nm]
+        assert fall["before"] == b["residual_rms"][nm] and fall["after"] == a["residual_rms"][nm]
+        assert fall["fall_pct"] == pytest.approx(100 * (1 - fall["after"] / fall["before"]),
+                                                 abs=0.01)
+    assert set(a["fall"]["by_phase"]) == set(b["by_phase"])
+    assert (tmp_path / "c1" / "report.html").read_text().count("one colour") >= 1
     assert (tmp_path / "d" / "report.html").exists()
 
 

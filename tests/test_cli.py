@@ -128,6 +128,7 @@ BAD_INPUTS = [
     (["sweep", "plot", "missing.parquet"], "--metric"),
     (["model", "show", "--robot", "nope"], "nope"),
     (["model", "copy", "nope", "x.toml"], "neither a built-in robot"),
+    (["compare", "squat.csv", "--against", "nope.toml"], "--against nope.toml"),
     (["model", "copy", "ghent", "notes.txt"], "exists already"),
     (["model", "export-urdf", "--json"], "needs -o"),
     (["bench", "--ticks", "many"], "invalid int"),

@@ -29,6 +29,38 @@ def test_csv_and_parquet_exports_carry_the_interchange_columns(run_log, tmp_path
     np.testing.assert_array_equal(table.column("q_knee").to_numpy(), log.q[:, 2])
 
 
+def test_csv_and_parquet_exports_keep_every_channel_of_the_log(run_log, tmp_path):
+    # log.bin is the recording: every channel in it comes out of both exports, values exact
+    log = read_log(run_log)
+    meta = json.loads((run_log / "meta.json").read_text())
+    recorded = [c for c in meta["columns"] if c in log.columns]
+    for col in ("trip_code", "seq", "lateness_us", "compute_us", "driver_us", "var_dy",
+                "b_rail_est", "t_meas", "target", "var_y"):
+        assert col in recorded
+    csv = read_log(export_log(run_log, "csv", tmp_path / "all.csv"))
+    table = pq.read_table(export_log(run_log, "parquet", tmp_path / "all.parquet"))
+    for col in recorded:
+        assert col in csv.columns, col
+        assert col in table.column_names, col
+        np.testing.assert_array_equal(csv.columns[col], log.columns[col], err_msg=col)
+        np.testing.assert_array_equal(table.column(col).to_numpy(), log.columns[col],
+                                      err_msg=col)
+    assert list(csv.columns)[:3] == ["t", "q_rail", "q_hip"]  # interchange columns first
+
+
+def test_export_of_a_log_without_a_rail_encoder_reads_back(tmp_path):
+    # an interchange CSV as the rig writes it (no q_rail): the export must not invent an
+    # all-empty q_rail column, which no reader would accept
+    t = np.arange(200) * 1e-3
+    src = write_interchange_csv(tmp_path / "rig.csv", {
+        "t": t, "q_hip": 0.3 + 0.1 * np.sin(t), "q_knee": -0.6 + 0.1 * np.cos(t),
+        "tau_hip": np.ones_like(t), "tau_knee": -np.ones_like(t),
+        "contact": np.ones_like(t), "phase": np.full_like(t, 3.0)})
+    out = read_log(export_log(src, "csv", tmp_path / "out.csv"))
+    assert "q_rail" not in out.columns and "phase" in out.columns
+    np.testing.assert_allclose(out.columns["dq_hip"], np.gradient(0.3 + 0.1 * np.sin(t), t))
+
+
 def _messages(path):
     with open(path, "rb") as f:
         reader = make_reader(f)

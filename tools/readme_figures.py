@@ -207,7 +207,7 @@ CALIB_COMMANDS = (
     "--seed 1 -o squat.csv",
     "hopper compare hang.csv squat.csv",
     "hopper diagnose hang.csv squat.csv --write-model fixed.toml",
-    "hopper compare hang.csv squat.csv --model fixed.toml --against hopper_rt/robots/ghent.toml",
+    "hopper compare hang.csv squat.csv --model fixed.toml --against ghent",
     "hopper compare hang.csv squat.csv --model true.toml",
 )
 
@@ -285,8 +285,7 @@ def generate(fig: Figure, log: Any = None) -> str:
         results = []
         for i, command in enumerate(fig.commands):
             t0 = time.monotonic()
-            results.append(run_command(command.replace("hopper_rt/robots/",
-                                                       f"{ROOT}/hopper_rt/robots/"), Path(tmp)))
+            results.append(run_command(command, Path(tmp)))
             if log:
                 log(f"{fig.name} [{i + 1}/{len(fig.commands)}] {command} "
                     f"({time.monotonic() - t0:.0f} s)")
@@ -326,17 +325,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{n}: up to date", file=sys.stderr)
             continue
         drift += 1
-        if args.write:
-            text = replace_block(text, n, new)
+        if args.write:  # block by block, re-reading the file: edits meanwhile are kept
+            path.write_text(replace_block(path.read_text(), n, new))
             print(f"{n}: rewritten", file=sys.stderr)
         else:
             sys.stdout.writelines(difflib.unified_diff(
                 present[n].splitlines(True), new.splitlines(True), f"README {n}",
                 f"{n} from its commands"))
-    if args.write:
-        path.write_text(text)
-        return 0
-    return 1 if drift else 0
+    return 0 if args.write or not drift else 1
 
 
 if __name__ == "__main__":

@@ -67,14 +67,13 @@ def _fall(before: dict[str, float], after: dict[str, float]) -> dict[str, dict[s
 
 def cmd_compare(args: argparse.Namespace) -> int:
     """Run ``hopper compare LOG... [--against OLD.toml]``."""
-    from hopper_rt.app.common import emit, load_robot_args, out_folder
+    from hopper_rt.app.common import emit, load_robot_args, load_robot_named, out_folder
     from hopper_rt.app.progress import Progress
     from hopper_rt.calib.compare import compare, resimulate
     from hopper_rt.calib.report import comparison_heatmap, residual_figures, write_report
-    from hopper_rt.robots import load_robot
 
     rf = load_robot_args(args)
-    old = load_robot(path=args.against) if args.against else None
+    old = load_robot_named(args.against, "--against") if args.against else None
     with Progress("compare") as prog:
         model, segments = _prepare(rf, args.logs, prog, (0.0, 0.3))
         res, eq = compare(segments, model)
@@ -309,8 +308,9 @@ def add_commands(sub: Any) -> None:
                    help="logs: folders, log.csv or interchange CSVs")
     add_robot_args(c)
     c.add_argument("--against", default=None, metavar="OLD.toml",
-                   help="also the residual of this robot file: before (OLD) and after (the "
-                        "--model/--robot one) side by side, the fall in %%, one colour scale")
+                   help="also the residual of this robot file (or built-in robot, e.g. ghent): "
+                        "before (OLD) and after (the --model/--robot one) side by side, the "
+                        "fall in %%, one colour scale")
     add_output_args(c, "compare")
     c.set_defaults(func=cmd_compare)
 

@@ -17,7 +17,7 @@ from hopper_rt.core.errors import UsageError
 from hopper_rt.core.names import ACTUATOR_LIMITS, ACTUATOR_LIMITS_HELP, DEFAULT_ACTUATOR_LIMITS
 
 __all__ = ["add_robot_args", "add_sim_args", "add_actuator_limits_arg", "add_output_args",
-           "add_json_arg", "load_robot_args", "out_folder", "discard_unused_outputs", "run_meta",
+           "add_json_arg", "load_robot_args", "load_robot_named", "out_folder", "discard_unused_outputs", "run_meta",
            "emit", "parse_trajectory"]
 
 _CREATED: list[Path] = []
@@ -70,6 +70,19 @@ def load_robot_args(args: argparse.Namespace) -> Any:
     if getattr(args, "model", None):
         return load_robot(path=args.model)
     return load_robot(name=getattr(args, "robot", None) or "ghent")
+
+
+def load_robot_named(text: str, option: str) -> Any:
+    """A built-in robot by name (``ghent``) or a robot file by path, for options such as
+    ``--against`` that take either."""
+    from hopper_rt.robots import builtin_robots, load_robot
+
+    if text in builtin_robots():
+        return load_robot(name=text)
+    if Path(text).is_file():
+        return load_robot(path=text)
+    raise UsageError(f"{option} {text}: neither a built-in robot ({', '.join(builtin_robots())}) "
+                     "nor a file")
 
 
 def out_folder(args: argparse.Namespace, prefix: str) -> Path:

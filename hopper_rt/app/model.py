@@ -51,16 +51,10 @@ def cmd_model_show(args: argparse.Namespace) -> int:
 
 def cmd_model_copy(args: argparse.Namespace) -> int:
     """Write an editable copy of a robot file (built-in name or file) to OUT.toml."""
+    from hopper_rt.app.common import load_robot_named
     from hopper_rt.calib.modelfile import copy_model
-    from hopper_rt.robots import builtin_robots, load_robot
 
-    if args.source in builtin_robots():
-        rf = load_robot(name=args.source)
-    elif Path(args.source).is_file():
-        rf = load_robot(path=args.source)
-    else:
-        raise UsageError(f"hopper model copy: '{args.source}' is neither a built-in robot "
-                    f"({', '.join(builtin_robots())}) nor a file")
+    rf = load_robot_named(args.source, "hopper model copy")
     try:
         out = copy_model(rf, args.output, force=args.force)
     except FileExistsError as err:
