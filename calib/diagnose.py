@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from hopper_rt.calib.residual import Equations
 
-from hopper_rt.core.effects import EFFECTS, Effect, make_effect, make_effects
+from hopper_rt.core.effects import EFFECTS, Effect, make_effect
 from hopper_rt.core.model import HopperModel
 
 __all__ = ["Candidate", "Diagnosis", "diagnose", "SEPARATING_EXPERIMENTS"]
@@ -253,7 +253,7 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
              min_improvement: float = 0.05, min_t: float = 4.0, max_effects: int = 4
              ) -> Diagnosis:
     """Rank the candidate effects on ``eq`` and add the significant ones greedily."""
-    base = {e.name: e for e in make_effects(model.robot.effects)}
+    base = {e.name: e for e in list(model.robot.effects)}
     names = candidates if candidates is not None else list(EFFECTS)
     fitter = _Fitter(eq, model, base, min_improvement, min_t)
     r = eq.r.copy()
@@ -291,7 +291,7 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
         remaining.remove(best.effect)
         steps.append({"added": best.effect, "residual": eq.rms(r), "sse": float(np.sum(r ** 2))})
     # joint re-fit of the linear effects that were added
-    corrected = {k: dict(v) for k, v in model.robot.effects.items()}
+    corrected = model.robot.effects.to_table()
     lin = [c for c in added if EFFECTS[c.effect].linear]
     if len(lin) > 1:
         r0 = eq.r.copy()

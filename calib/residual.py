@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from hopper_rt.calib.data import Segment
 
-from hopper_rt.core.effects import Effect, Samples, make_effects
+from hopper_rt.core.effects import Effect, Samples
 from hopper_rt.core.model import HopperModel
 
 __all__ = ["Equations", "build_equations", "EQUATIONS"]
@@ -117,7 +117,7 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
         blocks_per_segment: contiguous blocks for held-out evaluation.
     """
     if effects is None:
-        effects = make_effects(model.robot.effects)
+        effects = list(model.robot.effects)
     others = [e for e in effects if e.kind != "inertial"]
     act = model.robot.actuator
     clutch = ((act.clutch_slip_torque_nm, act.inertia_kg_m2) if act.kind == "series_clutched"

@@ -55,7 +55,7 @@ def parse_effect_spec(spec: str) -> tuple[str, dict[str, float]]:
 
 def truth_robot(robot: RobotConfig, hidden: dict[str, dict[str, float]]) -> RobotConfig:
     """The robot with ``hidden`` effects added (summed into effects it already has)."""
-    effects = {k: dict(v) for k, v in robot.effects.items()}
+    effects = robot.effects.to_table()
     for name, params in hidden.items():
         cur = effects.setdefault(name, {})
         for k, v in params.items():

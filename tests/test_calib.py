@@ -91,7 +91,7 @@ def test_other_hidden_effects(tmp_path_factory, ghent, name, params):
     eq, model = _analyse(logs, ghent.robot)
     d = diagnose(eq, model)
     assert d.missing and d.missing[0].effect == name
-    truth = truth_robot(ghent.robot, {name: params}).effects[name]
+    truth = truth_robot(ghent.robot, {name: params}).effects.to_table()[name]
     for k, v in truth.items():
         assert d.missing[0].params[k] == pytest.approx(v, rel=0.2)
 

@@ -115,3 +115,64 @@ def test_effect_parameter_names_have_units():
     for cls in EFFECTS.values():
         for p in cls.params:
             assert p.unit, f"{cls.name}.{p.name} has no unit"
+
+
+def test_robot_file_effects_are_parsed_once_into_typed_objects(ghent):
+    from hopper_rt.core.effects import Armature, EffectSet, JointViscous, Payload, RailViscous
+
+    effects = ghent.robot.effects
+    assert isinstance(effects, EffectSet)
+    assert isinstance(effects.get(JointViscous), JointViscous)
+    assert effects.get(Payload) is None
+    # the aggregates the simulator, controller, estimator and URDF export use
+    assert effects.viscous_damping() == (0.5, 5.0, 5.0)
+    assert effects.reflected_inertia() == (0.0, 0.43, 0.43)
+    assert effects.base_mass_kg() == 0.0
+    heavier = effects.replaced(Payload({"mass": 2.0}), RailViscous({"b": 1.5}))
+    assert heavier.base_mass_kg() == 2.0 and heavier.viscous_damping()[0] == 1.5
+    assert effects.viscous_damping()[0] == 0.5  # immutable
+    assert heavier.without(Payload, RailViscous).to_table() == effects.without(
+        RailViscous).to_table()
+    assert Armature in {type(e) for e in effects}
+
+
+def test_effect_set_round_trips_through_the_robot_file_table(ghent):
+    from hopper_rt.core.config import to_table
+    from hopper_rt.core.effects import EffectSet
+
+    table = to_table(ghent.robot)["effects"]
+    assert EffectSet.parse_table(table) == ghent.robot.effects
+    assert ghent.robot.with_effects(table) == ghent.robot
+
+
+def test_bad_effect_table_names_the_key():
+    import pytest
+
+    from hopper_rt.core.effects import EffectSet
+    from hopper_rt.core.errors import ModelFileError
+
+    with pytest.raises(ModelFileError, match=r"effects\.joint_viscous\.hipp"):
+        EffectSet.parse_table({"joint_viscous": {"hipp": 1.0}}, "robot.toml")
+
+
+def test_runtime_consumers_never_read_an_effect_by_name():
+    """The simulator, model, URDF export, controller, estimators, runtime and drivers ask the
+    effect objects; only the effect library (and the calibration that fits parameters) reads a
+    parameter by its name."""
+    import re
+    from pathlib import Path
+
+    from hopper_rt.core.effects import EFFECTS
+
+    root = Path(__file__).resolve().parents[1]
+    files = [root / "hopper_rt/core/sim.py", root / "hopper_rt/core/model.py",
+             root / "hopper_rt/core/urdf.py", *(root / "hopper_rt/control").glob("*.py"),
+             *(root / "hopper_rt/runtime").glob("*.py"), *(root / "hopper_rt/bringup").glob("*.py"),
+             *(root / "drivers").glob("*.py")]
+    # the fault injector's "delay" is a fault kind (late frames), not the effect
+    files = [f for f in files if f.name not in ("faults.py", "fault_matrix.py")]
+    names = "|".join(EFFECTS)
+    pattern = re.compile(rf"""\.values\[|["']({names})["']""")
+    offenders = [f"{f.relative_to(root)}:{i}: {line.strip()}" for f in files
+                 for i, line in enumerate(f.read_text().splitlines(), 1) if pattern.search(line)]
+    assert not offenders, "\n".join(offenders)

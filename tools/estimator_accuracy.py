@@ -27,7 +27,7 @@ from hopper_rt.robots import load_robot
 
 def measure(rail_friction: float, seconds: float = 20.0, seed: int = 0) -> dict[str, float]:
     rf = load_robot("ghent")
-    robot = rf.robot.with_effects({**rf.robot.effects, "rail_viscous": {"b": rail_friction}})
+    robot = rf.robot.with_effects({**rf.robot.effects.to_table(), "rail_viscous": {"b": rail_friction}})
     sim = Simulator(robot, SimOptions(actuator_limits="torque", seed=seed,
                                       noise=SensorNoise.realistic()))
     # the estimators and controller know only the nominal model (0.5 N s/m)

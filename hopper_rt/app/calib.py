@@ -155,7 +155,7 @@ def cmd_rail_friction(args: argparse.Namespace) -> int:
     res = {"thesis_power_balance_n_s_m": round(base["thesis_power_balance"], 4),
            "thesis_power_balance_median_n_s_m": round(base["thesis_power_balance_median"], 4),
            "identified_n_s_m": None if ident is None else round(ident, 4),
-           "model_n_s_m": rf.robot.effects.get("rail_viscous", {}).get("b", 0.0)}
+           "model_n_s_m": rf.robot.effects.viscous_damping()[0]}
     text = "\n".join([
         f"hopper rail-friction: {args.logs[0]}",
         f"  thesis power balance (6.1.4) mean   {res['thesis_power_balance_n_s_m']} N s/m"

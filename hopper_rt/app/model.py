@@ -28,12 +28,11 @@ def cmd_model_export_urdf(args: argparse.Namespace) -> int:
 
 def cmd_model_show(args: argparse.Namespace) -> int:
     """hopper model show: the loaded model, its effects and derived figures."""
-    from hopper_rt.core.effects import make_effects
     from hopper_rt.core.model import HopperModel
 
     rf = load_robot_args(args)
     m = HopperModel(rf.robot)
-    effects = {e.name: e.values for e in make_effects(rf.robot.effects)}
+    effects = {e.name: e.values for e in rf.robot.effects}
     out = {"robot": rf.robot.name, "file": rf.path, "total_mass_kg": m.total_mass_kg,
            "leg_length_m": rf.robot.leg_length_m, "effects": effects,
            "joints": ["rail", "hip", "knee"]}

@@ -43,7 +43,7 @@ class LeverPlant:
                 up = robot.upper_leg
                 mass, com, izz = 0.5 * up.mass_kg, up.com_from_joint_m, 0.5 * up.inertia_com_kg_m2
                 arm[j] = robot.actuator.inertia_kg_m2
-                fric[j] = robot.effects.get("joint_viscous", {}).get("hip", 5.0)
+                fric[j] = robot.effects.viscous_damping()[1]
             else:
                 mass, com, izz = DUMMY_LEVER
                 arm[j] = DUMMY_ROTOR_KG_M2

@@ -128,14 +128,7 @@ class Controller:
         self._v3 = np.zeros(3)
         self.tau_limit_nm = model.robot.actuator.clutch_slip_torque_nm
         self.i_act = model.robot.actuator.inertia_kg_m2
-        from hopper_rt.core.effects import make_effects
-        rail = hip = knee = 0.0
-        for e in make_effects(model.robot.effects):
-            if e.name == "joint_viscous":
-                hip, knee = float(e.values["hip"]), float(e.values["knee"])
-            elif e.name == "rail_viscous":
-                rail = float(e.values["b"])
-        self.viscous = (rail, hip, knee)
+        self.viscous = model.robot.effects.viscous_damping()
         """Viscous friction of rail, hip and knee [N s/m, N m s/rad] (in the stance dynamics)."""
         self._Jx = self._Jy = [0.0, 0.0, 0.0]
 

@@ -71,8 +71,7 @@ class KalmanHeightEstimator(HeightEstimator):
         self.g = model.gravity
         self.mass_kg = model.total_mass_kg
         if beta0_1_s is None:
-            b = model.robot.effects.get("rail_viscous", {}).get("b", 0.0)
-            beta0_1_s = b / model.total_mass_kg
+            beta0_1_s = model.robot.effects.viscous_damping()[0] / model.total_mass_kg
         self.beta0 = beta0_1_s
         self.sigma_beta0 = 2.0 / model.total_mass_kg  # +-2 N s/m before the first landing
         self.kf = _RailEKF(self.g)

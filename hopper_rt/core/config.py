@@ -10,6 +10,9 @@ Field metadata understood here:
 - ``min`` / ``max``: inclusive bounds; ``gt`` / ``lt``: exclusive bounds;
 - ``choices``: the allowed strings;
 - ``unit``: documentation only (shown in error messages).
+
+A field whose type has a ``parse_table(value, path, key)`` classmethod and a ``to_table()``
+method (the effect set) parses and writes its own table.
 """
 
 from __future__ import annotations
@@ -59,6 +62,8 @@ def _check_number(value: Any, path: str, key: str, meta: dict[str, Any]) -> floa
 
 def _convert(tp: Any, value: Any, path: str, key: str, meta: dict[str, Any]) -> Any:
     origin = typing.get_origin(tp)
+    if isinstance(tp, type) and hasattr(tp, "parse_table"):  # a type that parses its own table
+        return tp.parse_table(value, path, key)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise ModelFileError(path, key, f"expected a table, got {value!r}")
@@ -142,6 +147,8 @@ def to_table(obj: Any) -> Any:
     if dataclasses.is_dataclass(obj):
         return {f.name: to_table(getattr(obj, f.name)) for f in dataclasses.fields(obj)
                 if getattr(obj, f.name) is not None}
+    if hasattr(obj, "parse_table"):
+        return obj.to_table()
     if isinstance(obj, tuple):
         return [to_table(v) for v in obj]
     if isinstance(obj, dict):

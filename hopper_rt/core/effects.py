@@ -27,8 +27,9 @@ from __future__ import annotations
 
 import math
 from abc import ABC
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
 
@@ -38,6 +39,7 @@ __all__ = [
     "Param",
     "Samples",
     "Effect",
+    "EffectSet",
     "EFFECTS",
     "make_effect",
     "make_effects",
@@ -164,6 +166,39 @@ class Effect(ABC):
         """The parameter-free part ``c`` of an affine effect (N, 3)."""
         return np.zeros_like(s.q)
 
+    # --- what the simulator, controller, estimator and URDF export ask of an effect -----------
+    # Each effect answers for itself; the defaults say "this effect does not contribute".
+    def viscous_damping(self) -> tuple[float, float, float]:
+        """Its viscous damping of (rail, hip, knee) [N s/m, N m s/rad, N m s/rad]."""
+        return (0.0, 0.0, 0.0)
+
+    def reflected_inertia(self) -> tuple[float, float, float]:
+        """Its inertia added to the diagonal of the mass matrix (rail, hip, knee) [kg, kg m^2]."""
+        return (0.0, 0.0, 0.0)
+
+    def base_mass_kg(self) -> float:
+        """Mass it adds to the hip base [kg]."""
+        return 0.0
+
+    def delay_s(self) -> float:
+        """Its actuation latency [s]."""
+        return 0.0
+
+    def apply(self, tau: np.ndarray) -> np.ndarray:
+        """The torque (hip, knee) [N m] that reaches the joints, from the commanded one."""
+        return tau
+
+    def measured(self, q: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """Positions (rail, hip, knee) as the sensors report them, from the true ones."""
+        return q
+
+    def __eq__(self, other: object) -> bool:
+        return (type(other) is type(self) and other.values == self.values  # type: ignore[attr-defined]
+                and other.opts == self.opts)  # type: ignore[attr-defined]
+
+    def __hash__(self) -> int:
+        return hash((self.name, tuple(self.values.items())))
+
     def __repr__(self) -> str:
         vals = ", ".join(f"{k}={v:g}" for k, v in self.values.items())
         return f"{self.name}({vals})"
@@ -191,6 +226,9 @@ class JointViscous(Effect):
 
     def regressor(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
         return _joint_columns(-s.v[:, HIP], -s.v[:, KNEE])
+
+    def viscous_damping(self) -> tuple[float, float, float]:
+        return (0.0, self.values["hip"], self.values["knee"])
 
 
 def _coulomb_shape(v: np.ndarray, opts: dict[str, Any]) -> np.ndarray:
@@ -233,6 +271,9 @@ class RailViscous(Effect):
         y[:, RAIL, 0] = -s.v[:, RAIL]
         return y
 
+    def viscous_damping(self) -> tuple[float, float, float]:
+        return (self.values["b"], 0.0, 0.0)
+
 
 class RailCoulomb(Effect):
     """Coulomb friction of the linear rail: ``Q_rail = -f tanh(v_rail / velocity_scale)``."""
@@ -258,6 +299,9 @@ class Armature(Effect):
     def regressor(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
         return _joint_columns(-s.a[:, HIP], -s.a[:, KNEE])
 
+    def reflected_inertia(self) -> tuple[float, float, float]:
+        return (0.0, self.values["hip"], self.values["knee"])
+
 
 class Payload(Effect):
     """Mass added to the hip base (at the hip axis): ``Q_rail = -m (a_rail + g)``."""
@@ -272,6 +316,9 @@ class Payload(Effect):
         y = np.zeros((len(s), 3, 1))
         y[:, RAIL, 0] = -(s.a[:, RAIL] + g)
         return y
+
+    def base_mass_kg(self) -> float:
+        return self.values["mass"]
 
 
 class TorqueScale(Effect):
@@ -303,6 +350,9 @@ class Delay(Effect):
     params = (Param("seconds", "s", 0.0, 0.0, 0.5),)
     linear = False
     needs_history = True
+
+    def delay_s(self) -> float:
+        return self.values["seconds"]
 
     def force(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
         if s.t is None:
@@ -519,7 +569,112 @@ def validate_effects(effects: dict[str, Any], path: str) -> None:
                     f"unknown parameter; '{name}' has {sorted(params) + sorted(cls.options)}")
 
 
-def total_force(effects: list[Effect], s: Samples, model: DynamicsModel | None = None,
+E = TypeVar("E", bound=Effect)
+
+
+class EffectSet:
+    """The effects of one robot, parsed once from its ``[effects.*]`` tables (library order).
+
+    Consumers ask the set (or its effect objects) for what they need, e.g.
+    :meth:`viscous_damping` for the simulator, controller, estimator and URDF export, or
+    ``effects.get(RailViscous)`` for one typed effect; no consumer reads a parameter by name.
+    Immutable: :meth:`replaced` and :meth:`without` return new sets.
+    """
+
+    __slots__ = ("_effects",)
+
+    def __init__(self, effects: Iterable[Effect] = ()) -> None:
+        by_name = {e.name: e for e in effects}
+        self._effects: tuple[Effect, ...] = tuple(by_name[n] for n in EFFECTS if n in by_name)
+
+    @classmethod
+    def parse_table(cls, table: dict[str, Any], path: str = "<in memory>",
+                    key: str = "effects") -> EffectSet:
+        """The set from a robot file's ``effects`` table, validated.
+
+        Raises:
+            ModelFileError: unknown effect, parameter or option, wrong type, value out of range.
+        """
+        if isinstance(table, EffectSet):
+            return table
+        if not isinstance(table, dict):
+            raise ModelFileError(path, key, f"expected a table of effects, got {table!r}")
+        validate_effects(table, path)
+        return cls(make_effect(name, dict(t)) for name, t in table.items())
+
+    def get(self, kind: type[E]) -> E | None:
+        """The effect of class ``kind``, or None."""
+        for e in self._effects:
+            if type(e) is kind:
+                return e
+        return None
+
+    def of_kind(self, kind: str) -> list[Effect]:
+        """The effects of one kind (``force``, ``inertial``, ``actuation``, ``sensing``)."""
+        return [e for e in self._effects if e.kind == kind]
+
+    def replaced(self, *effects: Effect) -> EffectSet:
+        """A set with ``effects`` added, replacing any of the same class."""
+        names = {e.name for e in effects}
+        return EffectSet([e for e in self._effects if e.name not in names] + list(effects))
+
+    def without(self, *kinds: type[Effect]) -> EffectSet:
+        """A set without the effects of the classes ``kinds``."""
+        return EffectSet(e for e in self._effects if type(e) not in kinds)
+
+    def viscous_damping(self) -> tuple[float, float, float]:
+        """Total viscous damping of (rail, hip, knee) [N s/m, N m s/rad, N m s/rad]."""
+        return _sum3(e.viscous_damping() for e in self._effects)
+
+    def reflected_inertia(self) -> tuple[float, float, float]:
+        """Total inertia on the mass matrix's diagonal (rail, hip, knee) [kg, kg m^2]."""
+        return _sum3(e.reflected_inertia() for e in self._effects)
+
+    def base_mass_kg(self) -> float:
+        """Total mass added to the hip base [kg]."""
+        return float(sum(e.base_mass_kg() for e in self._effects))
+
+    def delay_s(self) -> float:
+        """Total actuation latency [s]."""
+        return float(sum(e.delay_s() for e in self._effects))
+
+    def to_table(self) -> dict[str, dict[str, Any]]:
+        """The ``effects`` tables of a robot file."""
+        return {e.name: e.to_table() for e in self._effects}
+
+    def names(self) -> list[str]:
+        """The effects' library names, in library order."""
+        return [e.name for e in self._effects]
+
+    def __iter__(self) -> Iterator[Effect]:
+        return iter(self._effects)
+
+    def __len__(self) -> int:
+        return len(self._effects)
+
+    def __bool__(self) -> bool:
+        return bool(self._effects)
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, dict):
+            other = EffectSet.parse_table(other)
+        return isinstance(other, EffectSet) and self._effects == other._effects
+
+    def __hash__(self) -> int:
+        return hash(self._effects)
+
+    def __repr__(self) -> str:
+        return f"EffectSet({', '.join(map(repr, self._effects))})"
+
+
+def _sum3(items: Iterable[tuple[float, float, float]]) -> tuple[float, float, float]:
+    r = h = k = 0.0
+    for a, b, c in items:
+        r, h, k = r + a, h + b, k + c
+    return (float(r), float(h), float(k))
+
+
+def total_force(effects: Iterable[Effect], s: Samples, model: DynamicsModel | None = None,
                 kinds: tuple[str, ...] = ("force", "inertial", "actuation", "sensing")
                 ) -> np.ndarray:
     """Sum of the generalized forces of ``effects`` whose kind is in ``kinds`` (N, 3)."""

@@ -15,7 +15,6 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from hopper_rt.core.effects import make_effects
 from hopper_rt.core.robot import RobotConfig
 
 __all__ = ["HopperModel", "RAIL", "HIP", "KNEE"]
@@ -52,15 +51,11 @@ class HopperModel:
     def __init__(self, robot: RobotConfig, *, inertial_effects: bool = True,
                  extra_payload_kg: float = 0.0) -> None:
         self.robot = robot
-        effects = {e.name: e for e in make_effects(robot.effects)}
         payload = extra_payload_kg
         armature = np.zeros(3)
         if inertial_effects:
-            if "payload" in effects:
-                payload += effects["payload"].values["mass"]
-            if "armature" in effects:
-                armature[HIP] = effects["armature"].values["hip"]
-                armature[KNEE] = effects["armature"].values["knee"]
+            payload += robot.effects.base_mass_kg()
+            armature[:] = robot.effects.reflected_inertia()
         self.payload_kg = payload
         self.gravity = robot.gravity_m_s2
         self.upper_length_m = robot.geometry.upper_length_m

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from hopper_rt.core.config import field
+from hopper_rt.core.effects import EffectSet
 
 __all__ = [
     "Geometry",
@@ -135,7 +136,7 @@ class RobotConfig:
     actuator: Actuator
     contact: Contact
     joint_limits: JointLimits
-    effects: dict[str, dict[str, Any]] = field(default_factory=dict)
+    effects: EffectSet = field(default_factory=EffectSet)
     calibration: Calibration = field(default_factory=Calibration)
     description: str = ""
     gravity_m_s2: float = field(9.81, unit="m/s^2", gt=0.0, max=20.0)
@@ -150,9 +151,6 @@ class RobotConfig:
         """Fully stretched leg length [m]."""
         return self.geometry.upper_length_m + self.geometry.lower_length_m
 
-    def with_effects(self, effects: dict[str, dict[str, Any]]) -> RobotConfig:
-        """A copy with another effect set (validated)."""
-        from hopper_rt.core.effects import validate_effects
-
-        validate_effects(effects, "<in memory>")
-        return dataclasses.replace(self, effects={k: dict(v) for k, v in effects.items()})
+    def with_effects(self, effects: EffectSet | dict[str, dict[str, Any]]) -> RobotConfig:
+        """A copy with another effect set (a table is validated)."""
+        return dataclasses.replace(self, effects=EffectSet.parse_table(effects))

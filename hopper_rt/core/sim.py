@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from hopper_rt.core.effects import Effect, Samples, make_effects
+from hopper_rt.core.effects import EffectSet, RailViscous, Samples
 from hopper_rt.core.errors import SimulationError
 from hopper_rt.core.model import HIP, KNEE, RAIL, HopperModel
 from hopper_rt.core.robot import RobotConfig
@@ -170,28 +170,20 @@ class Simulator:
     def __init__(self, robot: RobotConfig, options: SimOptions | None = None) -> None:
         self.options = options or SimOptions()
         opts = self.options
-        effects_table = {k: dict(v) for k, v in robot.effects.items()}
-        if opts.rail_friction_n_s_m is not None:
-            effects_table["rail_viscous"] = {"b": float(opts.rail_friction_n_s_m)}
+        effects = robot.effects
+        if opts.rail_friction_n_s_m is not None:  # the plant's only: a model error
+            effects = effects.replaced(RailViscous({"b": float(opts.rail_friction_n_s_m)}))
         self.robot = robot
         self.model = HopperModel(robot, extra_payload_kg=opts.extra_payload_kg)
-        self.effects: list[Effect] = make_effects(effects_table)
-        self._force_effects = [e for e in self.effects if e.kind == "force"]
-        self._sensing = [e for e in self.effects if e.kind == "sensing"]
-        self._scale = next((e for e in self.effects if e.name == "torque_scale"), None)
-        self._saturation = next((e for e in self.effects if e.name == "torque_saturation"), None)
-        delay = next((e for e in self.effects if e.name == "delay"), None)
-        self.delay_s = delay.values["seconds"] if delay is not None else 0.0
-        self._viscous = np.zeros(3)
-        for e in self._force_effects:
-            if e.name == "joint_viscous":
-                self._viscous[HIP] += e.values["hip"]
-                self._viscous[KNEE] += e.values["knee"]
-            elif e.name == "rail_viscous":
-                self._viscous[RAIL] += e.values["b"]
-        self._viscous_f = tuple(float(b) for b in self._viscous)
-        self._other_forces = [e for e in self._force_effects
-                              if e.name not in ("joint_viscous", "rail_viscous")]
+        self.effects: EffectSet = effects
+        self._sensing = effects.of_kind("sensing")
+        # actuation in library order: torque scale, then delay (its own buffer), then the clutch
+        self._actuation = [e for e in effects.of_kind("actuation") if e.delay_s() == 0.0]
+        self.delay_s = effects.delay_s()
+        # viscous friction is integrated in closed form (fast path); other forces as effects
+        self._viscous_f = effects.viscous_damping()
+        self._other_forces = [e for e in effects.of_kind("force")
+                              if e.viscous_damping() == (0.0, 0.0, 0.0)]
         self.ground = opts.ground or robot.contact.ground
         c = robot.contact
         self.mu = c.friction_coefficient
@@ -297,10 +289,8 @@ class Simulator:
     def _actuate(self, tau_cmd: np.ndarray) -> np.ndarray:
         """The torque path: delay -> torque scale -> clutch saturation -> actuator limits."""
         tau = self._delayed_command(tau_cmd)
-        if self._scale is not None:
-            tau = self._scale.apply(tau)
-        if self._saturation is not None:
-            tau = self._saturation.apply(tau)
+        for e in self._actuation:
+            tau = e.apply(tau)
         limits = self.options.actuator_limits
         out = [float(tau[0]), float(tau[1])]
         slipping = False

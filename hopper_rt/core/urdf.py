@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 from xml.sax.saxutils import escape
 
-from hopper_rt.core.effects import make_effects
 from hopper_rt.core.robot import RobotConfig
 
 __all__ = ["to_urdf"]
@@ -34,15 +33,9 @@ def _visual(length: float, radius: float = 0.02) -> str:
 
 def to_urdf(robot: RobotConfig) -> str:
     """The URDF text of ``robot`` (its inertial parameters, limits and viscous frictions)."""
-    effects = {e.name: e for e in make_effects(robot.effects)}
-    damping = {"rail": 0.0, "hip": 0.0, "knee": 0.0}
-    if "rail_viscous" in effects:
-        damping["rail"] = effects["rail_viscous"].values["b"]
-    if "joint_viscous" in effects:
-        damping["hip"] = effects["joint_viscous"].values["hip"]
-        damping["knee"] = effects["joint_viscous"].values["knee"]
-    armature = effects["armature"].values if "armature" in effects else {"hip": 0.0, "knee": 0.0}
-    payload = effects["payload"].values["mass"] if "payload" in effects else 0.0
+    damping = dict(zip(("rail", "hip", "knee"), robot.effects.viscous_damping(), strict=True))
+    armature = dict(zip(("rail", "hip", "knee"), robot.effects.reflected_inertia(), strict=True))
+    payload = robot.effects.base_mass_kg()
     lu, ll = robot.geometry.upper_length_m, robot.geometry.lower_length_m
     act = robot.actuator
     speed = act.speed_limit_rpm * 2 * math.pi / 60

@@ -18,7 +18,6 @@ from typing import Any
 
 from hopper_rt.control.config import ControllerConfig
 from hopper_rt.core.config import from_table
-from hopper_rt.core.effects import validate_effects
 from hopper_rt.core.errors import ModelFileError
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.safety.config import SafetyConfig
@@ -77,7 +76,6 @@ def parse_robot(text: str, where: str) -> RobotFile:
 
     robot_table, controller_table, safety_table = _split_sections(data)
     robot = from_table(RobotConfig, robot_table, where)
-    validate_effects(robot.effects, where)
     controller = from_table(ControllerConfig, controller_table, where, "controller")
     safety = from_table(SafetyConfig, safety_table, where, "safety")
     return RobotFile(robot=robot, controller=controller, path=where, text=text, safety=safety)

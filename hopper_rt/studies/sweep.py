@@ -145,10 +145,7 @@ def _apply(robot_file: Any, params: dict[str, Any]) -> tuple[Any, Any, dict[str,
         # the trampoline controller knows the ground it jumps on
         tr["stiffness_n_m"] = rt["contact"]["trampoline_stiffness_n_m"]
         tr["height_m"] = rt["contact"]["trampoline_height_m"]
-    robot = from_table(RobotConfig, rt, f"<sweep point {params}>")
-    from hopper_rt.core.effects import validate_effects
-
-    validate_effects(robot.effects, f"<sweep point {params}>")
+    robot = from_table(RobotConfig, rt, f"<sweep point {params}>")  # validates the effects
     ctl = from_table(ControllerConfig, ct, f"<sweep point {params}>", "controller")
     return robot, ctl, opts
 
