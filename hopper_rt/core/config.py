@@ -64,7 +64,7 @@ def _convert(tp: Any, value: Any, path: str, key: str, meta: dict[str, Any]) -> 
     origin = typing.get_origin(tp)
     if isinstance(tp, type) and hasattr(tp, "parse_table"):  # a type that parses its own table
         return tp.parse_table(value, path, key)
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise ModelFileError(path, key, f"expected a table, got {value!r}")
         return from_table(tp, value, path, key)
@@ -97,10 +97,10 @@ def _convert(tp: Any, value: Any, path: str, key: str, meta: dict[str, Any]) -> 
         return tuple(_convert(a, v, path, f"{key}[{i}]", meta)
                      for i, (a, v) in enumerate(zip(args, value, strict=True)))
     if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        members = [a for a in typing.get_args(tp) if a is not type(None)]
         if value is None:
             return None
-        return _convert(args[0], value, path, key, meta)
+        return _convert(members[0], value, path, key, meta)
     if origin is dict or tp is dict:
         if not isinstance(value, dict):
             raise ModelFileError(path, key, f"expected a table, got {value!r}")

@@ -193,8 +193,8 @@ class Effect(ABC):
         return q
 
     def __eq__(self, other: object) -> bool:
-        return (type(other) is type(self) and other.values == self.values  # type: ignore[attr-defined]
-                and other.opts == self.opts)  # type: ignore[attr-defined]
+        return (isinstance(other, Effect) and type(other) is type(self)
+                and other.values == self.values and other.opts == self.opts)
 
     def __hash__(self) -> int:
         return hash((self.name, tuple(self.values.items())))
@@ -588,7 +588,7 @@ class EffectSet:
         self._effects: tuple[Effect, ...] = tuple(by_name[n] for n in EFFECTS if n in by_name)
 
     @classmethod
-    def parse_table(cls, table: dict[str, Any], path: str = "<in memory>",
+    def parse_table(cls, table: EffectSet | dict[str, Any], path: str = "<in memory>",
                     key: str = "effects") -> EffectSet:
         """The set from a robot file's ``effects`` table, validated.
 
