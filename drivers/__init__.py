@@ -1,7 +1,8 @@
 """Drivers: the transports between the runtime and a rig, chosen by name, imported lazily.
 
 ``open_driver("sim", ...)`` imports only the simulated rig; ``pyads`` is imported only when the
-ADS driver is used, ``can``/``moteus`` only for the CAN driver.
+ADS driver is used, ``can``/``moteus`` only for the CAN driver, ``mujoco`` only for the MuJoCo
+rig.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ DRIVERS: dict[str, tuple[str, str]] = {
     "ads": ("hopper_rt.drivers.ads", "AdsDriver"),
     "can": ("hopper_rt.drivers.can", "CanDriver"),
     "can-replay": ("hopper_rt.drivers.can_replay", "CanReplayDriver"),
+    "mujoco": ("hopper_rt.drivers.mujoco", "MujocoDriver"),
 }
 """Driver name -> (module, class)."""
 

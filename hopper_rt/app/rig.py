@@ -14,6 +14,7 @@ import numpy as np
 
 from hopper_rt.control.controller import Controller, Phase
 from hopper_rt.core.model import HopperModel
+from hopper_rt.drivers.mujoco import add_args as add_mujoco_args
 from hopper_rt.logs.store import LogWriter
 from hopper_rt.runtime.bench import (
     BENCH_ROUNDS,
@@ -47,6 +48,12 @@ def _make_driver(args: argparse.Namespace, rf: Any) -> tuple[Any, Any]:
                           start_angle_rad=rf.controller.touchdown.start_angle_rad)
         sim = drv.sim
         return drv, (lambda: (float(sim.q[0]), float(sim.v[0])))
+    if args.driver == "mujoco":
+        from hopper_rt.drivers.mujoco import kwargs_from_args
+
+        drv = open_driver("mujoco", **kwargs_from_args(
+            args, rf.robot, rf.controller.touchdown.start_angle_rad))
+        return drv, (lambda: (float(drv.truth()[0][0]), float(drv.truth()[1][0])))
     if args.driver == "replay":
         if not args.log:
             raise SystemExit("hopper run --driver replay needs --log LOG")
@@ -475,7 +482,7 @@ def add_commands(sub: Any) -> None:
 
     r = sub.add_parser("run", help="the 1 kHz runtime on a driver (default: the simulated rig)")
     add_robot_args(r)
-    r.add_argument("--driver", choices=("sim", "ads", "can", "replay"), default="sim")
+    r.add_argument("--driver", choices=("sim", "ads", "can", "replay", "mujoco"), default="sim")
     r.add_argument("--target", type=float, default=None, metavar="M", help="apex height [m]")
     r.add_argument("--duration", type=float, default=5.0, metavar="S")
     r.add_argument("--period", type=float, default=1e-3, metavar="S", help="control period")
@@ -494,6 +501,7 @@ def add_commands(sub: Any) -> None:
                         "hopper log export LOG --to csv makes it later")
     r.add_argument("--log", default=None, help="(replay) the log to feed")
     add_driver_args(r)
+    add_mujoco_args(r)
     r.add_argument("--sim-servos", action="store_true",
                    help="(can) simulated moteus servos on the bus (use --can-interface virtual)")
     r.add_argument("--sim-plc", action="store_true",

@@ -39,27 +39,13 @@ from hopper_rt.core.effects import Effect, Samples, make_effects
 from hopper_rt.core.errors import SimulationError
 from hopper_rt.core.model import HIP, KNEE, RAIL, HopperModel
 from hopper_rt.core.robot import RobotConfig
+from hopper_rt.core.sensors import SensorNoise
 from hopper_rt.core.types import Measurement
 
 __all__ = ["SensorNoise", "SimOptions", "SimEvent", "Simulator", "MODES"]
 
 FLIGHT, STICK, SLIDE, TRAMP, CLAMPED = "flight", "stick", "slide", "trampoline", "clamped"
 MODES = (FLIGHT, STICK, SLIDE, TRAMP, CLAMPED)
-
-
-@dataclass(frozen=True)
-class SensorNoise:
-    """Sensor imperfections of the simulated rig (all zero: perfect sensors)."""
-
-    encoder_resolution_rad: float = 0.0
-    velocity_std_rad_s: float = 0.0
-    torque_std_nm: float = 0.0
-
-    @classmethod
-    def realistic(cls, gear_ratio: float = 19.0) -> SensorNoise:
-        """A 14-bit motor-side encoder behind the gear, drive velocity and current noise."""
-        return cls(encoder_resolution_rad=2 * math.pi / (2**14 * gear_ratio),
-                   velocity_std_rad_s=0.01, torque_std_nm=0.5)
 
 
 @dataclass(frozen=True)
@@ -691,16 +677,7 @@ class Simulator:
         q = self.q.copy()
         for e in self._sensing:
             q = e.measured(q, tau_cmd)
-        qj = q[1:]
-        if noise.encoder_resolution_rad > 0.0:
-            r = noise.encoder_resolution_rad
-            qj = np.round(qj / r) * r
-        dq = self.v[1:].copy()
-        tau = np.asarray(tau_cmd, dtype=float).copy()
-        if noise.velocity_std_rad_s > 0.0:
-            dq += self._rng.normal(0.0, noise.velocity_std_rad_s, 2)
-        if noise.torque_std_nm > 0.0:
-            tau += self._rng.normal(0.0, noise.torque_std_nm, 2)
+        qj, dq, tau = noise.apply(q[1:], self.v[1:], tau_cmd, self._rng)
         self.tau_reported = tau
         meas.t_s = self.t
         meas.seq = self.seq
