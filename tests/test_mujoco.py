@@ -21,9 +21,7 @@ PERFECT = SensorNoise()
 
 
 def _viscous(robot):
-    v = robot.effects.get("joint_viscous", {})
-    return np.array([robot.effects.get("rail_viscous", {}).get("b", 0.0),
-                     v.get("hip", 0.0), v.get("knee", 0.0)])
+    return np.array(robot.effects.viscous_damping())
 
 
 @pytest.mark.parametrize("clamped", [True, False])
@@ -204,7 +202,7 @@ def test_driver_effects_act_on_the_torque_and_the_measurements(ghent):
     """torque_scale on the torque path, encoder_offset on the measurement (MuJoCo has neither)."""
     q0 = np.array([1.5, 0.0, 0.0])
     plain = MujocoDriver(ghent.robot, clamped=True, start_q=q0, noise=PERFECT).open()
-    effects = {**ghent.robot.effects, "torque_scale": {"hip": 1.0, "knee": 0.5},
+    effects = {**ghent.robot.effects.to_table(), "torque_scale": {"hip": 1.0, "knee": 0.5},
                "encoder_offset": {"hip": 0.01, "knee": 0.0}}
     scaled = MujocoDriver(ghent.robot.with_effects(effects), clamped=True, start_q=q0,
                           noise=PERFECT).open()

@@ -527,8 +527,10 @@ def make_effect(name: str, table: dict[str, Any]) -> Effect:
     return cls(values, **opts)
 
 
-def make_effects(effects: dict[str, dict[str, Any]]) -> list[Effect]:
-    """The effect objects of a robot's ``effects`` table, in library order."""
+def make_effects(effects: EffectSet | dict[str, dict[str, Any]]) -> list[Effect]:
+    """The effect objects of an ``effects`` table (or of a parsed set), in library order."""
+    if isinstance(effects, EffectSet):
+        return list(effects)
     return [make_effect(name, effects[name]) for name in EFFECTS if name in effects]
 
 
