@@ -82,10 +82,10 @@ def rail_friction(segment: Any, model: HopperModel, c_act: dict[str, float] | No
     Args:
         segment: a stance segment (:func:`hopper_rt.calib.data.prepare`).
         model: the model the segment was prepared for.
-        c_act: joint viscous friction per joint [N m s/rad]; default the robot file's
-            ``joint_viscous`` (the thesis: 5).
-        i_act: actuator inertia per joint [kg m^2]; default the robot file's ``armature`` (the
-            thesis: 0.43).
+        c_act: joint viscous friction per joint [N m s/rad]; default the robot file's (its
+            effects' viscous damping; the thesis: 5).
+        i_act: actuator inertia per joint [kg m^2]; default the robot file's (its effects'
+            reflected inertia, the armature; the thesis: 0.43).
         smooth_s: moving-average window of the per-sample estimate [s].
         blocks: contiguous parts of the log for the standard error.
 
@@ -97,8 +97,8 @@ def rail_friction(segment: Any, model: HopperModel, c_act: dict[str, float] | No
 
     """
     effects = model.robot.effects
-    c = c_act or {j: float(effects.get("joint_viscous", {}).get(j, 0.0)) for j in ("hip", "knee")}
-    inertia = i_act or {j: float(effects.get("armature", {}).get(j, 0.0)) for j in ("hip", "knee")}
+    c = c_act or dict(zip(("hip", "knee"), effects.viscous_damping()[1:], strict=True))
+    inertia = i_act or dict(zip(("hip", "knee"), effects.reflected_inertia()[1:], strict=True))
     s = segment.samples
     m_tot = model.total_mass_kg
     g = model.gravity

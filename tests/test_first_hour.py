@@ -74,7 +74,7 @@ def _comments(text):
 
 
 def test_write_model_keeps_comments_and_layout(ghent, tmp_path):
-    effects = {k: dict(v) for k, v in ghent.robot.effects.items()}
+    effects = ghent.robot.effects.to_table()
     effects["joint_viscous"]["hip"] = 5.25
     effects["joint_coulomb"] = {"hip": 2.985, "knee": 6.96}
     del effects["rail_viscous"]
@@ -85,9 +85,10 @@ def test_write_model_keeps_comments_and_layout(ghent, tmp_path):
     assert [c for c in old if "N s/m" not in c] == [c for c in _comments(text)
                                                      if "by a test" not in c]
     rf = load_robot(path=out)
-    assert rf.robot.effects["joint_viscous"]["hip"] == 5.25
-    assert rf.robot.effects["joint_coulomb"] == {"hip": 2.985, "knee": 6.96}
-    assert "rail_viscous" not in rf.robot.effects
+    table = rf.robot.effects.to_table()
+    assert table["joint_viscous"]["hip"] == 5.25
+    assert table["joint_coulomb"]["hip"] == 2.985 and table["joint_coulomb"]["knee"] == 6.96
+    assert "rail_viscous" not in table
     assert rf.controller == ghent.controller and rf.safety == ghent.safety
     # only the effects part differs from the original text
     before, after = ghent.text.splitlines(), text.splitlines()
@@ -169,7 +170,7 @@ def test_power_balance_through_reversals_is_flagged(ghent):
 def test_power_balance_uses_the_robot_file_s_actuator_numbers(ghent):
     # a rig whose actuators have 8 N m s/rad of joint friction: the file says so, and the
     # balance built on it recovers the rail friction; with the thesis's 5 it would not
-    robot = ghent.robot.with_effects({**ghent.robot.effects,
+    robot = ghent.robot.with_effects({**ghent.robot.effects.to_table(),
                                       "joint_viscous": {"hip": 8.0, "knee": 8.0}})
     model = HopperModel(robot)
     seg = _balance_segment(model, 2.28, lambda t: 0.4 + 0.1 * np.sin(t), c_act=(8.0, 8.0))

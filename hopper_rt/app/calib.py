@@ -232,7 +232,7 @@ def cmd_rail_friction(args: argparse.Namespace) -> int:
         "thesis_power_balance_n_s_m": round(base["thesis_power_balance"], 4),
         "thesis_power_balance_median_n_s_m": round(base["thesis_power_balance_median"], 4),
         "identified_n_s_m": None if ident is None else round(ident, 4),
-        "model_n_s_m": rf.robot.effects.get("rail_viscous", {}).get("b", 0.0),
+        "model_n_s_m": rf.robot.effects.viscous_damping()[0],
         "thesis_standard_error_n_s_m": round(base["standard_error"], 4),
         "rail_speed_rms_m_s": round(base["rail_speed_rms"], 4),
         "slow_fraction": round(base["slow_fraction"], 4),
@@ -293,7 +293,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
         from hopper_rt.calib.synth import truth_robot
 
         truth = truth_robot(rf.robot, hidden)
-        res["truth_model"] = str(write_model(rf, truth.effects, args.write_truth,
+        res["truth_model"] = str(write_model(rf, truth.effects.to_table(), args.write_truth,
                                              note=f"the truth of hopper synth ({args.output})"))
     emit(args, res, f"hopper synth: wrote {out}: {args.experiment}, {args.seconds:g} s, hidden "
                     f"effects {hidden or 'none'}, seed {args.seed}"

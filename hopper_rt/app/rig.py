@@ -29,6 +29,12 @@ def _make_driver(args: argparse.Namespace, rf: Any) -> tuple[Any, Any]:
                           start_angle_rad=rf.controller.touchdown.start_angle_rad)
         sim = drv.sim
         return drv, (lambda: (float(sim.q[0]), float(sim.v[0])))
+    if args.driver == "mujoco":
+        from hopper_rt.drivers.mujoco import kwargs_from_args
+
+        drv = open_driver("mujoco", **kwargs_from_args(
+            args, rf.robot, rf.controller.touchdown.start_angle_rad))
+        return drv, (lambda: (float(drv.truth()[0][0]), float(drv.truth()[1][0])))
     if args.driver == "replay":
         if not args.log:
             raise UsageError("hopper run --driver replay needs --log LOG")
@@ -521,6 +527,32 @@ def add_driver_args(p: argparse.ArgumentParser) -> None:
                    help="record the raw frames with can.Logger")
 
 
+def add_mujoco_args(p: argparse.ArgumentParser) -> None:
+    """The MuJoCo driver's options (``hopper run --driver mujoco``; read by
+    :func:`hopper_rt.drivers.mujoco.kwargs_from_args`)."""
+    g = p.add_argument_group("MuJoCo (another engine as the rig, --driver mujoco)")
+    g.add_argument("--mj-time-constant", type=float, default=0.005, metavar="S",
+                   help="contact time constant, MuJoCo solref[0] (default 0.005 s)")
+    g.add_argument("--mj-damping-ratio", type=float, default=1.0,
+                   help="contact damping ratio, solref[1] (default 1)")
+    g.add_argument("--mj-foot-radius", type=float, default=0.01, metavar="M",
+                   help="radius of the sphere foot (default 0.01 m)")
+    g.add_argument("--mj-friction", type=float, default=None,
+                   help="foot friction coefficient (default: the robot file's)")
+    g.add_argument("--mj-timestep", type=float, default=2e-4, metavar="S",
+                   help="MuJoCo time step (default 0.0002 s: 5 sub-steps a period)")
+    g.add_argument("--mj-integrator", choices=("implicitfast", "RK4"), default="implicitfast",
+                   help="MuJoCo's integrator (default implicitfast)")
+    g.add_argument("--mj-clamped", action="store_true",
+                   help="base welded to the world (hanging tests); reports the rail height")
+    g.add_argument("--mj-switch-threshold", type=float, default=20.0, metavar="N",
+                   help="middle switch threshold; the three close at 0.75/1/1.25 times it")
+    g.add_argument("--mj-bounce", type=float, default=0.0, metavar="S",
+                   help="contact-switch bounce after each edge (default 0: none)")
+    g.add_argument("--mj-no-noise", action="store_true", help="perfect sensors")
+    g.add_argument("--mj-seed", type=int, default=0, help="seed of the noise and bounce")
+
+
 def add_wait_arg(p: argparse.ArgumentParser) -> None:
     """How the loop waits for its next deadline."""
     p.add_argument("--wait", choices=("spin", "sleep"), default="spin",
@@ -536,9 +568,10 @@ def add_commands(sub: Any) -> None:
                        description="The fixed-rate runtime on a driver: summary, log and plot "
                                    "in runs/run-<time>/.")
     add_robot_args(r)
-    r.add_argument("--driver", choices=("sim", "ads", "can", "replay"), default="sim",
+    r.add_argument("--driver", choices=("sim", "ads", "can", "replay", "mujoco"), default="sim",
                    help="sim: the simulated rig (default); ads: Beckhoff PLC; can: moteus or "
-                        "T-Motor servos; replay: a recorded log (--log)")
+                        "T-Motor servos; replay: a recorded log (--log); mujoco: the leg in "
+                        "MuJoCo, another engine as the rig")
     r.add_argument("--target", type=float, default=None, metavar="M",
                    help="apex height [m] (default: the robot file's)")
     r.add_argument("--duration", type=float, default=5.0, metavar="S",
@@ -560,6 +593,7 @@ def add_commands(sub: Any) -> None:
     r.add_argument("--log", default=None, metavar="LOG",
                    help="(replay) the log to feed: a log folder, CSV or CAN traffic (.blf)")
     add_driver_args(r)
+    add_mujoco_args(r)
     r.add_argument("--sim-servos", action="store_true",
                    help="(can) simulated moteus servos on the bus (use --can-interface virtual)")
     r.add_argument("--sim-plc", action="store_true",
