@@ -15,8 +15,10 @@ SCRIPT = ROOT / "tools" / "readme_figures.py"
 def figures():
     spec = importlib.util.spec_from_file_location("readme_figures", SCRIPT)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclasses look their module up
     spec.loader.exec_module(mod)
-    return mod
+    yield mod
+    del sys.modules[spec.name]
 
 
 def test_every_block_of_the_readme_has_a_generator_and_back(figures):
