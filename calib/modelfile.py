@@ -23,14 +23,14 @@ __all__ = ["write_model", "replace_table", "copy_model", "effects_toml"]
 
 
 def _value(v: Any) -> Any:
-    """A TOML value: floats rounded to 9 decimals (inf stays inf)."""
+    """Round a float to 9 decimals for the file (inf stays inf); other values pass."""
     if isinstance(v, float) and math.isfinite(v):
         return round(v, 9)
     return v
 
 
 def effects_toml(effects: dict[str, dict[str, Any]]) -> str:
-    """The ``[effects.*]`` tables as TOML text."""
+    """Render the ``[effects.*]`` tables as TOML text."""
     doc = tomlkit.document()
     eff = tomlkit.table(is_super_table=True)
     for name, table in effects.items():
@@ -68,8 +68,10 @@ def _comment_header(table: Table, text: str) -> None:
 
 
 def _trailing_comments(table: Table) -> list[tuple[Any, Any]]:
-    """Pop the comments and blank lines that end ``table``'s body: in the file they sit above
-    the next table, and belong to it."""
+    """Pop the comments and blank lines that end ``table``'s body.
+
+    In the file they sit above the next table, and belong to it.
+    """
     body = table.value.body
     tail: list[tuple[Any, Any]] = []
     while body and body[-1][0] is None and isinstance(body[-1][1], (Comment, Whitespace)):

@@ -302,8 +302,10 @@ class MujocoDriver(Driver):
 
 def kwargs_from_args(args: argparse.Namespace, robot: RobotConfig,
                      start_angle_rad: float) -> dict[str, Any]:
-    """Build the :class:`MujocoDriver` keyword arguments from the ``--mj-*`` options
-    (:func:`hopper_rt.app.rig.add_mujoco_args` defines them, without importing this module)."""
+    """Build the :class:`MujocoDriver` keyword arguments from the ``--mj-*`` options.
+
+    :func:`hopper_rt.app.rig.add_mujoco_args` defines them, without importing this module.
+    """
     contact = MujocoContact(time_constant_s=args.mj_time_constant,
                             damping_ratio=args.mj_damping_ratio,
                             foot_radius_m=args.mj_foot_radius, friction=args.mj_friction)

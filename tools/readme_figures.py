@@ -46,6 +46,7 @@ class Figure:
             the generator adds ``--json``.
         render: JSON results (one per command, in order) -> the block's Markdown.
         minutes: rough cost on a 2-core machine.
+
     """
 
     name: str
@@ -69,7 +70,7 @@ def run_command(command: str, cwd: Path) -> Any:
 
 # --- rendering ---------------------------------------------------------------------------------
 def table(header: list[str], rows: list[list[Any]]) -> str:
-    """A Markdown table (every row as many cells as the header)."""
+    """Render a Markdown table (every row as many cells as the header)."""
     for row in rows:
         if len(row) != len(header):
             raise ValueError(f"row {row} has {len(row)} cells, the header {len(header)}")
@@ -79,7 +80,7 @@ def table(header: list[str], rows: list[list[Any]]) -> str:
 
 
 def commands_line(commands: tuple[str, ...]) -> str:
-    """The commands a block comes from, as the README shows them."""
+    """Say which commands a block comes from, as the README shows them."""
     return "From " + ", ".join(f"`{c}`" for c in commands) + ":\n\n"
 
 
@@ -94,7 +95,7 @@ MODEL_COMMANDS = ("hopper model show --robot ghent", "hopper model show --robot 
 
 
 def render_model(res: list[Any]) -> str:
-    """The built-in robots: mass, leg length, effects."""
+    """Render the built-in robots: mass, leg length, effects."""
     rows = [[f"`{r['robot']}`", f"{r['total_mass_kg']:.2f} kg", f"{r['leg_length_m']:.3f} m",
              ", ".join(r["effects"]) or "none"] for r in res]
     return commands_line(MODEL_COMMANDS) + table(
@@ -109,7 +110,7 @@ SIM_COMMANDS = ("hopper sim --target 1.5",
 
 
 def render_sim(res: list[Any]) -> str:
-    """Continuous jumping on the nominal model."""
+    """Render continuous jumping on the nominal models."""
     rows = []
     for cmd, r in zip(SIM_COMMANDS, res, strict=True):
         rows.append([f"`{cmd.removeprefix('hopper sim ')}`", r["jumps"],
@@ -125,7 +126,7 @@ STIFFNESS_COMMANDS = ("hopper experiment stiffness --actuator-limits all",)
 
 
 def render_stiffness(res: list[Any]) -> str:
-    """Table 5.2: the softest stiffness that completes the impedance step, by added mass."""
+    """Render Table 5.2: the softest stiffness that completes the impedance step."""
     r = res[0]
     thesis = {row[0]: row for row in r["thesis"]["rows"]}
     rows = []
@@ -148,7 +149,7 @@ FRICTION_B = (0.0, 0.5, 1.5, 2.28)
 
 
 def render_friction(res: list[Any]) -> str:
-    """Fig. 5.7: the maximum repeated apex against rail friction."""
+    """Render Fig. 5.7: the maximum repeated apex against rail friction."""
     rows = []
     thesis = {0.0: 2.8, 1.5: 1.5, 2.28: 1.28}
     for limits, r in zip(("torque", "all"), res, strict=True):
@@ -168,7 +169,7 @@ DROP_COMMANDS = ("hopper experiment drop", "hopper experiment drop --actuator-li
 
 
 def render_drop(res: list[Any]) -> str:
-    """Table 5.3: the highest drop with a controlled landing and a jump."""
+    """Render Table 5.3: the highest drop with a controlled landing and a jump."""
     def ours(r: dict[str, Any]) -> str:
         h = r["max_drop_height"]
         return ("fails from 1 m" if h is None else f"≥ {h:g} m" if h == r["tested_up_to"]
@@ -187,7 +188,7 @@ TRAMPOLINE_COMMANDS = ("hopper experiment trampoline",)
 
 
 def render_trampoline(res: list[Any]) -> str:
-    """Fig. 5.23: the maximum apex on a trampoline against its stiffness."""
+    """Render Fig. 5.23: the maximum apex on a trampoline against its stiffness."""
     r = res[0]
     rows = [[f"{x['stiffness']:.0f}", f"{x['max_apex']:.2f} m" if x["max_apex"] else
              f"fails ({x['slips']} slip)", f"{x['improvement_pct']:+.0f} %" if x["max_apex"]
@@ -213,7 +214,7 @@ CALIB_COMMANDS = (
 
 
 def render_calib(res: list[Any]) -> str:
-    """Workflow 4: the residual before and after the fix, and the noise floor."""
+    """Render workflow 4: the residual before and after the fix, and the noise floor."""
     _, _, nominal, diag, fixed, true = res
     eqs = ("hip", "knee", "stance_power")
     rows = [["residual RMS, nominal model (`compare`)"]
@@ -239,7 +240,7 @@ ESTIMATOR_COMMANDS = ("python tools/estimator_accuracy.py",)
 
 
 def render_estimator(res: list[Any]) -> str:
-    """The Kalman height estimator against the ballistic baseline."""
+    """Render the Kalman height estimator against the ballistic baseline."""
     rows = [[f"{r['rail_friction']:g} N s/m", f"{1e3 * r['ballistic_apex_error_mean_m']:.1f} mm",
              f"{1e3 * r['kalman_apex_error_mean_m']:.1f} mm", f"{r['ratio']:.0f}×",
              f"{r['kalman_rail_friction_n_s_m']:.2f} N s/m"] for r in res[0]]
@@ -262,7 +263,7 @@ FIGURES = {f.name: f for f in (
 
 
 def blocks(text: str) -> dict[str, str]:
-    """The README's generated blocks: name -> body."""
+    """Find the README's generated blocks: name -> body."""
     found: dict[str, str] = {}
     for m in BLOCK.finditer(text):
         if m["name"] in found:

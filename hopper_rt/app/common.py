@@ -17,8 +17,8 @@ from hopper_rt.core.errors import UsageError
 from hopper_rt.core.names import ACTUATOR_LIMITS, ACTUATOR_LIMITS_HELP, DEFAULT_ACTUATOR_LIMITS
 
 __all__ = ["add_robot_args", "add_sim_args", "add_actuator_limits_arg", "add_output_args",
-           "add_json_arg", "load_robot_args", "load_robot_named", "out_folder", "discard_unused_outputs", "run_meta",
-           "emit", "parse_trajectory"]
+           "add_json_arg", "load_robot_args", "load_robot_named", "out_folder",
+           "discard_unused_outputs", "run_meta", "emit", "parse_trajectory"]
 
 _CREATED: list[Path] = []
 """Output folders this process created (:func:`discard_unused_outputs` removes the empty ones
@@ -34,8 +34,10 @@ def add_robot_args(p: argparse.ArgumentParser) -> None:
 
 
 def add_actuator_limits_arg(p: argparse.ArgumentParser, prefix: str = "") -> None:
-    """--actuator-limits all|torque|none, one default for every command (``prefix`` marks the
-    driver the option applies to, e.g. ``(sim) ``)."""
+    """Add --actuator-limits all|torque|none, with the one default of every command.
+
+    ``prefix`` marks the driver the option applies to, e.g. ``(sim) ``.
+    """
     p.add_argument("--actuator-limits", choices=ACTUATOR_LIMITS, default=DEFAULT_ACTUATOR_LIMITS,
                    help=prefix + ACTUATOR_LIMITS_HELP)
 
@@ -73,8 +75,10 @@ def load_robot_args(args: argparse.Namespace) -> Any:
 
 
 def load_robot_named(text: str, option: str) -> Any:
-    """A built-in robot by name (``ghent``) or a robot file by path, for options such as
-    ``--against`` that take either."""
+    """Load a built-in robot by name (``ghent``) or a robot file by path.
+
+    For options such as ``--against`` that take either; ``option`` names it in the error.
+    """
     from hopper_rt.robots import builtin_robots, load_robot
 
     if text in builtin_robots():
@@ -86,8 +90,11 @@ def load_robot_named(text: str, option: str) -> Any:
 
 
 def out_folder(args: argparse.Namespace, prefix: str) -> Path:
-    """The output folder of a command (created; removed again if the command fails before
-    writing into it)."""
+    """Create the output folder of a command.
+
+    It is removed again if the command fails before writing into it
+    (:func:`discard_unused_outputs`).
+    """
     if args.out:
         p = Path(args.out)
     else:
@@ -101,8 +108,10 @@ def out_folder(args: argparse.Namespace, prefix: str) -> Path:
 
 
 def discard_unused_outputs() -> list[Path]:
-    """Remove the output folders this process created that are still empty (a command that
-    failed leaves no empty ``runs/replay-*``); returns the removed ones."""
+    """Remove the output folders this process created that are still empty.
+
+    A command that failed leaves no empty ``runs/replay-*``. Returns the removed folders.
+    """
     removed = []
     for d in reversed(_CREATED):  # innermost first
         try:

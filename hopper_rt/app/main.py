@@ -24,8 +24,10 @@ DESCRIPTION = ("Control runtime, drivers and model-calibration tools for the pla
 
 
 class HopperArgumentParser(argparse.ArgumentParser):
-    """An argument parser whose errors read ``hopper: error: COMMAND: message`` (exit code 2),
-    after the usage of the (sub)command that failed."""
+    """An argument parser whose errors read ``hopper: error: COMMAND: message`` (exit code 2).
+
+    The usage of the (sub)command that failed comes first.
+    """
 
     def error(self, message: str) -> None:  # type: ignore[override]
         """Print the usage and one ``hopper: error:`` line, exit 2."""
@@ -54,7 +56,7 @@ def _all_parsers(parser: argparse.ArgumentParser) -> Iterator[argparse.ArgumentP
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``hopper``."""
+    """Build the argument parser of ``hopper`` (imports nothing heavy)."""
     from hopper_rt.app import calib, model, rig, studies
 
     p = HopperArgumentParser(prog="hopper", description=DESCRIPTION)

@@ -27,6 +27,7 @@ class Progress:
             terminal.
         line_every_s: the least time between two lines when not on a terminal [s].
         clock: monotonic time in seconds (injected by tests).
+
     """
 
     def __init__(self, label: str, enabled: bool = True, *, stream: TextIO | None = None,

@@ -375,7 +375,7 @@ def cmd_log_export(args: argparse.Namespace) -> int:
 
 
 def cmd_plc_sim(args: argparse.Namespace) -> int:
-    """hopper plc-sim: the emulated PLC on 127.0.0.1 until --duration or Ctrl-C."""
+    """Serve the emulated PLC on 127.0.0.1 until --duration or Ctrl-C (``hopper plc-sim``)."""
     from hopper_rt.app.common import emit
     from hopper_rt.drivers.plc_emulator import serve
 
@@ -528,8 +528,10 @@ def add_driver_args(p: argparse.ArgumentParser) -> None:
 
 
 def add_mujoco_args(p: argparse.ArgumentParser) -> None:
-    """The MuJoCo driver's options (``hopper run --driver mujoco``; read by
-    :func:`hopper_rt.drivers.mujoco.kwargs_from_args`)."""
+    """Add the MuJoCo driver's options (``hopper run --driver mujoco``).
+
+    :func:`hopper_rt.drivers.mujoco.kwargs_from_args` reads them.
+    """
     g = p.add_argument_group("MuJoCo (another engine as the rig, --driver mujoco)")
     g.add_argument("--mj-time-constant", type=float, default=0.005, metavar="S",
                    help="contact time constant, MuJoCo solref[0] (default 0.005 s)")

@@ -88,7 +88,8 @@ def write_mcap(target: str | Path, columns: dict[str, np.ndarray], meta: dict[st
     try:
         from mcap.writer import Writer
     except ModuleNotFoundError as err:
-        raise MissingDependencyError("MCAP export needs the mcap package: pip install mcap") from err
+        raise MissingDependencyError("MCAP export needs the mcap package: pip install mcap"
+                                     ) from err
     target = Path(target)
     t = np.asarray(columns["t"], dtype=float)
     # integer nanoseconds: an epoch time in float64 would round to 256 ns

@@ -51,8 +51,8 @@ def import_scope(path: str | Path, out: str | Path, mapping: dict[str, str] | No
     try:
         import pytcs
     except ModuleNotFoundError as err:
-        raise MissingDependencyError("TwinCAT Scope import needs pytcs: pip install 'hopper_rt[scope]'"
-                         ) from err
+        raise MissingDependencyError(
+            "TwinCAT Scope import needs pytcs: pip install 'hopper_rt[scope]'") from err
     mapping = dict(DEFAULT_MAP if mapping is None else mapping)
     if not Path(path).is_file():
         raise FileNotFoundError(f"{path}: no such file")

@@ -162,7 +162,8 @@ def run_point(spec_path: str, point: dict[str, Any]) -> dict[str, Any]:
     rf = load_robot(name=spec.robot) if spec.model is None else load_robot(path=spec.model)
     robot, ctl, o = _apply(rf, point["params"])
     t0 = time.perf_counter()
-    opts = SimOptions(actuator_limits=o.get("actuator_limits", DEFAULT_ACTUATOR_LIMITS), seed=point["seed"],
+    opts = SimOptions(actuator_limits=o.get("actuator_limits", DEFAULT_ACTUATOR_LIMITS),
+                      seed=point["seed"],
                       extra_payload_kg=float(o.get("added_mass", 0.0)),
                       rail_friction_n_s_m=o.get("rail_friction"))
     metrics: dict[str, Any] = {}
