@@ -45,7 +45,7 @@ from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import ContactSwitches, SensorNoise, SwitchSettings
 from hopper_rt.core.types import Command, Measurement
 
-__all__ = ["MujocoDriver", "FootState", "DEFAULT_NOISE", "DEFAULT_SWITCHES", "add_args",
+__all__ = ["MujocoDriver", "FootState", "DEFAULT_NOISE", "DEFAULT_SWITCHES",
            "kwargs_from_args"]
 
 DEFAULT_NOISE = SensorNoise.encoder_bits(17, velocity_std_rad_s=0.01, torque_std_nm=0.3)
@@ -300,33 +300,12 @@ class MujocoDriver(Driver):
         meas.q_rail_m = float(q[0]) if self.rail_encoder else math.nan
 
 
-def add_args(p: argparse.ArgumentParser) -> None:
-    """Add the MuJoCo driver's command-line options (``hopper run --driver mujoco``)."""
-    g = p.add_argument_group("MuJoCo (another engine as the rig)")
-    g.add_argument("--mj-time-constant", type=float, default=0.005, metavar="S",
-                   help="contact time constant, MuJoCo solref[0] (default 0.005 s)")
-    g.add_argument("--mj-damping-ratio", type=float, default=1.0,
-                   help="contact damping ratio, solref[1] (default 1)")
-    g.add_argument("--mj-foot-radius", type=float, default=0.01, metavar="M",
-                   help="radius of the sphere foot (default 0.01 m)")
-    g.add_argument("--mj-friction", type=float, default=None,
-                   help="foot friction coefficient (default: the robot file's)")
-    g.add_argument("--mj-timestep", type=float, default=2e-4, metavar="S",
-                   help="MuJoCo time step (default 0.0002 s: 5 sub-steps a period)")
-    g.add_argument("--mj-integrator", choices=("implicitfast", "RK4"), default="implicitfast")
-    g.add_argument("--mj-clamped", action="store_true",
-                   help="base welded to the world (hanging tests); reports the rail height")
-    g.add_argument("--mj-switch-threshold", type=float, default=20.0, metavar="N",
-                   help="middle switch threshold; the three close at 0.75/1/1.25 times it")
-    g.add_argument("--mj-bounce", type=float, default=0.0, metavar="S",
-                   help="contact-switch bounce after each edge (default 0: none)")
-    g.add_argument("--mj-no-noise", action="store_true", help="perfect sensors")
-    g.add_argument("--mj-seed", type=int, default=0, help="seed of the noise and bounce")
-
-
 def kwargs_from_args(args: argparse.Namespace, robot: RobotConfig,
                      start_angle_rad: float) -> dict[str, Any]:
-    """Build the :class:`MujocoDriver` keyword arguments from :func:`add_args`' options."""
+    """Build the :class:`MujocoDriver` keyword arguments from the ``--mj-*`` options.
+
+    :func:`hopper_rt.app.rig.add_mujoco_args` defines them, without importing this module.
+    """
     contact = MujocoContact(time_constant_s=args.mj_time_constant,
                             damping_ratio=args.mj_damping_ratio,
                             foot_radius_m=args.mj_foot_radius, friction=args.mj_friction)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hopper_rt.core.errors import LogFormatError
+from hopper_rt.core.errors import LogFormatError, MissingDependencyError
 from hopper_rt.logs.store import read_log, write_interchange_csv
 
 __all__ = ["import_scope", "DEFAULT_MAP", "parse_pairs"]
@@ -35,16 +35,38 @@ def parse_pairs(text: str | None, what: str) -> dict[str, str]:
 
 
 def import_scope(path: str | Path, out: str | Path, mapping: dict[str, str] | None = None,
-                 scales: dict[str, float] | None = None) -> Path:
-    """Convert a Scope export to an interchange CSV; returns the written path."""
+                 scales: dict[str, float] | None = None,
+                 hanging_height_m: float | None = None) -> Path:
+    """Convert a Scope export to an interchange CSV; returns the written path.
+
+    Args:
+        path: the Scope View CSV export.
+        out: the interchange CSV to write.
+        mapping: interchange column -> Scope channel (default :data:`DEFAULT_MAP`).
+        scales: factors per interchange column (e.g. 1/19 for a motor-side channel).
+        hanging_height_m: the base was clamped at this height (a hanging test): a constant
+            ``q_rail`` is written, which is how the interchange CSV says "hanging" [m].
+
+    """
     try:
         import pytcs
     except ModuleNotFoundError as err:
-        raise SystemExit("TwinCAT Scope import needs pytcs: pip install 'hopper_rt[scope]'"
-                         ) from err
+        raise MissingDependencyError(
+            "TwinCAT Scope import needs pytcs: pip install 'hopper_rt[scope]'") from err
     mapping = dict(DEFAULT_MAP if mapping is None else mapping)
-    sf = pytcs.ScopeFile(str(path))
-    names = dict(sf.items())
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    try:
+        sf = pytcs.ScopeFile(str(path))
+        names = dict(sf.items())
+    except (IndexError, ValueError, KeyError, UnicodeDecodeError) as err:
+        with open(path, encoding="utf-8", errors="replace") as f:
+            first = f.readline().strip()
+        hint = (" (it looks like an interchange CSV already: replay and calibration read it "
+                "as it is)" if first.startswith("t,") else "")
+        raise LogFormatError(str(path), "not a TwinCAT Scope CSV export: its header has no "
+                             f"'Name', 'StartTime', channel and 'SampleTime' rows{hint} "
+                             f"(pytcs: {type(err).__name__}: {err})", row=1) from err
     present = {col: ch for col, ch in mapping.items() if ch in names}
     for col in ("q_hip", "q_knee", "tau_hip", "tau_knee"):
         if col not in present:
@@ -60,6 +82,8 @@ def import_scope(path: str | Path, out: str | Path, mapping: dict[str, str] | No
         cols[col] = x * float((scales or {}).get(col, 1.0))
     if "contact" in cols:
         cols["contact"] = (cols["contact"] != 0).astype(float)
+    if hanging_height_m is not None:
+        cols["q_rail"] = np.full(len(t), float(hanging_height_m))
     written = write_interchange_csv(out, cols)
     read_log(written)  # the same validation as every log (units, time, empty columns)
     return written
