@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+import re
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,7 @@ from hopper_rt.core.effects import make_effect
 from hopper_rt.core.plots import plt
 
 __all__ = ["write_report", "residual_figures", "comparison_heatmap", "staircase_figure", "png",
-           "CAPTIONS"]
+           "CAPTIONS", "figure_file"]
 
 PHASES = ("hanging", "stance", "flight", "touchdown", "liftoff")
 """The analysis phases, in the order plots list them."""
@@ -311,9 +312,18 @@ def caption(key: str) -> str:
     return f"{prefix.capitalize()}: {text}" if sep else text
 
 
+def figure_file(key: str) -> str:
+    """Name the PNG file of a figure key: ``before: velocity`` -> ``before-velocity.png``."""
+    return re.sub(r"[^a-z0-9]+", "-", key.lower()).strip("-") + ".png"
+
+
 def write_report(path: str | Path, title: str, summary: dict[str, Any], figures: dict[str, str],
                  notes: list[str] | None = None) -> Path:
-    """Write the HTML page: a summary table, notes and the figures (inline PNG)."""
+    """Write the HTML page: a summary table, notes and the figures (inline PNG).
+
+    Each figure is also saved next to the page as a PNG file (:func:`figure_file`), for
+    slides and lab notes.
+    """
     rows = []
     for k, v in summary.items():
         rows.append(f"<tr><th>{html.escape(k)}</th><td>{_cell(v)}</td></tr>")
@@ -345,4 +355,6 @@ window.addEventListener("load", () => {{
 """
     p = Path(path)
     p.write_text(page, encoding="utf-8")
+    for k, v in figures.items():
+        (p.parent / figure_file(k)).write_bytes(base64.b64decode(v))
     return p
