@@ -88,6 +88,8 @@ def test_write_model_then_compare_shows_the_error_fall(coulomb_logs, tmp_path, h
                                                  abs=0.01)
     assert set(a["fall"]["by_phase"]) == set(b["by_phase"])
     assert (tmp_path / "c1" / "report.html").read_text().count("one colour") >= 1
+    png = (tmp_path / "c1" / "before-and-after.png").read_bytes()  # each figure as a PNG too
+    assert png.startswith(b"\x89PNG") and len(png) > 10000
     assert (tmp_path / "d" / "report.html").exists()
 
 
