@@ -4,6 +4,7 @@ import math
 import numpy as np
 import pytest
 
+from hopper_rt.control.contact import ContactGains
 from hopper_rt.control.controller import Controller, Phase
 from hopper_rt.control.estimator import BallisticEstimator, HeightEstimate
 from hopper_rt.core.metrics import nrmse
@@ -14,13 +15,14 @@ from hopper_rt.studies.scenario import run_jumping
 
 @pytest.fixture
 def thesis_ctl(ghent):
-    """The thesis's laws (no contact-consistent correction)."""
-    cfg = dataclasses.replace(ghent.controller, stance_force_mode="thesis")
+    """The thesis's laws (no contact-consistent correction, the switches are the phase)."""
+    cfg = dataclasses.replace(ghent.controller, stance_force_mode="thesis",
+                              contact=ContactGains(mode="raw"))
     return Controller(HopperModel(ghent.robot), cfg)
 
 
-def est(y=0.8, dy=0.0, apex=math.nan):
-    return HeightEstimate(y_m=y, dy_m_s=dy, last_apex_m=apex)
+def est(y=0.8, dy=0.0, apex=math.nan, flight=False):
+    return HeightEstimate(y_m=y, dy_m_s=dy, last_apex_m=apex, flight=flight)
 
 
 def test_flight_pd_by_hand(thesis_ctl):
@@ -87,31 +89,42 @@ def test_energy_shaping_by_hand(thesis_ctl):
     assert tau[1] > 0  # the knee extends
 
 
-def test_switching_rules(ghent):
-    c = Controller(HopperModel(ghent.robot), ghent.controller)
+@pytest.mark.parametrize("mode", ["debounced", "raw"])
+def test_switching_rules(ghent, mode):
+    """The phase follows the estimator's debounced flight flag (default) or the raw switches
+    (``contact.mode = "raw"``, the thesis); each run gets the other signal wrong on purpose."""
+    cfg = dataclasses.replace(ghent.controller, contact=ContactGains(mode=mode))
+    c = Controller(HopperModel(ghent.robot), cfg)
+
+    def update(t, q, dq, closed, **kw):
+        # the signal the mode does not use says the opposite
+        if mode == "debounced":
+            return c.update(t, q, dq, not closed, est(flight=not closed, **kw))
+        return c.update(t, q, dq, closed, est(flight=closed, **kw))
+
     c.reset(Phase.FLIGHT)
     q, dq = np.array([0.35, -0.7]), np.zeros(2)
-    c.update(0.0, q, dq, False, est())
-    c.update(0.001, q, dq, True, est(apex=1.3))
+    update(0.0, q, dq, False)
+    update(0.001, q, dq, True, apex=1.3)
     assert c.state.phase == Phase.TOUCHDOWN
     # contact bounce inside the debounce window keeps the stance
-    c.update(0.002, q, dq, False, est())
+    update(0.002, q, dq, False)
     assert c.state.phase == Phase.TOUCHDOWN
     # still moving down fast: stays in touchdown
-    c.update(0.05, np.array([0.8, -1.6]), np.array([2.0, -4.0]), True, est())
+    update(0.05, np.array([0.8, -1.6]), np.array([2.0, -4.0]), True)
     assert c.state.phase == Phase.TOUCHDOWN
     # compressed and slow: lift-off
     th = c.config.touchdown.start_angle_rad
-    c.update(0.2, np.array([th, -2 * th]), np.array([0.01, -0.02]), True, est())
+    update(0.2, np.array([th, -2 * th]), np.array([0.01, -0.02]), True)
     assert c.state.phase == Phase.LIFTOFF
     # foot leaves: flight
-    c.update(0.5, np.array([0.3, -0.6]), np.zeros(2), False, est())
+    update(0.5, np.array([0.3, -0.6]), np.zeros(2), False)
     assert c.state.phase == Phase.FLIGHT
     # SAFE is left only by reset
     c.force_safe(0.6)
-    tau = c.update(0.601, q, dq, True, est())
+    tau = update(0.601, q, dq, True)
     assert c.state.phase == Phase.SAFE and np.all(tau == 0)
-    c.update(0.7, q, dq, False, est())
+    update(0.7, q, dq, False)
     assert c.state.phase == Phase.SAFE
 
 

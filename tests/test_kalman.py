@@ -22,7 +22,7 @@ def test_stance_tracks_kinematics(ghent):
 
 
 def test_flight_prediction_includes_gravity_and_debounce(ghent):
-    k = KalmanHeightEstimator(HopperModel(ghent.robot), beta0_1_s=0.0, debounce_ticks=2)
+    k = KalmanHeightEstimator(HopperModel(ghent.robot), beta0_1_s=0.0)
     k.reset(0.8, True)
     for i in range(50):  # stance moving up at 3 m/s
         k.update(i * 1e-3, True, LegKinematics(height_m=0.8 + 3 * i * 1e-3, vy_m_s=3.0))

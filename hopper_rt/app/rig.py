@@ -112,7 +112,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     ctl = Controller(model, rf.controller)
     if args.target is not None:
         ctl.state.target_m = args.target
-    est = build_estimator(args.estimator or rf.controller.estimator, rf.robot, model)
+    est = build_estimator(args.estimator or rf.controller.estimator, rf.robot, model,
+                          rf.controller.contact)
     limits = rf.safety.stage(args.stage)
     sup = Supervisor(limits, period_s=args.period)
     folder = out_folder(args, "run")

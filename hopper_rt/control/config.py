@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from hopper_rt.control.contact import ContactGains
 from hopper_rt.core.config import field
 
 __all__ = [
@@ -17,6 +18,7 @@ __all__ = [
     "FootGains",
     "LiftoffGains",
     "TrampolineGains",
+    "ContactGains",
     "ControllerConfig",
 ]
 
@@ -103,3 +105,6 @@ class ControllerConfig:
     foot: FootGains = field(default_factory=FootGains)
     liftoff: LiftoffGains = field(default_factory=LiftoffGains)
     trampoline: TrampolineGains = field(default_factory=TrampolineGains)
+    contact: ContactGains = field(default_factory=ContactGains)
+    """Stance/flight from the contact switches (debounced by the estimator; ``raw``: the
+    switches are the phase)."""

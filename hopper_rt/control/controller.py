@@ -138,6 +138,7 @@ class Controller:
         self.viscous = (rail, hip, knee)
         """Viscous friction of rail, hip and knee [N s/m, N m s/rad] (in the stance dynamics)."""
         self._Jx = self._Jy = [0.0, 0.0, 0.0]
+        self._debounced = config.contact.mode == "debounced"
 
     # --- gains ---------------------------------------------------------------------------------
     def leg_gains(self, omega: float, zeta: float) -> tuple[float, float]:
@@ -212,7 +213,8 @@ class Controller:
             t_s: time [s].
             q: hip and knee angles [rad].
             dq: hip and knee velocities [rad/s].
-            contact: debounced foot contact.
+            contact: the foot contact switches (with ``contact.mode = "debounced"``, the
+                default, the phase follows the estimate's debounced ``flight`` instead).
             est: the height estimate of this tick.
             kin: this tick's :meth:`kinematics` of ``q, dq`` if the caller already computed it
                 (the runtime does, for the estimator); computed here otherwise.
@@ -223,6 +225,8 @@ class Controller:
         s = self.state
         if kin is None or kin is not self.kin:
             kin = self.kinematics(q, dq)
+        if self._debounced:
+            contact = not est.flight  # the estimator's debounced decision on the switches
         ph = s.phase
         # --- transitions ---
         if ph == Phase.FLIGHT and not contact:

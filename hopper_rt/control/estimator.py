@@ -12,6 +12,8 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
+from hopper_rt.control.contact import ContactDebounce, ContactGains
+
 __all__ = ["HeightEstimate", "HeightEstimator", "BallisticEstimator", "LegKinematics"]
 
 
@@ -26,6 +28,7 @@ class LegKinematics:
         foot_vx_m_s: foot x velocity relative to the hip.
         com_offset_m, com_rate_m_s: centre of mass height above the hip axis and its rate
             (Pinocchio), for estimators that propagate the centre of mass in flight.
+
     """
 
     height_m: float = 0.0
@@ -51,6 +54,7 @@ class HeightEstimate:
         var_dy: variance of ``dy_m_s`` [m^2/s^2] (0 for the ballistic estimator).
         rail_friction_n_s_m: the estimator's rail viscous friction [N s/m] (NaN if it does not
             estimate one).
+
     """
 
     y_m: float = 0.0
@@ -80,15 +84,24 @@ class HeightEstimator(ABC):
 class BallisticEstimator(HeightEstimator):
     """Thesis baseline: kinematics in stance, y0 + v0 t - g t^2 / 2 in flight.
 
+    Stance and flight are the :class:`~hopper_rt.control.contact.ContactDebounce` decision on
+    the switches. While a debounced stance's switches are open (a bounce, a foot that lifted
+    briefly) the height is predicted ballistically from the last closed sample, and a flight
+    starts from that sample: where the foot really left.
+
     Args:
         gravity_m_s2: gravitational acceleration.
         ground_height_m: height of the surface the foot stands on (a trampoline's top).
+        contact: the switch debounce (default :class:`~hopper_rt.control.contact.ContactGains`).
+
     """
 
-    def __init__(self, gravity_m_s2: float = 9.81, ground_height_m: float = 0.0) -> None:
+    def __init__(self, gravity_m_s2: float = 9.81, ground_height_m: float = 0.0,
+                 contact: ContactGains | None = None) -> None:
         super().__init__()
         self.g = gravity_m_s2
         self.ground = ground_height_m
+        self.contact = ContactDebounce(contact)
         self._t0 = 0.0
         self._y0 = 0.0
         self._v0 = 0.0
@@ -100,13 +113,15 @@ class BallisticEstimator(HeightEstimator):
         e = self.estimate
         e.y_m, e.dy_m_s, e.var_y, e.last_apex_m, e.flight = y_m, 0.0, 0.0, math.nan, not contact
         self._flight = not contact
+        self.contact.reset(contact)
         self._y0, self._v0, self._t0 = y_m, 0.0, 0.0
         self._peak = y_m
 
     def update(self, t_s: float, contact: bool, kin: LegKinematics) -> HeightEstimate:
-        """See :meth:`HeightEstimator.update`."""
+        """See :meth:`HeightEstimator.update` (``contact``: the raw switches)."""
         e = self.estimate
-        if contact:
+        stance = self.contact.update(t_s, contact)
+        if stance:
             if self._flight:  # touchdown: close the flight
                 t_apex = self._v0 / self.g
                 if 0.0 < t_apex < t_s - self._t0:  # the flight passed its apex
@@ -114,17 +129,18 @@ class BallisticEstimator(HeightEstimator):
                 else:
                     e.last_apex_m = self._peak
             self._flight = False
+        elif not self._flight:  # lift-off (from the last closed sample)
+            self._flight = True
+            self._peak = -math.inf
+        if stance and contact:
             e.y_m = self.ground + kin.height_m
             e.dy_m_s = kin.vy_m_s
             self._y0, self._v0, self._t0 = e.y_m, e.dy_m_s, t_s
         else:
-            if not self._flight:  # lift-off
-                self._flight = True
-                self._peak = -math.inf
             dt = t_s - self._t0
             e.y_m = self._y0 + self._v0 * dt - 0.5 * self.g * dt * dt
             e.dy_m_s = self._v0 - self.g * dt
-            if e.y_m > self._peak:
+            if self._flight and e.y_m > self._peak:
                 self._peak = e.y_m
         e.flight = self._flight
         return e

@@ -14,7 +14,8 @@ the joint angles through Pinocchio).
 - At every touchdown the innovation between the predicted and the kinematic state carries the
   information on ``beta`` (through the prediction's cross-covariance), so the filter learns the
   rail friction over the first few jumps.
-- Contact switches are debounced (``debounce_ticks`` equal samples to change state).
+- Contact switches are debounced by :class:`~hopper_rt.control.contact.ContactDebounce`
+  (the controller config's ``[controller.contact]``).
 
 The last apex is the maximum of the predicted height in the flight that just ended.
 """
@@ -26,6 +27,7 @@ import math
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
+from hopper_rt.control.contact import ContactDebounce, ContactGains
 from hopper_rt.control.estimator import HeightEstimate, HeightEstimator, LegKinematics
 from hopper_rt.core.model import HopperModel
 
@@ -62,11 +64,13 @@ class KalmanHeightEstimator(HeightEstimator):
         sigma_y_m: standard deviation of the kinematic height measurement.
         sigma_v_m_s: standard deviation of the kinematic velocity measurement.
         beta0_1_s: initial guess of b_rail / m (default: the robot file's rail friction).
-        debounce_ticks: equal contact samples needed to change the contact state.
+        contact: the switch debounce (default
+            :class:`~hopper_rt.control.contact.ContactGains`).
+
     """
 
     def __init__(self, model: HopperModel, *, sigma_y_m: float = 2e-4, sigma_v_m_s: float = 0.01,
-                 beta0_1_s: float | None = None, debounce_ticks: int = 2) -> None:
+                 beta0_1_s: float | None = None, contact: ContactGains | None = None) -> None:
         super().__init__()
         self.g = model.gravity
         self.mass_kg = model.total_mass_kg
@@ -77,7 +81,7 @@ class KalmanHeightEstimator(HeightEstimator):
         self.sigma_beta0 = 2.0 / model.total_mass_kg  # +-2 N s/m before the first landing
         self.kf = _RailEKF(self.g)
         self.R = np.diag([sigma_y_m ** 2, sigma_v_m_s ** 2])
-        self.debounce_ticks = debounce_ticks
+        self.contact = ContactDebounce(contact)
         self._z = np.zeros((2, 1))
         self._H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
         self._H1 = self._H[:1]
@@ -91,8 +95,7 @@ class KalmanHeightEstimator(HeightEstimator):
         kf.x = np.array([[y_m + self._c0], [0.0], [self.beta0]])
         kf.P = np.diag([1e-4, 1e-2, self.sigma_beta0 ** 2])
         kf.R = self.R
-        self._contact = contact
-        self._pending = 0
+        self.contact.reset(contact)
         self._t = None
         self._peak = y_m
         kf.flight = not contact
@@ -100,23 +103,13 @@ class KalmanHeightEstimator(HeightEstimator):
         e.y_m, e.dy_m_s, e.var_y, e.last_apex_m, e.flight = y_m, 0.0, 1e-4, math.nan, not contact
         e.var_dy, e.rail_friction_n_s_m = 1e-2, self.beta0 * self.mass_kg
 
-    def _debounce(self, contact: bool) -> bool:
-        if contact != self._contact:
-            self._pending += 1
-            if self._pending >= self.debounce_ticks:
-                self._contact = contact
-                self._pending = 0
-        else:
-            self._pending = 0
-        return self._contact
-
     def update(self, t_s: float, contact: bool, kin: LegKinematics) -> HeightEstimate:
         """One tick (see the module docstring)."""
         kf = self.kf
         dt = 1e-3 if self._t is None else max(t_s - self._t, 1e-6)
         self._t = t_s
         was_flight = kf.flight
-        c = self._debounce(contact)
+        c = self.contact.update(t_s, contact)
         kf.flight = not c
         # The switch opening is the end of the ground force: predict ballistically from that
         # tick (a debounced stance whose switch is open would otherwise add stance velocity

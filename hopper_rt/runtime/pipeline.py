@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from hopper_rt.control.contact import ContactGains
 from hopper_rt.control.estimator import BallisticEstimator, HeightEstimator
 from hopper_rt.core.metrics import apexes, nrmse
 from hopper_rt.core.model import HopperModel
@@ -18,13 +19,15 @@ from hopper_rt.runtime.loop import RunStats
 __all__ = ["build_estimator", "summarize_log"]
 
 
-def build_estimator(kind: str, robot: Any, model: HopperModel) -> HeightEstimator:
-    """The height estimator named in the controller config (``ballistic`` or ``kalman``)."""
+def build_estimator(kind: str, robot: Any, model: HopperModel,
+                    contact: ContactGains | None = None) -> HeightEstimator:
+    """The height estimator named in the controller config (``ballistic`` or ``kalman``),
+    debouncing the switches with ``contact`` (the controller config's)."""
     if kind == "kalman":
         from hopper_rt.control.kalman import KalmanHeightEstimator
 
-        return KalmanHeightEstimator(model)
-    return BallisticEstimator(robot.gravity_m_s2)
+        return KalmanHeightEstimator(model, contact=contact)
+    return BallisticEstimator(robot.gravity_m_s2, contact=contact)
 
 
 def summarize_log(folder: Path, stats: RunStats | None, supervisor: Any) -> dict[str, Any]:

@@ -41,7 +41,7 @@ def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: 
     rf = robot_file
     model = HopperModel(rf.robot)
     ctl = Controller(model, rf.controller)
-    est = build_estimator(rf.controller.estimator, rf.robot, model)
+    est = build_estimator(rf.controller.estimator, rf.robot, model, rf.controller.contact)
     sup = Supervisor(rf.safety.stage(stage))
     drv = ReplayDriver(log=log)
     c = log.columns

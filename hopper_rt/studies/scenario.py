@@ -163,7 +163,8 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
     target_fn: Trajectory = target if callable(target) else (lambda _t, h=float(target): h)
     ctl = Controller(ctl_model, dataclasses.replace(controller, target_height_m=target_fn(0.0)))
     est = estimator or BallisticEstimator(robot.gravity_m_s2,
-                                          sim.h_tramp if sim.ground == "trampoline" else 0.0)
+                                          sim.h_tramp if sim.ground == "trampoline" else 0.0,
+                                          contact=controller.contact)
     th = controller.touchdown.start_angle_rad
     if start_height_m is None:
         q0 = sim.model.neutral(th)
