@@ -45,6 +45,10 @@ class TouchdownGains:
     """The desired hip angle at lift-off start (theta_lift-off,des)."""
     velocity_threshold_m_s: float = field(0.5, unit="m/s", min=0.0, max=5.0)
     """Touchdown -> lift-off once the downward hip speed falls below this."""
+    brake: bool = True
+    """Improvement (contact mode): the touchdown keeps at least the ground force that stops
+    the downward hip speed within the compression left (a soft foot does not stop the body the
+    way the rigid ground's plastic impact does)."""
     min_stance_s: float = field(0.03, unit="s", min=0.0, max=0.5)
     """Contact debounce: once in stance, an open contact switch ends it only after this long
     (the foot bounces on impact; flipping back to the flight PD makes it chatter)."""

@@ -122,6 +122,9 @@ class Controller:
         self.d_foot = 2.0 * self.m_tot * c.foot.omega_rad_s * c.foot.zeta
         th = c.liftoff.liftoff_angle_rad
         self.y_liftoff_m = self.lu * math.cos(th) + self.ll * math.cos(-th)
+        th = c.touchdown.start_angle_rad
+        self.y_start_m = self.lu * math.cos(th) + self.ll * math.cos(-th)
+        """Leg height at the start angle (fully compressed) [m]."""
         self.state = ControllerState(e_mult=c.liftoff.e_mult, target_m=c.target_height_m)
         self.kin = LegKinematics()
         self._q3 = np.zeros(3)
@@ -370,7 +373,7 @@ class Controller:
         limit = 0.95 * self.tau_limit_nm
         i_act = self.i_act
         lam_y = x0[4] + gh[4] * tau[0] + gk[4] * tau[1]
-        f_min = MIN_STANCE_FORCE_FRACTION * self.m_tot * self.g
+        f_min = self.touchdown_min_force_n(kin)
         if lam_y < f_min:
             # The impedance would fold the leg faster than the body falls and lift the foot:
             # keep the foot loaded instead (the torques whose ground reaction is (0, f_min)).
@@ -388,6 +391,22 @@ class Controller:
             # scale the knee torque back towards the budget and repeat
             tau[1] -= (abs(out) - limit) * math.copysign(1.0, out) / max(1.0 - i_act * gk[2],
                                                                           1e-3)
+
+    def touchdown_min_force_n(self, kin: LegKinematics) -> float:
+        """The least ground force in touchdown [N]: a fraction of the weight, and with
+        ``touchdown.brake`` the force that stops the downward hip speed ``v`` within the
+        compression left to the start angle ``d``: ``m (g + v^2 / (2 d))``.
+
+        The rigid ground's plastic impact stops most of the body; a compliant foot (or
+        another engine's soft contact) does not, and without the braking force the body falls
+        onto the folding leg at ``0.7 g`` (the knee hits the ground).
+        """
+        mg = self.m_tot * self.g
+        f = MIN_STANCE_FORCE_FRACTION * mg
+        if self.config.touchdown.brake and kin.vy_m_s < 0.0:
+            d = max(kin.height_m - self.y_start_m, MIN_STROKE_M)
+            f = max(f, mg + self.m_tot * kin.vy_m_s ** 2 / (2.0 * d))
+        return f
 
     def _contact_consistent(self, tau: np.ndarray, q: np.ndarray, dq: np.ndarray,
                             kin: LegKinematics, f_up: float) -> None:

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from hopper_rt.core.config import field
+from hopper_rt.core.sensors import SwitchSettings
 
 __all__ = [
     "Geometry",
@@ -80,13 +81,38 @@ class Actuator:
 
 @dataclass(frozen=True)
 class Contact:
-    """Foot-ground contact."""
+    """Foot-ground contact (the ``[contact]`` table).
+
+    ``ground`` selects the model: ``rigid`` (impulsive touchdown, pinned foot, Coulomb slide),
+    ``trampoline`` (a spring under the foot) or ``compliant`` (a rubber foot on the floor: the
+    normal force ``foot_model`` of the penetration x and its rate, a tangential spring-damper
+    capped at ``friction_coefficient`` times the normal force, i.e. Coulomb friction regularised
+    by the foot's shear stiffness). ``switches`` are the foot's contact switches (threshold
+    force and bounce; all zero: the switch is the contact itself).
+
+    ``foot_model``: ``spring_damper``, F = k x + c xdot (clamped at 0: the floor does not
+    pull), or ``hunt_crossley``, F = k x^n (1 + lambda xdot) (continuous at touchdown; its
+    coefficient of restitution is about 1 - 2 lambda v_impact / 3).
+    """
 
     friction_coefficient: float = field(unit="-", gt=0.0, max=5.0)
-    ground: str = field("rigid", choices=("rigid", "trampoline"))
+    ground: str = field("rigid", choices=("rigid", "trampoline", "compliant"))
     trampoline_stiffness_n_m: float = field(5000.0, unit="N/m", gt=0.0)
     trampoline_damping_n_s_m: float = field(0.0, unit="N s/m", min=0.0)
     trampoline_height_m: float = field(0.2, unit="m", gt=0.0)
+    foot_model: str = field("hunt_crossley", choices=("hunt_crossley", "spring_damper"))
+    foot_stiffness_n_m: float = field(2.0e5, unit="N/m", gt=0.0, max=1e8)
+    """k (with ``hunt_crossley`` and an exponent n other than 1 its unit is N/m^n)."""
+    foot_exponent: float = field(1.0, unit="-", min=1.0, max=3.0)
+    """n of ``hunt_crossley`` (1.5: Hertz contact of a sphere)."""
+    foot_damping_n_s_m: float = field(2000.0, unit="N s/m", min=0.0, max=1e6)
+    """c of ``spring_damper``."""
+    foot_hc_damping_s_m: float = field(0.3, unit="s/m", min=0.0, max=10.0)
+    """lambda of ``hunt_crossley``."""
+    shear_stiffness_n_m: float = field(1.0e5, unit="N/m", gt=0.0, max=1e8)
+    """Tangential stiffness of the foot while it sticks (the friction's regularisation)."""
+    shear_damping_n_s_m: float = field(1000.0, unit="N s/m", min=0.0, max=1e6)
+    switches: SwitchSettings = field(default_factory=SwitchSettings)
 
 
 @dataclass(frozen=True)

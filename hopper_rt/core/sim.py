@@ -9,6 +9,13 @@ is handled as a hybrid system, with events located inside the integration step:
   the contact force is checked every step against the friction cone and against pulling;
 - **slide**: the foot slides on the ground with Coulomb friction (normal constraint only);
 - **trampoline**: a massless linear spring under the foot (thesis 4.2), the foot pinned in x;
+- **compliant**: a rubber foot on the floor (``ground = "compliant"``): the foot is free and the
+  floor pushes with a spring-damper or Hunt-Crossley force of the penetration; tangentially a
+  shear spring-damper anchored where the foot landed, capped at mu times the normal force (the
+  anchor slides with the foot beyond the cap: regularised Coulomb friction). Integrated in
+  sub-steps short enough for the foot's stiffness and damping (:meth:`Simulator.
+  compliant_step_s`); no event location (the force is continuous in the state, or has the
+  spring-damper's damping jump at touchdown);
 - **clamped**: the base is fixed to the rail (hanging tests), the leg swings free.
 
 Knee-ground contact and foot vibration (the thesis's two slip criteria, 5.2.2), foot slip out of
@@ -39,13 +46,14 @@ from hopper_rt.core.effects import Effect, Samples, make_effects
 from hopper_rt.core.errors import SimulationError
 from hopper_rt.core.model import HIP, KNEE, RAIL, HopperModel
 from hopper_rt.core.robot import RobotConfig
-from hopper_rt.core.sensors import SensorNoise
+from hopper_rt.core.sensors import ContactSwitches, SensorNoise
 from hopper_rt.core.types import Measurement
 
 __all__ = ["SensorNoise", "SimOptions", "SimEvent", "Simulator", "MODES"]
 
 FLIGHT, STICK, SLIDE, TRAMP, CLAMPED = "flight", "stick", "slide", "trampoline", "clamped"
-MODES = (FLIGHT, STICK, SLIDE, TRAMP, CLAMPED)
+COMPLIANT = "compliant"
+MODES = (FLIGHT, STICK, SLIDE, TRAMP, CLAMPED, COMPLIANT)
 
 
 @dataclass(frozen=True)
@@ -56,7 +64,7 @@ class SimOptions:
         control_period_s: one :meth:`Simulator.step` advances this much [s].
         substeps: integration steps per control period.
         actuator_limits: ``all``, ``torque`` or ``none`` (see the module docstring).
-        ground: ``rigid``/``trampoline``; None takes the robot file's.
+        ground: ``rigid``/``trampoline``/``compliant``; None takes the robot file's.
         seed: seed of the sensor noise.
         noise: sensor noise.
         extra_payload_kg: mass added to the hip base on top of the robot file's effects.
@@ -104,6 +112,10 @@ SLIDE_START_SPEED_M_S = 1e-6  # below this tangential speed a slide keeps its en
 GUARD_HYSTERESIS_M = 1e-6  # touchdown is the foot 1 um below the surface
 STOP_STIFFNESS = 5000.0  # N m/rad, mechanical end stops at the joint limits
 STOP_DAMPING = 50.0  # N m s/rad
+
+FOOT_MASS_NORMAL_KG = 2.0  # smallest effective mass of the Ghent foot along the normal (folded)
+FOOT_MASS_SHEAR_KG = 1.0  # ... and along the floor (straight leg); they set the compliant step
+FOOT_SLIP_DISTANCE_M = 5e-3  # the contact point sliding this far in one stance is a foot slip
 
 BOUNCE_CLEARANCE_M = 1e-3  # a re-contact counts as a bounce if the foot rose this high
 VIBRATION_BOUNCES = 3  # bounces within two vibration windows that make 'foot vibration'
@@ -184,6 +196,8 @@ class Simulator:
         self.k_tramp = c.trampoline_stiffness_n_m
         self.c_tramp = c.trampoline_damping_n_s_m
         self.h_tramp = c.trampoline_height_m if self.ground == "trampoline" else 0.0
+        self.foot = c
+        """The ``[contact]`` settings (the compliant foot's parameters)."""
         act = robot.actuator
         self.tau_slip = act.clutch_slip_torque_nm
         self.i_act = act.inertia_kg_m2
@@ -193,16 +207,44 @@ class Simulator:
         self._weight = self.model.total_mass_kg * robot.gravity_m_s2
         self.clutch_decouples_on_impact = (act.kind == "series_clutched"
                                            and opts.actuator_limits != "none")
-        self.h = opts.control_period_s / opts.substeps
+        substeps = opts.substeps
+        if self.ground == "compliant":
+            substeps = max(substeps, math.ceil(opts.control_period_s / self.compliant_step_s()
+                                               - 1e-9))
+        self.substeps = substeps
+        self.h = opts.control_period_s / substeps
         lim = robot.joint_limits
         self._lo = (0.0, lim.hip_rad[0], lim.knee_rad[0])
         self._hi = (0.0, lim.hip_rad[1], lim.knee_rad[1])
         self._rng = np.random.default_rng(opts.seed)
+        sw = c.switches
+        self.switches = (ContactSwitches(sw, np.random.default_rng([opts.seed, 1]))
+                         if sw.bounce_s > 0.0 or any(x > 0.0 for x in sw.thresholds_n) else None)
+        """The foot's contact switches (None: the measured contact is the contact itself)."""
         self._cmd_history: deque[tuple[float, np.ndarray]] = deque()
         self.measurement = Measurement()
         self.external_torque = np.zeros(2)
         """A disturbance on the hip and knee [N m] (an operator pulling the leg)."""
         self.reset(self.model.neutral(0.5))
+
+    def compliant_step_s(self) -> float:
+        """The longest stable RK4 step on the compliant floor [s]: half a radian of the foot's
+        contact oscillation and 1.5 damping time constants, on the foot's smallest effective
+        masses (normal and shear), with the damping of a Hunt-Crossley foot taken at the
+        penetration of twenty times the weight."""
+        c = self.foot
+        n = c.foot_exponent if c.foot_model == "hunt_crossley" else 1.0
+        x = (20.0 * self._weight / c.foot_stiffness_n_m) ** (1.0 / n)
+        k_n = c.foot_stiffness_n_m * n * x ** (n - 1.0)  # tangent stiffness there
+        c_n = (c.foot_damping_n_s_m if c.foot_model == "spring_damper"
+               else c.foot_stiffness_n_m * x ** n * c.foot_hc_damping_s_m)
+        mn, mt = FOOT_MASS_NORMAL_KG, FOOT_MASS_SHEAR_KG
+        steps = [0.5 * math.sqrt(mn / k_n), 0.5 * math.sqrt(mt / c.shear_stiffness_n_m)]
+        if c_n > 0.0:
+            steps.append(1.5 * mn / c_n)
+        if c.shear_damping_n_s_m > 0.0:
+            steps.append(1.5 * mt / c.shear_damping_n_s_m)
+        return min(steps)
 
     # --- state ----------------------------------------------------------------------------------
     def reset(self, q: np.ndarray, v: np.ndarray | None = None, t_s: float = 0.0) -> None:
@@ -221,11 +263,24 @@ class Simulator:
         self._bounces: deque[float] = deque()
         self._flight_clearance = math.inf
         self._clutch_slipping = False
+        self._clutch_slipping_now = False
         self._cmd_history.clear()
         self.contact_point = np.zeros(2)
+        self._anchor_x = math.nan
+        self._slid_m = 0.0
+        self._loaded = False
         foot = self.model.foot_position_world(self.q)
         if self.options.clamped:
             self.mode = CLAMPED
+        elif self.ground == "compliant":
+            self.mode = COMPLIANT
+            if foot[1] <= 1e-9:  # standing: the foot sunk to carry the weight
+                c = self.foot
+                sink = (self._weight / c.foot_stiffness_n_m) ** (
+                    1.0 / (c.foot_exponent if c.foot_model == "hunt_crossley" else 1.0))
+                self.q[RAIL] += -foot[1] - sink
+                self._anchor_x = float(foot[0])
+                self._loaded = True
         elif foot[1] <= self.h_tramp + 1e-9 and self.ground == "rigid":
             self.q[RAIL] += -foot[1]
             self.mode = STICK
@@ -236,12 +291,14 @@ class Simulator:
             self.contact_point = foot.copy()
         else:
             self.mode = FLIGHT
+        if self.switches is not None:
+            self.switches.reset(self._weight if self.in_contact else 0.0)
         self._fill_measurement(np.zeros(2))
 
     @property
     def in_contact(self) -> bool:
         """The foot touches the ground (or the trampoline)."""
-        return self.mode in (STICK, SLIDE, TRAMP)
+        return self.mode in (STICK, SLIDE, TRAMP) or (self.mode == COMPLIANT and self._loaded)
 
     def energy(self) -> float:
         """Mechanical energy of the true state [J] (trampoline spring included)."""
@@ -262,7 +319,7 @@ class Simulator:
         if not np.all(np.isfinite(tau_cmd)):
             raise SimulationError(f"t={self.t:.4f}s: non-finite torque command {tau_cmd}")
         self._cmd_history.append((self.t, tau_cmd.copy()))
-        for _ in range(self.options.substeps):
+        for _ in range(self.substeps):
             tau = self._actuate(tau_cmd)
             self._advance(self.h, tau)
         self.seq += 1
@@ -292,7 +349,7 @@ class Simulator:
         slipping = False
         for j in (0, 1):
             x = out[j]
-            if limits != "none":
+            if limits != "none" and self.mode != COMPLIANT:
                 # The clutch carries the output torque tau - I_act qdd (thesis 5:
                 # T_max = T_slip - I_act qdd, qdd the motor acceleration, signed).
                 rotor = self.i_act * float(self.a[1 + j])
@@ -363,6 +420,16 @@ class Simulator:
             J = np.array([[1.0, 0.0, 0.0]])
             a = pin.forwardDynamics(m.model, m.data, q, v, f, J, np.zeros(1))
             return a.copy(), np.zeros(2)
+        if mode == COMPLIANT:
+            Jf = m.jacobian_foot_world(q)
+            p = m.foot_position_world(q)
+            fx, fy = self._foot_force(p, Jf @ v)
+            if fy > 0.0:
+                f = f + Jf[0] * fx + Jf[1] * fy
+            a = m.forward_dynamics(q, v, f).copy()
+            if self.options.actuator_limits != "none":
+                a = self._clutch(q, v, f, tau, a)
+            return a, np.array([fx, fy])
         if mode == TRAMP:
             Jf = m.jacobian_foot_world(q)
             y = m.foot_position_world(q)[1]
@@ -393,6 +460,84 @@ class Simulator:
         lam_n = -(jn @ minv_f + gamma_n) / denom
         a = minv_f + minv_d * lam_n
         return a, np.array([-self.mu * s * lam_n, lam_n])
+
+    def _clutch(self, q: np.ndarray, v: np.ndarray, f: np.ndarray, tau: np.ndarray,
+                a: np.ndarray) -> np.ndarray:
+        """The clutch at this instant (the compliant floor's impacts are too fast for the
+        one-step-late budget ``T_slip - I_act qdd`` of :meth:`_actuate`): where the output torque
+        ``tau - I_act qdd`` of the geared solution exceeds the slip torque, the clutch slips:
+        that joint gets the slip torque and loses its rotor inertia (the rotor runs on)."""
+        i_act, t_slip = self.i_act, self.tau_slip
+        slip = [j for j in (0, 1) if abs(float(tau[j]) - i_act * float(a[1 + j])) > t_slip]
+        if not slip:
+            return a
+        M = self.model.mass_matrix(q)
+        rhs = f - self.model.bias(q, v)
+        for j in slip:
+            out = math.copysign(t_slip, float(tau[j]) - i_act * float(a[1 + j]))
+            M[1 + j, 1 + j] -= i_act
+            rhs[1 + j] += out - float(tau[j])
+        self._clutch_slipping_now = True
+        return np.linalg.solve(M, rhs)
+
+    def _foot_force(self, p: np.ndarray, vel: np.ndarray) -> tuple[float, float]:
+        """The compliant floor's force on the foot (tangential x, normal y) [N] at the foot's
+        position ``p`` and velocity ``vel`` (world)."""
+        x = -float(p[1])
+        if x <= 0.0:
+            return 0.0, 0.0
+        c = self.foot
+        xdot = -float(vel[1])
+        if c.foot_model == "spring_damper":
+            fn = c.foot_stiffness_n_m * x + c.foot_damping_n_s_m * xdot
+        else:
+            fn = c.foot_stiffness_n_m * x ** c.foot_exponent * (1.0 + c.foot_hc_damping_s_m * xdot)
+        if fn <= 0.0:
+            return 0.0, 0.0
+        anchor = self._anchor_x if math.isfinite(self._anchor_x) else float(p[0])
+        ft = -c.shear_stiffness_n_m * (float(p[0]) - anchor) - c.shear_damping_n_s_m * float(vel[0])
+        cap = self.mu * fn
+        return min(max(ft, -cap), cap), fn
+
+    def _commit_compliant(self, q: np.ndarray, v: np.ndarray) -> None:
+        """After a compliant step: touchdown/take-off, the shear anchor, foot slip."""
+        m = self.model
+        p = m.foot_position_world(q)
+        Jf = m.jacobian_foot_world(q)
+        fx, fy = self._foot_force(p, Jf @ v)
+        loaded = fy > 0.0
+        if self._clutch_slipping_now and not self._clutch_slipping:
+            self.events.append(SimEvent(self.t, "clutch_slip", "at the compliant foot's impact"
+                                        if loaded else "in flight"))
+        self._clutch_slipping = self._clutch_slipping_now
+        self._clutch_slipping_now = False
+        if loaded and not self._loaded:
+            self._note_touchdown()
+            self._anchor_x = float(p[0])
+            self._slid_m = 0.0
+        elif self._loaded and not loaded:
+            self._last_takeoff = self.t
+            self._flight_clearance = 0.0
+            self.events.append(SimEvent(self.t, "takeoff"))
+            self._anchor_x = math.nan
+        if loaded:
+            # beyond the friction cap the anchor slides with the foot (Coulomb sliding)
+            c = self.foot
+            stretch = float(p[0]) - self._anchor_x
+            limit = self.mu * fy / c.shear_stiffness_n_m
+            if abs(stretch) > limit:
+                new = float(p[0]) - math.copysign(limit, stretch)
+                before = self._slid_m
+                self._slid_m += abs(new - self._anchor_x)
+                self._anchor_x = new
+                if before < FOOT_SLIP_DISTANCE_M <= self._slid_m:
+                    self.events.append(SimEvent(
+                        self.t, "foot_slip", f"the foot slid {1e3 * self._slid_m:.1f} mm "
+                        f"(|Fx| at mu Fy = {self.mu * fy:.0f} N)"))
+        else:
+            self._flight_clearance = max(self._flight_clearance, float(p[1]))
+        self._loaded = loaded
+        self.grf = np.array([fx, fy])
 
     def _rk4(self, q: np.ndarray, v: np.ndarray, h: float, tau: np.ndarray, mode: str
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -556,6 +701,8 @@ class Simulator:
         if mode in (STICK, SLIDE, TRAMP):
             self.grf = lam
             self._check_stance(tau_lam=lam)
+        elif mode == COMPLIANT:
+            self._commit_compliant(q, v)
         else:
             self.grf = np.zeros(2)
             if mode == FLIGHT:
@@ -606,8 +753,9 @@ class Simulator:
             self.mode = STICK
             self.events.append(SimEvent(self.t, "stick"))
 
-    def _touchdown(self) -> None:
-        m = self.model
+    def _note_touchdown(self) -> bool:
+        """Record a touchdown (a bounce if soon after a take-off; foot vibration if three
+        bounces come close together); returns whether the foot only grazed the ground."""
         grazing = self._flight_clearance < BOUNCE_CLEARANCE_M
         if self.t - self._last_takeoff < self.options.vibration_window_s and not grazing:
             self._bounces.append(self.t)
@@ -622,6 +770,11 @@ class Simulator:
                                             f"{2e3 * self.options.vibration_window_s:.0f} ms"))
                 self._bounces.clear()
         self.events.append(SimEvent(self.t, "touchdown"))
+        return grazing
+
+    def _touchdown(self) -> None:
+        m = self.model
+        grazing = self._note_touchdown()
         self.contact_point = m.foot_position_world(self.q)
         J = m.jacobian_foot_world(self.q)
         if self.ground == "trampoline":
@@ -684,5 +837,8 @@ class Simulator:
         meas.q[:] = qj
         meas.dq[:] = dq
         meas.tau_nm[:] = tau
-        meas.contact = self.in_contact
+        if self.switches is not None:
+            meas.contact = self.switches.update(self.t, float(self.grf[1]))
+        else:
+            meas.contact = self.in_contact
         meas.q_rail_m = math.nan
