@@ -25,7 +25,12 @@ Where each effect of the robot file goes:
   our simulator applies them.
 
 :meth:`MujocoDriver.truth` gives the true ``(q, v)`` (q = rail, hip, knee) for tests and
-evaluation; :meth:`MujocoDriver.foot` the foot's position, velocity and contact force.
+evaluation; :meth:`MujocoDriver.foot` the foot's position, velocity and contact force. The driver
+also keeps the events our simulator reports (:class:`~hopper_rt.core.sim.FootEvents`:
+touchdown, take-off, bounce, foot vibration, knee contact; ``foot_slip`` when the sphere's
+contact point slides more than :data:`~hopper_rt.core.sim.FOOT_SLIP_DISTANCE_M` between two
+landings), so a run on MuJoCo is judged as one on our simulator
+(:func:`hopper_rt.studies.scenario.run_jumping` with ``engine="mujoco"``).
 """
 
 from __future__ import annotations
@@ -43,10 +48,11 @@ from hopper_rt.core.effects import make_effects
 from hopper_rt.core.mjcf import MujocoContact, to_mjcf
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import ContactSwitches, SensorNoise, SwitchSettings
+from hopper_rt.core.sim import FOOT_SLIP_DISTANCE_M, FootEvents, SimEvent
 from hopper_rt.core.types import Command, Measurement
 
 __all__ = ["MujocoDriver", "FootState", "DEFAULT_NOISE", "DEFAULT_SWITCHES", "add_args",
-           "kwargs_from_args"]
+           "contact_from_args", "kwargs_from_args"]
 
 DEFAULT_NOISE = SensorNoise.encoder_bits(17, velocity_std_rad_s=0.01, torque_std_nm=0.3)
 """17-bit output encoders, 0.01 rad/s velocity and 0.3 N m torque noise."""
@@ -160,7 +166,15 @@ class MujocoDriver(Driver):
         self.tau_applied = np.zeros(2)
         """The torque at the joints in the last period [N m] (after the torque-path effects)."""
         self.seq = 0
-        self._meas = Measurement()
+        self.sample = Measurement()
+        """The plant's latest measurement (what :meth:`read` returns a calibrated copy of)."""
+        self.events: list[SimEvent] = []
+        self.foot_events = FootEvents(self.events, 0.05)
+        self.grf = np.zeros(2)
+        """The ground's force on the foot in the last period (tangential x, normal y) [N]."""
+        self._loaded = False
+        self._slid_m = 0.0
+        self._knee_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "lower_leg")
         self._jac_p = np.zeros((3, m.nv))
         self._force6 = np.zeros(6)
         self.reset()
@@ -187,8 +201,35 @@ class MujocoDriver(Driver):
         self._history.clear()
         self.seq = 0
         self.tau_applied[:] = 0.0
-        self.switches.reset(float(self.foot().force_n[1]))
+        self.events.clear()
+        self.foot_events = FootEvents(self.events, 0.05)
+        foot = self.foot()
+        self.grf[:] = foot.force_n
+        self._loaded = bool(foot.force_n[1] > 0.0)
+        self._slid_m = 0.0
+        self.switches.reset(float(foot.force_n[1]))
         self._fill(np.zeros(2))
+
+    # --- the plant's state (as our simulator names it) -------------------------------------
+    @property
+    def q(self) -> np.ndarray:
+        """True (q_rail, q_hip, q_knee)."""
+        return self.truth()[0]
+
+    @property
+    def v(self) -> np.ndarray:
+        """True velocities."""
+        return self.truth()[1]
+
+    @property
+    def t(self) -> float:
+        """Simulated time [s]."""
+        return float(self.data.time)
+
+    @property
+    def in_contact(self) -> bool:
+        """The floor pushes on the foot."""
+        return self._loaded
 
     def _default_start(self) -> np.ndarray:
         th = self._start_angle
@@ -234,7 +275,7 @@ class MujocoDriver(Driver):
         pass
 
     def _read_into(self, m: Measurement) -> Measurement:
-        src = self._meas
+        src = self.sample
         m.t_s = src.t_s
         m.seq = src.seq
         m.q[:] = src.q
@@ -252,8 +293,9 @@ class MujocoDriver(Driver):
             raise DriverError(f"driver 'mujoco': non-finite torque command {tau_cmd}")
         self.step(tau_cmd)
 
-    def step(self, tau_cmd_nm: np.ndarray) -> None:
-        """Hold the hip/knee torque command [N m] for one control period."""
+    def step(self, tau_cmd_nm: np.ndarray) -> Measurement:
+        """Hold the hip/knee torque command [N m] for one control period; returns
+        :attr:`sample`."""
         mj, m, d = self._mj, self.model, self.data
         tau_cmd = np.asarray(tau_cmd_nm, dtype=float)
         tau = self._torque_path(tau_cmd)
@@ -266,7 +308,35 @@ class MujocoDriver(Driver):
         if not np.all(np.isfinite(d.qpos)) or not np.all(np.isfinite(d.qvel)):
             raise DriverError(f"driver 'mujoco': t={d.time:.4f} s: the simulation diverged")
         self.seq += 1
+        self._observe()
         self._fill(tau_cmd)
+        return self.sample
+
+    def _observe(self) -> None:
+        """The foot's events after a period (touchdown, take-off, slip, knee contact)."""
+        foot = self.foot()
+        self.grf[:] = foot.force_n
+        t = float(self.data.time)
+        loaded = bool(foot.force_n[1] > 0.0)
+        if loaded and not self._loaded:
+            if not self.foot_events.touchdown(t):  # a landing, not a graze: a new stance
+                self._slid_m = 0.0
+        elif self._loaded and not loaded:
+            self.foot_events.takeoff(t)
+        if loaded:
+            # the sphere's contact point (one radius below its centre) slides at
+            # v_x + omega r, omega the lower leg's angular velocity
+            _, v = self.truth()
+            slide = foot.velocity_m_s[0] + (v[1] + v[2]) * self.contact_settings.foot_radius_m
+            before = self._slid_m
+            self._slid_m += abs(float(slide)) * self.control_period_s
+            if before < FOOT_SLIP_DISTANCE_M <= self._slid_m:
+                self.events.append(SimEvent(t, "foot_slip", f"the contact point slid "
+                                            f"{1e3 * self._slid_m:.1f} mm"))
+        else:
+            self.foot_events.airborne(float(foot.position_m[1]))
+        self._loaded = loaded
+        self.foot_events.knee(t, float(self.data.xpos[self._knee_body][1]))
 
     def _torque_path(self, tau_cmd: np.ndarray) -> np.ndarray:
         """Apply delay -> torque_scale -> torque_saturation (the effects MuJoCo cannot express)."""
@@ -290,18 +360,19 @@ class MujocoDriver(Driver):
         for e in self._sensing:
             q = e.measured(q, tau_cmd)
         qj, dq, tau = self.noise.apply(q[1:], v[1:], tau_cmd, self._rng)
-        meas = self._meas
+        meas = self.sample
         meas.t_s = float(self.data.time)
         meas.seq = self.seq
         meas.q[:] = qj
         meas.dq[:] = dq
         meas.tau_nm[:] = tau
-        meas.contact = self.switches.update(meas.t_s, float(self.foot().force_n[1]))
+        meas.contact = self.switches.update(meas.t_s, float(self.grf[1]))
         meas.q_rail_m = float(q[0]) if self.rail_encoder else math.nan
 
 
-def add_args(p: argparse.ArgumentParser) -> None:
-    """Add the MuJoCo driver's command-line options (``hopper run --driver mujoco``)."""
+def add_args(p: argparse.ArgumentParser, sensors: bool = True) -> None:
+    """Add the MuJoCo rig's command-line options (``hopper run --driver mujoco``; ``hopper sim
+    --engine mujoco`` with ``sensors=False``: it has its own sensor options)."""
     g = p.add_argument_group("MuJoCo (another engine as the rig)")
     g.add_argument("--mj-time-constant", type=float, default=0.005, metavar="S",
                    help="contact time constant, MuJoCo solref[0] (default 0.005 s)")
@@ -316,21 +387,29 @@ def add_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--mj-integrator", choices=("implicitfast", "RK4"), default="implicitfast")
     g.add_argument("--mj-clamped", action="store_true",
                    help="base welded to the world (hanging tests); reports the rail height")
-    g.add_argument("--mj-switch-threshold", type=float, default=20.0, metavar="N",
-                   help="middle switch threshold; the three close at 0.75/1/1.25 times it")
-    g.add_argument("--mj-bounce", type=float, default=0.0, metavar="S",
-                   help="contact-switch bounce after each edge (default 0: none)")
-    g.add_argument("--mj-no-noise", action="store_true", help="perfect sensors")
-    g.add_argument("--mj-seed", type=int, default=0, help="seed of the noise and bounce")
+    if sensors:
+        g.add_argument("--mj-switch-threshold", type=float, default=20.0, metavar="N",
+                       help="middle switch threshold; the three close at 0.75/1/1.25 times it")
+        g.add_argument("--mj-bounce", type=float, default=0.0, metavar="S",
+                       help="contact-switch bounce after each edge (default 0: none)")
+        g.add_argument("--mj-no-noise", action="store_true", help="perfect sensors")
+        g.add_argument("--mj-seed", type=int, default=0, help="seed of the noise and bounce")
+
+
+def contact_from_args(args: argparse.Namespace) -> MujocoContact:
+    """The :class:`MujocoContact` of :func:`add_args`' options."""
+    try:
+        return MujocoContact(time_constant_s=args.mj_time_constant,
+                             damping_ratio=args.mj_damping_ratio,
+                             foot_radius_m=args.mj_foot_radius, friction=args.mj_friction)
+    except ValueError as err:
+        raise SystemExit(f"MuJoCo contact: {err}") from None
 
 
 def kwargs_from_args(args: argparse.Namespace, robot: RobotConfig,
                      start_angle_rad: float) -> dict[str, Any]:
     """Build the :class:`MujocoDriver` keyword arguments from :func:`add_args`' options."""
-    contact = MujocoContact(time_constant_s=args.mj_time_constant,
-                            damping_ratio=args.mj_damping_ratio,
-                            foot_radius_m=args.mj_foot_radius, friction=args.mj_friction)
-    return {"robot": robot, "clamped": args.mj_clamped, "contact": contact,
+    return {"robot": robot, "clamped": args.mj_clamped, "contact": contact_from_args(args),
             "noise": SensorNoise() if args.mj_no_noise else DEFAULT_NOISE,
             "switches": SwitchSettings.rig(args.mj_switch_threshold, args.mj_bounce),
             "seed": args.mj_seed, "timestep_s": args.mj_timestep,

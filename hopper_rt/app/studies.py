@@ -21,7 +21,10 @@ from hopper_rt.app.common import (
     parse_trajectory,
     run_meta,
 )
+from hopper_rt.core.sensors import SensorNoise, SwitchSettings
 from hopper_rt.core.sim import SimOptions
+from hopper_rt.drivers.mujoco import DEFAULT_NOISE as RIG_NOISE
+from hopper_rt.drivers.mujoco import add_args as add_mujoco_args
 from hopper_rt.studies.experiments import (
     THESIS,
     drop_experiment,
@@ -60,20 +63,42 @@ def cmd_sim(args: argparse.Namespace) -> int:
         target: Any = parse_trajectory(args.trajectory, args.duration)
     else:
         target = args.target if args.target is not None else ctl.target_height_m
+    ground = "trampoline" if args.trampoline else args.ground
+    noise = {"rig": RIG_NOISE, "none": SensorNoise(), None: None}[args.noise]
+    switches = (SwitchSettings.rig(args.switch_threshold, args.bounce)
+                if args.bounce > 0.0 or args.switch_threshold > 0.0 else None)
+    robot = rf.robot
+    mujoco: dict[str, Any] = {}
+    if args.engine == "mujoco":
+        from hopper_rt.drivers.mujoco import contact_from_args
+
+        mujoco = {"contact": contact_from_args(args), "timestep_s": args.mj_timestep,
+                  "integrator": args.mj_integrator,
+                  "start_angle_rad": ctl.touchdown.start_angle_rad}
+        if noise is not None:
+            mujoco["noise"] = noise
+        if switches is not None:
+            mujoco["switches"] = switches
+    elif switches is not None:
+        robot = dataclasses.replace(robot, contact=dataclasses.replace(robot.contact,
+                                                                       switches=switches))
     opts = SimOptions(actuator_limits=args.actuator_limits, rail_friction_n_s_m=args.rail_friction,
-                      extra_payload_kg=args.added_mass, seed=args.seed,
-                      ground="trampoline" if args.trampoline else None)
+                      extra_payload_kg=args.added_mass, seed=args.seed, ground=ground,
+                      noise=noise if noise is not None else SensorNoise())
     with Progress("sim") as prog:
-        res = run_jumping(rf.robot, ctl, duration_s=args.duration, options=opts, target=target,
-                          progress=prog)
+        res = run_jumping(robot, ctl, duration_s=args.duration, options=opts, target=target,
+                          progress=prog, engine=args.engine, mujoco=mujoco)
     folder = out_folder(args, "sim")
     meta = run_meta(rf, "sim", {"sim_options": dataclasses.asdict(opts), "command": sys.argv})
     res.save(folder, meta, title=f"hopper sim — {rf.robot.name}, limits {args.actuator_limits}")
     summary = res.summary()
     summary.update({"target": args.trajectory or target, "actuator_limits": args.actuator_limits,
+                    "engine": args.engine,
                     "log": str(folder / "log.csv"), "plot": str(folder / "plot.png")})
-    lines = [f"hopper sim: {rf.robot.name}, target {summary['target']} m, "
-             f"limits {args.actuator_limits}, {summary['duration_s']:.1f} s simulated",
+    limits = (f"limits {args.actuator_limits}" if args.engine == "ours"
+              else f"torque clipped at {rf.robot.actuator.clutch_slip_torque_nm:g} N m")
+    lines = [f"hopper sim: {rf.robot.name} on {args.engine}, target {summary['target']} m, "
+             f"{limits}, {summary['duration_s']:.1f} s simulated",
              f"  jumps            {summary['jumps']}",
              "  apex heights [m] " + " ".join(f"{h:.3f}" for h in summary["apex_heights"]),
              f"  NRMSE            {summary['nrmse']} (after {summary['nrmse_skip_jumps']} jumps)",
@@ -245,7 +270,19 @@ def add_commands(sub: Any) -> None:
                    help="apex heights for equal thirds of the run, e.g. 1.1/1.5/1.3")
     s.add_argument("--duration", type=float, default=12.0, metavar="S")
     s.add_argument("--trampoline", action="store_true", help="jump on the robot file's trampoline")
+    s.add_argument("--ground", choices=("rigid", "compliant", "trampoline"), default=None,
+                   help="our engine's ground model (default: the robot file's [contact])")
+    s.add_argument("--engine", choices=("ours", "mujoco"), default="ours",
+                   help="the plant: our simulator or the MuJoCo rig (the --mj-* options)")
+    s.add_argument("--noise", choices=("rig", "none"), default=None,
+                   help="sensor noise: rig = 17-bit encoders, 0.01 rad/s, 0.3 N m (default: "
+                        "none on ours, rig on mujoco)")
+    s.add_argument("--bounce", type=float, default=0.0, metavar="S",
+                   help="contact switches bounce this long after each edge")
+    s.add_argument("--switch-threshold", type=float, default=0.0, metavar="N",
+                   help="the middle of the three switches closes at this force (0.75/1/1.25 x)")
     s.add_argument("--seed", type=int, default=0)
+    add_mujoco_args(s, sensors=False)
     add_output_args(s, "sim")
     s.set_defaults(func=cmd_sim)
 

@@ -22,9 +22,15 @@ def nrmse(desired: np.ndarray, actual: np.ndarray) -> float:
     return float(np.sqrt(np.mean((desired - actual) ** 2)) / np.mean(actual))
 
 
-def apexes(t: np.ndarray, y: np.ndarray, contact: np.ndarray, target: np.ndarray
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The true apex of every complete flight (contact 0 between two contacts)."""
+MIN_JUMP_FLIGHT_S = 0.1
+"""A flight shorter than this is a bounce (of the foot or of its switches), not a jump."""
+
+
+def apexes(t: np.ndarray, y: np.ndarray, contact: np.ndarray, target: np.ndarray,
+           min_flight_s: float = MIN_JUMP_FLIGHT_S
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The apex of every complete flight (contact 0 between two contacts) that lasts at least
+    ``min_flight_s`` [s]."""
     ts, hs, ds = [], [], []
     c = contact.astype(bool)
     edges = np.flatnonzero(np.diff(c.astype(int)) != 0) + 1
@@ -34,6 +40,8 @@ def apexes(t: np.ndarray, y: np.ndarray, contact: np.ndarray, target: np.ndarray
         if len(later) == 0:
             break
         e = later[0]
+        if t[e] - t[s] < min_flight_s:
+            continue
         k = s + int(np.argmax(y[s:e]))
         if k in (s, e - 1) and e - s > 3:
             continue  # no interior maximum: not a ballistic flight

@@ -157,6 +157,66 @@ def _illinois(g: Callable[[float], float], lo: float, hi: float, glo: float, ghi
     return s, gs
 
 
+class FootEvents:
+    """The events of the foot's contact, from touchdowns, take-offs and the foot's clearance
+    (shared by our simulator and the MuJoCo rig, so both count bounces and slips alike).
+
+    A touchdown within ``vibration_window_s`` of a take-off after the foot rose at least
+    :data:`BOUNCE_CLEARANCE_M` is a bounce; :data:`VIBRATION_BOUNCES` bounces within two windows
+    are foot vibration (the thesis's slip criterion). A knee below the ground is knee contact
+    (once per 0.2 s).
+
+    Args:
+        events: the list the events are appended to.
+        vibration_window_s: the bounce window [s].
+    """
+
+    def __init__(self, events: list[SimEvent], vibration_window_s: float) -> None:
+        self.events = events
+        self.window_s = vibration_window_s
+        self.last_takeoff_s = -math.inf
+        self.clearance_m = math.inf
+        """Highest foot height since the last take-off [m] (inf before the first)."""
+        self._bounces: deque[float] = deque()
+        self._last_knee_s = -math.inf
+
+    def takeoff(self, t_s: float, detail: str = "", event: bool = True) -> None:
+        """The foot left the ground at ``t_s`` (``event`` False: no take-off event logged)."""
+        self.last_takeoff_s = t_s
+        self.clearance_m = 0.0
+        if event:
+            self.events.append(SimEvent(t_s, "takeoff", detail))
+
+    def airborne(self, foot_y_m: float) -> None:
+        """The foot is in the air at height ``foot_y_m`` [m]."""
+        if foot_y_m > self.clearance_m:
+            self.clearance_m = foot_y_m
+
+    def touchdown(self, t_s: float) -> bool:
+        """Record a touchdown at ``t_s``; returns whether the foot only grazed the ground."""
+        grazing = self.clearance_m < BOUNCE_CLEARANCE_M
+        if t_s - self.last_takeoff_s < self.window_s and not grazing:
+            self._bounces.append(t_s)
+            while self._bounces and t_s - self._bounces[0] > 2 * self.window_s:
+                self._bounces.popleft()
+            self.events.append(SimEvent(t_s, "bounce",
+                                        f"re-contact {1e3 * (t_s - self.last_takeoff_s):.1f} "
+                                        "ms after take-off"))
+            if len(self._bounces) >= VIBRATION_BOUNCES:
+                self.events.append(SimEvent(t_s, "foot_vibration",
+                                            f"{len(self._bounces)} bounces within "
+                                            f"{2e3 * self.window_s:.0f} ms"))
+                self._bounces.clear()
+        self.events.append(SimEvent(t_s, "touchdown"))
+        return grazing
+
+    def knee(self, t_s: float, knee_y_m: float) -> None:
+        """The knee is at height ``knee_y_m`` [m]: knee contact below the ground."""
+        if knee_y_m < 0.0 and t_s - self._last_knee_s >= 0.2:
+            self._last_knee_s = t_s
+            self.events.append(SimEvent(t_s, "knee_contact", f"knee height {knee_y_m:.3f} m"))
+
+
 class Simulator:
     """The simulated rig. Step it one control period at a time with :meth:`step`.
 
@@ -258,10 +318,8 @@ class Simulator:
         self.grf = np.zeros(2)
         self.tau_applied = np.zeros(2)
         self.tau_reported = np.zeros(2)
-        self._last_takeoff = -math.inf
         self._slide_sign = 0.0
-        self._bounces: deque[float] = deque()
-        self._flight_clearance = math.inf
+        self.foot_events = FootEvents(self.events, self.options.vibration_window_s)
         self._clutch_slipping = False
         self._clutch_slipping_now = False
         self._cmd_history.clear()
@@ -512,13 +570,11 @@ class Simulator:
         self._clutch_slipping = self._clutch_slipping_now
         self._clutch_slipping_now = False
         if loaded and not self._loaded:
-            self._note_touchdown()
+            self.foot_events.touchdown(self.t)
             self._anchor_x = float(p[0])
             self._slid_m = 0.0
         elif self._loaded and not loaded:
-            self._last_takeoff = self.t
-            self._flight_clearance = 0.0
-            self.events.append(SimEvent(self.t, "takeoff"))
+            self.foot_events.takeoff(self.t)
             self._anchor_x = math.nan
         if loaded:
             # beyond the friction cap the anchor slides with the foot (Coulomb sliding)
@@ -535,7 +591,7 @@ class Simulator:
                         self.t, "foot_slip", f"the foot slid {1e3 * self._slid_m:.1f} mm "
                         f"(|Fx| at mu Fy = {self.mu * fy:.0f} N)"))
         else:
-            self._flight_clearance = max(self._flight_clearance, float(p[1]))
+            self.foot_events.airborne(float(p[1]))
         self._loaded = loaded
         self.grf = np.array([fx, fy])
 
@@ -706,12 +762,8 @@ class Simulator:
         else:
             self.grf = np.zeros(2)
             if mode == FLIGHT:
-                self._flight_clearance = max(self._flight_clearance,
-                                             float(self.model.foot_position_world(q)[1]))
-        knee_y = self.model.knee_position_world(q)[1]
-        if knee_y < 0.0 and not any(e.kind == "knee_contact" and self.t - e.t_s < 0.2
-                                    for e in self.events[-5:]):
-            self.events.append(SimEvent(self.t, "knee_contact", f"knee height {knee_y:.3f} m"))
+                self.foot_events.airborne(float(self.model.foot_position_world(q)[1]))
+        self.foot_events.knee(self.t, float(self.model.knee_position_world(q)[1]))
 
     def _check_stance(self, tau_lam: np.ndarray) -> None:
         # Below a few percent of the weight the foot is leaving: no friction-cone verdict.
@@ -735,16 +787,12 @@ class Simulator:
             self._touchdown()
         elif self.mode in (STICK, TRAMP):
             self.mode = FLIGHT
-            self._last_takeoff = self.t
-            self._flight_clearance = 0.0
-            self.events.append(SimEvent(self.t, "takeoff"))
+            self.foot_events.takeoff(self.t)
         elif self.mode == SLIDE:
             _, lam = self._accel(self.q, self.v, tau, SLIDE)
             if lam[1] <= 0.0:
                 self.mode = FLIGHT
-                self._last_takeoff = self.t
-                self._flight_clearance = 0.0
-                self.events.append(SimEvent(self.t, "takeoff", "while sliding"))
+                self.foot_events.takeoff(self.t, "while sliding")
                 return
             # The sliding velocity reached zero: the foot sticks.
             J = m.jacobian_foot_world(self.q)
@@ -753,28 +801,9 @@ class Simulator:
             self.mode = STICK
             self.events.append(SimEvent(self.t, "stick"))
 
-    def _note_touchdown(self) -> bool:
-        """Record a touchdown (a bounce if soon after a take-off; foot vibration if three
-        bounces come close together); returns whether the foot only grazed the ground."""
-        grazing = self._flight_clearance < BOUNCE_CLEARANCE_M
-        if self.t - self._last_takeoff < self.options.vibration_window_s and not grazing:
-            self._bounces.append(self.t)
-            while self._bounces and self.t - self._bounces[0] > 2 * self.options.vibration_window_s:
-                self._bounces.popleft()
-            self.events.append(SimEvent(self.t, "bounce",
-                                        f"re-contact {1e3 * (self.t - self._last_takeoff):.1f} "
-                                        "ms after take-off"))
-            if len(self._bounces) >= VIBRATION_BOUNCES:
-                self.events.append(SimEvent(self.t, "foot_vibration",
-                                            f"{len(self._bounces)} bounces within "
-                                            f"{2e3 * self.options.vibration_window_s:.0f} ms"))
-                self._bounces.clear()
-        self.events.append(SimEvent(self.t, "touchdown"))
-        return grazing
-
     def _touchdown(self) -> None:
         m = self.model
-        grazing = self._note_touchdown()
+        grazing = self.foot_events.touchdown(self.t)
         self.contact_point = m.foot_position_world(self.q)
         J = m.jacobian_foot_world(self.q)
         if self.ground == "trampoline":
@@ -820,8 +849,7 @@ class Simulator:
                                             "the pinned foot would pull: it slides off"))
             else:
                 self.mode = FLIGHT
-                self._last_takeoff = self.t
-                self._flight_clearance = 0.0
+                self.foot_events.takeoff(self.t, event=False)
 
     # --- sensing --------------------------------------------------------------------------------
     def _fill_measurement(self, tau_cmd: np.ndarray) -> None:

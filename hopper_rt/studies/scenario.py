@@ -141,8 +141,15 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
                 options: SimOptions | None = None, target: float | Trajectory | None = None,
                 start_height_m: float | None = None, estimator: HeightEstimator | None = None,
                 progress: Callable[[float], None] | None = None,
-                stop_on_knee_contact: bool = True) -> RunResult:
+                stop_on_knee_contact: bool = True, engine: str = "ours",
+                mujoco: dict[str, Any] | None = None) -> RunResult:
     """Run the closed loop from standing (or dropped from ``start_height_m``).
+
+    With ``engine="mujoco"`` the plant is the MuJoCo rig
+    (:class:`hopper_rt.drivers.mujoco.MujocoDriver` with the keyword arguments ``mujoco``; its
+    own sensor noise and switches unless given there) and, as on the rig, the torque reaches
+    it clipped at the clutch's slip torque; ``options`` then only sets the control period and
+    the seed.
 
     Args:
         robot: the plant (its effects are simulated).
@@ -154,35 +161,50 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
         estimator: height estimator (default: the ballistic baseline).
         progress: called with the fraction done, every 0.5 s of simulated time.
         stop_on_knee_contact: end the run at the first knee-ground contact (the leg collapsed).
+        engine: ``ours`` (:class:`~hopper_rt.core.sim.Simulator`) or ``mujoco``.
+        mujoco: options of the MuJoCo rig.
     """
     options = options or SimOptions()
-    sim = Simulator(robot, options)
     ctl_model = HopperModel(robot, extra_payload_kg=options.extra_payload_kg)
+    if engine == "mujoco":
+        from hopper_rt.drivers.mujoco import MujocoDriver
+
+        kw = {"seed": options.seed, "control_period_s": options.control_period_s,
+              **(mujoco or {})}
+        plant: Any = MujocoDriver(robot, **kw)
+        ground = "rigid"
+    elif engine == "ours":
+        plant = sim = Simulator(robot, options)
+        ground = sim.ground
+    else:
+        raise ValueError(f"engine must be 'ours' or 'mujoco', got {engine!r}")
     if target is None:
         target = controller.target_height_m
     target_fn: Trajectory = target if callable(target) else (lambda _t, h=float(target): h)
     ctl = Controller(ctl_model, dataclasses.replace(controller, target_height_m=target_fn(0.0)))
     est = estimator or BallisticEstimator(robot.gravity_m_s2,
-                                          sim.h_tramp if sim.ground == "trampoline" else 0.0,
+                                          sim.h_tramp if ground == "trampoline" else 0.0,
                                           contact=controller.contact)
     th = controller.touchdown.start_angle_rad
     if start_height_m is None:
-        q0 = sim.model.neutral(th)
-        if sim.ground == "trampoline":
-            q0[0] += sim.h_tramp - sim.model.total_mass_kg * robot.gravity_m_s2 / sim.k_tramp
-        sim.reset(q0)
+        q0 = ctl_model.neutral(th)
+        if ground == "trampoline":
+            q0[0] += sim.h_tramp - ctl_model.total_mass_kg * robot.gravity_m_s2 / sim.k_tramp
+        elif engine == "mujoco":
+            q0[0] -= 1e-4  # the sphere resting on the floor
+        plant.reset(q0)
         ctl.reset(Phase.LIFTOFF)
     else:
-        q0 = sim.model.neutral(controller.flight.angle_rad, height_m=start_height_m)
-        sim.reset(q0)
+        q0 = ctl_model.neutral(controller.flight.angle_rad, height_m=start_height_m)
+        plant.reset(q0)
         ctl.reset(Phase.FLIGHT)
-    est.reset(float(sim.q[0]), sim.in_contact)
+    est.reset(float(plant.q[0]), plant.in_contact)
     n = int(round(duration_s / options.control_period_s))
     rec = {k: np.zeros((n, 3)) for k in ("q", "v")}
     rec2 = {k: np.zeros((n, 2)) for k in ("tau_cmd", "tau_applied", "tau_meas", "q_meas",
                                           "dq_meas", "grf")}
     rec1 = {k: np.zeros(n) for k in ("t", "contact", "phase", "y_est", "dy_est", "target")}
-    meas = sim.measurement
+    meas = plant.sample if engine == "mujoco" else plant.measurement
     failed = ""
     every = max(1, int(0.5 / options.control_period_s))
     i = 0
@@ -201,21 +223,21 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
         rec2["tau_meas"][i] = meas.tau_nm
         rec2["q_meas"][i] = meas.q
         rec2["dq_meas"][i] = meas.dq
-        rec["q"][i] = sim.q
-        rec["v"][i] = sim.v
-        sim.step(tau)
-        rec2["tau_applied"][i] = sim.tau_applied
-        rec2["grf"][i] = sim.grf
+        rec["q"][i] = plant.q
+        rec["v"][i] = plant.v
+        plant.step(tau)
+        rec2["tau_applied"][i] = plant.tau_applied
+        rec2["grf"][i] = plant.grf
         if progress is not None and i % every == 0:
             progress(i / n)
-        if stop_on_knee_contact and any(ev.kind == "knee_contact" for ev in sim.events[-3:]):
-            failed = f"knee touched the ground at t={sim.t:.3f} s"
+        if stop_on_knee_contact and any(ev.kind == "knee_contact" for ev in plant.events[-3:]):
+            failed = f"knee touched the ground at t={plant.t:.3f} s"
             i += 1
             break
     else:
         i = n
     cut = {k: v[:i] for k, v in {**rec, **rec2, **rec1}.items()}
-    res = RunResult(events=list(sim.events), failed=failed, **cut)
+    res = RunResult(events=list(plant.events), failed=failed, **cut)
     res.apex_t, res.apex_heights, res.apex_targets = apexes(res.t, res.q[:, 0], res.contact,
                                                              res.target)
     if progress is not None:
