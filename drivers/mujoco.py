@@ -294,8 +294,12 @@ class MujocoDriver(Driver):
         self.step(tau_cmd)
 
     def step(self, tau_cmd_nm: np.ndarray) -> Measurement:
-        """Hold the hip/knee torque command [N m] for one control period; returns
-        :attr:`sample`."""
+        """Hold the hip/knee torque command [N m] for one control period.
+
+        Returns:
+            :attr:`sample`, the new measurement.
+
+        """
         mj, m, d = self._mj, self.model, self.data
         tau_cmd = np.asarray(tau_cmd_nm, dtype=float)
         tau = self._torque_path(tau_cmd)
@@ -313,7 +317,7 @@ class MujocoDriver(Driver):
         return self.sample
 
     def _observe(self) -> None:
-        """The foot's events after a period (touchdown, take-off, slip, knee contact)."""
+        """Record the foot's events after a period (touchdown, take-off, slip, knee contact)."""
         foot = self.foot()
         self.grf[:] = foot.force_n
         t = float(self.data.time)
@@ -371,8 +375,11 @@ class MujocoDriver(Driver):
 
 
 def add_args(p: argparse.ArgumentParser, sensors: bool = True) -> None:
-    """Add the MuJoCo rig's command-line options (``hopper run --driver mujoco``; ``hopper sim
-    --engine mujoco`` with ``sensors=False``: it has its own sensor options)."""
+    """Add the MuJoCo rig's command-line options.
+
+    ``hopper run --driver mujoco`` takes all; ``hopper sim --engine mujoco`` has its own sensor
+    options (``sensors=False``).
+    """
     g = p.add_argument_group("MuJoCo (another engine as the rig)")
     g.add_argument("--mj-time-constant", type=float, default=0.005, metavar="S",
                    help="contact time constant, MuJoCo solref[0] (default 0.005 s)")
@@ -397,7 +404,7 @@ def add_args(p: argparse.ArgumentParser, sensors: bool = True) -> None:
 
 
 def contact_from_args(args: argparse.Namespace) -> MujocoContact:
-    """The :class:`MujocoContact` of :func:`add_args`' options."""
+    """Build the :class:`MujocoContact` of :func:`add_args`' options."""
     try:
         return MujocoContact(time_constant_s=args.mj_time_constant,
                              damping_ratio=args.mj_damping_ratio,

@@ -68,7 +68,7 @@ def test_ballistic_estimate_starts_where_the_foot_left():
     assert out.last_apex_m == pytest.approx(y0 + v0 ** 2 / (2 * g), rel=1e-9)
 
 
-# --- the compliant foot ----------------------------------------------------------------------------
+# --- the compliant foot -------------------------------------------------------------------------
 @pytest.mark.parametrize("model,exponent", [("spring_damper", 1.0), ("hunt_crossley", 1.5)])
 def test_compliant_standing_sinks_to_carry_the_weight(ghent, model, exponent):
     robot = _compliant(ghent.robot, foot_model=model, foot_stiffness_n_m=3e5,

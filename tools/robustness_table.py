@@ -35,13 +35,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from hopper_rt.drivers.mujoco import DEFAULT_NOISE
 
 from hopper_rt.app.common import parse_trajectory
 from hopper_rt.control.contact import ContactGains
 from hopper_rt.core.mjcf import MujocoContact
 from hopper_rt.core.sensors import SensorNoise, SwitchSettings
 from hopper_rt.core.sim import SimOptions
-from hopper_rt.drivers.mujoco import DEFAULT_NOISE
 from hopper_rt.robots import load_robot
 from hopper_rt.studies.scenario import run_jumping
 
@@ -53,7 +53,7 @@ MASS_KG = 13.2  # for the damping ratios of the compliant foot
 
 def _foot(k: float, zeta: float, model: str = "spring_damper", hc_lambda: float = 0.0
           ) -> dict[str, Any]:
-    """A compliant foot: stiffness k, damping ratio zeta on the whole mass, shear k/2."""
+    """Return a compliant foot: stiffness k, damping ratio zeta on the whole mass, shear k/2."""
     c = 2.0 * zeta * math.sqrt(k * MASS_KG)
     return {"ground": "compliant", "foot_model": model, "foot_stiffness_n_m": k,
             "foot_damping_n_s_m": c, "foot_hc_damping_s_m": hc_lambda,
@@ -61,7 +61,7 @@ def _foot(k: float, zeta: float, model: str = "spring_damper", hc_lambda: float 
 
 
 def cases() -> list[dict[str, Any]]:
-    """Every row of the table: a group, a label, the plant settings."""
+    """Return every row of the table: a group, a label, the plant settings."""
     out: list[dict[str, Any]] = []
     out.append({"group": "a", "label": "rigid (tuning plant)", "engine": "ours"})
     for k in (3e4, 1e5, 3e5, 1e6):
@@ -91,7 +91,7 @@ def cases() -> list[dict[str, Any]]:
 
 
 def run_case(case: dict[str, Any], target: Any, duration_s: float) -> dict[str, Any]:
-    """One run; the figures of the table."""
+    """Run one case; returns the figures of the table."""
     rf = load_robot("ghent")
     robot, ctl = rf.robot, rf.controller
     contact = robot.contact
@@ -136,7 +136,7 @@ def _cell(r: dict[str, Any] | None) -> str:
 
 
 def table(rows: list[dict[str, Any]]) -> str:
-    """The Markdown table: one line per plant, NRMSE / slips per target and the trajectory."""
+    """Return the Markdown table: a line per plant, NRMSE / slips per target and trajectory."""
     heads = [*(f"{t} m" for t in TARGETS), TRAJECTORY]
     by: dict[str, dict[str, dict[str, Any]]] = {}
     groups: dict[str, str] = {}
@@ -152,7 +152,7 @@ def table(rows: list[dict[str, Any]]) -> str:
 
 
 def figure(rows: list[dict[str, Any]], path: Path) -> None:
-    """NRMSE at 1.3 m per plant, and the trajectory runs' hip heights."""
+    """Plot the NRMSE at 1.3 m per plant, and the trajectory runs' hip heights."""
     import matplotlib
 
     matplotlib.use("Agg")

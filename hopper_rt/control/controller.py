@@ -393,9 +393,11 @@ class Controller:
                                                                           1e-3)
 
     def touchdown_min_force_n(self, kin: LegKinematics) -> float:
-        """The least ground force in touchdown [N]: a fraction of the weight, and with
-        ``touchdown.brake`` the force that stops the downward hip speed ``v`` within the
-        compression left to the start angle ``d``: ``m (g + v^2 / (2 d))``.
+        """Return the least ground force in touchdown [N].
+
+        A fraction of the weight, and with ``touchdown.brake`` the force that stops the
+        downward hip speed ``v`` within the compression left to the start angle ``d``:
+        ``m (g + v^2 / (2 d))``.
 
         The rigid ground's plastic impact stops most of the body; a compliant foot (or
         another engine's soft contact) does not, and without the braking force the body falls

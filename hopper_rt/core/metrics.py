@@ -29,8 +29,10 @@ MIN_JUMP_FLIGHT_S = 0.1
 def apexes(t: np.ndarray, y: np.ndarray, contact: np.ndarray, target: np.ndarray,
            min_flight_s: float = MIN_JUMP_FLIGHT_S
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The apex of every complete flight (contact 0 between two contacts) that lasts at least
-    ``min_flight_s`` [s]."""
+    """Return the apexes of the complete flights (contact 0 between two contacts).
+
+    Flights shorter than ``min_flight_s`` [s] are bounces and are left out.
+    """
     ts, hs, ds = [], [], []
     c = contact.astype(bool)
     edges = np.flatnonzero(np.diff(c.astype(int)) != 0) + 1

@@ -158,8 +158,9 @@ def _illinois(g: Callable[[float], float], lo: float, hi: float, glo: float, ghi
 
 
 class FootEvents:
-    """The events of the foot's contact, from touchdowns, take-offs and the foot's clearance
-    (shared by our simulator and the MuJoCo rig, so both count bounces and slips alike).
+    """The events of the foot's contact, from touchdowns, take-offs and the foot's clearance.
+
+    Shared by our simulator and the MuJoCo rig, so both count bounces and slips alike.
 
     A touchdown within ``vibration_window_s`` of a take-off after the foot rose at least
     :data:`BOUNCE_CLEARANCE_M` is a bounce; :data:`VIBRATION_BOUNCES` bounces within two windows
@@ -169,6 +170,7 @@ class FootEvents:
     Args:
         events: the list the events are appended to.
         vibration_window_s: the bounce window [s].
+
     """
 
     def __init__(self, events: list[SimEvent], vibration_window_s: float) -> None:
@@ -181,14 +183,14 @@ class FootEvents:
         self._last_knee_s = -math.inf
 
     def takeoff(self, t_s: float, detail: str = "", event: bool = True) -> None:
-        """The foot left the ground at ``t_s`` (``event`` False: no take-off event logged)."""
+        """Record that the foot left the ground at ``t_s`` (``event`` False: not logged)."""
         self.last_takeoff_s = t_s
         self.clearance_m = 0.0
         if event:
             self.events.append(SimEvent(t_s, "takeoff", detail))
 
     def airborne(self, foot_y_m: float) -> None:
-        """The foot is in the air at height ``foot_y_m`` [m]."""
+        """Record the foot in the air at height ``foot_y_m`` [m]."""
         if foot_y_m > self.clearance_m:
             self.clearance_m = foot_y_m
 
@@ -211,7 +213,7 @@ class FootEvents:
         return grazing
 
     def knee(self, t_s: float, knee_y_m: float) -> None:
-        """The knee is at height ``knee_y_m`` [m]: knee contact below the ground."""
+        """Record the knee at height ``knee_y_m`` [m]: knee contact below the ground."""
         if knee_y_m < 0.0 and t_s - self._last_knee_s >= 0.2:
             self._last_knee_s = t_s
             self.events.append(SimEvent(t_s, "knee_contact", f"knee height {knee_y_m:.3f} m"))
@@ -288,10 +290,12 @@ class Simulator:
         self.reset(self.model.neutral(0.5))
 
     def compliant_step_s(self) -> float:
-        """The longest stable RK4 step on the compliant floor [s]: half a radian of the foot's
-        contact oscillation and 1.5 damping time constants, on the foot's smallest effective
-        masses (normal and shear), with the damping of a Hunt-Crossley foot taken at the
-        penetration of twenty times the weight."""
+        """Return the longest stable RK4 step on the compliant floor [s].
+
+        Half a radian of the foot's contact oscillation and 1.5 damping time constants, on the
+        foot's smallest effective masses (normal and shear), with the damping of a Hunt-Crossley
+        foot taken at the penetration of twenty times the weight.
+        """
         c = self.foot
         n = c.foot_exponent if c.foot_model == "hunt_crossley" else 1.0
         x = (20.0 * self._weight / c.foot_stiffness_n_m) ** (1.0 / n)
@@ -521,10 +525,13 @@ class Simulator:
 
     def _clutch(self, q: np.ndarray, v: np.ndarray, f: np.ndarray, tau: np.ndarray,
                 a: np.ndarray) -> np.ndarray:
-        """The clutch at this instant (the compliant floor's impacts are too fast for the
-        one-step-late budget ``T_slip - I_act qdd`` of :meth:`_actuate`): where the output torque
-        ``tau - I_act qdd`` of the geared solution exceeds the slip torque, the clutch slips:
-        that joint gets the slip torque and loses its rotor inertia (the rotor runs on)."""
+        """Return the accelerations with the clutch solved at this instant.
+
+        The compliant floor's impacts are too fast for the one-step-late budget
+        ``T_slip - I_act qdd`` of :meth:`_actuate`: where the output torque ``tau - I_act qdd``
+        of the geared solution ``a`` exceeds the slip torque, the clutch slips: that joint gets
+        the slip torque and loses its rotor inertia (the rotor runs on).
+        """
         i_act, t_slip = self.i_act, self.tau_slip
         slip = [j for j in (0, 1) if abs(float(tau[j]) - i_act * float(a[1 + j])) > t_slip]
         if not slip:
@@ -539,8 +546,13 @@ class Simulator:
         return np.linalg.solve(M, rhs)
 
     def _foot_force(self, p: np.ndarray, vel: np.ndarray) -> tuple[float, float]:
-        """The compliant floor's force on the foot (tangential x, normal y) [N] at the foot's
-        position ``p`` and velocity ``vel`` (world)."""
+        """Return the compliant floor's force on the foot (tangential x, normal y) [N].
+
+        Args:
+            p: the foot's position (world) [m].
+            vel: its velocity [m/s].
+
+        """
         x = -float(p[1])
         if x <= 0.0:
             return 0.0, 0.0
@@ -558,7 +570,7 @@ class Simulator:
         return min(max(ft, -cap), cap), fn
 
     def _commit_compliant(self, q: np.ndarray, v: np.ndarray) -> None:
-        """After a compliant step: touchdown/take-off, the shear anchor, foot slip."""
+        """Update the contact after a compliant step: touchdown/take-off, anchor, foot slip."""
         m = self.model
         p = m.foot_position_world(q)
         Jf = m.jacobian_foot_world(q)

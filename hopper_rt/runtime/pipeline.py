@@ -21,8 +21,10 @@ __all__ = ["build_estimator", "summarize_log"]
 
 def build_estimator(kind: str, robot: Any, model: HopperModel,
                     contact: ContactGains | None = None) -> HeightEstimator:
-    """The height estimator named in the controller config (``ballistic`` or ``kalman``),
-    debouncing the switches with ``contact`` (the controller config's)."""
+    """Build the height estimator named in the controller config (``ballistic``/``kalman``).
+
+    It debounces the switches with ``contact`` (the controller config's).
+    """
     if kind == "kalman":
         from hopper_rt.control.kalman import KalmanHeightEstimator
 
