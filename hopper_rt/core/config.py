@@ -10,6 +10,9 @@ Field metadata understood here:
 - ``min`` / ``max``: inclusive bounds; ``gt`` / ``lt``: exclusive bounds;
 - ``choices``: the allowed strings;
 - ``unit``: documentation only (shown in error messages).
+
+A field whose type has a ``parse_table(value, path, key)`` classmethod and a ``to_table()``
+method (the effect set) parses and writes its own table.
 """
 
 from __future__ import annotations
@@ -59,7 +62,9 @@ def _check_number(value: Any, path: str, key: str, meta: dict[str, Any]) -> floa
 
 def _convert(tp: Any, value: Any, path: str, key: str, meta: dict[str, Any]) -> Any:
     origin = typing.get_origin(tp)
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and hasattr(tp, "parse_table"):  # a type that parses its own table
+        return tp.parse_table(value, path, key)
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise ModelFileError(path, key, f"expected a table, got {value!r}")
         return from_table(tp, value, path, key)
@@ -92,10 +97,10 @@ def _convert(tp: Any, value: Any, path: str, key: str, meta: dict[str, Any]) -> 
         return tuple(_convert(a, v, path, f"{key}[{i}]", meta)
                      for i, (a, v) in enumerate(zip(args, value, strict=True)))
     if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        members = [a for a in typing.get_args(tp) if a is not type(None)]
         if value is None:
             return None
-        return _convert(args[0], value, path, key, meta)
+        return _convert(members[0], value, path, key, meta)
     if origin is dict or tp is dict:
         if not isinstance(value, dict):
             raise ModelFileError(path, key, f"expected a table, got {value!r}")
@@ -142,6 +147,8 @@ def to_table(obj: Any) -> Any:
     if dataclasses.is_dataclass(obj):
         return {f.name: to_table(getattr(obj, f.name)) for f in dataclasses.fields(obj)
                 if getattr(obj, f.name) is not None}
+    if hasattr(obj, "parse_table"):
+        return obj.to_table()
     if isinstance(obj, tuple):
         return [to_table(v) for v in obj]
     if isinstance(obj, dict):
