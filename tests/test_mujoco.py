@@ -226,9 +226,12 @@ def test_options_are_checked(ghent):
 
 
 def test_hopper_run_on_mujoco(hopper, tmp_path):
-    out = hopper("run", "--driver", "mujoco", "--fast", "--duration", "1.5", "--mj-time-constant",
-                 "0.004", "--out", tmp_path, "--json")
+    """The runtime (supervisor included) on the MuJoCo rig: a jump, a landing and the next
+    push without a safety trip (the rig's noisy torques stay below the trip level)."""
+    out = hopper("run", "--driver", "mujoco", "--fast", "--duration", "3", "--mj-time-constant",
+                 "0.002", "--out", tmp_path, "--json")
     assert out["driver"] == "mujoco"
-    assert out["ticks"] == 1500
+    assert out["ticks"] == 3000
     assert out["apex_source"] == "rail"  # the plant's true height, logged as the sim's is
-    assert not out["safety"]["latched"]
+    assert len(out["apex_heights"]) >= 1 and out["apex_heights"][0] > 1.2
+    assert not out["safety"]["latched"], out["safety"]["faults"]

@@ -61,6 +61,15 @@ FLIGHT_GROUNDED_S = 0.1
 """A flight whose foot never left the ground (lift-off ended without enough energy) becomes a
 touchdown after this long: the flight PD alone cannot carry the body."""
 
+TORQUE_BUDGET = 0.95
+"""Fraction of the clutch's slip torque the contact-mode controller commands at most."""
+
+LIFTOFF_OPEN_S = 0.01
+"""In lift-off (debounced contact), switches open this long end the push: the foot has left.
+Shorter openings (a foot that lifts for a few milliseconds under a soft contact's drift, a
+bouncing switch) are bridged: the push goes on. Pushing longer into the air spins the knee up
+past the ground stage's 20 rad/s limit."""
+
 MIN_STROKE_M = 0.03
 """Energy shaping divides by the remaining stroke; below this it is held (no singularity)."""
 
@@ -98,6 +107,10 @@ class ControllerState:
     last_apex_m: float = math.nan
     apex_count: int = 0
     f_step_n: float = 0.0
+    budget_clips: int = 0
+    """Commands cut to the torque budget (:data:`TORQUE_BUDGET` of the slip torque)."""
+    open_since_s: float = math.nan
+    """Time the switches opened (NaN while closed) [s]."""
     tau_nm: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
 
@@ -221,7 +234,14 @@ class Controller:
         s = self.state
         if kin is None or kin is not self.kin:
             kin = self.kinematics(q, dq)
+        left = False  # lift-off: the switches stayed open long enough for a take-off
         if self._debounced:
+            if contact:
+                s.open_since_s = math.nan
+            elif not math.isfinite(s.open_since_s):
+                s.open_since_s = t_s
+            left = (s.phase == Phase.LIFTOFF and not contact
+                    and t_s - s.open_since_s >= LIFTOFF_OPEN_S - 1e-9)
             contact = not est.flight  # the estimator's debounced decision on the switches
         ph = s.phase
         # --- transitions ---
@@ -231,7 +251,7 @@ class Controller:
                 s.airborne or t_s - s.phase_start_s >= FLIGHT_GROUNDED_S):
             self._on_touchdown(t_s, est)
             ph = Phase.TOUCHDOWN
-        elif (ph in (Phase.TOUCHDOWN, Phase.LIFTOFF) and not contact
+        elif (ph in (Phase.TOUCHDOWN, Phase.LIFTOFF) and (not contact or left)
               and t_s - s.stance_start_s >= self.config.touchdown.min_stance_s):
             s.takeoff_angle_rad = float(q[0])
             self._enter(Phase.FLIGHT, t_s)
@@ -292,6 +312,15 @@ class Controller:
                 tau[0] = -Jy[1] * f
                 tau[1] = -Jy[2] * f
                 self._add_foot(tau, kin)
+        if c.stance_force_mode == "contact":
+            # Improvement: every phase stays within the clutch budget the stance laws keep
+            # (0.95 of the slip torque), counted: a command at the limit, measured with the
+            # drives' noise, would read above it and trip the supervisor.
+            limit = TORQUE_BUDGET * self.tau_limit_nm
+            for j in (0, 1):
+                if abs(tau[j]) > limit:
+                    tau[j] = math.copysign(limit, tau[j])
+                    s.budget_clips += 1
         return tau
 
     def _stance_maps(self, dq: np.ndarray, kin: LegKinematics, lam_x_free: bool
@@ -363,7 +392,7 @@ class Controller:
         horizontal force.
         """
         x0, gh, gk = self._stance_maps(dq, kin, lam_x_free=True)
-        limit = 0.95 * self.tau_limit_nm
+        limit = TORQUE_BUDGET * self.tau_limit_nm
         i_act = self.i_act
         lam_y = x0[4] + gh[4] * tau[0] + gk[4] * tau[1]
         f_min = self.touchdown_min_force_n(kin)
@@ -413,7 +442,7 @@ class Controller:
         the ground force and slip the foot).
         """
         x0, x1, _ = self._stance_maps(dq, kin, lam_x_free=False)
-        limit = 0.95 * self.tau_limit_nm
+        limit = TORQUE_BUDGET * self.tau_limit_nm
         i_act = self.i_act
 
         t0h, t1h, t0k, t1k = x0[3], x1[3], x0[4], x1[4]
