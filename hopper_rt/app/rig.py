@@ -108,7 +108,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     ctl = Controller(model, rf.controller)
     if args.target is not None:
         ctl.state.target_m = args.target
-    est = build_estimator(args.estimator or rf.controller.estimator, rf.robot, model)
+    est = build_estimator(args.estimator or rf.controller.estimator, rf.robot, model,
+                          rf.controller.contact)
     limits = rf.safety.stage(args.stage)
     sup = Supervisor(limits, period_s=args.period)
     folder = out_folder(args, "run")
@@ -527,12 +528,13 @@ def add_driver_args(p: argparse.ArgumentParser) -> None:
                    help="record the raw frames with can.Logger")
 
 
-def add_mujoco_args(p: argparse.ArgumentParser) -> None:
-    """Add the MuJoCo driver's options (``hopper run --driver mujoco``).
+def add_mujoco_args(p: argparse.ArgumentParser, sensors: bool = True) -> None:
+    """Add the MuJoCo rig's options (``hopper run --driver mujoco``, ``sim --engine mujoco``).
 
-    :func:`hopper_rt.drivers.mujoco.kwargs_from_args` reads them.
+    :func:`hopper_rt.drivers.mujoco.kwargs_from_args` reads them; ``hopper sim`` has its own
+    sensor options (``sensors=False``).
     """
-    g = p.add_argument_group("MuJoCo (another engine as the rig, --driver mujoco)")
+    g = p.add_argument_group("MuJoCo (another engine as the rig)")
     g.add_argument("--mj-time-constant", type=float, default=0.005, metavar="S",
                    help="contact time constant, MuJoCo solref[0] (default 0.005 s)")
     g.add_argument("--mj-damping-ratio", type=float, default=1.0,
@@ -547,6 +549,8 @@ def add_mujoco_args(p: argparse.ArgumentParser) -> None:
                    help="MuJoCo's integrator (default implicitfast)")
     g.add_argument("--mj-clamped", action="store_true",
                    help="base welded to the world (hanging tests); reports the rail height")
+    if not sensors:
+        return
     g.add_argument("--mj-switch-threshold", type=float, default=20.0, metavar="N",
                    help="middle switch threshold; the three close at 0.75/1/1.25 times it")
     g.add_argument("--mj-bounce", type=float, default=0.0, metavar="S",

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from hopper_rt.control.contact import ContactGains
 from hopper_rt.core.config import field
 
 __all__ = [
@@ -17,6 +18,7 @@ __all__ = [
     "FootGains",
     "LiftoffGains",
     "TrampolineGains",
+    "ContactGains",
     "ControllerConfig",
 ]
 
@@ -43,6 +45,10 @@ class TouchdownGains:
     """The desired hip angle at lift-off start (theta_lift-off,des)."""
     velocity_threshold_m_s: float = field(0.5, unit="m/s", min=0.0, max=5.0)
     """Touchdown -> lift-off once the downward hip speed falls below this."""
+    brake: bool = True
+    """Improvement (contact mode): the touchdown keeps at least the ground force that stops
+    the downward hip speed within the compression left (a soft foot does not stop the body the
+    way the rigid ground's plastic impact does)."""
     min_stance_s: float = field(0.03, unit="s", min=0.0, max=0.5)
     """Contact debounce: once in stance, an open contact switch ends it only after this long
     (the foot bounces on impact; flipping back to the flight PD makes it chatter)."""
@@ -103,3 +109,6 @@ class ControllerConfig:
     foot: FootGains = field(default_factory=FootGains)
     liftoff: LiftoffGains = field(default_factory=LiftoffGains)
     trampoline: TrampolineGains = field(default_factory=TrampolineGains)
+    contact: ContactGains = field(default_factory=ContactGains)
+    """Stance/flight from the contact switches (debounced by the estimator; ``raw``: the
+    switches are the phase)."""

@@ -9,6 +9,13 @@ is handled as a hybrid system, with events located inside the integration step:
   the contact force is checked every step against the friction cone and against pulling;
 - **slide**: the foot slides on the ground with Coulomb friction (normal constraint only);
 - **trampoline**: a massless linear spring under the foot (thesis 4.2), the foot pinned in x;
+- **compliant**: a rubber foot on the floor (``ground = "compliant"``): the foot is free and the
+  floor pushes with a spring-damper or Hunt-Crossley force of the penetration; tangentially a
+  shear spring-damper anchored where the foot landed, capped at mu times the normal force (the
+  anchor slides with the foot beyond the cap: regularised Coulomb friction). Integrated in
+  sub-steps short enough for the foot's stiffness and damping (:meth:`Simulator.
+  compliant_step_s`); no event location (the force is continuous in the state, or has the
+  spring-damper's damping jump at touchdown);
 - **clamped**: the base is fixed to the rail (hanging tests), the leg swings free.
 
 Knee-ground contact and foot vibration (the thesis's two slip criteria, 5.2.2), foot slip out of
@@ -40,13 +47,14 @@ from hopper_rt.core.errors import SimulationError
 from hopper_rt.core.model import HIP, KNEE, RAIL, HopperModel
 from hopper_rt.core.names import ACTUATOR_LIMITS, DEFAULT_ACTUATOR_LIMITS
 from hopper_rt.core.robot import RobotConfig
-from hopper_rt.core.sensors import SensorNoise
+from hopper_rt.core.sensors import ContactSwitches, SensorNoise
 from hopper_rt.core.types import Measurement
 
 __all__ = ["SensorNoise", "SimOptions", "SimEvent", "Simulator", "MODES"]
 
 FLIGHT, STICK, SLIDE, TRAMP, CLAMPED = "flight", "stick", "slide", "trampoline", "clamped"
-MODES = (FLIGHT, STICK, SLIDE, TRAMP, CLAMPED)
+COMPLIANT = "compliant"
+MODES = (FLIGHT, STICK, SLIDE, TRAMP, CLAMPED, COMPLIANT)
 
 
 @dataclass(frozen=True)
@@ -58,7 +66,7 @@ class SimOptions:
         substeps: integration steps per control period.
         actuator_limits: ``all``, ``torque`` or ``none`` (see the module docstring); the
             default is :data:`hopper_rt.core.names.DEFAULT_ACTUATOR_LIMITS`.
-        ground: ``rigid``/``trampoline``; None takes the robot file's.
+        ground: ``rigid``/``trampoline``/``compliant``; None takes the robot file's.
         seed: seed of the sensor noise.
         noise: sensor noise.
         extra_payload_kg: mass added to the hip base on top of the robot file's effects.
@@ -107,6 +115,10 @@ GUARD_HYSTERESIS_M = 1e-6  # touchdown is the foot 1 um below the surface
 STOP_STIFFNESS = 5000.0  # N m/rad, mechanical end stops at the joint limits
 STOP_DAMPING = 50.0  # N m s/rad
 
+FOOT_MASS_NORMAL_KG = 2.0  # smallest effective mass of the Ghent foot along the normal (folded)
+FOOT_MASS_SHEAR_KG = 1.0  # ... and along the floor (straight leg); they set the compliant step
+FOOT_SLIP_DISTANCE_M = 5e-3  # the contact point sliding this far in one stance is a foot slip
+
 BOUNCE_CLEARANCE_M = 1e-3  # a re-contact counts as a bounce if the foot rose this high
 VIBRATION_BOUNCES = 3  # bounces within two vibration windows that make 'foot vibration'
 
@@ -147,6 +159,68 @@ def _illinois(g: Callable[[float], float], lo: float, hi: float, glo: float, ghi
     return s, gs
 
 
+class FootEvents:
+    """The events of the foot's contact, from touchdowns, take-offs and the foot's clearance.
+
+    Shared by our simulator and the MuJoCo rig, so both count bounces and slips alike.
+
+    A touchdown within ``vibration_window_s`` of a take-off after the foot rose at least
+    :data:`BOUNCE_CLEARANCE_M` is a bounce; :data:`VIBRATION_BOUNCES` bounces within two windows
+    are foot vibration (the thesis's slip criterion). A knee below the ground is knee contact
+    (once per 0.2 s).
+
+    Args:
+        events: the list the events are appended to.
+        vibration_window_s: the bounce window [s].
+
+    """
+
+    def __init__(self, events: list[SimEvent], vibration_window_s: float) -> None:
+        self.events = events
+        self.window_s = vibration_window_s
+        self.last_takeoff_s = -math.inf
+        self.clearance_m = math.inf
+        """Highest foot height since the last take-off [m] (inf before the first)."""
+        self._bounces: deque[float] = deque()
+        self._last_knee_s = -math.inf
+
+    def takeoff(self, t_s: float, detail: str = "", event: bool = True) -> None:
+        """Record that the foot left the ground at ``t_s`` (``event`` False: not logged)."""
+        self.last_takeoff_s = t_s
+        self.clearance_m = 0.0
+        if event:
+            self.events.append(SimEvent(t_s, "takeoff", detail))
+
+    def airborne(self, foot_y_m: float) -> None:
+        """Record the foot in the air at height ``foot_y_m`` [m]."""
+        if foot_y_m > self.clearance_m:
+            self.clearance_m = foot_y_m
+
+    def touchdown(self, t_s: float) -> bool:
+        """Record a touchdown at ``t_s``; returns whether the foot only grazed the ground."""
+        grazing = self.clearance_m < BOUNCE_CLEARANCE_M
+        if t_s - self.last_takeoff_s < self.window_s and not grazing:
+            self._bounces.append(t_s)
+            while self._bounces and t_s - self._bounces[0] > 2 * self.window_s:
+                self._bounces.popleft()
+            self.events.append(SimEvent(t_s, "bounce",
+                                        f"re-contact {1e3 * (t_s - self.last_takeoff_s):.1f} "
+                                        "ms after take-off"))
+            if len(self._bounces) >= VIBRATION_BOUNCES:
+                self.events.append(SimEvent(t_s, "foot_vibration",
+                                            f"{len(self._bounces)} bounces within "
+                                            f"{2e3 * self.window_s:.0f} ms"))
+                self._bounces.clear()
+        self.events.append(SimEvent(t_s, "touchdown"))
+        return grazing
+
+    def knee(self, t_s: float, knee_y_m: float) -> None:
+        """Record the knee at height ``knee_y_m`` [m]: knee contact below the ground."""
+        if knee_y_m < 0.0 and t_s - self._last_knee_s >= 0.2:
+            self._last_knee_s = t_s
+            self.events.append(SimEvent(t_s, "knee_contact", f"knee height {knee_y_m:.3f} m"))
+
+
 class Simulator:
     """The simulated rig. Step it one control period at a time with :meth:`step`.
 
@@ -178,6 +252,8 @@ class Simulator:
         self.k_tramp = c.trampoline_stiffness_n_m
         self.c_tramp = c.trampoline_damping_n_s_m
         self.h_tramp = c.trampoline_height_m if self.ground == "trampoline" else 0.0
+        self.foot = c
+        """The ``[contact]`` settings (the compliant foot's parameters)."""
         act = robot.actuator
         self.tau_slip = act.clutch_slip_torque_nm
         self.i_act = act.inertia_kg_m2
@@ -187,16 +263,46 @@ class Simulator:
         self._weight = self.model.total_mass_kg * robot.gravity_m_s2
         self.clutch_decouples_on_impact = (act.kind == "series_clutched"
                                            and opts.actuator_limits != "none")
-        self.h = opts.control_period_s / opts.substeps
+        substeps = opts.substeps
+        if self.ground == "compliant":
+            substeps = max(substeps, math.ceil(opts.control_period_s / self.compliant_step_s()
+                                               - 1e-9))
+        self.substeps = substeps
+        self.h = opts.control_period_s / substeps
         lim = robot.joint_limits
         self._lo = (0.0, lim.hip_rad[0], lim.knee_rad[0])
         self._hi = (0.0, lim.hip_rad[1], lim.knee_rad[1])
         self._rng = np.random.default_rng(opts.seed)
+        sw = c.switches
+        self.switches = (ContactSwitches(sw, np.random.default_rng([opts.seed, 1]))
+                         if sw.bounce_s > 0.0 or any(x > 0.0 for x in sw.thresholds_n) else None)
+        """The foot's contact switches (None: the measured contact is the contact itself)."""
         self._cmd_history: deque[tuple[float, np.ndarray]] = deque()
         self.measurement = Measurement()
         self.external_torque = np.zeros(2)
         """A disturbance on the hip and knee [N m] (an operator pulling the leg)."""
         self.reset(self.model.neutral(0.5))
+
+    def compliant_step_s(self) -> float:
+        """Return the longest stable RK4 step on the compliant floor [s].
+
+        Half a radian of the foot's contact oscillation and 1.5 damping time constants, on the
+        foot's smallest effective masses (normal and shear), with the damping of a Hunt-Crossley
+        foot taken at the penetration of twenty times the weight.
+        """
+        c = self.foot
+        n = c.foot_exponent if c.foot_model == "hunt_crossley" else 1.0
+        x = (20.0 * self._weight / c.foot_stiffness_n_m) ** (1.0 / n)
+        k_n = c.foot_stiffness_n_m * n * x ** (n - 1.0)  # tangent stiffness there
+        c_n = (c.foot_damping_n_s_m if c.foot_model == "spring_damper"
+               else c.foot_stiffness_n_m * x ** n * c.foot_hc_damping_s_m)
+        mn, mt = FOOT_MASS_NORMAL_KG, FOOT_MASS_SHEAR_KG
+        steps = [0.5 * math.sqrt(mn / k_n), 0.5 * math.sqrt(mt / c.shear_stiffness_n_m)]
+        if c_n > 0.0:
+            steps.append(1.5 * mn / c_n)
+        if c.shear_damping_n_s_m > 0.0:
+            steps.append(1.5 * mt / c.shear_damping_n_s_m)
+        return min(steps)
 
     # --- state ----------------------------------------------------------------------------------
     def reset(self, q: np.ndarray, v: np.ndarray | None = None, t_s: float = 0.0) -> None:
@@ -210,16 +316,27 @@ class Simulator:
         self.grf = np.zeros(2)
         self.tau_applied = np.zeros(2)
         self.tau_reported = np.zeros(2)
-        self._last_takeoff = -math.inf
         self._slide_sign = 0.0
-        self._bounces: deque[float] = deque()
-        self._flight_clearance = math.inf
+        self.foot_events = FootEvents(self.events, self.options.vibration_window_s)
         self._clutch_slipping = False
+        self._clutch_slipping_now = False
         self._cmd_history.clear()
         self.contact_point = np.zeros(2)
+        self._anchor_x = math.nan
+        self._slid_m = 0.0
+        self._loaded = False
         foot = self.model.foot_position_world(self.q)
         if self.options.clamped:
             self.mode = CLAMPED
+        elif self.ground == "compliant":
+            self.mode = COMPLIANT
+            if foot[1] <= 1e-9:  # standing: the foot sunk to carry the weight
+                c = self.foot
+                sink = (self._weight / c.foot_stiffness_n_m) ** (
+                    1.0 / (c.foot_exponent if c.foot_model == "hunt_crossley" else 1.0))
+                self.q[RAIL] += -foot[1] - sink
+                self._anchor_x = float(foot[0])
+                self._loaded = True
         elif foot[1] <= self.h_tramp + 1e-9 and self.ground == "rigid":
             self.q[RAIL] += -foot[1]
             self.mode = STICK
@@ -230,12 +347,14 @@ class Simulator:
             self.contact_point = foot.copy()
         else:
             self.mode = FLIGHT
+        if self.switches is not None:
+            self.switches.reset(self._weight if self.in_contact else 0.0)
         self._fill_measurement(np.zeros(2))
 
     @property
     def in_contact(self) -> bool:
         """The foot touches the ground (or the trampoline)."""
-        return self.mode in (STICK, SLIDE, TRAMP)
+        return self.mode in (STICK, SLIDE, TRAMP) or (self.mode == COMPLIANT and self._loaded)
 
     def energy(self) -> float:
         """Mechanical energy of the true state [J] (trampoline spring included)."""
@@ -256,7 +375,7 @@ class Simulator:
         if not np.all(np.isfinite(tau_cmd)):
             raise SimulationError(f"t={self.t:.4f}s: non-finite torque command {tau_cmd}")
         self._cmd_history.append((self.t, tau_cmd.copy()))
-        for _ in range(self.options.substeps):
+        for _ in range(self.substeps):
             tau = self._actuate(tau_cmd)
             self._advance(self.h, tau)
         self.seq += 1
@@ -284,7 +403,7 @@ class Simulator:
         slipping = False
         for j in (0, 1):
             x = out[j]
-            if limits != "none":
+            if limits != "none" and self.mode != COMPLIANT:
                 # The clutch carries the output torque tau - I_act qdd (thesis 5:
                 # T_max = T_slip - I_act qdd, qdd the motor acceleration, signed).
                 rotor = self.i_act * float(self.a[1 + j])
@@ -355,6 +474,16 @@ class Simulator:
             J = np.array([[1.0, 0.0, 0.0]])
             a = pin.forwardDynamics(m.model, m.data, q, v, f, J, np.zeros(1))
             return a.copy(), np.zeros(2)
+        if mode == COMPLIANT:
+            Jf = m.jacobian_foot_world(q)
+            p = m.foot_position_world(q)
+            fx, fy = self._foot_force(p, Jf @ v)
+            if fy > 0.0:
+                f = f + Jf[0] * fx + Jf[1] * fy
+            a = m.forward_dynamics(q, v, f).copy()
+            if self.options.actuator_limits != "none":
+                a = self._clutch(q, v, f, tau, a)
+            return a, np.array([fx, fy])
         if mode == TRAMP:
             Jf = m.jacobian_foot_world(q)
             y = m.foot_position_world(q)[1]
@@ -385,6 +514,90 @@ class Simulator:
         lam_n = -(jn @ minv_f + gamma_n) / denom
         a = minv_f + minv_d * lam_n
         return a, np.array([-self.mu * s * lam_n, lam_n])
+
+    def _clutch(self, q: np.ndarray, v: np.ndarray, f: np.ndarray, tau: np.ndarray,
+                a: np.ndarray) -> np.ndarray:
+        """Return the accelerations with the clutch solved at this instant.
+
+        The compliant floor's impacts are too fast for the one-step-late budget
+        ``T_slip - I_act qdd`` of :meth:`_actuate`: where the output torque ``tau - I_act qdd``
+        of the geared solution ``a`` exceeds the slip torque, the clutch slips: that joint gets
+        the slip torque and loses its rotor inertia (the rotor runs on).
+        """
+        i_act, t_slip = self.i_act, self.tau_slip
+        slip = [j for j in (0, 1) if abs(float(tau[j]) - i_act * float(a[1 + j])) > t_slip]
+        if not slip:
+            return a
+        M = self.model.mass_matrix(q)
+        rhs = f - self.model.bias(q, v)
+        for j in slip:
+            out = math.copysign(t_slip, float(tau[j]) - i_act * float(a[1 + j]))
+            M[1 + j, 1 + j] -= i_act
+            rhs[1 + j] += out - float(tau[j])
+        self._clutch_slipping_now = True
+        return np.linalg.solve(M, rhs)
+
+    def _foot_force(self, p: np.ndarray, vel: np.ndarray) -> tuple[float, float]:
+        """Return the compliant floor's force on the foot (tangential x, normal y) [N].
+
+        Args:
+            p: the foot's position (world) [m].
+            vel: its velocity [m/s].
+
+        """
+        x = -float(p[1])
+        if x <= 0.0:
+            return 0.0, 0.0
+        c = self.foot
+        xdot = -float(vel[1])
+        if c.foot_model == "spring_damper":
+            fn = c.foot_stiffness_n_m * x + c.foot_damping_n_s_m * xdot
+        else:
+            fn = c.foot_stiffness_n_m * x ** c.foot_exponent * (1.0 + c.foot_hc_damping_s_m * xdot)
+        if fn <= 0.0:
+            return 0.0, 0.0
+        anchor = self._anchor_x if math.isfinite(self._anchor_x) else float(p[0])
+        ft = -c.shear_stiffness_n_m * (float(p[0]) - anchor) - c.shear_damping_n_s_m * float(vel[0])
+        cap = self.mu * fn
+        return min(max(ft, -cap), cap), fn
+
+    def _commit_compliant(self, q: np.ndarray, v: np.ndarray) -> None:
+        """Update the contact after a compliant step: touchdown/take-off, anchor, foot slip."""
+        m = self.model
+        p = m.foot_position_world(q)
+        Jf = m.jacobian_foot_world(q)
+        fx, fy = self._foot_force(p, Jf @ v)
+        loaded = fy > 0.0
+        if self._clutch_slipping_now and not self._clutch_slipping:
+            self.events.append(SimEvent(self.t, "clutch_slip", "at the compliant foot's impact"
+                                        if loaded else "in flight"))
+        self._clutch_slipping = self._clutch_slipping_now
+        self._clutch_slipping_now = False
+        if loaded and not self._loaded:
+            self.foot_events.touchdown(self.t)
+            self._anchor_x = float(p[0])
+            self._slid_m = 0.0
+        elif self._loaded and not loaded:
+            self.foot_events.takeoff(self.t)
+            self._anchor_x = math.nan
+        if loaded:
+            # beyond the friction cap the anchor slides with the foot (Coulomb sliding)
+            c = self.foot
+            stretch = float(p[0]) - self._anchor_x
+            limit = self.mu * fy / c.shear_stiffness_n_m
+            if abs(stretch) > limit:
+                new = float(p[0]) - math.copysign(limit, stretch)
+                before = self._slid_m
+                self._slid_m += abs(new - self._anchor_x)
+                self._anchor_x = new
+                if before < FOOT_SLIP_DISTANCE_M <= self._slid_m:
+                    self.events.append(SimEvent(
+                        self.t, "foot_slip", f"the foot slid {1e3 * self._slid_m:.1f} mm "
+                        f"(|Fx| at mu Fy = {self.mu * fy:.0f} N)"))
+        else:
+            self.foot_events.airborne(float(p[1]))
+        self._loaded = loaded
+        self.grf = np.array([fx, fy])
 
     def _rk4(self, q: np.ndarray, v: np.ndarray, h: float, tau: np.ndarray, mode: str
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -548,15 +761,13 @@ class Simulator:
         if mode in (STICK, SLIDE, TRAMP):
             self.grf = lam
             self._check_stance(tau_lam=lam)
+        elif mode == COMPLIANT:
+            self._commit_compliant(q, v)
         else:
             self.grf = np.zeros(2)
             if mode == FLIGHT:
-                self._flight_clearance = max(self._flight_clearance,
-                                             float(self.model.foot_position_world(q)[1]))
-        knee_y = self.model.knee_position_world(q)[1]
-        if knee_y < 0.0 and not any(e.kind == "knee_contact" and self.t - e.t_s < 0.2
-                                    for e in self.events[-5:]):
-            self.events.append(SimEvent(self.t, "knee_contact", f"knee height {knee_y:.3f} m"))
+                self.foot_events.airborne(float(self.model.foot_position_world(q)[1]))
+        self.foot_events.knee(self.t, float(self.model.knee_position_world(q)[1]))
 
     def _check_stance(self, tau_lam: np.ndarray) -> None:
         # Below a few percent of the weight the foot is leaving: no friction-cone verdict.
@@ -580,16 +791,12 @@ class Simulator:
             self._touchdown()
         elif self.mode in (STICK, TRAMP):
             self.mode = FLIGHT
-            self._last_takeoff = self.t
-            self._flight_clearance = 0.0
-            self.events.append(SimEvent(self.t, "takeoff"))
+            self.foot_events.takeoff(self.t)
         elif self.mode == SLIDE:
             _, lam = self._accel(self.q, self.v, tau, SLIDE)
             if lam[1] <= 0.0:
                 self.mode = FLIGHT
-                self._last_takeoff = self.t
-                self._flight_clearance = 0.0
-                self.events.append(SimEvent(self.t, "takeoff", "while sliding"))
+                self.foot_events.takeoff(self.t, "while sliding")
                 return
             # The sliding velocity reached zero: the foot sticks.
             J = m.jacobian_foot_world(self.q)
@@ -600,20 +807,7 @@ class Simulator:
 
     def _touchdown(self) -> None:
         m = self.model
-        grazing = self._flight_clearance < BOUNCE_CLEARANCE_M
-        if self.t - self._last_takeoff < self.options.vibration_window_s and not grazing:
-            self._bounces.append(self.t)
-            while self._bounces and self.t - self._bounces[0] > 2 * self.options.vibration_window_s:
-                self._bounces.popleft()
-            self.events.append(SimEvent(self.t, "bounce",
-                                        f"re-contact {1e3 * (self.t - self._last_takeoff):.1f} "
-                                        "ms after take-off"))
-            if len(self._bounces) >= VIBRATION_BOUNCES:
-                self.events.append(SimEvent(self.t, "foot_vibration",
-                                            f"{len(self._bounces)} bounces within "
-                                            f"{2e3 * self.options.vibration_window_s:.0f} ms"))
-                self._bounces.clear()
-        self.events.append(SimEvent(self.t, "touchdown"))
+        grazing = self.foot_events.touchdown(self.t)
         self.contact_point = m.foot_position_world(self.q)
         J = m.jacobian_foot_world(self.q)
         if self.ground == "trampoline":
@@ -659,8 +853,7 @@ class Simulator:
                                             "the pinned foot would pull: it slides off"))
             else:
                 self.mode = FLIGHT
-                self._last_takeoff = self.t
-                self._flight_clearance = 0.0
+                self.foot_events.takeoff(self.t, event=False)
 
     # --- sensing --------------------------------------------------------------------------------
     def _fill_measurement(self, tau_cmd: np.ndarray) -> None:
@@ -676,5 +869,8 @@ class Simulator:
         meas.q[:] = qj
         meas.dq[:] = dq
         meas.tau_nm[:] = tau
-        meas.contact = self.in_contact
+        if self.switches is not None:
+            meas.contact = self.switches.update(self.t, float(self.grf[1]))
+        else:
+            meas.contact = self.in_contact
         meas.q_rail_m = math.nan
