@@ -38,28 +38,37 @@ __all__ = ["parse_effect_spec", "truth_robot", "synthesize", "EXPERIMENTS"]
 EXPERIMENTS = ("hanging", "squat", "jumping")
 
 
-def parse_effect_spec(spec: str) -> tuple[str, dict[str, float]]:
-    """``joint_coulomb:hip=3,knee=7`` -> ("joint_coulomb", {"hip": 3.0, "knee": 7.0})."""
+def parse_effect_spec(spec: str, option: str = "--effect") -> tuple[str, dict[str, float]]:
+    """``joint_coulomb:hip=3,knee=7`` -> ("joint_coulomb", {"hip": 3.0, "knee": 7.0}).
+
+    Args:
+        spec: ``NAME:key=value,...``.
+        option: the command-line option the spec came from, named in errors.
+
+    Raises:
+        ValueError: an unknown effect, a malformed pair or a value that is not a number.
+
+    """
     name, _, rest = spec.partition(":")
     name = name.strip()
     if name not in EFFECTS:
-        raise ValueError(f"--effect {spec!r}: unknown effect '{name}'; the library has "
+        raise ValueError(f"{option} {spec!r}: unknown effect '{name}'; the library has "
                          f"{sorted(EFFECTS)}")
     params: dict[str, float] = {}
     for item in filter(None, (x.strip() for x in rest.split(","))):
         k, eq, v = item.partition("=")
         if not eq:
-            raise ValueError(f"--effect {spec!r}: expected key=value, got {item!r}")
+            raise ValueError(f"{option} {spec!r}: expected key=value, got {item!r}")
         try:
             params[k.strip()] = float(v)
         except ValueError:
-            raise ValueError(f"--effect {spec!r}: {k}={v!r} is not a number") from None
+            raise ValueError(f"{option} {spec!r}: {k}={v!r} is not a number") from None
     return name, params
 
 
 def truth_robot(robot: RobotConfig, hidden: dict[str, dict[str, float]]) -> RobotConfig:
     """The robot with ``hidden`` effects added (summed into effects it already has)."""
-    effects = {k: dict(v) for k, v in robot.effects.items()}
+    effects = robot.effects.to_table()
     for name, params in hidden.items():
         cur = effects.setdefault(name, {})
         for k, v in params.items():
@@ -129,7 +138,7 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
     sim = Simulator(truth, opts)
     n = int(round(seconds / period))
     model = HopperModel(robot)
-    est = build_estimator("ballistic", robot, model, period)
+    est = build_estimator("ballistic", robot, model, period, contact=controller.contact)
     target = None
     if hanging:
         hip_parts = [(0.45, 0.23, phase_shift[0]), (0.15, 0.71, phase_shift[1]),

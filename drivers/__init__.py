@@ -1,8 +1,9 @@
 """Drivers: the transports between the runtime and a rig, chosen by name, imported lazily.
 
 ``driver_class("sim")`` imports only the simulated rig's module; ``pyads`` is imported only when
-the ADS driver connects, ``can``/``moteus`` only when the CAN driver opens. Each driver class
-adds its own command-line options (``add_args``) and builds itself from them (``from_args``).
+the ADS driver connects, ``can``/``moteus`` only when the CAN driver opens, ``mujoco`` only for
+the MuJoCo rig. Each driver class adds its own command-line options (``add_args``) and builds
+itself from them (``from_args``).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ DRIVERS: dict[str, tuple[str, str]] = {
     "ads": ("hopper_rt.drivers.ads", "AdsDriver"),
     "can": ("hopper_rt.drivers.can", "CanDriver"),
     "can-replay": ("hopper_rt.drivers.can_replay", "CanReplayDriver"),
+    "mujoco": ("hopper_rt.drivers.mujoco", "MujocoDriver"),
 }
 """Driver name -> (module, class)."""
 

@@ -18,18 +18,17 @@ from __future__ import annotations
 import argparse
 import ctypes
 import time
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
+from hopper_rt.core.names import ADS_TCP_PORT
 from hopper_rt.drivers.base import Driver, DriverError, DriverTimeout
 
 from hopper_rt.core.types import Command, Measurement
 
-__all__ = ["AdsDriver", "ads_error", "ADS_TCP_PORT"]
+if TYPE_CHECKING:
+    import numpy as np
 
-ADS_TCP_PORT = 48898
-"""The ADS/TCP port of a TwinCAT router (and of pyads's test server)."""
+__all__ = ["AdsDriver", "ads_error", "ADS_TCP_PORT"]
 
 
 def _pyads() -> Any:
@@ -104,13 +103,15 @@ class AdsDriver(Driver):
     @classmethod
     def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
         """The PLC's address and the ADS timeout."""
-        g = parser.add_argument_group("ADS (Beckhoff PLC)")
-        g.add_argument("--ams-net-id", default="127.0.0.1.1.1", help="AMS net id of the PLC")
+        g = parser.add_argument_group("ADS (Beckhoff PLC, --driver ads)")
+        g.add_argument("--ams-net-id", default="127.0.0.1.1.1",
+                       help="AMS net id of the PLC (default %(default)s: the emulated PLC)")
         g.add_argument("--ads-ip", default="127.0.0.1", help="IP address of the PLC")
         g.add_argument("--ads-port", type=int, default=851, help="AMS port (TwinCAT 3: 851)")
-        g.add_argument("--ads-tcp-port", type=int, default=ADS_TCP_PORT,
+        g.add_argument("--ads-tcp-port", type=int, default=ADS_TCP_PORT, metavar="PORT",
                        help=f"ADS/TCP port of the PLC's router (default {ADS_TCP_PORT})")
-        g.add_argument("--ads-timeout-ms", type=int, default=50, help="ADS timeout [ms]")
+        g.add_argument("--ads-timeout-ms", type=int, default=50, metavar="MS",
+                       help="ADS timeout [ms] (always set; default %(default)s)")
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> AdsDriver:
@@ -260,6 +261,8 @@ class AdsDriver(Driver):
 
     def drain_ring(self) -> np.ndarray:
         """The PLC ring's samples since the last drain, oldest first (N, 8)."""
+        import numpy as np
+
         if self.conn is None:
             return np.zeros((0, len(SAMPLE.fields)))
         # the write index first, then the ring: every slot below the index is then complete

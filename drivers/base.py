@@ -18,13 +18,14 @@ from __future__ import annotations
 import argparse
 import math
 from abc import ABC, abstractmethod
-from typing import Any, Protocol
-
-import numpy as np
+from typing import TYPE_CHECKING, Any, Protocol
 
 from hopper_rt.core.clock import Clock, MonotonicClock
 from hopper_rt.core.errors import HopperError
 from hopper_rt.core.types import Command, Measurement
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ["Driver", "DriverError", "DriverTimeout", "StaleData", "Plant"]
 
@@ -119,7 +120,7 @@ class Driver(ABC):
         """
         self.clock = clock
 
-    def truth(self) -> tuple[float, float]:
+    def rail_truth(self) -> tuple[float, float]:
         """The rail height and speed of the plant at the last read [m, m/s] (what a simulated
         rig knows and a real one does not: the rail encoder if any, else NaN).
         """

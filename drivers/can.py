@@ -22,6 +22,7 @@ import math
 import time
 from typing import Any
 
+from hopper_rt.core.names import CAN_PROTOCOLS
 from hopper_rt.drivers.base import Driver, DriverError
 from hopper_rt.drivers.mit import (
     Frame,
@@ -35,7 +36,7 @@ from hopper_rt.core.types import Command, Measurement
 
 __all__ = ["CanDriver", "make_protocol", "PROTOCOLS", "to_joint"]
 
-PROTOCOLS = ("moteus", "mit")
+PROTOCOLS = CAN_PROTOCOLS
 
 
 def make_protocol(name: str, servo_ids: tuple[int, int]) -> ServoProtocol:
@@ -97,11 +98,13 @@ class CanDriver(Driver):
     @classmethod
     def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
         """The bus, the servo ids, the protocol and traffic recording."""
-        g = parser.add_argument_group("CAN (moteus / T-Motor)")
-        g.add_argument("--can-interface", default="socketcan", help="python-can interface")
-        g.add_argument("--can-channel", default="can0", help="channel")
+        g = parser.add_argument_group("CAN (moteus / T-Motor, --driver can)")
+        g.add_argument("--can-interface", default="socketcan",
+                       help="python-can interface (socketcan; virtual for rehearsals)")
+        g.add_argument("--can-channel", default="can0",
+                       help="python-can channel (can0; any name on the virtual bus)")
         g.add_argument("--servo-ids", type=int, nargs=2, default=(1, 2), metavar=("HIP", "KNEE"),
-                       help="CAN ids of the hip and knee servos")
+                       help="CAN ids of the hip and knee servos (default 1 2)")
         g.add_argument("--can-protocol", choices=PROTOCOLS, default="moteus",
                        help="moteus (qdd100, CAN-FD) or MIT mini-cheetah (T-Motor AK)")
         g.add_argument("--can-record", default=None, metavar="FILE.blf|.log",

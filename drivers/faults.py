@@ -71,9 +71,9 @@ class FaultInjector(Driver):
         super().use_clock(clock)
         self.inner.use_clock(clock)
 
-    def truth(self) -> tuple[float, float]:
+    def rail_truth(self) -> tuple[float, float]:
         """The inner driver's plant state."""
-        return self.inner.truth()
+        return self.inner.rail_truth()
 
     def ticks_available(self) -> int | None:
         """The inner driver's."""

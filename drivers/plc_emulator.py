@@ -19,16 +19,16 @@ import os
 import sys
 import threading
 import time
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
-from hopper_rt.drivers.ads import ADS_TCP_PORT
+from hopper_rt.core.names import ADS_TCP_PORT, PLC_CLOCKS, PLC_WATCHDOG_CYCLES
 from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
 
 __all__ = ["EmulatedPlc", "PlcEmulator", "keep_off_loop_cpu", "main", "serve", "CLOCKS"]
 
-WATCHDOG_CYCLES = 20
-CLOCKS = ("sync", "lockstep", "free")
+WATCHDOG_CYCLES = PLC_WATCHDOG_CYCLES
+CLOCKS = PLC_CLOCKS
 
 
 SYNC_FALLBACK_S = 0.005
@@ -244,14 +244,29 @@ class EmulatedPlc:
 
 
 def serve(robot: str, duration_s: float, ip: str = "127.0.0.1", clock: str = "sync",
-          port: int = ADS_TCP_PORT, watchdog_cycles: int = WATCHDOG_CYCLES) -> None:
-    """Serve the emulated PLC for ``duration_s`` (0: until interrupted); prints ``ready PORT``
-    once it accepts connections.
+          port: int = ADS_TCP_PORT, watchdog_cycles: int = WATCHDOG_CYCLES,
+          ready_to: TextIO | None = None) -> dict[str, Any]:
+    """Serve the emulated PLC for ``duration_s`` (0: until interrupted).
+
+    Args:
+        robot: robot name or file of the plant.
+        duration_s: how long [s]; 0 serves until Ctrl-C.
+        ip: the address to serve on.
+        clock: ``sync``, ``lockstep`` or ``free`` (see :class:`PlcEmulator`).
+        port: the ADS/TCP port (0: an ephemeral one).
+        watchdog_cycles: the heartbeat watchdog's cycles.
+        ready_to: where ``ready PORT`` is printed once the server accepts connections
+            (default stdout).
+
+    Returns:
+        What was served: ``served_s``, ``cycles``, ``watchdog_tripped``, ``clock``, ``ip``,
+        ``port``, ``robot``.
+
     """
     keep_off_loop_cpu()
     emulated = EmulatedPlc(robot, clock=clock, ip=ip, port=port,
                            watchdog_cycles=watchdog_cycles).start()
-    print(f"ready {emulated.port}", flush=True)
+    print(f"ready {emulated.port}", file=ready_to or sys.stdout, flush=True)
     t0 = time.monotonic()
     try:
         while duration_s <= 0 or time.monotonic() - t0 < duration_s:
@@ -260,6 +275,9 @@ def serve(robot: str, duration_s: float, ip: str = "127.0.0.1", clock: str = "sy
         pass
     finally:
         emulated.stop()
+    return {"served_s": round(time.monotonic() - t0, 3), "cycles": emulated.plc.cycle,
+            "watchdog_tripped": bool(emulated.plc.watchdog_tripped), "clock": clock, "ip": ip,
+            "port": emulated.port, "robot": robot}
 
 
 def add_args(p: argparse.ArgumentParser) -> None:

@@ -48,10 +48,6 @@ class SimDriver(Driver):
         self._start_q = np.array(start_q, dtype=float)
         self._zero = np.zeros(2)
         self._truth = (float("nan"), float("nan"))
-        self.true_q = np.array(plant.q, dtype=float)
-        """The plant's true positions at the last read (what its sensors measured then)."""
-        self.true_v = np.array(plant.v, dtype=float)
-        """The plant's true velocities at the last read."""
 
     @classmethod
     def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
@@ -66,7 +62,7 @@ class SimDriver(Driver):
                                                 control_period_s=args.period),
                    start_angle_rad=robot_file.controller.touchdown.start_angle_rad)
 
-    def truth(self) -> tuple[float, float]:
+    def rail_truth(self) -> tuple[float, float]:
         """The plant's rail height and speed at the last read (NaN for a plant without one)."""
         return self._truth
 
@@ -85,8 +81,6 @@ class SimDriver(Driver):
         m.q_rail_m = s.q_rail_m
         m.fault = ""
         q, v = self.sim.q, self.sim.v
-        self.true_q[:] = q
-        self.true_v[:] = v
         self._truth = (float(q[0]), float(v[0])) if len(q) == 3 else (float("nan"),) * 2
         return m
 

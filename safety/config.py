@@ -18,10 +18,14 @@ from typing import Any
 
 from hopper_rt.core.config import field
 from hopper_rt.core.errors import ModelFileError
+from hopper_rt.core.names import STAGES
 
-__all__ = ["StageLimits", "SafetyConfig", "STAGES", "GROUND_BACKDRIVE_FACTOR"]
+__all__ = ["StageLimits", "SafetyConfig", "STAGES", "GROUND_BACKDRIVE_FACTOR",
+           "NOMINAL_PERIOD_S"]
 
-STAGES = ("dummy", "one-actuator", "hanging", "ground")
+NOMINAL_PERIOD_S = 1e-3
+"""The control period the files' per-tick limits (``encoder_jump_rad``) are written for."""
+
 
 GROUND_BACKDRIVE_FACTOR = 4.0
 """On the ground the joints are back-driven faster than their motors can turn them (a landing
@@ -118,8 +122,9 @@ class SafetyConfig:
 
         Per stage: the torque clamp and the torque trip at or below the actuator's rated torque
         (the clutch slip torque), the velocity trip at or below its rated speed (the ground
-        stage: :data:`GROUND_BACKDRIVE_FACTOR` times it), and the position envelope inside the
-        robot's joint limits.
+        stage: :data:`GROUND_BACKDRIVE_FACTOR` times it), the position envelope inside the
+        robot's joint limits, and the encoder-jump threshold above what the velocity limit
+        allows in one tick.
 
         Args:
             robot: the :class:`~hopper_rt.core.robot.RobotConfig` of the same file.
@@ -149,6 +154,13 @@ class SafetyConfig:
                     + (f"{factor:g} x " if factor != 1.0 else "")
                     + f"the actuator's rated {rated_speed:.3f} rad/s "
                       f"(actuator.speed_limit_rpm = {act.speed_limit_rpm})")
+            if lim.encoder_jump_rad < lim.velocity_limit_rad_s * NOMINAL_PERIOD_S:
+                raise ModelFileError(
+                    path, f"{key}.encoder_jump_rad",
+                    f"{lim.encoder_jump_rad} rad per tick is less than the velocity limit "
+                    f"allows in one {NOMINAL_PERIOD_S * 1e3:g} ms tick "
+                    f"({lim.velocity_limit_rad_s * NOMINAL_PERIOD_S:g} rad): a legitimate "
+                    "motion would trip as an encoder jump")
             for joint in ("hip", "knee"):
                 lo, hi = getattr(lim, f"{joint}_rad")
                 jlo, jhi = getattr(robot.joint_limits, f"{joint}_rad")

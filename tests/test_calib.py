@@ -1,3 +1,4 @@
+import os
 import shutil
 import subprocess
 
@@ -74,12 +75,22 @@ def test_write_model_then_compare_shows_the_error_fall(coulomb_logs, tmp_path, h
     assert res["missing"][0]["effect"] == "joint_coulomb"
     assert set(res["candidates"][0]["params"]) == {"hip", "knee"}
     b = hopper("compare", *coulomb_logs, "--out", tmp_path / "c0", "--json", timeout=600)
-    a = hopper("compare", *coulomb_logs, "--model", out, "--out", tmp_path / "c1", "--json",
-               timeout=600)
+    a = hopper("compare", *coulomb_logs, "--model", out, "--against", "ghent", "--out",
+               tmp_path / "c1", "--json", timeout=600)
     for key in ("residual_rms", "nrmse", "by_phase"):
         assert key in a
     for nm in ("hip", "knee", "stance_power"):
         assert a["residual_rms"][nm] < 0.2 * b["residual_rms"][nm]
+        # --against: the old model's figures next to the new, and the fall in %
+        assert a["against"]["residual_rms"][nm] == b["residual_rms"][nm]
+        fall = a["fall"]["residual_rms"][nm]
+        assert fall["before"] == b["residual_rms"][nm] and fall["after"] == a["residual_rms"][nm]
+        assert fall["fall_pct"] == pytest.approx(100 * (1 - fall["after"] / fall["before"]),
+                                                 abs=0.01)
+    assert set(a["fall"]["by_phase"]) == set(b["by_phase"])
+    assert (tmp_path / "c1" / "report.html").read_text().count("one colour") >= 1
+    png = (tmp_path / "c1" / "before-and-after.png").read_bytes()  # each figure as a PNG too
+    assert png.startswith(b"\x89PNG") and len(png) > 10000
     assert (tmp_path / "d" / "report.html").exists()
 
 
@@ -92,7 +103,7 @@ def test_other_hidden_effects(tmp_path_factory, ghent, name, params):
     eq, model = _analyse(logs, ghent.robot)
     d = diagnose(eq, model)
     assert d.missing and d.missing[0].effect == name
-    truth = truth_robot(ghent.robot, {name: params}).effects[name]
+    truth = truth_robot(ghent.robot, {name: params}).effects.to_table()[name]
     for k, v in truth.items():
         assert d.missing[0].params[k] == pytest.approx(v, rel=0.2)
 
@@ -128,15 +139,49 @@ def test_parse_effect_spec():
         parse_effect_spec("delay:seconds=abc")
 
 
-def _chromium():
-    for name in ("chromium", "chromium-browser", "google-chrome"):
+BROWSERS = ("chromium", "chromium-browser", "google-chrome")
+
+
+def find_chromium():
+    """The headless browser: $HOPPER_CHROMIUM if set (empty: hide it), else the first on PATH.
+
+    Without one the report test skips, except under CI (which installs Chromium and sets
+    CI=true): there a missing browser fails, so the test cannot silently stop running."""
+    names = [os.environ["HOPPER_CHROMIUM"]] if "HOPPER_CHROMIUM" in os.environ else BROWSERS
+    for name in filter(None, names):
         path = shutil.which(name)
         if path:
             return path
-    return None
+    if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+        pytest.fail("CI=true but no headless Chromium on PATH (.ci/run installs the Debian "
+                    "package 'chromium')")
+    pytest.skip("no headless Chromium found (Debian package 'chromium', or set "
+                "HOPPER_CHROMIUM=/path/to/chrome); .ci/run installs it")
 
 
-def test_report_renders_in_headless_chromium(coulomb_logs, tmp_path):
+@pytest.fixture(scope="session")  # session scope: looked up before the logs are synthesized
+def chromium():
+    return find_chromium()
+
+
+@pytest.mark.parametrize("ci", ["", "true"])
+def test_a_missing_browser_skips_here_and_fails_on_ci(monkeypatch, tmp_path, ci):
+    monkeypatch.delenv("HOPPER_CHROMIUM", raising=False)
+    monkeypatch.setenv("PATH", str(tmp_path))  # no browser on it
+    monkeypatch.setenv("CI", ci)
+    expected = pytest.fail.Exception if ci else pytest.skip.Exception
+    with pytest.raises(expected, match="Chromium"):
+        find_chromium()
+    fake = tmp_path / "chromium"  # and one on PATH is found
+    fake.write_text("#!/bin/sh\n")
+    fake.chmod(0o755)
+    assert find_chromium() == str(fake)
+    monkeypatch.setenv("HOPPER_CHROMIUM", "")  # hidden although one is on PATH
+    with pytest.raises(expected, match="Chromium"):
+        find_chromium()
+
+
+def test_report_renders_in_headless_chromium(chromium, coulomb_logs, tmp_path):
     from hopper_rt.calib.report import residual_figures, staircase_figure, write_report
 
     rf = load_robot("ghent")
@@ -146,8 +191,7 @@ def test_report_renders_in_headless_chromium(coulomb_logs, tmp_path):
     figs["staircase"] = staircase_figure(d.steps)
     page = write_report(tmp_path / "report.html", "test", {"missing": [c.effect for c in
                                                                        d.missing]}, figs)
-    browser = _chromium()
-    assert browser, "headless Chromium is needed (Debian package 'chromium'; .ci/run installs it)"
+    browser = chromium
     r = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu",
                         "--disable-background-networking", "--disable-component-update",
                         "--no-first-run", f"--user-data-dir={tmp_path / 'profile'}",
@@ -168,7 +212,7 @@ def test_report_renders_in_headless_chromium(coulomb_logs, tmp_path):
 
 
 def test_rail_friction_baseline_and_identification(tmp_path_factory, ghent):
-    from hopper_rt.app.calib import rail_friction
+    from hopper_rt.calib.compare import rail_friction
 
     logs = _make_logs(tmp_path_factory, {"rail_viscous": {"b": 1.78}}, seed=5,
                       experiments=("squat",))

@@ -104,7 +104,7 @@ def test_a_file_without_its_safety_tables_does_not_load(tmp_path):
      "above the actuator's rated"),
     ("hanging", "velocity_limit_rad_s = 3.0", "velocity_limit_rad_s = 10.0",
      "velocity_limit_rad_s", "above the actuator's rated 5.969 rad/s"),
-    ("ground", "velocity_limit_rad_s = 20.0", "velocity_limit_rad_s = 30.0",
+    ("ground", "velocity_limit_rad_s = 23.0", "velocity_limit_rad_s = 30.0",
      "velocity_limit_rad_s", "above 4 x the actuator's rated"),
     ("dummy", "hip_rad = [-0.6, 1.6]", "hip_rad = [-0.6, 2.0]", "hip_rad",
      "outside the joint limits"),
@@ -128,4 +128,13 @@ def test_limits_outside_the_ratings_are_refused(tmp_path, ghent_text, stage, old
 def test_absurd_masses_and_lengths_are_refused_with_the_key(tmp_path, ghent_text, old, new, key):
     p = _write(tmp_path, ghent_text.replace(old, new))
     with pytest.raises(ModelFileError, match=key.replace(".", r"\.")):
+        load_robot(path=p)
+
+
+def test_an_encoder_jump_below_what_the_velocity_limit_allows_is_refused(tmp_path, ghent_text):
+    i = ghent_text.index("[safety.ground]")
+    j = ghent_text.index("encoder_jump_rad = 0.05", i)
+    p = _write(tmp_path, ghent_text[:j] + "encoder_jump_rad = 0.01" + ghent_text[j + 23:])
+    with pytest.raises(ModelFileError, match=r"safety\.ground\.encoder_jump_rad.*less than the "
+                                             r"velocity limit allows"):
         load_robot(path=p)

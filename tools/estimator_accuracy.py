@@ -17,6 +17,7 @@ import math
 import numpy as np
 from hopper_rt.drivers.sim import SimDriver
 
+from hopper_rt.control.contact import ContactGains
 from hopper_rt.control.controller import Controller, Phase
 from hopper_rt.control.estimator import BallisticEstimator, HeightEstimate, HeightEstimator
 from hopper_rt.control.kalman import KalmanHeightEstimator
@@ -33,10 +34,10 @@ class WatchedBallistic(HeightEstimator):
     Both estimators' apexes are collected as each flight ends.
     """
 
-    def __init__(self, model: HopperModel) -> None:
+    def __init__(self, model: HopperModel, contact: ContactGains) -> None:
         super().__init__()
-        self.bal = BallisticEstimator(model.gravity)
-        self.kal = KalmanHeightEstimator(model)
+        self.bal = BallisticEstimator(model.gravity, contact=contact)
+        self.kal = KalmanHeightEstimator(model, contact=contact)
         self.apex_bal: list[float] = []
         self.apex_kal: list[float] = []
 
@@ -59,12 +60,12 @@ class WatchedBallistic(HeightEstimator):
 
 def measure(rail_friction: float, seconds: float = 20.0, seed: int = 0) -> dict[str, float]:
     rf = load_robot("ghent")
-    robot = rf.robot.with_effects({**rf.robot.effects, "rail_viscous": {"b": rail_friction}})
+    robot = rf.robot.with_effects({**rf.robot.effects.to_table(), "rail_viscous": {"b": rail_friction}})
     sim = Simulator(robot, SimOptions(actuator_limits="torque", seed=seed,
                                       noise=SensorNoise.realistic()))
     # the estimators and controller know only the nominal model (0.5 N s/m)
     model = HopperModel(rf.robot)
-    est = WatchedBallistic(model)
+    est = WatchedBallistic(model, rf.controller.contact)
     n = int(seconds * 1000)
     log = MemoryLog(LOG_COLUMNS, n)
     drv = SimDriver(plant=sim, start_q=sim.model.neutral(rf.controller.touchdown.start_angle_rad))

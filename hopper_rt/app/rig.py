@@ -2,9 +2,10 @@
 ``calib zero|signs`` and ``log``: the runtime on a driver, bring-up, and the log tools.
 
 Every loop here is the one tick pipeline (:func:`hopper_rt.runtime.pipeline.build_runtime`).
-Each driver adds its own options (``add_args``) and builds itself from them (``from_args``);
-the rehearsal peers (the emulated PLC, the simulated servos) travel with the driver in a
-:class:`~hopper_rt.runtime.pipeline.Rig` and stop with it.
+The hardware drivers add their own options (``add_args``) and build themselves from them
+(``from_args``); the rehearsal peers (the emulated PLC, the simulated servos) travel with the
+driver in a :class:`~hopper_rt.runtime.pipeline.Rig` and stop with it. Building the parser
+imports no numpy (the driver modules it asks for their options are light).
 """
 
 from __future__ import annotations
@@ -13,38 +14,40 @@ import argparse
 import contextlib
 import signal
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from hopper_rt.logs.store import LOG_COLUMNS, LogWriter
-from hopper_rt.runtime.bench import (
-    BENCH_ROUNDS,
-    BENCH_TARGETS,
-    bench_floor,
-    bench_loop,
-    machine_floor,
-    merged_stats,
-)
-from hopper_rt.runtime.loop import MonotonicClock, RunStats, realtime_setup, rt_throttled
-from hopper_rt.runtime.pipeline import Rig, build_runtime, open_log, summarize_log
+from hopper_rt.app.common import add_actuator_limits_arg, add_json_arg
+from hopper_rt.core.errors import CalibrationError, UsageError
+from hopper_rt.core.names import ADS_TCP_PORT, PLC_CLOCKS, PLC_WATCHDOG_CYCLES, STAGES
 
 __all__ = ["add_commands", "make_rig"]
 
-DRIVER_CHOICES = ("sim", "ads", "can", "replay")
+DRIVER_CHOICES = ("sim", "ads", "can", "replay", "mujoco")
 """What ``hopper run --driver`` offers (``replay`` also reads recorded CAN traffic)."""
 
 
-def make_rig(args: argparse.Namespace, rf: Any, limits: Any) -> Rig:
-    """The driver of ``--driver`` (not yet open) with what it needs around it: for a rehearsal
-    the emulated PLC (``--sim-plc``, on an ephemeral port) or the simulated servos
-    (``--sim-servos``), and the simulated plant's true rail state for the log.
+def make_rig(args: argparse.Namespace, rf: Any, limits: Any) -> Any:
+    """Build the driver of ``--driver`` (not yet open) with what it needs around it.
+
+    For a rehearsal that is the emulated PLC (``--sim-plc``, on an ephemeral port) or the
+    simulated servos (``--sim-servos``), and the simulated plant's true rail state for the log.
+
+    Returns:
+        A :class:`~hopper_rt.runtime.pipeline.Rig`.
+
     """
+    import numpy as np
+
     from hopper_rt.drivers import driver_class
+    from hopper_rt.runtime.pipeline import Rig
 
     name = args.driver
+    if name == "mujoco":
+        from hopper_rt.drivers.mujoco import kwargs_from_args
+
+        return Rig(driver_class("mujoco")(**kwargs_from_args(
+            args, rf.robot, rf.controller.touchdown.start_angle_rad)))
     if name == "ads" and getattr(args, "sim_plc", False):
         # rehearsal: the emulated PLC served from threads of this process, on the loop's CPU
         from hopper_rt.drivers.plc_emulator import EmulatedPlc
@@ -76,6 +79,8 @@ def make_rig(args: argparse.Namespace, rf: Any, limits: Any) -> Rig:
             servos.stop()
             raise
         return Rig(drv, truth=lambda: (float(sim.q[0]), float(sim.v[0])), peers=[servos])
+    if name == "replay" and not args.log:
+        raise UsageError("hopper run --driver replay needs --log LOG")
     return Rig(driver_class(name).from_args(args, rf, limits))
 
 
@@ -102,11 +107,14 @@ def _stop_signals_interrupt() -> Any:
 
 
 def preflight(args: argparse.Namespace, rf: Any) -> dict[str, Any] | None:
-    """``hopper run`` on ads/can in real time: measure the machine's floor for a second first
-    and say plainly (stderr) whether this machine can hold 1 kHz now.
+    """Measure the machine's floor for a second before ``hopper run`` on ads/can in real time.
+
+    Says plainly (stderr) whether this machine can hold 1 kHz now.
     """
     if not args.realtime or args.driver not in ("ads", "can"):
         return None
+    from hopper_rt.runtime.bench import machine_floor
+
     floor = machine_floor(rf, 1.0)
     print(f"hopper run: preflight: {floor['text']}", file=sys.stderr, flush=True)
     return floor
@@ -118,6 +126,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     """
     from hopper_rt.app.common import emit, load_robot_args, out_folder, run_meta
     from hopper_rt.app.progress import Progress
+    from hopper_rt.runtime.bench import machine_floor
+    from hopper_rt.runtime.loop import MonotonicClock, realtime_setup, rt_throttled
+    from hopper_rt.runtime.pipeline import build_runtime, open_log, summarize_log
 
     rf = load_robot_args(args)
     limits = rf.safety.stage(args.stage)
@@ -167,8 +178,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             stats.log_error = stats.log_error or writer.failed
         sup = runtime.supervisor
         first = sup.first_fault
-        simulated = args.driver == "sim" or bool(getattr(args, "sim_plc", False)
-                                                 or getattr(args, "sim_servos", False))
+        simulated = args.driver in ("sim", "mujoco") or bool(
+            getattr(args, "sim_plc", False) or getattr(args, "sim_servos", False))
         if (first is not None and first.code.name == "OVERRUN" and args.realtime
                 and floor is None):
             floor = machine_floor(rf, 1.0)  # was it this machine? (the run is over)
@@ -209,12 +220,27 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed;
+    """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed.
+
     ``--check``: the machine's floor alone (exit code 1 when it cannot hold 1 kHz).
     """
+    import time
+
+    import numpy as np
+
     from hopper_rt.app.common import emit, load_robot_args
     from hopper_rt.app.progress import Progress
     from hopper_rt.core.sim import SimOptions
+    from hopper_rt.logs.store import LogWriter
+    from hopper_rt.runtime.bench import (
+        BENCH_ROUNDS,
+        BENCH_TARGETS,
+        bench_floor,
+        bench_loop,
+        machine_floor,
+        merged_stats,
+    )
+    from hopper_rt.runtime.loop import LOG_COLUMNS, RunStats, realtime_setup
     from hopper_rt.studies.scenario import run_jumping
 
     rf = load_robot_args(args)
@@ -354,26 +380,61 @@ def replay_log_fn() -> Any:
 
 def cmd_log_import_scope(args: argparse.Namespace) -> int:
     """hopper log import-scope SCOPE.csv -o log.csv."""
+    from hopper_rt.app.common import emit
     from hopper_rt.logs.scope import DEFAULT_MAP, import_scope, parse_pairs
+    from hopper_rt.logs.store import read_log
 
     try:
         mapping = {**DEFAULT_MAP, **parse_pairs(args.map, "map")}
-        scales = {k: float(v) for k, v in parse_pairs(args.scale, "scale").items()}
+        scales: dict[str, float] = {}
+        for k, v in parse_pairs(args.scale, "scale").items():
+            try:
+                scales[k] = float(v)
+            except ValueError:
+                raise UsageError(f"--scale {k}={v!r}: the factor is not a number") from None
     except ValueError as err:
-        raise SystemExit(str(err)) from None
-    out = import_scope(args.scope, args.output, mapping, scales)
-    print(f"wrote {out}")
+        raise UsageError(str(err)) from None
+    out = import_scope(args.scope, args.output, mapping, scales,
+                       hanging_height_m=args.hanging)
+    log = read_log(out)
+    res = {"output": str(out), "source": args.scope, "rows": len(log),
+           "duration_s": float(log.t[-1] - log.t[0]), "columns": list(log.columns),
+           "channels": {k: v for k, v in mapping.items() if k in log.columns},
+           "scales": scales, "hanging_height_m": args.hanging}
+    emit(args, res, f"hopper log import-scope: wrote {out}: {res['rows']} rows, "
+                    f"{res['duration_s']:.3f} s, columns {', '.join(res['columns'])}")
     return 0
 
 
 def cmd_log_export(args: argparse.Namespace) -> int:
     """hopper log export LOG --to csv|parquet|mcap."""
+    from hopper_rt.app.common import emit
     from hopper_rt.app.progress import Progress
-    from hopper_rt.runtime.replay import export_log
+    from hopper_rt.logs.export import export_columns, export_log
+    from hopper_rt.logs.store import read_log
 
+    log = read_log(args.log)
     with Progress(f"export {args.to}") as prog:
-        path = export_log(args.log, args.to, args.output, progress=prog)
-    print(f"wrote {path}")
+        path = export_log(log, args.to, args.output, progress=prog)
+    cols = list(export_columns(log))
+    res = {"output": str(path), "source": args.log, "format": args.to, "rows": len(log),
+           "columns": cols}
+    emit(args, res, f"hopper log export: wrote {path} ({args.to}, {len(log)} rows, "
+                    f"{len(cols)} channels)")
+    return 0
+
+
+def cmd_plc_sim(args: argparse.Namespace) -> int:
+    """Serve the emulated PLC on 127.0.0.1 until --duration or Ctrl-C (``hopper plc-sim``)."""
+    from hopper_rt.app.common import emit
+    from hopper_rt.drivers.plc_emulator import serve
+
+    res = serve(args.robot, args.duration, clock=args.clock, port=args.tcp_port,
+                watchdog_cycles=args.watchdog_cycles,
+                ready_to=sys.stderr if args.json else sys.stdout)
+    emit(args, res, f"hopper plc-sim: served {res['served_s']:.1f} s, {res['cycles']} PLC "
+                    f"cycles ({res['clock']} clock), watchdog "
+                    f"{'tripped' if res['watchdog_tripped'] else 'armed'} at the end")
     return 0
 
 
@@ -382,7 +443,6 @@ def cmd_faults(args: argparse.Namespace) -> int:
     from hopper_rt.app.common import emit, load_robot_args
     from hopper_rt.app.progress import Progress
     from hopper_rt.bringup.fault_matrix import run_matrix
-    from hopper_rt.safety.config import STAGES
 
     rf = load_robot_args(args)
     stages = tuple(args.stage) if args.stage else STAGES
@@ -437,20 +497,26 @@ def cmd_stage(args: argparse.Namespace) -> int:
 
 def cmd_calib(args: argparse.Namespace) -> int:
     """hopper calib zero|signs."""
+    import numpy as np
+
     from hopper_rt.app.common import load_robot_args
-    from hopper_rt.bringup.zeroing import CALIB_STAGE, REFERENCE_POSE, calib_signs, calib_zero
+    from hopper_rt.bringup.zeroing import REFERENCE_POSE
     from hopper_rt.core.sim import SimOptions
     from hopper_rt.drivers.sim import SimDriver
 
+    if args.write and not args.model:
+        raise UsageError("hopper calib --write needs --model FILE, the robot file to write "
+                         "(make an editable copy first: hopper model copy ghent my_ghent.toml)")
     rf = load_robot_args(args)
-    run = calib_zero if args.what == "zero" else calib_signs
     if args.driver != "sim":
+        from hopper_rt.bringup.zeroing import CALIB_STAGE
+
         with _stop_signals_interrupt():
             rig = make_rig(args, rf, rf.safety.stage(CALIB_STAGE))
             rig.driver.calibration = rf.robot.calibration
             try:
                 with rig.driver:
-                    res = run(rig.driver, rf, realtime=True, handle_signals=True)
+                    res = _calibrate(args, rig.driver, rf, realtime=True)
             finally:
                 rig.close()
         return _calib_report(args, res)
@@ -458,13 +524,29 @@ def cmd_calib(args: argparse.Namespace) -> int:
     if args.sim_effect:
         from hopper_rt.calib.synth import parse_effect_spec, truth_robot
 
-        hidden = dict(parse_effect_spec(e) for e in args.sim_effect)
+        try:
+            hidden = dict(parse_effect_spec(e, option="--sim-effect") for e in args.sim_effect)
+        except ValueError as err:
+            raise UsageError(str(err)) from None
         plant = truth_robot(rf.robot, hidden)
-    drv = SimDriver(plant, SimOptions(clamped=True), start_q=np.array([1.2, *REFERENCE_POSE]))
+    drv = SimDriver(plant, SimOptions(clamped=True),
+                    start_q=np.array([1.2, *REFERENCE_POSE]))
     drv.calibration = rf.robot.calibration
     with drv:
-        res = run(drv, rf)
-    return _calib_report(args, res)
+        return _calib_report(args, _calibrate(args, drv, rf))
+
+
+def _calibrate(args: argparse.Namespace, drv: Any, rf: Any, realtime: bool = False
+               ) -> dict[str, Any]:
+    """Run ``calib zero`` or ``calib signs`` on an open driver; a refusal is an error."""
+    from hopper_rt.bringup.zeroing import calib_signs, calib_zero
+    from hopper_rt.core.errors import SafetyTrip
+
+    run = calib_zero if args.what == "zero" else calib_signs
+    try:
+        return run(drv, rf, realtime=realtime, handle_signals=realtime)
+    except SafetyTrip as err:
+        raise CalibrationError(f"hopper calib {args.what}: refused: {err}") from None
 
 
 def _calib_report(args: argparse.Namespace, res: dict[str, Any]) -> int:
@@ -472,7 +554,7 @@ def _calib_report(args: argparse.Namespace, res: dict[str, Any]) -> int:
     from hopper_rt.app.common import emit
 
     table = {k: res[k] for k in ("zero_hip_rad", "zero_knee_rad", "sign_hip", "sign_knee")}
-    if args.model and args.write:
+    if args.write:
         from hopper_rt.calib.modelfile import replace_table
 
         replace_table(args.model, "calibration", table)
@@ -491,13 +573,45 @@ def _calib_report(args: argparse.Namespace, res: dict[str, Any]) -> int:
 
 
 def add_driver_args(p: argparse.ArgumentParser) -> None:
-    """The hardware drivers' options, each added by its driver (ADS, CAN), shared by run, stage
-    and calib.
+    """Add the hardware drivers' options, each from its driver (ADS, CAN).
+
+    Shared by run, stage and calib; the driver modules are light to import (no numpy).
     """
     from hopper_rt.drivers import driver_class
 
     for name in ("ads", "can"):
         driver_class(name).add_args(p)
+
+
+def add_mujoco_args(p: argparse.ArgumentParser, sensors: bool = True) -> None:
+    """Add the MuJoCo rig's options (``hopper run --driver mujoco``, ``sim --engine mujoco``).
+
+    :func:`hopper_rt.drivers.mujoco.kwargs_from_args` reads them; ``hopper sim`` has its own
+    sensor options (``sensors=False``).
+    """
+    g = p.add_argument_group("MuJoCo (another engine as the rig)")
+    g.add_argument("--mj-time-constant", type=float, default=0.005, metavar="S",
+                   help="contact time constant, MuJoCo solref[0] (default 0.005 s)")
+    g.add_argument("--mj-damping-ratio", type=float, default=1.0,
+                   help="contact damping ratio, solref[1] (default 1)")
+    g.add_argument("--mj-foot-radius", type=float, default=0.01, metavar="M",
+                   help="radius of the sphere foot (default 0.01 m)")
+    g.add_argument("--mj-friction", type=float, default=None,
+                   help="foot friction coefficient (default: the robot file's)")
+    g.add_argument("--mj-timestep", type=float, default=2e-4, metavar="S",
+                   help="MuJoCo time step (default 0.0002 s: 5 sub-steps a period)")
+    g.add_argument("--mj-integrator", choices=("implicitfast", "RK4"), default="implicitfast",
+                   help="MuJoCo's integrator (default implicitfast)")
+    g.add_argument("--mj-clamped", action="store_true",
+                   help="base welded to the world (hanging tests); reports the rail height")
+    if not sensors:
+        return
+    g.add_argument("--mj-switch-threshold", type=float, default=20.0, metavar="N",
+                   help="middle switch threshold; the three close at 0.75/1/1.25 times it")
+    g.add_argument("--mj-bounce", type=float, default=0.0, metavar="S",
+                   help="contact-switch bounce after each edge (default 0: none)")
+    g.add_argument("--mj-no-noise", action="store_true", help="perfect sensors")
+    g.add_argument("--mj-seed", type=int, default=0, help="seed of the noise and bounce")
 
 
 def add_wait_arg(p: argparse.ArgumentParser) -> None:
@@ -508,46 +622,59 @@ def add_wait_arg(p: argparse.ArgumentParser) -> None:
 
 
 def add_commands(sub: Any) -> None:
-    """Register run, bench, replay, log, faults, stage, sweep and calib."""
+    """Register run, bench, replay, faults, plc-sim, stage, calib and log."""
     from hopper_rt.app.common import add_output_args, add_robot_args
 
-    r = sub.add_parser("run", help="the 1 kHz runtime on a driver (default: the simulated rig)")
+    r = sub.add_parser("run", help="the 1 kHz runtime on a driver (default: the simulated rig)",
+                       description="The fixed-rate runtime on a driver: summary, log and plot "
+                                   "in runs/run-<time>/.")
     add_robot_args(r)
     r.add_argument("--driver", choices=DRIVER_CHOICES, default="sim",
-                   help="sim: the simulated rig; ads: the Ghent PLC; can: CAN servos; replay: "
-                        "a recorded log or CAN traffic")
-    r.add_argument("--target", type=float, default=None, metavar="M", help="apex height [m]")
-    r.add_argument("--duration", type=float, default=5.0, metavar="S")
-    r.add_argument("--period", type=float, default=1e-3, metavar="S", help="control period")
-    r.add_argument("--stage", default="ground",
-                   choices=("dummy", "one-actuator", "hanging", "ground"),
-                   help="safety limits of this bring-up stage")
-    r.add_argument("--estimator", choices=("ballistic", "kalman"), default=None)
+                   help="sim: the simulated rig (default); ads: Beckhoff PLC; can: moteus or "
+                        "T-Motor servos; replay: a recorded log (--log); mujoco: the leg in "
+                        "MuJoCo, another engine as the rig")
+    r.add_argument("--target", type=float, default=None, metavar="M",
+                   help="apex height [m] (default: the robot file's)")
+    r.add_argument("--duration", type=float, default=5.0, metavar="S",
+                   help="run time [s] (default %(default)s)")
+    r.add_argument("--period", type=float, default=1e-3, metavar="S",
+                   help="control period [s] (default %(default)s)")
+    r.add_argument("--stage", default="ground", choices=STAGES,
+                   help="safety limits of this bring-up stage (default %(default)s)")
+    r.add_argument("--estimator", choices=("ballistic", "kalman"), default=None,
+                   help="height estimator (default: the robot file's)")
+    add_actuator_limits_arg(r, "(sim) ")
     r.add_argument("--fast", dest="realtime", action="store_false",
-                   help="(sim, replay) as fast as possible instead of real time")
+                   help="as fast as possible instead of real time (sim, replay; ads with "
+                        "--sim-plc --plc-clock lockstep)")
     r.add_argument("--rt", action="store_true", help="request SCHED_FIFO (needs privileges)")
     add_wait_arg(r)
     r.add_argument("--no-csv", action="store_true",
                    help="log.bin only (long runs: the CSV takes about twice its space); "
                         "hopper log export LOG --to csv makes it later")
-    from hopper_rt.drivers import driver_class
-
-    for name in ("sim", "replay"):
-        driver_class(name).add_args(r)
+    r.add_argument("--log", default=None, metavar="LOG",
+                   help="(replay) the log to feed: a log folder, CSV or CAN traffic (.blf)")
+    r.add_argument("--resample", action="store_true",
+                   help="(replay) resample an interchange CSV onto the control period (another "
+                        "rate, gaps, uneven steps) instead of refusing it")
     add_driver_args(r)
+    add_mujoco_args(r)
     r.add_argument("--sim-servos", action="store_true",
                    help="(can) simulated moteus servos on the bus (use --can-interface virtual)")
     r.add_argument("--sim-plc", action="store_true",
                    help="(ads) serve the emulated PLC from this process on 127.0.0.1 (as "
                         "hopper plc-sim does from its own)")
-    r.add_argument("--plc-clock", choices=("sync", "lockstep", "free"), default="sync",
-                   help="(ads --sim-plc) the emulated PLC task's clock (see hopper plc-sim)")
+    r.add_argument("--plc-clock", choices=PLC_CLOCKS, default="sync",
+                   help="(ads --sim-plc) the emulated PLC task's clock (see hopper plc-sim; "
+                        "lockstep with --fast: a rehearsal as fast as possible)")
     add_output_args(r, "run")
     r.set_defaults(func=cmd_run, realtime=True)
 
     b = sub.add_parser("bench", help="measure tick timing, log cost, replay and simulator speed")
     add_robot_args(b)
-    b.add_argument("--ticks", type=int, default=20000)
+    b.add_argument("--ticks", type=int, default=20000,
+                   help="ticks of each timed loop, split over the interleaved rounds "
+                        "(default %(default)s)")
     b.add_argument("--check", action="store_true",
                    help="only the preflight: a second of a trivial 1 kHz loop, and whether this "
                         "machine can hold 1 kHz now (exit code 1 if not)")
@@ -558,8 +685,8 @@ def add_commands(sub: Any) -> None:
     rp.add_argument("log", help="log folder, log.csv or interchange CSV")
     add_robot_args(rp)
     rp.add_argument("--realtime", action="store_true", help="replay at 1 kHz instead of fast")
-    rp.add_argument("--stage", default="ground",
-                    choices=("dummy", "one-actuator", "hanging", "ground"))
+    rp.add_argument("--stage", default="ground", choices=STAGES,
+                    help="safety limits of this bring-up stage (default %(default)s)")
     rp.add_argument("--resample", action="store_true",
                     help="resample an interchange CSV onto the control period (another rate, "
                          "gaps, uneven steps) instead of refusing it")
@@ -568,25 +695,31 @@ def add_commands(sub: Any) -> None:
 
     fa = sub.add_parser("faults", help="run the fault-injection matrix on the simulated rig")
     add_robot_args(fa)
-    fa.add_argument("--stage", action="append", default=None,
-                    choices=("dummy", "one-actuator", "hanging", "ground"),
+    fa.add_argument("--stage", action="append", default=None, choices=STAGES,
                     help="only this stage (repeatable; default: every stage, each with the "
                          "robot file's limits and trip action)")
-    fa.add_argument("--json", action="store_true")
+    add_json_arg(fa)
     fa.set_defaults(func=cmd_faults)
 
     ps = sub.add_parser("plc-sim", help="emulated PLC (ADS test server + program + plant)")
-    ps.add_argument("--robot", default="ghent")
-    ps.add_argument("--duration", type=float, default=0.0, help="seconds (0: until Ctrl-C)")
-    from hopper_rt.drivers import plc_emulator
-
-    plc_emulator.add_args(ps)
-    ps.set_defaults(func=lambda a: plc_emulator.serve(
-        a.robot, a.duration, clock=a.clock, port=a.tcp_port,
-        watchdog_cycles=a.watchdog_cycles) or 0)
+    ps.add_argument("--robot", default="ghent", help="robot of the plant (default ghent)")
+    ps.add_argument("--duration", type=float, default=0.0, metavar="S",
+                    help="seconds to serve (0: until Ctrl-C; default %(default)s)")
+    ps.add_argument("--clock", choices=PLC_CLOCKS, default="sync",
+                    help="sync: one PLC cycle per PC command (free-running after 5 ms without "
+                         "one); lockstep: one per command and none without; free: the PLC's "
+                         "own 1 kHz clock")
+    ps.add_argument("--tcp-port", type=int, default=ADS_TCP_PORT, metavar="PORT",
+                    help=f"ADS/TCP port to serve on (default {ADS_TCP_PORT}; 0: an ephemeral "
+                         "one, printed as 'ready PORT')")
+    ps.add_argument("--watchdog-cycles", type=int, default=PLC_WATCHDOG_CYCLES, metavar="N",
+                    help="heartbeat watchdog: PLC cycles without a new heartbeat (default "
+                         "%(default)s)")
+    add_json_arg(ps)
+    ps.set_defaults(func=cmd_plc_sim)
 
     sg = sub.add_parser("stage", help="staged bring-up: position pattern and torque-trip test")
-    sg.add_argument("stage", choices=("dummy", "one-actuator", "hanging", "ground"))
+    sg.add_argument("stage", choices=STAGES, help="the bring-up stage (thesis 6.1.1-6.1.3)")
     add_robot_args(sg)
     sg.add_argument("--driver", default="sim", choices=("sim", "ads", "can"),
                     help="sim: the stage's simulated rig with a scripted pull; ads/can: the "
@@ -597,29 +730,43 @@ def add_commands(sub: Any) -> None:
     sg.set_defaults(func=cmd_stage)
 
     cb = sub.add_parser("calib", help="bench calibration: encoder zeros, signs and gear ratio")
-    cb.add_argument("what", choices=("zero", "signs"))
+    cb.add_argument("what", choices=("zero", "signs"),
+                    help="zero: encoder offsets in the reference pose; signs: torque pulses, "
+                         "sign and gear ratio per joint")
     add_robot_args(cb)
-    cb.add_argument("--driver", default="sim", choices=("sim", "ads", "can"))
+    cb.add_argument("--driver", default="sim", choices=("sim", "ads", "can"),
+                    help="sim: the simulated hanging leg (default); ads/can: the bench")
     add_driver_args(cb)
-    cb.add_argument("--write", action="store_true", help="write [calibration] into --model FILE")
+    cb.add_argument("--write", action="store_true",
+                    help="write the [calibration] table into --model FILE (comments and layout "
+                         "kept; backup FILE.bak)")
     cb.add_argument("--sim-effect", action="append", default=None, metavar="NAME:k=v",
                     help="(sim) a hidden effect of the simulated plant, e.g. "
-                         "encoder_offset:hip=0.02")
-    cb.add_argument("--json", action="store_true")
+                         "encoder_offset:hip=0.02 (repeatable)")
+    add_json_arg(cb)
     cb.set_defaults(func=cmd_calib)
 
-    lg = sub.add_parser("log", help="log tools")
-    lsub = lg.add_subparsers(dest="log_command", required=True)
+    lg = sub.add_parser("log", help="log tools: export, TwinCAT Scope import")
+    lsub = lg.add_subparsers(dest="log_command", required=True, metavar="TOOL")
     im = lsub.add_parser("import-scope", help="TwinCAT Scope CSV -> interchange CSV (pytcs)")
-    im.add_argument("scope")
+    im.add_argument("scope", help="the Scope View CSV export")
     im.add_argument("--map", default=None, metavar="COL=CHANNEL,...",
                     help="interchange column = Scope channel (default: the PLC reference names)")
     im.add_argument("--scale", default=None, metavar="COL=FACTOR,...",
                     help="multiply columns, e.g. q_hip=0.0526315 for a motor-side channel")
-    im.add_argument("-o", "--output", required=True)
+    im.add_argument("--hanging", type=float, default=None, metavar="M",
+                    help="the base was clamped at M metres (a hanging test): writes a constant "
+                         "q_rail, which marks the log as hanging for compare and diagnose")
+    im.add_argument("-o", "--output", required=True, metavar="FILE.csv",
+                    help="the interchange CSV to write")
+    add_json_arg(im)
     im.set_defaults(func=cmd_log_import_scope)
     ex = lsub.add_parser("export", help="export a log to CSV, Parquet or MCAP (Foxglove)")
-    ex.add_argument("log")
-    ex.add_argument("--to", choices=("csv", "parquet", "mcap"), required=True)
-    ex.add_argument("-o", "--output", default=None)
+    ex.add_argument("log", help="log folder (log.bin after a crash too), log.csv or "
+                                "interchange CSV")
+    ex.add_argument("--to", choices=("csv", "parquet", "mcap"), required=True,
+                    help="format: every channel of the log in each")
+    ex.add_argument("-o", "--output", default=None, metavar="FILE",
+                    help="file to write (default LOG/export.<format>)")
+    add_json_arg(ex)
     ex.set_defaults(func=cmd_log_export)

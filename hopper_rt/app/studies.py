@@ -9,9 +9,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from hopper_rt.app.common import (
+    add_json_arg,
     add_output_args,
     add_robot_args,
     add_sim_args,
@@ -21,22 +20,20 @@ from hopper_rt.app.common import (
     parse_trajectory,
     run_meta,
 )
-from hopper_rt.core.sim import SimOptions
-from hopper_rt.studies.experiments import (
-    THESIS,
-    drop_experiment,
-    friction_experiment,
-    stiffness_experiment,
-    trampoline_experiment,
-)
+from hopper_rt.app.rig import add_mujoco_args
+from hopper_rt.core.errors import UsageError
 
 __all__ = ["add_commands"]
 
+EXPERIMENTS = ("stiffness", "friction", "drop", "trampoline")
 
-def _options(args: argparse.Namespace, **extra: Any) -> SimOptions:
+
+def _options(args: argparse.Namespace, **extra: Any) -> Any:
+    """Build the SimOptions of --actuator-limits, --rail-friction and --added-mass."""
+    from hopper_rt.core.sim import SimOptions
+
     return SimOptions(actuator_limits=args.actuator_limits, rail_friction_n_s_m=args.rail_friction,
                       extra_payload_kg=args.added_mass, **extra)
-
 
 
 def _strip(obj: Any) -> Any:
@@ -51,7 +48,6 @@ def _strip(obj: Any) -> Any:
 def cmd_sim(args: argparse.Namespace) -> int:
     """hopper sim: continuous jumping on the simulated plant, as fast as possible."""
     from hopper_rt.app.progress import Progress
-    from hopper_rt.core.sim import SimOptions
     from hopper_rt.studies.scenario import run_jumping
 
     rf = load_robot_args(args)
@@ -60,20 +56,47 @@ def cmd_sim(args: argparse.Namespace) -> int:
         target: Any = parse_trajectory(args.trajectory, args.duration)
     else:
         target = args.target if args.target is not None else ctl.target_height_m
+    ground = "trampoline" if args.trampoline else args.ground
+    from hopper_rt.core.sensors import SensorNoise, SwitchSettings
+    from hopper_rt.core.sim import SimOptions
+    from hopper_rt.drivers.mujoco import DEFAULT_NOISE as RIG_NOISE
+
+    noise = {"rig": RIG_NOISE, "none": SensorNoise(), None: None}[args.noise]
+    switches = (SwitchSettings.rig(args.switch_threshold, args.bounce)
+                if args.bounce > 0.0 or args.switch_threshold > 0.0 else None)
+    robot = rf.robot
+    mujoco: dict[str, Any] = {}
+    if args.engine == "mujoco":
+        from hopper_rt.drivers.mujoco import contact_from_args
+
+        mujoco = {"contact": contact_from_args(args), "timestep_s": args.mj_timestep,
+                  "integrator": args.mj_integrator,
+                  "start_angle_rad": ctl.touchdown.start_angle_rad}
+        if noise is not None:
+            mujoco["noise"] = noise
+        if switches is not None:
+            mujoco["switches"] = switches
+    elif switches is not None:
+        robot = dataclasses.replace(robot, contact=dataclasses.replace(robot.contact,
+                                                                       switches=switches))
     opts = SimOptions(actuator_limits=args.actuator_limits, rail_friction_n_s_m=args.rail_friction,
-                      extra_payload_kg=args.added_mass, seed=args.seed,
-                      ground="trampoline" if args.trampoline else None)
+                      extra_payload_kg=args.added_mass, seed=args.seed, ground=ground,
+                      noise=noise if noise is not None else SensorNoise())
     with Progress("sim") as prog:
-        res = run_jumping(rf.robot, ctl, duration_s=args.duration, options=opts, target=target,
-                          limits=rf.safety.stage("ground"), progress=prog)
+        res = run_jumping(robot, ctl, duration_s=args.duration, options=opts, target=target,
+                          limits=rf.safety.stage("ground"), progress=prog, engine=args.engine,
+                          mujoco=mujoco)
     folder = out_folder(args, "sim")
     meta = run_meta(rf, "sim", {"sim_options": dataclasses.asdict(opts), "command": sys.argv})
     res.save(folder, meta, title=f"hopper sim — {rf.robot.name}, limits {args.actuator_limits}")
     summary = res.summary()
     summary.update({"target": args.trajectory or target, "actuator_limits": args.actuator_limits,
+                    "engine": args.engine,
                     "log": str(folder / "log.csv"), "plot": str(folder / "plot.png")})
-    lines = [f"hopper sim: {rf.robot.name}, target {summary['target']} m, "
-             f"limits {args.actuator_limits}, {summary['duration_s']:.1f} s simulated",
+    limits = (f"limits {args.actuator_limits}" if args.engine == "ours"
+              else f"torque clipped at {rf.robot.actuator.clutch_slip_torque_nm:g} N m")
+    lines = [f"hopper sim: {rf.robot.name} on {args.engine}, target {summary['target']} m, "
+             f"{limits}, {summary['duration_s']:.1f} s simulated",
              f"  jumps            {summary['jumps']}",
              "  apex heights [m] " + " ".join(f"{h:.3f}" for h in summary["apex_heights"]),
              f"  NRMSE            {summary['nrmse']} (after {summary['nrmse_skip_jumps']} jumps)",
@@ -116,8 +139,16 @@ def _plot_xy(path: Path, xs: list[Any], series: dict[str, list[Any]], xlabel: st
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     """hopper experiment NAME."""
-    from hopper_rt.app.common import emit, load_robot_args, out_folder
+    import numpy as np
+
     from hopper_rt.app.progress import Progress
+    from hopper_rt.studies.experiments import (
+        THESIS,
+        drop_experiment,
+        friction_experiment,
+        stiffness_experiment,
+        trampoline_experiment,
+    )
 
     rf = load_robot_args(args)
     opts = _options(args)
@@ -201,7 +232,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                      "trampoline stiffness [N/m]", "improvement of max apex [%]", "Fig. 5.23",
                      logx=True)
         else:  # pragma: no cover - argparse choices
-            raise SystemExit(f"unknown experiment {args.name}")
+            raise UsageError(f"unknown experiment {args.name}")
     clean = _strip(res)
     clean["output"] = str(folder)
     (folder / "results.json").write_text(json.dumps(clean, indent=2, default=str))
@@ -212,17 +243,22 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """hopper sweep SPEC.toml | hopper sweep plot RESULTS.parquet --x ... [--y ...] --metric ..."""
-    from hopper_rt.app.common import emit
     from hopper_rt.app.progress import Progress
-    from hopper_rt.studies.sweep import plot_results, run_sweep
+    from hopper_rt.studies.sweep import load_spec, plot_results, run_sweep
 
     if args.spec == "plot":
         if not args.results or not args.x or not args.metric:
-            raise SystemExit("hopper sweep plot RESULTS.parquet --x PARAM [--y PARAM] "
+            raise UsageError("hopper sweep plot RESULTS.parquet --x PARAM [--y PARAM] "
                              "--metric METRIC")
         out = plot_results(args.results, args.x, args.metric, args.y, args.output)
-        print(f"wrote {out}")
+        emit(args, {"plot": str(out), "results": args.results, "x": args.x, "y": args.y,
+                    "metric": args.metric}, f"hopper sweep plot: wrote {out}")
         return 0
+    if args.results:
+        raise UsageError(f"hopper sweep {args.spec}: unexpected argument {args.results!r} "
+                         "(RESULTS.parquet is for 'hopper sweep plot'; --out sets where a "
+                         "sweep writes)")
+    load_spec(args.spec)  # a bad spec fails before anything is created
     out = args.out or str(Path("runs") / (Path(args.spec).stem + ".parquet"))
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     with Progress(f"sweep {Path(args.spec).name}") as prog:
@@ -241,20 +277,33 @@ def add_commands(sub: Any) -> None:
     add_robot_args(s)
     add_sim_args(s)
     g = s.add_mutually_exclusive_group()
-    g.add_argument("--target", type=float, default=None, metavar="M", help="apex height [m]")
+    g.add_argument("--target", type=float, default=None, metavar="M",
+                   help="apex height [m] (default: the robot file's)")
     g.add_argument("--trajectory", default=None, metavar="H1/H2/...",
                    help="apex heights for equal thirds of the run, e.g. 1.1/1.5/1.3")
-    s.add_argument("--duration", type=float, default=12.0, metavar="S")
+    s.add_argument("--duration", type=float, default=12.0, metavar="S",
+                   help="simulated time [s] (default %(default)s)")
     s.add_argument("--trampoline", action="store_true", help="jump on the robot file's trampoline")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--ground", choices=("rigid", "compliant", "trampoline"), default=None,
+                   help="our engine's ground model (default: the robot file's [contact])")
+    s.add_argument("--engine", choices=("ours", "mujoco"), default="ours",
+                   help="the plant: our simulator or the MuJoCo rig (the --mj-* options)")
+    s.add_argument("--noise", choices=("rig", "none"), default=None,
+                   help="sensor noise: rig = 17-bit encoders, 0.01 rad/s, 0.3 N m (default: "
+                        "none on ours, rig on mujoco)")
+    s.add_argument("--bounce", type=float, default=0.0, metavar="S",
+                   help="contact switches bounce this long after each edge")
+    s.add_argument("--switch-threshold", type=float, default=0.0, metavar="N",
+                   help="the middle of the three switches closes at this force (0.75/1/1.25 x)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
+    add_mujoco_args(s, sensors=False)
     add_output_args(s, "sim")
     s.set_defaults(func=cmd_sim)
 
-
-    """Register ``hopper experiment NAME``."""
-
     e = sub.add_parser("experiment", help="the thesis's simulation experiments (chapter 5)")
-    e.add_argument("name", choices=("stiffness", "friction", "drop", "trampoline"))
+    e.add_argument("name", choices=EXPERIMENTS,
+                   help="stiffness (Table 5.2), friction (Fig. 5.7), drop (Table 5.3), "
+                        "trampoline (Fig. 5.23)")
     add_robot_args(e)
     add_sim_args(e)
     add_output_args(e, "experiment")
@@ -265,13 +314,15 @@ def add_commands(sub: Any) -> None:
     sw.add_argument("results", nargs="?", default=None, help="(plot) RESULTS.parquet")
     sw.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                     help="an existing Dask scheduler (default: a local cluster)")
-    sw.add_argument("--workers", type=int, default=None, help="local cluster size (cores)")
+    sw.add_argument("--workers", type=int, default=None,
+                    help="local cluster size (default: one worker per core)")
     sw.add_argument("--serial", action="store_true", help="no Dask: one process")
-    sw.add_argument("--out", default=None, help="RESULTS.parquet (default runs/SPEC.parquet)")
-    sw.add_argument("--x", default=None)
-    sw.add_argument("--y", default=None)
-    sw.add_argument("--metric", default=None)
-    sw.add_argument("-o", "--output", default=None, help="(plot) PNG file")
-    sw.add_argument("--json", action="store_true")
+    sw.add_argument("--out", default=None, metavar="RESULTS.parquet",
+                    help="where the sweep writes (default runs/SPEC.parquet)")
+    sw.add_argument("--x", default=None, metavar="PARAM", help="(plot) parameter on the x axis")
+    sw.add_argument("--y", default=None, metavar="PARAM",
+                    help="(plot) parameter on the y axis (a heat map; default a line plot)")
+    sw.add_argument("--metric", default=None, help="(plot) the metric to show, e.g. nrmse")
+    sw.add_argument("-o", "--output", default=None, metavar="FILE.png", help="(plot) PNG file")
+    add_json_arg(sw)
     sw.set_defaults(func=cmd_sweep)
-

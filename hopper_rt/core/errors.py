@@ -16,6 +16,8 @@ __all__ = [
     "HopperWarning",
     "LogFormatWarning",
     "SafetyTrip",
+    "UsageError",
+    "MissingDependencyError",
 ]
 
 
@@ -66,3 +68,9 @@ class LogFormatWarning(HopperWarning):
 
 class SafetyTrip(HopperError, RuntimeError):
     """A procedure stopped (or refused to start) because the safety supervisor latched."""
+class UsageError(HopperError, ValueError):
+    """A command-line value is invalid or options do not fit together: names the option."""
+
+
+class MissingDependencyError(HopperError, ModuleNotFoundError):
+    """An optional package a command needs is not installed: names the ``pip install`` line."""

@@ -1,15 +1,25 @@
 """The data that crosses the driver boundary: one measurement in, one command out, per tick.
 
 Both are preallocated and filled in place by drivers and by the runtime, so the 1 kHz tick
-allocates nothing. Units are SI at the actuator output (angles in rad, torques in N m).
+allocates nothing. Units are SI at the actuator output (angles in rad, torques in N m). numpy is
+imported when the first one is made (the command line's parser imports the drivers' modules for
+their options, and stays without numpy).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
+
+
+def _pair() -> np.ndarray:
+    import numpy as np
+
+    return np.zeros(2)
 
 __all__ = ["Measurement", "Command"]
 
@@ -32,9 +42,9 @@ class Measurement:
 
     t_s: float = 0.0
     seq: int = 0
-    q: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    dq: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    tau_nm: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    q: np.ndarray = field(default_factory=_pair)
+    dq: np.ndarray = field(default_factory=_pair)
+    tau_nm: np.ndarray = field(default_factory=_pair)
     contact: bool = False
     estop: bool = False
     q_rail_m: float = math.nan
@@ -45,5 +55,5 @@ class Measurement:
 class Command:
     """What the runtime writes in one tick: hip and knee torque setpoints [N m]."""
 
-    tau_nm: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    tau_nm: np.ndarray = field(default_factory=_pair)
     enable: bool = True

@@ -19,6 +19,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from hopper_rt.control.contact import ContactGains
 from hopper_rt.control.controller import Controller
 from hopper_rt.control.estimator import BallisticEstimator, HeightEstimator
 from hopper_rt.core.clock import Clock, FakeClock, MonotonicClock
@@ -36,13 +37,24 @@ __all__ = ["build_estimator", "build_runtime", "open_log", "summarize_log", "tri
 
 
 def build_estimator(kind: str, robot: Any, model: HopperModel, period_s: float = 1e-3,
-                    ground_height_m: float = 0.0) -> HeightEstimator:
-    """The height estimator named in the controller config (``ballistic`` or ``kalman``)."""
+                    ground_height_m: float = 0.0,
+                    contact: ContactGains | None = None) -> HeightEstimator:
+    """Build the height estimator named in the controller config (``ballistic``/``kalman``).
+
+    Args:
+        kind: ``ballistic`` or ``kalman``.
+        robot: the robot (its gravity).
+        model: the robot model (the Kalman filter's).
+        period_s: the control period.
+        ground_height_m: the surface the foot stands on (a trampoline's top; ballistic).
+        contact: the switch debounce (the controller config's).
+
+    """
     if kind == "kalman":
         from hopper_rt.control.kalman import KalmanHeightEstimator
 
-        return KalmanHeightEstimator(model, period_s=period_s)
-    return BallisticEstimator(robot.gravity_m_s2, ground_height_m)
+        return KalmanHeightEstimator(model, contact=contact, period_s=period_s)
+    return BallisticEstimator(robot.gravity_m_s2, ground_height_m, contact=contact)
 
 
 def build_runtime(rf: Any, driver: Driver, *, stage: str = "ground",
@@ -88,7 +100,8 @@ def build_runtime(rf: Any, driver: Driver, *, stage: str = "ground",
         est = estimator
     else:
         model = model or HopperModel(rf.robot)
-        est = build_estimator(estimator or rf.controller.estimator, rf.robot, model, period_s)
+        est = build_estimator(estimator or rf.controller.estimator, rf.robot, model, period_s,
+                              contact=rf.controller.contact)
     if controller is None:
         ctl: TickController = Controller(model or HopperModel(rf.robot), rf.controller)
     else:

@@ -90,7 +90,8 @@ def impedance_step(robot: RobotConfig, controller: Any, *, added_mass_kg: float,
     with drv:
         rt = build_runtime(None, drv, limits=limits, period_s=period, controller=ctl,
                            model=model, sink=log, extras=rail,
-                           estimator=build_estimator(controller.estimator, robot, model, period),
+                           estimator=build_estimator(controller.estimator, robot, model, period,
+                                                     contact=controller.contact),
                            target=_StepTarget(ctl, n_hold, high_m, stiffness))
         rt.start(Phase.STANDING, height_m=float(sim.q[0]))
         collapsed = []

@@ -146,19 +146,28 @@ class RunResult:
 
 
 class _PlantChannels:
-    """The simulated plant's channels for a study's record: its true state at the tick's read,
-    and the torque it applied and the ground force of the step the tick's write made.
+    """The simulated plant's channels for a study's record: its true state at the tick's read
+    (the runtime's truth callable, called right after the read), and the torque it applied and
+    the ground force of the step the tick's write made (read after the write).
     """
 
     columns = ["true_q_hip", "true_q_knee", "true_dq_hip", "true_dq_knee", "tau_applied_hip",
                "tau_applied_knee", "grf_x", "grf_y"]
 
-    def __init__(self, driver: SimDriver, sim: Simulator) -> None:
-        self.drv = driver
-        self.sim = sim
+    def __init__(self, plant: Any) -> None:
+        self.plant = plant
+        self.q = np.zeros(3)
+        self.v = np.zeros(3)
+
+    def truth(self) -> tuple[float, float]:
+        """Keep the true state of this tick's read; return the rail's (for the log)."""
+        self.q[:] = self.plant.q
+        self.v[:] = self.plant.v
+        return float(self.q[0]), float(self.v[0])
 
     def values(self) -> tuple[float, ...]:
-        q, v, ta, f = self.drv.true_q, self.drv.true_v, self.sim.tau_applied, self.sim.grf
+        """The channels of this tick's row."""
+        q, v, ta, f = self.q, self.v, self.plant.tau_applied, self.plant.grf
         return (float(q[1]), float(q[2]), float(v[1]), float(v[2]), float(ta[0]), float(ta[1]),
                 float(f[0]), float(f[1]))
 
@@ -168,9 +177,16 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
                 target: float | Trajectory | None = None, start_height_m: float | None = None,
                 estimator: HeightEstimator | None = None,
                 progress: Callable[[float], None] | None = None,
-                stop_on_knee_contact: bool = True) -> RunResult:
+                stop_on_knee_contact: bool = True, engine: str = "ours",
+                mujoco: dict[str, Any] | None = None) -> RunResult:
     """Run the closed loop from standing (or dropped from ``start_height_m``), through the tick
     pipeline on a fake clock, as fast as possible.
+
+    With ``engine="mujoco"`` the plant is the MuJoCo rig
+    (:class:`hopper_rt.drivers.mujoco.MujocoDriver` with the keyword arguments ``mujoco``; its
+    own sensor noise and switches unless given there) and, as on the rig, the torque reaches
+    it clipped at the clutch's slip torque; ``options`` then only sets the control period and
+    the seed.
 
     Args:
         robot: the plant (its effects are simulated).
@@ -184,6 +200,8 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
         estimator: height estimator (default: the controller config's).
         progress: called with the fraction done.
         stop_on_knee_contact: end the run at the first knee-ground contact (the leg collapsed).
+        engine: ``ours`` (:class:`~hopper_rt.core.sim.Simulator`) or ``mujoco``.
+        mujoco: options of the MuJoCo rig.
 
     """
     from hopper_rt.logs.store import LOG_COLUMNS, MemoryLog
@@ -191,47 +209,68 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
 
     options = options or SimOptions()
     period = options.control_period_s
-    sim = Simulator(robot, options)
     ctl_model = HopperModel(robot, extra_payload_kg=options.extra_payload_kg)
+    if engine == "mujoco":
+        from hopper_rt.drivers.mujoco import MujocoDriver
+
+        kw = {"seed": options.seed, "control_period_s": period, **(mujoco or {})}
+        plant: Any = MujocoDriver(robot, **kw)
+        ground = "rigid"
+    elif engine == "ours":
+        plant = sim = Simulator(robot, options)
+        ground = sim.ground
+    else:
+        raise ValueError(f"engine must be 'ours' or 'mujoco', got {engine!r}")
     if target is None:
         target = controller.target_height_m
     target_fn: Trajectory = target if callable(target) else (lambda _t, h=float(target): h)
     ctl = Controller(ctl_model, dataclasses.replace(controller, target_height_m=target_fn(0.0)))
     est = estimator or build_estimator(controller.estimator, robot, ctl_model, period,
-                                       sim.h_tramp if sim.ground == "trampoline" else 0.0)
+                                       sim.h_tramp if ground == "trampoline" else 0.0,
+                                       contact=controller.contact)
     if start_height_m is None:
-        q0 = sim.model.neutral(controller.touchdown.start_angle_rad)
-        if sim.ground == "trampoline":
-            q0[0] += sim.h_tramp - sim.model.total_mass_kg * robot.gravity_m_s2 / sim.k_tramp
+        q0 = ctl_model.neutral(controller.touchdown.start_angle_rad)
+        if ground == "trampoline":
+            q0[0] += sim.h_tramp - ctl_model.total_mass_kg * robot.gravity_m_s2 / sim.k_tramp
+        elif engine == "mujoco":
+            q0[0] -= 1e-4  # the sphere resting on the floor
         phase = Phase.LIFTOFF
     else:
-        q0 = sim.model.neutral(controller.flight.angle_rad, height_m=start_height_m)
+        q0 = ctl_model.neutral(controller.flight.angle_rad, height_m=start_height_m)
         phase = Phase.FLIGHT
-    drv = SimDriver(plant=sim, start_q=q0)
+    if engine == "mujoco":
+        plant.reset(q0)
+        drv: Any = plant  # the MuJoCo rig is a driver itself
+    else:
+        drv = SimDriver(plant=plant, start_q=q0)
     n = int(round(duration_s / period))
-    channels = _PlantChannels(drv, sim)
+    channels = _PlantChannels(plant)
     log = MemoryLog(LOG_COLUMNS + channels.columns, n)
     knee = [False]
 
     def stop() -> bool:
-        if stop_on_knee_contact and any(ev.kind == "knee_contact" for ev in sim.events[-3:]):
+        if stop_on_knee_contact and any(ev.kind == "knee_contact" for ev in plant.events[-3:]):
             knee[0] = True
         return knee[0] or rt.supervisor.latched
 
     with drv:
         rt = build_runtime(None, drv, limits=limits, period_s=period, estimator=est,
                            controller=ctl, model=ctl_model, sink=log, target=target_fn,
-                           extras=channels)
-        rt.start(phase, height_m=float(sim.q[0]))
+                           truth=channels.truth, extras=channels)
+        rt.start(phase, height_m=float(plant.q[0]))
         rt.run(ticks=n, progress=progress, until=stop)
+        events, t_end = list(plant.events), plant.t  # before the close's zero-torque step
     failed = ""
     first = rt.supervisor.first_fault
     if first is not None:
         failed = f"safety supervisor tripped at t={first.t_s:.3f} s: {first.describe()}"
     elif knee[0]:
-        failed = f"knee touched the ground at t={sim.t:.3f} s"
+        failed = f"knee touched the ground at t={t_end:.3f} s"
     c = {name: log.column(name) for name in log.columns}
-    two = (lambda a, b: np.column_stack((c[a], c[b])))
+
+    def two(a: str, b: str) -> np.ndarray:
+        return np.column_stack((c[a], c[b]))
+
     res = RunResult(
         t=c["t_meas"], q=np.column_stack((c["q_rail"], c["true_q_hip"], c["true_q_knee"])),
         v=np.column_stack((c["dq_rail"], c["true_dq_hip"], c["true_dq_knee"])),
@@ -240,7 +279,7 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
         tau_meas=two("tau_hip", "tau_knee"), q_meas=two("q_hip", "q_knee"),
         dq_meas=two("dq_hip", "dq_knee"), contact=c["contact"], phase=c["phase"],
         grf=two("grf_x", "grf_y"), y_est=c["y_est"], dy_est=c["dy_est"], target=c["target"],
-        events=list(sim.events), failed=failed, tau_out=two("tau_out_hip", "tau_out_knee"),
+        events=events, failed=failed, tau_out=two("tau_out_hip", "tau_out_knee"),
         clamps=dict(rt.supervisor.clamp_counts))
     res.apex_t, res.apex_heights, res.apex_targets = apexes(res.t, res.q[:, 0], res.contact,
                                                              res.target)
