@@ -67,7 +67,7 @@ def parse_effect_spec(spec: str, option: str = "--effect") -> tuple[str, dict[st
 
 
 def truth_robot(robot: RobotConfig, hidden: dict[str, dict[str, float]]) -> RobotConfig:
-    """The robot with ``hidden`` effects added (summed into effects it already has)."""
+    """Return the robot with ``hidden`` effects added (summed into effects it already has)."""
     effects = robot.effects.to_table()
     for name, params in hidden.items():
         cur = effects.setdefault(name, {})
@@ -99,8 +99,9 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
                hidden: dict[str, dict[str, float]], *, limits: StageLimits,
                noise: SensorNoise | None = None, with_rail: bool = False,
                progress: Any = None) -> dict[str, np.ndarray]:
-    """Simulate ``experiment`` on the truth model through the tick pipeline (the supervisor
-    with ``limits``, a fake clock); returns interchange-CSV columns.
+    """Simulate ``experiment`` on the truth model; return interchange-CSV columns.
+
+    Through the tick pipeline (the supervisor with ``limits``) on a fake clock.
 
     Raises:
         SafetyTrip: the supervisor tripped (the data would show a collapsing leg).

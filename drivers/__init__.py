@@ -28,7 +28,7 @@ DRIVERS: dict[str, tuple[str, str]] = {
 
 
 def driver_class(name: str) -> type[Driver]:
-    """The driver class registered as ``name`` (its module imported now)."""
+    """Return the driver class registered as ``name`` (its module imported now)."""
     if name not in DRIVERS:
         raise DriverError(f"unknown driver '{name}'; available: {sorted(DRIVERS)}")
     module, cls = DRIVERS[name]
@@ -40,7 +40,8 @@ def driver_class(name: str) -> type[Driver]:
 
 
 def open_driver(name: str, **kwargs: Any) -> Driver:
-    """Instantiate (not yet open) the driver ``name`` with ``kwargs`` (an unknown keyword is a
-    TypeError naming it: a misspelled option is never ignored).
+    """Instantiate (not yet open) the driver ``name`` with ``kwargs``.
+
+    An unknown keyword is a TypeError naming it: a misspelled option is never ignored.
     """
     return driver_class(name)(**kwargs)

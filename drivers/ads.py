@@ -19,10 +19,11 @@ import argparse
 import ctypes
 import time
 from typing import TYPE_CHECKING, Any
+
 from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
-from hopper_rt.core.names import ADS_TCP_PORT
 from hopper_rt.drivers.base import Driver, DriverError, DriverTimeout
 
+from hopper_rt.core.names import ADS_TCP_PORT
 from hopper_rt.core.types import Command, Measurement
 
 if TYPE_CHECKING:
@@ -50,7 +51,7 @@ _ADS_ERRORS = {
 
 
 def ads_error(err: Exception, **ctx: Any) -> DriverError:
-    """A DriverError naming the ADS error (DriverTimeout for timeouts)."""
+    """Return a DriverError naming the ADS error (DriverTimeout for timeouts)."""
     code = getattr(err, "err_code", None)
     text = _ADS_ERRORS.get(code, "ADS error").format(**ctx) if code is not None else str(err)
     msg = f"ADS error {code}: {text}" if code is not None else f"ADS: {text}"
@@ -102,7 +103,7 @@ class AdsDriver(Driver):
 
     @classmethod
     def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
-        """The PLC's address and the ADS timeout."""
+        """Return the PLC's address and the ADS timeout."""
         g = parser.add_argument_group("ADS (Beckhoff PLC, --driver ads)")
         g.add_argument("--ams-net-id", default="127.0.0.1.1.1",
                        help="AMS net id of the PLC (default %(default)s: the emulated PLC)")
@@ -115,7 +116,7 @@ class AdsDriver(Driver):
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> AdsDriver:
-        """The PLC driver; the PLC clamps to the stage's torque limit."""
+        """Return the PLC driver; the PLC clamps to the stage's torque limit."""
         return cls(net_id=args.ams_net_id, ip=args.ads_ip, port=args.ads_port,
                    timeout_ms=args.ads_timeout_ms, torque_limit_nm=limits.torque_limit_nm,
                    tcp_port=args.ads_tcp_port)
@@ -160,8 +161,9 @@ class AdsDriver(Driver):
             self._enable_handshake(self.arm_timeout_s)
 
     def _enable_handshake(self, timeout_s: float) -> None:
-        """Zero torque with a live heartbeat until the PLC watchdog is armed (the PLC starts
-        tripped and re-arms only on a rising enable with a live heartbeat).
+        """Send zero torque with a live heartbeat until the PLC watchdog is armed.
+
+        The PLC starts tripped and re-arms only on a rising enable with a live heartbeat.
         """
         off, on = Command(enable=False), Command(enable=True)
         t_end = time.monotonic() + timeout_s
@@ -260,7 +262,7 @@ class AdsDriver(Driver):
             self._lost(err)
 
     def drain_ring(self) -> np.ndarray:
-        """The PLC ring's samples since the last drain, oldest first (N, 8)."""
+        """Return the PLC ring's samples since the last drain, oldest first (N, 8)."""
         import numpy as np
 
         if self.conn is None:

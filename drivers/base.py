@@ -99,13 +99,13 @@ class Driver(ABC):
         self.went_back = False
 
     # --- command line ---------------------------------------------------------------------------
-    @classmethod
+    @classmethod  # noqa: B027 - optional: a driver without options adds none
     def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
-        """Add this driver's command-line options (an argument group of its own)."""
+        """Add this driver's command-line options (an argument group of its own; none here)."""
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> Driver:
-        """The driver configured from the parsed options, the robot file and the stage limits.
+        """Build the driver from the parsed options, the robot file and the stage limits.
 
         Raises:
             DriverError: this driver cannot be built from the command line.
@@ -115,14 +115,16 @@ class Driver(ABC):
 
     # --- life cycle -----------------------------------------------------------------------------
     def use_clock(self, clock: Clock) -> None:
-        """Stamp samples that have no device time with ``clock`` (the runtime's; set it before
-        the first read).
+        """Stamp samples that have no device time with ``clock``.
+
+        The runtime sets its own before the first read.
         """
         self.clock = clock
 
     def rail_truth(self) -> tuple[float, float]:
-        """The rail height and speed of the plant at the last read [m, m/s] (what a simulated
-        rig knows and a real one does not: the rail encoder if any, else NaN).
+        """Return the plant's rail height and speed at the last read [m, m/s].
+
+        What a simulated rig knows and a real one does not: the rail encoder if any, else NaN.
         """
         return self.measurement.q_rail_m, math.nan
 
@@ -139,7 +141,7 @@ class Driver(ABC):
         return self
 
     def read(self) -> Measurement:
-        """The newest measurement (filled in place; sequence checked)."""
+        """Return the newest measurement (filled in place; sequence checked)."""
         if not self.is_open:
             raise DriverError(f"driver '{self.name}' is not open")
         m = self._read_into(self.measurement)
@@ -168,8 +170,9 @@ class Driver(ABC):
         return m
 
     def arm(self) -> None:  # noqa: B027 - optional hook
-        """Called by the runtime right before its loop starts (e.g. to arm a PLC watchdog whose
-        heartbeat must not pause between here and the first tick).
+        """Get ready for the loop: the runtime calls it right before its first tick.
+
+        E.g. to arm a PLC watchdog whose heartbeat must not pause between here and the first tick.
         """
 
     def reset_sequence(self) -> None:

@@ -1,5 +1,7 @@
-"""CAN servos over ``python-can``: mjbots moteus / qdd100 (CAN-FD, the DFKI rig), or the MIT
-mini-cheetah protocol of T-Motor AK actuators (``protocol="mit"``, classic CAN).
+"""CAN servos over ``python-can``.
+
+mjbots moteus / qdd100 (CAN-FD, the DFKI rig), or the MIT mini-cheetah protocol of T-Motor AK
+actuators (``protocol="mit"``, classic CAN).
 
 What goes into a frame and comes out of a reply lives in the protocol modules
 (:mod:`hopper_rt.drivers.moteus_frames`, built on the ``moteus`` package, and
@@ -22,7 +24,6 @@ import math
 import time
 from typing import Any
 
-from hopper_rt.core.names import CAN_PROTOCOLS
 from hopper_rt.drivers.base import Driver, DriverError
 from hopper_rt.drivers.mit import (
     Frame,
@@ -32,6 +33,7 @@ from hopper_rt.drivers.mit import (
     ServoReply,
 )
 
+from hopper_rt.core.names import CAN_PROTOCOLS
 from hopper_rt.core.types import Command, Measurement
 
 __all__ = ["CanDriver", "make_protocol", "PROTOCOLS", "to_joint"]
@@ -40,7 +42,7 @@ PROTOCOLS = CAN_PROTOCOLS
 
 
 def make_protocol(name: str, servo_ids: tuple[int, int]) -> ServoProtocol:
-    """The servo protocol ``name`` (``moteus`` or ``mit``) for servos ``servo_ids``."""
+    """Return the servo protocol ``name`` (``moteus`` or ``mit``) for servos ``servo_ids``."""
     if name == "moteus":
         from hopper_rt.drivers.moteus_frames import MoteusProtocol
 
@@ -51,7 +53,7 @@ def make_protocol(name: str, servo_ids: tuple[int, int]) -> ServoProtocol:
 
 
 def to_joint(r: ServoReply, ratio: tuple[float, float]) -> tuple[float, float, float]:
-    """A reply at the servo output -> joint position [rad], velocity [rad/s], torque [N m]."""
+    """Convert a reply at the servo output to joint position, velocity and torque [SI]."""
     k = ratio[r.joint]
     return r.position_rad / k, r.velocity_rad_s / k, r.torque_nm * k
 
@@ -97,7 +99,7 @@ class CanDriver(Driver):
 
     @classmethod
     def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
-        """The bus, the servo ids, the protocol and traffic recording."""
+        """Return the bus, the servo ids, the protocol and traffic recording."""
         g = parser.add_argument_group("CAN (moteus / T-Motor, --driver can)")
         g.add_argument("--can-interface", default="socketcan",
                        help="python-can interface (socketcan; virtual for rehearsals)")
@@ -112,7 +114,7 @@ class CanDriver(Driver):
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> CanDriver:
-        """The servos clamp to the stage's torque limit (at most the actuator's rating)."""
+        """Return the servos clamp to the stage's torque limit (at most the actuator's rating)."""
         return cls(interface=args.can_interface, channel=args.can_channel,
                    servo_ids=tuple(args.servo_ids), record_to=args.can_record,
                    protocol=args.can_protocol,

@@ -28,7 +28,7 @@ RAW_CAN_SUFFIXES = (".blf", ".log", ".asc")
 def decode_ticks(path: str | Path, protocol_name: str = "moteus",
                  servo_ids: tuple[int, int] = (1, 2),
                  joint_ratio: tuple[float, float] = (1.0, 1.0)) -> list[dict[str, Any]]:
-    """The recorded replies as per-tick samples (q, dq, tau of hip and knee, time)."""
+    """Return the recorded replies as per-tick samples (q, dq, tau of hip and knee, time)."""
     import can
 
     proto = make_protocol(protocol_name, servo_ids)

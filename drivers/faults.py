@@ -45,14 +45,15 @@ class FaultSpec:
     value: float = 0.0
 
     def active(self, k: int) -> bool:
-        """The fault acts on tick ``k``."""
+        """Return the fault acts on tick ``k``."""
         return self.tick <= k < self.tick + self.ticks
 
 
 class FaultInjector(Driver):
     """Wraps ``inner`` and applies ``faults``; ``clock`` (a FakeClock) is advanced by slow ticks."""
 
-    def __init__(self, inner: Driver, faults: list[FaultSpec], clock: FakeClock | None = None) -> None:
+    def __init__(self, inner: Driver, faults: list[FaultSpec],
+                 clock: FakeClock | None = None) -> None:
         super().__init__()
         for f in faults:
             if f.kind not in FAULT_KINDS:
@@ -67,16 +68,16 @@ class FaultInjector(Driver):
         self._seq_offset = 0
 
     def use_clock(self, clock: Clock) -> None:
-        """The inner driver stamps with the runtime's clock too."""
+        """Return the inner driver stamps with the runtime's clock too."""
         super().use_clock(clock)
         self.inner.use_clock(clock)
 
     def rail_truth(self) -> tuple[float, float]:
-        """The inner driver's plant state."""
+        """Return the inner driver's plant state."""
         return self.inner.rail_truth()
 
     def ticks_available(self) -> int | None:
-        """The inner driver's."""
+        """Return the inner driver's."""
         return self.inner.ticks_available()
 
     def _open(self) -> None:

@@ -1,5 +1,7 @@
-"""The MIT mini-cheetah CAN protocol of T-Motor AK-series actuators (the DFKI hopping-leg code
-base used them): pure encoders and decoders, one scale table for both directions.
+"""The MIT mini-cheetah CAN protocol of T-Motor AK-series actuators.
+
+The DFKI hopping-leg code base used them. Pure encoders and decoders, one scale table for both
+directions.
 
 Command (8 bytes, classic CAN, arbitration id = motor id): position 16 bit, velocity 12 bit,
 kp 12 bit, kd 12 bit, feed-forward torque 12 bit, each mapped linearly onto its range. Reply
@@ -41,8 +43,9 @@ class Frame(NamedTuple):
 
 
 class ServoReply(NamedTuple):
-    """One servo's reply, at the servo output: position [rad], velocity [rad/s], torque [N m],
-    and its fault in words ("" when healthy).
+    """One servo's reply, at the servo output.
+
+    Position [rad], velocity [rad/s], torque [N m], and its fault in words ("" when healthy).
     """
 
     joint: int
@@ -75,7 +78,7 @@ class ServoProtocol(Protocol):
         ...
 
     def decode(self, arbitration_id: int, data: bytes) -> ServoReply | None:
-        """A reply of one of our servos, or None (raises :class:`MalformedReply`)."""
+        """Return a reply of one of our servos, or None (raises :class:`MalformedReply`)."""
         ...
 
 
@@ -109,13 +112,13 @@ def float_to_uint(x: float, lo: float, hi: float, bits: int) -> int:
 
 
 def uint_to_float(u: int, lo: float, hi: float, bits: int) -> float:
-    """The inverse of :func:`float_to_uint`."""
+    """Return the inverse of :func:`float_to_uint`."""
     return u * (hi - lo) / ((1 << bits) - 1) + lo
 
 
 def make_command(p: float, v: float, kp: float, kd: float, t: float,
                  r: Ranges = Ranges()) -> bytes:
-    """The 8-byte command frame."""
+    """Return the 8-byte command frame."""
     pi = float_to_uint(p, *r.p, 16)
     vi = float_to_uint(v, *r.v, 12)
     kpi = float_to_uint(kp, *r.kp, 12)
@@ -140,7 +143,7 @@ def parse_command(data: bytes, r: Ranges = Ranges()) -> dict[str, float]:
 
 
 def make_reply(motor_id: int, p: float, v: float, t: float, r: Ranges = Ranges()) -> bytes:
-    """The 6-byte reply frame (the servo side)."""
+    """Return the 6-byte reply frame (the servo side)."""
     pi = float_to_uint(p, *r.p, 16)
     vi = float_to_uint(v, *r.v, 12)
     ti = float_to_uint(t, *r.t, 12)
@@ -197,7 +200,7 @@ class MitProtocol:
         return out
 
     def decode(self, arbitration_id: int, data: bytes) -> ServoReply | None:
-        """A motor's 6-byte reply (8-byte frames are commands; other ids are not ours).
+        """Return a motor's 6-byte reply (8-byte frames are commands; other ids are not ours).
 
         Raises:
             MalformedReply: a short reply.

@@ -45,7 +45,7 @@ class MoteusProtocol:
 
     @staticmethod
     def arbitration_id(command: Any) -> int:
-        """moteus's arbitration id: destination | reply flag | source << 8 | prefix << 16."""
+        """Return the arbitration id: destination | reply flag | source << 8 | prefix << 16."""
         return (int(command.destination) | (0x8000 if command.reply_required else 0)
                 | (int(command.source) << 8) | (int(command.can_prefix) << 16))
 
@@ -53,7 +53,7 @@ class MoteusProtocol:
         return Frame(self.arbitration_id(command), bytes(command.data), True, True)
 
     def open_frames(self) -> list[Frame]:
-        """A first query per servo, so the first read has replies."""
+        """Return a first query per servo, so the first read has replies."""
         return [self._frame(c.make_query()) for c in self.controllers]
 
     def close_frames(self) -> list[Frame]:
@@ -62,8 +62,10 @@ class MoteusProtocol:
 
     def command_frames(self, tau_nm: tuple[float, float], max_torque_nm: tuple[float, float],
                        watchdog_s: float) -> list[Frame]:
-        """One position-mode frame per servo: no stiffness, the torque as feed-forward [N m at
-        the servo output], the servo's own clamp and watchdog, and a query.
+        """Build one position-mode frame per servo.
+
+        No stiffness, the torque as feed-forward [N m at the servo output], the servo's own
+        clamp and watchdog, and a query.
         """
         return [self._frame(c.make_position(
             position=math.nan, velocity=0.0, feedforward_torque=tau_nm[j], kp_scale=0.0,
@@ -71,7 +73,7 @@ class MoteusProtocol:
             query=True)) for j, c in enumerate(self.controllers)]
 
     def decode(self, arbitration_id: int, data: bytes) -> ServoReply | None:
-        """A servo's reply (None for frames that are not one of our servos' replies).
+        """Return a servo's reply (None for frames that are not one of our servos' replies).
 
         Raises:
             MalformedReply: registers missing or unreadable.

@@ -22,8 +22,9 @@ import time
 from typing import Any, TextIO
 
 import numpy as np
-from hopper_rt.core.names import ADS_TCP_PORT, PLC_CLOCKS, PLC_WATCHDOG_CYCLES
 from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
+
+from hopper_rt.core.names import ADS_TCP_PORT, PLC_CLOCKS, PLC_WATCHDOG_CYCLES
 
 __all__ = ["EmulatedPlc", "PlcEmulator", "keep_off_loop_cpu", "main", "serve", "CLOCKS"]
 
@@ -36,8 +37,9 @@ SYNC_FALLBACK_S = 0.005
 
 
 def _command_variable(*args: object, on_write: Any) -> Any:
-    """``stCmd``: a pyads test-server variable whose write from the PC also runs a cycle
-    (synchronous clock). pyads is imported here, on first use.
+    """Make ``stCmd``: a pyads test-server variable whose write from the PC runs a cycle.
+
+    For the synchronous clocks; pyads is imported here, on first use.
     """
     from pyads.testserver import PLCVariable
 
@@ -281,7 +283,7 @@ def serve(robot: str, duration_s: float, ip: str = "127.0.0.1", clock: str = "sy
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
-    """The emulator's options (``hopper plc-sim`` and ``python -m ...plc_emulator``)."""
+    """Add the emulator's options (``python -m hopper_rt.drivers.plc_emulator``)."""
     p.add_argument("--clock", choices=CLOCKS, default="sync",
                    help="sync: one PLC cycle per PC command (free-running after 5 ms without "
                         "one); lockstep: one per command and none without; free: the PLC's own "

@@ -77,8 +77,9 @@ class ReplayDriver(Driver):
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> Driver:
-        """The recorded log of ``--log`` (recorded CAN traffic replays through the CAN
-        protocol decoders).
+        """Return the recorded log of ``--log``.
+
+        Recorded CAN traffic replays through the CAN protocol decoders.
         """
         from hopper_rt.drivers.can_replay import RAW_CAN_SUFFIXES, CanReplayDriver
 

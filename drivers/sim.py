@@ -16,8 +16,10 @@ __all__ = ["SimDriver"]
 
 
 class SimDriver(Driver):
-    """Driver over a :class:`~hopper_rt.drivers.base.Plant`: by default the hybrid simulator
-    (:class:`hopper_rt.core.sim.Simulator`) standing at ``start_angle_rad``.
+    """Driver over a :class:`~hopper_rt.drivers.base.Plant`.
+
+    By default the hybrid simulator (:class:`hopper_rt.core.sim.Simulator`) standing at
+    ``start_angle_rad``.
 
     Args:
         robot: the plant's robot (for the default simulator).
@@ -57,13 +59,13 @@ class SimDriver(Driver):
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> SimDriver:
-        """The simulated rig standing at the controller's start angle."""
+        """Return the simulated rig standing at the controller's start angle."""
         return cls(robot_file.robot, SimOptions(actuator_limits=args.actuator_limits,
                                                 control_period_s=args.period),
                    start_angle_rad=robot_file.controller.touchdown.start_angle_rad)
 
     def rail_truth(self) -> tuple[float, float]:
-        """The plant's rail height and speed at the last read (NaN for a plant without one)."""
+        """Return the plant's rail height and speed at the last read (NaN without a rail)."""
         return self._truth
 
     def _open(self) -> None:

@@ -87,7 +87,7 @@ class StageLimits:
                 raise ValueError(f"{name}: lower limit {lo} is not below {hi}")
 
     def tightened(self, **changes: Any) -> StageLimits:
-        """A copy with some limits tightened; loosening raises ValueError."""
+        """Return a copy with some limits tightened; loosening raises ValueError."""
         for key, value in changes.items():
             cur = getattr(self, key)
             if key in ("hip_rad", "knee_rad"):
@@ -112,7 +112,7 @@ class SafetyConfig:
     ground: StageLimits
 
     def stage(self, name: str) -> StageLimits:
-        """The limits of stage ``name`` (dummy, one-actuator, hanging, ground)."""
+        """Return the limits of stage ``name`` (dummy, one-actuator, hanging, ground)."""
         if name not in STAGES:
             raise ValueError(f"unknown stage '{name}'; stages are {list(STAGES)}")
         return getattr(self, name.replace("-", "_"))

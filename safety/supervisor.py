@@ -99,7 +99,7 @@ class Fault:
                 "limit": self.limit, "tick": self.tick, "t": self.t_s, "detail": self.detail}
 
     def describe(self) -> str:
-        """The cause in words, e.g. ``OVERRUN, 5 consecutive ticks over 1 ms``."""
+        """Return the cause in words, e.g. ``OVERRUN, 5 consecutive ticks over 1 ms``."""
         template = _DESCRIPTIONS.get(self.code, "{detail}")
         text = template.format(j=self.joint, v=self.value, lim=self.limit, detail=self.detail)
         return f"{self.code.name}, {text or f'value {self.value:g}, limit {self.limit:g}'}"
@@ -193,9 +193,10 @@ class Supervisor:
             self.dumps.append(self.ring_snapshot())
 
     def report_driver_fault(self, detail: str, t_s: float) -> None:
-        """A driver failure found after this tick's :meth:`check` (a failed write): it trips on
-        the tick it happened, not when the next read comes back, and this tick's output becomes
-        0 N m (what the caller should try to send instead).
+        """Trip on a driver failure found after this tick's :meth:`check` (a failed write).
+
+        It trips on the tick it happened, not when the next read comes back, and this tick's
+        output becomes 0 N m (what the caller should try to send instead).
         """
         self.trip(TripCode.DRIVER, "-", 1, 0, t_s, detail, tick=max(self.tick - 1, 0))
         self.out[:] = 0.0
@@ -237,12 +238,12 @@ class Supervisor:
         self.needs_enable = True
 
     def enable(self) -> None:
-        """The fresh enable that must follow a reset (or a warm-up)."""
+        """Return the fresh enable that must follow a reset (or a warm-up)."""
         if not self.latched:
             self.needs_enable = False
 
     def ring_snapshot(self) -> np.ndarray:
-        """The ring buffer in time order (oldest first)."""
+        """Return the ring buffer in time order (oldest first)."""
         n = min(self.tick, RING_TICKS)
         if n < RING_TICKS:
             return self.ring[:n].copy()
@@ -467,7 +468,7 @@ class Supervisor:
 
     def _damp(self, j: int, x: float, v: float, v_pos: float, fresh: bool, decay: float,
               step: float) -> float:
-        """The damping torque of joint ``j`` after a trip (see the module docstring)."""
+        """Return the damping torque of joint ``j`` after a trip (see the module docstring)."""
         lim = self.limits
         # check: damp_trust
         tol = TRUST_TOLERANCE_RAD_S + TRUST_TOLERANCE_REL * abs(v)

@@ -8,10 +8,11 @@ import time
 
 import numpy as np
 import pytest
+from hopper_rt.drivers.sim import SimDriver
+
 from hopper_rt.control.controller import Phase
 from hopper_rt.core.errors import LogFormatError
 from hopper_rt.core.sim import SimOptions
-from hopper_rt.drivers.sim import SimDriver
 from hopper_rt.logs.export import export_log
 from hopper_rt.logs.store import LogWriter, read_log, write_interchange_csv
 from hopper_rt.runtime.loop import LOG_COLUMNS, FakeClock, MonotonicClock
@@ -465,7 +466,8 @@ class RecordingSimDriver(SimDriver):
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
 def test_a_stop_signal_ends_the_loop_with_zero_torque_then_disable(ghent, signum):
     # before: SIGTERM ended hopper run without zero torque or disable
-    drv = RecordingSimDriver(signum, robot=ghent.robot, options=SimOptions(actuator_limits="torque"),
+    drv = RecordingSimDriver(signum, robot=ghent.robot,
+                             options=SimOptions(actuator_limits="torque"),
                              start_angle_rad=ghent.controller.touchdown.start_angle_rad)
     with drv:
         rt = build_runtime(ghent, drv, handle_signals=True)

@@ -31,6 +31,7 @@ from hopper_rt.runtime.pipeline import build_runtime
 
 class WatchedBallistic(HeightEstimator):
     """The ballistic estimate drives the controller; a Kalman filter watches the same stream.
+
     Both estimators' apexes are collected as each flight ends.
     """
 
@@ -42,10 +43,12 @@ class WatchedBallistic(HeightEstimator):
         self.apex_kal: list[float] = []
 
     def reset(self, y_m: float, contact: bool) -> None:
+        """Start both estimators."""
         self.bal.reset(y_m, contact)
         self.kal.reset(y_m, contact)
 
     def update(self, t_s, contact, kin) -> HeightEstimate:  # noqa: ANN001 - the interface's
+        """Update both; return the ballistic estimate (the controller's)."""
         eb = self.bal.update(t_s, contact, kin)
         prev = self.kal.estimate.last_apex_m
         ek = self.kal.update(t_s, contact, kin)
@@ -59,8 +62,10 @@ class WatchedBallistic(HeightEstimator):
 
 
 def measure(rail_friction: float, seconds: float = 20.0, seed: int = 0) -> dict[str, float]:
+    """Both estimators' apex errors on a jumping run with ``rail_friction`` [N s/m]."""
     rf = load_robot("ghent")
-    robot = rf.robot.with_effects({**rf.robot.effects.to_table(), "rail_viscous": {"b": rail_friction}})
+    robot = rf.robot.with_effects({**rf.robot.effects.to_table(),
+                                   "rail_viscous": {"b": rail_friction}})
     sim = Simulator(robot, SimOptions(actuator_limits="torque", seed=seed,
                                       noise=SensorNoise.realistic()))
     # the estimators and controller know only the nominal model (0.5 N s/m)
@@ -90,6 +95,7 @@ def measure(rail_friction: float, seconds: float = 20.0, seed: int = 0) -> dict[
 
 
 def main() -> None:
+    """Print the table (or ``--json``)."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--json", action="store_true")
     p.add_argument("--seconds", type=float, default=20.0)

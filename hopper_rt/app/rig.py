@@ -1,5 +1,7 @@
-"""The rig commands: ``hopper run``, ``bench``, ``replay``, ``faults``, ``plc-sim``, ``stage``,
-``calib zero|signs`` and ``log``: the runtime on a driver, bring-up, and the log tools.
+"""The rig commands: the runtime on a driver, bring-up, and the log tools.
+
+``hopper run``, ``bench``, ``replay``, ``faults``, ``plc-sim``, ``stage``, ``calib zero|signs``
+and ``log``.
 
 Every loop here is the one tick pipeline (:func:`hopper_rt.runtime.pipeline.build_runtime`).
 The hardware drivers add their own options (``add_args``) and build themselves from them
@@ -91,8 +93,9 @@ def _interrupt(signum: int, _frame: object) -> None:
 
 @contextlib.contextmanager
 def _stop_signals_interrupt() -> Any:
-    """While a command sets up or winds down, SIGTERM and SIGHUP act like Ctrl-C (the loop
-    itself handles all three: it stops like its end).
+    """Make SIGTERM and SIGHUP act like Ctrl-C while a command sets up or winds down.
+
+    The loop itself handles all three: it stops like its end.
     """
     previous = {}
     for name in ("SIGTERM", "SIGHUP"):
@@ -121,8 +124,9 @@ def preflight(args: argparse.Namespace, rf: Any) -> dict[str, Any] | None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    """hopper run: the fixed-rate runtime on a driver (exit code 1 when the supervisor
-    latched).
+    """Run ``hopper run``: the fixed-rate runtime on a driver.
+
+    Exit code 1 when the supervisor latched.
     """
     from hopper_rt.app.common import emit, load_robot_args, out_folder, run_meta
     from hopper_rt.app.progress import Progress
@@ -372,7 +376,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def replay_log_fn() -> Any:
-    """The replay implementation (imported lazily)."""
+    """Return the replay implementation (imported lazily)."""
     from hopper_rt.runtime.replay import replay_log
 
     return replay_log
@@ -452,8 +456,8 @@ def cmd_faults(args: argparse.Namespace) -> int:
     lines = [f"hopper faults: {sum(r['passed'] for r in rows)}/{len(rows)} cases pass "
              f"({rf.robot.name}, stages {', '.join(stages)}, each with its trip action)"]
     for r in rows:
-        lines.append(f"  {'PASS' if r['passed'] else 'FAIL'}  {r['stage']:<12} {r['trip_action']:<4}"
-                     f" {r['case']:<30} -> {r['tripped'] or 'no trip'}"
+        lines.append(f"  {'PASS' if r['passed'] else 'FAIL'}  {r['stage']:<12} "
+                     f"{r['trip_action']:<4} {r['case']:<30} -> {r['tripped'] or 'no trip'}"
                      + (f" after {r['latency_ticks']} tick(s)" if r["latency_ticks"] is not None
                         else "")
                      + (f" ({r['reaction_problem']})" if r["reaction_problem"] else ""))

@@ -1,5 +1,7 @@
-"""Did the supervisor react to a trip as its trip action promises? Judged from the commands
-that were sent (a log's ``tau_out`` columns), by the fault matrix and the bring-up stages.
+"""Whether the supervisor reacted to a trip as its trip action promises.
+
+Judged from the commands that were sent (a log's ``tau_out`` columns), by the fault matrix and
+the bring-up stages.
 
 - ``zero``: 0 N m on both joints from the trip's tick on.
 - ``damp``: the torque falls: never above the joint's torque on the tick before the trip, never
@@ -21,7 +23,7 @@ EPS_NM = 1e-9
 
 
 def reaction_criterion(limits: StageLimits) -> str:
-    """The promise of ``limits.trip_action``, in words."""
+    """Return the promise of ``limits.trip_action``, in words."""
     if limits.trip_action == "zero":
         return "0 N m from the trip's tick"
     return (f"torque falls from the trip (never above its pre-trip value, steps within "
@@ -31,8 +33,7 @@ def reaction_criterion(limits: StageLimits) -> str:
 
 def reaction_problem(out: np.ndarray, trip_tick: int, limits: StageLimits, period_s: float,
                      untrusted: tuple[bool, bool] = (False, False)) -> str:
-    """What is wrong with the torques ``out`` (N, 2) after the trip at ``trip_tick`` ("" if
-    nothing).
+    """Tell what is wrong with the torques ``out`` (N, 2) after the trip ("" if nothing).
 
     Args:
         out: the hip/knee torques sent, one row per tick.

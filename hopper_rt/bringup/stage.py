@@ -58,7 +58,7 @@ def _plant(rf: Any, stage: str) -> Any:
 
 
 def sim_stage_driver(rf: Any, stage: str) -> Any:
-    """The simulated rig of a stage as a driver (levers, the clamped leg, the leg standing)."""
+    """Return a stage's simulated rig as a driver (levers, the clamped leg, the leg standing)."""
     from hopper_rt.drivers.sim import SimDriver
 
     plant = _plant(rf, stage)
@@ -120,7 +120,7 @@ class StagePattern:
         self._ext = np.zeros(2)
 
     def kinematics(self, q: np.ndarray, dq: np.ndarray) -> Any:
-        """The leg kinematics of the joint angles (fed to the estimator)."""
+        """Return the leg kinematics of the joint angles (fed to the estimator)."""
         return self.leg.kinematics(q, dq)
 
     def reset(self, phase: Any, t_s: float = 0.0) -> None:
@@ -143,7 +143,7 @@ class StagePattern:
         return self.final_since is not None and self.t - self.final_since > FINAL_HOLD_S
 
     def values(self) -> tuple[float, float, float, float]:
-        """The extra channels of this tick's row."""
+        """Return the extra channels of this tick's row."""
         return (float(self.step_i), float(self._ext[0]), float(self._ext[1]), self.threshold)
 
     def update(self, t_s: float, q: np.ndarray, dq: np.ndarray, contact: bool, est: Any,
@@ -215,9 +215,10 @@ def run_stage(rf: Any, stage: str, folder: str | Path, *, pull: bool = True,
               trip_enabled: bool = True, max_s: float = 30.0, driver: Any = None,
               say: Any = None, handle_signals: bool = False,
               realtime: bool | None = None) -> dict[str, Any]:
-    """Run the stage through the runtime on a driver (default: its simulated rig with a
-    scripted pull, on a fake clock as fast as possible); the report is decided from the written
-    log. With a hardware driver the loop runs in real time (``realtime``: override) and ``say``
+    """Run the stage through the runtime on a driver; decide the report from the written log.
+
+    The default driver is its simulated rig with a scripted pull, on a fake clock as fast as
+    possible. With a hardware driver the loop runs in real time (``realtime``: override) and ``say``
     tells the operator when to pull. The driver is closed and the log written whatever
     happens.
     """
@@ -255,8 +256,9 @@ def run_stage(rf: Any, stage: str, folder: str | Path, *, pull: bool = True,
 
 
 def judge(folder: str | Path, stage: str, limits: Any) -> dict[str, Any]:
-    """Pass/fail of each check, from the log alone (the reaction as the stage's trip action
-    promises it: :mod:`hopper_rt.bringup.reaction`).
+    """Judge each check from the log alone.
+
+    The reaction as the stage's trip action promises it (:mod:`hopper_rt.bringup.reaction`).
     """
     from hopper_rt.bringup.reaction import reaction_criterion, reaction_problem
     from hopper_rt.safety.supervisor import TripCode

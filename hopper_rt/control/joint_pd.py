@@ -1,6 +1,8 @@
-"""Joint-space control for the loops that do not hop: a PD to a set-point trajectory plus a
-feed-forward torque (the hanging identification test, the fault matrix's sway on levers and on
-the clamped leg, the bench zeroing at 0 N m, the sign test's torque pulses).
+"""Joint-space control for the loops that do not hop.
+
+A PD to a set-point trajectory plus a feed-forward torque (the hanging identification test, the
+fault matrix's sway on levers and on the clamped leg, the bench zeroing at 0 N m, the sign
+test's torque pulses).
 
 It has the runtime's controller face (:class:`hopper_rt.runtime.loop.TickController`), so these
 loops run through the same :class:`~hopper_rt.runtime.loop.Runtime` and supervisor as a jump.
@@ -57,7 +59,7 @@ class JointPD:
         self._t0: float | None = None
 
     def kinematics(self, q: np.ndarray, dq: np.ndarray) -> LegKinematics:
-        """The leg kinematics of the joint angles."""
+        """Return the leg kinematics of the joint angles."""
         return self._leg.kinematics(q, dq)
 
     def reset(self, phase: Phase, t_s: float = 0.0) -> None:
@@ -77,7 +79,7 @@ class JointPD:
 
     def update(self, t_s: float, q: np.ndarray, dq: np.ndarray, contact: bool, est: Any,
                kin: LegKinematics | None = None) -> np.ndarray:
-        """The torques of this tick [N m]."""
+        """Return the torques of this tick [N m]."""
         tau = self.tau
         t = self.elapsed(t_s)
         if self.state.phase == Phase.SAFE:

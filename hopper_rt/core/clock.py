@@ -26,7 +26,7 @@ class Clock(Protocol):
     virtual: bool
 
     def now_ns(self) -> int:
-        """Current time [ns]."""
+        """Return the current time [ns]."""
         ...
 
     def sleep_until(self, deadline_ns: int) -> None:
@@ -56,7 +56,7 @@ class MonotonicClock:
         self.spin_ns = spin_ns
 
     def now_ns(self) -> int:
-        """Current time [ns]."""
+        """Return the current time [ns]."""
         return time.perf_counter_ns()
 
     def sleep_until(self, deadline_ns: int) -> None:
@@ -79,7 +79,7 @@ class FakeClock:
         self.t = start_ns
 
     def now_ns(self) -> int:
-        """Current fake time [ns]."""
+        """Return the current fake time [ns]."""
         return self.t
 
     def sleep_until(self, deadline_ns: int) -> None:

@@ -39,4 +39,4 @@ PLC_WATCHDOG_CYCLES = 20
 """The PLC program's heartbeat watchdog: cycles without a new heartbeat (``nWatchdogCycles``)."""
 
 CAN_PROTOCOLS = ("moteus", "mit")
-"""The CAN servo protocols (:mod:`hopper_rt.drivers.moteus_frames`, :mod:`hopper_rt.drivers.mit`)."""
+"""The CAN servo protocols (``drivers/moteus_frames.py``, ``drivers/mit.py``)."""

@@ -92,7 +92,7 @@ class LogSink(Protocol):
     columns: list[str]
 
     def row(self) -> np.ndarray:
-        """The next row, to be filled in place."""
+        """Return the next row, to be filled in place."""
         ...
 
     def commit(self) -> None:
@@ -124,7 +124,7 @@ class MemoryLog:
         self.n = 0
 
     def row(self) -> np.ndarray:
-        """The next row (IndexError beyond the capacity)."""
+        """Return the next row (IndexError beyond the capacity)."""
         return self.data[self.n]
 
     def commit(self) -> None:
@@ -139,13 +139,14 @@ class MemoryLog:
         """Nothing to flush."""
 
     def column(self, name: str) -> np.ndarray:
-        """The committed values of channel ``name``."""
+        """Return the committed values of channel ``name``."""
         return self.data[: self.n, self.index[name]]
 
 
 class _TripDumper:
-    """Writes the rows around every trip (a rising edge of ``safety_latched``) next to the log:
-    the last :data:`TRIP_DUMP_TICKS` rows up to the trip. Runs where the rows are written (the
+    """Writes the rows around every trip (a rising edge of ``safety_latched``) next to the log.
+
+    The last :data:`TRIP_DUMP_TICKS` rows up to the trip. Runs where the rows are written (the
     writer process), so the dump exists even when the loop's process is killed right after.
     """
 
@@ -264,7 +265,7 @@ class LogWriter:
             self._dumper = _TripDumper(self.folder, self.columns) if trip_dumps else None
 
     def row(self) -> np.ndarray:
-        """The next row, to be filled in place (no allocation)."""
+        """Return the next row, to be filled in place (no allocation)."""
         if self.background:
             return self.ring[self.committed % self.ring_rows]
         r = self.block[self.n]
@@ -280,15 +281,17 @@ class LogWriter:
             self.flush()
 
     def _reported_failure(self) -> str:
-        """The failure the writer process flagged (also after it ended), or ""."""
+        """Return the failure the writer process flagged (also after it ended), or ""."""
         if self._ctl[2] != 0.0:
             err = Path(str(self.path) + ".error")
             return err.read_text().strip() if err.exists() else "the log writer could not write"
         return ""
 
     def failure(self) -> str:
-        """Why the log stopped recording ("" while it records): the writer process could not
-        write (disk full, file too large) or is gone. Cheap enough to poll every second.
+        """Tell why the log stopped recording ("" while it records).
+
+        The writer process could not write (disk full, file too large) or is gone. Cheap enough
+        to poll every second.
         """
         if not self.background or self.closed:
             return ""
@@ -428,8 +431,9 @@ class _CsvStream:
 def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str,
                     flush_s: float, parent_pid: int, stream_csv: bool = True,
                     trip_dumps: bool = False) -> None:
-    """The log writer process: ring buffer -> log.bin (and log.csv, and the trip dumps), until
-    closed or orphaned.
+    """Run the log writer process: ring buffer -> log.bin, log.csv and the trip dumps.
+
+    Until closed or orphaned.
     """
     import time
     from multiprocessing import shared_memory
@@ -520,7 +524,7 @@ def _read_bin(path: Path, ncols: int) -> np.ndarray:
 
 
 def _bin_columns(bin_path: Path, columns: list[str]) -> dict[str, np.ndarray]:
-    """The measured channels of ``log.bin`` (those never measured left out)."""
+    """Return the measured channels of ``log.bin`` (those never measured left out)."""
     data = _read_bin(bin_path, len(columns))
     return _present_columns({c: data[:, i] for i, c in enumerate(columns)})
 
@@ -600,8 +604,10 @@ def _read_meta(path: Path) -> dict[str, Any]:
 
 
 def _differentiate(t: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """dx/dt, each finite stretch on its own: NaN only where x is NaN (and on stretches of one
-    sample), not spread to the whole column or to the neighbours.
+    """Differentiate x(t), each finite stretch on its own.
+
+    NaN only where x is NaN (and on stretches of one sample), not spread to the whole column or
+    to the neighbours.
     """
     ok = np.isfinite(x)
     if ok.all():
@@ -633,7 +639,8 @@ def read_log(path: str | Path) -> LogData:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as err:
-        raise LogFormatError(name, f"not a text CSV: byte {err.start} ({raw[err.start:err.start + 1]!r}) "
+        bad = raw[err.start:err.start + 1]
+        raise LogFormatError(name, f"not a text CSV: byte {err.start} ({bad!r}) "
                                    "is not UTF-8 (a binary file? a log is a folder with log.bin, "
                                    "or a CSV with a header row)") from None
     if "\x00" in text:
@@ -805,8 +812,9 @@ def check_sample_times(log: LogData, period_s: float) -> None:
 
 
 def resample_log(log: LogData, period_s: float) -> LogData:
-    """The log linearly interpolated onto the control period's grid (contact held from the
-    previous sample); only the interchange columns are kept.
+    """Interpolate the log linearly onto the control period's grid.
+
+    The contact is held from the previous sample; only the interchange columns are kept.
     """
     t = log.t
     grid = t[0] + period_s * np.arange(int(math.floor((t[-1] - t[0]) / period_s + 1e-9)) + 1)

@@ -1,5 +1,7 @@
-"""The loops ``hopper bench`` times (the runtime on the simulated rig, the machine's floor) and
-the preflight of real-time runs (``hopper run --driver ads|can``, ``hopper bench --check``).
+"""The loops ``hopper bench`` times, and the preflight of real-time runs.
+
+The runtime on the simulated rig and the machine's floor; the preflight of ``hopper run
+--driver ads|can`` and ``hopper bench --check``.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ deadlines than this (or stalls longer than the stage's stall limit)."""
 
 def bench_loop(rf: Any, ticks: int, wait: str, folder: Path, realtime: bool = True,
                progress: Any = None) -> RunStats:
-    """The loop on the simulated rig (ballistic estimator, ground limits), logged to folder."""
+    """Run the loop on the simulated rig (ballistic, ground limits), logged to ``folder``."""
     from hopper_rt.core.sim import SimOptions
     from hopper_rt.drivers.sim import SimDriver
 
@@ -58,8 +60,10 @@ def bench_loop(rf: Any, ticks: int, wait: str, folder: Path, realtime: bool = Tr
 
 
 def bench_floor(rf: Any, ticks: int) -> RunStats:
-    """What this machine allows any 1 kHz loop: the same clock, CPU and deadline accounting as
-    the runtime, each tick a fixed ~25 us of Pinocchio work (20 ABA calls), no driver, no log.
+    """Measure what this machine allows any 1 kHz loop.
+
+    The same clock, CPU and deadline accounting as the runtime, each tick a fixed ~25 us of
+    Pinocchio work (20 ABA calls), no driver, no log.
     """
     model = HopperModel(rf.robot)
     q, v, f = model.neutral(1.0), np.zeros(3), np.zeros(3)
@@ -86,9 +90,10 @@ def bench_floor(rf: Any, ticks: int) -> RunStats:
 
 
 def machine_floor(rf: Any, seconds: float = 1.0) -> dict[str, Any]:
-    """The preflight: :func:`bench_floor` for ``seconds``, and whether this machine holds 1 kHz
-    now (missed deadlines at most :data:`FLOOR_MAX_MISSED_PER_10K` per 10 000, and no start
-    later than the ground stage's stall limit).
+    """Run the preflight: :func:`bench_floor` for ``seconds``, and whether 1 kHz holds now.
+
+    It does with missed deadlines at most :data:`FLOOR_MAX_MISSED_PER_10K` per 10 000 and no
+    start later than the ground stage's stall limit.
     """
     ticks = max(int(seconds * 1000), 100)
     bench_floor(rf, 20)  # warm

@@ -72,8 +72,10 @@ STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
 
 
 class TickController(Protocol):
-    """What the runtime needs of a controller: the phase controller of chapter 4, the bring-up
-    position pattern, the bench zeroing's torque program.
+    """What the runtime needs of a controller.
+
+    The phase controller of chapter 4, the bring-up position pattern, the bench zeroing's
+    torque program.
 
     Attributes:
         state: has ``phase`` (a :class:`~hopper_rt.control.controller.Phase`) and
@@ -84,12 +86,12 @@ class TickController(Protocol):
     state: Any
 
     def kinematics(self, q: np.ndarray, dq: np.ndarray) -> LegKinematics:
-        """This tick's leg kinematics (also fed to the estimator)."""
+        """Return this tick's leg kinematics (also fed to the estimator)."""
         ...
 
     def update(self, t_s: float, q: np.ndarray, dq: np.ndarray, contact: bool,
                est: Any, kin: LegKinematics | None = None) -> np.ndarray:
-        """The hip and knee torque commands [N m]."""
+        """Return the hip and knee torque commands [N m]."""
         ...
 
     def force_safe(self, t_s: float) -> None:
@@ -102,14 +104,15 @@ class TickController(Protocol):
 
 
 class Extras(Protocol):
-    """More channels for each log row, read after the tick's write (e.g. the simulated plant's
-    applied torque and ground force, a bring-up stage's step).
+    """More channels for each log row, read after the tick's write.
+
+    E.g. the simulated plant's applied torque and ground force, a bring-up stage's step.
     """
 
     columns: list[str]
 
     def values(self) -> Sequence[float]:
-        """This tick's values, in :attr:`columns` order."""
+        """Return this tick's values, in :attr:`columns` order."""
         ...
 
 
@@ -162,8 +165,9 @@ class RunStats:
 
 
 def next_slot(deadline_ns: int, now_ns: int, period_ns: int) -> tuple[int, int]:
-    """The deadline after ``deadline_ns`` on its grid that is still ahead of ``now_ns``, and how
-    many slots were missed on the way (an overrun resynchronises; it never bursts).
+    """Return the next deadline on the grid still ahead of ``now_ns`` and the slots missed.
+
+    An overrun resynchronises; it never bursts.
     """
     nxt = deadline_ns + period_ns
     if now_ns <= nxt:
@@ -173,8 +177,10 @@ def next_slot(deadline_ns: int, now_ns: int, period_ns: int) -> tuple[int, int]:
 
 
 def rt_throttled() -> bool:
-    """Linux caps real-time tasks (``sched_rt_runtime_us`` < period): a SCHED_FIFO loop that
-    busy-waits would be stopped for the rest of every second (50 ms of 1 s by default).
+    """Tell whether Linux caps real-time tasks (``sched_rt_runtime_us`` < period).
+
+    A SCHED_FIFO loop that busy-waits would be stopped for the rest of every second (50 ms of
+    1 s by default).
     """
     try:
         runtime = int(open("/proc/sys/kernel/sched_rt_runtime_us").read())  # noqa: SIM115

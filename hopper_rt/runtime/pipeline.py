@@ -1,5 +1,6 @@
-"""The one pipeline builder: driver -> estimator -> controller -> supervisor -> log, and the
-summary (with its verdict) of a run's log.
+"""The one pipeline builder, and the summary of a run's log.
+
+Driver -> estimator -> controller -> supervisor -> log; the summary carries the verdict.
 
 Every loop is assembled here (:func:`build_runtime`): ``hopper run`` on every driver, replay,
 the bring-up stages, the bench zeroing, the fault matrix, the bench, and the offline studies.
@@ -119,7 +120,7 @@ def build_runtime(rf: Any, driver: Driver, *, stage: str = "ground",
 
 def open_log(folder: str | Path, meta: dict[str, Any], *, extras: Extras | None = None,
              csv: bool = True, background: bool = True) -> LogWriter:
-    """A log folder for a runtime: its columns (and the extras'), trip dumps by the writer."""
+    """Open a log folder for a runtime: its columns (and the extras'), trip dumps by the writer."""
     columns = LOG_COLUMNS + (extras.columns if extras is not None else [])
     return LogWriter(folder, columns, meta, background=background, csv=csv, trip_dumps=True)
 
@@ -134,8 +135,9 @@ class Peer(Protocol):
 
 @dataclass
 class Rig:
-    """A driver and what it needs around it: the plant's true state (rehearsals) and the
-    rehearsal peers, stopped with it.
+    """A driver and what it needs around it.
+
+    The plant's true state (rehearsals) and the rehearsal peers, stopped with it.
     """
 
     driver: Driver

@@ -56,7 +56,7 @@ def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: 
             cursor = [0]
 
             def target(t: float) -> float:
-                """The logged target at t (the last row with t_log <= t)."""
+                """Return the logged target at t (the last row with t_log <= t)."""
                 k = cursor[0]
                 if k > 0 and t_log[k] > t:  # time went back (out-of-order rows): search
                     k = max(int(np.searchsorted(t_log, t, side="right")) - 1, 0)

@@ -66,11 +66,11 @@ def impedance_step(robot: RobotConfig, controller: Any, *, added_mass_kg: float,
                    stiffness: float, options: SimOptions, limits: StageLimits,
                    low_m: float = 0.35, high_m: float = 0.8, hold_s: float = 1.0,
                    step_s: float = 2.0) -> dict[str, Any]:
-    """Impedance-only step low -> high without damping (thesis 5.3.2), through the tick
-    pipeline (supervisor with ``limits``) on a fake clock.
+    """Step the impedance low -> high without damping (thesis 5.3.2).
 
-    Returns NRMSE of the hip height over the step, whether it succeeded (NRMSE < 0.2, no slip,
-    no knee contact, no safety trip) and the trace.
+    Through the tick pipeline (supervisor with ``limits``) on a fake clock. Returns NRMSE of the
+    hip height over the step, whether it succeeded (NRMSE < 0.2, no slip, no knee contact, no
+    safety trip) and the trace.
     """
     from hopper_rt.drivers.sim import SimDriver
     from hopper_rt.logs.store import LOG_COLUMNS, MemoryLog
@@ -124,8 +124,9 @@ def stiffness_experiment(robot: RobotConfig, controller: Any, options: SimOption
                          masses: list[float] | None = None,
                          stiffnesses: list[float] | None = None,
                          progress: Any = None) -> dict[str, Any]:
-    """Table 5.2: for each added mass the softest stiffness that completes the step; the
-    heaviest mass some stiffness still completes.
+    """Find Table 5.2: for each added mass the softest stiffness that completes the step.
+
+    And the heaviest mass some stiffness still completes.
     """
     masses = masses if masses is not None else [0, 15, 30, 45, 50, 55, 60, 65, 70, 80, 90]
     ks = stiffnesses if stiffnesses is not None else list(np.geomspace(60, 6000, 41))
@@ -240,7 +241,8 @@ def drop_experiment(robot: RobotConfig, controller: Any, options: SimOptions,
         rows.append({"rail_friction": b, "added_mass": ma, "max_drop_height": best,
                      "tested_up_to": heights[-1],
                      "thesis_max_drop_height": None if thesis is None or math.isinf(thesis)
-                     else thesis, "thesis_unbounded": bool(thesis is not None and math.isinf(thesis))})
+                     else thesis,
+                     "thesis_unbounded": bool(thesis is not None and math.isinf(thesis))})
         if progress:
             progress((ci + 1) / len(cases))
     return {"rows": rows}

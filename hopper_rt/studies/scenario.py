@@ -82,7 +82,7 @@ class RunResult:
         return out
 
     def log_columns(self) -> dict[str, np.ndarray]:
-        """The run as interchange-CSV columns plus our extras (true state, estimator, phase)."""
+        """Return the run as interchange-CSV columns plus our extras (truth, estimator, phase)."""
         return {
             "t": self.t,
             "q_rail": self.q[:, 0],
@@ -109,7 +109,7 @@ class RunResult:
         }
 
     def summary(self, skip: int = 2) -> dict[str, Any]:
-        """The JSON summary (stable keys: apex_heights, nrmse, slips, peak_grf)."""
+        """Return the JSON summary (stable keys: apex_heights, nrmse, slips, peak_grf)."""
         counts = self.event_counts()
         return {
             "apex_heights": [round(float(h), 4) for h in self.apex_heights],
@@ -146,9 +146,11 @@ class RunResult:
 
 
 class _PlantChannels:
-    """The simulated plant's channels for a study's record: its true state at the tick's read
-    (the runtime's truth callable, called right after the read), and the torque it applied and
-    the ground force of the step the tick's write made (read after the write).
+    """The simulated plant's channels for a study's record.
+
+    Its true state at the tick's read (the runtime's truth callable, called right after the
+    read), and the torque it applied and the ground force of the step the tick's write made
+    (read after the write).
     """
 
     columns = ["true_q_hip", "true_q_knee", "true_dq_hip", "true_dq_knee", "tau_applied_hip",
@@ -166,7 +168,7 @@ class _PlantChannels:
         return float(self.q[0]), float(self.v[0])
 
     def values(self) -> tuple[float, ...]:
-        """The channels of this tick's row."""
+        """Return the channels of this tick's row."""
         q, v, ta, f = self.q, self.v, self.plant.tau_applied, self.plant.grf
         return (float(q[1]), float(q[2]), float(v[1]), float(v[2]), float(ta[0]), float(ta[1]),
                 float(f[0]), float(f[1]))
@@ -179,8 +181,9 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
                 progress: Callable[[float], None] | None = None,
                 stop_on_knee_contact: bool = True, engine: str = "ours",
                 mujoco: dict[str, Any] | None = None) -> RunResult:
-    """Run the closed loop from standing (or dropped from ``start_height_m``), through the tick
-    pipeline on a fake clock, as fast as possible.
+    """Run the closed loop from standing (or dropped from ``start_height_m``).
+
+    Through the tick pipeline (supervisor included) on a fake clock, as fast as possible.
 
     With ``engine="mujoco"`` the plant is the MuJoCo rig
     (:class:`hopper_rt.drivers.mujoco.MujocoDriver` with the keyword arguments ``mujoco``; its
