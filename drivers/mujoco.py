@@ -44,7 +44,6 @@ from typing import Any
 import numpy as np
 from hopper_rt.drivers.base import Driver, DriverError
 
-from hopper_rt.core.effects import make_effects
 from hopper_rt.core.mjcf import MujocoContact, to_mjcf
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import ContactSwitches, SensorNoise, SwitchSettings
@@ -147,12 +146,12 @@ class MujocoDriver(Driver):
         self._foot_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "foot")
         self._foot_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "foot")
         self._foot_body = int(m.site_bodyid[self._foot_site])
-        effects = {e.name: e for e in make_effects(robot.effects)}
-        self._scale = effects.get("torque_scale")
-        self._saturation = effects.get("torque_saturation")
-        self._sensing = [e for e in effects.values() if e.kind == "sensing"]
-        delay = effects.get("delay")
-        self.delay_s = float(delay.values["seconds"]) if delay is not None else 0.0
+        effects = robot.effects
+        # the torque path in library order: torque scale, then the delay (its own buffer, at
+        # the front), then the clutch saturation, as our simulator applies them
+        self._actuation = [e for e in effects.of_kind("actuation") if e.delay_s() == 0.0]
+        self._sensing = effects.of_kind("sensing")
+        self.delay_s = effects.delay_s()
         self._history: deque[tuple[float, np.ndarray]] = deque()
         self.tau_limit_nm = robot.actuator.clutch_slip_torque_nm
         self.saturations = 0
@@ -353,10 +352,8 @@ class MujocoDriver(Driver):
             while len(hist) > 1 and hist[1][0] <= t_want + 1e-12:
                 hist.popleft()
             tau = hist[0][1] if hist[0][0] <= t_want + 1e-12 else np.zeros(2)
-        if self._scale is not None:
-            tau = self._scale.apply(tau)
-        if self._saturation is not None:
-            tau = self._saturation.apply(tau)
+        for e in self._actuation:
+            tau = e.apply(tau)
         return np.asarray(tau, dtype=float)
 
     def _fill(self, tau_cmd: np.ndarray) -> None:

@@ -113,7 +113,10 @@ def test_replay_locates_where_a_controller_change_alters_the_commands(ghent, tmp
     res = replay_log(tmp_path / "run", changed, out=tmp_path / "replay")
     first = res["first_difference_tick"]
     phase = log.columns["phase"]
-    assert first == int(np.flatnonzero(phase == int(Phase.FLIGHT))[0])  # the first flight tick
+    # the first flight ticks (the take-off's retract may sit at the torque budget in both runs,
+    # 0.95 of the slip torque: there the commands agree)
+    flight0 = int(np.flatnonzero(phase == int(Phase.FLIGHT))[0])
+    assert flight0 <= first < flight0 + 10 and phase[first] == int(Phase.FLIGHT)
     assert res["first_difference_phase"] == "FLIGHT"
     assert res["first_difference_t"] == pytest.approx(log.t[first])
     assert 0 < res["differing_ticks"] < 1500 and res["max_command_difference"] > 1.0

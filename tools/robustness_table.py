@@ -19,7 +19,9 @@ Usage::
 
     python tools/robustness_table.py --out docs/figures/robustness.png --json runs/robustness.json
 
-prints the Markdown table (progress on stderr) and writes the figure. Two worker processes.
+prints the Markdown table (progress on stderr) and writes the figure; two worker processes.
+``--only TEXT`` reruns the plants whose label contains TEXT (``trajectory``: the trajectory
+runs) and merges them into the ``--json`` file; ``--replot JSON`` redraws from it.
 """
 
 from __future__ import annotations
@@ -53,11 +55,16 @@ MASS_KG = 13.2  # for the damping ratios of the compliant foot
 
 def _foot(k: float, zeta: float, model: str = "spring_damper", hc_lambda: float = 0.0
           ) -> dict[str, Any]:
-    """Return a compliant foot: stiffness k, damping ratio zeta on the whole mass, shear k/2."""
+    """Return a compliant foot: stiffness k, damping ratio zeta on the whole mass, shear k/2.
+
+    The shear spring-damper has the damping ratio ``zeta`` too (1 for a Hunt-Crossley foot,
+    whose normal damping is ``hc_lambda``).
+    """
     c = 2.0 * zeta * math.sqrt(k * MASS_KG)
+    c_shear = c / 2.0 if model == "spring_damper" else math.sqrt(k * MASS_KG)
     return {"ground": "compliant", "foot_model": model, "foot_stiffness_n_m": k,
             "foot_damping_n_s_m": c, "foot_hc_damping_s_m": hc_lambda,
-            "shear_stiffness_n_m": k / 2.0, "shear_damping_n_s_m": c / 2.0}
+            "shear_stiffness_n_m": k / 2.0, "shear_damping_n_s_m": c_shear}
 
 
 def cases() -> list[dict[str, Any]]:
@@ -166,12 +173,13 @@ def figure(rows: list[dict[str, Any]], path: Path) -> None:
     ax1.barh(range(len(at13)), vals, color=[colors[r["group"]] for r in at13])
     ax1.set_yticks(range(len(at13)), labels, fontsize=7)
     ax1.invert_yaxis()
-    ax1.axvline(0.10, color="gray", ls="--", lw=1)
-    ax1.set_xscale("log")
-    ax1.set_xlabel("NRMSE of the apexes after 2 jumps, 1.3 m target (1.0: collapsed)")
+    ax1.axvline(0.10, color="gray", ls="--", lw=1, label="'done when' limit (MuJoCo)")
+    ax1.set_xlim(0.0, 0.45)
+    ax1.set_xlabel("NRMSE of the apexes after 2 jumps, 1.3 m target")
+    ax1.legend(fontsize=7, loc="lower right")
     ax1.grid(alpha=0.3, axis="x")
     for r in rows:
-        if r["target"] == TRAJECTORY and r["t"]:
+        if r["target"] == TRAJECTORY and r.get("t"):
             ax2.plot(r["t"], r["y"], lw=0.8, label=r["label"])
             tgt_t, tgt = r["t"], r["tgt"]
     ax2.plot(tgt_t, tgt, "k--", lw=1.2, label="target apex")
@@ -194,7 +202,17 @@ def main() -> int:
     p.add_argument("--out", default="docs/figures/robustness.png")
     p.add_argument("--json", default=None, help="write all results here")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--replot", default=None, metavar="JSON",
+                   help="only redraw the table and the figure from a --json file")
+    p.add_argument("--only", default=None, metavar="TEXT",
+                   help="run only the plants whose label contains TEXT (or the trajectories: "
+                        "'trajectory') and merge them into the --json file's other results")
     args = p.parse_args()
+    if args.replot:
+        rows = json.loads(Path(args.replot).read_text())
+        print(table(rows))
+        figure(rows, Path(args.out))
+        return 0
     jobs = []
     for case in cases():
         for target in case.get("targets", TARGETS):
@@ -203,6 +221,18 @@ def main() -> int:
                 "spring-damper k 3e+05 N/m, zeta 0.3", "MuJoCo 2 ms, foot 2 mm",
                 "MuJoCo 10 ms, foot 20 mm"):
             jobs.append((case, TRAJECTORY, args.trajectory_duration))
+    kept: list[dict[str, Any]] = []
+    if args.only:
+        def wanted(job: tuple[dict[str, Any], Any, float]) -> bool:
+            if args.only == "trajectory":
+                return job[1] == TRAJECTORY
+            return args.only in job[0]["label"]
+
+        jobs = [j for j in jobs if wanted(j)]
+        if args.json and Path(args.json).exists():
+            done = {(j[0]["label"], str(j[1])) for j in jobs}
+            kept = [r for r in json.loads(Path(args.json).read_text())
+                    if (r["label"], str(r["target"])) not in done]
     rows: list[dict[str, Any]] = []
     with ProcessPoolExecutor(args.workers) as pool:
         futures = [pool.submit(run_case, *job) for job in jobs]
@@ -211,12 +241,14 @@ def main() -> int:
             r = rows[-1]
             print(f"[{i + 1}/{len(jobs)}] {r['label']} @ {r['target']}: {_cell(r)} "
                   f"({r['wall_s']} s)", file=sys.stderr)
+    order = {(c["label"], str(t)): i for i, (c, t, _) in enumerate(
+        (c, t, 0) for c in cases() for t in (*c.get("targets", TARGETS), TRAJECTORY))}
+    rows = sorted(kept + rows, key=lambda r: order.get((r["label"], str(r["target"])), 0))
     print(table(rows))
-    figure(rows, Path(args.out))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(
-            [{k: v for k, v in r.items() if k not in ("t", "y", "tgt")} for r in rows], indent=1))
+        Path(args.json).write_text(json.dumps(rows))
+    figure(rows, Path(args.out))
     ok = [r for r in rows if r["group"] == "c" and r["target"] == 1.3]
     worst = max((r["nrmse"] or math.inf) if not r["failed"] else math.inf for r in ok)
     print(f"\nMuJoCo 2-10 ms at 1.3 m: worst NRMSE {worst:.3f}, slips "
