@@ -44,14 +44,15 @@ from typing import Any
 import numpy as np
 from hopper_rt.drivers.base import Driver, DriverError
 
+from hopper_rt.core.errors import UsageError
 from hopper_rt.core.mjcf import MujocoContact, to_mjcf
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import ContactSwitches, SensorNoise, SwitchSettings
 from hopper_rt.core.sim import FOOT_SLIP_DISTANCE_M, FootEvents, SimEvent
 from hopper_rt.core.types import Command, Measurement
 
-__all__ = ["MujocoDriver", "FootState", "DEFAULT_NOISE", "DEFAULT_SWITCHES", "add_args",
-           "contact_from_args", "kwargs_from_args"]
+__all__ = ["MujocoDriver", "FootState", "DEFAULT_NOISE", "DEFAULT_SWITCHES", "contact_from_args",
+           "kwargs_from_args"]
 
 DEFAULT_NOISE = SensorNoise.encoder_bits(17, velocity_std_rad_s=0.01, torque_std_nm=0.3)
 """17-bit output encoders, 0.01 rad/s velocity and 0.3 N m torque noise."""
@@ -147,8 +148,7 @@ class MujocoDriver(Driver):
         self._foot_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "foot")
         self._foot_body = int(m.site_bodyid[self._foot_site])
         effects = robot.effects
-        # the torque path in library order: torque scale, then the delay (its own buffer, at
-        # the front), then the clutch saturation, as our simulator applies them
+        # torque path in library order (torque scale, then the clutch); delay by its own buffer
         self._actuation = [e for e in effects.of_kind("actuation") if e.delay_s() == 0.0]
         self._sensing = effects.of_kind("sensing")
         self.delay_s = effects.delay_s()
@@ -371,48 +371,22 @@ class MujocoDriver(Driver):
         meas.q_rail_m = float(q[0]) if self.rail_encoder else math.nan
 
 
-def add_args(p: argparse.ArgumentParser, sensors: bool = True) -> None:
-    """Add the MuJoCo rig's command-line options.
-
-    ``hopper run --driver mujoco`` takes all; ``hopper sim --engine mujoco`` has its own sensor
-    options (``sensors=False``).
-    """
-    g = p.add_argument_group("MuJoCo (another engine as the rig)")
-    g.add_argument("--mj-time-constant", type=float, default=0.005, metavar="S",
-                   help="contact time constant, MuJoCo solref[0] (default 0.005 s)")
-    g.add_argument("--mj-damping-ratio", type=float, default=1.0,
-                   help="contact damping ratio, solref[1] (default 1)")
-    g.add_argument("--mj-foot-radius", type=float, default=0.01, metavar="M",
-                   help="radius of the sphere foot (default 0.01 m)")
-    g.add_argument("--mj-friction", type=float, default=None,
-                   help="foot friction coefficient (default: the robot file's)")
-    g.add_argument("--mj-timestep", type=float, default=2e-4, metavar="S",
-                   help="MuJoCo time step (default 0.0002 s: 5 sub-steps a period)")
-    g.add_argument("--mj-integrator", choices=("implicitfast", "RK4"), default="implicitfast")
-    g.add_argument("--mj-clamped", action="store_true",
-                   help="base welded to the world (hanging tests); reports the rail height")
-    if sensors:
-        g.add_argument("--mj-switch-threshold", type=float, default=20.0, metavar="N",
-                       help="middle switch threshold; the three close at 0.75/1/1.25 times it")
-        g.add_argument("--mj-bounce", type=float, default=0.0, metavar="S",
-                       help="contact-switch bounce after each edge (default 0: none)")
-        g.add_argument("--mj-no-noise", action="store_true", help="perfect sensors")
-        g.add_argument("--mj-seed", type=int, default=0, help="seed of the noise and bounce")
-
-
 def contact_from_args(args: argparse.Namespace) -> MujocoContact:
-    """Build the :class:`MujocoContact` of :func:`add_args`' options."""
+    """Build the :class:`MujocoContact` of the ``--mj-*`` contact options."""
     try:
         return MujocoContact(time_constant_s=args.mj_time_constant,
                              damping_ratio=args.mj_damping_ratio,
                              foot_radius_m=args.mj_foot_radius, friction=args.mj_friction)
     except ValueError as err:
-        raise SystemExit(f"MuJoCo contact: {err}") from None
+        raise UsageError(f"MuJoCo contact: {err}") from None
 
 
 def kwargs_from_args(args: argparse.Namespace, robot: RobotConfig,
                      start_angle_rad: float) -> dict[str, Any]:
-    """Build the :class:`MujocoDriver` keyword arguments from :func:`add_args`' options."""
+    """Build the :class:`MujocoDriver` keyword arguments from the ``--mj-*`` options.
+
+    :func:`hopper_rt.app.rig.add_mujoco_args` defines them, without importing this module.
+    """
     return {"robot": robot, "clamped": args.mj_clamped, "contact": contact_from_args(args),
             "noise": SensorNoise() if args.mj_no_noise else DEFAULT_NOISE,
             "switches": SwitchSettings.rig(args.mj_switch_threshold, args.mj_bounce),
