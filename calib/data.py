@@ -4,23 +4,91 @@ Derivatives come from Savitzky-Golay filters (zero phase) of the positions; the 
 the same smoother so the equation stays aligned in time. Without a rail encoder the rail height is
 reconstructed from the kinematics in stance (the foot is on the ground). Samples within
 ``guard_s`` of a contact change (impacts, switch bounce) are excluded.
+
+The sensor noise of each raw channel is estimated from the log itself (:func:`noise_std`), and
+the noise gains of the filters are kept, so the residual's noise floor can be computed
+(:mod:`calib.residual`).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import savgol_filter
+from scipy.signal import savgol_coeffs, savgol_filter
 
-from hopper_rt.core.effects import Samples
+from hopper_rt.core.effects import Samples, make_effects
 from hopper_rt.core.errors import CalibrationError
 from hopper_rt.core.model import HopperModel
 from hopper_rt.logs.store import LogData
 
-__all__ = ["Segment", "prepare", "PHASES"]
+__all__ = ["Segment", "SensorNoiseEstimate", "prepare", "noise_std", "PHASES"]
 
 PHASES = ("hanging", "flight", "touchdown", "liftoff", "stance")
+
+
+@dataclass(frozen=True)
+class SensorNoiseEstimate:
+    """Sensor noise of one log and the noise gains of the analysis filters.
+
+    The noise is estimated from the log's own high-frequency content; a gain is what a unit
+    white noise becomes after the filter.
+
+    Attributes:
+        q_rad: white-noise standard deviation of the hip and knee angles [rad] (2,).
+        tau_nm: of the measured hip and knee torques [N m] (2,).
+        tau_source: how ``tau_nm`` was estimated (``measured - commanded``: the torque's own
+            noise; ``measured``: an upper bound, it includes torque the controller really
+            applied in response to velocity noise).
+        gain_q_to_v: standard deviation of the filtered velocity per unit angle noise [1/s].
+        gain_q_to_a: of the filtered acceleration [1/s^2].
+        gain_tau: of the smoothed torque (ZOH re-centring included) [-].
+
+    """
+
+    q_rad: np.ndarray
+    tau_nm: np.ndarray
+    tau_source: str
+    gain_q_to_v: float
+    gain_q_to_a: float
+    gain_tau: float
+
+
+def noise_std(x: np.ndarray) -> float:
+    """White-noise standard deviation of a sampled signal from its 4th differences.
+
+    For a signal smooth at the sampling rate the 4th difference is noise only, with variance
+    ``70 sigma^2``; the median absolute deviation makes the estimate robust to the rare steps
+    (impacts, controller switches).
+    """
+    d = np.diff(np.asarray(x, dtype=float)[np.isfinite(x)], 4)
+    if d.size < 10:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(70.0))
+
+
+def _estimate_noise(log: LogData, dt: float, win: int, zoh_torque: bool) -> SensorNoiseEstimate:
+    q_std = np.array([noise_std(log.q[:, 1]), noise_std(log.q[:, 2])])
+    tau_std = np.array([noise_std(log.tau[:, 0]), noise_std(log.tau[:, 1])])
+    source = "measured"
+    if log.tau_cmd is not None and np.all(np.isfinite(log.tau_cmd)):
+        # the measured torque of row k is the command of row k-1 plus the drive's noise (the
+        # logging convention); the other alignment is tried too, the smaller one is the noise
+        for j in (0, 1):
+            held = noise_std(log.tau[1:, j] - log.tau_cmd[:-1, j])
+            same = noise_std(log.tau[:, j] - log.tau_cmd[:, j])
+            tau_std[j] = min(tau_std[j], held, same)
+        source = "measured - commanded"
+    h0 = savgol_coeffs(win, 3, deriv=0)
+    if zoh_torque:
+        h0 = np.convolve(h0, [0.5, 0.5])
+    h1 = savgol_coeffs(win, 3, deriv=1, delta=dt)
+    h2 = savgol_coeffs(win, 3, deriv=2, delta=dt)
+    return SensorNoiseEstimate(q_rad=q_std, tau_nm=tau_std, tau_source=source,
+                               gain_q_to_v=float(np.linalg.norm(h1)),
+                               gain_q_to_a=float(np.linalg.norm(h2)),
+                               gain_tau=float(np.linalg.norm(h0)))
 
 
 @dataclass
@@ -34,6 +102,10 @@ class Segment:
         use: samples to analyse (False near contact changes and at the ends).
         kind: ``hanging``, ``stance`` or ``jumping``.
         has_rail: the rail coordinate is measured (or reconstructed exactly).
+        noise: the log's sensor noise and the filters' noise gains.
+        rail_from_joints: (N, 2) d q_rail / d (q_hip, q_knee) where the rail height is
+            reconstructed from the joint angles (zero where it is measured or clamped): how a
+            shift of a measured angle moves the reconstructed height.
     """
 
     name: str
@@ -42,6 +114,14 @@ class Segment:
     use: np.ndarray
     kind: str
     has_rail: bool
+    noise: SensorNoiseEstimate | None = None
+    rail_from_joints: np.ndarray | None = None
+    filter_window: int = 0
+
+    def acceleration_of(self, x: np.ndarray) -> np.ndarray:
+        """Second derivative of ``x`` (N, ...) by the same filter as the accelerations."""
+        dt = float(np.median(np.diff(self.samples.t)))
+        return _sg(x, dt, self.filter_window, 2)
 
 
 def _sg(x: np.ndarray, dt: float, window: int, deriv: int) -> np.ndarray:
@@ -68,6 +148,7 @@ def prepare(log: LogData, model: HopperModel, *, window_s: float = 0.031,
     if n < 3 * win:
         raise CalibrationError(f"{log.path}: {n} samples is too short for the analysis")
     q = log.q.copy()
+    rail_from_joints = None
     contact = (log.contact > 0.5) if log.contact is not None else None
     finite = np.all(np.isfinite(q[:, 1:]), axis=1) & np.all(np.isfinite(log.tau), axis=1)
     if not finite.all():
@@ -75,6 +156,10 @@ def prepare(log: LogData, model: HopperModel, *, window_s: float = 0.031,
         idx = np.arange(n)
         for k in (1, 2):
             q[:, k] = np.interp(idx, idx[finite], q[finite, k])
+    for e in make_effects(model.robot.effects):
+        if e.kind == "sensing":  # the model says how the encoders read: undo it
+            tau0 = np.where(np.isfinite(log.tau), log.tau, 0.0)
+            q[:, 1:] -= (e.measured(q.T, tau0.T).T - q)[:, 1:]
     if log.hanging:
         kind = "hanging"
         phase = np.array(["hanging"] * n, dtype=object)
@@ -92,9 +177,12 @@ def prepare(log: LogData, model: HopperModel, *, window_s: float = 0.031,
             # reconstruct q_rail in stance from the kinematics: the foot is on the ground
             q3 = np.zeros(3)
             rail = np.full(n, np.nan)
+            rail_from_joints = np.zeros((n, 2))
             for i in np.flatnonzero(contact):
                 q3[1:] = q[i, 1:]
                 rail[i] = model.hip_height_from_foot(q3)
+                # the foot is pinned: d(hip height)/dq = -(d foot_y / dq) for the joints
+                rail_from_joints[i] = -model.jacobian_foot_world(q3)[1, 1:]
             q[:, 0] = rail
             has_rail = bool(contact.all())
     qf = q.copy()
@@ -128,4 +216,6 @@ def prepare(log: LogData, model: HopperModel, *, window_s: float = 0.031,
         v[:, 0] = 0.0
         a[:, 0] = 0.0
     return Segment(name=log.path, samples=Samples(qs, v, a, tau, t.copy()), phase=phase,
-                   use=use, kind=kind, has_rail=has_rail)
+                   use=use, kind=kind, has_rail=has_rail,
+                   noise=_estimate_noise(log, dt, win, zoh_torque),
+                   rail_from_joints=rail_from_joints, filter_window=win)

@@ -10,25 +10,45 @@ generalized force of whatever the model lacks. Which rows are usable depends on 
   with ``J n = 0`` and ``|n| = 1``: the contact force drops out. With the foot pinned the null
   space is spanned by the velocity, so ``qdot^T rho`` is the thesis's power balance; the equation
   name is ``stance_power``.
+
+Constraint-type Coulomb friction in the model (``variant = "constraint"``) enters as
+``-F sign(v)`` on a sliding coordinate; on a coordinate at rest its force is anything up to
+``F``, so the row's residual is shrunk towards zero by that bound (the force that holds it).
+
+Every row also carries its **noise floor**: the variance that the log's sensor noise (estimated
+from the log itself, :class:`calib.data.SensorNoiseEstimate`) leaves in that row after the
+analysis filters, ``g_tau^2 sum_j p_j^2 s_tau,j^2 + g_a^2 sum_j (p^T M T_j)^2 s_q,j^2 +
+g_v^2 sum_j (p^T D T_j)^2 s_q,j^2`` (p the row's projection, M the mass matrix, D the model's
+viscous friction, T how the joint angles enter the coordinates, with the reconstructed rail
+height).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from hopper_rt.calib.data import Segment
 
-from hopper_rt.core.effects import Effect, Samples, make_effects
+from hopper_rt.core.effects import Effect, Samples, make_effect, make_effects
 from hopper_rt.core.model import HopperModel
 
-__all__ = ["Equations", "build_equations", "EQUATIONS"]
+__all__ = ["Equations", "build_equations", "EQUATIONS", "soft_threshold"]
 
 EQUATIONS = ("hip", "knee", "rail", "stance_power")
 
 CLUTCH_MARGIN = 0.55
 """Samples with a joint torque above this fraction of the clutch threshold are skipped: the
 clutch budget depends on the rotor acceleration and the slip is not observed."""
+
+_FD_STEP_RAD = 1e-6
+
+
+def soft_threshold(r: np.ndarray, bound: np.ndarray) -> np.ndarray:
+    """``r`` shrunk towards zero by ``bound`` (>= 0): what is left after a force of at most
+    ``bound`` (a friction holding a coordinate at rest) has balanced as much as it can."""
+    return np.sign(r) * np.maximum(np.abs(r) - bound, 0.0)
 
 
 @dataclass
@@ -46,6 +66,15 @@ class Equations:
         scale: per-row magnitude of the measured side (for NRMSE).
         t: time per row.
         segment: segment index per row.
+        velocity: the row's velocity (joint speed, or the generalized speed in stance).
+        floor_var: per-row noise variance (module docstring) [N^2 m^2].
+        rho: (m, 3) the generalized residual of the row's sample, before projection.
+        dproj: (m, 3, 3) d proj / d q (stance rows: the null vector moves with the angles).
+        mass_rail: (m, 3) the rail column of the mass matrix at the row's sample.
+        segments: the prepared segments.
+        segment_samples: each segment's samples (whole time history).
+        segment_offsets: first concatenated sample of each segment.
+
     """
 
     r: np.ndarray
@@ -59,6 +88,11 @@ class Equations:
     t: np.ndarray
     segment: np.ndarray
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    floor_var: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    rho: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    dproj: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
+    mass_rail: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    segments: list[Segment] = field(default_factory=list)
     segment_samples: list[Samples] = field(default_factory=list)
     segment_offsets: list[int] = field(default_factory=list)
 
@@ -77,20 +111,81 @@ class Equations:
 
     def effect_regressor(self, effect: Effect, model: HopperModel,
                          fit: bool = False) -> np.ndarray:
-        """The effect's regressor projected onto the equations (m, p); ``fit`` uses the
-        linear fit parameterisation where the effect has one (joint_spring)."""
+        """The effect's regressor projected onto the equations (m, p).
+
+        ``fit`` uses the linear fit parameterisation where the effect has one (joint_spring).
+        Sensing effects also get what the analysis itself does with a shifted angle: the rail
+        height reconstructed from it moves (and so its acceleration), and in stance the null
+        vector turns, letting a part of the contact force into the row (:meth:`sensing_terms`).
+        """
         if effect.needs_history:
-            y = np.concatenate([effect.regressor(s, model) for s in self.segment_samples])
-            return np.einsum("mi,mip->mp", self.proj, y[self.sample])
-        uniq, inverse, sub = self._subset()
-        y = type(effect).fit_regressor(sub) if fit and hasattr(effect, "fit_regressor") else \
-            effect.regressor(sub, model)
-        return np.einsum("mi,mip->mp", self.proj, y[inverse])
+            out = np.zeros((len(self.r), len(effect.params)))
+            for si, s in enumerate(self.segment_samples):
+                rows = self.segment == si
+                local = self.sample[rows] - self.segment_offsets[si]
+                uniq, inverse = np.unique(local, return_inverse=True)
+                y = effect.regressor_at(s, model, uniq)
+                out[rows] = np.einsum("mi,mip->mp", self.proj[rows], y[inverse])
+        else:
+            uniq, inverse, sub = self._subset()
+            y = type(effect).fit_regressor(sub) if fit and hasattr(effect, "fit_regressor") \
+                else effect.regressor(sub, model)
+            out = np.einsum("mi,mip->mp", self.proj, y[inverse])
+        if effect.kind == "sensing":
+            out = out + self.sensing_terms(effect)
+        return out
+
+    def sensing_terms(self, effect: Effect) -> np.ndarray:
+        """The analysis' own response to a measured-angle shift, per unit parameter (m, p).
+
+        With ``dq`` the shift of the measured angles per unit parameter (from the effect's
+        ``measured``): the reconstructed rail height moves by ``T dq`` and its filtered
+        acceleration by ``d2/dt2 (T dq)``, which the rail column of M turns into a force; the
+        null vector moves by ``dproj dq``, which lets ``dproj dq . rho`` of the residual
+        (mostly the contact force) into a stance row.
+        """
+        p = len(effect.params)
+        out = np.zeros((len(self.r), p))
+        names = [q.name for q in effect.params]
+        for si, seg in enumerate(self.segments):
+            rows = self.segment == si
+            if not rows.any():
+                continue
+            s = seg.samples
+            local = self.sample[rows] - self.segment_offsets[si]
+            for k in range(p):
+                unit = type(effect)({nm: (1.0 if i == k else 0.0) for i, nm in enumerate(names)},
+                                    **effect.opts)
+                # measured() shifts one (3,) state; on (3, N) columns it shifts all of them
+                dq = unit.measured(s.q.T, s.tau.T).T - s.q
+                leak = np.einsum("mij,mj,mi->m", self.dproj[rows], dq[local], self.rho[rows])
+                out[rows, k] += leak
+                if seg.rail_from_joints is not None:
+                    d_rail = np.einsum("nj,nj->n", seg.rail_from_joints, dq[:, 1:])
+                    a_rail = seg.acceleration_of(d_rail)
+                    out[rows, k] += np.einsum("mi,mi->m", self.proj[rows],
+                                              self.mass_rail[rows]) * a_rail[local]
+        return out
 
     def effect_offset(self, effect: Effect, model: HopperModel) -> np.ndarray:
         """The parameter-free part of an affine effect, projected (m,)."""
         uniq, inverse, sub = self._subset()
         return np.einsum("mi,mi->m", self.proj, effect.offset(sub, model)[inverse])
+
+    def sliding_regressor(self, effect: Effect) -> np.ndarray:
+        """Projected inverse-dynamics regressor of a constraint-type friction (m, p)."""
+        uniq, inverse, sub = self._subset()
+        return np.einsum("mi,mip->mp", self.proj, effect.sliding_regressor(sub)[inverse])
+
+    def stick_weights(self, effect: Effect) -> np.ndarray:
+        """(m, p): how much of a unit friction force of each parameter a row's coordinates at
+        rest can hold (``|proj|`` on the coordinates at rest, 0 while sliding)."""
+        uniq, inverse, sub = self._subset()
+        mask = effect.stick_mask(sub)[inverse]
+        w = np.zeros((len(self.r), len(effect.params)))
+        for k, row in enumerate(effect.coordinates):
+            w[:, k] = np.where(mask[:, row], np.abs(self.proj[:, row]), 0.0)
+        return w
 
     def rms(self, r: np.ndarray | None = None) -> dict[str, float]:
         """RMS of the residual per equation name."""
@@ -98,11 +193,44 @@ class Equations:
         return {nm: float(np.sqrt(np.mean(r[self.name == nm] ** 2)))
                 for nm in EQUATIONS if np.any(self.name == nm)}
 
+    def floor(self) -> dict[str, float]:
+        """The noise floor per equation name: RMS of the rows' noise (module docstring)."""
+        return {nm: float(np.sqrt(np.mean(self.floor_var[self.name == nm])))
+                for nm in EQUATIONS if np.any(self.name == nm)}
+
 
 def _null_vector(J: np.ndarray) -> np.ndarray:
-    # J is 2x3: the null vector is the cross product of its rows
-    n = np.cross(J[0], J[1])
-    return n / np.linalg.norm(n)
+    """Unit vector spanning the null space of the 2x3 foot Jacobian: the cross product of its
+    rows (written out: numpy's cross costs ~20x more on 3-vectors)."""
+    (a0, a1, a2), (b0, b1, b2) = J.tolist()
+    n = np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+    return n / math.sqrt(float(n @ n))
+
+
+def _null_vector_dq(model: HopperModel, q: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """d n / d q (3x3, columns per coordinate; the Jacobian does not depend on q_rail)."""
+    d = np.zeros((3, 3))
+    for j in (1, 2):
+        qp, qm = q.copy(), q.copy()
+        qp[j] += _FD_STEP_RAD
+        qm[j] -= _FD_STEP_RAD
+        n_p = _null_vector(model.jacobian_foot_world(qp))
+        n_m = _null_vector(model.jacobian_foot_world(qm))
+        n_p = n_p if n_p @ n >= 0 else -n_p
+        n_m = n_m if n_m @ n >= 0 else -n_m
+        d[:, j] = (n_p - n_m) / (2 * _FD_STEP_RAD)
+    return d
+
+
+def _viscous(effects: list[Effect]) -> np.ndarray:
+    d = np.zeros(3)
+    for e in effects:
+        if e.name == "joint_viscous":
+            d[1] += e.values["hip"]
+            d[2] += e.values["knee"]
+        elif e.name == "rail_viscous":
+            d[0] += e.values["b"]
+    return d
 
 
 def build_equations(segments: list[Segment], model: HopperModel, effects: list[Effect] | None
@@ -118,23 +246,33 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
     """
     if effects is None:
         effects = make_effects(model.robot.effects)
-    others = [e for e in effects if e.kind != "inertial"]
+    # inertial effects are in the Pinocchio model, sensing ones were undone on the measured
+    # angles (:func:`calib.data.prepare`)
+    others = [e for e in effects if e.kind not in ("inertial", "sensing")]
+    viscous = _viscous(others)
     act = model.robot.actuator
     clutch = ((act.clutch_slip_torque_nm, act.inertia_kg_m2) if act.kind == "series_clutched"
               else None)
     rows_r, rows_name, rows_phase, rows_block, rows_sample, rows_proj = [], [], [], [], [], []
     rows_scale, rows_t, rows_seg, rows_vel = [], [], [], []
+    rows_rho, rows_dproj, rows_mass, rows_bound = [], [], [], []
     qs, vs, as_, taus, ts = [], [], [], [], []
     offset = 0
     block_base = 0
+    zero33 = np.zeros((3, 3))
     for si, seg in enumerate(segments):
         s = seg.samples
         n = len(s)
         idx = np.flatnonzero(seg.use)
         idx = idx[::stride]
         q_model = np.zeros((n, 3))
-        for e in others:
-            q_model += e.force(s, model)  # whole segment: delay needs the time history
+        bound = np.zeros((n, 3))
+        for e in others:  # whole segment: delay needs the time history
+            if getattr(e, "constraint", False):
+                q_model += np.einsum("nip,p->ni", e.sliding_regressor(s), e.theta)
+                bound += e.stick_bound(s)
+            else:
+                q_model += e.force(s, model)
         t0, t1 = s.t[0], s.t[-1]
         for i in idx:
             ph = seg.phase[i]
@@ -157,11 +295,13 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
             rho[1] -= th
             rho[2] -= tk
             rho -= q_model[i]
+            M = model.mass_matrix(s.q[i])
             blk = block_base + min(int((s.t[i] - t0) / (t1 - t0 + 1e-12) * blocks_per_segment),
                                    blocks_per_segment - 1)
             gi = offset + i
 
-            def add(r: float, name: str, proj: np.ndarray, scale: float, vel: float) -> None:
+            def add(r: float, name: str, proj: np.ndarray, scale: float, vel: float,
+                    dproj: np.ndarray) -> None:
                 rows_r.append(r)
                 rows_name.append(name)
                 rows_proj.append(proj)
@@ -172,6 +312,10 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
                 rows_sample.append(gi)
                 rows_t.append(s.t[i])
                 rows_seg.append(si)
+                rows_rho.append(rho)
+                rows_dproj.append(dproj)
+                rows_mass.append(M)
+                rows_bound.append(bound[i])
 
             if ph in ("hanging", "flight"):
                 # hanging: the rail row carries the clamp force; flight: no contact force
@@ -181,7 +325,7 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
                     p = np.zeros(3)
                     p[row] = 1.0
                     scale = abs(idv[row]) if row == 0 else abs(s.tau[i, row - 1])
-                    add(rho[row], nm, p, scale, s.v[i, row])
+                    add(rho[row], nm, p, scale, s.v[i, row], zero33)
             else:  # stance phases: the contact force drops out along the null vector
                 J = model.jacobian_foot_world(s.q[i])
                 nvec = _null_vector(J)
@@ -189,7 +333,7 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
                     nvec = -nvec
                 tau3 = np.array([0.0, s.tau[i, 0], s.tau[i, 1]])
                 add(float(nvec @ rho), "stance_power", nvec, abs(float(nvec @ tau3)),
-                    float(np.linalg.norm(s.v[i])))
+                    float(np.linalg.norm(s.v[i])), _null_vector_dq(model, s.q[i], nvec))
         qs.append(s.q)
         vs.append(s.v)
         as_.append(s.a)
@@ -200,10 +344,51 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
     allsamples = Samples(np.concatenate(qs), np.concatenate(vs), np.concatenate(as_),
                          np.concatenate(taus), np.concatenate(ts))
     offsets = list(np.cumsum([0] + [len(sg.samples) for sg in segments])[:-1])
-    return Equations(r=np.array(rows_r), name=np.array(rows_name), phase=np.array(rows_phase),
-                     block=np.array(rows_block), sample=np.array(rows_sample),
-                     proj=np.array(rows_proj).reshape(-1, 3), samples=allsamples,
-                     scale=np.array(rows_scale), t=np.array(rows_t), segment=np.array(rows_seg),
+    proj = np.array(rows_proj).reshape(-1, 3)
+    mass = np.array(rows_mass).reshape(-1, 3, 3)
+    seg_idx = np.array(rows_seg, dtype=int)
+    sample = np.array(rows_sample, dtype=int)
+    bound_rows = np.einsum("mi,mi->m", np.abs(proj), np.array(rows_bound).reshape(-1, 3))
+    r = soft_threshold(np.array(rows_r), bound_rows)
+    return Equations(r=r, name=np.array(rows_name), phase=np.array(rows_phase),
+                     block=np.array(rows_block), sample=sample,
+                     proj=proj, samples=allsamples,
+                     scale=np.array(rows_scale), t=np.array(rows_t), segment=seg_idx,
                      velocity=np.array(rows_vel),
+                     floor_var=_floor_variance(segments, proj, mass, seg_idx, sample, offsets,
+                                               viscous),
+                     rho=np.array(rows_rho).reshape(-1, 3),
+                     dproj=np.array(rows_dproj).reshape(-1, 3, 3),
+                     mass_rail=mass[:, :, 0],
+                     segments=list(segments),
                      segment_samples=[sg.samples for sg in segments],
                      segment_offsets=[int(o) for o in offsets])
+
+
+def _floor_variance(segments: list[Segment], proj: np.ndarray, mass: np.ndarray,
+                    seg_idx: np.ndarray, sample: np.ndarray, offsets: list[int],
+                    viscous: np.ndarray) -> np.ndarray:
+    """Per-row noise variance (module docstring)."""
+    out = np.zeros(len(proj))
+    for si, seg in enumerate(segments):
+        rows = seg_idx == si
+        noise = seg.noise
+        if noise is None or not rows.any():
+            continue
+        m = int(rows.sum())
+        T = np.zeros((m, 3, 2))  # how the joint angles enter the coordinates
+        T[:, 1, 0] = T[:, 2, 1] = 1.0
+        if seg.rail_from_joints is not None:
+            T[:, 0, :] = seg.rail_from_joints[sample[rows] - offsets[si]]
+        p = proj[rows]
+        pm = np.einsum("mi,mij,mjk->mk", p, mass[rows], T)
+        pd = np.einsum("mi,mik->mk", p * viscous, T)
+        out[rows] = (noise.gain_tau ** 2 * np.sum((p[:, 1:] * noise.tau_nm) ** 2, axis=1)
+                     + noise.gain_q_to_a ** 2 * np.sum((pm * noise.q_rad) ** 2, axis=1)
+                     + noise.gain_q_to_v ** 2 * np.sum((pd * noise.q_rad) ** 2, axis=1))
+    return out
+
+
+def delay_force(eq: Equations, model: HopperModel, seconds: float) -> np.ndarray:
+    """The projected force of an actuation delay of ``seconds`` (m,)."""
+    return eq.effect_force(make_effect("delay", {"seconds": float(seconds)}), model)

@@ -120,6 +120,14 @@ class Effect(ABC):
     needs_history: ClassVar[bool] = False
     """The generalized force needs each log's whole time history (delay, backlash)."""
     doc: ClassVar[str] = ""
+    practical_min: ClassVar[dict[str, float]] = {}
+    """Smallest change of each parameter (from the model's value, SI) that counts as a finding:
+    ``hopper diagnose`` reports an effect as missing only if at least one of its parameters
+    moves by more than this. Parameters not listed are not checked."""
+    practical_reason: ClassVar[str] = ""
+    """The physical reason for :attr:`practical_min`, shown in the diagnosis."""
+    variants: ClassVar[tuple[str, ...]] = ()
+    """Allowed values of the ``variant`` option (effects that have one)."""
 
     def __init__(self, values: dict[str, float] | None = None, **options: Any) -> None:
         values = dict(values or {})
@@ -164,6 +172,11 @@ class Effect(ABC):
         """The parameter-free part ``c`` of an affine effect (N, 3)."""
         return np.zeros_like(s.q)
 
+    def regressor_at(self, s: Samples, model: DynamicsModel | None, index: np.ndarray
+                     ) -> np.ndarray:
+        """:meth:`regressor` at the samples ``index`` of a whole time history ``s``."""
+        return self.regressor(s, model)[index]
+
     def __repr__(self) -> str:
         vals = ", ".join(f"{k}={v:g}" for k, v in self.values.items())
         return f"{self.name}({vals})"
@@ -188,13 +201,21 @@ class JointViscous(Effect):
     name = "joint_viscous"
     kind = "force"
     params = _per_joint("N m s/rad", 0.0, 0.0)
+    practical_min = {"hip": 0.5, "knee": 0.5}
+    practical_reason = ("10 % of the actuators' nominal 5 N m s/rad: joint damping moves by more "
+                        "than that with temperature and lubrication")
 
     def regressor(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
         return _joint_columns(-s.v[:, HIP], -s.v[:, KNEE])
 
 
 def _coulomb_shape(v: np.ndarray, opts: dict[str, Any]) -> np.ndarray:
-    """The sign function of Coulomb friction, smoothed; with a Stribeck peak for 'stiction'."""
+    """The sign function of Coulomb friction, smoothed; with a Stribeck peak for 'stiction'.
+
+    The ``constraint`` variant integrates with the smooth law (an ODE integrator without friction
+    constraints has nothing closer); its inverse-dynamics form is :func:`_sliding_shape` plus
+    :meth:`JointCoulomb.stick_bound`.
+    """
     shape = np.tanh(v / opts["velocity_scale"])
     if opts["variant"] == "stiction":
         vs = opts["stribeck_velocity"]
@@ -202,23 +223,79 @@ def _coulomb_shape(v: np.ndarray, opts: dict[str, Any]) -> np.ndarray:
     return shape
 
 
-class JointCoulomb(Effect):
+def _sliding_shape(v: np.ndarray, stick_velocity: float) -> np.ndarray:
+    """sign(v) where the coordinate slides (|v| >= stick_velocity), 0 where it is at rest."""
+    return np.where(np.abs(v) >= stick_velocity, np.sign(v), 0.0)
+
+
+class _CoulombBase(Effect):
+    """Shared form of joint and rail Coulomb friction (see :class:`JointCoulomb`)."""
+
+    variants = ("smooth", "stiction", "constraint")
+    coordinates: ClassVar[tuple[int, ...]] = ()
+    """The generalized coordinates the friction acts on, in parameter order."""
+
+    @property
+    def constraint(self) -> bool:
+        """Constraint-type friction (a physics engine's friction loss): while a coordinate is at
+        rest its friction force is whatever holds it, up to the Coulomb force."""
+        return self.opts["variant"] == "constraint"
+
+    def _shape(self, v: np.ndarray) -> np.ndarray:
+        return _coulomb_shape(v, self.opts)
+
+    def regressor(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
+        y = np.zeros((len(s), 3, len(self.coordinates)))
+        for k, row in enumerate(self.coordinates):
+            y[:, row, k] = -self._shape(s.v[:, row])
+        return y
+
+    def sliding_regressor(self, s: Samples) -> np.ndarray:
+        """Inverse-dynamics regressor of the constraint variant: ``-sign(v)`` while sliding, 0
+        at rest (there the force is bounded, not known: :meth:`stick_bound`) (N, 3, p)."""
+        y = np.zeros((len(s), 3, len(self.coordinates)))
+        for k, row in enumerate(self.coordinates):
+            y[:, row, k] = -_sliding_shape(s.v[:, row], self.opts["stick_velocity"])
+        return y
+
+    def stick_mask(self, s: Samples) -> np.ndarray:
+        """(N, 3): the coordinate this effect acts on is at rest (|v| < stick_velocity)."""
+        m = np.zeros(s.q.shape, dtype=bool)
+        for row in self.coordinates:
+            m[:, row] = np.abs(s.v[:, row]) < self.opts["stick_velocity"]
+        return m
+
+    def stick_bound(self, s: Samples) -> np.ndarray:
+        """(N, 3): the largest friction force a coordinate at rest can hold (0 while sliding,
+        and always 0 for the smooth variants)."""
+        b = np.zeros_like(s.q)
+        if not self.constraint:
+            return b
+        m = self.stick_mask(s)
+        for k, row in enumerate(self.coordinates):
+            b[:, row] = np.where(m[:, row], abs(self.theta[k]), 0.0)
+        return b
+
+
+class JointCoulomb(_CoulombBase):
     """Coulomb friction in the hip and knee: ``Q_j = -F_j sigma(v_j)``.
 
     ``variant = "smooth"``: sigma = tanh(v / velocity_scale). ``variant = "stiction"``: the same
     times a Stribeck peak ``1 + (stiction_ratio - 1) exp(-(v/stribeck_velocity)^2)``, so the
-    breakaway force is ``stiction_ratio`` times the sliding one.
+    breakaway force is ``stiction_ratio`` times the sliding one. ``variant = "constraint"``: a
+    physics engine's friction loss, ``-F_j sign(v_j)`` while the joint slides and anything in
+    ``[-F_j, F_j]`` while it is at rest (``|v_j| < stick_velocity``): the force that holds it.
     """
 
     name = "joint_coulomb"
     kind = "force"
     params = _per_joint("N m", 0.0, 0.0)
     options = {"variant": "smooth", "velocity_scale": 0.01, "stiction_ratio": 1.5,
-               "stribeck_velocity": 0.05}
-
-    def regressor(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
-        return _joint_columns(-_coulomb_shape(s.v[:, HIP], self.opts),
-                              -_coulomb_shape(s.v[:, KNEE], self.opts))
+               "stribeck_velocity": 0.05, "stick_velocity": 0.02}
+    practical_min = {"hip": 0.3, "knee": 0.3}
+    practical_reason = ("the drives' torque noise (0.3 N m) and about 1 % of a hanging-test "
+                        "torque: less cannot be told from torque-sensor offset and ripple")
+    coordinates = (HIP, KNEE)
 
 
 class RailViscous(Effect):
@@ -227,6 +304,10 @@ class RailViscous(Effect):
     name = "rail_viscous"
     kind = "force"
     params = (Param("b", "N s/m", 0.0, 0.0),)
+    practical_min = {"b": 0.5}
+    practical_reason = ("at squat rail speeds (< 0.5 m/s) 0.5 N s/m is under 0.25 N, 0.2 % of "
+                        "the leg's weight; the rail's friction changes more between assemblies "
+                        "(thesis 6.1.4)")
 
     def regressor(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
         y = np.zeros((len(s), 3, 1))
@@ -234,18 +315,25 @@ class RailViscous(Effect):
         return y
 
 
-class RailCoulomb(Effect):
-    """Coulomb friction of the linear rail: ``Q_rail = -f tanh(v_rail / velocity_scale)``."""
+class RailCoulomb(_CoulombBase):
+    """Coulomb friction of the linear rail: ``Q_rail = -f tanh(v_rail / velocity_scale)``.
+
+    Variants as :class:`JointCoulomb` (``constraint``: held at rest below ``stick_velocity``
+    [m/s]); no ``stiction`` peak for the rail.
+    """
 
     name = "rail_coulomb"
     kind = "force"
     params = (Param("f", "N", 0.0, 0.0),)
-    options = {"velocity_scale": 0.005}
+    options = {"variant": "smooth", "velocity_scale": 0.005, "stick_velocity": 0.005}
+    variants = ("smooth", "constraint")
+    practical_min = {"f": 1.0}
+    practical_reason = ("under 1 % of the 130 N weight: cable drag and carriage preload vary by "
+                        "that much")
+    coordinates = (RAIL,)
 
-    def regressor(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
-        y = np.zeros((len(s), 3, 1))
-        y[:, RAIL, 0] = -np.tanh(s.v[:, RAIL] / self.opts["velocity_scale"])
-        return y
+    def _shape(self, v: np.ndarray) -> np.ndarray:
+        return np.tanh(v / self.opts["velocity_scale"])
 
 
 class Armature(Effect):
@@ -254,6 +342,9 @@ class Armature(Effect):
     name = "armature"
     kind = "inertial"
     params = _per_joint("kg m^2", 0.0, 0.0)
+    practical_min = {"hip": 0.02, "knee": 0.02}
+    practical_reason = ("5 % of the 0.43 kg m^2 reflected rotor inertia: the gear ratio squared "
+                        "makes rotor-inertia figures that uncertain")
 
     def regressor(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
         return _joint_columns(-s.a[:, HIP], -s.a[:, KNEE])
@@ -266,6 +357,9 @@ class Payload(Effect):
     kind = "inertial"
     params = (Param("mass", "kg", 0.0, 0.0),)
     options = {"gravity": 9.81}
+    practical_min = {"mass": 0.2}
+    practical_reason = ("1.5 % of the 13.2 kg leg: cables, bolts and the rail carriage are not "
+                        "weighed more precisely")
 
     def regressor(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
         g = model.gravity if model is not None else self.opts["gravity"]
@@ -280,6 +374,9 @@ class TorqueScale(Effect):
     name = "torque_scale"
     kind = "actuation"
     params = _per_joint("-", 1.0, 0.0, 10.0)
+    practical_min = {"hip": 0.02, "knee": 0.02}
+    practical_reason = ("2 %: drive torque constants and current-sensor gains are specified to a "
+                        "few percent; a smaller difference is calibration tolerance")
 
     def regressor(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
         return _joint_columns(s.tau[:, 0], s.tau[:, 1])
@@ -303,6 +400,9 @@ class Delay(Effect):
     params = (Param("seconds", "s", 0.0, 0.0, 0.5),)
     linear = False
     needs_history = True
+    practical_min = {"seconds": 0.002}
+    practical_reason = ("2 control periods: which period a logged torque belongs to (the "
+                        "logging convention) and the analysis filters can shift it by one")
 
     def force(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
         if s.t is None:
@@ -328,6 +428,9 @@ class JointSpring(Effect):
     params = (Param("hip", "N m/rad", 0.0, 0.0), Param("knee", "N m/rad", 0.0, 0.0),
               Param("rest_hip", "rad", 0.0, -math.pi, math.pi),
               Param("rest_knee", "rad", 0.0, -math.pi, math.pi))
+    practical_min = {"hip": 1.0, "knee": 1.0}
+    practical_reason = ("over the tests' +-0.5 rad swings 1 N m/rad is 0.5 N m, the size of cable "
+                        "drag and torque noise")
 
     def force(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
         v = self.values
@@ -383,6 +486,9 @@ class EncoderOffset(Effect):
     name = "encoder_offset"
     kind = "sensing"
     params = _per_joint("rad", 0.0, -0.2, 0.2)  # beyond 11 deg it is a mounting error
+    practical_min = {"hip": 0.005, "knee": 0.005}
+    practical_reason = ("0.3 deg, the repeatability of zeroing in the reference pose (the "
+                        "encoders resolve far less): more is a zeroing error")
 
     def regressor(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
         return _rnea_dq(s, model, (HIP, KNEE))
@@ -409,22 +515,33 @@ class Backlash(Effect):
     name = "backlash"
     kind = "sensing"
     params = _per_joint("rad", 0.0, 0.0, 0.05)  # a gearbox with more than 3 deg is broken
+    practical_min = {"hip": 0.002, "knee": 0.002}
+    practical_reason = ("2 mrad (7 arcmin): a smaller torque-dependent position shift is the "
+                        "size of the leg's and the contact's elastic deflection under the same "
+                        "torque and of the filters' smoothing, which first-order backlash "
+                        "cannot be told from")
     options = {"torque_scale": 2.0, "window_s": 0.031}
     needs_history = True
 
     def regressor(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
-        d = _rnea_dq(s, model, (HIP, KNEE))
+        return self.regressor_at(s, model, np.arange(len(s)))
+
+    def regressor_at(self, s: Samples, model: DynamicsModel | None, index: np.ndarray
+                     ) -> np.ndarray:
+        """The regressor at ``index``; the time history gives the acceleration term."""
+        sub = s.subset(index)
+        d = _rnea_dq(sub, model, (HIP, KNEE))
         w = 0.5 * np.tanh(s.tau / self.opts["torque_scale"])
-        y = d * w[:, None, :]
+        y = d * w[index][:, None, :]
         if s.t is not None and len(s) > 10 and model is not None:
             from scipy.signal import savgol_filter
 
             dt = float(np.median(np.diff(s.t)))
             win = max(5, int(round(self.opts["window_s"] / dt)) | 1)
             if len(s) > win:
-                wdd = savgol_filter(w, win, 3, deriv=2, delta=dt, axis=0, mode="interp")
-                for i in range(len(s)):
-                    M = model.mass_matrix(s.q[i])
+                wdd = savgol_filter(w, win, 3, deriv=2, delta=dt, axis=0, mode="interp")[index]
+                for i in range(len(sub)):
+                    M = model.mass_matrix(sub.q[i])
                     y[i, :, 0] += M[:, HIP] * wdd[i, 0]
                     y[i, :, 1] += M[:, KNEE] * wdd[i, 1]
         return y
@@ -445,6 +562,8 @@ class TorqueSaturation(Effect):
     kind = "actuation"
     params = _per_joint("N m", math.inf, 0.0)
     linear = False
+    practical_reason = ("a limit only counts inside the measured torque range: the search "
+                        "tries limits below the largest measured torque")
 
     def force(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
         q = np.zeros_like(s.q)
@@ -511,8 +630,9 @@ def validate_effects(effects: dict[str, Any], path: str) -> None:
                 if type(v) is not type(default):
                     raise ModelFileError(path, f"{key}.{k}",
                                          f"expected {type(default).__name__}, got {v!r}")
-                if k == "variant" and v not in ("smooth", "stiction"):
-                    raise ModelFileError(path, f"{key}.{k}", "must be 'smooth' or 'stiction'")
+                if k == "variant" and v not in cls.variants:
+                    raise ModelFileError(path, f"{key}.{k}",
+                                         f"must be one of {', '.join(map(repr, cls.variants))}")
             else:
                 raise ModelFileError(
                     path, f"{key}.{k}",
