@@ -112,6 +112,10 @@ def test_native_effects_are_in_the_mjcf(ghent):
     assert sum(m.body_mass) == pytest.approx(HopperModel(robot).total_mass_kg)
     with pytest.raises(ModelFileError, match="stiction"):
         to_mjcf(robot.with_effects({"joint_coulomb": {"hip": 1.0, "variant": "stiction"}}))
+    # the constraint-type variant is what frictionloss is
+    c = mujoco.MjModel.from_xml_string(to_mjcf(robot.with_effects(
+        {"joint_coulomb": {"hip": 1.5, "knee": 2.5, "variant": "constraint"}})))
+    assert c.dof_frictionloss[dof["hip"]] == 1.5 and c.dof_frictionloss[dof["knee"]] == 2.5
 
 
 def test_frictionloss_holds_the_hanging_leg_below_its_level(ghent):

@@ -20,7 +20,8 @@ semantics (the others are the driver's, see :mod:`hopper_rt.drivers.mujoco`):
 ``joint_coulomb``            hinge ``frictionloss`` [N m]: MuJoCo's constraint-type dry
                              friction (it holds the joint at rest up to that torque, with a
                              soft-constraint creep, see :data:`FRICTION_SOLIMP`; no tanh
-                             smoothing, no Stribeck peak: a ``stiction`` variant is refused)
+                             smoothing, no Stribeck peak: a ``stiction`` variant is refused;
+                             ``smooth`` and ``constraint`` both become frictionloss)
 ``rail_viscous``             slide ``damping`` [N s/m]
 ``rail_coulomb``             slide ``frictionloss`` [N]
 ``armature``                 hinge ``armature`` [kg m^2] (reflected rotor inertia)
@@ -138,7 +139,7 @@ def to_mjcf(robot: RobotConfig, *, clamped: bool = False, contact: MujocoContact
             joint[j]["damping"] = effects["joint_viscous"].values[j]
     if "joint_coulomb" in effects:
         e = effects["joint_coulomb"]
-        if e.opts["variant"] != "smooth":
+        if e.opts["variant"] == "stiction":
             raise ModelFileError(f"<robot {robot.name}>", "effects.joint_coulomb.variant",
                                  "MuJoCo's frictionloss has no Stribeck peak: 'stiction' cannot "
                                  "be expressed")
