@@ -123,6 +123,12 @@ class Segment:
         dt = float(np.median(np.diff(self.samples.t)))
         return _sg(x, dt, self.filter_window, 2)
 
+    def smoothed(self, x: np.ndarray) -> np.ndarray:
+        """``x`` (N, ...) through the same smoother as the torques: how a force that changes
+        within the filter window appears in the analysed equations."""
+        dt = float(np.median(np.diff(self.samples.t)))
+        return _sg(x, dt, self.filter_window, 0)
+
 
 def _sg(x: np.ndarray, dt: float, window: int, deriv: int) -> np.ndarray:
     return savgol_filter(x, window, 3, deriv=deriv, delta=dt, axis=0, mode="interp")

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from hopper_rt.calib.data import Segment
@@ -34,7 +35,12 @@ from hopper_rt.calib.data import Segment
 from hopper_rt.core.effects import Effect, Samples, make_effect, make_effects
 from hopper_rt.core.model import HopperModel
 
-__all__ = ["Equations", "build_equations", "EQUATIONS", "soft_threshold"]
+__all__ = ["Equations", "build_equations", "EQUATIONS", "soft_threshold", "FILTERED_EFFECTS"]
+
+FILTERED_EFFECTS = ("joint_coulomb", "rail_coulomb")
+"""Effects whose force jumps within the filter window (Coulomb friction flips at a reversal):
+the analysed equation sees such a force through the same smoother as the torques, so their
+regressors (and stick bounds) are smoothed alike, over each log's whole time history."""
 
 EQUATIONS = ("hip", "knee", "rail", "stance_power")
 
@@ -118,7 +124,9 @@ class Equations:
         height reconstructed from it moves (and so its acceleration), and in stance the null
         vector turns, letting a part of the contact force into the row (:meth:`sensing_terms`).
         """
-        if effect.needs_history:
+        if effect.name in FILTERED_EFFECTS:
+            out = self._per_segment(lambda seg: seg.smoothed(effect.regressor(seg.samples)))
+        elif effect.needs_history:
             out = np.zeros((len(self.r), len(effect.params)))
             for si, s in enumerate(self.segment_samples):
                 rows = self.segment == si
@@ -172,20 +180,39 @@ class Equations:
         uniq, inverse, sub = self._subset()
         return np.einsum("mi,mi->m", self.proj, effect.offset(sub, model)[inverse])
 
+    def _per_segment(self, gen: Any) -> np.ndarray:
+        """Rows of a generalized regressor ``gen(segment) -> (N, 3, p)`` computed over each
+        segment's whole history, projected (m, p)."""
+        out: np.ndarray | None = None
+        for si, seg in enumerate(self.segments):
+            rows = self.segment == si
+            if not rows.any():
+                continue
+            y = gen(seg)[self.sample[rows] - self.segment_offsets[si]]
+            if out is None:
+                out = np.zeros((len(self.r), y.shape[2]))
+            out[rows] = np.einsum("mi,mip->mp", self.proj[rows], y)
+        return out if out is not None else np.zeros((len(self.r), 0))
+
     def sliding_regressor(self, effect: Effect) -> np.ndarray:
-        """Projected inverse-dynamics regressor of a constraint-type friction (m, p)."""
-        uniq, inverse, sub = self._subset()
-        return np.einsum("mi,mip->mp", self.proj, effect.sliding_regressor(sub)[inverse])
+        """Projected inverse-dynamics regressor of a constraint-type friction (m, p), smoothed
+        like the torques (:data:`FILTERED_EFFECTS`)."""
+        return self._per_segment(lambda seg: seg.smoothed(effect.sliding_regressor(seg.samples)))
 
     def stick_weights(self, effect: Effect) -> np.ndarray:
         """(m, p): how much of a unit friction force of each parameter a row's coordinates at
-        rest can hold (``|proj|`` on the coordinates at rest, 0 while sliding)."""
-        uniq, inverse, sub = self._subset()
-        mask = effect.stick_mask(sub)[inverse]
-        w = np.zeros((len(self.r), len(effect.params)))
-        for k, row in enumerate(effect.coordinates):
-            w[:, k] = np.where(mask[:, row], np.abs(self.proj[:, row]), 0.0)
-        return w
+        rest can hold: ``|proj|`` times the smoothed share of the filter window the coordinate
+        spends at rest (0 while it slides throughout)."""
+        def gen(seg: Segment) -> np.ndarray:
+            mask = effect.stick_mask(seg.samples).astype(float)
+            share = np.clip(seg.smoothed(mask), 0.0, 1.0)
+            y = np.zeros(mask.shape + (len(effect.params),))
+            for k, row in enumerate(effect.coordinates):
+                y[:, row, k] = share[:, row]
+            return y
+
+        w = self._per_segment(lambda seg: gen(seg))
+        return np.abs(w)
 
     def rms(self, r: np.ndarray | None = None) -> dict[str, float]:
         """RMS of the residual per equation name."""
@@ -269,8 +296,11 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
         bound = np.zeros((n, 3))
         for e in others:  # whole segment: delay needs the time history
             if getattr(e, "constraint", False):
-                q_model += np.einsum("nip,p->ni", e.sliding_regressor(s), e.theta)
-                bound += e.stick_bound(s)
+                q_model += seg.smoothed(np.einsum("nip,p->ni", e.sliding_regressor(s),
+                                                  e.theta))
+                bound += np.clip(seg.smoothed(e.stick_bound(s)), 0.0, None)
+            elif e.name in FILTERED_EFFECTS:
+                q_model += seg.smoothed(e.force(s, model))
             else:
                 q_model += e.force(s, model)
         t0, t1 = s.t[0], s.t[-1]

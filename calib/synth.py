@@ -1,9 +1,11 @@
-"""Data sets with hidden effects, from the simulator, to rehearse compare -> diagnose -> fix.
+"""Data sets with hidden effects, to rehearse compare -> diagnose -> fix.
 
 ``hopper synth --effect joint_coulomb:hip=3,knee=7 --experiment hanging --seconds 40 --seed 1
 -o data.csv`` simulates the robot file's model *plus* the given effects (the "truth"), with
 realistic sensor noise (14-bit motor encoders behind the gear, drive velocity and current noise),
-and writes an interchange CSV. Experiments:
+and writes an interchange CSV. ``--engine mujoco`` runs the same experiment on another engine
+(MuJoCo, through its driver: its own integrator, contact and friction loss; 17-bit encoders).
+Experiments:
 
 - ``hanging``: base clamped at 1.2 m, both joints track a multi-sine (thesis 6.1.3 set-up);
 - ``squat``: foot on the ground, the hip height follows a multi-sine through the leg impedance
@@ -20,16 +22,20 @@ from typing import Any
 
 import numpy as np
 
+from hopper_rt.drivers import Driver, open_driver
+
 from hopper_rt.control.controller import Controller, Phase
 from hopper_rt.control.estimator import BallisticEstimator
 from hopper_rt.core.effects import EFFECTS, validate_effects
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.robot import RobotConfig
-from hopper_rt.core.sim import SensorNoise, SimOptions, Simulator
+from hopper_rt.core.sensors import SensorNoise
+from hopper_rt.core.sim import SimOptions
+from hopper_rt.core.types import Command, Measurement
 from hopper_rt.logs.store import write_interchange_csv
 from hopper_rt.studies.scenario import run_jumping
 
-__all__ = ["parse_effect_spec", "truth_robot", "synthesize", "EXPERIMENTS"]
+__all__ = ["parse_effect_spec", "truth_robot", "synthesize", "EXPERIMENTS", "ENGINES"]
 
 EXPERIMENTS = ("hanging", "squat", "jumping")
 
@@ -71,15 +77,51 @@ def _multisine(t: float, parts: list[tuple[float, float, float]]) -> float:
     return sum(a * math.sin(2 * math.pi * f * t + p) for a, f, p in parts)
 
 
+ENGINES = ("sim", "mujoco")
+"""``sim``: our simulator (RK4, hybrid contact, smooth friction); ``mujoco``: MuJoCo through
+:class:`hopper_rt.drivers.mujoco.MujocoDriver` (its own integrator, soft contact, constraint-type
+friction loss, 17-bit encoders, 0.01 rad/s and 0.3 N m noise, contact switches)."""
+
+HANGING_HEIGHT_M = 1.2
+"""Hip-axis height of the clamped base in the hanging experiment [m]."""
+
+
+def _open_plant(engine: str, truth: RobotConfig, hanging: bool, start_q: np.ndarray,
+                noise: SensorNoise | None, seed: int) -> Driver:
+    """The experiment's plant as a driver, opened at ``start_q``."""
+    if engine == "sim":
+        noise = noise if noise is not None else SensorNoise.realistic(truth.actuator.gear_ratio)
+        opts = SimOptions(actuator_limits="torque", noise=noise, seed=seed, clamped=hanging)
+        return open_driver("sim", robot=truth, options=opts, start_q=start_q).open()
+    if engine == "mujoco":
+        kwargs: dict[str, Any] = {"robot": truth, "clamped": hanging, "start_q": start_q,
+                                  "seed": seed}
+        if hanging:
+            kwargs["clamp_height_m"] = float(start_q[0])
+        if noise is not None:
+            kwargs["noise"] = noise
+        return open_driver("mujoco", **kwargs).open()
+    raise ValueError(f"unknown engine '{engine}'; choose from {list(ENGINES)}")
+
+
 def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: float, seed: int,
                hidden: dict[str, dict[str, float]], *, noise: SensorNoise | None = None,
-               with_rail: bool = False, progress: Any = None) -> dict[str, np.ndarray]:
-    """Simulate ``experiment`` on the truth model; returns interchange-CSV columns."""
+               with_rail: bool = False, progress: Any = None, engine: str = "sim"
+               ) -> dict[str, np.ndarray]:
+    """Run ``experiment`` on the truth model in ``engine``; returns interchange-CSV columns.
+
+    The rows follow the interchange CSV's logging convention: row k holds the measurement read
+    at ``t_k`` (its torque is the one held over the period that ended at ``t_k``) and the
+    command written right after it, which acts over ``[t_k, t_k+1)``.
+    """
     truth = truth_robot(robot, hidden)
-    noise = noise if noise is not None else SensorNoise.realistic(robot.actuator.gear_ratio)
     rng = np.random.default_rng(seed + 1000)
     phase_shift = rng.uniform(0, 2 * math.pi, 6)
     if experiment == "jumping":
+        if engine != "sim":
+            raise ValueError("the jumping experiment runs on our simulator only; on MuJoCo use "
+                             "hopper run --driver mujoco")
+        noise = noise if noise is not None else SensorNoise.realistic(robot.actuator.gear_ratio)
         res = run_jumping(truth, controller, duration_s=seconds,
                           options=SimOptions(actuator_limits="torque", noise=noise, seed=seed),
                           progress=progress, stop_on_knee_contact=False)
@@ -94,29 +136,31 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
     if experiment not in EXPERIMENTS:
         raise ValueError(f"unknown experiment '{experiment}'; choose from {list(EXPERIMENTS)}")
     hanging = experiment == "hanging"
-    opts = SimOptions(actuator_limits="torque", noise=noise, seed=seed, clamped=hanging)
-    sim = Simulator(truth, opts)
-    n = int(round(seconds / opts.control_period_s))
+    period = 1e-3
+    n = int(round(seconds / period))
     out = {k: np.zeros(n) for k in ("t", "q_rail", "q_hip", "q_knee", "dq_hip", "dq_knee",
                                     "tau_hip", "tau_knee", "tau_cmd_hip", "tau_cmd_knee",
                                     "contact")}
-    meas = sim.measurement
+    cmd = Command()
     if hanging:
         hip_parts = [(0.45, 0.23, phase_shift[0]), (0.15, 0.71, phase_shift[1]),
                      (0.05, 1.9, phase_shift[2])]
         knee_parts = [(0.7, 0.31, phase_shift[3]), (0.2, 0.97, phase_shift[4]),
                       (0.06, 2.3, phase_shift[5])]
-        sim.reset(np.array([1.2, 0.55 + _multisine(0.0, hip_parts),
-                            -1.2 + _multisine(0.0, knee_parts)]))
+        q0 = np.array([HANGING_HEIGHT_M, 0.55 + _multisine(0.0, hip_parts),
+                       -1.2 + _multisine(0.0, knee_parts)])
         kp, kd = 400.0, 25.0
-        for i in range(n):
-            t = i * opts.control_period_s
-            qd = np.array([0.55 + _multisine(t, hip_parts), -1.2 + _multisine(t, knee_parts)])
-            tau = kp * (qd - meas.q) - kd * meas.dq
-            _record(out, i, sim, meas, tau)
-            sim.step(tau)
-            if progress is not None and i % 2000 == 0:
-                progress(i / n)
+        with _open_plant(engine, truth, True, q0, noise, seed) as drv:
+            for i in range(n):
+                t = i * period
+                meas = drv.read()
+                qd = np.array([0.55 + _multisine(t, hip_parts),
+                               -1.2 + _multisine(t, knee_parts)])
+                cmd.tau_nm[:] = kp * (qd - meas.q) - kd * meas.dq
+                _record(out, i, meas, cmd.tau_nm, HANGING_HEIGHT_M)
+                drv.write(cmd)
+                if progress is not None and i % 2000 == 0:
+                    progress(i / n)
     else:
         model = HopperModel(robot)
         cfg = dataclasses.replace(controller, stance_force_mode="contact")
@@ -125,33 +169,43 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
         parts = [(0.16, 0.21, phase_shift[0]), (0.05, 0.67, phase_shift[1]),
                  (0.02, 1.6, phase_shift[2])]
         ctl.stand(0.55 + _multisine(0.0, parts), k=3000.0, d=150.0)
-        sim.reset(sim.model.neutral(ctl.state.stand_angle_rad))
+        q0 = HopperModel(truth).neutral(ctl.state.stand_angle_rad)
         ctl.reset(Phase.STANDING)
-        est.reset(float(sim.q[0]), True)
-        for i in range(n):
-            t = i * opts.control_period_s
-            ctl.stand(0.55 + _multisine(t, parts), k=3000.0, d=150.0)
-            kin = ctl.kinematics(meas.q, meas.dq)
-            e = est.update(meas.t_s, meas.contact, kin)
-            tau = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e).copy()
-            _record(out, i, sim, meas, tau)
-            sim.step(tau)
-            if progress is not None and i % 2000 == 0:
-                progress(i / n)
+        with _open_plant(engine, truth, False, q0, noise, seed) as drv:
+            est.reset(float(q0[0]), True)
+            for i in range(n):
+                t = i * period
+                meas = drv.read()
+                ctl.stand(0.55 + _multisine(t, parts), k=3000.0, d=150.0)
+                kin = ctl.kinematics(meas.q, meas.dq)
+                e = est.update(meas.t_s, meas.contact, kin)
+                cmd.tau_nm[:] = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e)
+                _record(out, i, meas, cmd.tau_nm, _true_rail(drv))
+                drv.write(cmd)
+                if progress is not None and i % 2000 == 0:
+                    progress(i / n)
     if not (hanging or with_rail):
         del out["q_rail"]
     return out
 
 
-def _record(out: dict[str, np.ndarray], i: int, sim: Simulator, meas: Any,
-            tau_cmd: np.ndarray) -> None:
+def _true_rail(drv: Driver) -> float:
+    """The plant's true rail height (for ``--with-rail``; the rig has no rail encoder)."""
+    truth = getattr(drv, "truth", None)
+    if truth is not None:
+        return float(truth()[0][0])
+    return float(drv.sim.q[0])  # type: ignore[attr-defined]
+
+
+def _record(out: dict[str, np.ndarray], i: int, meas: Measurement, tau_cmd: np.ndarray,
+            rail_m: float) -> None:
     out["t"][i] = meas.t_s
-    out["q_rail"][i] = sim.q[0]
+    out["q_rail"][i] = rail_m
     out["q_hip"][i], out["q_knee"][i] = meas.q
     out["dq_hip"][i], out["dq_knee"][i] = meas.dq
     out["tau_hip"][i], out["tau_knee"][i] = meas.tau_nm
     out["tau_cmd_hip"][i], out["tau_cmd_knee"][i] = tau_cmd
-    out["contact"][i] = 1.0 if sim.in_contact else 0.0
+    out["contact"][i] = 1.0 if meas.contact else 0.0
 
 
 def write_synth(path: str | Path, cols: dict[str, np.ndarray]) -> Path:

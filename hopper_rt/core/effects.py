@@ -284,14 +284,18 @@ class JointCoulomb(_CoulombBase):
     times a Stribeck peak ``1 + (stiction_ratio - 1) exp(-(v/stribeck_velocity)^2)``, so the
     breakaway force is ``stiction_ratio`` times the sliding one. ``variant = "constraint"``: a
     physics engine's friction loss, ``-F_j sign(v_j)`` while the joint slides and anything in
-    ``[-F_j, F_j]`` while it is at rest (``|v_j| < stick_velocity``): the force that holds it.
+    ``[-F_j, F_j]`` while it is at rest or reversing (``|v_j| < stick_velocity``): the force that
+    holds it. Dry friction does not flip the instant the velocity does: it ramps over a
+    pre-sliding displacement (a physics engine's soft friction constraint ramps over its time
+    constant, MuJoCo's 20 ms by default); at the reversal accelerations of the test motions
+    (~10 rad/s^2) a 1 mrad pre-sliding displacement lasts until ~0.15 rad/s, the default.
     """
 
     name = "joint_coulomb"
     kind = "force"
     params = _per_joint("N m", 0.0, 0.0)
     options = {"variant": "smooth", "velocity_scale": 0.01, "stiction_ratio": 1.5,
-               "stribeck_velocity": 0.05, "stick_velocity": 0.02}
+               "stribeck_velocity": 0.05, "stick_velocity": 0.15}
     practical_min = {"hip": 0.3, "knee": 0.3}
     practical_reason = ("the drives' torque noise (0.3 N m) and about 1 % of a hanging-test "
                         "torque: less cannot be told from torque-sensor offset and ripple")
@@ -325,7 +329,7 @@ class RailCoulomb(_CoulombBase):
     name = "rail_coulomb"
     kind = "force"
     params = (Param("f", "N", 0.0, 0.0),)
-    options = {"variant": "smooth", "velocity_scale": 0.005, "stick_velocity": 0.005}
+    options = {"variant": "smooth", "velocity_scale": 0.005, "stick_velocity": 0.05}
     variants = ("smooth", "constraint")
     practical_min = {"f": 1.0}
     practical_reason = ("under 1 % of the 130 N weight: cable drag and carriage preload vary by "

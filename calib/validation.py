@@ -1,0 +1,159 @@
+"""Cases with hidden effects on another engine (MuJoCo), to tune and to validate the diagnosis.
+
+Each case is a hanging log (base clamped, 40 s) and a squat log (foot on the ground, no rail
+encoder, 40 s), both the thesis's experiment settings (:func:`calib.synth.synthesize`), run in
+MuJoCo with the hidden effects. Two separate sets:
+
+- :data:`TUNING`: what the thresholds of :func:`calib.diagnose.diagnose` were chosen on;
+- :data:`VALIDATION`: other seeds and other effect values, never used for tuning: the figures
+  reported in the README come from this set.
+
+:func:`check` compares a diagnosis with the truth: exactly the hidden effects found, their values
+within a tolerance, and the residual after the correction against the noise floor.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hopper_rt.calib.synth import synthesize, truth_robot, write_synth
+
+from hopper_rt.core.effects import EFFECTS
+from hopper_rt.core.robot import RobotConfig
+
+__all__ = ["Case", "TUNING", "VALIDATION", "generate", "check", "CI_CASES"]
+
+
+@dataclass(frozen=True)
+class Case:
+    """One data set: hidden effects and seeds.
+
+    Attributes:
+        name: short name.
+        hidden: effect -> parameters added to the robot file's model (the truth).
+        seed: seed of the hanging log; the squat log uses ``seed + 500``.
+        seconds: length of each log [s].
+    """
+
+    name: str
+    hidden: dict[str, dict[str, float]] = field(default_factory=dict)
+    seed: int = 1
+    seconds: float = 40.0
+
+
+TUNING: tuple[Case, ...] = (
+    Case("clean-a", {}, 11),
+    Case("clean-b", {}, 12),
+    Case("coulomb", {"joint_coulomb": {"hip": 3.0, "knee": 5.0}}, 13),
+    Case("small-coulomb", {"joint_coulomb": {"hip": 0.8, "knee": 0.8}}, 14),
+    Case("payload", {"payload": {"mass": 4.0}}, 15),
+    Case("rail-coulomb", {"rail_coulomb": {"f": 8.0}}, 16),
+    Case("rail-viscous", {"rail_viscous": {"b": 20.0}}, 17),
+    Case("spring", {"joint_spring": {"hip": 15.0, "knee": 10.0, "rest_hip": 0.3,
+                                     "rest_knee": -1.0}}, 18),
+    Case("delay", {"delay": {"seconds": 0.006}}, 19),
+    Case("armature", {"armature": {"hip": 0.2, "knee": 0.15}}, 20),
+    Case("torque-scale", {"torque_scale": {"hip": 1.1, "knee": 0.9}}, 21),
+    Case("encoder-offset", {"encoder_offset": {"hip": 0.05}}, 22),
+    Case("coulomb+payload", {"joint_coulomb": {"hip": 5.0, "knee": 5.0},
+                             "payload": {"mass": 4.0}}, 23),
+    Case("coulomb+armature+spring", {"joint_coulomb": {"hip": 3.0, "knee": 4.0},
+                                     "armature": {"hip": 0.15, "knee": 0.1},
+                                     "joint_spring": {"knee": 10.0, "rest_knee": -1.0}}, 24),
+    Case("scale+rail-viscous", {"torque_scale": {"hip": 1.08, "knee": 1.08},
+                                "rail_viscous": {"b": 15.0}}, 25),
+    Case("offset+coulomb", {"encoder_offset": {"hip": 0.04}, "joint_coulomb":
+                            {"hip": 2.0, "knee": 3.0}}, 26),
+)
+"""The tuning set (seeds 11-26)."""
+
+VALIDATION: tuple[Case, ...] = (
+    Case("clean-a", {}, 101),
+    Case("clean-b", {}, 102),
+    Case("coulomb", {"joint_coulomb": {"hip": 4.0, "knee": 2.5}}, 103),
+    Case("small-coulomb", {"joint_coulomb": {"hip": 0.6, "knee": 1.0}}, 104),
+    Case("payload", {"payload": {"mass": 2.5}}, 105),
+    Case("rail-coulomb", {"rail_coulomb": {"f": 12.0}}, 106),
+    Case("rail-viscous", {"rail_viscous": {"b": 12.0}}, 107),
+    Case("spring", {"joint_spring": {"hip": 0.0, "knee": 8.0, "rest_knee": -0.9}}, 108),
+    Case("delay", {"delay": {"seconds": 0.004}}, 109),
+    Case("armature", {"armature": {"hip": 0.1, "knee": 0.25}}, 110),
+    Case("torque-scale", {"torque_scale": {"hip": 0.92, "knee": 1.06}}, 111),
+    Case("encoder-offset", {"encoder_offset": {"knee": -0.04}}, 112),
+    Case("coulomb+payload", {"joint_coulomb": {"hip": 3.0, "knee": 4.0},
+                             "payload": {"mass": 3.0}}, 113),
+    Case("coulomb+armature+spring", {"joint_coulomb": {"hip": 2.0, "knee": 3.0},
+                                     "armature": {"hip": 0.12, "knee": 0.12},
+                                     "joint_spring": {"knee": 6.0, "rest_knee": -1.1}}, 114),
+    Case("scale+rail-viscous", {"torque_scale": {"hip": 0.94, "knee": 0.94},
+                                "rail_viscous": {"b": 10.0}}, 115),
+    Case("offset+delay", {"encoder_offset": {"hip": 0.03}, "delay": {"seconds": 0.005}}, 116),
+)
+"""The validation set (seeds 101-116, other values): the README's figures."""
+
+CI_CASES = ("clean-a", "coulomb+payload")
+"""The representative validation cases that run in CI (all of them run under ``-m slow``)."""
+
+
+def generate(case: Case, robot: RobotConfig, controller: Any, folder: str | Path,
+             engine: str = "mujoco") -> list[Path]:
+    """Write the case's hanging and squat logs into ``folder``; returns their paths."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for exp, seed in (("hanging", case.seed), ("squat", case.seed + 500)):
+        cols = synthesize(robot, controller, exp, case.seconds, seed, case.hidden,
+                          engine=engine)
+        paths.append(write_synth(folder / f"{case.name}_{exp}.csv", cols))
+    return paths
+
+
+def _truth_values(robot: RobotConfig, case: Case) -> dict[str, dict[str, float]]:
+    """The hidden effects' true totals (the robot file's value plus the hidden one)."""
+    eff = truth_robot(robot, case.hidden).effects
+    return {name: {k: float(v) for k, v in eff[name].items() if isinstance(v, (int, float))}
+            for name in case.hidden}
+
+
+def check(case: Case, robot: RobotConfig, diagnosis: Any, *, rel_tol: float = 0.25,
+          floor_factor: float = 1.5) -> dict[str, Any]:
+    """Compare a diagnosis with the case's truth.
+
+    Returns:
+        ``found`` (effects reported missing), ``exact`` (exactly the hidden ones), ``values``
+        (per hidden parameter: true total, found total, error relative to the hidden change,
+        e.g. 0.2 kg m^2 of armature on top of the nominal 0.43), ``values_ok`` (all within
+        ``rel_tol``; a rest angle within 0.1 rad), ``after_vs_floor`` (per equation) and
+        ``at_floor`` (all within ``floor_factor``).
+    """
+    found = sorted({c.effect for c in diagnosis.missing})
+    hidden = sorted(case.hidden)
+    truth = _truth_values(robot, case)
+    got = {c.effect: c.params for c in diagnosis.missing}
+    values: dict[str, Any] = {}
+    ok = True
+    for name, params in truth.items():
+        for k, v in params.items():
+            if k not in case.hidden[name]:
+                continue  # only the parameters the case sets
+            f = got.get(name, {}).get(k, math.nan)
+            if k.startswith("rest_"):
+                if case.hidden[name].get(k.removeprefix("rest_"), 0.0) == 0.0:
+                    continue  # no spring on that joint: its rest angle means nothing
+                err = abs(f - v)
+                good = err <= 0.1
+            else:
+                nominal = next(p.nominal for p in EFFECTS[name].params if p.name == k)
+                ref = abs(case.hidden[name][k] - nominal)  # relative to the hidden change
+                err = abs(f - v) / ref if ref > 0 else abs(f - v)
+                good = err <= rel_tol
+            values[f"{name}.{k}"] = {"true": v, "found": f, "error": err}
+            ok = ok and bool(good)
+    ratio = {k: diagnosis.residual_after[k] / diagnosis.floor[k] for k in diagnosis.floor}
+    return {"case": case.name, "hidden": hidden, "found": found, "exact": found == hidden,
+            "values": values, "values_ok": ok, "after_vs_floor": ratio,
+            "at_floor": all(r <= floor_factor for r in ratio.values()),
+            "verdict": diagnosis.verdict}
