@@ -12,6 +12,10 @@ across every log; a difference between two sets of effects is judged block by bl
 t statistic over the blocks, each much longer than the residual's correlation time), in units
 of the rows' noise floor.
 
+**Contact nuisance**: in stance rows the foot's rolling radius (:mod:`calib.residual`) is fitted
+with every set, the empty one included: it is geometry of the contact, not an effect of the
+model file, and it is reported apart (``contact``).
+
 **Selection**: all sets of up to three terms are fitted (jointly, on every fold; from
 precomputed per-block Gram matrices, so a set costs a few small solves). A set is *admissible*
 when every term in it
@@ -171,6 +175,9 @@ class Diagnosis:
     statistics: dict[str, Any] = field(default_factory=dict)
     method: str = ""
     where: list[dict[str, Any]] = field(default_factory=list)
+    contact: dict[str, Any] = field(default_factory=dict)
+    """Nuisance parameters of the contact model fitted with every set (the foot's rolling
+    radius ``rolling_radius_m``)."""
 
 
 @dataclass
@@ -215,6 +222,10 @@ class _Search:
         scale = max(1.0, float(np.linalg.norm(r)))
         cols: list[np.ndarray] = []
         self.terms: list[_Term] = []
+        # nuisance of the contact model, fitted with every set: the foot's rolling radius
+        if np.linalg.norm(eq.rolling) > 1e-9 * scale:
+            cols.append(eq.rolling)
+        self.nuis = np.arange(len(cols), dtype=int)
         for name in names:
             cls = EFFECTS[name]
             existing = self.base.get(name)
@@ -333,7 +344,7 @@ class _Search:
         if key in self._fits:
             return self._fits[key]
         ts = [self.terms[i] for i in key]
-        cols = np.concatenate([t.cols for t in ts]) if ts else np.zeros(0, dtype=int)
+        cols = np.concatenate([self.nuis] + [t.cols for t in ts])
         has_delay = any(t.delay for t in ts)
         mode = frozenset(t.effect for t in ts if t.constraint)
         g = self._gram(mode)
@@ -381,7 +392,7 @@ class _Search:
                         rows: np.ndarray) -> np.ndarray:
         r = self.eq.r[rows] - self.F[rows, gi] - self.X[np.ix_(rows, cols)] @ th
         bound = np.zeros(len(rows))
-        k = 0
+        k = len(self.nuis)
         for t in ts:
             n = len(t.cols)
             if t.constraint and t.stick is not None:
@@ -394,7 +405,7 @@ class _Search:
         """The residual after the set's all-data fit (m,)."""
         if f.residual is None:
             ts = [self.terms[i] for i in f.terms]
-            cols = np.concatenate([t.cols for t in ts]) if ts else np.zeros(0, dtype=int)
+            cols = np.concatenate([self.nuis] + [t.cols for t in ts])
             r = self.eq.r - self.F[:, f.delay_index] - self.X[:, cols] @ f.theta
             mode = frozenset(t.effect for t in ts if t.constraint)
             if mode:
@@ -407,7 +418,7 @@ class _Search:
     def params(self, f: _Fit) -> dict[int, dict[str, float]]:
         """Total parameter values per term of the set."""
         out: dict[int, dict[str, float]] = {}
-        k = 0
+        k = len(self.nuis)
         for i in f.terms:
             t = self.terms[i]
             if t.delay:
@@ -418,6 +429,12 @@ class _Search:
             k += n
             out[i] = self._totals(t, dict(zip(t.pnames, delta, strict=True)))
         return out
+
+    def rolling_radius(self, f: _Fit) -> float | None:
+        """The foot's rolling radius the set's fit finds [m] (None without stance rows)."""
+        if not len(self.nuis):
+            return None
+        return float(f.theta[0] / self.col_scale[0])
 
     def _totals(self, t: _Term, delta: dict[str, float]) -> dict[str, float]:
         cls = EFFECTS[t.effect]
@@ -629,6 +646,8 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
              "sets_searched": len(S._fits), "min_z": zmin, "min_floor_fraction": kappa,
              "floor_tolerance": floor_tolerance}
     where = _where(eq, r_final, floor)
+    radius = S.rolling_radius(fb)
+    contact = {} if radius is None else {"rolling_radius_m": radius}
     verdict, text = _verdict(missing, before, after, floor, floor_tolerance, where)
     method = METHOD.format(folds=n_folds, frac=f"1/{n_folds}", bpf=blocks_per_fold,
                            block_s=blocks.block_seconds, n_blocks=blocks.n_blocks, min_z=zmin,
@@ -637,7 +656,7 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
                      missing=missing, indistinguishable=indist, steps=steps,
                      corrected_effects=corrected, final_residual=r_final, verdict=verdict,
                      verdict_text=text, floor=floor, statistics=stats, method=method,
-                     where=where)
+                     where=where, contact=contact)
 
 
 def _table(t: _Term, params: dict[str, float]) -> dict[str, Any]:

@@ -15,6 +15,13 @@ Constraint-type Coulomb friction in the model (``variant = "constraint"``) enter
 ``-F sign(v)`` on a sliding coordinate; on a coordinate at rest its force is anything up to
 ``F``, so the row's residual is shrunk towards zero by that bound (the force that holds it).
 
+A real foot is round and rolls: with a radius ``r`` the foot's centre moves by ``-r`` times the
+lower leg's absolute rotation, so the pinned-foot null vector lets ``r lambda_x (n_hip +
+n_knee)`` of the horizontal ground force into a stance row (the rail carries horizontal forces,
+so ``lambda_x`` is tens of N). Each stance row keeps that term per unit radius (``rolling``,
+with ``lambda`` solved from the row's residual, ``J^T lambda = rho``) for the diagnosis to fit
+the radius as a nuisance parameter of the contact.
+
 Every row also carries its **noise floor**: the variance that the log's sensor noise (estimated
 from the log itself, :class:`calib.data.SensorNoiseEstimate`) leaves in that row after the
 analysis filters, ``g_tau^2 sum_j p_j^2 s_tau,j^2 + g_a^2 sum_j (p^T M T_j)^2 s_q,j^2 +
@@ -77,6 +84,8 @@ class Equations:
         rho: (m, 3) the generalized residual of the row's sample, before projection.
         dproj: (m, 3, 3) d proj / d q (stance rows: the null vector moves with the angles).
         mass_rail: (m, 3) the rail column of the mass matrix at the row's sample.
+        rolling: (m,) stance rows: what a foot rolling on a unit radius adds to the row (see
+            :func:`build_equations`); 0 elsewhere [N m per m].
         segments: the prepared segments.
         segment_samples: each segment's samples (whole time history).
         segment_offsets: first concatenated sample of each segment.
@@ -98,6 +107,7 @@ class Equations:
     rho: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     dproj: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
     mass_rail: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    rolling: np.ndarray = field(default_factory=lambda: np.zeros(0))
     segments: list[Segment] = field(default_factory=list)
     segment_samples: list[Samples] = field(default_factory=list)
     segment_offsets: list[int] = field(default_factory=list)
@@ -282,7 +292,7 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
               else None)
     rows_r, rows_name, rows_phase, rows_block, rows_sample, rows_proj = [], [], [], [], [], []
     rows_scale, rows_t, rows_seg, rows_vel = [], [], [], []
-    rows_rho, rows_dproj, rows_mass, rows_bound = [], [], [], []
+    rows_rho, rows_dproj, rows_mass, rows_bound, rows_rolling = [], [], [], [], []
     qs, vs, as_, taus, ts = [], [], [], [], []
     offset = 0
     block_base = 0
@@ -346,6 +356,7 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
                 rows_dproj.append(dproj)
                 rows_mass.append(M)
                 rows_bound.append(bound[i])
+                rows_rolling.append(0.0)
 
             if ph in ("hanging", "flight"):
                 # hanging: the rail row carries the clamp force; flight: no contact force
@@ -364,6 +375,8 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
                 tau3 = np.array([0.0, s.tau[i, 0], s.tau[i, 1]])
                 add(float(nvec @ rho), "stance_power", nvec, abs(float(nvec @ tau3)),
                     float(np.linalg.norm(s.v[i])), _null_vector_dq(model, s.q[i], nvec))
+                lam = np.linalg.solve(J @ J.T, J @ rho)  # the contact force: J^T lam = rho
+                rows_rolling[-1] = float(lam[0] * (nvec[1] + nvec[2]))
         qs.append(s.q)
         vs.append(s.v)
         as_.append(s.a)
@@ -389,7 +402,7 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
                                                viscous),
                      rho=np.array(rows_rho).reshape(-1, 3),
                      dproj=np.array(rows_dproj).reshape(-1, 3, 3),
-                     mass_rail=mass[:, :, 0],
+                     mass_rail=mass[:, :, 0], rolling=np.array(rows_rolling),
                      segments=list(segments),
                      segment_samples=[sg.samples for sg in segments],
                      segment_offsets=[int(o) for o in offsets])
