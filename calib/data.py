@@ -186,9 +186,10 @@ def prepare(log: LogData, model: HopperModel, *, window_s: float = 0.031,
             rail_from_joints = np.zeros((n, 2))
             for i in np.flatnonzero(contact):
                 q3[1:] = q[i, 1:]
-                rail[i] = model.hip_height_from_foot(q3)
+                foot, J = model.foot_in_hip_and_jacobian(q3)
+                rail[i] = -foot[1]  # the hip height above the foot (thesis eq. 3.2)
                 # the foot is pinned: d(hip height)/dq = -(d foot_y / dq) for the joints
-                rail_from_joints[i] = -model.jacobian_foot_world(q3)[1, 1:]
+                rail_from_joints[i] = -J[1, 1:]
             q[:, 0] = rail
             has_rail = bool(contact.all())
     qf = q.copy()

@@ -349,28 +349,33 @@ class _Search:
         mode = frozenset(t.effect for t in ts if t.constraint)
         g = self._gram(mode)
         fs = g["folds"]
-        grid = range(self.F.shape[1]) if has_delay else [self.delay_zero]
+        grid = np.arange(self.F.shape[1]) if has_delay else np.array([self.delay_zero])
         cell_sse = np.zeros(self.n_cells)
         nf = self.blocks.n_folds
         fold_sse = np.zeros(nf)
+        ridge = 1e-10 * max(1.0, float(len(self.eq.r)))
 
-        def solve(XX: np.ndarray, Xr: np.ndarray, rr: float, XF: np.ndarray, rF: np.ndarray,
-                  FF: np.ndarray) -> tuple[np.ndarray, int]:
-            best = (math.inf, np.zeros(len(cols)), self.delay_zero)
-            A = XX[np.ix_(cols, cols)]
-            for gi in grid:
-                b = Xr[cols] - XF[cols, gi]
-                s = rr - 2 * rF[gi] + FF[gi]
-                th = np.linalg.lstsq(A, b, rcond=1e-12)[0] if len(cols) else np.zeros(0)
-                sse = s - float(th @ b)
-                if sse < best[0]:
-                    best = (sse, th, gi)
-            return best[1], best[2]
+        def solve(XX: np.ndarray, Xr: np.ndarray, rr: np.ndarray, XF: np.ndarray,
+                  rF: np.ndarray, FF: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """Least squares of a batch of training sums (leading axis), every delay of the
+            grid at once; returns the best delay's parameters and grid index per batch."""
+            nb = XX.shape[0]
+            A = XX[:, cols][:, :, cols] + ridge * np.eye(len(cols))
+            B = Xr[:, cols][:, :, None] - XF[:, cols][:, :, grid]  # (nb, p, g)
+            sse = rr[:, None] - 2 * rF[:, grid] + FF[:, grid]
+            if len(cols):
+                th = np.linalg.solve(A, B)
+                sse = sse - np.einsum("bpg,bpg->bg", th, B)
+            else:
+                th = np.zeros((nb, 0, len(grid)))
+            best = np.argmin(sse, axis=1)
+            return th[np.arange(nb), :, best], grid[best]
 
         stuck = g["stuck"]
+        tr = [fs[nm][1][None] - fs[nm][0] for nm in ("XX", "Xr", "rr", "XF", "rF", "FF")]
+        ths, gis = solve(*tr)
         for k in range(nf):
-            tr = [fs[nm][1] - fs[nm][0][k] for nm in ("XX", "Xr", "rr", "XF", "rF", "FF")]
-            th, gi = solve(*tr)
+            th, gi = ths[k], int(gis[k])
             cells = np.flatnonzero(self.cell_fold == k)
             A = g["XX"][cells][:, cols][:, :, cols]
             b = g["Xr"][cells][:, cols] - g["XF"][cells][:, cols, gi]
@@ -382,9 +387,10 @@ class _Search:
                 res = self._stuck_residual(ts, cols, th, gi, rows)
                 np.add.at(cell_sse, self.cell[rows], res ** 2)
             fold_sse[k] = cell_sse[cells].sum()
-        tot = [fs[nm][1] for nm in ("XX", "Xr", "rr", "XF", "rF", "FF")]
-        theta, gi = solve(*tot)
-        f = _Fit(terms=key, cell_sse=cell_sse, fold_sse=fold_sse, theta=theta, delay_index=gi)
+        tot = [fs[nm][1][None] for nm in ("XX", "Xr", "rr", "XF", "rF", "FF")]
+        theta, gi_all = solve(*tot)
+        f = _Fit(terms=key, cell_sse=cell_sse, fold_sse=fold_sse, theta=theta[0],
+                 delay_index=int(gi_all[0]))
         self._fits[key] = f
         return f
 

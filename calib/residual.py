@@ -55,7 +55,7 @@ CLUTCH_MARGIN = 0.55
 """Samples with a joint torque above this fraction of the clutch threshold are skipped: the
 clutch budget depends on the rotor acceleration and the slip is not observed."""
 
-_FD_STEP_RAD = 1e-6
+_FD_STEP_RAD = 1e-7
 
 
 def soft_threshold(r: np.ndarray, bound: np.ndarray) -> np.ndarray:
@@ -245,17 +245,15 @@ def _null_vector(J: np.ndarray) -> np.ndarray:
 
 
 def _null_vector_dq(model: HopperModel, q: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """d n / d q (3x3, columns per coordinate; the Jacobian does not depend on q_rail)."""
+    """d n / d q (3x3, columns per coordinate; forward differences in the joint angles, the
+    Jacobian does not depend on q_rail)."""
     d = np.zeros((3, 3))
     for j in (1, 2):
-        qp, qm = q.copy(), q.copy()
+        qp = q.copy()
         qp[j] += _FD_STEP_RAD
-        qm[j] -= _FD_STEP_RAD
         n_p = _null_vector(model.jacobian_foot_world(qp))
-        n_m = _null_vector(model.jacobian_foot_world(qm))
         n_p = n_p if n_p @ n >= 0 else -n_p
-        n_m = n_m if n_m @ n >= 0 else -n_m
-        d[:, j] = (n_p - n_m) / (2 * _FD_STEP_RAD)
+        d[:, j] = (n_p - n) / _FD_STEP_RAD
     return d
 
 
@@ -375,8 +373,11 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
                 tau3 = np.array([0.0, s.tau[i, 0], s.tau[i, 1]])
                 add(float(nvec @ rho), "stance_power", nvec, abs(float(nvec @ tau3)),
                     float(np.linalg.norm(s.v[i])), _null_vector_dq(model, s.q[i], nvec))
-                lam = np.linalg.solve(J @ J.T, J @ rho)  # the contact force: J^T lam = rho
-                rows_rolling[-1] = float(lam[0] * (nvec[1] + nvec[2]))
+                # the contact force, J^T lam = rho (least squares: J J^T lam = J rho, 2x2)
+                (a, b), (c, e) = (J @ J.T).tolist()
+                f0, f1 = (J @ rho).tolist()
+                lam_x = (e * f0 - b * f1) / (a * e - b * c)
+                rows_rolling[-1] = lam_x * float(nvec[1] + nvec[2])
         qs.append(s.q)
         vs.append(s.v)
         as_.append(s.a)

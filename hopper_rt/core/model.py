@@ -174,6 +174,13 @@ class HopperModel:
         J = pin.computeFrameJacobian(self.model, self.data, q, self.foot_frame, _LWA)
         return J[:2].copy()
 
+    def foot_in_hip_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Foot (x, y) relative to the hip axis [m] and the foot Jacobian (2x3), one pass."""
+        J = pin.computeFrameJacobian(self.model, self.data, q, self.foot_frame, _LWA)
+        p = self.data.oMf[self.foot_frame].translation[:2].copy()  # placed by the same pass
+        p[1] -= q[RAIL]
+        return p, J[:2].copy()
+
     def jacobian_hip_world(self, q: np.ndarray) -> np.ndarray:
         """Hip Jacobian (2x3): world (x, y) velocity of the hip axis from v (thesis J_hip)."""
         J = pin.computeFrameJacobian(self.model, self.data, q, self.hip_frame, _LWA)
