@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_coeffs, savgol_filter
 
-from hopper_rt.core.effects import Samples, make_effects
+from hopper_rt.core.effects import Samples
 from hopper_rt.core.errors import CalibrationError
 from hopper_rt.core.model import HopperModel
 from hopper_rt.logs.store import LogData
@@ -162,10 +162,9 @@ def prepare(log: LogData, model: HopperModel, *, window_s: float = 0.031,
         idx = np.arange(n)
         for k in (1, 2):
             q[:, k] = np.interp(idx, idx[finite], q[finite, k])
-    for e in make_effects(model.robot.effects):
-        if e.kind == "sensing":  # the model says how the encoders read: undo it
-            tau0 = np.where(np.isfinite(log.tau), log.tau, 0.0)
-            q[:, 1:] -= (e.measured(q.T, tau0.T).T - q)[:, 1:]
+    tau0 = np.where(np.isfinite(log.tau), log.tau, 0.0)
+    for e in model.robot.effects.of_kind("sensing"):  # how the encoders read: undo it
+        q[:, 1:] -= (e.measured(q.T, tau0.T).T - q)[:, 1:]
     if log.hanging:
         kind = "hanging"
         phase = np.array(["hanging"] * n, dtype=object)

@@ -48,7 +48,7 @@ import numpy as np
 from hopper_rt.calib.residual import EQUATIONS, Equations, delay_force, soft_threshold
 from hopper_rt.calib.stats import Blocks, effective_samples, make_blocks, paired_z
 
-from hopper_rt.core.effects import EFFECTS, Effect, JointSpring, make_effect, make_effects
+from hopper_rt.core.effects import EFFECTS, Effect, JointSpring, make_effect
 from hopper_rt.core.model import HopperModel
 
 __all__ = ["Candidate", "Diagnosis", "diagnose", "SEPARATING_EXPERIMENTS", "METHOD"]
@@ -217,7 +217,7 @@ class _Search:
         self.eq = eq
         self.model = model
         self.blocks = blocks
-        self.base = {e.name: e for e in make_effects(model.robot.effects)}
+        self.base = {e.name: e for e in model.robot.effects}
         r = eq.r
         scale = max(1.0, float(np.linalg.norm(r)))
         cols: list[np.ndarray] = []
@@ -635,7 +635,7 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
     missing.sort(key=lambda c: [S.terms[i].label for i in order].index(
         c.effect + (f" ({c.variant})" if c.variant else "")))
     r_final = S.residual(fb)
-    corrected = {k: dict(v) for k, v in model.robot.effects.items()}
+    corrected = model.robot.effects.to_table()
     for i in best:
         t = S.terms[i]
         tbl = _table(t, params[i])

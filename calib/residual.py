@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 from hopper_rt.calib.data import Segment
 
-from hopper_rt.core.effects import Effect, Samples, make_effect, make_effects
+from hopper_rt.core.effects import Effect, Samples, make_effect
 from hopper_rt.core.model import HopperModel
 
 __all__ = ["Equations", "build_equations", "EQUATIONS", "soft_threshold", "FILTERED_EFFECTS"]
@@ -280,7 +280,7 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
         blocks_per_segment: contiguous blocks for held-out evaluation.
     """
     if effects is None:
-        effects = make_effects(model.robot.effects)
+        effects = list(model.robot.effects)
     # inertial effects are in the Pinocchio model, sensing ones were undone on the measured
     # angles (:func:`calib.data.prepare`)
     others = [e for e in effects if e.kind not in ("inertial", "sensing")]
