@@ -31,7 +31,11 @@ def compare(segments: list[Any], model: HopperModel) -> tuple[dict[str, Any], An
         by_phase[str(ph)] = {nm: float(np.sqrt(np.mean(eq.r[(eq.phase == ph) & (eq.name == nm)]
                                                        ** 2)))
                              for nm in EQUATIONS if np.any((eq.phase == ph) & (eq.name == nm))}
+    floor = eq.floor()
     out = {"residual_rms": {k: round(v, 5) for k, v in rms.items()},
+           "noise_floor": {k: round(v, 5) for k, v in floor.items()},
+           "residual_vs_floor": {k: round(rms[k] / v, 4) if v > 0 else None
+                                 for k, v in floor.items()},
            "nrmse": {k: round(v, 5) for k, v in nrmse.items()},
            "by_phase": {p: {k: round(v, 5) for k, v in d.items()} for p, d in by_phase.items()},
            "equations": int(len(eq.r))}

@@ -12,9 +12,9 @@ across every log; a difference between two sets of effects is judged block by bl
 t statistic over the blocks, each much longer than the residual's correlation time), in units
 of the rows' noise floor.
 
-**Contact nuisance**: in stance rows the foot's rolling radius (:mod:`calib.residual`) is fitted
-with every set, the empty one included: it is geometry of the contact, not an effect of the
-model file, and it is reported apart (``contact``).
+**Contact**: in stance rows the foot's rolling radius (:mod:`calib.residual`) is fitted with
+every set, the empty one included: it is geometry of the contact, not an effect, so it is
+reported apart (``contact``) and written to the corrected model's ``[contact]`` table.
 
 **Selection**: all sets of up to three terms are fitted (jointly, on every fold; from
 precomputed per-block Gram matrices, so a set costs a few small solves). A set is *admissible*
@@ -95,9 +95,9 @@ SEPARATING_EXPERIMENTS: dict[frozenset[str], str] = {
 METHOD = (
     "Held-out error from {folds} contiguous folds across every log (fold k = the k-th {frac} of "
     "each log), each cut into {bpf} blocks per log ({block_s:.1f} s); differences between sets "
-    "of effects judged block by block (paired t statistic over {n_blocks} blocks, in units of "
-    "the rows' noise floor; the residual's correlation time, from its autocorrelation, is "
-    "reported next to the block length). Noise floor: the sensor noise of each log, estimated "
+    "of effects judged block by block (Wilcoxon signed-rank z over the {n_blocks} blocks, or "
+    "those in which the effect is seen, in units of the rows' noise floor; the residual's "
+    "correlation time, from its autocorrelation, is reported next to the block length). Noise floor: the sensor noise of each log, estimated "
     "from its own high-frequency content (4th differences; the torque as measured minus "
     "commanded where the command is logged), propagated through the analysis filters and the "
     "mass matrix to every row. An effect is missing only if removing it raises the held-out "
@@ -178,6 +178,63 @@ class Diagnosis:
     contact: dict[str, Any] = field(default_factory=dict)
     """Nuisance parameters of the contact model fitted with every set (the foot's rolling
     radius ``rolling_radius_m``)."""
+    noise: list[dict[str, Any]] = field(default_factory=list)
+    """Per log: the sensor noise estimated from it (what the floor is made of)."""
+    corrected_contact: dict[str, Any] = field(default_factory=dict)
+    """``[contact]`` keys of the corrected model (the fitted ``foot_radius_m``)."""
+
+    def as_json(self) -> dict[str, Any]:
+        """The JSON form (``hopper diagnose --json``; stable keys)."""
+        def rnd(d: dict[str, float]) -> dict[str, float]:
+            return {k: round(v, 5) for k, v in d.items()}
+
+        return {
+            "verdict": self.verdict, "verdict_text": self.verdict_text,
+            "residual_before": rnd(self.residual_before),
+            "candidates": [c.as_dict() for c in self.candidates],
+            "missing": [c.as_dict() for c in self.missing],
+            "residual_after": rnd(self.residual_after),
+            "noise_floor": rnd(self.floor),
+            "after_vs_floor": {k: round(self.residual_after[k] / v, 4)
+                               for k, v in self.floor.items() if v > 0},
+            "indistinguishable": self.indistinguishable,
+            "steps": [{"added": s["added"], "residual": rnd(s["residual"])} for s in self.steps],
+            "where": [{k: (round(v, 5) if isinstance(v, float) else v) for k, v in w.items()}
+                      for w in self.where],
+            "contact": {k: round(v, 6) for k, v in self.contact.items()},
+            "noise": self.noise, "statistics": self.statistics, "method": self.method}
+
+    def summary(self) -> list[str]:
+        """The human summary, verdict first."""
+        def eqs(d: dict[str, float]) -> str:
+            return ", ".join(f"{k} {v:.4f}" for k, v in d.items())
+
+        lines = [self.verdict_text,
+                 f"  residual before: {eqs(self.residual_before)} N m",
+                 f"  residual after:  {eqs(self.residual_after)} N m",
+                 f"  noise floor:     {eqs(self.floor)} N m (sensor noise of each log, "
+                 "through the analysis filters)"]
+        if self.contact.get("rolling_radius_m") is not None:
+            lines.append(f"  contact: the foot rolls on {1e3 * self.contact['rolling_radius_m']:.1f}"
+                         " mm (fitted with every set; geometry, not an effect)")
+        lines.append(f"  {'candidate':<28} {'held-out':>8} {'z':>6} {'x floor':>8}  "
+                     "parameters (totals); why")
+        for c in self.candidates:
+            label = c.effect + (f" ({c.variant})" if c.variant else "")
+            z = f"{c.t_stat:6.1f}" if math.isfinite(c.t_stat) else "   inf"
+            par = ", ".join(f"{k}={v:.4g}" for k, v in c.params.items())
+            lines.append(f"  {label:<28} {c.improvement:>8.3f} {z} {c.floor_fraction:>8.2g}  "
+                         f"{par}; {c.reason}")
+        for g in self.indistinguishable:
+            lines.append(f"  indistinguishable: {' + '.join(g['chosen'])} / "
+                         f"{' + '.join(g['alternative'])}: separate them with {g['experiment']}")
+        st = self.statistics
+        eqs_stat = "; ".join(f"{k}: correlation time {v['correlation_time_s'] * 1e3:.0f} ms, "
+                             f"{v['effective_samples']:.0f} effective samples of {v['rows']}"
+                             for k, v in st.get("equations", {}).items())
+        lines.append(f"  statistics: {st.get('folds')} contiguous folds, {st.get('blocks')} "
+                     f"blocks of {st.get('block_seconds')} s; {eqs_stat}")
+        return lines
 
 
 @dataclass
@@ -286,6 +343,11 @@ class _Search:
         self.floor_eq = np.array([np.mean(eq.floor_var[eq_idx == k]) for k in range(self.n_eq)])
         self.rows_eq = np.bincount(eq_idx, minlength=self.n_eq).astype(float)
         self.floor_block = np.bincount(blocks.block, eq.floor_var, blocks.n_blocks)
+        # the blocks in which each term has any signal (its paired test uses only those)
+        self.term_blocks = []
+        for t in self.terms:
+            sig = np.abs(self.F).sum(axis=1) if t.delay else (self.X[:, t.cols] ** 2).sum(axis=1)
+            self.term_blocks.append(np.bincount(blocks.block, sig, blocks.n_blocks) > 0)
         self._grams: dict[frozenset[str], dict[str, Any]] = {}
         self._fits: dict[tuple[int, ...], _Fit] = {}
 
@@ -437,10 +499,12 @@ class _Search:
         return out
 
     def rolling_radius(self, f: _Fit) -> float | None:
-        """The foot's rolling radius the set's fit finds [m] (None without stance rows)."""
+        """The foot's rolling radius the set's fit finds [m], the model's plus the fitted
+        change (None without stance rows)."""
         if not len(self.nuis):
             return None
-        return float(f.theta[0] / self.col_scale[0])
+        r0 = self.model.robot.contact.foot_radius_m
+        return float(r0 + f.theta[0] / self.col_scale[0])
 
     def _totals(self, t: _Term, delta: dict[str, float]) -> dict[str, float]:
         cls = EFFECTS[t.effect]
@@ -485,12 +549,18 @@ class _Search:
             return True
         return any(abs(ch.get(k, 0.0)) >= m for k, m in mins.items())
 
-    def compare(self, worse: _Fit, better: _Fit) -> tuple[float, float, float]:
-        """(block z, best equation's mean-square drop / floor variance, SSE fraction)."""
+    def compare(self, worse: _Fit, better: _Fit, term: int | None = None
+                ) -> tuple[float, float, float]:
+        """(block z, best equation's mean-square drop / floor variance, SSE fraction).
+
+        With ``term``, the paired statistic uses only the blocks where that term has signal
+        (a rail effect is not seen in a hanging log's blocks).
+        """
         dc = worse.cell_sse - better.cell_sse
         db = np.bincount(self.cell_block, dc, self.blocks.n_blocks)
         fb = np.where(self.floor_block > 0, self.floor_block, 1.0)
-        z = paired_z(db / fb)
+        active = self.term_blocks[term] if term is not None else np.ones(len(db), dtype=bool)
+        z = paired_z((db / fb)[active])
         de = np.bincount(self.cell_eq, dc, self.n_eq) / self.rows_eq
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(self.floor_eq > 0, de / self.floor_eq, np.inf * np.sign(de))
@@ -546,7 +616,7 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
         if ok:
             for i in key:
                 rest = tuple(j for j in key if j != i)
-                z, ratio, _ = S.compare(S.fit(rest), f)
+                z, ratio, _ = S.compare(S.fit(rest), f, i)
                 if not (z >= zmin and ratio >= kappa):
                     ok = False
                     break
@@ -606,7 +676,7 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
             base_set = tuple(j for j in best if j not in same)
             worse, better = fb, S.fit(tuple(sorted(base_set + (i,))))
             p = S.params(better)[i]
-        z, ratio, frac = S.compare(worse, better)
+        z, ratio, frac = S.compare(worse, better, i)
         phys = S.physical(i, p)
         above = S.above_minimum(i, p)
         c = Candidate(effect=t.effect, params=p, improvement=frac, significant=False,
@@ -654,6 +724,11 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
     where = _where(eq, r_final, floor)
     radius = S.rolling_radius(fb)
     contact = {} if radius is None else {"rolling_radius_m": radius}
+    corrected_contact = {} if radius is None else {"foot_radius_m": max(radius, 0.0)}
+    noise = [{"log": seg.name, "q_rad": [float(x) for x in seg.noise.q_rad],
+              "tau_nm": [float(x) for x in seg.noise.tau_nm],
+              "tau_source": seg.noise.tau_source} for seg in eq.segments
+             if seg.noise is not None]
     verdict, text = _verdict(missing, before, after, floor, floor_tolerance, where)
     method = METHOD.format(folds=n_folds, frac=f"1/{n_folds}", bpf=blocks_per_fold,
                            block_s=blocks.block_seconds, n_blocks=blocks.n_blocks, min_z=zmin,
@@ -662,7 +737,8 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
                      missing=missing, indistinguishable=indist, steps=steps,
                      corrected_effects=corrected, final_residual=r_final, verdict=verdict,
                      verdict_text=text, floor=floor, statistics=stats, method=method,
-                     where=where, contact=contact)
+                     where=where, contact=contact, noise=noise,
+                     corrected_contact=corrected_contact)
 
 
 def _table(t: _Term, params: dict[str, float]) -> dict[str, Any]:

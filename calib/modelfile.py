@@ -33,10 +33,35 @@ def effects_toml(effects: dict[str, dict[str, Any]]) -> str:
     return "\n".join(out)
 
 
+def _set_keys(text: str, table: str, values: dict[str, Any]) -> str:
+    """``text`` with ``key = value`` set in its top-level ``[table]`` (replaced or appended)."""
+    lines = text.splitlines()
+    start = next((i for i, ln in enumerate(lines) if re.match(rf"^\s*\[{table}\]\s*$", ln)),
+                 None)
+    if start is None:
+        return text.rstrip() + f"\n\n[{table}]\n" + "\n".join(
+            f"{k} = {_value(v)}" for k, v in values.items()) + "\n"
+    end = next((i for i in range(start + 1, len(lines)) if re.match(r"^\s*\[", lines[i])),
+               len(lines))
+    todo = dict(values)
+    for i in range(start + 1, end):
+        m = re.match(r"^\s*([A-Za-z0-9_]+)\s*=", lines[i])
+        if m and m.group(1) in todo:
+            lines[i] = f"{m.group(1)} = {_value(todo.pop(m.group(1)))}"
+    last = end
+    while last > start + 1 and not lines[last - 1].strip():
+        last -= 1
+    lines[last:last] = [f"{k} = {_value(v)}" for k, v in todo.items()]
+    return "\n".join(lines)
+
+
 def write_model(robot_file: Any, effects: dict[str, dict[str, Any]], path: str | Path,
-                note: str = "") -> Path:
-    """Write ``robot_file`` with ``effects`` to ``path`` (an existing file is backed up)."""
+                note: str = "", contact: dict[str, Any] | None = None) -> Path:
+    """Write ``robot_file`` with ``effects`` (and ``contact`` keys, e.g. the fitted
+    ``foot_radius_m``) to ``path`` (an existing file is backed up)."""
     text = robot_file.text
+    if contact:
+        text = _set_keys(text, "contact", contact)
     # drop the old effects tables (from an [effects.X] header to the next other header)
     lines = text.splitlines()
     kept, skipping = [], False
@@ -55,6 +80,7 @@ def write_model(robot_file: Any, effects: dict[str, dict[str, Any]], path: str |
     p = Path(path)
     if p.exists():
         shutil.copy2(p, p.with_suffix(p.suffix + ".bak"))
+    p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(new + "\n")
     return p
 

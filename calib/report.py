@@ -14,7 +14,7 @@ from hopper_rt.calib.residual import EQUATIONS, Equations
 from hopper_rt.core.effects import make_effect
 from hopper_rt.core.plots import PHASE_COLORS, plt
 
-__all__ = ["write_report", "residual_figures"]
+__all__ = ["write_report", "residual_figures", "before_after_figure", "floor_figure"]
 
 _PHASE_CODES = {"flight": 2, "touchdown": 3, "liftoff": 4, "stance": 3, "hanging": 0}
 
@@ -140,6 +140,74 @@ def staircase_figure(steps: list[dict[str, Any]]) -> str:
     ax.set_yscale("log")
     ax.set_title("error staircase")
     ax.legend()
+    fig.tight_layout()
+    return _png(fig)
+
+
+def _phase_table(eq: Equations, r: np.ndarray) -> tuple[list[str], list[str], np.ndarray]:
+    names = [n for n in EQUATIONS if np.any(eq.name == n)]
+    phases = [p for p in ("hanging", "flight", "touchdown", "liftoff", "stance")
+              if np.any(eq.phase == p)]
+    H = np.full((len(phases), len(names)), np.nan)
+    for i, p in enumerate(phases):
+        for j, nm in enumerate(names):
+            m = (eq.phase == p) & (eq.name == nm)
+            if m.any():
+                H[i, j] = np.sqrt(np.mean(r[m] ** 2))
+    return names, phases, H
+
+
+def before_after_figure(eq: Equations, r_before: np.ndarray, r_after: np.ndarray,
+                        floor: dict[str, float]) -> str:
+    """Residual RMS by phase and equation before and after the correction, on one colour
+    scale (logarithmic, so both show), each cell also in units of its equation's floor."""
+    from matplotlib.colors import LogNorm
+
+    names, phases, Hb = _phase_table(eq, r_before)
+    _, _, Ha = _phase_table(eq, r_after)
+    fl = np.array([floor.get(nm, np.nan) for nm in names])
+    lo = float(np.nanmin(np.concatenate([Hb.ravel(), Ha.ravel(), fl]))) * 0.8
+    hi = float(np.nanmax(np.concatenate([Hb.ravel(), Ha.ravel()]))) * 1.05
+    norm = LogNorm(vmin=max(lo, 1e-6), vmax=max(hi, 2 * lo))
+    fig, axes = plt.subplots(1, 2, figsize=(3.6 * len(names) + 3, 0.8 * len(phases) + 2.2),
+                             squeeze=False)
+    im = None
+    for ax, H, title in ((axes[0, 0], Hb, "before"), (axes[0, 1], Ha, "after")):
+        im = ax.imshow(H, cmap="magma_r", aspect="auto", norm=norm)
+        ax.set_xticks(range(len(names)), [f"{nm}\n(floor {f:.3g})" for nm, f in
+                                          zip(names, fl, strict=True)])
+        ax.set_yticks(range(len(phases)), phases)
+        for i in range(len(phases)):
+            for j in range(len(names)):
+                if np.isfinite(H[i, j]):
+                    ax.text(j, i, f"{H[i, j]:.3g}\n{H[i, j] / fl[j]:.1f}x floor", ha="center",
+                            va="center", color="tab:cyan", fontsize=8)
+        ax.set_title(f"{title}: RMS residual [N m]")
+    fig.colorbar(im, ax=axes[0].tolist(), label="RMS residual [N m] (one scale)")
+    fig.suptitle("before and after the correction (phase x equation)")
+    return _png(fig)
+
+
+def floor_figure(steps: list[dict[str, Any]], floor: dict[str, float], tolerance: float) -> str:
+    """Residual RMS per equation as each effect is added, against the noise floor."""
+    names = [n for n in EQUATIONS if n in floor]
+    fig, ax = plt.subplots(figsize=(7.5, 3.8))
+    x = np.arange(len(names))
+    width = 0.8 / max(1, len(steps))
+    for k, st in enumerate(steps):
+        label = "model" if st["added"] is None else f"+ {st['added']}"
+        ax.bar(x + (k - (len(steps) - 1) / 2) * width,
+               [st["residual"].get(nm, np.nan) for nm in names], width, label=label)
+    for j, nm in enumerate(names):
+        ax.hlines(floor[nm], j - 0.45, j + 0.45, color="k", lw=2,
+                  label="noise floor" if j == 0 else None)
+        ax.hlines(tolerance * floor[nm], j - 0.45, j + 0.45, color="k", lw=1, ls="--",
+                  label=f"{tolerance:g} x floor" if j == 0 else None)
+    ax.set_xticks(x, names)
+    ax.set_yscale("log")
+    ax.set_ylabel("RMS residual [N m]")
+    ax.set_title("residual against the noise floor (estimated from each log's sensor noise)")
+    ax.legend(fontsize=7)
     fig.tight_layout()
     return _png(fig)
 

@@ -16,11 +16,12 @@ Constraint-type Coulomb friction in the model (``variant = "constraint"``) enter
 ``F``, so the row's residual is shrunk towards zero by that bound (the force that holds it).
 
 A real foot is round and rolls: with a radius ``r`` the foot's centre moves by ``-r`` times the
-lower leg's absolute rotation, so the pinned-foot null vector lets ``r lambda_x (n_hip +
+lower leg's absolute rotation (:func:`contact_jacobian`; the robot file's
+``contact.foot_radius_m``). A null vector of the wrong radius lets ``dr lambda_x (n_hip +
 n_knee)`` of the horizontal ground force into a stance row (the rail carries horizontal forces,
 so ``lambda_x`` is tens of N). Each stance row keeps that term per unit radius (``rolling``,
 with ``lambda`` solved from the row's residual, ``J^T lambda = rho``) for the diagnosis to fit
-the radius as a nuisance parameter of the contact.
+the radius as a parameter of the contact.
 
 Every row also carries its **noise floor**: the variance that the log's sensor noise (estimated
 from the log itself, :class:`calib.data.SensorNoiseEstimate`) leaves in that row after the
@@ -42,7 +43,8 @@ from hopper_rt.calib.data import Segment
 from hopper_rt.core.effects import Effect, Samples, make_effect
 from hopper_rt.core.model import HopperModel
 
-__all__ = ["Equations", "build_equations", "EQUATIONS", "soft_threshold", "FILTERED_EFFECTS"]
+__all__ = ["Equations", "build_equations", "EQUATIONS", "soft_threshold", "FILTERED_EFFECTS",
+           "contact_jacobian"]
 
 FILTERED_EFFECTS = ("joint_coulomb", "rail_coulomb")
 """Effects whose force jumps within the filter window (Coulomb friction flips at a reversal):
@@ -244,14 +246,28 @@ def _null_vector(J: np.ndarray) -> np.ndarray:
     return n / math.sqrt(float(n @ n))
 
 
-def _null_vector_dq(model: HopperModel, q: np.ndarray, n: np.ndarray) -> np.ndarray:
+def contact_jacobian(model: HopperModel, q: np.ndarray, foot_radius_m: float) -> np.ndarray:
+    """The stance constraint (2x3): the foot's centre, rolling on ``foot_radius_m``.
+
+    A round foot rolling without slip moves its centre by ``-r`` times the lower leg's absolute
+    rotation rate ``(qdot_hip + qdot_knee)`` along x, so the x row gains ``r`` on the hip and
+    knee columns; its height does not change.
+    """
+    J = model.jacobian_foot_world(q)
+    if foot_radius_m:
+        J[0, 1:] += foot_radius_m
+    return J
+
+
+def _null_vector_dq(model: HopperModel, q: np.ndarray, n: np.ndarray,
+                    foot_radius_m: float) -> np.ndarray:
     """d n / d q (3x3, columns per coordinate; forward differences in the joint angles, the
     Jacobian does not depend on q_rail)."""
     d = np.zeros((3, 3))
     for j in (1, 2):
         qp = q.copy()
         qp[j] += _FD_STEP_RAD
-        n_p = _null_vector(model.jacobian_foot_world(qp))
+        n_p = _null_vector(contact_jacobian(model, qp, foot_radius_m))
         n_p = n_p if n_p @ n >= 0 else -n_p
         d[:, j] = (n_p - n) / _FD_STEP_RAD
     return d
@@ -285,6 +301,7 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
     # angles (:func:`calib.data.prepare`)
     others = [e for e in effects if e.kind not in ("inertial", "sensing")]
     viscous = _viscous(others)
+    foot_radius = model.robot.contact.foot_radius_m
     act = model.robot.actuator
     clutch = ((act.clutch_slip_torque_nm, act.inertia_kg_m2) if act.kind == "series_clutched"
               else None)
@@ -366,13 +383,14 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
                     scale = abs(idv[row]) if row == 0 else abs(s.tau[i, row - 1])
                     add(rho[row], nm, p, scale, s.v[i, row], zero33)
             else:  # stance phases: the contact force drops out along the null vector
-                J = model.jacobian_foot_world(s.q[i])
+                J = contact_jacobian(model, s.q[i], foot_radius)
                 nvec = _null_vector(J)
                 if nvec @ s.v[i] < 0:
                     nvec = -nvec
                 tau3 = np.array([0.0, s.tau[i, 0], s.tau[i, 1]])
                 add(float(nvec @ rho), "stance_power", nvec, abs(float(nvec @ tau3)),
-                    float(np.linalg.norm(s.v[i])), _null_vector_dq(model, s.q[i], nvec))
+                    float(np.linalg.norm(s.v[i])),
+                    _null_vector_dq(model, s.q[i], nvec, foot_radius))
                 # the contact force, J^T lam = rho (least squares: J J^T lam = J rho, 2x2)
                 (a, b), (c, e) = (J @ J.T).tolist()
                 f0, f1 = (J @ rho).tolist()

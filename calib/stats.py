@@ -8,7 +8,8 @@ error, so a statistic that counts rows as independent calls tiny differences sig
   every log and experiment;
 - **blocks** subdivide each fold (``blocks_per_fold`` per log); the held-out error is summed per
   block and compared between two models block by block (a paired test over blocks, each much
-  longer than the residual's correlation time, so the blocks are close to independent);
+  longer than the residual's correlation time, so the blocks are close to independent; a
+  Wilcoxon signed-rank test, since the blocks' differences are far from normal);
 - the **effective sample size** ``n / tau_int`` of each equation comes from the residual's own
   autocorrelation (``tau_int = 1 + 2 sum rho_k`` over the initial positive sequence), reported
   next to the block length so a reader can check that blocks are long enough.
@@ -16,10 +17,10 @@ error, so a statistic that counts rows as independent calls tiny differences sig
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import wilcoxon
 
 __all__ = ["Blocks", "make_blocks", "integrated_autocorrelation", "effective_samples",
            "paired_z"]
@@ -56,6 +57,7 @@ def make_blocks(t: np.ndarray, segment: np.ndarray, n_folds: int = 5,
         segment: log index of each row.
         n_folds: held-out folds (>= 2).
         blocks_per_fold: blocks per fold and log.
+
     """
     if n_folds < 2:
         raise ValueError(f"n_folds must be >= 2, got {n_folds}")
@@ -133,11 +135,16 @@ def effective_samples(r: np.ndarray, name: np.ndarray, segment: np.ndarray, t: n
 
 
 def paired_z(d: np.ndarray) -> float:
-    """t statistic of the mean of per-block differences ``d`` (0 when they are all zero)."""
+    """How consistently the per-block differences ``d`` are positive.
+
+    The Wilcoxon signed-rank statistic as a normal z (one-sided; 0 when every difference is
+    zero).
+
+    A rank test, because the blocks' differences are far from normal: a real effect lowers the
+    error in every block it is seen in, by amounts that vary with each block's motion.
+    """
     d = np.asarray(d, dtype=float)
+    d = d[np.isfinite(d) & (d != 0.0)]
     if len(d) < 3:
         return 0.0
-    sd = float(np.std(d, ddof=1))
-    if sd <= 0:
-        return 0.0 if float(np.mean(d)) == 0 else math.copysign(math.inf, float(np.mean(d)))
-    return float(np.mean(d) / (sd / math.sqrt(len(d))))
+    return float(wilcoxon(d, alternative="greater", method="approx").zstatistic)

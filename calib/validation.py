@@ -113,8 +113,9 @@ def generate(case: Case, robot: RobotConfig, controller: Any, folder: str | Path
 
 def _truth_values(robot: RobotConfig, case: Case) -> dict[str, dict[str, float]]:
     """The hidden effects' true totals (the robot file's value plus the hidden one)."""
-    eff = truth_robot(robot, case.hidden).effects
-    return {name: {k: float(v) for k, v in eff[name].items() if isinstance(v, (int, float))}
+    eff = truth_robot(robot, case.hidden).effects.to_table()
+    return {name: {k: float(v) for k, v in eff[name].items()
+                   if isinstance(v, (int, float)) and not isinstance(v, bool)}
             for name in case.hidden}
 
 

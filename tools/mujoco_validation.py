@@ -66,7 +66,8 @@ def _evaluate_one(args: tuple[str, str, str]) -> dict[str, Any]:
     elapsed = time.perf_counter() - t0
     res = check(case, rf.robot, d)
     fixed = Path(data) / f"{case.name}_fixed.toml"
-    write_model(rf, d.corrected_effects, fixed, note=f"corrected by diagnose ({case.name})")
+    write_model(rf, d.corrected_effects, fixed, note=f"corrected by diagnose ({case.name})",
+                contact=d.corrected_contact)
     rf2 = load_robot(path=fixed)
     m2 = HopperModel(rf2.robot)
     after, eq2 = compare([prepare(lg, m2) for lg in logs], m2)

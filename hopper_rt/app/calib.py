@@ -63,9 +63,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
     res["report"] = str(report)
     (folder / "compare.json").write_text(json.dumps(res, indent=2))
     lines = [f"hopper compare: {len(args.logs)} log(s) against {rf.robot.name} ({rf.path})",
-             f"  {'equation':<13} {'RMS [N m]':>10} {'NRMSE':>8}"]
+             f"  {'equation':<13} {'RMS [N m]':>10} {'NRMSE':>8} {'floor':>8} {'x floor':>8}"]
     for nm, v in res["residual_rms"].items():
-        lines.append(f"  {nm:<13} {v:>10.4f} {res['nrmse'][nm]:>8.4f}")
+        lines.append(f"  {nm:<13} {v:>10.4f} {res['nrmse'][nm]:>8.4f} "
+                     f"{res['noise_floor'][nm]:>8.4f} {res['residual_vs_floor'][nm]:>8.2f}")
     lines.append("  by phase: " + "; ".join(f"{p}: " + ", ".join(f"{k} {v:.3f}"
                                                                   for k, v in d.items())
                                              for p, d in res["by_phase"].items()))
@@ -82,27 +83,25 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     from hopper_rt.app.common import emit, out_folder
     from hopper_rt.calib.diagnose import diagnose
     from hopper_rt.calib.modelfile import write_model
-    from hopper_rt.calib.report import residual_figures, staircase_figure, write_report
+    from hopper_rt.calib.report import (before_after_figure, floor_figure, residual_figures,
+                                        staircase_figure, write_report)
 
     rf, model, segments = _load(args)
     eq = build_equations(segments, model)
     d = diagnose(eq, model)
-    res: dict[str, Any] = {
-        "residual_before": {k: round(v, 5) for k, v in d.residual_before.items()},
-        "candidates": [c.as_dict() for c in d.candidates],
-        "missing": [c.as_dict() for c in d.missing],
-        "residual_after": {k: round(v, 5) for k, v in d.residual_after.items()},
-        "indistinguishable": d.indistinguishable,
-        "steps": [{"added": s["added"], "residual": {k: round(v, 5)
-                                                     for k, v in s["residual"].items()}}
-                  for s in d.steps],
-    }
+    res = d.as_json()
     if args.write_model:
         out = write_model(rf, d.corrected_effects, args.write_model,
-                          note=f"corrected by hopper diagnose from {', '.join(args.logs)}")
+                          note=f"corrected by hopper diagnose from {', '.join(args.logs)}",
+                          contact=d.corrected_contact)
         res["written_model"] = str(out)
     folder = out_folder(args, "diagnose")
-    figs = {"staircase": staircase_figure(d.steps)}
+    figs = {"before and after (one colour scale)": before_after_figure(eq, eq.r,
+                                                                       d.final_residual,
+                                                                       d.floor),
+            "residual against the noise floor": floor_figure(
+                d.steps, d.floor, d.statistics["floor_tolerance"]),
+            "staircase": staircase_figure(d.steps)}
     figs.update({f"before: {k}": v for k, v in residual_figures(eq, eq.r, model).items()
                  if k in ("time", "velocity", "acceleration", "position", "torque", "lag",
                           "heatmap")})
@@ -110,26 +109,21 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
                                                                model).items()
                  if k in ("time", "heatmap")})
     report = write_report(folder / "report.html", f"hopper diagnose — {rf.robot.name}", {
+        "verdict": d.verdict_text,
         "missing (in order added)": [c.effect for c in d.missing],
         "residual before": res["residual_before"], "residual after": res["residual_after"],
-        "candidates": res["candidates"], "indistinguishable": res["indistinguishable"]}, figs)
+        "noise floor": res["noise_floor"], "sensor noise (from each log)": res["noise"],
+        "contact (fitted with every set)": res["contact"],
+        "candidates": [{k: v for k, v in c.items() if k in (
+            "effect", "variant", "params", "improvement", "t_stat", "floor_fraction",
+            "added", "reason")} for c in res["candidates"]],
+        "indistinguishable": res["indistinguishable"], "where the residual sits": res["where"],
+        "method": d.method}, figs)
     res["report"] = str(report)
     (folder / "diagnose.json").write_text(json.dumps(res, indent=2))
-    lines = [f"hopper diagnose: {len(args.logs)} log(s), model {rf.robot.name} ({rf.path})",
-             "  residual before: " + ", ".join(f"{k} {v:.4f}"
-                                               for k, v in res["residual_before"].items()),
-             f"  {'candidate':<18} {'held-out':>8} {'signif.':>7}  parameters (totals)"]
-    for c in d.candidates:
-        lines.append(f"  {c.effect:<18} {c.improvement:>8.3f} {'yes' if c.significant else 'no':>7}"
-                     f"  " + ", ".join(f"{k}={v:.4g}" for k, v in c.params.items()))
-    lines.append("  missing effects: " + (", ".join(
-        f"{c.effect} ({', '.join(f'{k}={v:.4g}' for k, v in c.params.items())})"
-        for c in d.missing) or "none"))
-    for g in d.indistinguishable:
-        lines.append(f"  indistinguishable: {' / '.join(g['effects'])} - separate them with "
-                     f"{g['experiment']}")
-    lines.append("  residual after:  " + ", ".join(f"{k} {v:.4f}"
-                                                  for k, v in res["residual_after"].items()))
+    lines = d.summary()
+    lines.insert(1, f"  hopper diagnose: {len(args.logs)} log(s), model {rf.robot.name} "
+                    f"({rf.path})")
     if args.write_model:
         lines.append(f"  corrected model: {res['written_model']}")
     lines.append(f"  report: {report}")
@@ -181,10 +175,14 @@ def cmd_synth(args: argparse.Namespace) -> int:
             raise SystemExit(str(err)) from None
         hidden[name] = params
     with Progress("synth") as prog:
-        cols = synthesize(rf.robot, rf.controller, args.experiment, args.seconds, args.seed,
-                          hidden, with_rail=args.with_rail, progress=prog)
+        try:
+            cols = synthesize(rf.robot, rf.controller, args.experiment, args.seconds, args.seed,
+                              hidden, with_rail=args.with_rail, progress=prog,
+                              engine=args.engine)
+        except ValueError as err:
+            raise SystemExit(str(err)) from None
     out = write_synth(args.output, cols)
-    print(f"wrote {out}: {args.experiment}, {args.seconds} s, hidden effects "
+    print(f"wrote {out}: {args.experiment} on {args.engine}, {args.seconds} s, hidden effects "
           f"{hidden or 'none'}, seed {args.seed}")
     return 0
 
@@ -221,5 +219,8 @@ def add_commands(sub: Any) -> None:
     s.add_argument("--seconds", type=float, default=40.0)
     s.add_argument("--seed", type=int, default=1)
     s.add_argument("--with-rail", action="store_true", help="also log the rail height")
+    s.add_argument("--engine", choices=("sim", "mujoco"), default="sim",
+                   help="sim: our simulator; mujoco: another engine (its own integrator, soft "
+                        "contact, friction loss; 17-bit encoders), hanging and squat only")
     s.add_argument("-o", "--output", required=True, metavar="FILE.csv")
     s.set_defaults(func=cmd_synth)

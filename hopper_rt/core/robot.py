@@ -88,6 +88,9 @@ class Contact:
     trampoline_stiffness_n_m: float = field(5000.0, unit="N/m", gt=0.0)
     trampoline_damping_n_s_m: float = field(0.0, unit="N s/m", min=0.0)
     trampoline_height_m: float = field(0.2, unit="m", gt=0.0)
+    foot_radius_m: float = field(0.0, unit="m", min=0.0, max=0.2, doc=(
+        "radius the rounded foot rolls on in stance (0: a point foot); the calibration's stance "
+        "equations use it and hopper diagnose fits it, the simulator keeps a point foot"))
 
 
 @dataclass(frozen=True)
