@@ -51,7 +51,7 @@ from hopper_rt.calib.stats import Blocks, effective_samples, make_blocks, paired
 from hopper_rt.core.effects import EFFECTS, Effect, JointSpring, make_effect
 from hopper_rt.core.model import HopperModel
 
-__all__ = ["Candidate", "Diagnosis", "diagnose", "SEPARATING_EXPERIMENTS", "METHOD"]
+__all__ = ["Candidate", "Diagnosis", "diagnose", "fit_delay", "SEPARATING_EXPERIMENTS", "METHOD"]
 
 _HANGING_SEPARATES_JOINT_FROM_RAIL = (
     "a hanging test (base clamped): with the foot pinned the joint and rail speeds are "
@@ -182,6 +182,9 @@ class Diagnosis:
     """Per log: the sensor noise estimated from it (what the floor is made of)."""
     corrected_contact: dict[str, Any] = field(default_factory=dict)
     """``[contact]`` keys of the corrected model (the fitted ``foot_radius_m``)."""
+    partial: list[Candidate] = field(default_factory=list)
+    """Effects that lower the error but leave it far above the floor (verdict ``unexplained``):
+    they may stand in for an effect the library lacks, so they are not written."""
 
     def as_json(self) -> dict[str, Any]:
         """The JSON form (``hopper diagnose --json``; stable keys)."""
@@ -193,6 +196,7 @@ class Diagnosis:
             "residual_before": rnd(self.residual_before),
             "candidates": [c.as_dict() for c in self.candidates],
             "missing": [c.as_dict() for c in self.missing],
+            "partial": [c.as_dict() for c in self.partial],
             "residual_after": rnd(self.residual_after),
             "noise_floor": rnd(self.floor),
             "after_vs_floor": {k: round(self.residual_after[k] / v, 4)
@@ -577,7 +581,7 @@ def _fold_fractions(worse: _Fit, better: _Fit) -> tuple[float, ...]:
 def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None = None,
              min_improvement: float = 0.25, min_t: float = 3.0, max_effects: int = 5,
              max_subset: int = 3, n_folds: int = 5, blocks_per_fold: int = 8,
-             floor_tolerance: float = 1.5) -> Diagnosis:
+             floor_tolerance: float = 1.5, min_excess_removed: float = 0.95) -> Diagnosis:
     """Find the effects the model lacks (module docstring).
 
     Args:
@@ -592,6 +596,10 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
         n_folds: contiguous held-out folds across every log.
         blocks_per_fold: blocks per fold and log for the paired statistic.
         floor_tolerance: the residual counts as at the floor within this factor.
+        min_excess_removed: effects that leave the residual above the floor count as missing
+            only if they remove at least this fraction of its excess over the floor (mean
+            square); otherwise they are reported as ``partial`` and the verdict is
+            ``unexplained``.
     """
     names = list(candidates) if candidates is not None else list(EFFECTS)
     blocks = make_blocks(eq.t, eq.segment, n_folds, blocks_per_fold)
@@ -705,6 +713,20 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
     missing.sort(key=lambda c: [S.terms[i].label for i in order].index(
         c.effect + (f" ({c.variant})" if c.variant else "")))
     r_final = S.residual(fb)
+    before, after, floor = eq.rms(), eq.rms(r_final), eq.floor()
+    partial: list[Candidate] = []
+    if best and not _trusted(before, after, floor, floor_tolerance, min_excess_removed):
+        # the set lowers the error but leaves it far above the floor: it may stand in for an
+        # effect the library lacks; nothing is reported missing or written
+        partial, missing = missing, []
+        for c in partial:
+            c.added = c.significant = False
+            c.reason = (f"partial: with it the residual still stays at "
+                        f"{_ratio_text(after, floor)} the floor; it may stand in for an effect "
+                        "the library does not have")
+        best, fb = (), empty
+        r_final = S.residual(fb)
+        after = eq.rms(r_final)
     corrected = model.robot.effects.to_table()
     for i in best:
         t = S.terms[i]
@@ -714,8 +736,6 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
             if p.name in tbl:
                 tbl[p.name] = float(min(max(tbl[p.name], p.min), p.max))
         corrected.setdefault(t.effect, {}).update(tbl)
-    before, after = eq.rms(), eq.rms(r_final)
-    floor = eq.floor()
     stats = {"blocks": blocks.n_blocks, "folds": blocks.n_folds,
              "block_seconds": round(blocks.block_seconds, 3),
              "equations": effective_samples(r_final, eq.name, eq.segment, eq.t),
@@ -729,7 +749,7 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
               "tau_nm": [float(x) for x in seg.noise.tau_nm],
               "tau_source": seg.noise.tau_source} for seg in eq.segments
              if seg.noise is not None]
-    verdict, text = _verdict(missing, before, after, floor, floor_tolerance, where)
+    verdict, text = _verdict(missing, before, after, floor, floor_tolerance, where, partial)
     method = METHOD.format(folds=n_folds, frac=f"1/{n_folds}", bpf=blocks_per_fold,
                            block_s=blocks.block_seconds, n_blocks=blocks.n_blocks, min_z=zmin,
                            kappa=kappa)
@@ -738,7 +758,24 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
                      corrected_effects=corrected, final_residual=r_final, verdict=verdict,
                      verdict_text=text, floor=floor, statistics=stats, method=method,
                      where=where, contact=contact, noise=noise,
-                     corrected_contact=corrected_contact)
+                     corrected_contact=corrected_contact, partial=partial)
+
+
+def _trusted(before: dict[str, float], after: dict[str, float], floor: dict[str, float],
+             tol: float, min_removed: float) -> bool:
+    """Every equation ends within ``tol`` x its floor, or the set removed at least
+    ``min_removed`` of its excess over the floor (in mean square)."""
+    for k, f in floor.items():
+        if after[k] <= tol * f:
+            continue
+        excess = before[k] ** 2 - f ** 2
+        if excess <= 0 or 1 - (after[k] ** 2 - f ** 2) / excess < min_removed:
+            return False
+    return True
+
+
+def _ratio_text(after: dict[str, float], floor: dict[str, float]) -> str:
+    return ", ".join(f"{k} {after[k] / f:.1f} x" for k, f in floor.items() if f > 0)
 
 
 def _table(t: _Term, params: dict[str, float]) -> dict[str, Any]:
@@ -829,8 +866,8 @@ _NEXT_LOG = {
 
 
 def _verdict(missing: list[Candidate], before: dict[str, float], after: dict[str, float],
-             floor: dict[str, float], tol: float, where: list[dict[str, Any]]
-             ) -> tuple[str, str]:
+             floor: dict[str, float], tol: float, where: list[dict[str, Any]],
+             partial: list[Candidate] | None = None) -> tuple[str, str]:
     def eqs(d: dict[str, float]) -> str:
         return ", ".join(f"{k} {v:.3g}" for k, v in d.items())
 
@@ -854,5 +891,30 @@ def _verdict(missing: list[Candidate], before: dict[str, float], after: dict[str
     if not above:
         return "explained", (f"explained: the model explains these logs to {eqs(after)} N m; "
                              f"the noise floor is {eqs(floor)} N m")
+    part = ""
+    if partial:
+        part = ("; the library's best try (" + ", ".join(
+            f"{c.effect} {_fmt_params({k: v for k, v in c.params.items() if k in c.change})}"
+            for c in partial) + ") leaves it far above the floor, so it is not reported")
     return "unexplained", (f"unexplained: the residual stays at {eqs(after)} N m against a noise "
-                           f"floor of {eqs(floor)} N m{rest}")
+                           f"floor of {eqs(floor)} N m{rest}{part}")
+
+
+def fit_delay(eq: Equations, model: HopperModel, grid_s: np.ndarray | None = None) -> float:
+    """The actuation delay that best explains ``eq``'s residual alone [s].
+
+    Least squares over a fine grid (default 0 to 3 ms in 0.1 ms) of the exact delayed-torque
+    force, refined by a parabola through the best three. A log written by the interchange CSV's
+    logging convention gives 0 here; one whose torque column is one row early gives one period.
+    """
+    grid = np.arange(0.0, 3.05e-3, 1e-4) if grid_s is None else np.asarray(grid_s, dtype=float)
+    sse = np.array([float(np.sum((eq.r - (delay_force(eq, model, d) if d > 0 else 0.0)) ** 2))
+                    for d in grid])
+    k = int(np.argmin(sse))
+    if 0 < k < len(grid) - 1:
+        a, b, c = sse[k - 1:k + 2]
+        den = a - 2 * b + c
+        if den > 0:
+            return float(grid[k] + 0.5 * (a - c) / den * (grid[k + 1] - grid[k]))
+    return float(grid[k])
+
