@@ -1,5 +1,6 @@
 """The model against measurements: residuals by equation and phase, forward re-simulation, and
-the thesis's power-balance estimate of the rail friction."""
+the thesis's power-balance estimate of the rail friction.
+"""
 
 from __future__ import annotations
 
@@ -44,7 +45,8 @@ def compare(segments: list[Any], model: HopperModel) -> tuple[dict[str, Any], An
 
 def resimulate(log_path: str, robot: Any, window_s: float = 0.5) -> dict[str, Any] | None:
     """Forward re-simulation with the logged torques in windows restarted from the measured
-    state (multiple shooting), for hanging logs: joint-angle RMS error and the traces."""
+    state (multiple shooting), for hanging logs: joint-angle RMS error and the traces.
+    """
     log = read_log(log_path)
     if not log.hanging:
         return None
@@ -70,7 +72,8 @@ def resimulate(log_path: str, robot: Any, window_s: float = 0.5) -> dict[str, An
 def rail_friction(segment: Any, model: HopperModel, c_act: float = 5.0, i_act: float = 0.43,
                   smooth_s: float = 0.2) -> dict[str, Any]:
     """Thesis 6.1.4 power balance, exactly: b_i = -(P_act - P_jf - P_ji - P_grav) / v_hip^2
-    (b_i = 0 where v_hip = 0), smoothed, averaged."""
+    (b_i = 0 where v_hip = 0), smoothed, averaged.
+    """
     s = segment.samples
     m_tot = model.total_mass_kg
     g = model.gravity

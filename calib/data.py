@@ -106,6 +106,7 @@ class Segment:
         rail_from_joints: (N, 2) d q_rail / d (q_hip, q_knee) where the rail height is
             reconstructed from the joint angles (zero where it is measured or clamped): how a
             shift of a measured angle moves the reconstructed height.
+
     """
 
     name: str
@@ -124,8 +125,11 @@ class Segment:
         return _sg(x, dt, self.filter_window, 2)
 
     def smoothed(self, x: np.ndarray) -> np.ndarray:
-        """``x`` (N, ...) through the same smoother as the torques: how a force that changes
-        within the filter window appears in the analysed equations."""
+        """Pass ``x`` (N, ...) through the same smoother as the torques.
+
+        That is how a force that changes within the filter window appears in the analysed
+        equations.
+        """
         dt = float(np.median(np.diff(self.samples.t)))
         return _sg(x, dt, self.filter_window, 0)
 
@@ -146,6 +150,7 @@ def prepare(log: LogData, model: HopperModel, *, window_s: float = 0.031,
 
     Raises:
         CalibrationError: too short, or a stance log whose rail height cannot be reconstructed.
+
     """
     t = log.t
     n = len(t)

@@ -97,9 +97,10 @@ METHOD = (
     "each log), each cut into {bpf} blocks per log ({block_s:.1f} s); differences between sets "
     "of effects judged block by block (Wilcoxon signed-rank z over the {n_blocks} blocks, or "
     "those in which the effect is seen, in units of the rows' noise floor; the residual's "
-    "correlation time, from its autocorrelation, is reported next to the block length). Noise floor: the sensor noise of each log, estimated "
-    "from its own high-frequency content (4th differences; the torque as measured minus "
-    "commanded where the command is logged), propagated through the analysis filters and the "
+    "correlation time, from its autocorrelation, is reported next to the block length). "
+    "Noise floor: the sensor noise of each log, estimated from its own high-frequency "
+    "content (4th differences; the torque as measured minus commanded where the command is "
+    "logged), propagated through the analysis filters and the "
     "mass matrix to every row. An effect is missing only if removing it raises the held-out "
     "error with z >= {min_z:g} and by >= {kappa:g} x the floor's variance in some equation, "
     "and a parameter moves by more than the effect's practical minimum. Sets of up to three "
@@ -187,7 +188,7 @@ class Diagnosis:
     they may stand in for an effect the library lacks, so they are not written."""
 
     def as_json(self) -> dict[str, Any]:
-        """The JSON form (``hopper diagnose --json``; stable keys)."""
+        """Return the JSON form (``hopper diagnose --json``; stable keys)."""
         def rnd(d: dict[str, float]) -> dict[str, float]:
             return {k: round(v, 5) for k, v in d.items()}
 
@@ -209,7 +210,7 @@ class Diagnosis:
             "noise": self.noise, "statistics": self.statistics, "method": self.method}
 
     def summary(self) -> list[str]:
-        """The human summary, verdict first."""
+        """Return the human summary, verdict first."""
         def eqs(d: dict[str, float]) -> str:
             return ", ".join(f"{k} {v:.4f}" for k, v in d.items())
 
@@ -219,8 +220,9 @@ class Diagnosis:
                  f"  noise floor:     {eqs(self.floor)} N m (sensor noise of each log, "
                  "through the analysis filters)"]
         if self.contact.get("rolling_radius_m") is not None:
-            lines.append(f"  contact: the foot rolls on {1e3 * self.contact['rolling_radius_m']:.1f}"
-                         " mm (fitted with every set; geometry, not an effect)")
+            mm = 1e3 * self.contact["rolling_radius_m"]
+            lines.append(f"  contact: the foot rolls on {mm:.1f} mm (fitted with every set; "
+                         "geometry, not an effect)")
         lines.append(f"  {'candidate':<28} {'held-out':>8} {'z':>6} {'x floor':>8}  "
                      "parameters (totals); why")
         for c in self.candidates:
@@ -423,8 +425,10 @@ class _Search:
 
         def solve(XX: np.ndarray, Xr: np.ndarray, rr: np.ndarray, XF: np.ndarray,
                   rF: np.ndarray, FF: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            """Least squares of a batch of training sums (leading axis), every delay of the
-            grid at once; returns the best delay's parameters and grid index per batch."""
+            """Solve a batch of training sums (leading axis) for every delay of the grid.
+
+            Returns the best delay's parameters and grid index per batch.
+            """
             nb = XX.shape[0]
             A = XX[:, cols][:, :, cols] + ridge * np.eye(len(cols))
             B = Xr[:, cols][:, :, None] - XF[:, cols][:, :, grid]  # (nb, p, g)
@@ -474,7 +478,7 @@ class _Search:
         return soft_threshold(r, bound)
 
     def residual(self, f: _Fit) -> np.ndarray:
-        """The residual after the set's all-data fit (m,)."""
+        """Return the residual after the set's all-data fit (m,)."""
         if f.residual is None:
             ts = [self.terms[i] for i in f.terms]
             cols = np.concatenate([self.nuis] + [t.cols for t in ts])
@@ -503,8 +507,10 @@ class _Search:
         return out
 
     def rolling_radius(self, f: _Fit) -> float | None:
-        """The foot's rolling radius the set's fit finds [m], the model's plus the fitted
-        change (None without stance rows)."""
+        """Return the foot's rolling radius the set's fit finds [m].
+
+        The model's radius plus the fitted change; None without stance rows.
+        """
         if not len(self.nuis):
             return None
         r0 = self.model.robot.contact.foot_radius_m
@@ -538,15 +544,18 @@ class _Search:
                 if k in base and math.isfinite(v) and math.isfinite(base[k])}
 
     def physical(self, i: int, totals: dict[str, float]) -> bool:
-        """Inside the parameters' ranges (a value within the practical minimum of a bound is
-        the bound itself: a friction of -0.01 N m is 0)."""
+        """Tell whether the totals are inside the parameters' ranges.
+
+        A value within the practical minimum of a bound is the bound itself: a friction of
+        -0.01 N m is 0.
+        """
         cls = EFFECTS[self.terms[i].effect]
         mins = cls.practical_min
         return all(p.min - mins.get(p.name, 0.0) <= totals.get(p.name, p.nominal)
                    <= p.max + mins.get(p.name, 0.0) for p in cls.params)
 
     def above_minimum(self, i: int, totals: dict[str, float]) -> bool:
-        """Some parameter moves by more than its practical minimum."""
+        """Tell whether some parameter moves by more than its practical minimum."""
         mins = EFFECTS[self.terms[i].effect].practical_min
         ch = self.change(i, totals)
         if not mins:
@@ -600,6 +609,7 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
             only if they remove at least this fraction of its excess over the floor (mean
             square); otherwise they are reported as ``partial`` and the verdict is
             ``unexplained``.
+
     """
     names = list(candidates) if candidates is not None else list(EFFECTS)
     blocks = make_blocks(eq.t, eq.segment, n_folds, blocks_per_fold)
@@ -763,8 +773,11 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
 
 def _trusted(before: dict[str, float], after: dict[str, float], floor: dict[str, float],
              tol: float, min_removed: float) -> bool:
-    """Every equation ends within ``tol`` x its floor, or the set removed at least
-    ``min_removed`` of its excess over the floor (in mean square)."""
+    """Tell whether every equation ends near its floor or lost most of its excess.
+
+    Near: within ``tol`` x the floor; most: at least ``min_removed`` of the excess over the
+    floor (in mean square).
+    """
     for k, f in floor.items():
         if after[k] <= tol * f:
             continue
@@ -901,7 +914,7 @@ def _verdict(missing: list[Candidate], before: dict[str, float], after: dict[str
 
 
 def fit_delay(eq: Equations, model: HopperModel, grid_s: np.ndarray | None = None) -> float:
-    """The actuation delay that best explains ``eq``'s residual alone [s].
+    """Return the actuation delay that best explains ``eq``'s residual alone [s].
 
     Least squares over a fine grid (default 0 to 3 ms in 0.1 ms) of the exact delayed-torque
     force, refined by a parabola through the best three. A log written by the interchange CSV's

@@ -57,8 +57,10 @@ def _set_keys(text: str, table: str, values: dict[str, Any]) -> str:
 
 def write_model(robot_file: Any, effects: dict[str, dict[str, Any]], path: str | Path,
                 note: str = "", contact: dict[str, Any] | None = None) -> Path:
-    """Write ``robot_file`` with ``effects`` (and ``contact`` keys, e.g. the fitted
-    ``foot_radius_m``) to ``path`` (an existing file is backed up)."""
+    """Write ``robot_file`` with ``effects`` to ``path`` (an existing file is backed up).
+
+    ``contact``: keys of the ``[contact]`` table to set (the fitted ``foot_radius_m``).
+    """
     text = robot_file.text
     if contact:
         text = _set_keys(text, "contact", contact)

@@ -14,7 +14,8 @@ from hopper_rt.calib.residual import EQUATIONS, Equations
 from hopper_rt.core.effects import make_effect
 from hopper_rt.core.plots import PHASE_COLORS, plt
 
-__all__ = ["write_report", "residual_figures", "before_after_figure", "floor_figure"]
+__all__ = ["write_report", "write_figures", "residual_figures", "before_after_figure",
+           "floor_figure"]
 
 _PHASE_CODES = {"flight": 2, "touchdown": 3, "liftoff": 4, "stance": 3, "hanging": 0}
 
@@ -159,8 +160,11 @@ def _phase_table(eq: Equations, r: np.ndarray) -> tuple[list[str], list[str], np
 
 def before_after_figure(eq: Equations, r_before: np.ndarray, r_after: np.ndarray,
                         floor: dict[str, float]) -> str:
-    """Residual RMS by phase and equation before and after the correction, on one colour
-    scale (logarithmic, so both show), each cell also in units of its equation's floor."""
+    """Plot the residual RMS by phase and equation, before and after, on one colour scale.
+
+    The scale is logarithmic so both show; each cell is also given in units of its equation's
+    floor.
+    """
     from matplotlib.colors import LogNorm
 
     names, phases, Hb = _phase_table(eq, r_before)
@@ -268,3 +272,19 @@ window.addEventListener("load", () => {{
     p = Path(path)
     p.write_text(page, encoding="utf-8")
     return p
+
+
+def write_figures(folder: str | Path, figures: dict[str, str]) -> list[str]:
+    """Write each figure (base64 PNG) as ``folder/<name>.png``; returns the paths."""
+    import re
+
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, data in figures.items():
+        slug = re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_")
+        p = out / f"{slug}.png"
+        p.write_bytes(base64.b64decode(data))
+        paths.append(str(p))
+    return paths
+

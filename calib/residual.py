@@ -61,8 +61,11 @@ _FD_STEP_RAD = 1e-7
 
 
 def soft_threshold(r: np.ndarray, bound: np.ndarray) -> np.ndarray:
-    """``r`` shrunk towards zero by ``bound`` (>= 0): what is left after a force of at most
-    ``bound`` (a friction holding a coordinate at rest) has balanced as much as it can."""
+    """Shrink ``r`` towards zero by ``bound`` (>= 0).
+
+    What is left after a force of at most ``bound`` (a friction holding a coordinate at rest)
+    has balanced as much as it can.
+    """
     return np.sign(r) * np.maximum(np.abs(r) - bound, 0.0)
 
 
@@ -129,7 +132,7 @@ class Equations:
 
     def effect_regressor(self, effect: Effect, model: HopperModel,
                          fit: bool = False) -> np.ndarray:
-        """The effect's regressor projected onto the equations (m, p).
+        """Return the effect's regressor projected onto the equations (m, p).
 
         ``fit`` uses the linear fit parameterisation where the effect has one (joint_spring).
         Sensing effects also get what the analysis itself does with a shifted angle: the rail
@@ -156,7 +159,7 @@ class Equations:
         return out
 
     def sensing_terms(self, effect: Effect) -> np.ndarray:
-        """The analysis' own response to a measured-angle shift, per unit parameter (m, p).
+        """Return the analysis' own response to a measured-angle shift (m, p), per unit.
 
         With ``dq`` the shift of the measured angles per unit parameter (from the effect's
         ``measured``): the reconstructed rail height moves by ``T dq`` and its filtered
@@ -193,8 +196,10 @@ class Equations:
         return np.einsum("mi,mi->m", self.proj, effect.offset(sub, model)[inverse])
 
     def _per_segment(self, gen: Any) -> np.ndarray:
-        """Rows of a generalized regressor ``gen(segment) -> (N, 3, p)`` computed over each
-        segment's whole history, projected (m, p)."""
+        """Project a generalized regressor computed over each segment's whole history.
+
+        ``gen(segment) -> (N, 3, p)``; returns the rows (m, p).
+        """
         out: np.ndarray | None = None
         for si, seg in enumerate(self.segments):
             rows = self.segment == si
@@ -207,14 +212,18 @@ class Equations:
         return out if out is not None else np.zeros((len(self.r), 0))
 
     def sliding_regressor(self, effect: Effect) -> np.ndarray:
-        """Projected inverse-dynamics regressor of a constraint-type friction (m, p), smoothed
-        like the torques (:data:`FILTERED_EFFECTS`)."""
+        """Return the projected regressor of a constraint-type friction while sliding (m, p).
+
+        Smoothed like the torques (:data:`FILTERED_EFFECTS`).
+        """
         return self._per_segment(lambda seg: seg.smoothed(effect.sliding_regressor(seg.samples)))
 
     def stick_weights(self, effect: Effect) -> np.ndarray:
-        """(m, p): how much of a unit friction force of each parameter a row's coordinates at
-        rest can hold: ``|proj|`` times the smoothed share of the filter window the coordinate
-        spends at rest (0 while it slides throughout)."""
+        """Return how much of a unit friction force a row's coordinates at rest hold (m, p).
+
+        ``|proj|`` times the smoothed share of the filter window the coordinate spends at rest
+        (0 while it slides throughout).
+        """
         def gen(seg: Segment) -> np.ndarray:
             mask = effect.stick_mask(seg.samples).astype(float)
             share = np.clip(seg.smoothed(mask), 0.0, 1.0)
@@ -233,21 +242,23 @@ class Equations:
                 for nm in EQUATIONS if np.any(self.name == nm)}
 
     def floor(self) -> dict[str, float]:
-        """The noise floor per equation name: RMS of the rows' noise (module docstring)."""
+        """Return the noise floor per equation name: RMS of the rows' noise (module docs)."""
         return {nm: float(np.sqrt(np.mean(self.floor_var[self.name == nm])))
                 for nm in EQUATIONS if np.any(self.name == nm)}
 
 
 def _null_vector(J: np.ndarray) -> np.ndarray:
-    """Unit vector spanning the null space of the 2x3 foot Jacobian: the cross product of its
-    rows (written out: numpy's cross costs ~20x more on 3-vectors)."""
+    """Return the unit vector spanning the null space of a 2x3 Jacobian.
+
+    The cross product of its rows, written out: numpy's cross costs ~20x more on 3-vectors.
+    """
     (a0, a1, a2), (b0, b1, b2) = J.tolist()
     n = np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
     return n / math.sqrt(float(n @ n))
 
 
 def contact_jacobian(model: HopperModel, q: np.ndarray, foot_radius_m: float) -> np.ndarray:
-    """The stance constraint (2x3): the foot's centre, rolling on ``foot_radius_m``.
+    """Return the stance constraint (2x3): the foot's centre, rolling on ``foot_radius_m``.
 
     A round foot rolling without slip moves its centre by ``-r`` times the lower leg's absolute
     rotation rate ``(qdot_hip + qdot_knee)`` along x, so the x row gains ``r`` on the hip and
@@ -261,8 +272,10 @@ def contact_jacobian(model: HopperModel, q: np.ndarray, foot_radius_m: float) ->
 
 def _null_vector_dq(model: HopperModel, q: np.ndarray, n: np.ndarray,
                     foot_radius_m: float) -> np.ndarray:
-    """d n / d q (3x3, columns per coordinate; forward differences in the joint angles, the
-    Jacobian does not depend on q_rail)."""
+    """Return d n / d q (3x3, a column per coordinate).
+
+    Forward differences in the joint angles; the Jacobian does not depend on q_rail.
+    """
     d = np.zeros((3, 3))
     for j in (1, 2):
         qp = q.copy()
@@ -294,6 +307,7 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
         effects: the model's non-inertial effects (default: from the robot file).
         stride: use every ``stride``-th sample (the data are oversampled and autocorrelated).
         blocks_per_segment: contiguous blocks for held-out evaluation.
+
     """
     if effects is None:
         effects = list(model.robot.effects)
@@ -452,5 +466,5 @@ def _floor_variance(segments: list[Segment], proj: np.ndarray, mass: np.ndarray,
 
 
 def delay_force(eq: Equations, model: HopperModel, seconds: float) -> np.ndarray:
-    """The projected force of an actuation delay of ``seconds`` (m,)."""
+    """Return the projected force of an actuation delay of ``seconds`` (m,)."""
     return eq.effect_force(make_effect("delay", {"seconds": float(seconds)}), model)

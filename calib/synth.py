@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from hopper_rt.drivers import Driver, open_driver
 
 from hopper_rt.control.controller import Controller, Phase
@@ -88,7 +87,7 @@ HANGING_HEIGHT_M = 1.2
 
 def _open_plant(engine: str, truth: RobotConfig, hanging: bool, start_q: np.ndarray,
                 noise: SensorNoise | None, seed: int) -> Driver:
-    """The experiment's plant as a driver, opened at ``start_q``."""
+    """Open the experiment's plant as a driver, at ``start_q``."""
     if engine == "sim":
         noise = noise if noise is not None else SensorNoise.realistic(truth.actuator.gear_ratio)
         opts = SimOptions(actuator_limits="torque", noise=noise, seed=seed, clamped=hanging)
@@ -190,7 +189,7 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
 
 
 def _true_rail(drv: Driver) -> float:
-    """The plant's true rail height (for ``--with-rail``; the rig has no rail encoder)."""
+    """Return the plant's true rail height (``--with-rail``; the rig has no rail encoder)."""
     truth = getattr(drv, "truth", None)
     if truth is not None:
         return float(truth()[0][0])

@@ -36,6 +36,7 @@ class Case:
         hidden: effect -> parameters added to the robot file's model (the truth).
         seed: seed of the hanging log; the squat log uses ``seed + 500``.
         seconds: length of each log [s].
+
     """
 
     name: str
@@ -112,7 +113,7 @@ def generate(case: Case, robot: RobotConfig, controller: Any, folder: str | Path
 
 
 def _truth_values(robot: RobotConfig, case: Case) -> dict[str, dict[str, float]]:
-    """The hidden effects' true totals (the robot file's value plus the hidden one)."""
+    """Return the hidden effects' true totals (the robot file's value plus the hidden one)."""
     eff = truth_robot(robot, case.hidden).effects.to_table()
     return {name: {k: float(v) for k, v in eff[name].items()
                    if isinstance(v, (int, float)) and not isinstance(v, bool)}
@@ -129,6 +130,7 @@ def check(case: Case, robot: RobotConfig, diagnosis: Any, *, rel_tol: float = 0.
         e.g. 0.2 kg m^2 of armature on top of the nominal 0.43), ``values_ok`` (all within
         ``rel_tol``; a rest angle within 0.1 rad), ``after_vs_floor`` (per equation) and
         ``at_floor`` (all within ``floor_factor``).
+
     """
     found = sorted({c.effect for c in diagnosis.missing})
     hidden = sorted(case.hidden)

@@ -43,7 +43,7 @@ def _resim_figure(resims: list[dict[str, Any]]) -> str:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    """hopper compare LOG..."""
+    """Hopper compare LOG..."""
     from hopper_rt.app.common import emit, out_folder
     from hopper_rt.calib.report import residual_figures, write_report
 
@@ -79,12 +79,18 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_diagnose(args: argparse.Namespace) -> int:
-    """hopper diagnose LOG... [--write-model OUT.toml]."""
+    """Hopper diagnose LOG... [--write-model OUT.toml]."""
     from hopper_rt.app.common import emit, out_folder
     from hopper_rt.calib.diagnose import diagnose
     from hopper_rt.calib.modelfile import write_model
-    from hopper_rt.calib.report import (before_after_figure, floor_figure, residual_figures,
-                                        staircase_figure, write_report)
+    from hopper_rt.calib.report import (
+        before_after_figure,
+        floor_figure,
+        residual_figures,
+        staircase_figure,
+        write_figures,
+        write_report,
+    )
 
     rf, model, segments = _load(args)
     eq = build_equations(segments, model)
@@ -120,6 +126,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
         "indistinguishable": res["indistinguishable"], "where the residual sits": res["where"],
         "method": d.method}, figs)
     res["report"] = str(report)
+    res["figures"] = write_figures(folder / "figures", figs)
     (folder / "diagnose.json").write_text(json.dumps(res, indent=2))
     lines = d.summary()
     lines.insert(1, f"  hopper diagnose: {len(args.logs)} log(s), model {rf.robot.name} "
@@ -132,7 +139,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
 
 
 def cmd_rail_friction(args: argparse.Namespace) -> int:
-    """hopper rail-friction LOG."""
+    """Hopper rail-friction LOG."""
     from hopper_rt.app.common import emit
     from hopper_rt.calib.diagnose import diagnose
 
@@ -161,7 +168,7 @@ def cmd_rail_friction(args: argparse.Namespace) -> int:
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
-    """hopper synth --effect NAME:k=v,... --experiment E --seconds S --seed N -o FILE."""
+    """Hopper synth --effect NAME:k=v,... --experiment E --seconds S --seed N -o FILE."""
     from hopper_rt.app.common import load_robot_args
     from hopper_rt.app.progress import Progress
     from hopper_rt.calib.synth import parse_effect_spec, synthesize, write_synth
