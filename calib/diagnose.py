@@ -562,24 +562,27 @@ class _Search:
             return True
         return any(abs(ch.get(k, 0.0)) >= m for k, m in mins.items())
 
-    def compare(self, worse: _Fit, better: _Fit, term: int | None = None
-                ) -> tuple[float, float, float]:
-        """(block z, best equation's mean-square drop / floor variance, SSE fraction).
+    def compare(self, worse: _Fit, better: _Fit, term: int | None = None,
+                min_ratio: float = -math.inf) -> tuple[float, float, float]:
+        """Return (block z, best equation's mean-square drop / floor variance, SSE fraction).
 
         With ``term``, the paired statistic uses only the blocks where that term has signal
-        (a rail effect is not seen in a hanging log's blocks).
+        (a rail effect is not seen in a hanging log's blocks). The z is computed only when the
+        ratio reaches ``min_ratio`` (NaN otherwise): the rank test is the costly part.
         """
         dc = worse.cell_sse - better.cell_sse
+        de = np.bincount(self.cell_eq, dc, self.n_eq) / self.rows_eq
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = float(np.max(np.where(self.floor_eq > 0, de / self.floor_eq,
+                                          np.inf * np.sign(de))))
+        base = float(worse.cell_sse.sum())
+        frac = float(dc.sum()) / base if base > 0 else 0.0
+        if ratio < min_ratio:
+            return math.nan, ratio, frac
         db = np.bincount(self.cell_block, dc, self.blocks.n_blocks)
         fb = np.where(self.floor_block > 0, self.floor_block, 1.0)
         active = self.term_blocks[term] if term is not None else np.ones(len(db), dtype=bool)
-        z = paired_z((db / fb)[active])
-        de = np.bincount(self.cell_eq, dc, self.n_eq) / self.rows_eq
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where(self.floor_eq > 0, de / self.floor_eq, np.inf * np.sign(de))
-        base = float(worse.cell_sse.sum())
-        frac = float(dc.sum()) / base if base > 0 else 0.0
-        return z, float(np.max(ratio)), frac
+        return paired_z((db / fb)[active]), ratio, frac
 
 
 def _fold_fractions(worse: _Fit, better: _Fit) -> tuple[float, ...]:
@@ -634,7 +637,7 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
         if ok:
             for i in key:
                 rest = tuple(j for j in key if j != i)
-                z, ratio, _ = S.compare(S.fit(rest), f, i)
+                z, ratio, _ = S.compare(S.fit(rest), f, i, min_ratio=kappa)
                 if not (z >= zmin and ratio >= kappa):
                     ok = False
                     break

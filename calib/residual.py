@@ -44,7 +44,7 @@ from hopper_rt.core.effects import Effect, Samples, make_effect
 from hopper_rt.core.model import HopperModel
 
 __all__ = ["Equations", "build_equations", "EQUATIONS", "soft_threshold", "FILTERED_EFFECTS",
-           "contact_jacobian"]
+           "contact_jacobian", "RowDynamics"]
 
 FILTERED_EFFECTS = ("joint_coulomb", "rail_coulomb")
 """Effects whose force jumps within the filter window (Coulomb friction flips at a reversal):
@@ -92,6 +92,7 @@ class Equations:
         rolling: (m,) stance rows: what a foot rolling on a unit radius adds to the row (see
             :func:`build_equations`); 0 elsewhere [N m per m].
         segments: the prepared segments.
+        dynamics: the model's dynamics at the rows' samples (:class:`RowDynamics`).
         segment_samples: each segment's samples (whole time history).
         segment_offsets: first concatenated sample of each segment.
 
@@ -114,8 +115,13 @@ class Equations:
     mass_rail: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     rolling: np.ndarray = field(default_factory=lambda: np.zeros(0))
     segments: list[Segment] = field(default_factory=list)
+    dynamics: Any = None
     segment_samples: list[Samples] = field(default_factory=list)
     segment_offsets: list[int] = field(default_factory=list)
+
+    def _dyn(self, model: HopperModel) -> Any:
+        return self.dynamics if self.dynamics is not None and self.dynamics.model is model \
+            else model
 
     def _subset(self) -> tuple[np.ndarray, np.ndarray, Samples]:
         uniq, inverse = np.unique(self.sample, return_inverse=True)
@@ -147,12 +153,12 @@ class Equations:
                 rows = self.segment == si
                 local = self.sample[rows] - self.segment_offsets[si]
                 uniq, inverse = np.unique(local, return_inverse=True)
-                y = effect.regressor_at(s, model, uniq)
+                y = effect.regressor_at(s, self._dyn(model), uniq)
                 out[rows] = np.einsum("mi,mip->mp", self.proj[rows], y[inverse])
         else:
             uniq, inverse, sub = self._subset()
             y = type(effect).fit_regressor(sub) if fit and hasattr(effect, "fit_regressor") \
-                else effect.regressor(sub, model)
+                else effect.regressor(sub, self._dyn(model))
             out = np.einsum("mi,mip->mp", self.proj, y[inverse])
         if effect.kind == "sensing":
             out = out + self.sensing_terms(effect)
@@ -247,14 +253,50 @@ class Equations:
                 for nm in EQUATIONS if np.any(self.name == nm)}
 
 
+class RowDynamics:
+    """The model's dynamics at the rows' samples, computed once by :func:`build_equations`.
+
+    It answers the effect library's questions (the ``DynamicsModel`` protocol of
+    :mod:`hopper_rt.core.effects`) from what the residual already computed, and asks the model
+    for any other state.
+    """
+
+    def __init__(self, model: HopperModel) -> None:
+        self.model = model
+        self.gravity = model.gravity
+        self._dq: dict[bytes, np.ndarray] = {}
+        self._mass: dict[bytes, np.ndarray] = {}
+
+    def remember(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, mass: np.ndarray,
+                 dtau_dq: np.ndarray) -> None:
+        """Keep M(q) and d(RNEA)/dq at (q, v, a)."""
+        self._mass[q.tobytes()] = mass
+        self._dq[q.tobytes() + v.tobytes() + a.tobytes()] = dtau_dq
+
+    def inverse_dynamics_dq(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """Return d(M a + h)/dq (3x3)."""
+        hit = self._dq.get(q.tobytes() + v.tobytes() + a.tobytes())
+        return hit if hit is not None else self.model.inverse_dynamics_dq(q, v, a)
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """Return M(q) (3x3)."""
+        hit = self._mass.get(q.tobytes())
+        return hit if hit is not None else self.model.mass_matrix(q)
+
+
 def _null_vector(J: np.ndarray) -> np.ndarray:
     """Return the unit vector spanning the null space of a 2x3 Jacobian.
 
     The cross product of its rows, written out: numpy's cross costs ~20x more on 3-vectors.
     """
-    (a0, a1, a2), (b0, b1, b2) = J.tolist()
-    n = np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-    return n / math.sqrt(float(n @ n))
+    return np.array(_unit_cross(J.tolist()))
+
+
+def _unit_cross(J: list[list[float]]) -> tuple[float, float, float]:
+    (a0, a1, a2), (b0, b1, b2) = J
+    n0, n1, n2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    norm = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    return n0 / norm, n1 / norm, n2 / norm
 
 
 def contact_jacobian(model: HopperModel, q: np.ndarray, foot_radius_m: float) -> np.ndarray:
@@ -277,12 +319,16 @@ def _null_vector_dq(model: HopperModel, q: np.ndarray, n: np.ndarray,
     Forward differences in the joint angles; the Jacobian does not depend on q_rail.
     """
     d = np.zeros((3, 3))
+    n0, n1, n2 = n.tolist()
     for j in (1, 2):
         qp = q.copy()
         qp[j] += _FD_STEP_RAD
-        n_p = _null_vector(contact_jacobian(model, qp, foot_radius_m))
-        n_p = n_p if n_p @ n >= 0 else -n_p
-        d[:, j] = (n_p - n) / _FD_STEP_RAD
+        p0, p1, p2 = _unit_cross(contact_jacobian(model, qp, foot_radius_m).tolist())
+        if p0 * n0 + p1 * n1 + p2 * n2 < 0:
+            p0, p1, p2 = -p0, -p1, -p2
+        d[0, j] = (p0 - n0) / _FD_STEP_RAD
+        d[1, j] = (p1 - n1) / _FD_STEP_RAD
+        d[2, j] = (p2 - n2) / _FD_STEP_RAD
     return d
 
 
@@ -316,6 +362,7 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
     others = [e for e in effects if e.kind not in ("inertial", "sensing")]
     viscous = _viscous(others)
     foot_radius = model.robot.contact.foot_radius_m
+    dynamics = RowDynamics(model)
     act = model.robot.actuator
     clutch = ((act.clutch_slip_torque_nm, act.inertia_kg_m2) if act.kind == "series_clutched"
               else None)
@@ -352,7 +399,8 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
             th, tk = s.tau[i, 0], s.tau[i, 1]
             if clutch is not None and max(abs(th), abs(tk)) > CLUTCH_MARGIN * clutch[0]:
                 continue  # near the clutch threshold: whether it slips is not known exactly
-            idv = model.inverse_dynamics(s.q[i], s.v[i], s.a[i])
+            idv, M, dtau_dq = model.inverse_dynamics_terms(s.q[i], s.v[i], s.a[i])
+            dynamics.remember(s.q[i], s.v[i], s.a[i], M, dtau_dq)
             rho = idv.copy()
             if clutch is not None:
                 # the clutch carries tau - I_act qdd up to the slip threshold: known actuator
@@ -364,7 +412,6 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
             rho[1] -= th
             rho[2] -= tk
             rho -= q_model[i]
-            M = model.mass_matrix(s.q[i])
             blk = block_base + min(int((s.t[i] - t0) / (t1 - t0 + 1e-12) * blocks_per_segment),
                                    blocks_per_segment - 1)
             gi = offset + i
@@ -436,7 +483,7 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
                      rho=np.array(rows_rho).reshape(-1, 3),
                      dproj=np.array(rows_dproj).reshape(-1, 3, 3),
                      mass_rail=mass[:, :, 0], rolling=np.array(rows_rolling),
-                     segments=list(segments),
+                     segments=list(segments), dynamics=dynamics,
                      segment_samples=[sg.samples for sg in segments],
                      segment_offsets=[int(o) for o in offsets])
 

@@ -129,6 +129,13 @@ class HopperModel:
         pin.computeRNEADerivatives(self.model, self.data, q, v, a)
         return self.data.dtau_dq.copy()
 
+    def inverse_dynamics_terms(self, q: np.ndarray, v: np.ndarray, a: np.ndarray
+                               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(M a + h, M, d(M a + h)/dq)`` from one pass of Pinocchio's RNEA derivatives."""
+        pin.computeRNEADerivatives(self.model, self.data, q, v, a)
+        d = self.data
+        return d.tau.copy(), _symmetrize_upper(d.M.copy()), d.dtau_dq.copy()
+
     def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Free (flight) accelerations for generalized force ``tau`` (3,), by ABA."""
         return pin.aba(self.model, self.data, q, v, tau)
