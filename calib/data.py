@@ -59,13 +59,19 @@ def noise_std(x: np.ndarray) -> float:
     """White-noise standard deviation of a sampled signal from its 4th differences.
 
     For a signal smooth at the sampling rate the 4th difference is noise only, with variance
-    ``70 sigma^2``; the median absolute deviation makes the estimate robust to the rare steps
-    (impacts, controller switches).
+    ``70 sigma^2``. Its RMS is taken over the differences within 8 robust standard deviations
+    (median absolute deviation) of the median, so the rare steps (impacts, controller
+    switches) do not count; the RMS itself, not the MAD, because on a quantized signal (an
+    encoder) the MAD jumps between multiples of the quantization step.
     """
     d = np.diff(np.asarray(x, dtype=float)[np.isfinite(x)], 4)
     if d.size < 10:
         return 0.0
-    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(70.0))
+    dev = np.abs(d - np.median(d))
+    mad = float(np.median(dev))
+    scale = 1.4826 * mad if mad > 0 else float(np.sqrt(np.mean(dev ** 2)))
+    kept = d[dev <= 8.0 * scale] if scale > 0 else d
+    return float(np.sqrt(np.mean(kept ** 2)) / math.sqrt(70.0))
 
 
 def _estimate_noise(log: LogData, dt: float, win: int, zoh_torque: bool) -> SensorNoiseEstimate:

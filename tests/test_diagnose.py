@@ -69,7 +69,10 @@ def test_noise_std_from_the_signal_itself():
     assert noise_std(smooth + rng.normal(0, 0.3, t.size)) == pytest.approx(0.3, rel=0.05)
     step = 2 * np.pi / 2 ** 17  # a 17-bit encoder: uniform quantization error
     assert noise_std(np.round(smooth / step) * step) == pytest.approx(step / math.sqrt(12),
-                                                                      rel=0.3)
+                                                                      rel=0.1)
+    # rare steps (impacts, controller switches) do not count
+    steps = smooth + rng.normal(0, 0.3, t.size) + 20.0 * (t > 10)
+    assert noise_std(steps) == pytest.approx(0.3, rel=0.05)
 
 
 # --- the effect library's practical minimums ----------------------------------------------------
