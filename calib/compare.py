@@ -1,5 +1,6 @@
 """The model against measurements: residuals by equation and phase, forward re-simulation, and
-the thesis's power-balance estimate of the rail friction."""
+the thesis's power-balance estimate of the rail friction.
+"""
 
 from __future__ import annotations
 
@@ -31,7 +32,11 @@ def compare(segments: list[Any], model: HopperModel) -> tuple[dict[str, Any], An
         by_phase[str(ph)] = {nm: float(np.sqrt(np.mean(eq.r[(eq.phase == ph) & (eq.name == nm)]
                                                        ** 2)))
                              for nm in EQUATIONS if np.any((eq.phase == ph) & (eq.name == nm))}
+    floor = eq.floor()
     out = {"residual_rms": {k: round(v, 5) for k, v in rms.items()},
+           "noise_floor": {k: round(v, 5) for k, v in floor.items()},
+           "residual_vs_floor": {k: round(rms[k] / v, 4) if v > 0 else None
+                                 for k, v in floor.items()},
            "nrmse": {k: round(v, 5) for k, v in nrmse.items()},
            "by_phase": {p: {k: round(v, 5) for k, v in d.items()} for p, d in by_phase.items()},
            "equations": int(len(eq.r))}
@@ -40,7 +45,8 @@ def compare(segments: list[Any], model: HopperModel) -> tuple[dict[str, Any], An
 
 def resimulate(log_path: str, robot: Any, window_s: float = 0.5) -> dict[str, Any] | None:
     """Forward re-simulation with the logged torques in windows restarted from the measured
-    state (multiple shooting), for hanging logs: joint-angle RMS error and the traces."""
+    state (multiple shooting), for hanging logs: joint-angle RMS error and the traces.
+    """
     log = read_log(log_path)
     if not log.hanging:
         return None

@@ -90,7 +90,7 @@ def _write(text: str, path: str | Path) -> Path:
 
 
 def write_model(robot_file: Any, effects: dict[str, dict[str, Any]], path: str | Path,
-                note: str = "") -> Path:
+                note: str = "", contact: dict[str, Any] | None = None) -> Path:
     """Write ``robot_file`` with exactly ``effects`` to ``path``.
 
     Args:
@@ -98,12 +98,17 @@ def write_model(robot_file: Any, effects: dict[str, dict[str, Any]], path: str |
         effects: every effect of the new file, name -> parameters.
         path: the file to write (an existing one is backed up to ``.bak``).
         note: a comment on the effects this adds or changes, e.g. who corrected them.
+        contact: keys of the ``[contact]`` table to set (the fitted ``foot_radius_m``).
 
     Returns:
         The written path.
 
     """
     doc = tomlkit.parse(robot_file.text)
+    for key, value in (contact or {}).items():
+        if "contact" not in doc:
+            doc.add("contact", tomlkit.table())
+        doc["contact"][key] = _value(value)  # type: ignore[index]
     if "effects" not in doc:
         doc.add("effects", tomlkit.table(is_super_table=True))
     eff = doc["effects"]

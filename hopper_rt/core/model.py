@@ -129,6 +129,13 @@ class HopperModel:
         pin.computeRNEADerivatives(self.model, self.data, q, v, a)
         return self.data.dtau_dq.copy()
 
+    def inverse_dynamics_terms(self, q: np.ndarray, v: np.ndarray, a: np.ndarray
+                               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(M a + h, M, d(M a + h)/dq)`` from one pass of Pinocchio's RNEA derivatives."""
+        pin.computeRNEADerivatives(self.model, self.data, q, v, a)
+        d = self.data
+        return d.tau.copy(), _symmetrize_upper(d.M.copy()), d.dtau_dq.copy()
+
     def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Free (flight) accelerations for generalized force ``tau`` (3,), by ABA."""
         return pin.aba(self.model, self.data, q, v, tau)
@@ -168,6 +175,13 @@ class HopperModel:
         """Foot Jacobian (2x3): world (x, y) velocity of the foot from v."""
         J = pin.computeFrameJacobian(self.model, self.data, q, self.foot_frame, _LWA)
         return J[:2].copy()
+
+    def foot_in_hip_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Foot (x, y) relative to the hip axis [m] and the foot Jacobian (2x3), one pass."""
+        J = pin.computeFrameJacobian(self.model, self.data, q, self.foot_frame, _LWA)
+        p = self.data.oMf[self.foot_frame].translation[:2].copy()  # placed by the same pass
+        p[1] -= q[RAIL]
+        return p, J[:2].copy()
 
     def jacobian_hip_world(self, q: np.ndarray) -> np.ndarray:
         """Hip Jacobian (2x3): world (x, y) velocity of the hip axis from v (thesis J_hip)."""

@@ -114,6 +114,9 @@ class Contact:
     """Tangential stiffness of the foot while it sticks (the friction's regularisation)."""
     shear_damping_n_s_m: float = field(1000.0, unit="N s/m", min=0.0, max=1e6)
     switches: SwitchSettings = field(default_factory=SwitchSettings)
+    foot_radius_m: float = field(0.0, unit="m", min=0.0, max=0.2, doc=(
+        "radius the rounded foot rolls on in stance (0: a point foot); the calibration's stance "
+        "equations use it and hopper diagnose fits it, the simulator keeps a point foot"))
 
 
 @dataclass(frozen=True)
