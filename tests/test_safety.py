@@ -4,16 +4,17 @@ import math
 import numpy as np
 import pytest
 from hopper_rt.safety import Supervisor, TripCode
-from hopper_rt.safety.config import StageLimits
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hopper_rt.bringup.fault_matrix import CASES, run_case, run_matrix
 from hopper_rt.core.types import Measurement
+from hopper_rt.robots import load_robot
 
-LIM = StageLimits(torque_limit_nm=100.0, trip_torque_nm=150.0, velocity_limit_rad_s=6.0,
-                  rate_limit_nm_s=50000.0, hip_rad=(-0.5, 1.5), knee_rad=(-2.8, 0.3),
-                  trip_action="zero")
+LIM = dataclasses.replace(load_robot("ghent").safety.stage("ground"), torque_limit_nm=100.0,
+                          trip_torque_nm=150.0, velocity_limit_rad_s=6.0,
+                          rate_limit_nm_s=50000.0, hip_rad=(-0.5, 1.5), knee_rad=(-2.8, 0.3),
+                          trip_action="zero")
 
 
 def meas(q=(0.5, -1.0), dq=(0.0, 0.0), tau=(0.0, 0.0), seq=0, t=0.0, **kw):
