@@ -109,7 +109,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.target is not None:
         ctl.state.target_m = args.target
     est = build_estimator(args.estimator or rf.controller.estimator, rf.robot, model,
-                          rf.controller.contact)
+                          args.period, contact=rf.controller.contact)
     limits = rf.safety.stage(args.stage)
     sup = Supervisor(limits, period_s=args.period)
     folder = out_folder(args, "run")
