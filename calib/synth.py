@@ -201,7 +201,7 @@ def _true_rail(drv: Driver) -> float:
     """Return the plant's true rail height (``--with-rail``; the rig has no rail encoder)."""
     truth = getattr(drv, "truth", None)
     if truth is not None:
-        return float(truth()[0][0])
+        return float(truth()[0])
     return float(drv.sim.q[0])  # type: ignore[attr-defined]
 
 

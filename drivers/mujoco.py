@@ -24,7 +24,7 @@ Where each effect of the robot file goes:
 - on the measurements, here: ``encoder_offset`` and ``backlash`` (from the command torque), as
   our simulator applies them.
 
-:meth:`MujocoDriver.truth` gives the true ``(q, v)`` (q = rail, hip, knee) for tests and
+:meth:`MujocoDriver.state` gives the true ``(q, v)`` (q = rail, hip, knee) for tests and
 evaluation; :meth:`MujocoDriver.foot` the foot's position, velocity and contact force. The driver
 also keeps the events our simulator reports (:class:`~hopper_rt.core.sim.FootEvents`:
 touchdown, take-off, bounce, foot vibration, knee contact; ``foot_slip`` when the sphere's
@@ -213,12 +213,12 @@ class MujocoDriver(Driver):
     @property
     def q(self) -> np.ndarray:
         """True (q_rail, q_hip, q_knee)."""
-        return self.truth()[0]
+        return self.state()[0]
 
     @property
     def v(self) -> np.ndarray:
         """True velocities."""
-        return self.truth()[1]
+        return self.state()[1]
 
     @property
     def t(self) -> float:
@@ -239,7 +239,12 @@ class MujocoDriver(Driver):
         # standing: the foot sphere just resting on the floor (a hair of penetration)
         return np.array([leg - 1e-4, th, -2.0 * th])
 
-    def truth(self) -> tuple[np.ndarray, np.ndarray]:
+    def truth(self) -> tuple[float, float]:
+        """The plant's true rail height and speed [m, m/s] (the driver protocol's truth)."""
+        q, v = self.state()
+        return float(q[0]), float(v[0])
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
         """Return the true (q, v) of the plant: (rail, hip, knee) positions and velocities."""
         d = self.data
         q = np.array([self.clamp_height_m if self.clamped else d.qpos[self._qadr["rail"]],
@@ -329,7 +334,7 @@ class MujocoDriver(Driver):
         if loaded:
             # the sphere's contact point (one radius below its centre) slides at
             # v_x + omega r, omega the lower leg's angular velocity
-            _, v = self.truth()
+            _, v = self.state()
             slide = foot.velocity_m_s[0] + (v[1] + v[2]) * self.contact_settings.foot_radius_m
             before = self._slid_m
             self._slid_m += abs(float(slide)) * self.control_period_s
@@ -357,7 +362,7 @@ class MujocoDriver(Driver):
         return np.asarray(tau, dtype=float)
 
     def _fill(self, tau_cmd: np.ndarray) -> None:
-        q, v = self.truth()
+        q, v = self.state()
         for e in self._sensing:
             q = e.measured(q, tau_cmd)
         qj, dq, tau = self.noise.apply(q[1:], v[1:], tau_cmd, self._rng)

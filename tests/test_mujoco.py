@@ -71,7 +71,7 @@ def _swing(robot, q0, integrator):
         tau = np.array([20.0 * math.sin(6.0 * t), 12.0 * math.sin(9.0 * t + 1.0)])
         drv.write(Command(tau))
         sim.step(tau)
-        err = max(err, float(np.max(np.abs(drv.truth()[0][1:] - sim.q[1:]))))
+        err = max(err, float(np.max(np.abs(drv.state()[0][1:] - sim.q[1:]))))
         swept.append(sim.q[1:].copy())
     return err, np.array(swept)
 
@@ -125,7 +125,7 @@ def test_frictionloss_holds_the_hanging_leg_below_its_level(ghent):
         drv = MujocoDriver(robot, clamped=True, start_q=q0, noise=PERFECT).open()
         for _ in range(300):
             drv.write(Command(np.array([0.0, tau])))
-        assert (abs(drv.truth()[0][2]) > 0.05) == moves, tau
+        assert (abs(drv.state()[0][2]) > 0.05) == moves, tau
 
 
 def test_standing_leg_ground_force_and_switches(ghent):
@@ -186,7 +186,7 @@ def test_measurements_are_quantized_noisy_and_seeded(ghent):
         for _ in range(400):
             drv.write(Command(np.array([10.0, -5.0])))
             m = drv.read()
-            q, v = drv.truth()
+            q, v = drv.state()
             rows.append([*m.q, *m.dq, *m.tau_nm, *q[1:], *v[1:]])
         return np.array(rows)
 
@@ -213,7 +213,7 @@ def test_driver_effects_act_on_the_torque_and_the_measurements(ghent):
     for _ in range(100):
         plain.write(Command(np.array([0.0, 20.0])))
         scaled.write(Command(np.array([0.0, 40.0])))
-    np.testing.assert_allclose(plain.truth()[0], scaled.truth()[0], atol=1e-9)
+    np.testing.assert_allclose(plain.state()[0], scaled.state()[0], atol=1e-9)
     assert scaled.read().q[0] == pytest.approx(plain.read().q[0] + 0.01, abs=1e-12)
     assert scaled.tau_applied[1] == pytest.approx(20.0)
 

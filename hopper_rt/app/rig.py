@@ -34,7 +34,7 @@ def _make_driver(args: argparse.Namespace, rf: Any) -> tuple[Any, Any]:
 
         drv = open_driver("mujoco", **kwargs_from_args(
             args, rf.robot, rf.controller.touchdown.start_angle_rad))
-        return drv, (lambda: (float(drv.truth()[0][0]), float(drv.truth()[1][0])))
+        return drv, drv.truth
     if args.driver == "replay":
         if not args.log:
             raise UsageError("hopper run --driver replay needs --log LOG")
