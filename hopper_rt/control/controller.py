@@ -312,10 +312,12 @@ class Controller:
                 tau[0] = -Jy[1] * f
                 tau[1] = -Jy[2] * f
                 self._add_foot(tau, kin)
-        if c.stance_force_mode == "contact":
-            # Improvement: every phase stays within the clutch budget the stance laws keep
-            # (0.95 of the slip torque), counted: a command at the limit, measured with the
-            # drives' noise, would read above it and trip the supervisor.
+        if c.stance_force_mode == "contact" and ph == Phase.FLIGHT:
+            # Improvement: the flight PD stays within the clutch budget the lift-off law keeps
+            # (0.95 of the slip torque), counted: its retract at take-off asks for twice the
+            # slip torque, and a command at the limit, measured with the drives' noise, reads
+            # above it and trips the supervisor. (Touchdown keeps the full torque: a heavy
+            # landing needs it.)
             limit = TORQUE_BUDGET * self.tau_limit_nm
             for j in (0, 1):
                 if abs(tau[j]) > limit:
@@ -423,11 +425,12 @@ class Controller:
 
         The rigid ground's plastic impact stops most of the body; a compliant foot (or
         another engine's soft contact) does not, and without the braking force the body falls
-        onto the folding leg at ``0.7 g`` (the knee hits the ground).
+        onto the folding leg at ``0.7 g`` (the knee hits the ground). Not with the trampoline
+        controller: there the leg is the trampoline's series spring (thesis 4.2).
         """
         mg = self.m_tot * self.g
         f = MIN_STANCE_FORCE_FRACTION * mg
-        if self.config.touchdown.brake and kin.vy_m_s < 0.0:
+        if self.config.touchdown.brake and kin.vy_m_s < 0.0 and not self.config.trampoline.enabled:
             d = max(kin.height_m - self.y_start_m, MIN_STROKE_M)
             f = max(f, mg + self.m_tot * kin.vy_m_s ** 2 / (2.0 * d))
         return f
