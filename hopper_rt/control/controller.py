@@ -430,7 +430,8 @@ class Controller:
         """
         mg = self.m_tot * self.g
         f = MIN_STANCE_FORCE_FRACTION * mg
-        if self.config.touchdown.brake and kin.vy_m_s < 0.0 and not self.config.trampoline.enabled:
+        c = self.config
+        if c.touchdown.brake and kin.vy_m_s < 0.0 and not c.trampoline.enabled:
             d = max(kin.height_m - self.y_start_m, MIN_STROKE_M)
             f = max(f, mg + self.m_tot * kin.vy_m_s ** 2 / (2.0 * d))
         return f
