@@ -15,6 +15,8 @@ __all__ = [
     "CalibrationError",
     "UsageError",
     "MissingDependencyError",
+    "HopperWarning",
+    "LogFormatWarning",
 ]
 
 
@@ -61,3 +63,9 @@ class UsageError(HopperError, ValueError):
 
 class MissingDependencyError(HopperError, ModuleNotFoundError):
     """An optional package a command needs is not installed: names the ``pip install`` line."""
+class HopperWarning(UserWarning):
+    """Root of the warnings hopper_rt gives (the command line prints them as ``hopper: warning``)."""
+
+
+class LogFormatWarning(HopperWarning):
+    """A log or interchange CSV is readable but suspicious (an unknown column, a likely typo)."""
