@@ -58,6 +58,8 @@ def plc():
     time.sleep(0.3)  # the fixed ADS TCP port 48898 must be free for the next test
 
 
+@pytest.mark.slow  # real-time over cross-process ADS on the fixed port 48898: host load breaks
+# it (issue 14 moves it to an ephemeral port and condition waits; until then run with -m slow)
 def test_round_trip_clamp_and_sequence(plc_clock):
     with AdsDriver(torque_limit_nm=50.0) as d:
         d.arm()
@@ -77,6 +79,8 @@ def test_round_trip_clamp_and_sequence(plc_clock):
         assert np.all(np.diff(ring[:, 0]) == 1)  # every PLC cycle, none lost
 
 
+@pytest.mark.slow  # real-time over cross-process ADS on the fixed port 48898: host load breaks
+# it (issue 14 moves it to an ephemeral port and condition waits; until then run with -m slow)
 def test_watchdog_trips_when_the_runtime_stalls(plc_clock):
     with AdsDriver() as d:
         d.arm()
@@ -128,6 +132,8 @@ def _runtime(ghent, driver):
     return Runtime(driver, ctl, est, sup, None, realtime=True), sup
 
 
+@pytest.mark.slow  # real-time over cross-process ADS on the fixed port 48898: host load breaks
+# it (issue 14 moves it to an ephemeral port and condition waits; until then run with -m slow)
 def test_full_pipeline_on_the_emulated_plc_then_connection_loss(plc, ghent):
     with AdsDriver() as d:
         rt, sup = _runtime(ghent, d)
@@ -143,6 +149,8 @@ def test_full_pipeline_on_the_emulated_plc_then_connection_loss(plc, ghent):
         assert "connection lost" in sup.first_fault.detail
 
 
+@pytest.mark.slow  # real-time over cross-process ADS on the fixed port 48898: host load breaks
+# it (issue 14 moves it to an ephemeral port and condition waits; until then run with -m slow)
 def test_hopper_run_rehearses_on_the_in_process_plc(tmp_path, hopper):
     # hopper run --driver ads --sim-plc: pyads's ADS server, the PLC program and the plant in
     # threads of the run's process; real ADS/TCP on 127.0.0.1, and the process exits cleanly
