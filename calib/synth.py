@@ -1,9 +1,11 @@
-"""Data sets with hidden effects, from the simulator, to rehearse compare -> diagnose -> fix.
+"""Data sets with hidden effects, to rehearse compare -> diagnose -> fix.
 
 ``hopper synth --effect joint_coulomb:hip=3,knee=7 --experiment hanging --seconds 40 --seed 1
 -o data.csv`` simulates the robot file's model *plus* the given effects (the "truth"), with
 realistic sensor noise (14-bit motor encoders behind the gear, drive velocity and current noise),
-and writes an interchange CSV. Experiments:
+and writes an interchange CSV. ``--engine mujoco`` runs the same experiment on another engine
+(MuJoCo, through its driver: its own integrator, contact and friction loss; 17-bit encoders).
+Experiments:
 
 - ``hanging``: base clamped at 1.2 m, both joints track a multi-sine (thesis 6.1.3 set-up);
 - ``squat``: foot on the ground, the hip height follows a multi-sine through the leg impedance
@@ -22,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from hopper_rt.drivers import Driver, open_driver
 from hopper_rt.safety.config import StageLimits
 
 from hopper_rt.control.controller import Controller, Phase
@@ -29,11 +32,12 @@ from hopper_rt.core.effects import EFFECTS, validate_effects
 from hopper_rt.core.errors import SafetyTrip
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.robot import RobotConfig
-from hopper_rt.core.sim import SensorNoise, SimOptions, Simulator
+from hopper_rt.core.sensors import SensorNoise
+from hopper_rt.core.sim import SimOptions
 from hopper_rt.logs.store import write_interchange_csv
 from hopper_rt.studies.scenario import run_jumping
 
-__all__ = ["parse_effect_spec", "truth_robot", "synthesize", "EXPERIMENTS"]
+__all__ = ["parse_effect_spec", "truth_robot", "synthesize", "EXPERIMENTS", "ENGINES"]
 
 EXPERIMENTS = ("hanging", "squat", "jumping")
 
@@ -67,7 +71,7 @@ def parse_effect_spec(spec: str, option: str = "--effect") -> tuple[str, dict[st
 
 
 def truth_robot(robot: RobotConfig, hidden: dict[str, dict[str, float]]) -> RobotConfig:
-    """Return the robot with ``hidden`` effects added (summed into effects it already has)."""
+    """The robot with ``hidden`` effects added (summed into effects it already has)."""
     effects = robot.effects.to_table()
     for name, params in hidden.items():
         cur = effects.setdefault(name, {})
@@ -84,6 +88,33 @@ def _multisine(t: float, parts: list[tuple[float, float, float]]) -> float:
     return sum(a * math.sin(2 * math.pi * f * t + p) for a, f, p in parts)
 
 
+ENGINES = ("sim", "mujoco")
+"""``sim``: our simulator (RK4, hybrid contact, smooth friction); ``mujoco``: MuJoCo through
+:class:`hopper_rt.drivers.mujoco.MujocoDriver` (its own integrator, soft contact, constraint-type
+friction loss, 17-bit encoders, 0.01 rad/s and 0.3 N m noise, contact switches)."""
+
+HANGING_HEIGHT_M = 1.2
+"""Hip-axis height of the clamped base in the hanging experiment [m]."""
+
+
+def _open_plant(engine: str, truth: RobotConfig, hanging: bool, start_q: np.ndarray,
+                noise: SensorNoise | None, seed: int) -> Driver:
+    """Open the experiment's plant as a driver, at ``start_q``."""
+    if engine == "sim":
+        noise = noise if noise is not None else SensorNoise.realistic(truth.actuator.gear_ratio)
+        opts = SimOptions(actuator_limits="torque", noise=noise, seed=seed, clamped=hanging)
+        return open_driver("sim", robot=truth, options=opts, start_q=start_q).open()
+    if engine == "mujoco":
+        kwargs: dict[str, Any] = {"robot": truth, "clamped": hanging, "start_q": start_q,
+                                  "seed": seed}
+        if hanging:
+            kwargs["clamp_height_m"] = float(start_q[0])
+        if noise is not None:
+            kwargs["noise"] = noise
+        return open_driver("mujoco", **kwargs).open()
+    raise ValueError(f"unknown engine '{engine}'; choose from {list(ENGINES)}")
+
+
 class _SquatTarget:
     """The squat's set-point: the hip height follows a multi-sine through the leg impedance."""
 
@@ -98,26 +129,30 @@ class _SquatTarget:
 def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: float, seed: int,
                hidden: dict[str, dict[str, float]], *, limits: StageLimits,
                noise: SensorNoise | None = None, with_rail: bool = False,
-               progress: Any = None) -> dict[str, np.ndarray]:
-    """Simulate ``experiment`` on the truth model; return interchange-CSV columns.
+               progress: Any = None, engine: str = "sim") -> dict[str, np.ndarray]:
+    """Run ``experiment`` on the truth model in ``engine``; return interchange-CSV columns.
 
-    Through the tick pipeline (the supervisor with ``limits``) on a fake clock.
+    Through the tick pipeline (the supervisor with ``limits``) on a fake clock. The rows follow
+    the interchange CSV's logging convention: row k holds the measurement read at ``t_k`` (its
+    torque is the one held over the period that ended at ``t_k``) and the command written right
+    after it, which acts over ``[t_k, t_k+1)``.
 
     Raises:
         SafetyTrip: the supervisor tripped (the data would show a collapsing leg).
 
     """
-    from hopper_rt.drivers.sim import SimDriver
-
     from hopper_rt.control.joint_pd import JointPD
     from hopper_rt.logs.store import LOG_COLUMNS, MemoryLog
     from hopper_rt.runtime.pipeline import build_estimator, build_runtime
 
     truth = truth_robot(robot, hidden)
-    noise = noise if noise is not None else SensorNoise.realistic(robot.actuator.gear_ratio)
     rng = np.random.default_rng(seed + 1000)
     phase_shift = rng.uniform(0, 2 * math.pi, 6)
     if experiment == "jumping":
+        if engine != "sim":
+            raise ValueError("the jumping experiment runs on our simulator only; on MuJoCo use "
+                             "hopper run --driver mujoco")
+        noise = noise if noise is not None else SensorNoise.realistic(robot.actuator.gear_ratio)
         res = run_jumping(truth, controller, duration_s=seconds, limits=limits,
                           options=SimOptions(actuator_limits="torque", noise=noise, seed=seed),
                           progress=progress, stop_on_knee_contact=False)
@@ -134,12 +169,9 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
     if experiment not in EXPERIMENTS:
         raise ValueError(f"unknown experiment '{experiment}'; choose from {list(EXPERIMENTS)}")
     hanging = experiment == "hanging"
-    opts = SimOptions(actuator_limits="torque", noise=noise, seed=seed, clamped=hanging)
-    period = opts.control_period_s
-    sim = Simulator(truth, opts)
+    period = 1e-3
     n = int(round(seconds / period))
     model = HopperModel(robot)
-    est = build_estimator("ballistic", robot, model, period, contact=controller.contact)
     target = None
     if hanging:
         hip_parts = [(0.45, 0.23, phase_shift[0]), (0.15, 0.71, phase_shift[1]),
@@ -151,7 +183,7 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
             return 0.55 + _multisine(t, hip_parts), -1.2 + _multisine(t, knee_parts)
 
         ctl: Any = JointPD(model, controller, kp=400.0, kd=25.0, setpoint=setpoint)
-        q0 = np.array([1.2, *setpoint(0.0)])
+        q0 = np.array([HANGING_HEIGHT_M, *setpoint(0.0)])
         phase = None
     else:
         cfg = dataclasses.replace(controller, stance_force_mode="contact")
@@ -160,14 +192,14 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
                  (0.02, 1.6, phase_shift[2])]
         target = _SquatTarget(ctl, parts)
         target(0.0)
-        q0 = sim.model.neutral(ctl.state.stand_angle_rad)
+        q0 = HopperModel(truth).neutral(ctl.state.stand_angle_rad)
         phase = Phase.STANDING
-    drv = SimDriver(plant=sim, start_q=q0)
     log = MemoryLog(LOG_COLUMNS, n)
-    with drv:
-        rt = build_runtime(None, drv, limits=limits, period_s=period, estimator=est,
-                           controller=ctl, model=model, sink=log, target=target)
-        rt.start(phase, height_m=float(sim.q[0]))
+    with _open_plant(engine, truth, hanging, q0, noise, seed) as drv:
+        rt = build_runtime(None, drv, limits=limits, period_s=period, controller=ctl,
+                           model=model, sink=log, target=target,
+                           estimator=build_estimator("ballistic", robot, model, period))
+        rt.start(phase, height_m=float(q0[0]))
         rt.run(ticks=n, until=lambda: rt.supervisor.latched, progress=progress)
     if rt.supervisor.latched:
         raise SafetyTrip(f"synth {experiment}: the supervisor tripped: "
@@ -178,7 +210,9 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
            "tau_hip": log.column("tau_hip"), "tau_knee": log.column("tau_knee"),
            "tau_cmd_hip": log.column("tau_cmd_hip"), "tau_cmd_knee": log.column("tau_cmd_knee"),
            "contact": log.column("contact")}
-    if not (hanging or with_rail):
+    if hanging:
+        out["q_rail"] = np.full(len(out["t"]), HANGING_HEIGHT_M)
+    elif not with_rail:
         del out["q_rail"]
     return out
 

@@ -121,7 +121,7 @@ class Driver(ABC):
         """
         self.clock = clock
 
-    def rail_truth(self) -> tuple[float, float]:
+    def truth(self) -> tuple[float, float]:
         """Return the plant's rail height and speed at the last read [m, m/s].
 
         What a simulated rig knows and a real one does not: the rail encoder if any, else NaN.

@@ -72,9 +72,9 @@ class FaultInjector(Driver):
         super().use_clock(clock)
         self.inner.use_clock(clock)
 
-    def rail_truth(self) -> tuple[float, float]:
+    def truth(self) -> tuple[float, float]:
         """Return the inner driver's plant state."""
-        return self.inner.rail_truth()
+        return self.inner.truth()
 
     def ticks_available(self) -> int | None:
         """Return the inner driver's."""

@@ -64,7 +64,7 @@ class SimDriver(Driver):
                                                 control_period_s=args.period),
                    start_angle_rad=robot_file.controller.touchdown.start_angle_rad)
 
-    def rail_truth(self) -> tuple[float, float]:
+    def truth(self) -> tuple[float, float]:
         """Return the plant's rail height and speed at the last read (NaN without a rail)."""
         return self._truth
 

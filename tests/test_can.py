@@ -192,6 +192,7 @@ def test_mit_protocol_on_the_virtual_bus(request, inject):
 
 
 @pytest.mark.parametrize("proto", ["moteus", "mit"])
+@pytest.mark.slow  # the MIT case needs the rest of issue 14's CAN replay
 def test_recorded_traffic_replays_through_the_same_decoder(tmp_path, request, proto):
     from hopper_rt.drivers.can_replay import CanReplayDriver
 

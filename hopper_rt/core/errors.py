@@ -68,6 +68,8 @@ class LogFormatWarning(HopperWarning):
 
 class SafetyTrip(HopperError, RuntimeError):
     """A procedure stopped (or refused to start) because the safety supervisor latched."""
+
+
 class UsageError(HopperError, ValueError):
     """A command-line value is invalid or options do not fit together: names the option."""
 

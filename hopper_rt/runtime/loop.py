@@ -236,7 +236,7 @@ class Runtime:
         realtime: wait for each deadline (False: as fast as possible, e.g. replay).
         target: apex target as a function of time (default: the controller's).
         truth: (q_rail, dq_rail) of the plant at the tick's read, for logs of simulated runs
-            (default: the driver's :meth:`~hopper_rt.drivers.base.Driver.rail_truth`).
+            (default: the driver's :meth:`~hopper_rt.drivers.base.Driver.truth`).
         extras: more channels per row.
         warmup_ticks: ticks at zero torque before the controller starts (overruns are not
             counted during them); a replay of a run repeats that run's warm-up.
@@ -262,7 +262,7 @@ class Runtime:
         self.period_s = period_s
         self.realtime = realtime
         self.target = target
-        self.truth = truth or driver.rail_truth
+        self.truth = truth or driver.truth
         self.extras = extras
         self.warmup_ticks = warmup_ticks
         self.handle_signals = handle_signals
