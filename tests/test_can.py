@@ -62,7 +62,7 @@ def _ticks(drv, n, tau=(0.0, 0.0)):
     c = Command()
     c.tau_nm[:] = tau
     for _ in range(n):
-        m = drv.read()
+        drv.read()
         drv.write(c)
     return drv.read()
 
