@@ -65,17 +65,6 @@ class ReplayDriver(Driver):
                                       self._contact, self._rail])
 
     @classmethod
-    def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
-        """``--log``, and ``--resample`` for data at another rate."""
-        g = parser.add_argument_group("replay")
-        g.add_argument("--log", default=None,
-                       help="(replay) the log to feed: a log folder, log.csv, an interchange "
-                            "CSV, or recorded CAN traffic (.blf, .log, .asc)")
-        g.add_argument("--resample", action="store_true",
-                       help="(replay) resample an interchange CSV onto the control period "
-                            "(other rates, gaps, uneven steps) instead of refusing it")
-
-    @classmethod
     def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> Driver:
         """Return the recorded log of ``--log``.
 

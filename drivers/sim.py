@@ -52,12 +52,6 @@ class SimDriver(Driver):
         self._truth = (float("nan"), float("nan"))
 
     @classmethod
-    def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
-        """``--actuator-limits``: what the simulated plant enforces."""
-        parser.add_argument("--actuator-limits", choices=("all", "torque", "none"),
-                            default="torque", help="(sim) limits the simulated plant enforces")
-
-    @classmethod
     def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> SimDriver:
         """Return the simulated rig standing at the controller's start angle."""
         return cls(robot_file.robot, SimOptions(actuator_limits=args.actuator_limits,
