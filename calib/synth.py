@@ -11,6 +11,9 @@ Experiments:
 - ``squat``: foot on the ground, the hip height follows a multi-sine through the leg impedance
   (the no-lift-off squat of thesis 6.1.4); no rail encoder, as on the rig;
 - ``jumping``: continuous jumping with the robot file's controller; no rail encoder.
+
+Every experiment runs through the tick pipeline with the safety supervisor (the limits the
+caller gives, normally the robot file's ground stage), on a fake clock as fast as possible.
 """
 
 from __future__ import annotations
@@ -22,15 +25,15 @@ from typing import Any
 
 import numpy as np
 from hopper_rt.drivers import Driver, open_driver
+from hopper_rt.safety.config import StageLimits
 
 from hopper_rt.control.controller import Controller, Phase
-from hopper_rt.control.estimator import BallisticEstimator
 from hopper_rt.core.effects import EFFECTS, validate_effects
+from hopper_rt.core.errors import SafetyTrip
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import SensorNoise
 from hopper_rt.core.sim import SimOptions
-from hopper_rt.core.types import Command, Measurement
 from hopper_rt.logs.store import write_interchange_csv
 from hopper_rt.studies.scenario import run_jumping
 
@@ -112,16 +115,36 @@ def _open_plant(engine: str, truth: RobotConfig, hanging: bool, start_q: np.ndar
     raise ValueError(f"unknown engine '{engine}'; choose from {list(ENGINES)}")
 
 
-def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: float, seed: int,
-               hidden: dict[str, dict[str, float]], *, noise: SensorNoise | None = None,
-               with_rail: bool = False, progress: Any = None, engine: str = "sim"
-               ) -> dict[str, np.ndarray]:
-    """Run ``experiment`` on the truth model in ``engine``; returns interchange-CSV columns.
+class _SquatTarget:
+    """The squat's set-point: the hip height follows a multi-sine through the leg impedance."""
 
-    The rows follow the interchange CSV's logging convention: row k holds the measurement read
-    at ``t_k`` (its torque is the one held over the period that ended at ``t_k``) and the
-    command written right after it, which acts over ``[t_k, t_k+1)``.
+    def __init__(self, ctl: Controller, parts: list[tuple[float, float, float]]) -> None:
+        self.ctl, self.parts = ctl, parts
+
+    def __call__(self, t: float) -> float:
+        self.ctl.stand(0.55 + _multisine(t, self.parts), k=3000.0, d=150.0)
+        return self.ctl.state.target_m
+
+
+def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: float, seed: int,
+               hidden: dict[str, dict[str, float]], *, limits: StageLimits,
+               noise: SensorNoise | None = None, with_rail: bool = False,
+               progress: Any = None, engine: str = "sim") -> dict[str, np.ndarray]:
+    """Run ``experiment`` on the truth model in ``engine``; return interchange-CSV columns.
+
+    Through the tick pipeline (the supervisor with ``limits``) on a fake clock. The rows follow
+    the interchange CSV's logging convention: row k holds the measurement read at ``t_k`` (its
+    torque is the one held over the period that ended at ``t_k``) and the command written right
+    after it, which acts over ``[t_k, t_k+1)``.
+
+    Raises:
+        SafetyTrip: the supervisor tripped (the data would show a collapsing leg).
+
     """
+    from hopper_rt.control.joint_pd import JointPD
+    from hopper_rt.logs.store import LOG_COLUMNS, MemoryLog
+    from hopper_rt.runtime.pipeline import build_estimator, build_runtime
+
     truth = truth_robot(robot, hidden)
     rng = np.random.default_rng(seed + 1000)
     phase_shift = rng.uniform(0, 2 * math.pi, 6)
@@ -130,9 +153,11 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
             raise ValueError("the jumping experiment runs on our simulator only; on MuJoCo use "
                              "hopper run --driver mujoco")
         noise = noise if noise is not None else SensorNoise.realistic(robot.actuator.gear_ratio)
-        res = run_jumping(truth, controller, duration_s=seconds,
+        res = run_jumping(truth, controller, duration_s=seconds, limits=limits,
                           options=SimOptions(actuator_limits="torque", noise=noise, seed=seed),
                           progress=progress, stop_on_knee_contact=False)
+        if res.failed.startswith("safety"):
+            raise SafetyTrip(f"synth jumping: {res.failed}")
         cols = {"t": res.t, "q_hip": res.q_meas[:, 0], "q_knee": res.q_meas[:, 1],
                 "dq_hip": res.dq_meas[:, 0], "dq_knee": res.dq_meas[:, 1],
                 "tau_hip": res.tau_meas[:, 0], "tau_knee": res.tau_meas[:, 1],
@@ -146,74 +171,50 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
     hanging = experiment == "hanging"
     period = 1e-3
     n = int(round(seconds / period))
-    out = {k: np.zeros(n) for k in ("t", "q_rail", "q_hip", "q_knee", "dq_hip", "dq_knee",
-                                    "tau_hip", "tau_knee", "tau_cmd_hip", "tau_cmd_knee",
-                                    "contact")}
-    cmd = Command()
+    model = HopperModel(robot)
+    target = None
     if hanging:
         hip_parts = [(0.45, 0.23, phase_shift[0]), (0.15, 0.71, phase_shift[1]),
                      (0.05, 1.9, phase_shift[2])]
         knee_parts = [(0.7, 0.31, phase_shift[3]), (0.2, 0.97, phase_shift[4]),
                       (0.06, 2.3, phase_shift[5])]
-        q0 = np.array([HANGING_HEIGHT_M, 0.55 + _multisine(0.0, hip_parts),
-                       -1.2 + _multisine(0.0, knee_parts)])
-        kp, kd = 400.0, 25.0
-        with _open_plant(engine, truth, True, q0, noise, seed) as drv:
-            for i in range(n):
-                t = i * period
-                meas = drv.read()
-                qd = np.array([0.55 + _multisine(t, hip_parts),
-                               -1.2 + _multisine(t, knee_parts)])
-                cmd.tau_nm[:] = kp * (qd - meas.q) - kd * meas.dq
-                _record(out, i, meas, cmd.tau_nm, HANGING_HEIGHT_M)
-                drv.write(cmd)
-                if progress is not None and i % 2000 == 0:
-                    progress(i / n)
+
+        def setpoint(t: float) -> tuple[float, float]:
+            return 0.55 + _multisine(t, hip_parts), -1.2 + _multisine(t, knee_parts)
+
+        ctl: Any = JointPD(model, controller, kp=400.0, kd=25.0, setpoint=setpoint)
+        q0 = np.array([HANGING_HEIGHT_M, *setpoint(0.0)])
+        phase = None
     else:
-        model = HopperModel(robot)
         cfg = dataclasses.replace(controller, stance_force_mode="contact")
         ctl = Controller(model, cfg)
-        est = BallisticEstimator(robot.gravity_m_s2)
         parts = [(0.16, 0.21, phase_shift[0]), (0.05, 0.67, phase_shift[1]),
                  (0.02, 1.6, phase_shift[2])]
-        ctl.stand(0.55 + _multisine(0.0, parts), k=3000.0, d=150.0)
+        target = _SquatTarget(ctl, parts)
+        target(0.0)
         q0 = HopperModel(truth).neutral(ctl.state.stand_angle_rad)
-        ctl.reset(Phase.STANDING)
-        with _open_plant(engine, truth, False, q0, noise, seed) as drv:
-            est.reset(float(q0[0]), True)
-            for i in range(n):
-                t = i * period
-                meas = drv.read()
-                ctl.stand(0.55 + _multisine(t, parts), k=3000.0, d=150.0)
-                kin = ctl.kinematics(meas.q, meas.dq)
-                e = est.update(meas.t_s, meas.contact, kin)
-                cmd.tau_nm[:] = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e)
-                _record(out, i, meas, cmd.tau_nm, _true_rail(drv))
-                drv.write(cmd)
-                if progress is not None and i % 2000 == 0:
-                    progress(i / n)
-    if not (hanging or with_rail):
+        phase = Phase.STANDING
+    log = MemoryLog(LOG_COLUMNS, n)
+    with _open_plant(engine, truth, hanging, q0, noise, seed) as drv:
+        rt = build_runtime(None, drv, limits=limits, period_s=period, controller=ctl,
+                           model=model, sink=log, target=target,
+                           estimator=build_estimator("ballistic", robot, model, period))
+        rt.start(phase, height_m=float(q0[0]))
+        rt.run(ticks=n, until=lambda: rt.supervisor.latched, progress=progress)
+    if rt.supervisor.latched:
+        raise SafetyTrip(f"synth {experiment}: the supervisor tripped: "
+                         f"{rt.supervisor.first_fault.describe()}")
+    out = {"t": log.column("t_meas"), "q_rail": log.column("q_rail"),
+           "q_hip": log.column("q_hip"), "q_knee": log.column("q_knee"),
+           "dq_hip": log.column("dq_hip"), "dq_knee": log.column("dq_knee"),
+           "tau_hip": log.column("tau_hip"), "tau_knee": log.column("tau_knee"),
+           "tau_cmd_hip": log.column("tau_cmd_hip"), "tau_cmd_knee": log.column("tau_cmd_knee"),
+           "contact": log.column("contact")}
+    if hanging:
+        out["q_rail"] = np.full(len(out["t"]), HANGING_HEIGHT_M)
+    elif not with_rail:
         del out["q_rail"]
     return out
-
-
-def _true_rail(drv: Driver) -> float:
-    """Return the plant's true rail height (``--with-rail``; the rig has no rail encoder)."""
-    truth = getattr(drv, "truth", None)
-    if truth is not None:
-        return float(truth()[0])
-    return float(drv.sim.q[0])  # type: ignore[attr-defined]
-
-
-def _record(out: dict[str, np.ndarray], i: int, meas: Measurement, tau_cmd: np.ndarray,
-            rail_m: float) -> None:
-    out["t"][i] = meas.t_s
-    out["q_rail"][i] = rail_m
-    out["q_hip"][i], out["q_knee"][i] = meas.q
-    out["dq_hip"][i], out["dq_knee"][i] = meas.dq
-    out["tau_hip"][i], out["tau_knee"][i] = meas.tau_nm
-    out["tau_cmd_hip"][i], out["tau_cmd_knee"][i] = tau_cmd
-    out["contact"][i] = 1.0 if meas.contact else 0.0
 
 
 def write_synth(path: str | Path, cols: dict[str, np.ndarray]) -> Path:

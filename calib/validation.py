@@ -100,14 +100,17 @@ CI_CASES = ("clean-a", "coulomb+payload")
 
 
 def generate(case: Case, robot: RobotConfig, controller: Any, folder: str | Path,
-             engine: str = "mujoco") -> list[Path]:
-    """Write the case's hanging and squat logs into ``folder``; returns their paths."""
+             engine: str = "mujoco", *, limits: Any) -> list[Path]:
+    """Write the case's hanging and squat logs into ``folder``; returns their paths.
+
+    ``limits``: the safety supervisor's (the robot file's ground stage).
+    """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
     for exp, seed in (("hanging", case.seed), ("squat", case.seed + 500)):
         cols = synthesize(robot, controller, exp, case.seconds, seed, case.hidden,
-                          engine=engine)
+                          limits=limits, engine=engine)
         paths.append(write_synth(folder / f"{case.name}_{exp}.csv", cols))
     return paths
 

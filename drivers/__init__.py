@@ -2,7 +2,8 @@
 
 ``driver_class("sim")`` imports only the simulated rig's module; ``pyads`` is imported only when
 the ADS driver connects, ``can``/``moteus`` only when the CAN driver opens, ``mujoco`` only for
-the MuJoCo rig. Each driver class builds itself from the command line (``from_args``).
+the MuJoCo rig. Each driver class adds its own command-line options (``add_args``) and builds
+itself from them (``from_args``).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ DRIVERS: dict[str, tuple[str, str]] = {
 
 
 def driver_class(name: str) -> type[Driver]:
-    """The driver class registered as ``name`` (its module imported now)."""
+    """Return the driver class registered as ``name`` (its module imported now)."""
     if name not in DRIVERS:
         raise DriverError(f"unknown driver '{name}'; available: {sorted(DRIVERS)}")
     module, cls = DRIVERS[name]
@@ -39,6 +40,8 @@ def driver_class(name: str) -> type[Driver]:
 
 
 def open_driver(name: str, **kwargs: Any) -> Driver:
-    """Instantiate (not yet open) the driver ``name`` with ``kwargs`` (an unknown keyword is a
-    TypeError naming it: a misspelled option is never ignored)."""
+    """Instantiate (not yet open) the driver ``name`` with ``kwargs``.
+
+    An unknown keyword is a TypeError naming it: a misspelled option is never ignored.
+    """
     return driver_class(name)(**kwargs)

@@ -18,18 +18,18 @@ from __future__ import annotations
 import argparse
 import ctypes
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
 from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
 from hopper_rt.drivers.base import Driver, DriverError, DriverTimeout
 
+from hopper_rt.core.names import ADS_TCP_PORT
 from hopper_rt.core.types import Command, Measurement
 
-__all__ = ["AdsDriver", "ads_error", "ADS_TCP_PORT"]
+if TYPE_CHECKING:
+    import numpy as np
 
-ADS_TCP_PORT = 48898
-"""The ADS/TCP port of a TwinCAT router (and of pyads's test server)."""
+__all__ = ["AdsDriver", "ads_error", "ADS_TCP_PORT"]
 
 
 def _pyads() -> Any:
@@ -51,7 +51,7 @@ _ADS_ERRORS = {
 
 
 def ads_error(err: Exception, **ctx: Any) -> DriverError:
-    """A DriverError naming the ADS error (DriverTimeout for timeouts)."""
+    """Return a DriverError naming the ADS error (DriverTimeout for timeouts)."""
     code = getattr(err, "err_code", None)
     text = _ADS_ERRORS.get(code, "ADS error").format(**ctx) if code is not None else str(err)
     msg = f"ADS error {code}: {text}" if code is not None else f"ADS: {text}"
@@ -71,14 +71,17 @@ class AdsDriver(Driver):
         torque_limit_nm: the PLC-side clamp sent with every command.
         tcp_port: the ADS/TCP port of the PLC's router (48898; an emulated PLC may serve on
             another, e.g. an ephemeral one).
+        arm_timeout_s: how long :meth:`arm` tries to arm the PLC watchdog.
+
     """
 
     name = "ads"
 
     def __init__(self, net_id: str = "127.0.0.1.1.1", ip: str = "127.0.0.1", port: int = 851,
                  timeout_ms: int = 50, torque_limit_nm: float = 270.0,
-                 tcp_port: int = ADS_TCP_PORT) -> None:
+                 tcp_port: int = ADS_TCP_PORT, arm_timeout_s: float = 1.0) -> None:
         super().__init__()
+        self.arm_timeout_s = arm_timeout_s
         self.net_id, self.ip, self.port = net_id, ip, port
         self.tcp_port = tcp_port
         self.timeout_ms = timeout_ms
@@ -100,18 +103,20 @@ class AdsDriver(Driver):
 
     @classmethod
     def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
-        """The PLC's address and the ADS timeout."""
-        g = parser.add_argument_group("ADS (Beckhoff PLC)")
-        g.add_argument("--ams-net-id", default="127.0.0.1.1.1", help="AMS net id of the PLC")
+        """Return the PLC's address and the ADS timeout."""
+        g = parser.add_argument_group("ADS (Beckhoff PLC, --driver ads)")
+        g.add_argument("--ams-net-id", default="127.0.0.1.1.1",
+                       help="AMS net id of the PLC (default %(default)s: the emulated PLC)")
         g.add_argument("--ads-ip", default="127.0.0.1", help="IP address of the PLC")
         g.add_argument("--ads-port", type=int, default=851, help="AMS port (TwinCAT 3: 851)")
-        g.add_argument("--ads-tcp-port", type=int, default=ADS_TCP_PORT,
+        g.add_argument("--ads-tcp-port", type=int, default=ADS_TCP_PORT, metavar="PORT",
                        help=f"ADS/TCP port of the PLC's router (default {ADS_TCP_PORT})")
-        g.add_argument("--ads-timeout-ms", type=int, default=50, help="ADS timeout [ms]")
+        g.add_argument("--ads-timeout-ms", type=int, default=50, metavar="MS",
+                       help="ADS timeout [ms] (always set; default %(default)s)")
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> AdsDriver:
-        """The PLC driver; the PLC clamps to the stage's torque limit."""
+        """Return the PLC driver; the PLC clamps to the stage's torque limit."""
         return cls(net_id=args.ams_net_id, ip=args.ads_ip, port=args.ads_port,
                    timeout_ms=args.ads_timeout_ms, torque_limit_nm=limits.torque_limit_nm,
                    tcp_port=args.ads_tcp_port)
@@ -153,11 +158,13 @@ class AdsDriver(Driver):
     def arm(self) -> None:
         """Right before the loop: arm the PLC watchdog (see :meth:`_enable_handshake`)."""
         if self.conn is not None:
-            self._enable_handshake()
+            self._enable_handshake(self.arm_timeout_s)
 
-    def _enable_handshake(self, timeout_s: float = 1.0) -> None:
-        """Zero torque with a live heartbeat until the PLC watchdog is armed (the PLC starts
-        tripped and re-arms only on a rising enable with a live heartbeat)."""
+    def _enable_handshake(self, timeout_s: float) -> None:
+        """Send zero torque with a live heartbeat until the PLC watchdog is armed.
+
+        The PLC starts tripped and re-arms only on a rising enable with a live heartbeat.
+        """
         off, on = Command(enable=False), Command(enable=True)
         t_end = time.monotonic() + timeout_s
         while time.monotonic() < t_end:
@@ -179,8 +186,8 @@ class AdsDriver(Driver):
                 if not STATE.struct.unpack(bytes(raw))[10]:  # bWatchdogTripped
                     self._enable_sent = True
                     return
-        raise DriverError("the PLC watchdog did not arm within 1 s (is the PLC program "
-                          "running and the heartbeat reaching it?)")
+        raise DriverError(f"the PLC watchdog did not arm within {timeout_s:g} s (is the PLC "
+                          "program running and the heartbeat reaching it?)")
 
     def _close(self) -> None:
         if self.conn is not None:
@@ -255,7 +262,9 @@ class AdsDriver(Driver):
             self._lost(err)
 
     def drain_ring(self) -> np.ndarray:
-        """The PLC ring's samples since the last drain, oldest first (N, 8)."""
+        """Return the PLC ring's samples since the last drain, oldest first (N, 8)."""
+        import numpy as np
+
         if self.conn is None:
             return np.zeros((0, len(SAMPLE.fields)))
         # the write index first, then the ring: every slot below the index is then complete

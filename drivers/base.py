@@ -18,13 +18,14 @@ from __future__ import annotations
 import argparse
 import math
 from abc import ABC, abstractmethod
-from typing import Any, Protocol
-
-import numpy as np
+from typing import TYPE_CHECKING, Any, Protocol
 
 from hopper_rt.core.clock import Clock, MonotonicClock
 from hopper_rt.core.errors import HopperError
 from hopper_rt.core.types import Command, Measurement
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ["Driver", "DriverError", "DriverTimeout", "StaleData", "Plant"]
 
@@ -37,6 +38,7 @@ class Plant(Protocol):
         v: the true generalized velocities.
         measurement: what its sensors show now (filled in place by :meth:`step`).
         external_torque: hip/knee torques from outside (an operator's hand) [N m].
+
     """
 
     q: np.ndarray
@@ -74,6 +76,7 @@ class Driver(ABC):
         last_gap: frames missed before the last measurement.
         repeats: consecutive reads of the same frame (stale data when it grows).
         went_back: the last sequence number was lower than the one before.
+
     """
 
     name = "base"
@@ -96,27 +99,33 @@ class Driver(ABC):
         self.went_back = False
 
     # --- command line ---------------------------------------------------------------------------
-    @classmethod
+    @classmethod  # noqa: B027 - optional: a driver without options adds none
     def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
-        """Add this driver's command-line options (an argument group of its own)."""
+        """Add this driver's command-line options (an argument group of its own; none here)."""
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> Driver:
-        """The driver configured from the parsed options, the robot file and the stage limits.
+        """Build the driver from the parsed options, the robot file and the stage limits.
 
         Raises:
             DriverError: this driver cannot be built from the command line.
+
         """
         raise DriverError(f"driver '{cls.name}' has no command-line construction")
 
     # --- life cycle -----------------------------------------------------------------------------
     def use_clock(self, clock: Clock) -> None:
-        """Stamp samples that have no device time with ``clock`` (the runtime's)."""
+        """Stamp samples that have no device time with ``clock``.
+
+        The runtime sets its own before the first read.
+        """
         self.clock = clock
 
     def truth(self) -> tuple[float, float]:
-        """The rail height and speed of the plant at the last read [m, m/s] (what a simulated
-        rig knows and a real one does not: the rail encoder if any, else NaN)."""
+        """Return the plant's rail height and speed at the last read [m, m/s].
+
+        What a simulated rig knows and a real one does not: the rail encoder if any, else NaN.
+        """
         return self.measurement.q_rail_m, math.nan
 
     def ticks_available(self) -> int | None:
@@ -132,7 +141,7 @@ class Driver(ABC):
         return self
 
     def read(self) -> Measurement:
-        """The newest measurement (filled in place; sequence checked)."""
+        """Return the newest measurement (filled in place; sequence checked)."""
         if not self.is_open:
             raise DriverError(f"driver '{self.name}' is not open")
         m = self._read_into(self.measurement)
@@ -161,8 +170,10 @@ class Driver(ABC):
         return m
 
     def arm(self) -> None:  # noqa: B027 - optional hook
-        """Called by the runtime right before its loop starts (e.g. to arm a PLC watchdog whose
-        heartbeat must not pause between here and the first tick)."""
+        """Get ready for the loop: the runtime calls it right before its first tick.
+
+        E.g. to arm a PLC watchdog whose heartbeat must not pause between here and the first tick.
+        """
 
     def reset_sequence(self) -> None:
         """Forget the last sequence number (after a read outside the loop, e.g. at start-up)."""
@@ -183,9 +194,11 @@ class Driver(ABC):
         if self.is_open:
             try:
                 self._write(Command(enable=False))
-            except DriverError:
+            except Exception:  # noqa: BLE001, S110 - the transport is released regardless
                 pass
-            self._close()
+            finally:
+                self.is_open = False
+                self._close()
         self.is_open = False
 
     def __enter__(self) -> Driver:

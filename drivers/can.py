@@ -1,5 +1,7 @@
-"""CAN servos over ``python-can``: mjbots moteus / qdd100 (CAN-FD, the DFKI rig), or the MIT
-mini-cheetah protocol of T-Motor AK actuators (``protocol="mit"``, classic CAN).
+"""CAN servos over ``python-can``.
+
+mjbots moteus / qdd100 (CAN-FD, the DFKI rig), or the MIT mini-cheetah protocol of T-Motor AK
+actuators (``protocol="mit"``, classic CAN).
 
 What goes into a frame and comes out of a reply lives in the protocol modules
 (:mod:`hopper_rt.drivers.moteus_frames`, built on the ``moteus`` package, and
@@ -31,15 +33,16 @@ from hopper_rt.drivers.mit import (
     ServoReply,
 )
 
+from hopper_rt.core.names import CAN_PROTOCOLS
 from hopper_rt.core.types import Command, Measurement
 
 __all__ = ["CanDriver", "make_protocol", "PROTOCOLS", "to_joint"]
 
-PROTOCOLS = ("moteus", "mit")
+PROTOCOLS = CAN_PROTOCOLS
 
 
 def make_protocol(name: str, servo_ids: tuple[int, int]) -> ServoProtocol:
-    """The servo protocol ``name`` (``moteus`` or ``mit``) for servos ``servo_ids``."""
+    """Return the servo protocol ``name`` (``moteus`` or ``mit``) for servos ``servo_ids``."""
     if name == "moteus":
         from hopper_rt.drivers.moteus_frames import MoteusProtocol
 
@@ -50,7 +53,7 @@ def make_protocol(name: str, servo_ids: tuple[int, int]) -> ServoProtocol:
 
 
 def to_joint(r: ServoReply, ratio: tuple[float, float]) -> tuple[float, float, float]:
-    """A reply at the servo output -> joint position [rad], velocity [rad/s], torque [N m]."""
+    """Convert a reply at the servo output to joint position, velocity and torque [SI]."""
     k = ratio[r.joint]
     return r.position_rad / k, r.velocity_rad_s / k, r.torque_nm * k
 
@@ -68,6 +71,7 @@ class CanDriver(Driver):
         reply_timeout_s: how long read() waits for the replies within the tick.
         record_to: a ``.blf``/``.log`` file to record the raw frames into.
         protocol: ``moteus`` or ``mit``.
+
     """
 
     name = "can"
@@ -90,16 +94,19 @@ class CanDriver(Driver):
         self.logger: Any = None
         self._pending = [False, False]
         self._seq = 0
-        self._t0_ns = 0
+        self._t0_ns: int | None = None
+        """The clock at the first read (samples are stamped from there)."""
 
     @classmethod
     def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
-        """The bus, the servo ids, the protocol and traffic recording."""
-        g = parser.add_argument_group("CAN (moteus / T-Motor)")
-        g.add_argument("--can-interface", default="socketcan", help="python-can interface")
-        g.add_argument("--can-channel", default="can0", help="channel")
+        """Return the bus, the servo ids, the protocol and traffic recording."""
+        g = parser.add_argument_group("CAN (moteus / T-Motor, --driver can)")
+        g.add_argument("--can-interface", default="socketcan",
+                       help="python-can interface (socketcan; virtual for rehearsals)")
+        g.add_argument("--can-channel", default="can0",
+                       help="python-can channel (can0; any name on the virtual bus)")
         g.add_argument("--servo-ids", type=int, nargs=2, default=(1, 2), metavar=("HIP", "KNEE"),
-                       help="CAN ids of the hip and knee servos")
+                       help="CAN ids of the hip and knee servos (default 1 2)")
         g.add_argument("--can-protocol", choices=PROTOCOLS, default="moteus",
                        help="moteus (qdd100, CAN-FD) or MIT mini-cheetah (T-Motor AK)")
         g.add_argument("--can-record", default=None, metavar="FILE.blf|.log",
@@ -107,7 +114,7 @@ class CanDriver(Driver):
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> CanDriver:
-        """The servos clamp to the stage's torque limit (at most the actuator's rating)."""
+        """Return the servos clamp to the stage's torque limit (at most the actuator's rating)."""
         return cls(interface=args.can_interface, channel=args.can_channel,
                    servo_ids=tuple(args.servo_ids), record_to=args.can_record,
                    protocol=args.can_protocol,
@@ -124,7 +131,7 @@ class CanDriver(Driver):
             raise DriverError(f"CAN bus {self.interface}:{self.channel}: {err}") from err
         if self.record_to:
             self.logger = can.Logger(self.record_to)
-        self._t0_ns = self.clock.now_ns()
+        self._t0_ns = None
         self._send(self.proto.open_frames())
 
     def _close(self) -> None:
@@ -182,7 +189,10 @@ class CanDriver(Driver):
         self._pending = [False, False]  # answered (or given up): next replies follow next write
         self._seq += 1
         m.seq = self._seq
-        m.t_s = (self.clock.now_ns() - self._t0_ns) * 1e-9
+        now = self.clock.now_ns()
+        if self._t0_ns is None:
+            self._t0_ns = now
+        m.t_s = (now - self._t0_ns) * 1e-9
         m.contact = False
         m.q_rail_m = math.nan
         m.fault = "; ".join(faults)

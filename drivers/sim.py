@@ -16,8 +16,10 @@ __all__ = ["SimDriver"]
 
 
 class SimDriver(Driver):
-    """Driver over a :class:`~hopper_rt.drivers.base.Plant`: by default the hybrid simulator
-    (:class:`hopper_rt.core.sim.Simulator`) standing at ``start_angle_rad``.
+    """Driver over a :class:`~hopper_rt.drivers.base.Plant`.
+
+    By default the hybrid simulator (:class:`hopper_rt.core.sim.Simulator`) standing at
+    ``start_angle_rad``.
 
     Args:
         robot: the plant's robot (for the default simulator).
@@ -26,6 +28,7 @@ class SimDriver(Driver):
             with ``plant``).
         start_angle_rad: hip angle of the default standing start.
         plant: another plant (the bring-up levers, a prepared simulator).
+
     """
 
     name = "sim"
@@ -49,20 +52,14 @@ class SimDriver(Driver):
         self._truth = (float("nan"), float("nan"))
 
     @classmethod
-    def add_args(cls, parser: argparse.ArgumentParser | Any) -> None:
-        """``--actuator-limits``: what the simulated plant enforces."""
-        parser.add_argument("--actuator-limits", choices=("all", "torque", "none"),
-                            default="torque", help="(sim) limits the simulated plant enforces")
-
-    @classmethod
     def from_args(cls, args: argparse.Namespace, robot_file: Any, limits: Any) -> SimDriver:
-        """The simulated rig standing at the controller's start angle."""
+        """Return the simulated rig standing at the controller's start angle."""
         return cls(robot_file.robot, SimOptions(actuator_limits=args.actuator_limits,
                                                 control_period_s=args.period),
                    start_angle_rad=robot_file.controller.touchdown.start_angle_rad)
 
     def truth(self) -> tuple[float, float]:
-        """The plant's rail height and speed at the last read (NaN for a plant without one)."""
+        """Return the plant's rail height and speed at the last read (NaN without a rail)."""
         return self._truth
 
     def _open(self) -> None:

@@ -20,7 +20,12 @@ from hopper_rt.core.config import field
 from hopper_rt.core.errors import ModelFileError
 from hopper_rt.core.names import STAGES
 
-__all__ = ["StageLimits", "SafetyConfig", "STAGES", "GROUND_BACKDRIVE_FACTOR"]
+__all__ = ["StageLimits", "SafetyConfig", "STAGES", "GROUND_BACKDRIVE_FACTOR",
+           "NOMINAL_PERIOD_S"]
+
+NOMINAL_PERIOD_S = 1e-3
+"""The control period the files' per-tick limits (``encoder_jump_rad``) are written for."""
+
 
 GROUND_BACKDRIVE_FACTOR = 4.0
 """On the ground the joints are back-driven faster than their motors can turn them (a landing
@@ -82,7 +87,7 @@ class StageLimits:
                 raise ValueError(f"{name}: lower limit {lo} is not below {hi}")
 
     def tightened(self, **changes: Any) -> StageLimits:
-        """A copy with some limits tightened; loosening raises ValueError."""
+        """Return a copy with some limits tightened; loosening raises ValueError."""
         for key, value in changes.items():
             cur = getattr(self, key)
             if key in ("hip_rad", "knee_rad"):
@@ -107,7 +112,7 @@ class SafetyConfig:
     ground: StageLimits
 
     def stage(self, name: str) -> StageLimits:
-        """The limits of stage ``name`` (dummy, one-actuator, hanging, ground)."""
+        """Return the limits of stage ``name`` (dummy, one-actuator, hanging, ground)."""
         if name not in STAGES:
             raise ValueError(f"unknown stage '{name}'; stages are {list(STAGES)}")
         return getattr(self, name.replace("-", "_"))
@@ -117,8 +122,9 @@ class SafetyConfig:
 
         Per stage: the torque clamp and the torque trip at or below the actuator's rated torque
         (the clutch slip torque), the velocity trip at or below its rated speed (the ground
-        stage: :data:`GROUND_BACKDRIVE_FACTOR` times it), and the position envelope inside the
-        robot's joint limits.
+        stage: :data:`GROUND_BACKDRIVE_FACTOR` times it), the position envelope inside the
+        robot's joint limits, and the encoder-jump threshold above what the velocity limit
+        allows in one tick.
 
         Args:
             robot: the :class:`~hopper_rt.core.robot.RobotConfig` of the same file.
@@ -126,6 +132,7 @@ class SafetyConfig:
 
         Raises:
             ModelFileError: naming the file, the dotted key, the value and the rating.
+
         """
         act = robot.actuator
         rated_torque = act.clutch_slip_torque_nm
@@ -147,6 +154,13 @@ class SafetyConfig:
                     + (f"{factor:g} x " if factor != 1.0 else "")
                     + f"the actuator's rated {rated_speed:.3f} rad/s "
                       f"(actuator.speed_limit_rpm = {act.speed_limit_rpm})")
+            if lim.encoder_jump_rad < lim.velocity_limit_rad_s * NOMINAL_PERIOD_S:
+                raise ModelFileError(
+                    path, f"{key}.encoder_jump_rad",
+                    f"{lim.encoder_jump_rad} rad per tick is less than the velocity limit "
+                    f"allows in one {NOMINAL_PERIOD_S * 1e3:g} ms tick "
+                    f"({lim.velocity_limit_rad_s * NOMINAL_PERIOD_S:g} rad): a legitimate "
+                    "motion would trip as an encoder jump")
             for joint in ("hip", "knee"):
                 lo, hi = getattr(lim, f"{joint}_rad")
                 jlo, jhi = getattr(robot.joint_limits, f"{joint}_rad")

@@ -4,7 +4,8 @@ Fixed order every tick:
 
 1. finite-value check of measurements and commands;
 2. position/velocity envelope: near a position limit the allowed speed towards it falls to zero
-   (braking envelope); torque pushing outward at a limit is removed;
+   (braking envelope); torque pushing outward at a limit is removed, also from what the rate
+   limit lets through (at once: this zero is not rate-limited);
 3. torque clamp;
 4. torque-rate limit;
 5. trip checks: measured torque above the threshold, position or velocity beyond the hard
@@ -98,29 +99,25 @@ class Fault:
                 "limit": self.limit, "tick": self.tick, "t": self.t_s, "detail": self.detail}
 
     def describe(self) -> str:
-        """The cause in words, e.g. ``OVERRUN, 5 consecutive ticks over 1 ms``."""
-        c, j, v, lim = self.code, self.joint, self.value, self.limit
-        if c == TripCode.NON_FINITE:
-            text = f"{j} {self.detail}"
-        elif c == TripCode.TORQUE:
-            text = f"measured {j} torque {v:.1f} N m beyond {lim:g} N m"
-        elif c == TripCode.POSITION:
-            text = f"{j} at {v:.3f} rad, beyond its limit {lim:g} rad (and the braking distance)"
-        elif c == TripCode.VELOCITY:
-            text = f"{j} velocity {v:.2f} rad/s beyond {lim:g} rad/s"
-        elif c == TripCode.ENCODER_JUMP:
-            text = f"{j} encoder jumped {v:.3f} rad in one tick (limit {lim:g} rad)"
-        elif c == TripCode.ENCODER_FROZEN:
-            text = f"{j} encoder frozen for {v:.0f} ticks ({self.detail})"
-        elif c == TripCode.ESTOP:
-            text = "e-stop pressed"
-        elif c == TripCode.WATCHDOG:
-            text = "external watchdog not alive"
-        elif c == TripCode.DRIVER:
-            text = f"driver fault: {self.detail}"
-        else:
-            text = self.detail or f"value {v:g}, limit {lim:g}"
-        return f"{c.name}, {text}"
+        """Return the cause in words, e.g. ``OVERRUN, 5 consecutive ticks over 1 ms``."""
+        template = _DESCRIPTIONS.get(self.code, "{detail}")
+        text = template.format(j=self.joint, v=self.value, lim=self.limit, detail=self.detail)
+        return f"{self.code.name}, {text or f'value {self.value:g}, limit {self.limit:g}'}"
+
+
+_DESCRIPTIONS = {
+    TripCode.NON_FINITE: "{j} {detail}",
+    TripCode.TORQUE: "measured {j} torque {v:.1f} N m beyond {lim:g} N m",
+    TripCode.POSITION: "{j} at {v:.3f} rad, beyond its limit {lim:g} rad (and the braking "
+                       "distance)",
+    TripCode.VELOCITY: "{j} velocity {v:.2f} rad/s beyond {lim:g} rad/s",
+    TripCode.ENCODER_JUMP: "{j} encoder jumped {v:.3f} rad in one tick (limit {lim:g} rad)",
+    TripCode.ENCODER_FROZEN: "{j} encoder frozen for {v:.0f} ticks ({detail})",
+    TripCode.ESTOP: "e-stop pressed",
+    TripCode.WATCHDOG: "external watchdog not alive",
+    TripCode.DRIVER: "driver fault: {detail}",
+}
+"""How :meth:`Fault.describe` words each code (the others: their detail)."""
 
 
 def summarize_faults(faults: list[Fault]) -> dict[str, int]:
@@ -147,6 +144,7 @@ class Supervisor:
         period_s: control period (for the rate limit, the damping time and the velocity from
             positions).
         max_records: clamps kept in memory (all are counted).
+
     """
 
     def __init__(self, limits: StageLimits, period_s: float = 1e-3,
@@ -195,9 +193,11 @@ class Supervisor:
             self.dumps.append(self.ring_snapshot())
 
     def report_driver_fault(self, detail: str, t_s: float) -> None:
-        """A driver failure found after this tick's :meth:`check` (a failed write): it trips on
-        the tick it happened, not when the next read comes back, and this tick's output becomes
-        0 N m (what the caller should try to send instead)."""
+        """Trip on a driver failure found after this tick's :meth:`check` (a failed write).
+
+        It trips on the tick it happened, not when the next read comes back, and this tick's
+        output becomes 0 N m (what the caller should try to send instead).
+        """
         self.trip(TripCode.DRIVER, "-", 1, 0, t_s, detail, tick=max(self.tick - 1, 0))
         self.out[:] = 0.0
         self._prev_out[0] = self._prev_out[1] = 0.0
@@ -214,6 +214,7 @@ class Supervisor:
         Returns:
             True if the latch was cleared. Conditions: commands zero, joint speeds below
             ``reset_speed_rad_s``, fresh data, e-stop released.
+
         """
         edge = pressed and not self._reset_prev
         self._reset_prev = pressed
@@ -237,12 +238,12 @@ class Supervisor:
         self.needs_enable = True
 
     def enable(self) -> None:
-        """The fresh enable that must follow a reset (or a warm-up)."""
+        """Return the fresh enable that must follow a reset (or a warm-up)."""
         if not self.latched:
             self.needs_enable = False
 
     def ring_snapshot(self) -> np.ndarray:
-        """The ring buffer in time order (oldest first)."""
+        """Return the ring buffer in time order (oldest first)."""
         n = min(self.tick, RING_TICKS)
         if n < RING_TICKS:
             return self.ring[:n].copy()
@@ -273,6 +274,7 @@ class Supervisor:
             watchdog_ok: the external watchdog (e.g. PLC heartbeat echo) is alive.
             stall_s: how much later than one period after the previous tick this one started
                 [s] (the loop stalled, or the previous tick took that long).
+
         """
         lim = self.limits
         t = meas.t_s
@@ -296,31 +298,35 @@ class Supervisor:
         cmd1 = c1 if math.isfinite(c1) else 0.0
         # end check: finite
         qs, vs, ms, outs = (q0, q1), (v0, v1), (m0, m1), [cmd0, cmd1]
-        # 2. envelope
+        # 2. envelope: torque towards a limit is blocked at the limit, and inside the braking
+        # distance once the speed towards it exceeds what the remaining room allows
         lims = (lim.hip_rad, lim.knee_rad)
+        block = [0, 0]
+        """Per joint: +1 positive torque blocked, -1 negative, 0 none."""
         if finite:
             d = lim.brake_distance_rad
             vmax = lim.velocity_limit_rad_s
             for j in (0, 1):
                 lo, hi = lims[j]
-                x, v, u = qs[j], vs[j], outs[j]
+                x, v = qs[j], vs[j]
                 # check: envelope_limit
-                if x >= hi and u > 0.0 or x <= lo and u < 0.0:
-                    self._clamp("envelope", j, u, 0.0)
-                    outs[j] = 0.0
-                    continue
+                if x >= hi:
+                    block[j] = 1
+                elif x <= lo:
+                    block[j] = -1
                 # end check: envelope_limit
                 # check: envelope_brake
-                if d > 0.0:
+                if d > 0.0 and not block[j]:
                     # allowed speed towards a limit falls linearly to zero at it
                     room_hi, room_lo = hi - x, x - lo
-                    if v > 0.0 and room_hi < d and v > vmax * room_hi / d and u > 0.0:
-                        self._clamp("envelope", j, u, 0.0)
-                        outs[j] = 0.0
-                    elif v < 0.0 and room_lo < d and -v > vmax * room_lo / d and u < 0.0:
-                        self._clamp("envelope", j, u, 0.0)
-                        outs[j] = 0.0
+                    if v > 0.0 and room_hi < d and v > vmax * room_hi / d:
+                        block[j] = 1
+                    elif v < 0.0 and room_lo < d and -v > vmax * room_lo / d:
+                        block[j] = -1
                 # end check: envelope_brake
+                if block[j] and outs[j] * block[j] > 0.0:
+                    self._clamp("envelope", j, outs[j], 0.0)
+                    outs[j] = 0.0
         # 3. torque clamp
         tl = lim.torque_limit_nm
         # check: torque_clamp
@@ -330,7 +336,8 @@ class Supervisor:
                 self._clamp("torque", j, u, tl)
                 outs[j] = tl if u > 0 else -tl
         # end check: torque_clamp
-        # 4. rate limit
+        # 4. rate limit; then the envelope again on what it let through (its zero is never
+        # rate-limited: 0 N m is always safe)
         step = lim.rate_limit_nm_s * dt
         prev_out = self._prev_out
         # check: rate_limit
@@ -341,6 +348,9 @@ class Supervisor:
                 self._clamp("rate", j, outs[j], step)
                 outs[j] = p + (step if d > 0 else -step)
         # end check: rate_limit
+        for j in (0, 1):
+            if block[j] and outs[j] * block[j] > 0.0:
+                outs[j] = 0.0
         # 5. trips
         v_pos = [math.nan, math.nan]
         """Velocity from the positions over the last period (for the damping's trust)."""
@@ -458,7 +468,7 @@ class Supervisor:
 
     def _damp(self, j: int, x: float, v: float, v_pos: float, fresh: bool, decay: float,
               step: float) -> float:
-        """The damping torque of joint ``j`` after a trip (see the module docstring)."""
+        """Return the damping torque of joint ``j`` after a trip (see the module docstring)."""
         lim = self.limits
         # check: damp_trust
         tol = TRUST_TOLERANCE_RAD_S + TRUST_TOLERANCE_REL * abs(v)

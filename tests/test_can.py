@@ -62,7 +62,7 @@ def _ticks(drv, n, tau=(0.0, 0.0)):
     c = Command()
     c.tau_nm[:] = tau
     for _ in range(n):
-        m = drv.read()
+        drv.read()
         drv.write(c)
     return drv.read()
 
@@ -98,7 +98,6 @@ def test_servo_faults_become_named_driver_faults(rig, inject, words):
     assert words in m.fault and "servo 2" in m.fault
 
 
-@pytest.mark.slow  # needs the injected-clock stamping that lands with the rest of issue 14
 def test_samples_are_stamped_by_the_injected_clock(rig):
     # before: the CAN driver's clock was reads x 1 ms, whatever the period or a missed slot
     drv, _, _, _ = rig
@@ -125,7 +124,6 @@ def test_unknown_driver_options_are_an_error():
         open_driver("ads", timeout_msec=50)
 
 
-@pytest.mark.slow  # real-time on the virtual bus; load-sensitive until issue 14 lands its fake clock
 def test_full_pipeline_trips_safely_on_a_fault(rig):
     import dataclasses
 

@@ -171,7 +171,7 @@ def test_controller_hops_on_a_stiff_compliant_foot(ghent):
                        foot_damping_n_s_m=2 * math.sqrt(k * 13.2), shear_stiffness_n_m=k / 2,
                        shear_damping_n_s_m=math.sqrt(k * 13.2))
     res = run_jumping(robot, ghent.controller, duration_s=6.0, target=1.3,
-                      options=SimOptions(actuator_limits="torque"))
+                      limits=ghent.safety.ground, options=SimOptions(actuator_limits="torque"))
     assert not res.failed and not res.slips
     assert len(res.apex_heights) >= 3
     assert np.all(np.abs(res.apex_heights[1:] - 1.3) < 0.1)
@@ -186,7 +186,7 @@ def test_controller_hops_on_mujoco(ghent, time_constant_s):
     from hopper_rt.core.mjcf import MujocoContact
 
     res = run_jumping(ghent.robot, ghent.controller, duration_s=9.0, target=1.3,
-                      engine="mujoco", options=SimOptions(seed=2),
+                      limits=ghent.safety.ground, engine="mujoco", options=SimOptions(seed=2),
                       mujoco={"contact": MujocoContact(time_constant_s=time_constant_s),
                               "switches": SwitchSettings.rig(20.0, 0.004)})
     assert not res.failed and not res.slips
@@ -204,6 +204,7 @@ def test_the_controller_before_failed_on_mujoco(ghent):
                               touchdown=dataclasses.replace(ghent.controller.touchdown,
                                                             brake=False))
     res = run_jumping(ghent.robot, ctl, duration_s=5.0, target=1.3, engine="mujoco",
+                      limits=ghent.safety.ground,
                       mujoco={"contact": MujocoContact(time_constant_s=0.002),
                               "noise": SensorNoise()})
     assert len(res.apex_heights) == 0 or np.max(res.apex_heights) < 1.1

@@ -110,7 +110,8 @@ def own_hanging(tmp_path_factory):
     out = {}
     for name, hidden in (("clean", {}), ("scale1", {"torque_scale": {"hip": 1.01, "knee": 1.01}}),
                          ("coulomb", {"joint_coulomb": {"hip": 3.0, "knee": 4.0}})):
-        cols = synthesize(rf.robot, rf.controller, "hanging", 20.0, 7, hidden)
+        cols = synthesize(rf.robot, rf.controller, "hanging", 20.0, 7, hidden,
+                          limits=rf.safety.stage("ground"))
         out[name] = (str(write_synth(folder / f"{name}.csv", cols)), cols)
     return out
 
@@ -204,7 +205,7 @@ def test_case_sets_are_separate():
 
 def _run_case(case, folder):
     rf = load_robot("ghent")
-    paths = generate(case, rf.robot, rf.controller, folder)
+    paths = generate(case, rf.robot, rf.controller, folder, limits=rf.safety.stage("ground"))
     eq, model = _equations(paths, rf.robot)
     d = diagnose(eq, model)
     return rf, paths, d, check(case, rf.robot, d)

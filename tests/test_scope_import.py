@@ -59,7 +59,8 @@ def write_scope_sample(path):
     from hopper_rt.robots import load_robot
 
     rf = load_robot("ghent")
-    cols = synthesize(rf.robot, rf.controller, "hanging", 4.0, 7, SAMPLE_HIDDEN)
+    cols = synthesize(rf.robot, rf.controller, "hanging", 4.0, 7, SAMPLE_HIDDEN,
+                      limits=rf.safety.stage("ground"))
     take = slice(None, None, SAMPLE_STEP_MS)  # the simulator steps at 1 ms
     channels = [(DEFAULT_MAP[c], cols[c][take]) for c in DEFAULT_MAP if c in cols]
     n = len(channels[0][1])

@@ -57,7 +57,8 @@ def _logs(args: argparse.Namespace, folder: Path) -> list[str]:
     rf = load_robot("ghent")
     print(f"generating the MuJoCo case '{case.name}' (2 x {case.seconds:g} s) ...",
           file=sys.stderr)
-    return [str(p) for p in generate(case, rf.robot, rf.controller, folder)]
+    return [str(p) for p in generate(case, rf.robot, rf.controller, folder,
+                                     limits=rf.safety.stage("ground"))]
 
 
 def _round(paths: list[str]) -> dict[str, float]:

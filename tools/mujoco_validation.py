@@ -40,7 +40,7 @@ def _generate_one(args: tuple[str, str, str]) -> str:
     case = next(c for c in _cases(set_name) if c.name == case_name)
     rf = load_robot("ghent")
     t0 = time.perf_counter()
-    generate(case, rf.robot, rf.controller, out)
+    generate(case, rf.robot, rf.controller, out, limits=rf.safety.stage("ground"))
     return f"{case.name}: {time.perf_counter() - t0:.1f} s"
 
 

@@ -121,7 +121,7 @@ def run_case(case: dict[str, Any], target: Any, duration_s: float) -> dict[str, 
     tgt = parse_trajectory(target, duration_s) if isinstance(target, str) else target
     t0 = time.perf_counter()
     res = run_jumping(robot, ctl, duration_s=duration_s, options=opts, target=tgt,
-                      engine=case["engine"], mujoco=mujoco)
+                      limits=rf.safety.stage("ground"), engine=case["engine"], mujoco=mujoco)
     s = res.summary()
     return {"label": case["label"], "group": case["group"], "target": target,
             "nrmse": s["nrmse"], "jumps": s["jumps"], "slips": len(s["slips"]),

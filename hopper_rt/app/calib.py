@@ -278,8 +278,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
     with Progress("synth") as prog:
         try:
             cols = synthesize(rf.robot, rf.controller, args.experiment, args.seconds, args.seed,
-                              hidden, with_rail=args.with_rail, progress=prog,
-                              engine=args.engine)
+                              hidden, limits=rf.safety.stage("ground"),
+                              with_rail=args.with_rail, progress=prog, engine=args.engine)
         except ValueError as err:
             raise SystemExit(str(err)) from None
     out = write_synth(args.output, cols)

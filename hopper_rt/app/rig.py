@@ -1,57 +1,70 @@
-"""The rig commands: ``hopper run``, ``bench``, ``replay``, ``faults``, ``plc-sim``, ``stage``,
-``calib zero|signs`` and ``log``: the runtime on a driver, bring-up, and the log tools."""
+"""The rig commands: the runtime on a driver, bring-up, and the log tools.
+
+``hopper run``, ``bench``, ``replay``, ``faults``, ``plc-sim``, ``stage``, ``calib zero|signs``
+and ``log``.
+
+Every loop here is the one tick pipeline (:func:`hopper_rt.runtime.pipeline.build_runtime`).
+The hardware drivers add their own options (``add_args``) and build themselves from them
+(``from_args``); the rehearsal peers (the emulated PLC, the simulated servos) travel with the
+driver in a :class:`~hopper_rt.runtime.pipeline.Rig` and stop with it. Building the parser
+imports no numpy (the driver modules it asks for their options are light).
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
 from pathlib import Path
 from typing import Any
 
 from hopper_rt.app.common import add_actuator_limits_arg, add_json_arg
 from hopper_rt.core.errors import CalibrationError, UsageError
-from hopper_rt.core.names import STAGES
+from hopper_rt.core.names import ADS_TCP_PORT, PLC_CLOCKS, PLC_WATCHDOG_CYCLES, STAGES
 
-__all__ = ["add_commands"]
+__all__ = ["add_commands", "make_rig"]
+
+DRIVER_CHOICES = ("sim", "ads", "can", "replay", "mujoco")
+"""What ``hopper run --driver`` offers (``replay`` also reads recorded CAN traffic)."""
 
 
-def _make_driver(args: argparse.Namespace, rf: Any) -> tuple[Any, Any]:
-    """The driver and (for the simulated rig) a truth callable."""
+def make_rig(args: argparse.Namespace, rf: Any, limits: Any) -> Any:
+    """Build the driver of ``--driver`` (not yet open) with what it needs around it.
+
+    For a rehearsal that is the emulated PLC (``--sim-plc``, on an ephemeral port) or the
+    simulated servos (``--sim-servos``), and the simulated plant's true rail state for the log.
+
+    Returns:
+        A :class:`~hopper_rt.runtime.pipeline.Rig`.
+
+    """
     import numpy as np
 
-    from hopper_rt.drivers import open_driver
+    from hopper_rt.drivers import driver_class
+    from hopper_rt.runtime.pipeline import Rig
 
-    if args.driver == "sim":
-        from hopper_rt.core.sim import SimOptions
-
-        opts = SimOptions(actuator_limits=args.actuator_limits)
-        drv = open_driver("sim", robot=rf.robot, options=opts,
-                          start_angle_rad=rf.controller.touchdown.start_angle_rad)
-        sim = drv.sim
-        return drv, (lambda: (float(sim.q[0]), float(sim.v[0])))
-    if args.driver == "mujoco":
+    name = args.driver
+    if name == "mujoco":
         from hopper_rt.drivers.mujoco import kwargs_from_args
 
-        drv = open_driver("mujoco", **kwargs_from_args(
-            args, rf.robot, rf.controller.touchdown.start_angle_rad))
-        return drv, drv.truth
-    if args.driver == "replay":
-        if not args.log:
-            raise UsageError("hopper run --driver replay needs --log LOG")
-        if Path(args.log).suffix in (".blf", ".log", ".asc"):  # raw CAN traffic
-            return open_driver("can-replay", path=args.log, protocol=args.can_protocol,
-                               servo_ids=tuple(args.servo_ids)), None
-        return open_driver("replay", path=args.log), None
-    if args.driver == "ads" and getattr(args, "sim_plc", False):
+        return Rig(driver_class("mujoco")(**kwargs_from_args(
+            args, rf.robot, rf.controller.touchdown.start_angle_rad)))
+    if name == "ads" and getattr(args, "sim_plc", False):
         # rehearsal: the emulated PLC served from threads of this process, on the loop's CPU
         from hopper_rt.drivers.plc_emulator import EmulatedPlc
 
-        plc = EmulatedPlc(rf, clock=args.plc_clock).start()
-        drv = open_driver("ads", **_driver_kwargs(args, rf))
-        drv._sim_plc = plc  # kept alive with the driver
+        plc = EmulatedPlc(rf, clock=args.plc_clock, port=0).start()
+        try:
+            drv = driver_class("ads").from_args(
+                argparse.Namespace(**{**vars(args), "ads_ip": plc.ip, "ads_tcp_port": plc.port}),
+                rf, limits)
+        except BaseException:
+            plc.stop()
+            raise
         sim = plc.plc.sim
-        return drv, (lambda: (float(sim.q[0]), float(sim.v[0])))
-    if args.driver == "can" and args.sim_servos:
+        return Rig(drv, truth=lambda: (float(sim.q[0]), float(sim.v[0])), peers=[plc])
+    if name == "can" and getattr(args, "sim_servos", False):
         # rehearsal: simulated moteus servos on the same (virtual) bus, the plant hanging
         from hopper_rt.core.sim import SimOptions, Simulator
         from hopper_rt.drivers.can_sim import SimServos
@@ -62,124 +75,159 @@ def _make_driver(args: argparse.Namespace, rf: Any) -> tuple[Any, Any]:
         servos = SimServos({"interface": args.can_interface, "channel": args.can_channel},
                            sim, servo_ids=tuple(args.servo_ids),
                            can_protocol=args.can_protocol).start()
-        drv = open_driver("can", **_driver_kwargs(args, rf))
-        drv._sim_servos = servos  # kept alive with the driver
-        return drv, (lambda: (float(sim.q[0]), float(sim.v[0])))
-    return open_driver(args.driver, **_driver_kwargs(args, rf)), None
+        try:
+            drv = driver_class("can").from_args(args, rf, limits)
+        except BaseException:
+            servos.stop()
+            raise
+        return Rig(drv, truth=lambda: (float(sim.q[0]), float(sim.v[0])), peers=[servos])
+    if name == "replay" and not args.log:
+        raise UsageError("hopper run --driver replay needs --log LOG")
+    return Rig(driver_class(name).from_args(args, rf, limits))
 
 
-def _driver_kwargs(args: argparse.Namespace, rf: Any) -> dict[str, Any]:
-    if args.driver == "ads":
-        return {"net_id": args.ams_net_id, "ip": args.ads_ip, "port": args.ads_port,
-                "timeout_ms": args.ads_timeout_ms,
-                "torque_limit_nm": rf.safety.stage(args.stage).torque_limit_nm}
-    if args.driver == "can":
-        return {"interface": args.can_interface, "channel": args.can_channel,
-                "servo_ids": tuple(args.servo_ids), "record_to": args.can_record,
-                "protocol": getattr(args, "can_protocol", "moteus"),
-                "torque_limit_nm": min(rf.safety.stage(args.stage).torque_limit_nm,
-                                       rf.robot.actuator.clutch_slip_torque_nm)}
-    return {"robot": rf.robot, "args": args}
+def _interrupt(signum: int, _frame: object) -> None:
+    """SIGTERM/SIGHUP outside the loop: abort the setup like Ctrl-C (cleanly)."""
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+@contextlib.contextmanager
+def _stop_signals_interrupt() -> Any:
+    """Make SIGTERM and SIGHUP act like Ctrl-C while a command sets up or winds down.
+
+    The loop itself handles all three: it stops like its end.
+    """
+    previous = {}
+    for name in ("SIGTERM", "SIGHUP"):
+        sig = getattr(signal, name, None)
+        if sig is not None:
+            previous[sig] = signal.signal(sig, _interrupt)
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def preflight(args: argparse.Namespace, rf: Any) -> dict[str, Any] | None:
+    """Measure the machine's floor for a second before ``hopper run`` on ads/can in real time.
+
+    Says plainly (stderr) whether this machine can hold 1 kHz now.
+    """
+    if not args.realtime or args.driver not in ("ads", "can"):
+        return None
+    from hopper_rt.runtime.bench import machine_floor
+
+    floor = machine_floor(rf, 1.0)
+    print(f"hopper run: preflight: {floor['text']}", file=sys.stderr, flush=True)
+    return floor
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    """hopper run: the fixed-rate runtime on a driver."""
-    import signal
+    """Run ``hopper run``: the fixed-rate runtime on a driver.
 
-    import numpy as np
-
+    Exit code 1 when the supervisor latched.
+    """
     from hopper_rt.app.common import emit, load_robot_args, out_folder, run_meta
     from hopper_rt.app.progress import Progress
-    from hopper_rt.control.controller import Controller, Phase
-    from hopper_rt.core.model import HopperModel
-    from hopper_rt.logs.store import LogWriter
-    from hopper_rt.runtime.loop import (
-        LOG_COLUMNS,
-        MonotonicClock,
-        Runtime,
-        realtime_setup,
-        rt_throttled,
-    )
-    from hopper_rt.runtime.pipeline import build_estimator, summarize_log
-    from hopper_rt.safety import Supervisor
+    from hopper_rt.runtime.bench import machine_floor
+    from hopper_rt.runtime.loop import MonotonicClock, realtime_setup, rt_throttled
+    from hopper_rt.runtime.pipeline import build_runtime, open_log, summarize_log
 
     rf = load_robot_args(args)
-    model = HopperModel(rf.robot)
-    ctl = Controller(model, rf.controller)
-    if args.target is not None:
-        ctl.state.target_m = args.target
-    est = build_estimator(args.estimator or rf.controller.estimator, rf.robot, model,
-                          args.period, contact=rf.controller.contact)
     limits = rf.safety.stage(args.stage)
-    sup = Supervisor(limits, period_s=args.period)
-    folder = out_folder(args, "run")
-    meta = run_meta(rf, args.driver, {"stage": args.stage, "command": sys.argv,
-                                      "period_s": args.period})
-    # pin first: threads the driver starts (ADS router, simulated servos) share the loop's CPU
-    rt = realtime_setup(rt_priority=50 if args.rt else None) if args.realtime else {}
-    wait = args.wait
-    if rt.get("sched_fifo") and wait == "spin" and rt_throttled():
-        # measured here: 254 missed deadlines in 5 s, the throttle's 50 ms of every second
-        wait = "sleep"
-        print("hopper run: SCHED_FIFO with the kernel's real-time throttle on "
-              "(sched_rt_runtime_us): busy-waiting would be stopped 50 ms every second, so the "
-              "loop sleeps between ticks (set sched_rt_runtime_us to -1 to busy-wait)",
-              file=sys.stderr)
-    if args.realtime:
-        rt["busy_wait"] = wait == "spin"
-    driver, truth = _make_driver(args, rf)
-    driver.calibration = rf.robot.calibration
-    writer = LogWriter(folder, LOG_COLUMNS, meta, background=True, csv=not args.no_csv)
-    with driver:
-        m = driver.read()
-        est.reset(float(truth()[0]) if truth else model.hip_height_from_foot(
-            np.array([0.0, m.q[0], m.q[1]])), m.contact)
-        ctl.reset(Phase.LIFTOFF if m.contact else Phase.FLIGHT, m.t_s)
-        driver.reset_sequence()
-        runtime = Runtime(driver, ctl, est, sup, writer, clock=MonotonicClock(wait),
-                          period_s=args.period, realtime=args.realtime, truth=truth)
-        previous = signal.getsignal(signal.SIGINT)
-        with Progress("run") as prog:
-            try:
-                duration = args.duration
-                if args.driver == "replay" and hasattr(driver, "log"):
-                    # a log ends: run its length at most (the driver would repeat its last row)
-                    duration = min(duration, len(driver.log) * args.period)
+    with _stop_signals_interrupt():
+        warmup = None  # the pipeline's default: a warm-up in real time
+        # pin first: threads the driver starts (ADS router, simulated servos) share the CPU
+        rt = realtime_setup(rt_priority=50 if args.rt else None) if args.realtime else {}
+        wait = args.wait
+        if rt.get("sched_fifo") and wait == "spin" and rt_throttled():
+            # measured here: 254 missed deadlines in 5 s, the throttle's 50 ms of every second
+            wait = "sleep"
+            print("hopper run: SCHED_FIFO with the kernel's real-time throttle on "
+                  "(sched_rt_runtime_us): busy-waiting would be stopped 50 ms every second, so "
+                  "the loop sleeps between ticks (set sched_rt_runtime_us to -1 to busy-wait)",
+                  file=sys.stderr)
+        if args.realtime:
+            rt["busy_wait"] = wait == "spin"
+        with contextlib.ExitStack() as stack:
+            rig = make_rig(args, rf, limits)
+            stack.callback(rig.close)  # zero torque and disable, then the peers stop
+            driver = rig.driver
+            driver.calibration = rf.robot.calibration
+            driver.open()  # a driver that cannot open ends the command here, nothing left
+            floor = preflight(args, rf)
+            folder = out_folder(args, "run")
+            runtime = build_runtime(rf, driver, limits=limits, period_s=args.period,
+                                    estimator=args.estimator, clock=MonotonicClock(wait),
+                                    realtime=args.realtime, truth=rig.truth,
+                                    warmup_ticks=warmup, handle_signals=True)
+            meta = run_meta(rf, args.driver, {"stage": args.stage, "command": sys.argv,
+                                              "period_s": args.period,
+                                              "warmup_ticks": runtime.warmup_ticks})
+            writer = open_log(folder, meta, csv=not args.no_csv)
+            stack.callback(writer.close)
+            runtime.writer = writer
+            if args.target is not None:
+                runtime.controller.state.target_m = args.target
+            runtime.start()
+            duration = args.duration
+            available = driver.ticks_available()
+            if available is not None:
+                # a log ends: run its length at most (the driver would repeat its last row)
+                duration = min(duration, available * args.period)
+            with Progress("run") as prog:
                 stats = runtime.run(duration_s=duration, progress=prog, rt=rt)
-            finally:
-                signal.signal(signal.SIGINT, previous)
-        writer.close()
-        stats.log_error = stats.log_error or writer.failed
-    for peer in (getattr(driver, "_sim_plc", None), getattr(driver, "_sim_servos", None)):
-        if peer is not None:  # the rehearsal's emulated PLC or servos
-            peer.stop()
-    summary = summarize_log(folder, stats, sup)
+            writer.close()
+            stats.log_error = stats.log_error or writer.failed
+        sup = runtime.supervisor
+        first = sup.first_fault
+        simulated = args.driver in ("sim", "mujoco") or bool(
+            getattr(args, "sim_plc", False) or getattr(args, "sim_servos", False))
+        if (first is not None and first.code.name == "OVERRUN" and args.realtime
+                and floor is None):
+            floor = machine_floor(rf, 1.0)  # was it this machine? (the run is over)
+        summary = summarize_log(folder, stats, sup, floor=floor, simulated=simulated)
     summary["driver"] = args.driver
+    if floor is not None:
+        summary["preflight"] = floor
     t = summary
+    stop = ""
+    if stats.interrupted:
+        stop = (f", stopped by {stats.stop_signal or 'request'} (zero torque "
+                f"{'written' if stats.zero_torque_written else 'NOT written'}, disable sent)")
     lines = [f"hopper run: {rf.robot.name} on '{args.driver}', {t['ticks']} ticks "
-             f"({'real time' if args.realtime else 'as fast as possible'})"
-             + (", interrupted (zero torque written)" if stats.interrupted else ""),
+             f"({'real time' if args.realtime else 'as fast as possible'})" + stop,
              "  apex heights [m] " + " ".join(f"{h:.3f}" for h in t["apex_heights"])
-             + f"  ({t['apex_source']})",
+             + f"  ({t['apex_source']}"
+             + (f", before the trip at t = {t['apexes_until_t']} s" if first is not None
+                else "") + ")",
              f"  NRMSE            {t['nrmse']}",
              f"  tick compute     p50 {t.get('tick_compute_p50_us')} us, p99 "
              f"{t.get('tick_compute_p99_us')} us, max {t.get('tick_compute_max_us')} us",
              f"  start lateness   p99 {t.get('lateness_p99_us')} us",
-             f"  missed deadlines {t.get('missed_deadlines')} ({t.get('missed_per_10k')} per 10k)",
+             f"  missed deadlines {t.get('missed_deadlines')} ({t.get('missed_per_10k')} per 10k"
+             f"; warm-up {stats.warmup_ticks} ticks not counted)",
              "  real-time        " + ", ".join(f"{k} {'on' if v else 'off'}"
                                                for k, v in stats.realtime.items()),
-             f"  safety           latched {sup.latched}, faults {len(sup.faults)}, clamps "
-             f"{sup.clamp_counts}",
+             f"  safety           latched {sup.latched}, faults "
+             + (", ".join(f"{k} x{n}" for k, n in t["safety"]["fault_counts"].items())
+                or "none") + f", clamps {sup.clamp_counts}",
              f"  log              {t['log']}",
              f"  plot             {t['plot']}"]
     if t.get("log_error"):
         lines.append(f"  LOG INCOMPLETE   {t['log_error']}")
+    if first is not None:
+        lines.append(f"  {t['verdict']}")
     emit(args, summary, "\n".join(lines))
-    return 0
+    return 1 if sup.latched else 0
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed."""
+    """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed.
+
+    ``--check``: the machine's floor alone (exit code 1 when it cannot hold 1 kHz).
+    """
     import time
 
     import numpy as np
@@ -193,12 +241,17 @@ def cmd_bench(args: argparse.Namespace) -> int:
         BENCH_TARGETS,
         bench_floor,
         bench_loop,
+        machine_floor,
         merged_stats,
     )
     from hopper_rt.runtime.loop import LOG_COLUMNS, RunStats, realtime_setup
     from hopper_rt.studies.scenario import run_jumping
 
     rf = load_robot_args(args)
+    if args.check:  # the preflight alone: can this machine hold 1 kHz now?
+        floor = machine_floor(rf, 1.0)
+        emit(args, floor, f"hopper bench --check: {floor['text']}")
+        return 0 if floor["holds_1khz"] else 1
     results: dict[str, Any] = {}
     tmp = Path(args.out or "runs/bench")
     tmp.mkdir(parents=True, exist_ok=True)
@@ -241,7 +294,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         results[mode.replace("_us_per_tick", "_max_us")] = round(float(per.max()) * 1e-3, 1)
     # 3. simulator real-time factor: 10 s of jumping as fast as possible
     t0 = time.perf_counter()
-    res = run_jumping(rf.robot, rf.controller, duration_s=10.0,
+    res = run_jumping(rf.robot, rf.controller, duration_s=10.0, limits=rf.safety.stage("ground"),
                       options=SimOptions(actuator_limits="torque"))
     wall = time.perf_counter() - t0
     results["sim_realtime_factor"] = round(float(res.t[-1]) / wall, 2)
@@ -301,7 +354,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     folder = out_folder(args, "replay")
     with Progress("replay") as prog:
         res = replay_log_fn()(args.log, rf, out=folder, realtime=args.realtime, stage=args.stage,
-                              progress=prog)
+                              progress=prog, resample=args.resample)
     first = res.get("first_difference_tick")
     lines = [f"hopper replay: {res['ticks']} ticks of {args.log}",
              f"  max command difference {res['max_command_difference']} N m",
@@ -323,7 +376,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def replay_log_fn() -> Any:
-    """The replay implementation (imported lazily)."""
+    """Return the replay implementation (imported lazily)."""
     from hopper_rt.runtime.replay import replay_log
 
     return replay_log
@@ -380,7 +433,8 @@ def cmd_plc_sim(args: argparse.Namespace) -> int:
     from hopper_rt.app.common import emit
     from hopper_rt.drivers.plc_emulator import serve
 
-    res = serve(args.robot, args.duration, clock=args.clock,
+    res = serve(args.robot, args.duration, clock=args.clock, port=args.tcp_port,
+                watchdog_cycles=args.watchdog_cycles,
                 ready_to=sys.stderr if args.json else sys.stdout)
     emit(args, res, f"hopper plc-sim: served {res['served_s']:.1f} s, {res['cycles']} PLC "
                     f"cycles ({res['clock']} clock), watchdog "
@@ -389,21 +443,27 @@ def cmd_plc_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_faults(args: argparse.Namespace) -> int:
-    """hopper faults: the fault-injection matrix."""
+    """hopper faults: the fault-injection matrix, on every stage with its shipped limits."""
     from hopper_rt.app.common import emit, load_robot_args
     from hopper_rt.app.progress import Progress
     from hopper_rt.bringup.fault_matrix import run_matrix
 
     rf = load_robot_args(args)
+    stages = tuple(args.stage) if args.stage else STAGES
     with Progress("faults") as prog:
-        rows = run_matrix(rf, progress=prog)
+        rows = run_matrix(rf, progress=prog, stages=stages)
     ok = all(r["passed"] for r in rows)
-    lines = [f"hopper faults: {sum(r['passed'] for r in rows)}/{len(rows)} cases pass"]
+    lines = [f"hopper faults: {sum(r['passed'] for r in rows)}/{len(rows)} cases pass "
+             f"({rf.robot.name}, stages {', '.join(stages)}, each with its trip action)"]
     for r in rows:
-        lines.append(f"  {'PASS' if r['passed'] else 'FAIL'}  {r['case']:<30} {r['criterion']:<55}"
-                     f" -> {r['tripped'] or 'no trip'}"
+        lines.append(f"  {'PASS' if r['passed'] else 'FAIL'}  {r['stage']:<12} "
+                     f"{r['trip_action']:<4} {r['case']:<30} -> {r['tripped'] or 'no trip'}"
                      + (f" after {r['latency_ticks']} tick(s)" if r["latency_ticks"] is not None
-                        else ""))
+                        else "")
+                     + (f" ({r['reaction_problem']})" if r["reaction_problem"] else ""))
+    lines.append("  criteria: " + "; ".join(sorted({f"{r['trip_action']}: "
+                                                   + r["criterion"].split("; ", 1)[-1]
+                                                   for r in rows if r["expected"]})))
     emit(args, {"passed": ok, "cases": rows}, "\n".join(lines))
     return 0 if ok else 1
 
@@ -415,20 +475,25 @@ def cmd_stage(args: argparse.Namespace) -> int:
 
     rf = load_robot_args(args)
     folder = out_folder(args, f"stage-{args.stage}")
-    driver = None
-    if args.driver != "sim":
-        from hopper_rt.drivers import open_driver
-
-        args.stage_limits = args.stage
-        driver = open_driver(args.driver, **_driver_kwargs(args, rf))
-        driver.calibration = rf.robot.calibration
-    res = run_stage(rf, args.stage, folder, pull=not args.no_pull, driver=driver,
-                    say=lambda text: print(f"\n>>> {text}\n", flush=True))
-    lines = [f"hopper stage {args.stage} (simulated plant, scripted pull): "
-             f"{'PASS' if res['passed'] else 'FAIL'}"]
+    limits = rf.safety.stage(args.stage)
+    with _stop_signals_interrupt():
+        rig = None
+        if args.driver != "sim":
+            rig = make_rig(args, rf, limits)
+            rig.driver.calibration = rf.robot.calibration
+        try:
+            res = run_stage(rf, args.stage, folder, pull=not args.no_pull,
+                            driver=rig.driver if rig else None, handle_signals=rig is not None,
+                            say=lambda text: print(f"\n>>> {text}\n", flush=True))
+        finally:
+            if rig is not None:
+                rig.close()
+    where = "simulated plant, scripted pull" if rig is None else f"driver {args.driver}"
+    lines = [f"hopper stage {args.stage} ({where}): {'PASS' if res['passed'] else 'FAIL'}"]
     for ch in res["checks"]:
         lines.append(f"  {'PASS' if ch['passed'] else 'FAIL'}  {ch['check']}"
-                     + (f" (tick {ch['tick']})" if ch.get("tick") is not None else ""))
+                     + (f" (tick {ch['tick']})" if ch.get("tick") is not None else "")
+                     + (f": {ch['problem']}" if ch.get("problem") else ""))
     lines += [f"  log  {res['log']}", f"  plot {res['plot']}"]
     emit(args, res, "\n".join(lines))
     return 0 if res["passed"] else 1
@@ -448,15 +513,17 @@ def cmd_calib(args: argparse.Namespace) -> int:
                          "(make an editable copy first: hopper model copy ghent my_ghent.toml)")
     rf = load_robot_args(args)
     if args.driver != "sim":
-        from hopper_rt.drivers import open_driver
+        from hopper_rt.bringup.zeroing import CALIB_STAGE
 
-        args.stage = "hanging"  # the calibration runs with the hanging stage's limits
-        drv = open_driver(args.driver, **_driver_kwargs(args, rf))
-        drv.calibration = rf.robot.calibration
-        with drv:
-            if hasattr(drv, "arm"):
-                drv.arm()
-            return _calib_report(args, _calibrate(args, drv, rf))
+        with _stop_signals_interrupt():
+            rig = make_rig(args, rf, rf.safety.stage(CALIB_STAGE))
+            rig.driver.calibration = rf.robot.calibration
+            try:
+                with rig.driver:
+                    res = _calibrate(args, rig.driver, rf, realtime=True)
+            finally:
+                rig.close()
+        return _calib_report(args, res)
     plant = rf.robot
     if args.sim_effect:
         from hopper_rt.calib.synth import parse_effect_spec, truth_robot
@@ -473,13 +540,16 @@ def cmd_calib(args: argparse.Namespace) -> int:
         return _calib_report(args, _calibrate(args, drv, rf))
 
 
-def _calibrate(args: argparse.Namespace, drv: Any, rf: Any) -> dict[str, Any]:
+def _calibrate(args: argparse.Namespace, drv: Any, rf: Any, realtime: bool = False
+               ) -> dict[str, Any]:
     """Run ``calib zero`` or ``calib signs`` on an open driver; a refusal is an error."""
     from hopper_rt.bringup.zeroing import calib_signs, calib_zero
+    from hopper_rt.core.errors import SafetyTrip
 
+    run = calib_zero if args.what == "zero" else calib_signs
     try:
-        return calib_zero(drv, rf) if args.what == "zero" else calib_signs(drv, rf)
-    except RuntimeError as err:
+        return run(drv, rf, realtime=realtime, handle_signals=realtime)
+    except SafetyTrip as err:
         raise CalibrationError(f"hopper calib {args.what}: refused: {err}") from None
 
 
@@ -507,25 +577,14 @@ def _calib_report(args: argparse.Namespace, res: dict[str, Any]) -> int:
 
 
 def add_driver_args(p: argparse.ArgumentParser) -> None:
-    """The hardware drivers' options (ADS and CAN), shared by run, stage and calib."""
-    g = p.add_argument_group("ADS (Beckhoff PLC, --driver ads)")
-    g.add_argument("--ams-net-id", default="127.0.0.1.1.1",
-                   help="AMS net id of the PLC (default %(default)s: the emulated PLC)")
-    g.add_argument("--ads-ip", default="127.0.0.1", help="IP address of the PLC")
-    g.add_argument("--ads-port", type=int, default=851, help="AMS port (TwinCAT 3: 851)")
-    g.add_argument("--ads-timeout-ms", type=int, default=50, metavar="MS",
-                   help="ADS timeout [ms] (always set; default %(default)s)")
-    g = p.add_argument_group("CAN (moteus / T-Motor, --driver can)")
-    g.add_argument("--can-interface", default="socketcan",
-                   help="python-can interface (socketcan; virtual for rehearsals)")
-    g.add_argument("--can-channel", default="can0",
-                   help="python-can channel (can0; any name on the virtual bus)")
-    g.add_argument("--servo-ids", type=int, nargs=2, default=(1, 2), metavar=("HIP", "KNEE"),
-                   help="CAN ids of the hip and knee servos (default 1 2)")
-    g.add_argument("--can-protocol", choices=("moteus", "mit"), default="moteus",
-                   help="moteus (qdd100, CAN-FD) or MIT mini-cheetah (T-Motor AK)")
-    g.add_argument("--can-record", default=None, metavar="FILE.blf|.log",
-                   help="record the raw frames with can.Logger")
+    """Add the hardware drivers' options, each from its driver (ADS, CAN).
+
+    Shared by run, stage and calib; the driver modules are light to import (no numpy).
+    """
+    from hopper_rt.drivers import driver_class
+
+    for name in ("ads", "can"):
+        driver_class(name).add_args(p)
 
 
 def add_mujoco_args(p: argparse.ArgumentParser, sensors: bool = True) -> None:
@@ -574,7 +633,7 @@ def add_commands(sub: Any) -> None:
                        description="The fixed-rate runtime on a driver: summary, log and plot "
                                    "in runs/run-<time>/.")
     add_robot_args(r)
-    r.add_argument("--driver", choices=("sim", "ads", "can", "replay", "mujoco"), default="sim",
+    r.add_argument("--driver", choices=DRIVER_CHOICES, default="sim",
                    help="sim: the simulated rig (default); ads: Beckhoff PLC; can: moteus or "
                         "T-Motor servos; replay: a recorded log (--log); mujoco: the leg in "
                         "MuJoCo, another engine as the rig")
@@ -590,7 +649,8 @@ def add_commands(sub: Any) -> None:
                    help="height estimator (default: the robot file's)")
     add_actuator_limits_arg(r, "(sim) ")
     r.add_argument("--fast", dest="realtime", action="store_false",
-                   help="(sim, replay) as fast as possible instead of real time")
+                   help="as fast as possible instead of real time (sim, replay; ads with "
+                        "--sim-plc --plc-clock lockstep)")
     r.add_argument("--rt", action="store_true", help="request SCHED_FIFO (needs privileges)")
     add_wait_arg(r)
     r.add_argument("--no-csv", action="store_true",
@@ -598,6 +658,9 @@ def add_commands(sub: Any) -> None:
                         "hopper log export LOG --to csv makes it later")
     r.add_argument("--log", default=None, metavar="LOG",
                    help="(replay) the log to feed: a log folder, CSV or CAN traffic (.blf)")
+    r.add_argument("--resample", action="store_true",
+                   help="(replay) resample an interchange CSV onto the control period (another "
+                        "rate, gaps, uneven steps) instead of refusing it")
     add_driver_args(r)
     add_mujoco_args(r)
     r.add_argument("--sim-servos", action="store_true",
@@ -605,8 +668,9 @@ def add_commands(sub: Any) -> None:
     r.add_argument("--sim-plc", action="store_true",
                    help="(ads) serve the emulated PLC from this process on 127.0.0.1 (as "
                         "hopper plc-sim does from its own)")
-    r.add_argument("--plc-clock", choices=("sync", "free"), default="sync",
-                   help="(ads --sim-plc) the emulated PLC task's clock (see hopper plc-sim)")
+    r.add_argument("--plc-clock", choices=PLC_CLOCKS, default="sync",
+                   help="(ads --sim-plc) the emulated PLC task's clock (see hopper plc-sim; "
+                        "lockstep with --fast: a rehearsal as fast as possible)")
     add_output_args(r, "run")
     r.set_defaults(func=cmd_run, realtime=True)
 
@@ -615,6 +679,9 @@ def add_commands(sub: Any) -> None:
     b.add_argument("--ticks", type=int, default=20000,
                    help="ticks of each timed loop, split over the interleaved rounds "
                         "(default %(default)s)")
+    b.add_argument("--check", action="store_true",
+                   help="only the preflight: a second of a trivial 1 kHz loop, and whether this "
+                        "machine can hold 1 kHz now (exit code 1 if not)")
     add_output_args(b, "bench")
     b.set_defaults(func=cmd_bench)
 
@@ -624,11 +691,17 @@ def add_commands(sub: Any) -> None:
     rp.add_argument("--realtime", action="store_true", help="replay at 1 kHz instead of fast")
     rp.add_argument("--stage", default="ground", choices=STAGES,
                     help="safety limits of this bring-up stage (default %(default)s)")
+    rp.add_argument("--resample", action="store_true",
+                    help="resample an interchange CSV onto the control period (another rate, "
+                         "gaps, uneven steps) instead of refusing it")
     add_output_args(rp, "replay")
     rp.set_defaults(func=cmd_replay)
 
     fa = sub.add_parser("faults", help="run the fault-injection matrix on the simulated rig")
     add_robot_args(fa)
+    fa.add_argument("--stage", action="append", default=None, choices=STAGES,
+                    help="only this stage (repeatable; default: every stage, each with the "
+                         "robot file's limits and trip action)")
     add_json_arg(fa)
     fa.set_defaults(func=cmd_faults)
 
@@ -636,9 +709,16 @@ def add_commands(sub: Any) -> None:
     ps.add_argument("--robot", default="ghent", help="robot of the plant (default ghent)")
     ps.add_argument("--duration", type=float, default=0.0, metavar="S",
                     help="seconds to serve (0: until Ctrl-C; default %(default)s)")
-    ps.add_argument("--clock", choices=("sync", "free"), default="sync",
+    ps.add_argument("--clock", choices=PLC_CLOCKS, default="sync",
                     help="sync: one PLC cycle per PC command (free-running after 5 ms without "
-                         "one); free: the PLC's own 1 kHz clock")
+                         "one); lockstep: one per command and none without; free: the PLC's "
+                         "own 1 kHz clock")
+    ps.add_argument("--tcp-port", type=int, default=ADS_TCP_PORT, metavar="PORT",
+                    help=f"ADS/TCP port to serve on (default {ADS_TCP_PORT}; 0: an ephemeral "
+                         "one, printed as 'ready PORT')")
+    ps.add_argument("--watchdog-cycles", type=int, default=PLC_WATCHDOG_CYCLES, metavar="N",
+                    help="heartbeat watchdog: PLC cycles without a new heartbeat (default "
+                         "%(default)s)")
     add_json_arg(ps)
     ps.set_defaults(func=cmd_plc_sim)
 

@@ -15,10 +15,18 @@ __all__ = ["Clock", "MonotonicClock", "FakeClock"]
 
 
 class Clock(Protocol):
-    """Time source of the loop (nanoseconds, monotonic)."""
+    """Time source of the loop (nanoseconds, monotonic).
+
+    Attributes:
+        virtual: time moves only when the loop waits (a fake clock): as fast as possible, the
+            loop still steps it one period a tick, so whatever reads it sees the run's time.
+
+    """
+
+    virtual: bool
 
     def now_ns(self) -> int:
-        """Current time [ns]."""
+        """Return the current time [ns]."""
         ...
 
     def sleep_until(self, deadline_ns: int) -> None:
@@ -36,7 +44,10 @@ class MonotonicClock:
             measures both). It costs one core at 100 %, which the loop owns anyway (pinned).
             ``"sleep"`` sleeps to ``spin_ns`` before the deadline, then spins (saves the core).
         spin_ns: with ``wait="sleep"``, spin this long before the deadline (OS sleep jitter).
+
     """
+
+    virtual = False
 
     def __init__(self, wait: str = "spin", spin_ns: int = 200_000) -> None:
         if wait not in ("spin", "sleep"):
@@ -45,7 +56,7 @@ class MonotonicClock:
         self.spin_ns = spin_ns
 
     def now_ns(self) -> int:
-        """Current time [ns]."""
+        """Return the current time [ns]."""
         return time.perf_counter_ns()
 
     def sleep_until(self, deadline_ns: int) -> None:
@@ -62,11 +73,13 @@ class MonotonicClock:
 class FakeClock:
     """A clock for tests: time advances only by sleeping or by :meth:`advance`."""
 
+    virtual = True
+
     def __init__(self, start_ns: int = 0) -> None:
         self.t = start_ns
 
     def now_ns(self) -> int:
-        """Current fake time [ns]."""
+        """Return the current fake time [ns]."""
         return self.t
 
     def sleep_until(self, deadline_ns: int) -> None:

@@ -13,10 +13,11 @@ __all__ = [
     "LogFormatError",
     "SimulationError",
     "CalibrationError",
-    "UsageError",
-    "MissingDependencyError",
     "HopperWarning",
     "LogFormatWarning",
+    "SafetyTrip",
+    "UsageError",
+    "MissingDependencyError",
 ]
 
 
@@ -57,15 +58,21 @@ class CalibrationError(HopperError, ValueError):
     """The model-vs-measurement analysis cannot proceed with the given data."""
 
 
-class UsageError(HopperError, ValueError):
-    """A command-line value is invalid or options do not fit together: names the option."""
-
-
-class MissingDependencyError(HopperError, ModuleNotFoundError):
-    """An optional package a command needs is not installed: names the ``pip install`` line."""
 class HopperWarning(UserWarning):
     """Root of the warnings hopper_rt gives (the command line prints them as ``hopper: warning``)."""
 
 
 class LogFormatWarning(HopperWarning):
     """A log or interchange CSV is readable but suspicious (an unknown column, a likely typo)."""
+
+
+class SafetyTrip(HopperError, RuntimeError):
+    """A procedure stopped (or refused to start) because the safety supervisor latched."""
+
+
+class UsageError(HopperError, ValueError):
+    """A command-line value is invalid or options do not fit together: names the option."""
+
+
+class MissingDependencyError(HopperError, ModuleNotFoundError):
+    """An optional package a command needs is not installed: names the ``pip install`` line."""

@@ -6,7 +6,8 @@ imports nothing heavy; the library modules that own each concept import them fro
 
 from __future__ import annotations
 
-__all__ = ["STAGES", "ACTUATOR_LIMITS", "DEFAULT_ACTUATOR_LIMITS", "ACTUATOR_LIMITS_HELP"]
+__all__ = ["STAGES", "ACTUATOR_LIMITS", "DEFAULT_ACTUATOR_LIMITS", "ACTUATOR_LIMITS_HELP",
+           "ADS_TCP_PORT", "PLC_CLOCKS", "PLC_WATCHDOG_CYCLES", "CAN_PROTOCOLS"]
 
 STAGES = ("dummy", "one-actuator", "hanging", "ground")
 """The bring-up stages, in order (thesis 6.1); each has its ``[safety.STAGE]`` limits."""
@@ -27,3 +28,15 @@ ACTUATOR_LIMITS_HELP = (f"actuator limits the simulated plant enforces: torque (
                         f"output speed: what the rig's motors have), none; default "
                         f"{DEFAULT_ACTUATOR_LIMITS}")
 """The ``--actuator-limits`` help text of every command that has the option."""
+
+ADS_TCP_PORT = 48898
+"""The ADS/TCP port of a TwinCAT router (and of pyads's test server)."""
+
+PLC_CLOCKS = ("sync", "lockstep", "free")
+"""The emulated PLC task's clocks (:class:`hopper_rt.drivers.plc_emulator.PlcEmulator`)."""
+
+PLC_WATCHDOG_CYCLES = 20
+"""The PLC program's heartbeat watchdog: cycles without a new heartbeat (``nWatchdogCycles``)."""
+
+CAN_PROTOCOLS = ("moteus", "mit")
+"""The CAN servo protocols (``drivers/moteus_frames.py``, ``drivers/mit.py``)."""

@@ -72,23 +72,26 @@ STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
 
 
 class TickController(Protocol):
-    """What the runtime needs of a controller: the phase controller of chapter 4, the bring-up
-    position pattern, the bench zeroing's torque program.
+    """What the runtime needs of a controller.
+
+    The phase controller of chapter 4, the bring-up position pattern, the bench zeroing's
+    torque program.
 
     Attributes:
         state: has ``phase`` (a :class:`~hopper_rt.control.controller.Phase`) and
             ``target_m`` (logged).
+
     """
 
     state: Any
 
     def kinematics(self, q: np.ndarray, dq: np.ndarray) -> LegKinematics:
-        """This tick's leg kinematics (also fed to the estimator)."""
+        """Return this tick's leg kinematics (also fed to the estimator)."""
         ...
 
     def update(self, t_s: float, q: np.ndarray, dq: np.ndarray, contact: bool,
                est: Any, kin: LegKinematics | None = None) -> np.ndarray:
-        """The hip and knee torque commands [N m]."""
+        """Return the hip and knee torque commands [N m]."""
         ...
 
     def force_safe(self, t_s: float) -> None:
@@ -101,13 +104,15 @@ class TickController(Protocol):
 
 
 class Extras(Protocol):
-    """More channels for each log row, read after the tick's write (e.g. the simulated plant's
-    applied torque and ground force, a bring-up stage's step)."""
+    """More channels for each log row, read after the tick's write.
+
+    E.g. the simulated plant's applied torque and ground force, a bring-up stage's step.
+    """
 
     columns: list[str]
 
     def values(self) -> Sequence[float]:
-        """This tick's values, in :attr:`columns` order."""
+        """Return this tick's values, in :attr:`columns` order."""
         ...
 
 
@@ -160,8 +165,10 @@ class RunStats:
 
 
 def next_slot(deadline_ns: int, now_ns: int, period_ns: int) -> tuple[int, int]:
-    """The deadline after ``deadline_ns`` on its grid that is still ahead of ``now_ns``, and how
-    many slots were missed on the way (an overrun resynchronises; it never bursts)."""
+    """Return the next deadline on the grid still ahead of ``now_ns`` and the slots missed.
+
+    An overrun resynchronises; it never bursts.
+    """
     nxt = deadline_ns + period_ns
     if now_ns <= nxt:
         return nxt, 0
@@ -170,8 +177,11 @@ def next_slot(deadline_ns: int, now_ns: int, period_ns: int) -> tuple[int, int]:
 
 
 def rt_throttled() -> bool:
-    """Linux caps real-time tasks (``sched_rt_runtime_us`` < period): a SCHED_FIFO loop that
-    busy-waits would be stopped for the rest of every second (50 ms of 1 s by default)."""
+    """Tell whether Linux caps real-time tasks (``sched_rt_runtime_us`` < period).
+
+    A SCHED_FIFO loop that busy-waits would be stopped for the rest of every second (50 ms of
+    1 s by default).
+    """
     try:
         runtime = int(open("/proc/sys/kernel/sched_rt_runtime_us").read())  # noqa: SIM115
         period = int(open("/proc/sys/kernel/sched_rt_period_us").read())  # noqa: SIM115
@@ -186,6 +196,7 @@ def realtime_setup(rt_priority: int | None = None, cpu: int | None = None) -> di
     Args:
         rt_priority: SCHED_FIFO priority (None: leave the scheduler alone).
         cpu: pin the process to this CPU (None: the last one, when there are several).
+
     """
     state = {"sched_fifo": False, "cpu_affinity": False, "mlockall": False, "gc_frozen": True}
     try:
@@ -231,6 +242,7 @@ class Runtime:
             counted during them); a replay of a run repeats that run's warm-up.
         handle_signals: SIGINT, SIGTERM and SIGHUP stop the loop cleanly (the main thread
             only; the previous handlers are restored after the run).
+
     """
 
     def __init__(self, driver: Driver, controller: TickController, estimator: HeightEstimator,
@@ -258,6 +270,7 @@ class Runtime:
         self.stop_requested = False
         self.stop_signal = ""
         self.start_phase: Phase | None = None
+        self._warmed = warmup_ticks == 0
         if writer is not None:
             want = LOG_COLUMNS + (extras.columns if extras is not None else [])
             if writer.columns != want:
@@ -271,6 +284,7 @@ class Runtime:
             phase: the controller's first phase (default: lift-off on the ground, else flight).
             height_m: the estimator's start height (default: the plant's true rail height, or
                 the hip height the joint angles give with the foot on the ground).
+
         """
         drv, ctl = self.driver, self.controller
         drv.use_clock(self.clock)
@@ -310,7 +324,8 @@ class Runtime:
         truth = self.truth
         period = self.period_ns
         realtime = self.realtime
-        warmup = self.warmup_ticks
+        virtual = clock.virtual  # as fast as possible on a fake clock: one period a tick
+        warmup = 0 if self._warmed else self.warmup_ticks  # once, on the first run
         stats.warmup_ticks = min(warmup, ticks)
         every = max(1, ticks // 100)
         previous = self._install_signals()
@@ -330,7 +345,7 @@ class Runtime:
         t_start = float(drv.measurement.t_s)
         try:
             while k < ticks and not self.stop_requested:
-                if realtime:
+                if realtime or virtual:
                     clock.sleep_until(next_deadline)
                 t0 = clock.now_ns()
                 lateness = t0 - next_deadline if realtime else 0
@@ -396,11 +411,14 @@ class Runtime:
                 k += 1
                 slot += 1
                 if warmup and k == warmup:  # warm: the controller starts now
+                    self._warmed = True
                     sup.enable()
                     if self.start_phase is not None and not sup.latched:
                         ctl.reset(self.start_phase, meas.t_s)
                 last_overrun = False
-                if realtime:
+                if not realtime:
+                    next_deadline += period
+                else:
                     next_deadline, missed = next_slot(next_deadline, clock.now_ns(), period)
                     if missed:
                         slot += missed
@@ -421,13 +439,14 @@ class Runtime:
                 stats.zero_torque_written = True
             except Exception as err:  # noqa: BLE001 - the driver may be the thing that broke
                 stats.error = f"zero-torque write failed: {err}"
-            if w is not None:
-                w.flush()
-                stats.log_error = stats.log_error or w.failure()
-            if gc_was_enabled:
-                gc.enable()
-            gc.unfreeze()
-            self._restore_signals(previous)
+            finally:
+                if w is not None:
+                    w.flush()
+                    stats.log_error = stats.log_error or w.failure()
+                if gc_was_enabled:
+                    gc.enable()
+                gc.unfreeze()
+                self._restore_signals(previous)
         stats.ticks = k
         stats.slots = slot
         stats.interrupted = self.stop_requested

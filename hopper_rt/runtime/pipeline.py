@@ -1,5 +1,6 @@
-"""The one pipeline builder: driver -> estimator -> controller -> supervisor -> log, and the
-summary (with its verdict) of a run's log.
+"""The one pipeline builder, and the summary of a run's log.
+
+Driver -> estimator -> controller -> supervisor -> log; the summary carries the verdict.
 
 Every loop is assembled here (:func:`build_runtime`): ``hopper run`` on every driver, replay,
 the bring-up stages, the bench zeroing, the fault matrix, the bench, and the offline studies.
@@ -41,7 +42,14 @@ def build_estimator(kind: str, robot: Any, model: HopperModel, period_s: float =
                     contact: ContactGains | None = None) -> HeightEstimator:
     """Build the height estimator named in the controller config (``ballistic``/``kalman``).
 
-    It debounces the switches with ``contact`` (the controller config's).
+    Args:
+        kind: ``ballistic`` or ``kalman``.
+        robot: the robot (its gravity).
+        model: the robot model (the Kalman filter's).
+        period_s: the control period.
+        ground_height_m: the surface the foot stands on (a trampoline's top; ballistic).
+        contact: the switch debounce (the controller config's).
+
     """
     if kind == "kalman":
         from hopper_rt.control.kalman import KalmanHeightEstimator
@@ -63,7 +71,8 @@ def build_runtime(rf: Any, driver: Driver, *, stage: str = "ground",
     """Assemble the tick pipeline for ``driver`` from a robot file.
 
     Args:
-        rf: the robot file (robot, controller parameters, safety limits).
+        rf: the robot file (robot, controller parameters, safety limits); None when the
+            controller, the estimator and the limits are all given (a study's modified robot).
         driver: the driver (opened by the caller).
         stage: whose safety limits (``limits`` overrides them).
         limits: explicit limits (e.g. tightened ones).
@@ -82,14 +91,22 @@ def build_runtime(rf: Any, driver: Driver, *, stage: str = "ground",
         warmup_ticks: ticks at zero torque first (default: :data:`WARMUP_TICKS` in real time
             on the machine's clock, none on a fake clock).
         handle_signals: SIGINT/SIGTERM/SIGHUP stop the loop cleanly (commands on hardware).
+
     """
-    model = model or HopperModel(rf.robot)
-    ctl = controller if controller is not None else Controller(model, rf.controller)
-    if estimator is None or isinstance(estimator, str):
+    if rf is None and (controller is None or not isinstance(estimator, HeightEstimator)
+                       or (limits is None and supervisor is None)):
+        raise ValueError("build_runtime without a robot file needs the controller, the "
+                         "estimator and the limits")
+    if isinstance(estimator, HeightEstimator):
+        est = estimator
+    else:
+        model = model or HopperModel(rf.robot)
         est = build_estimator(estimator or rf.controller.estimator, rf.robot, model, period_s,
                               contact=rf.controller.contact)
+    if controller is None:
+        ctl: TickController = Controller(model or HopperModel(rf.robot), rf.controller)
     else:
-        est = estimator
+        ctl = controller
     sup = supervisor if supervisor is not None else Supervisor(
         limits if limits is not None else rf.safety.stage(stage), period_s=period_s)
     if clock is None:
@@ -103,7 +120,7 @@ def build_runtime(rf: Any, driver: Driver, *, stage: str = "ground",
 
 def open_log(folder: str | Path, meta: dict[str, Any], *, extras: Extras | None = None,
              csv: bool = True, background: bool = True) -> LogWriter:
-    """A log folder for a runtime: its columns (and the extras'), trip dumps by the writer."""
+    """Open a log folder for a runtime: its columns (and the extras'), trip dumps by the writer."""
     columns = LOG_COLUMNS + (extras.columns if extras is not None else [])
     return LogWriter(folder, columns, meta, background=background, csv=csv, trip_dumps=True)
 
@@ -118,8 +135,10 @@ class Peer(Protocol):
 
 @dataclass
 class Rig:
-    """A driver and what it needs around it: the plant's true state (rehearsals) and the
-    rehearsal peers, stopped with it."""
+    """A driver and what it needs around it.
+
+    The plant's true state (rehearsals) and the rehearsal peers, stopped with it.
+    """
 
     driver: Driver
     truth: Callable[[], tuple[float, float]] | None = None
@@ -145,6 +164,7 @@ def trip_verdict(supervisor: Supervisor, *, floor: dict[str, Any] | None = None,
             timing trip.
         simulated: the rig was simulated (a timing trip there is the machine's, not the
             rig's: ``--fast`` runs it without deadlines).
+
     """
     first = supervisor.first_fault
     if first is None:

@@ -1,7 +1,8 @@
 """Whole simulated runs: the simulator, an estimator and the controller in closed loop.
 
-This is the offline (as-fast-as-possible) twin of the 1 kHz runtime, used by ``hopper sim``,
-the experiments and the tests. Apex heights are the true hip heights at each flight's top.
+The 1 kHz runtime itself on a fake clock, as fast as possible (the same pipeline, supervisor
+included), used by ``hopper sim``, the experiments, the sweeps and the tests. Apex heights are
+the true hip heights at each flight's top.
 """
 
 from __future__ import annotations
@@ -17,11 +18,13 @@ from typing import Any
 import numpy as np
 
 from hopper_rt.control.controller import Controller, ControllerConfig, Phase
-from hopper_rt.control.estimator import BallisticEstimator, HeightEstimator
+from hopper_rt.control.estimator import HeightEstimator
 from hopper_rt.core.metrics import apexes, nrmse
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sim import SLIP_KINDS, SimEvent, SimOptions, Simulator
+from hopper_rt.drivers.sim import SimDriver
+from hopper_rt.safety.config import StageLimits
 
 __all__ = ["RunResult", "run_jumping", "nrmse", "Trajectory"]
 
@@ -52,6 +55,10 @@ class RunResult:
     apex_heights: np.ndarray = field(default_factory=lambda: np.zeros(0))
     apex_targets: np.ndarray = field(default_factory=lambda: np.zeros(0))
     failed: str = ""
+    tau_out: np.ndarray | None = None
+    """The torques the safety supervisor let through (what the plant was commanded)."""
+    clamps: dict[str, int] = field(default_factory=dict)
+    """The supervisor's clamp counts."""
 
     @property
     def slips(self) -> list[SimEvent]:
@@ -75,7 +82,7 @@ class RunResult:
         return out
 
     def log_columns(self) -> dict[str, np.ndarray]:
-        """The run as interchange-CSV columns plus our extras (true state, estimator, phase)."""
+        """Return the run as interchange-CSV columns plus our extras (truth, estimator, phase)."""
         return {
             "t": self.t,
             "q_rail": self.q[:, 0],
@@ -102,7 +109,7 @@ class RunResult:
         }
 
     def summary(self, skip: int = 2) -> dict[str, Any]:
-        """The JSON summary (stable keys: apex_heights, nrmse, slips, peak_grf)."""
+        """Return the JSON summary (stable keys: apex_heights, nrmse, slips, peak_grf)."""
         counts = self.event_counts()
         return {
             "apex_heights": [round(float(h), 4) for h in self.apex_heights],
@@ -118,6 +125,7 @@ class RunResult:
             "jumps": int(len(self.apex_heights)),
             "duration_s": round(float(self.t[-1]) if len(self.t) else 0.0, 4),
             "failed": self.failed,
+            "clamps": dict(self.clamps),
         }
 
     def save(self, folder: str | Path, meta: dict[str, Any], title: str = "") -> Path:
@@ -137,13 +145,45 @@ class RunResult:
         return out
 
 
+class _PlantChannels:
+    """The simulated plant's channels for a study's record.
+
+    Its true state at the tick's read (the runtime's truth callable, called right after the
+    read), and the torque it applied and the ground force of the step the tick's write made
+    (read after the write).
+    """
+
+    columns = ["true_q_hip", "true_q_knee", "true_dq_hip", "true_dq_knee", "tau_applied_hip",
+               "tau_applied_knee", "grf_x", "grf_y"]
+
+    def __init__(self, plant: Any) -> None:
+        self.plant = plant
+        self.q = np.zeros(3)
+        self.v = np.zeros(3)
+
+    def truth(self) -> tuple[float, float]:
+        """Keep the true state of this tick's read; return the rail's (for the log)."""
+        self.q[:] = self.plant.q
+        self.v[:] = self.plant.v
+        return float(self.q[0]), float(self.v[0])
+
+    def values(self) -> tuple[float, ...]:
+        """Return the channels of this tick's row."""
+        q, v, ta, f = self.q, self.v, self.plant.tau_applied, self.plant.grf
+        return (float(q[1]), float(q[2]), float(v[1]), float(v[2]), float(ta[0]), float(ta[1]),
+                float(f[0]), float(f[1]))
+
+
 def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s: float,
-                options: SimOptions | None = None, target: float | Trajectory | None = None,
-                start_height_m: float | None = None, estimator: HeightEstimator | None = None,
+                limits: StageLimits, options: SimOptions | None = None,
+                target: float | Trajectory | None = None, start_height_m: float | None = None,
+                estimator: HeightEstimator | None = None,
                 progress: Callable[[float], None] | None = None,
                 stop_on_knee_contact: bool = True, engine: str = "ours",
                 mujoco: dict[str, Any] | None = None) -> RunResult:
     """Run the closed loop from standing (or dropped from ``start_height_m``).
+
+    Through the tick pipeline (supervisor included) on a fake clock, as fast as possible.
 
     With ``engine="mujoco"`` the plant is the MuJoCo rig
     (:class:`hopper_rt.drivers.mujoco.MujocoDriver` with the keyword arguments ``mujoco``; its
@@ -155,22 +195,28 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
         robot: the plant (its effects are simulated).
         controller: controller parameters.
         duration_s: simulated time [s].
-        options: simulator options.
+        limits: the safety supervisor's limits (the robot file's ground stage); a trip ends the
+            run (``failed`` says which).
+        options: simulator options (its control period is the pipeline's).
         target: a constant apex height [m] or a function of time; default the config's.
         start_height_m: drop from this hip height instead of starting on the ground.
-        estimator: height estimator (default: the ballistic baseline).
-        progress: called with the fraction done, every 0.5 s of simulated time.
+        estimator: height estimator (default: the controller config's).
+        progress: called with the fraction done.
         stop_on_knee_contact: end the run at the first knee-ground contact (the leg collapsed).
         engine: ``ours`` (:class:`~hopper_rt.core.sim.Simulator`) or ``mujoco``.
         mujoco: options of the MuJoCo rig.
+
     """
+    from hopper_rt.logs.store import LOG_COLUMNS, MemoryLog
+    from hopper_rt.runtime.pipeline import build_estimator, build_runtime
+
     options = options or SimOptions()
+    period = options.control_period_s
     ctl_model = HopperModel(robot, extra_payload_kg=options.extra_payload_kg)
     if engine == "mujoco":
         from hopper_rt.drivers.mujoco import MujocoDriver
 
-        kw = {"seed": options.seed, "control_period_s": options.control_period_s,
-              **(mujoco or {})}
+        kw = {"seed": options.seed, "control_period_s": period, **(mujoco or {})}
         plant: Any = MujocoDriver(robot, **kw)
         ground = "rigid"
     elif engine == "ours":
@@ -182,62 +228,62 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
         target = controller.target_height_m
     target_fn: Trajectory = target if callable(target) else (lambda _t, h=float(target): h)
     ctl = Controller(ctl_model, dataclasses.replace(controller, target_height_m=target_fn(0.0)))
-    est = estimator or BallisticEstimator(robot.gravity_m_s2,
-                                          sim.h_tramp if ground == "trampoline" else 0.0,
-                                          contact=controller.contact)
-    th = controller.touchdown.start_angle_rad
+    est = estimator or build_estimator(controller.estimator, robot, ctl_model, period,
+                                       sim.h_tramp if ground == "trampoline" else 0.0,
+                                       contact=controller.contact)
     if start_height_m is None:
-        q0 = ctl_model.neutral(th)
+        q0 = ctl_model.neutral(controller.touchdown.start_angle_rad)
         if ground == "trampoline":
             q0[0] += sim.h_tramp - ctl_model.total_mass_kg * robot.gravity_m_s2 / sim.k_tramp
         elif engine == "mujoco":
             q0[0] -= 1e-4  # the sphere resting on the floor
-        plant.reset(q0)
-        ctl.reset(Phase.LIFTOFF)
+        phase = Phase.LIFTOFF
     else:
         q0 = ctl_model.neutral(controller.flight.angle_rad, height_m=start_height_m)
+        phase = Phase.FLIGHT
+    if engine == "mujoco":
         plant.reset(q0)
-        ctl.reset(Phase.FLIGHT)
-    est.reset(float(plant.q[0]), plant.in_contact)
-    n = int(round(duration_s / options.control_period_s))
-    rec = {k: np.zeros((n, 3)) for k in ("q", "v")}
-    rec2 = {k: np.zeros((n, 2)) for k in ("tau_cmd", "tau_applied", "tau_meas", "q_meas",
-                                          "dq_meas", "grf")}
-    rec1 = {k: np.zeros(n) for k in ("t", "contact", "phase", "y_est", "dy_est", "target")}
-    meas = plant.sample if engine == "mujoco" else plant.measurement
-    failed = ""
-    every = max(1, int(0.5 / options.control_period_s))
-    i = 0
-    for i in range(n):
-        kin = ctl.kinematics(meas.q, meas.dq)
-        e = est.update(meas.t_s, meas.contact, kin)
-        ctl.state.target_m = target_fn(meas.t_s)
-        tau = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e, kin)
-        rec1["t"][i] = meas.t_s
-        rec1["contact"][i] = meas.contact
-        rec1["phase"][i] = int(ctl.state.phase)
-        rec1["y_est"][i] = e.y_m
-        rec1["dy_est"][i] = e.dy_m_s
-        rec1["target"][i] = ctl.state.target_m
-        rec2["tau_cmd"][i] = tau
-        rec2["tau_meas"][i] = meas.tau_nm
-        rec2["q_meas"][i] = meas.q
-        rec2["dq_meas"][i] = meas.dq
-        rec["q"][i] = plant.q
-        rec["v"][i] = plant.v
-        plant.step(tau)
-        rec2["tau_applied"][i] = plant.tau_applied
-        rec2["grf"][i] = plant.grf
-        if progress is not None and i % every == 0:
-            progress(i / n)
-        if stop_on_knee_contact and any(ev.kind == "knee_contact" for ev in plant.events[-3:]):
-            failed = f"knee touched the ground at t={plant.t:.3f} s"
-            i += 1
-            break
+        drv: Any = plant  # the MuJoCo rig is a driver itself
     else:
-        i = n
-    cut = {k: v[:i] for k, v in {**rec, **rec2, **rec1}.items()}
-    res = RunResult(events=list(plant.events), failed=failed, **cut)
+        drv = SimDriver(plant=plant, start_q=q0)
+    n = int(round(duration_s / period))
+    channels = _PlantChannels(plant)
+    log = MemoryLog(LOG_COLUMNS + channels.columns, n)
+    knee = [False]
+
+    def stop() -> bool:
+        if stop_on_knee_contact and any(ev.kind == "knee_contact" for ev in plant.events[-3:]):
+            knee[0] = True
+        return knee[0] or rt.supervisor.latched
+
+    with drv:
+        rt = build_runtime(None, drv, limits=limits, period_s=period, estimator=est,
+                           controller=ctl, model=ctl_model, sink=log, target=target_fn,
+                           truth=channels.truth, extras=channels)
+        rt.start(phase, height_m=float(plant.q[0]))
+        rt.run(ticks=n, progress=progress, until=stop)
+        events, t_end = list(plant.events), plant.t  # before the close's zero-torque step
+    failed = ""
+    first = rt.supervisor.first_fault
+    if first is not None:
+        failed = f"safety supervisor tripped at t={first.t_s:.3f} s: {first.describe()}"
+    elif knee[0]:
+        failed = f"knee touched the ground at t={t_end:.3f} s"
+    c = {name: log.column(name) for name in log.columns}
+
+    def two(a: str, b: str) -> np.ndarray:
+        return np.column_stack((c[a], c[b]))
+
+    res = RunResult(
+        t=c["t_meas"], q=np.column_stack((c["q_rail"], c["true_q_hip"], c["true_q_knee"])),
+        v=np.column_stack((c["dq_rail"], c["true_dq_hip"], c["true_dq_knee"])),
+        tau_cmd=two("tau_cmd_hip", "tau_cmd_knee"),
+        tau_applied=two("tau_applied_hip", "tau_applied_knee"),
+        tau_meas=two("tau_hip", "tau_knee"), q_meas=two("q_hip", "q_knee"),
+        dq_meas=two("dq_hip", "dq_knee"), contact=c["contact"], phase=c["phase"],
+        grf=two("grf_x", "grf_y"), y_est=c["y_est"], dy_est=c["dy_est"], target=c["target"],
+        events=events, failed=failed, tau_out=two("tau_out_hip", "tau_out_knee"),
+        clamps=dict(rt.supervisor.clamp_counts))
     res.apex_t, res.apex_heights, res.apex_targets = apexes(res.t, res.q[:, 0], res.contact,
                                                              res.target)
     if progress is not None:
