@@ -13,7 +13,7 @@ the noise gains of the filters are kept, so the residual's noise floor can be co
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.signal import savgol_coeffs, savgol_filter
@@ -41,9 +41,15 @@ class SensorNoiseEstimate:
         tau_source: how ``tau_nm`` was estimated (``measured - commanded``: the torque's own
             noise; ``measured``: an upper bound, it includes torque the controller really
             applied in response to velocity noise).
+        tau_applied_nm: high-frequency torque the drives really applied (the controller's
+            response to the sensor noise: the commanded torque's own noise) [N m] (2,); zero
+            when the command is not logged.
         gain_q_to_v: standard deviation of the filtered velocity per unit angle noise [1/s].
         gain_q_to_a: of the filtered acceleration [1/s^2].
         gain_tau: of the smoothed torque (ZOH re-centring included) [-].
+        gain_applied: of the equation's mismatch for a white torque the plant really receives:
+            the plant's response goes through the second-derivative filter, the logged torque
+            through the smoother, and the two pass it differently within the window [-].
 
     """
 
@@ -53,6 +59,8 @@ class SensorNoiseEstimate:
     gain_q_to_v: float
     gain_q_to_a: float
     gain_tau: float
+    tau_applied_nm: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    gain_applied: float = 0.0
 
 
 def noise_std(x: np.ndarray) -> float:
@@ -77,8 +85,10 @@ def noise_std(x: np.ndarray) -> float:
 def _estimate_noise(log: LogData, dt: float, win: int, zoh_torque: bool) -> SensorNoiseEstimate:
     q_std = np.array([noise_std(log.q[:, 1]), noise_std(log.q[:, 2])])
     tau_std = np.array([noise_std(log.tau[:, 0]), noise_std(log.tau[:, 1])])
+    applied = np.zeros(2)
     source = "measured"
     if log.tau_cmd is not None and np.all(np.isfinite(log.tau_cmd)):
+        applied = np.array([noise_std(log.tau_cmd[:, 0]), noise_std(log.tau_cmd[:, 1])])
         # the measured torque of row k is the command of row k-1 plus the drive's noise (the
         # logging convention); the other alignment is tried too, the smaller one is the noise
         for j in (0, 1):
@@ -94,7 +104,28 @@ def _estimate_noise(log: LogData, dt: float, win: int, zoh_torque: bool) -> Sens
     return SensorNoiseEstimate(q_rad=q_std, tau_nm=tau_std, tau_source=source,
                                gain_q_to_v=float(np.linalg.norm(h1)),
                                gain_q_to_a=float(np.linalg.norm(h2)),
-                               gain_tau=float(np.linalg.norm(h0)))
+                               gain_tau=float(np.linalg.norm(h0)), tau_applied_nm=applied,
+                               gain_applied=_applied_torque_gain(dt, win, zoh_torque))
+
+
+def _applied_torque_gain(dt: float, win: int, zoh_torque: bool) -> float:
+    """The equation's response to a unit torque held over one period, as :func:`prepare` sees
+    it: the plant (a unit inertia, exact zero-order hold) through the acceleration filter, the
+    logged torque (the logging convention, re-centred) through the smoother; their difference's
+    norm. Inertia cancels while M changes slowly within the window."""
+    n, k0 = 8 * win + 1, 4 * win
+    cmd = np.zeros(n)
+    cmd[k0] = 1.0
+    q = np.zeros(n)
+    v = 0.0
+    for k in range(n - 1):  # the command of row k acts over [t_k, t_k+1)
+        q[k + 1] = q[k] + v * dt + 0.5 * cmd[k] * dt * dt
+        v += cmd[k] * dt
+    logged = np.concatenate(([0.0], cmd[:-1]))  # row k reports the torque of row k-1
+    if zoh_torque:
+        logged = np.concatenate((0.5 * (logged[:-1] + logged[1:]), logged[-1:]))
+    h = _sg(q, dt, win, 2) - _sg(logged, dt, win, 0)
+    return float(np.linalg.norm(h))
 
 
 @dataclass

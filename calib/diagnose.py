@@ -593,7 +593,8 @@ def _fold_fractions(worse: _Fit, better: _Fit) -> tuple[float, ...]:
 def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None = None,
              min_improvement: float = 0.25, min_t: float = 3.0, max_effects: int = 5,
              max_subset: int = 3, n_folds: int = 5, blocks_per_fold: int = 8,
-             floor_tolerance: float = 1.5, min_excess_removed: float = 0.95) -> Diagnosis:
+             floor_tolerance: float = 1.5, partial_factor: float = 3.0,
+             min_excess_removed: float = 0.95) -> Diagnosis:
     """Find the effects the model lacks (module docstring).
 
     Args:
@@ -608,10 +609,10 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
         n_folds: contiguous held-out folds across every log.
         blocks_per_fold: blocks per fold and log for the paired statistic.
         floor_tolerance: the residual counts as at the floor within this factor.
-        min_excess_removed: effects that leave the residual above the floor count as missing
-            only if they remove at least this fraction of its excess over the floor (mean
-            square); otherwise they are reported as ``partial`` and the verdict is
-            ``unexplained``.
+        partial_factor, min_excess_removed: effects that leave an equation above
+            ``partial_factor`` x its floor count as missing only if they removed at least
+            ``min_excess_removed`` of its excess over the floor (mean square); otherwise they
+            are reported as ``partial`` and the verdict is ``unexplained``.
 
     """
     names = list(candidates) if candidates is not None else list(EFFECTS)
@@ -728,7 +729,7 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
     r_final = S.residual(fb)
     before, after, floor = eq.rms(), eq.rms(r_final), eq.floor()
     partial: list[Candidate] = []
-    if best and not _trusted(before, after, floor, floor_tolerance, min_excess_removed):
+    if best and not _trusted(before, after, floor, partial_factor, min_excess_removed):
         # the set lowers the error but leaves it far above the floor: it may stand in for an
         # effect the library lacks; nothing is reported missing or written
         partial, missing = missing, []
@@ -775,14 +776,14 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
 
 
 def _trusted(before: dict[str, float], after: dict[str, float], floor: dict[str, float],
-             tol: float, min_removed: float) -> bool:
-    """Tell whether every equation ends near its floor or lost most of its excess.
+             far: float, min_removed: float) -> bool:
+    """Tell whether no equation stays far above its floor with most of its excess left.
 
-    Near: within ``tol`` x the floor; most: at least ``min_removed`` of the excess over the
+    Far: above ``far`` x the floor; most: more than ``1 - min_removed`` of the excess over the
     floor (in mean square).
     """
     for k, f in floor.items():
-        if after[k] <= tol * f:
+        if after[k] <= far * f:
             continue
         excess = before[k] ** 2 - f ** 2
         if excess <= 0 or 1 - (after[k] ** 2 - f ** 2) / excess < min_removed:

@@ -25,10 +25,14 @@ the radius as a parameter of the contact.
 
 Every row also carries its **noise floor**: the variance that the log's sensor noise (estimated
 from the log itself, :class:`calib.data.SensorNoiseEstimate`) leaves in that row after the
-analysis filters, ``g_tau^2 sum_j p_j^2 s_tau,j^2 + g_a^2 sum_j (p^T M T_j)^2 s_q,j^2 +
-g_v^2 sum_j (p^T D T_j)^2 s_q,j^2`` (p the row's projection, M the mass matrix, D the model's
-viscous friction, T how the joint angles enter the coordinates, with the reconstructed rail
-height).
+analysis filters, ``g_tau^2 sum_j p_j^2 s_tau,j^2 + g_app^2 sum_j p_j^2 s_app,j^2 +
+g_a^2 sum_j (p^T M T_j)^2 s_q,j^2 + g_v^2 sum_j (p^T D T_j)^2 s_q,j^2`` (p the row's
+projection, M the mass matrix, D the model's viscous friction, T how the joint angles enter
+the coordinates, with the reconstructed rail height). ``s_app`` is the high-frequency torque
+the controller really applies in response to the sensor noise (the command's own noise: 1.5
+N m in the squat's stiff stance impedance, 0.25 N m hanging): the plant's response to it goes
+through the acceleration filter and the logged torque through the smoother, which pass it
+differently (gain ``g_app``).
 """
 
 from __future__ import annotations
@@ -507,6 +511,8 @@ def _floor_variance(segments: list[Segment], proj: np.ndarray, mass: np.ndarray,
         pm = np.einsum("mi,mij,mjk->mk", p, mass[rows], T)
         pd = np.einsum("mi,mik->mk", p * viscous, T)
         out[rows] = (noise.gain_tau ** 2 * np.sum((p[:, 1:] * noise.tau_nm) ** 2, axis=1)
+                     + noise.gain_applied ** 2 * np.sum((p[:, 1:] * noise.tau_applied_nm) ** 2,
+                                                        axis=1)
                      + noise.gain_q_to_a ** 2 * np.sum((pm * noise.q_rad) ** 2, axis=1)
                      + noise.gain_q_to_v ** 2 * np.sum((pd * noise.q_rad) ** 2, axis=1))
     return out

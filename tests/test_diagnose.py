@@ -115,16 +115,22 @@ def own_hanging(tmp_path_factory):
     return out
 
 
-def test_the_floor_estimated_from_the_data_is_the_true_models_residual(own_hanging):
-    """Our simulator with nothing hidden: the residual against the true model is sensor noise
-    only, and the floor estimated from the log's own noise says how much."""
-    eq, model = _equations([own_hanging["clean"][0]], load_robot("ghent").robot)
+def test_the_floor_estimated_from_the_data_is_the_true_models_residual(own_hanging, tmp_path):
+    """Our simulator with nothing hidden: the residual against the true model is noise only
+    (the sensors', and the controller's response to it), and the floor estimated from the logs'
+    own noise says how much, hanging and in the squat's stance."""
+    rf = load_robot("ghent")
+    squat = write_synth(tmp_path / "squat.csv",
+                        synthesize(rf.robot, rf.controller, "squat", 20.0, 8, {}))
+    eq, model = _equations([own_hanging["clean"][0], str(squat)], rf.robot)
     rms, floor = eq.rms(), eq.floor()
-    for nm in ("hip", "knee"):
-        assert floor[nm] == pytest.approx(rms[nm], rel=0.1), (nm, floor, rms)
-    seg = eq.segments[0]
-    assert seg.noise.tau_source == "measured - commanded"
-    assert seg.noise.tau_nm == pytest.approx([0.5, 0.5], rel=0.05)  # SensorNoise.realistic
+    for nm in ("hip", "knee", "stance_power"):
+        assert floor[nm] == pytest.approx(rms[nm], rel=0.05), (nm, floor, rms)
+    hang, stance = eq.segments
+    assert hang.noise.tau_source == "measured - commanded"
+    assert hang.noise.tau_nm == pytest.approx([0.5, 0.5], rel=0.05)  # SensorNoise.realistic
+    # the squat's stiff stance impedance turns velocity noise into real torque
+    assert np.all(stance.noise.tau_applied_nm > 4 * hang.noise.tau_applied_nm)
 
 
 def test_logging_convention_gives_zero_delay(own_hanging, tmp_path):
