@@ -27,13 +27,22 @@ def _png(fig: Any) -> str:
     return base64.b64encode(buf.getvalue()).decode("ascii")
 
 
+_MAX_POINTS = 6000
+"""Points drawn per panel (every row still counts in the binned means and the heat maps)."""
+
+
+def _thin(n: int) -> int:
+    return max(1, n // _MAX_POINTS)
+
+
 def _scatter(eq: Equations, r: np.ndarray, x_of: Any, xlabel: str, title: str) -> str:
     names = [n for n in EQUATIONS if np.any(eq.name == n)]
     fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.2), squeeze=False)
     for ax, nm in zip(axes[0], names, strict=True):
         m = eq.name == nm
         x = x_of(nm, m)
-        ax.plot(x, r[m], ".", ms=1.5, alpha=0.4, color="tab:blue")
+        k = _thin(int(m.sum()))
+        ax.plot(x[::k], r[m][::k], ".", ms=1.5, alpha=0.4, color="tab:blue")
         # binned mean: the shape a missing effect leaves
         if np.ptp(x) > 0:
             bins = np.linspace(np.quantile(x, 0.01), np.quantile(x, 0.99), 25)
@@ -50,26 +59,37 @@ def _scatter(eq: Equations, r: np.ndarray, x_of: Any, xlabel: str, title: str) -
     return _png(fig)
 
 
-def residual_figures(eq: Equations, r: np.ndarray, model: Any) -> dict[str, str]:
-    """The diagnostic plots of a residual (name -> base64 PNG)."""
+def residual_figures(eq: Equations, r: np.ndarray, model: Any,
+                     only: tuple[str, ...] | None = None) -> dict[str, str]:
+    """Return the diagnostic plots of a residual (name -> base64 PNG).
+
+    ``only``: the names to draw (``time``, ``velocity``, ``acceleration``, ``position``,
+    ``torque``, ``lag``, ``heatmap``; default all).
+    """
     s = eq.samples
     figs: dict[str, str] = {}
+    want = set(only) if only is not None else None
+
+    def wanted(name: str) -> bool:
+        return want is None or name in want
     # 1. residual over time, phases shaded
     names = [n for n in EQUATIONS if np.any(eq.name == n)]
-    fig, axes = plt.subplots(len(names), 1, figsize=(11, 2.2 * len(names)), squeeze=False)
-    for ax, nm in zip(axes[:, 0], names, strict=True):
-        m = eq.name == nm
-        for ph, color in (("flight", PHASE_COLORS[2]), ("touchdown", PHASE_COLORS[3]),
-                          ("liftoff", PHASE_COLORS[4])):
-            pm = m & (eq.phase == ph)
-            if pm.any():
-                ax.plot(eq.t[pm], np.zeros(pm.sum()), "|", color=color, ms=20, alpha=0.6)
-        ax.plot(eq.t[m], r[m], ".", ms=1.5, color="tab:blue")
-        ax.set_ylabel(f"{nm} [N m]")
-    axes[-1, 0].set_xlabel("time [s] (each log from its own start)")
-    fig.suptitle("residual over time (phases marked)")
-    fig.tight_layout()
-    figs["time"] = _png(fig)
+    if wanted("time"):
+        fig, axes = plt.subplots(len(names), 1, figsize=(11, 2.2 * len(names)), squeeze=False)
+        for ax, nm in zip(axes[:, 0], names, strict=True):
+            m = eq.name == nm
+            for ph, color in (("flight", PHASE_COLORS[2]), ("touchdown", PHASE_COLORS[3]),
+                              ("liftoff", PHASE_COLORS[4])):
+                pm = m & (eq.phase == ph)
+                if pm.any():
+                    ax.plot(eq.t[pm], np.zeros(pm.sum()), "|", color=color, ms=20, alpha=0.6)
+            k = _thin(int(m.sum()))
+            ax.plot(eq.t[m][::k], r[m][::k], ".", ms=1.5, color="tab:blue")
+            ax.set_ylabel(f"{nm} [N m]")
+        axes[-1, 0].set_xlabel("time [s] (each log from its own start)")
+        fig.suptitle("residual over time (phases marked)")
+        fig.tight_layout()
+        figs["time"] = _png(fig)
     row = {"hip": 1, "knee": 2, "rail": 0}
 
     def col(arr: np.ndarray) -> Any:
@@ -79,15 +99,18 @@ def residual_figures(eq: Equations, r: np.ndarray, model: Any) -> dict[str, str]
             return np.einsum("mi,mi->m", eq.proj[m], arr[eq.sample[m]])
         return f
 
-    figs["velocity"] = _scatter(eq, r, col(s.v), "velocity", "residual vs velocity "
-                                "(a Coulomb step at zero, a viscous slope)")
-    figs["acceleration"] = _scatter(eq, r, col(s.a), "acceleration",
-                                    "residual vs acceleration (inertia / armature slope)")
-    figs["position"] = _scatter(eq, r, col(s.q), "position",
-                                "residual vs position (spring, offset or gravity error)")
     tau3 = np.column_stack((np.zeros(len(s)), s.tau))
-    figs["torque"] = _scatter(eq, r, col(tau3), "measured torque [N m]",
-                              "residual vs measured torque (gain error, saturation knee)")
+    for key, arr, xlabel, title in (
+            ("velocity", s.v, "velocity", "residual vs velocity (a Coulomb step at zero, a "
+                                          "viscous slope)"),
+            ("acceleration", s.a, "acceleration", "residual vs acceleration (inertia / "
+                                                  "armature slope)"),
+            ("position", s.q, "position", "residual vs position (spring, offset or gravity "
+                                          "error)"),
+            ("torque", tau3, "measured torque [N m]", "residual vs measured torque (gain "
+                                                      "error, saturation knee)")):
+        if wanted(key):
+            figs[key] = _scatter(eq, r, col(arr), xlabel, title)
     # lag scan: how much a pure delay d would remove
     lags = np.array([0, 1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30]) * 1e-3
     base = float(np.sum(r ** 2))

@@ -82,7 +82,7 @@ def _round(paths: list[str]) -> dict[str, float]:
     d = diagnose(eq, model)
     t4 = time.perf_counter()
     residual_figures(eq, eq.r, model)
-    residual_figures(eq, d.final_residual, model)
+    residual_figures(eq, d.final_residual, model, only=("time", "velocity"))
     before_after_figure(eq, eq.r, d.final_residual, d.floor)
     floor_figure(d.steps, d.floor, 1.5)
     t5 = time.perf_counter()

@@ -108,12 +108,10 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
             "residual against the noise floor": floor_figure(
                 d.steps, d.floor, d.statistics["floor_tolerance"]),
             "staircase": staircase_figure(d.steps)}
-    figs.update({f"before: {k}": v for k, v in residual_figures(eq, eq.r, model).items()
-                 if k in ("time", "velocity", "acceleration", "position", "torque", "lag",
-                          "heatmap")})
-    figs.update({f"after: {k}": v for k, v in residual_figures(eq, d.final_residual,
-                                                               model).items()
-                 if k in ("time", "heatmap")})
+    figs.update({f"before: {k}": v for k, v in residual_figures(eq, eq.r, model).items()})
+    figs.update({f"after: {k}": v for k, v in residual_figures(
+        eq, d.final_residual, model, only=("time", "velocity")).items()
+                 if k in ("time", "velocity", "heatmap")})
     report = write_report(folder / "report.html", f"hopper diagnose — {rf.robot.name}", {
         "verdict": d.verdict_text,
         "missing (in order added)": [c.effect for c in d.missing],
