@@ -16,9 +16,10 @@ from hopper_rt.control.estimator import BallisticEstimator
 from hopper_rt.core.errors import LogFormatError
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.sim import SimOptions
+from hopper_rt.logs.export import export_log
 from hopper_rt.logs.store import LogWriter, read_log, write_interchange_csv
 from hopper_rt.runtime.loop import LOG_COLUMNS, FakeClock, MonotonicClock, Runtime
-from hopper_rt.runtime.replay import export_log, replay_log
+from hopper_rt.runtime.replay import replay_log
 
 
 class SlowSimDriver(SimDriver):
@@ -113,7 +114,10 @@ def test_replay_locates_where_a_controller_change_alters_the_commands(ghent, tmp
     res = replay_log(tmp_path / "run", changed, out=tmp_path / "replay")
     first = res["first_difference_tick"]
     phase = log.columns["phase"]
-    assert first == int(np.flatnonzero(phase == int(Phase.FLIGHT))[0])  # the first flight tick
+    # the first flight ticks (the take-off's retract may sit at the torque budget in both runs,
+    # 0.95 of the slip torque: there the commands agree)
+    flight0 = int(np.flatnonzero(phase == int(Phase.FLIGHT))[0])
+    assert flight0 <= first < flight0 + 10 and phase[first] == int(Phase.FLIGHT)
     assert res["first_difference_phase"] == "FLIGHT"
     assert res["first_difference_t"] == pytest.approx(log.t[first])
     assert 0 < res["differing_ticks"] < 1500 and res["max_command_difference"] > 1.0

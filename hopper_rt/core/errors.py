@@ -13,6 +13,10 @@ __all__ = [
     "LogFormatError",
     "SimulationError",
     "CalibrationError",
+    "UsageError",
+    "MissingDependencyError",
+    "HopperWarning",
+    "LogFormatWarning",
 ]
 
 
@@ -51,3 +55,17 @@ class SimulationError(HopperError, RuntimeError):
 
 class CalibrationError(HopperError, ValueError):
     """The model-vs-measurement analysis cannot proceed with the given data."""
+
+
+class UsageError(HopperError, ValueError):
+    """A command-line value is invalid or options do not fit together: names the option."""
+
+
+class MissingDependencyError(HopperError, ModuleNotFoundError):
+    """An optional package a command needs is not installed: names the ``pip install`` line."""
+class HopperWarning(UserWarning):
+    """Root of the warnings hopper_rt gives (the command line prints them as ``hopper: warning``)."""
+
+
+class LogFormatWarning(HopperWarning):
+    """A log or interchange CSV is readable but suspicious (an unknown column, a likely typo)."""
