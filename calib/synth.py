@@ -198,11 +198,11 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
 
 
 def _true_rail(drv: Driver) -> float:
-    """Return the plant's true rail height (``--with-rail``; the rig has no rail encoder)."""
-    truth = getattr(drv, "truth", None)
-    if truth is not None:
-        return float(truth()[0][0])
-    return float(drv.sim.q[0])  # type: ignore[attr-defined]
+    """Return the plant's true rail height (``--with-rail``; the rig has no rail encoder).
+
+    ``Driver.truth()`` leads with it: the rail height itself, or (MuJoCo) the whole q.
+    """
+    return float(np.atleast_1d(drv.truth()[0])[0])
 
 
 def _record(out: dict[str, np.ndarray], i: int, meas: Measurement, tau_cmd: np.ndarray,
