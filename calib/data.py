@@ -109,10 +109,12 @@ def _estimate_noise(log: LogData, dt: float, win: int, zoh_torque: bool) -> Sens
 
 
 def _applied_torque_gain(dt: float, win: int, zoh_torque: bool) -> float:
-    """The equation's response to a unit torque held over one period, as :func:`prepare` sees
-    it: the plant (a unit inertia, exact zero-order hold) through the acceleration filter, the
-    logged torque (the logging convention, re-centred) through the smoother; their difference's
-    norm. Inertia cancels while M changes slowly within the window."""
+    """Return the norm of the equation's response to a unit torque held over one period.
+
+    As :func:`prepare` sees it: the plant (a unit inertia, exact zero-order hold) through the
+    acceleration filter, the logged torque (the logging convention, re-centred) through the
+    smoother, and their difference. Inertia cancels while M changes slowly within the window.
+    """
     n, k0 = 8 * win + 1, 4 * win
     cmd = np.zeros(n)
     cmd[k0] = 1.0

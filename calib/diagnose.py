@@ -609,10 +609,10 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
         n_folds: contiguous held-out folds across every log.
         blocks_per_fold: blocks per fold and log for the paired statistic.
         floor_tolerance: the residual counts as at the floor within this factor.
-        partial_factor, min_excess_removed: effects that leave an equation above
-            ``partial_factor`` x its floor count as missing only if they removed at least
-            ``min_excess_removed`` of its excess over the floor (mean square); otherwise they
-            are reported as ``partial`` and the verdict is ``unexplained``.
+        partial_factor: effects that leave an equation above this many times its floor ...
+        min_excess_removed: ... count as missing only if they removed at least this fraction
+            of its excess over the floor (mean square); otherwise they are reported as
+            ``partial`` and the verdict is ``unexplained``.
 
     """
     names = list(candidates) if candidates is not None else list(EFFECTS)
