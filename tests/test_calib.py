@@ -69,8 +69,12 @@ def test_write_model_then_compare_shows_the_error_fall(coulomb_logs, tmp_path, h
     out = tmp_path / "fixed.toml"
     res = hopper("diagnose", *coulomb_logs, "--write-model", out, "--out", tmp_path / "d",
                  "--json", timeout=600)
-    for key in ("residual_before", "candidates", "missing", "residual_after", "indistinguishable"):
-        assert key in res
+    for key in ("residual_before", "candidates", "missing", "residual_after", "indistinguishable",
+                "verdict", "verdict_text", "noise_floor", "after_vs_floor", "partial", "steps",
+                "where", "contact", "noise", "statistics", "method", "written_model", "report"):
+        assert key in res, key
+    assert res["verdict"] == "missing" and res["verdict_text"].startswith("missing:")
+    assert all(c["reason"] for c in res["candidates"])  # why each was or was not added
     assert res["missing"][0]["effect"] == "joint_coulomb"
     assert set(res["candidates"][0]["params"]) == {"hip", "knee"}
     b = hopper("compare", *coulomb_logs, "--out", tmp_path / "c0", "--json", timeout=600)
@@ -80,6 +84,7 @@ def test_write_model_then_compare_shows_the_error_fall(coulomb_logs, tmp_path, h
         assert key in a
     for nm in ("hip", "knee", "stance_power"):
         assert a["residual_rms"][nm] < 0.2 * b["residual_rms"][nm]
+        assert a["residual_vs_floor"][nm] < 1.5  # the corrected model is at the noise floor
         # --against: the old model's figures next to the new, and the fall in %
         assert a["against"]["residual_rms"][nm] == b["residual_rms"][nm]
         fall = a["fall"]["residual_rms"][nm]

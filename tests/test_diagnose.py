@@ -178,21 +178,6 @@ def test_verdicts(own_hanging):
     assert "record" in d.verdict_text and "next" in d.verdict_text
 
 
-def test_diagnose_json_keys(own_hanging, tmp_path, hopper):
-    out = tmp_path / "fixed.toml"
-    res = hopper("diagnose", own_hanging["coulomb"][0], "--write-model", out, "--out",
-                 tmp_path / "d", "--json", timeout=600)
-    for key in ("verdict", "verdict_text", "residual_before", "candidates", "missing",
-                "residual_after", "noise_floor", "after_vs_floor", "indistinguishable", "steps",
-                "where", "noise", "statistics", "method", "written_model", "report"):
-        assert key in res, key
-    assert res["verdict"] == "missing"
-    assert all("reason" in c for c in res["candidates"])
-    c = hopper("compare", own_hanging["coulomb"][0], "--model", out, "--out", tmp_path / "c",
-               "--json", timeout=600)
-    assert max(c["residual_vs_floor"].values()) < 1.5
-
-
 # --- another engine: MuJoCo ----------------------------------------------------------------------
 
 def test_case_sets_are_separate():
