@@ -68,13 +68,22 @@ def _xlabel(nm: str, quantity: str) -> str:
     return f"{nm} {quantity} [{rail_unit if nm == 'rail' else joint_unit}]"
 
 
+_MAX_POINTS = 6000
+"""Points drawn per panel and phase (every row still counts in the binned means and tables)."""
+
+
+def _thin(n: int) -> int:
+    return max(1, n // _MAX_POINTS)
+
+
 def _scatter(eq: Equations, r: np.ndarray, x_of: Any, quantity: str, title: str) -> str:
     names = [n for n in EQUATIONS if np.any(eq.name == n)]
     fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.2), squeeze=False)
     for ax, nm in zip(axes[0], names, strict=True):
         m = eq.name == nm
         x = x_of(nm, m)
-        ax.plot(x, r[m], ".", ms=1.5, alpha=0.4, color="tab:blue")
+        k = _thin(int(m.sum()))
+        ax.plot(x[::k], r[m][::k], ".", ms=1.5, alpha=0.4, color="tab:blue")
         # binned mean: the shape a missing effect leaves
         if np.ptp(x) > 0:
             bins = np.linspace(np.quantile(x, 0.01), np.quantile(x, 0.99), 25)
@@ -111,7 +120,9 @@ def _time_figure(eq: Equations, r: np.ndarray) -> str:
         for ph in PHASES:
             pm = m & (eq.phase == ph)
             if pm.any():
-                ax.plot(t[pm], r[pm], ".", ms=1.5, color=PHASE_POINT_COLORS[ph], label=ph)
+                k = _thin(int(pm.sum()))
+                ax.plot(t[pm][::k], r[pm][::k], ".", ms=1.5, color=PHASE_POINT_COLORS[ph],
+                        label=ph)
         for x in starts[1:]:
             ax.axvline(x, color="k", lw=0.8, ls=":")
         ax.axhline(0, color="k", lw=0.5)
@@ -285,45 +296,34 @@ def staircase_figure(steps: list[dict[str, Any]]) -> str:
     return png(fig)
 
 
-def _phases_and_table(eq: Equations, r: np.ndarray
-                      ) -> tuple[list[str], list[str], np.ndarray]:
-    """The equations and phases present in ``eq``, and their RMS table (:func:`_phase_table`)."""
-    names = [n for n in EQUATIONS if np.any(eq.name == n)]
-    phases = [p for p in ("hanging", "flight", "touchdown", "liftoff", "stance")
-              if np.any(eq.phase == p)]
-    return names, phases, _phase_table(eq, r, phases, names)
-
-
 def before_after_figure(eq: Equations, r_before: np.ndarray, r_after: np.ndarray,
                         floor: dict[str, float]) -> str:
     """Plot the residual RMS by phase and equation, before and after, on one colour scale.
 
-    The scale is logarithmic so both show; each cell is also given in units of its equation's
-    floor.
+    The scale is logarithmic so both show (the fall is often 10-50x); each cell is also given in
+    units of its equation's noise floor.
     """
     from matplotlib.colors import LogNorm
 
-    names, phases, Hb = _phases_and_table(eq, r_before)
-    _, _, Ha = _phases_and_table(eq, r_after)
+    phases = [p for p in PHASES if np.any(eq.phase == p)]
+    names = [n for n in EQUATIONS if np.any(eq.name == n)]
+    Hb = _phase_table(eq, r_before, phases, names)
+    Ha = _phase_table(eq, r_after, phases, names)
     fl = np.array([floor.get(nm, np.nan) for nm in names])
     lo = float(np.nanmin(np.concatenate([Hb.ravel(), Ha.ravel(), fl]))) * 0.8
     hi = float(np.nanmax(np.concatenate([Hb.ravel(), Ha.ravel()]))) * 1.05
     norm = LogNorm(vmin=max(lo, 1e-6), vmax=max(hi, 2 * lo))
     fig, axes = plt.subplots(1, 2, figsize=(3.6 * len(names) + 3, 0.8 * len(phases) + 2.2),
-                             squeeze=False)
+                             sharey=True, layout="constrained")
     im = None
-    for ax, H, title in ((axes[0, 0], Hb, "before"), (axes[0, 1], Ha, "after")):
-        im = ax.imshow(H, cmap="magma_r", aspect="auto", norm=norm)
+    for ax, H, title in ((axes[0], Hb, "before"), (axes[1], Ha, "after")):
+        im = _heat_panel(ax, H, phases, names, norm,
+                         lambda i, j, H=H: f"{H[i, j]:.3g}\n{H[i, j] / fl[j]:.1f}x floor")
         ax.set_xticks(range(len(names)), [f"{nm}\n(floor {f:.3g})" for nm, f in
                                           zip(names, fl, strict=True)])
-        ax.set_yticks(range(len(phases)), phases)
-        for i in range(len(phases)):
-            for j in range(len(names)):
-                if np.isfinite(H[i, j]):
-                    ax.text(j, i, f"{H[i, j]:.3g}\n{H[i, j] / fl[j]:.1f}x floor", ha="center",
-                            va="center", color="tab:cyan", fontsize=8)
-        ax.set_title(f"{title}: RMS residual [N m]")
-    fig.colorbar(im, ax=axes[0].tolist(), label="RMS residual [N m] (one scale)")
+        ax.set_title(f"{title}: RMS residual [N m; rail N]")
+    axes[0].set_ylabel("phase")
+    fig.colorbar(im, ax=list(axes), label="RMS residual [N m; rail N] (one log scale)")
     fig.suptitle("before and after the correction (phase x equation)")
     return png(fig)
 

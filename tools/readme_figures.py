@@ -223,15 +223,17 @@ def render_calib(res: list[Any]) -> str:
             + [f"{fixed['residual_rms'][e]:.2f}" for e in eqs],
             ["fall (`--against`)"] + [f"{fixed['fall']['residual_rms'][e]['fall_pct']:.0f} %"
                                       for e in eqs],
-            ["noise floor: the true model on the same data (`compare --model true.toml`)"]
+            ["noise floor, estimated from the logs' own noise (`compare`)"]
+            + [f"{nominal['noise_floor'][e]:.2f}" for e in eqs],
+            ["the true model on the same data (`compare --model true.toml`)"]
             + [f"{true['residual_rms'][e]:.2f}" for e in eqs]]
     first = diag["missing"][0] if diag["missing"] else None
-    found = (f"`diagnose` adds `{first['effect']}` first ("
+    found = (f"`diagnose` (verdict `{diag['verdict']}`) adds `{first['effect']}` first ("
              + ", ".join(f"{k} {v:.2f}" for k, v in first["params"].items())
-             + f" N m; truth 3 and 7), held-out improvement {first['improvement']:.3f}; "
+             + " N m; truth 3 and 7); "
              + ("nothing else is added." if len(diag["missing"]) == 1 else
                 "then " + ", ".join(m["effect"] for m in diag["missing"][1:]) + ".")
-             if first else "`diagnose` adds nothing.")
+             if first else f"`diagnose` adds nothing (verdict `{diag['verdict']}`).")
     return commands_line(CALIB_COMMANDS) + table(
         ["", "hip [N m]", "knee [N m]", "stance (null-space) [N m]"], rows) + "\n" + found + "\n"
 
