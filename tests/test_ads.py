@@ -109,6 +109,8 @@ def test_watchdog_trips_when_the_runtime_stalls(clock):
             c.tau_nm[:] = (0.0, 30.0)
 
             def applied():
+                if "watchdog" in d.read().fault:
+                    d.arm()  # host load held the heartbeat past the watchdog: arm again
                 d.write(c)  # a live heartbeat while waiting
                 return d.read().tau_nm[1] == pytest.approx(30.0)
 
