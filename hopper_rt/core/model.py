@@ -46,6 +46,7 @@ class HopperModel:
         inertial_effects: build the ``armature`` and ``payload`` effects of the robot file into
             the model (True for simulation and for the controller).
         extra_payload_kg: mass added to the hip base on top of the file's payload effect.
+
     """
 
     def __init__(self, robot: RobotConfig, *, inertial_effects: bool = True,
@@ -98,10 +99,33 @@ class HopperModel:
         self.model_no_rotor = m.copy()
         self.model_no_rotor.armature = np.zeros(3)
         self.data_no_rotor = self.model_no_rotor.createData()
+        self._rotor_variants: dict[tuple[float, float], tuple[pin.Model, pin.Data]] = {}
         self.total_mass_kg = float(sum(i.mass for i in m.inertias[1:]))
         self._zero3 = np.zeros(3)
 
     # --- dynamics -----------------------------------------------------------------------------
+    def with_rotors(self, hip_kg_m2: float, knee_kg_m2: float) -> tuple[pin.Model, pin.Data]:
+        """Return the same tree with other rotor (armature) inertias at the hip and knee.
+
+        A clutch that slips takes its rotor out of the joint's inertia; the thesis's torque limit
+        ``T_slip - I_act qdd`` puts it in while it binds. Built once per pair and kept.
+
+        Args:
+            hip_kg_m2: rotor inertia at the hip [kg m^2].
+            knee_kg_m2: rotor inertia at the knee [kg m^2].
+
+        Returns:
+            ``(model, data)`` to pass to Pinocchio's dynamics algorithms.
+
+        """
+        key = (float(hip_kg_m2), float(knee_kg_m2))
+        found = self._rotor_variants.get(key)
+        if found is None:
+            m = self.model.copy()
+            m.armature = np.array([0.0, key[0], key[1]])
+            found = self._rotor_variants[key] = (m, m.createData())
+        return found
+
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """Joint-space inertia matrix M(q) (3x3), armature included."""
         M = pin.crba(self.model, self.data, q).copy()
@@ -214,7 +238,7 @@ class HopperModel:
     def pinned_foot_terms(self, q: np.ndarray, v: np.ndarray
                           ) -> tuple[list[list[float]], list[float], list[float], list[float],
                                      float, float]:
-        """The pinned-foot dynamics terms as lists: ``(M^-1, h, Jx, Jy, gamma_x, gamma_y)``.
+        """Return the pinned-foot dynamics terms as lists: ``(M^-1, h, Jx, Jy, gamma_x, gamma_y)``.
 
         The same as :meth:`mass_matrix_inverse`, :meth:`bias`, :meth:`jacobian_foot_world` and
         :meth:`foot_drift_world`.
@@ -233,7 +257,7 @@ class HopperModel:
         return float(-self.foot_position_in_hip(q)[1])
 
     def neutral(self, hip_rad: float, height_m: float | None = None) -> np.ndarray:
-        """A configuration with the foot under the hip (q_knee = -2 q_hip).
+        """Return a configuration with the foot under the hip (q_knee = -2 q_hip).
 
         With ``height_m`` None the foot touches the ground.
         """

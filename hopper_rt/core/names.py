@@ -7,7 +7,8 @@ imports nothing heavy; the library modules that own each concept import them fro
 from __future__ import annotations
 
 __all__ = ["STAGES", "ACTUATOR_LIMITS", "DEFAULT_ACTUATOR_LIMITS", "ACTUATOR_LIMITS_HELP",
-           "ADS_TCP_PORT", "PLC_CLOCKS", "PLC_WATCHDOG_CYCLES", "CAN_PROTOCOLS"]
+           "PLANTS", "DEFAULT_PLANT", "PLANT_HELP", "ADS_TCP_PORT", "PLC_CLOCKS",
+           "PLC_WATCHDOG_CYCLES", "CAN_PROTOCOLS"]
 
 STAGES = ("dummy", "one-actuator", "hanging", "ground")
 """The bring-up stages, in order (thesis 6.1); each has its ``[safety.STAGE]`` limits."""
@@ -28,6 +29,21 @@ ACTUATOR_LIMITS_HELP = (f"actuator limits the simulated plant enforces: torque (
                         f"output speed: what the rig's motors have), none; default "
                         f"{DEFAULT_ACTUATOR_LIMITS}")
 """The ``--actuator-limits`` help text of every command that has the option."""
+
+PLANTS = ("ours", "thesis")
+"""The simulated plant's actuator physics: ``ours`` (the rotor inertia of the ``armature`` effect
+in the dynamics, the clutch carrying ``tau - I_rotor qdd`` and slipping beyond ``T_slip``) or
+``thesis`` (thesis 5.1.2: the actuator inertia kept out of the dynamics and applied only as the
+torque limit ``T_slip - I_act qdd``, solved at each instant)."""
+
+DEFAULT_PLANT = "ours"
+"""The plant of every simulated run unless ``--plant`` says otherwise."""
+
+PLANT_HELP = ("the simulated actuator physics: ours (rotor inertia in the dynamics, the clutch "
+              "slips beyond its torque) or thesis (thesis 5.1.2: actuator inertia out of the "
+              "dynamics, applied as the torque limit 270 N m - I_act qdd; the speed limit only "
+              f"with --actuator-limits all); default {DEFAULT_PLANT}")
+"""The ``--plant`` help text."""
 
 ADS_TCP_PORT = 48898
 """The ADS/TCP port of a TwinCAT router (and of pyads's test server)."""

@@ -30,22 +30,50 @@ Actuator limits (thesis 5): ``all`` (clutch torque with the actuator-inertia red
 ``T_max = T_slip - I_act qdd``, signed: the clutch carries the output torque) and the output
 speed limit), ``torque`` (the torque limit only,
 what the thesis's PyBullet runs enforced), ``none``.
+
+Plants (``SimOptions.plant``): ``ours`` keeps the rotor inertia of the ``armature`` effect in the
+dynamics; its clutch carries ``tau - I_rotor qdd`` and slips beyond ``T_slip`` (the rotor then
+leaves the joint). ``thesis`` is the thesis's assumption (5.1.2): the actuator inertia is not in
+the dynamics and only lowers the torque limit, ``T_slip - I_act qdd``; the limit is solved at
+each integration stage with the acceleration it produces (where it binds, the joint gets
+``T_slip`` and the rotor's inertia: the same equations as a rotor in the dynamics), because
+evaluated with the previous step's acceleration it is an explicit feedback of gain
+``I_act / I_leg`` that diverges on a leg lighter than its rotors (Ghent: 0.43 against 0.04 kg m^2).
+The same per-stage solution is our clutch on the compliant floor (its impacts are too fast for
+the previous step's acceleration); on the rigid ground our clutch uses the previous step's
+acceleration, stable there because the rotor is in the dynamics (the feedback's gain is
+``I_rotor / (I_rotor + I_leg)`` < 1).
+
+Integration (``SimOptions.error_control``): classical RK4 with an embedded third-order error
+estimate (the RK4 stages and one more at the step's end: ``h/6 (k4 - f(y_1))``), sub-steps
+chosen inside the control period so that the local error stays within :data:`ATOL_Q`,
+:data:`ATOL_V` and :data:`RTOL`; on the nominal files a whole 1 ms step always passes (local
+errors below 5e-9 m and 1.5e-7 m/s), so their results are those of fixed-step RK4. Where the
+explicit steps would have to be shorter than :data:`STIFF_STEPS` per control period (stiff
+damping, springs or end stops on light links), the step is taken by the L-stable Rosenbrock
+method ROS2 with its embedded first-order estimate and a finite-difference Jacobian, which stays
+stable at any step. Events are located inside whichever sub-step they fall in. A state that
+still turns non-finite raises :class:`~hopper_rt.core.errors.SimulationError`; a step accepted
+above the tolerance at the shortest step :data:`MIN_STEP_S` is reported as a
+``step_tolerance`` event. Nothing diverges silently.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
 
-from hopper_rt.core.effects import EffectSet, RailViscous, Samples
+from hopper_rt.core.effects import Armature, EffectSet, RailViscous, Samples
 from hopper_rt.core.errors import SimulationError
 from hopper_rt.core.model import HIP, KNEE, RAIL, HopperModel
-from hopper_rt.core.names import ACTUATOR_LIMITS, DEFAULT_ACTUATOR_LIMITS
+from hopper_rt.core.names import ACTUATOR_LIMITS, DEFAULT_ACTUATOR_LIMITS, DEFAULT_PLANT, PLANTS
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import ContactSwitches, SensorNoise
 from hopper_rt.core.types import Measurement
@@ -74,6 +102,12 @@ class SimOptions:
         clamped: the base is clamped to the rail (hanging tests).
         vibration_window_s: a touchdown this soon after a take-off is a bounce; three bounces
             within twice this window are foot vibration.
+        plant: ``ours`` or ``thesis``: the actuator physics (module docstring); the default is
+            :data:`hopper_rt.core.names.DEFAULT_PLANT`.
+        error_control: sub-steps chosen by the local error, stiff ones by ROS2 (the default);
+            False: fixed-step RK4 of ``control_period_s / substeps`` (the simulator as it was,
+            for comparisons; it can diverge on stiff files).
+
     """
 
     control_period_s: float = 1e-3
@@ -86,11 +120,15 @@ class SimOptions:
     rail_friction_n_s_m: float | None = None
     clamped: bool = False
     vibration_window_s: float = 0.05
+    plant: str = DEFAULT_PLANT
+    error_control: bool = True
 
     def __post_init__(self) -> None:
         if self.actuator_limits not in ACTUATOR_LIMITS:
             raise ValueError(f"actuator_limits must be all|torque|none, got "
                              f"'{self.actuator_limits}'")
+        if self.plant not in PLANTS:
+            raise ValueError(f"plant must be {'|'.join(PLANTS)}, got '{self.plant}'")
         if self.substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {self.substeps}")
 
@@ -103,7 +141,8 @@ class SimEvent:
     kind: str
     """touchdown, takeoff, foot_slip, liftoff_slide (a re-touch at take-off that slides off
     within the step), stick, bounce, knee_contact, foot_vibration, clutch_slip, speed_limit,
-    mode_chatter."""
+    mode_chatter, step_tolerance (a sub-step accepted above the error tolerance at the shortest
+    step)."""
     detail: str = ""
 
 
@@ -112,6 +151,15 @@ MAX_SWITCHES_PER_STEP = 8  # guard crossings located within one integration step
 ZERO_TIME_SWITCHES = 3  # switches at one instant that make a cycle (no consistent mode)
 SLIDE_START_SPEED_M_S = 1e-6  # below this tangential speed a slide keeps its entry direction
 GUARD_HYSTERESIS_M = 1e-6  # touchdown is the foot 1 um below the surface
+ATOL_Q = 1e-8  # m, rad: local error allowed per integration step on positions
+ATOL_V = 1e-6  # m/s, rad/s: ... and on velocities
+RTOL = 1e-6  # relative to the state's magnitude
+MIN_STEP_S = 1e-8  # the shortest sub-step; one accepted above the tolerance here is reported
+STIFF_STEPS = 50  # explicit sub-steps per control period beyond which a step is stiff (ROS2)
+STIFF_RHO_H = 2.0  # ... if its stages' Lipschitz estimate times the step also exceeds this
+STIFF_TOLERANCE = 100.0  # ROS2 steps (taken for stability) meet 100 times looser tolerances
+STIFF_HOLD_PERIODS = 20  # control periods a stiff step keeps ROS2 before RK4 is tried again
+ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)  # L-stable ROS2 (Verwer et al. 1999)
 STOP_STIFFNESS = 5000.0  # N m/rad, mechanical end stops at the joint limits
 STOP_DAMPING = 50.0  # N m s/rad
 
@@ -135,11 +183,58 @@ def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([d * b[0] - c * b[1], a * b[1] - c * b[0]]) / det
 
 
+class _Step(NamedTuple):
+    """One integration step from the current state."""
+
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    """Accelerations at the step's start."""
+    lam: np.ndarray
+    """Contact force at the step's start."""
+    err: float
+    """Local error estimate over its tolerance (<= 1: accepted; 0 without error control)."""
+    a_end: np.ndarray | None
+    """Accelerations at the step's end (None: not evaluated)."""
+    lam_end: np.ndarray | None
+    """Contact force at the step's end."""
+    stiffness: float = 0.0
+    """``h`` times the local Lipschitz estimate from two stages (RK4 with error: above
+    :data:`STIFF_RHO_H` the step is outside RK4's stability region: stiff)."""
+
+
+def _error_norm(dq: list[float], dv: list[float], q0: list[float], v0: list[float],
+                qn: list[float], vn: list[float], scale: float = 1.0) -> float:
+    """Return the largest local error over its tolerance.
+
+    The tolerances are :data:`ATOL_Q`, :data:`ATOL_V` and :data:`RTOL`, times ``scale``.
+    """
+    worst = 0.0
+    aq, av, rt = ATOL_Q * scale, ATOL_V * scale, RTOL * scale
+    for i in range(3):
+        e = abs(dq[i]) / (aq + rt * max(abs(q0[i]), abs(qn[i])))
+        if e > worst:
+            worst = e
+        e = abs(dv[i]) / (av + rt * max(abs(v0[i]), abs(vn[i])))
+        if e > worst:
+            worst = e
+    return worst if math.isfinite(worst) else math.inf
+
+
+def _minverse(model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:
+    """M(q)^-1 of ``model`` by Pinocchio's ABA-based algorithm (it fills the upper triangle)."""
+    Mi = pin.computeMinverse(model, data, q).copy()
+    Mi[1, 0], Mi[2, 0], Mi[2, 1] = Mi[0, 1], Mi[0, 2], Mi[1, 2]
+    return Mi
+
+
 def _illinois(g: Callable[[float], float], lo: float, hi: float, glo: float, ghi: float,
               g_tol: float, iterations: int = 30) -> tuple[float, float]:
-    """Zero of ``g`` in ``[lo, hi]`` (``glo >= 0 > ghi``) by the Illinois (regula falsi)
-    method: ``(s, g(s))`` once ``|g(s)| < g_tol`` or the bracket is narrower than
-    ``EVENT_TIME_TOL_S``; the last point evaluated is the one returned."""
+    """Find the zero of ``g`` in ``[lo, hi]`` (``glo >= 0 > ghi``) by the Illinois method.
+
+    Regula falsi with Illinois halving: returns ``(s, g(s))`` once ``|g(s)| < g_tol`` or the
+    bracket is narrower than ``EVENT_TIME_TOL_S``; the last point evaluated is the one returned.
+    """
     s, gs, side = hi, ghi, 0
     for _ in range(iterations):
         s = hi - ghi * (hi - lo) / (ghi - glo)
@@ -227,6 +322,7 @@ class Simulator:
     Args:
         robot: the robot description; its effects are applied exactly.
         options: simulator settings.
+
     """
 
     def __init__(self, robot: RobotConfig, options: SimOptions | None = None) -> None:
@@ -236,7 +332,12 @@ class Simulator:
         if opts.rail_friction_n_s_m is not None:  # the plant's only: a model error
             effects = effects.replaced(RailViscous({"b": float(opts.rail_friction_n_s_m)}))
         self.robot = robot
-        self.model = HopperModel(robot, extra_payload_kg=opts.extra_payload_kg)
+        self.thesis_plant = opts.plant == "thesis"
+        """The thesis's plant: no rotor in the dynamics, the limit ``T_slip - I_act qdd``."""
+        plant_robot = robot
+        if self.thesis_plant:
+            plant_robot = dataclasses.replace(robot, effects=robot.effects.without(Armature))
+        self.model = HopperModel(plant_robot, extra_payload_kg=opts.extra_payload_kg)
         self.effects: EffectSet = effects
         self._sensing = effects.of_kind("sensing")
         # actuation in library order: torque scale, then delay (its own buffer), then the clutch
@@ -258,8 +359,21 @@ class Simulator:
         self.tau_slip = act.clutch_slip_torque_nm
         self.i_act = act.inertia_kg_m2
         self.speed_max = act.speed_limit_rpm * 2 * math.pi / 60
+        arm = self.model.model.armature
+        self._rotor = (float(arm[HIP]), float(arm[KNEE]))
+        """The rotor inertias in the dynamics (hip, knee) [kg m^2]."""
+        self._clutch_inertia = ((-self.i_act, -self.i_act) if self.thesis_plant
+                                else self._rotor)
+        """d in the clutch law: the drive's torque less d qdd stays within +-T_slip [kg m^2]."""
+        self._limits_on = opts.actuator_limits != "none"
+        self._dyn = (self.model.model, self.model.data)
         self.integrations = 0
-        """RK4 steps taken so far (event location adds to the one a control step needs)."""
+        """Integration steps taken so far (RK4 or ROS2, rejected ones and event location
+        included)."""
+        self.rejected_steps = 0
+        """Sub-steps the error control rejected and retook shorter."""
+        self.stiff_steps = 0
+        """Sub-steps taken by ROS2 (stiff)."""
         self._weight = self.model.total_mass_kg * robot.gravity_m_s2
         self.clutch_decouples_on_impact = (act.kind == "series_clutched"
                                            and opts.actuator_limits != "none")
@@ -269,6 +383,8 @@ class Simulator:
                                                - 1e-9))
         self.substeps = substeps
         self.h = opts.control_period_s / substeps
+        self._h_next = self.h  # the error control's next sub-step [s]
+        self._stiff_periods = 0  # control periods left on ROS2
         lim = robot.joint_limits
         self._lo = (0.0, lim.hip_rad[0], lim.knee_rad[0])
         self._hi = (0.0, lim.hip_rad[1], lim.knee_rad[1])
@@ -316,6 +432,9 @@ class Simulator:
         self.grf = np.zeros(2)
         self.tau_applied = np.zeros(2)
         self.tau_reported = np.zeros(2)
+        self._tau_drive = np.zeros(2)  # the torque into the dynamics' clutch law (this period)
+        self._h_next = self.h
+        self._stiff_periods = 0
         self._slide_sign = 0.0
         self.foot_events = FootEvents(self.events, self.options.vibration_window_s)
         self._clutch_slipping = False
@@ -370,6 +489,7 @@ class Simulator:
 
         Args:
             tau_cmd_nm: commanded hip and knee torques [N m] (2,).
+
         """
         tau_cmd = np.asarray(tau_cmd_nm, dtype=float)
         if not np.all(np.isfinite(tau_cmd)):
@@ -378,6 +498,15 @@ class Simulator:
         for _ in range(self.substeps):
             tau = self._actuate(tau_cmd)
             self._advance(self.h, tau)
+            if self._stiff_periods > 0:
+                self._stiff_periods -= 1
+        if self.thesis_plant and self._limits_on and self.ground != "compliant":
+            if self._clutch_slipping_now and not self._clutch_slipping:
+                self.events.append(SimEvent(self.t, "clutch_slip",
+                                            "torque limit T_slip - I_act qdd (thesis plant), "
+                                            f"command {tau_cmd.round(1)}"))
+            self._clutch_slipping = self._clutch_slipping_now
+            self._clutch_slipping_now = False
         self.seq += 1
         self._fill_measurement(tau_cmd)
         return self.measurement
@@ -393,21 +522,36 @@ class Simulator:
             return np.zeros(2)
         return hist[0][1]
 
+    def _clutch_bounds(self, j: int, a_j: float) -> tuple[float, float]:
+        """Return the drive torques the clutch law lets through at joint ``j`` at ``a_j``.
+
+        The drive's torque less ``d qdd`` stays within ``+-T_slip`` (thesis 5:
+        ``T_max = T_slip - I_act qdd``, qdd the motor acceleration, signed): ``d`` is the rotor
+        inertia in the dynamics on our plant (the clutch carries ``tau - I_rotor qdd``) and
+        ``-I_act`` on the thesis's.
+
+        Returns:
+            ``(lowest, highest)`` drive torque [N m].
+
+        """
+        rotor = self._clutch_inertia[j] * a_j
+        return -self.tau_slip + rotor, self.tau_slip + rotor
+
     def _actuate(self, tau_cmd: np.ndarray) -> np.ndarray:
-        """The torque path: delay -> torque scale -> clutch saturation -> actuator limits."""
+        """Return the drive torque: delay, torque scale, clutch saturation, actuator limits."""
         tau = self._delayed_command(tau_cmd)
         for e in self._actuation:
             tau = e.apply(tau)
         limits = self.options.actuator_limits
         out = [float(tau[0]), float(tau[1])]
         slipping = False
+        # Our clutch on the rigid ground and trampoline: the law with the last step's
+        # acceleration; elsewhere (thesis plant, compliant floor) it is solved at each stage.
+        one_step_late = (self._limits_on and not self.thesis_plant and self.mode != COMPLIANT)
         for j in (0, 1):
             x = out[j]
-            if limits != "none" and self.mode != COMPLIANT:
-                # The clutch carries the output torque tau - I_act qdd (thesis 5:
-                # T_max = T_slip - I_act qdd, qdd the motor acceleration, signed).
-                rotor = self.i_act * float(self.a[1 + j])
-                lo, hi = -self.tau_slip + rotor, self.tau_slip + rotor
+            if one_step_late:
+                lo, hi = self._clutch_bounds(j, float(self.a[1 + j]))
                 if x > hi or x < lo:
                     slipping = True
                     x = min(max(x, lo), hi)
@@ -419,11 +563,14 @@ class Simulator:
                     band = 0.05 * self.speed_max
                     x *= min(max((self.speed_max - abs(w)) / band, 0.0), 1.0)
             out[j] = x
-        if slipping and not self._clutch_slipping:
-            self.events.append(SimEvent(self.t, "clutch_slip", f"command {tau_cmd.round(1)}"))
-        self._clutch_slipping = slipping
-        self.tau_applied = np.array(out)
-        return self.tau_applied
+        if not self.thesis_plant:  # (on the compliant floor _commit_compliant reports it)
+            if slipping and not self._clutch_slipping:
+                self.events.append(SimEvent(self.t, "clutch_slip",
+                                            f"command {tau_cmd.round(1)}"))
+            self._clutch_slipping = slipping
+        self._tau_drive = np.array(out)
+        self.tau_applied = self._tau_drive.copy()
+        return self._tau_drive
 
     def _gen_force(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         # plain floats: numpy's per-element overhead is larger than this arithmetic
@@ -455,24 +602,46 @@ class Simulator:
 
     @staticmethod
     def _project_velocity(q: np.ndarray, v: np.ndarray, J: np.ndarray) -> np.ndarray:
-        """The part of v that violates J v = 0."""
+        """Return the part of v that violates J v = 0."""
         return J.T @ _solve_spd(J @ J.T, J @ v)
 
     def _accel(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, mode: str
                ) -> tuple[np.ndarray, np.ndarray]:
-        """Accelerations and contact force (world x, y) in ``mode``."""
-        m = self.model
+        """Accelerations and contact force (world x, y) in ``mode`` for the drive torque ``tau``.
+
+        On the thesis's plant and on our compliant floor the clutch law is solved here, at
+        this instant (:meth:`_clutch`).
+        """
         f = self._gen_force(q, v, tau)
+        a, lam = self._dynamics(q, v, f, mode, self._dyn)
+        if self._limits_on and (self.thesis_plant or mode == COMPLIANT):
+            a, lam = self._clutch(q, v, f, tau, mode, a, lam)
+        return a, lam
+
+    def _dynamics(self, q: np.ndarray, v: np.ndarray, f: np.ndarray, mode: str,
+                  dyn: tuple[pin.Model, pin.Data]) -> tuple[np.ndarray, np.ndarray]:
+        """Accelerations and contact force in ``mode`` under the generalized force ``f``.
+
+        Args:
+            q: positions.
+            v: velocities.
+            f: generalized force (actuation, friction, end stops; not gravity or contact).
+            mode: the contact mode.
+            dyn: the Pinocchio model and data to use (their rotor inertias).
+
+        """
+        m = self.model
+        model, data = dyn
         if mode == FLIGHT:
-            return m.forward_dynamics(q, v, f).copy(), np.zeros(2)
+            return pin.aba(model, data, q, v, f).copy(), np.zeros(2)
         if mode == STICK:
             J = m.jacobian_foot_world(q)
             gamma = m.foot_drift_world(q, v)
-            a = pin.forwardDynamics(m.model, m.data, q, v, f, J, gamma)
-            return a.copy(), m.data.lambda_c.copy()
+            a = pin.forwardDynamics(model, data, q, v, f, J, gamma)
+            return a.copy(), data.lambda_c.copy()
         if mode == CLAMPED:
             J = np.array([[1.0, 0.0, 0.0]])
-            a = pin.forwardDynamics(m.model, m.data, q, v, f, J, np.zeros(1))
+            a = pin.forwardDynamics(model, data, q, v, f, J, np.zeros(1))
             return a.copy(), np.zeros(2)
         if mode == COMPLIANT:
             Jf = m.jacobian_foot_world(q)
@@ -480,24 +649,21 @@ class Simulator:
             fx, fy = self._foot_force(p, Jf @ v)
             if fy > 0.0:
                 f = f + Jf[0] * fx + Jf[1] * fy
-            a = m.forward_dynamics(q, v, f).copy()
-            if self.options.actuator_limits != "none":
-                a = self._clutch(q, v, f, tau, a)
-            return a, np.array([fx, fy])
+            return pin.aba(model, data, q, v, f).copy(), np.array([fx, fy])
         if mode == TRAMP:
             Jf = m.jacobian_foot_world(q)
             y = m.foot_position_world(q)[1]
             fy = self.k_tramp * (self.h_tramp - y) - self.c_tramp * float(Jf[1] @ v)
             f = f + Jf[1] * fy
             gamma = m.foot_drift_world(q, v)[:1]
-            a = pin.forwardDynamics(m.model, m.data, q, v, f, Jf[:1], gamma)
-            return a.copy(), np.array([m.data.lambda_c[0], fy])
+            a = pin.forwardDynamics(model, data, q, v, f, Jf[:1], gamma)
+            return a.copy(), np.array([data.lambda_c[0], fy])
         # SLIDE: normal constraint, Coulomb friction opposing the sliding velocity.
         Jf = m.jacobian_foot_world(q)
         vt = float(Jf[0] @ v)
         # At the start of a slide vt is ~0: the direction chosen on entry holds until it moves.
         s = math.copysign(1.0, vt) if abs(vt) > SLIDE_START_SPEED_M_S else self._slide_sign
-        Mi = m.mass_matrix_inverse(q)  # Pinocchio's ABA-based M^-1 (3x3 numpy solves cost more)
+        Mi = _minverse(model, data, q)  # Pinocchio's ABA-based M^-1 (numpy solves cost more)
         b = m.bias(q, v)
         gamma_n = m.foot_drift_world(q, v)[1]
         jn, jt = Jf[1], Jf[0]
@@ -515,27 +681,38 @@ class Simulator:
         a = minv_f + minv_d * lam_n
         return a, np.array([-self.mu * s * lam_n, lam_n])
 
-    def _clutch(self, q: np.ndarray, v: np.ndarray, f: np.ndarray, tau: np.ndarray,
-                a: np.ndarray) -> np.ndarray:
-        """Return the accelerations with the clutch solved at this instant.
+    def _clutch(self, q: np.ndarray, v: np.ndarray, f: np.ndarray, tau: np.ndarray, mode: str,
+                a: np.ndarray, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return the accelerations and contact force with the clutch law solved at this instant.
 
-        The compliant floor's impacts are too fast for the one-step-late budget
-        ``T_slip - I_act qdd`` of :meth:`_actuate`: where the output torque ``tau - I_act qdd``
-        of the geared solution ``a`` exceeds the slip torque, the clutch slips: that joint gets
-        the slip torque and loses its rotor inertia (the rotor runs on).
+        Where the drive torque ``tau_j`` lies outside :meth:`_clutch_bounds` at the acceleration
+        ``a`` it produces, the law binds: the joint receives ``+-T_slip`` and its inertia changes
+        by ``-d`` (our clutch slips: its rotor leaves the joint; the thesis's limit
+        ``T_slip - I_act qdd``: the rotor's inertia joins it). Solved again with those joints
+        until no other joint binds (at most twice: two joints).
         """
-        i_act, t_slip = self.i_act, self.tau_slip
-        slip = [j for j in (0, 1) if abs(float(tau[j]) - i_act * float(a[1 + j])) > t_slip]
-        if not slip:
-            return a
-        M = self.model.mass_matrix(q)
-        rhs = f - self.model.bias(q, v)
-        for j in slip:
-            out = math.copysign(t_slip, float(tau[j]) - i_act * float(a[1 + j]))
-            M[1 + j, 1 + j] -= i_act
-            rhs[1 + j] += out - float(tau[j])
-        self._clutch_slipping_now = True
-        return np.linalg.solve(M, rhs)
+        bound: dict[int, float] = {}
+        for _ in range(2):
+            added = False
+            for j in (0, 1):
+                if j in bound:
+                    continue
+                lo, hi = self._clutch_bounds(j, float(a[1 + j]))
+                x = float(tau[j])
+                if x > hi or x < lo:
+                    bound[j] = self.tau_slip if x > hi else -self.tau_slip
+                    added = True
+            if not added:
+                break
+            f_bound = f.copy()
+            rotor = list(self._rotor)
+            for j, out in bound.items():
+                f_bound[1 + j] += out - float(tau[j])
+                rotor[j] -= self._clutch_inertia[j]
+            a, lam = self._dynamics(q, v, f_bound, mode, self.model.with_rotors(*rotor))
+        if bound:
+            self._clutch_slipping_now = True
+        return a, lam
 
     def _foot_force(self, p: np.ndarray, vel: np.ndarray) -> tuple[float, float]:
         """Return the compliant floor's force on the foot (tangential x, normal y) [N].
@@ -599,13 +776,28 @@ class Simulator:
         self._loaded = loaded
         self.grf = np.array([fx, fy])
 
-    def _rk4(self, q: np.ndarray, v: np.ndarray, h: float, tau: np.ndarray, mode: str
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    # --- integration ------------------------------------------------------------------------
+    def _rk4(self, q: np.ndarray, v: np.ndarray, h: float, tau: np.ndarray, mode: str,
+             first: tuple[np.ndarray, np.ndarray] | None = None, error: bool = False) -> _Step:
+        """One classical RK4 step of ``h`` [s] from (q, v).
+
+        Args:
+            q: positions at the step's start.
+            v: velocities there.
+            h: step [s].
+            tau: the drive torque (held over the step).
+            mode: the contact mode.
+            first: ``_accel`` at (q, v) if already evaluated (the first stage).
+            error: also evaluate the end and estimate the local error: the embedded third-order
+                solution of the same stages and the end's derivative (weights 1/6, 1/3, 1/3, 0,
+                1/6) differs from RK4 by ``h/6 (k4 - f(y1))``.
+
+        """
         # The stage arithmetic on plain floats (3 components: numpy's per-call overhead is the
         # larger cost); Pinocchio gets arrays.
         self.integrations += 1
         accel, arr = self._accel, np.array
-        a1, lam = accel(q, v, tau, mode)
+        a1, lam = first if first is not None else accel(q, v, tau, mode)
         q0, v0, k1 = q.tolist(), v.tolist(), a1.tolist()
         hh = 0.5 * h
         q2 = [q0[i] + hh * v0[i] for i in range(3)]
@@ -618,19 +810,135 @@ class Simulator:
         v4 = [v0[i] + h * k3[i] for i in range(3)]
         k4 = accel(arr(q4), arr(v4), tau, mode)[0].tolist()
         h6 = h / 6.0
-        qn = arr([q0[i] + h6 * (v0[i] + 2.0 * v2[i] + 2.0 * v3[i] + v4[i]) for i in range(3)])
-        vn = arr([v0[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) for i in range(3)])
-        return qn, vn, a1, lam
+        qn_l = [q0[i] + h6 * (v0[i] + 2.0 * v2[i] + 2.0 * v3[i] + v4[i]) for i in range(3)]
+        vn_l = [v0[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) for i in range(3)]
+        qn, vn = arr(qn_l), arr(vn_l)
+        if not error:
+            return _Step(qn, vn, a1, lam, 0.0, None, None)
+        a5, lam5 = accel(qn, vn, tau, mode)
+        k5 = a5.tolist()
+        err = _error_norm([h6 * (v4[i] - vn_l[i]) for i in range(3)],
+                          [h6 * (k4[i] - k5[i]) for i in range(3)], q0, v0, qn_l, vn_l)
+        # Stiffness: |f(Y3) - f(Y2)| / |Y3 - Y2| over the stages 2 and 3 (Hairer & Wanner IV.2)
+        num = sum((v3[i] - v2[i]) ** 2 + (k3[i] - k2[i]) ** 2 for i in range(3))
+        den = sum((q3[i] - q2[i]) ** 2 + (v3[i] - v2[i]) ** 2 for i in range(3))
+        rho_h = h * math.sqrt(num / den) if den > 0.0 else 0.0
+        return _Step(qn, vn, a1, lam, err, a5, lam5, rho_h)
 
-    def _event_value(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, mode: str) -> float:
-        """The guard of ``mode``: the mode ends where this crosses from >= 0 to < 0."""
+    def _jacobian(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, mode: str,
+                  a0: np.ndarray) -> np.ndarray:
+        """d(v, a)/d(q, v) (6x6) at (q, v) by forward differences of ``_accel``."""
+        jac = np.zeros((6, 6))
+        jac[0:3, 3:6] = np.eye(3)
+        y = np.concatenate((q, v))
+        for i in range(6):
+            eps = 1.5e-8 * max(1.0, abs(float(y[i])))
+            yp = y.copy()
+            yp[i] += eps
+            jac[3:6, i] = (self._accel(yp[:3], yp[3:], tau, mode)[0] - a0) / eps
+        return jac
+
+    def _ros2(self, q: np.ndarray, v: np.ndarray, h: float, tau: np.ndarray, mode: str,
+              first: tuple[np.ndarray, np.ndarray], jac: np.ndarray) -> _Step:
+        """One step of the L-stable Rosenbrock method ROS2, with its local error estimate.
+
+        ``W = I - gamma h J``, ``W k1 = f(y0)``, ``W k2 = f(y0 + h k1) - 2 k1``,
+        ``y1 = y0 + 3/2 h k1 + 1/2 h k2``; the embedded first-order solution ``y0 + h k1``
+        differs by ``h/2 (k1 + k2)``.
+
+        Args:
+            q: positions at the step's start.
+            v: velocities there.
+            h: step [s].
+            tau: the drive torque (held over the step).
+            mode: the contact mode.
+            first: ``_accel`` at (q, v).
+            jac: :meth:`_jacobian` at (q, v).
+
+        """
+        self.integrations += 1
+        self.stiff_steps += 1
+        a0, lam = first
+        y0 = np.concatenate((q, v))
+        w = np.eye(6) - (ROS2_GAMMA * h) * jac
+        k1 = np.linalg.solve(w, np.concatenate((v, a0)))
+        y2 = y0 + h * k1
+        f2 = np.concatenate((y2[3:], self._accel(y2[:3], y2[3:], tau, mode)[0]))
+        k2 = np.linalg.solve(w, f2 - 2.0 * k1)
+        y1 = y0 + h * (1.5 * k1 + 0.5 * k2)
+        qn, vn = y1[:3].copy(), y1[3:].copy()
+        a_end, lam_end = self._accel(qn, vn, tau, mode)
+        e = (0.5 * h) * (k1 + k2)
+        err = _error_norm(e[:3].tolist(), e[3:].tolist(), q.tolist(), v.tolist(), qn.tolist(),
+                          vn.tolist(), STIFF_TOLERANCE)
+        return _Step(qn, vn, a0, lam, err, a_end, lam_end)
+
+    def _substep(self, remaining: float, tau: np.ndarray, mode: str,
+                 first: tuple[np.ndarray, np.ndarray]) -> tuple[_Step, float, Callable[..., _Step]]:
+        """Take the next sub-step of at most ``remaining`` [s] that meets the error tolerance.
+
+        Returns:
+            The step, its length [s] and the stepper that took it (``stepper(s)`` integrates
+            ``s`` seconds from the same start with the same method: event location).
+
+        """
+        q, v = self.q, self.v
+        if not self.options.error_control:
+            st = self._rk4(q, v, remaining, tau, mode, first)
+            return st, remaining, lambda s: self._rk4(q, v, s, tau, mode, first)
+        h = min(remaining, self._h_next)
+        if remaining - h < 0.05 * h:  # no sliver left at the period's end
+            h = remaining
+        jac: np.ndarray | None = None
+        rejected = False
+        while True:
+            stiff = self._stiff_periods > 0
+            if stiff:
+                if jac is None:
+                    jac = self._jacobian(q, v, tau, mode, first[0])
+                st = self._ros2(q, v, h, tau, mode, first, jac)
+                order = 2.0
+            else:
+                st = self._rk4(q, v, h, tau, mode, first, error=True)
+                order = 4.0
+            err = st.err
+            if err <= 1.0 or h <= MIN_STEP_S:
+                break
+            self.rejected_steps += 1
+            rejected = True
+            h = max(MIN_STEP_S, h * max(0.1, 0.9 * err ** (-1.0 / order)))
+            if not stiff and h < self.h / STIFF_STEPS and st.stiffness > STIFF_RHO_H:
+                self._stiff_periods = STIFF_HOLD_PERIODS
+        if err > 1.0:
+            self.events.append(SimEvent(self.t, "step_tolerance",
+                                        f"local error {err:.3g} x the tolerance at the shortest "
+                                        f"step {MIN_STEP_S:g} s ({mode})"))
+        grow = 5.0 if err < 1e-4 else min(5.0, 0.9 * err ** (-1.0 / order))
+        proposal = min(self.h, max(h * grow, MIN_STEP_S))
+        # a step cut short by the period's end or an event says nothing against a longer one
+        self._h_next = proposal if rejected else max(self._h_next, proposal)
+        if stiff:
+            jac_used = jac
+            if h * float(np.abs(np.linalg.eigvals(jac)).max()) < STIFF_RHO_H:
+                # RK4 would be stable at this step: the accuracy, not stiffness, limits it
+                self._stiff_periods = 0
+            return st, h, lambda s: self._ros2(q, v, s, tau, mode, first, jac_used)
+        return st, h, lambda s: self._rk4(q, v, s, tau, mode, first)
+
+    def _event_value(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, mode: str,
+                     lam: np.ndarray | None = None) -> float:
+        """Return the guard of ``mode``: the mode ends where it crosses from >= 0 to < 0.
+
+        ``lam``: the contact force at (q, v) if already evaluated.
+        """
         m = self.model
         if mode == FLIGHT:
             # A micrometre of hysteresis: the foot that just left at zero force must not be
             # "re-contacted" by the guard's own rounding.
             return float(m.foot_position_world(q)[1] - self.h_tramp + GUARD_HYSTERESIS_M)
         if mode == STICK:
-            _, lam = self._accel(q, v, tau, STICK)
+            if lam is None:
+                _, lam = self._accel(q, v, tau, STICK)
             return float(lam[1])
         if mode == TRAMP:
             Jf = m.jacobian_foot_world(q)
@@ -640,71 +948,88 @@ class Simulator:
             # Two guards: the normal force stays >= 0 (else take-off) and the sliding velocity
             # keeps its sign (else the foot sticks). Scaled to comparable magnitudes.
             vt = float(m.jacobian_foot_world(q)[0] @ v)
-            _, lam = self._accel(q, v, tau, SLIDE)
+            if lam is None:
+                _, lam = self._accel(q, v, tau, SLIDE)
             return min(vt * self._slide_sign * 1e3, float(lam[1]))
         return 1.0
 
     def _advance(self, h: float, tau: np.ndarray) -> None:
-        """Integrate ``h`` seconds, locating mode switches inside the step."""
+        """Integrate ``h`` seconds, in error-controlled sub-steps, locating mode switches."""
         remaining = h
+        switches = 0  # mode switches located in this step
         switches_now = 0  # mode switches at the current instant (no time passed between them)
         t_switch = math.nan
-        for _ in range(MAX_SWITCHES_PER_STEP):
-            if remaining <= 1e-12:
-                break
+        while remaining > 1e-12:
             if self.t == t_switch:
                 switches_now += 1
-                if switches_now >= ZERO_TIME_SWITCHES:
-                    break  # no consistent contact mode here: finish the step as it is
             else:
                 switches_now = 0
-            mode = self.mode
-            qn, vn, a, lam = self._rk4(self.q, self.v, remaining, tau, mode)
-            g0 = float(lam[1]) if mode == STICK else self._event_value(self.q, self.v, tau, mode)
-            if g0 < -1e-9 and mode in (STICK, SLIDE, TRAMP):
-                # The torque changed at this control step and the ground already pulls:
-                # take off (or stick) now, before integrating.
-                t_switch = self.t
-                self._switch(tau)
-                continue
-            g1 = self._event_value(qn, vn, tau, mode)
-            if not (g0 >= -1e-9 and g1 < 0.0) or mode == CLAMPED:
-                self._commit(qn, vn, a, lam, remaining, mode)
-                remaining = 0.0
+            if switches >= MAX_SWITCHES_PER_STEP or switches_now >= ZERO_TIME_SWITCHES:
+                # Out of mode switches (or cycling through modes at one instant: the pinned foot
+                # needs a pull, the free foot falls back, the slide reverses): finish the step in
+                # the current mode rather than let the plant's clock fall behind the
+                # controller's.
+                self.events.append(SimEvent(self.t, "mode_chatter",
+                                            f"{switches_now + 1} mode switches at one instant"
+                                            if switches_now >= ZERO_TIME_SWITCHES else
+                                            f"{MAX_SWITCHES_PER_STEP} mode switches in one step"))
+                while remaining > 1e-12:
+                    mode = self.mode
+                    st, hs, _ = self._substep(remaining, tau, mode,
+                                              self._accel(self.q, self.v, tau, mode))
+                    self._commit(st.q, st.v, st.a, st.lam, hs, mode)
+                    remaining -= hs
                 break
-            s, qs, vs = self._locate(tau, mode, remaining, g0, g1, qn, vn, a)
-            self._commit(qs, vs, a, lam, s, mode)
+            mode = self.mode
+            first = self._accel(self.q, self.v, tau, mode)
+            if mode in (STICK, SLIDE, TRAMP):
+                g0 = self._event_value(self.q, self.v, tau, mode, first[1])
+                if g0 < -1e-9:
+                    # The torque changed at this control step and the ground already pulls:
+                    # take off (or stick) now, before integrating.
+                    t_switch = self.t
+                    switches += 1
+                    self._switch(tau)
+                    continue
+            else:
+                g0 = self._event_value(self.q, self.v, tau, mode)
+            st, hs, stepper = self._substep(remaining, tau, mode, first)
+            if mode == CLAMPED:
+                self._commit(st.q, st.v, st.a, st.lam, hs, mode)
+                remaining -= hs
+                continue
+            g1 = self._event_value(st.q, st.v, tau, mode, st.lam_end)
+            if not (g0 >= -1e-9 and g1 < 0.0):
+                self._commit(st.q, st.v, st.a, st.lam, hs, mode)
+                remaining -= hs
+                continue
+            s, qs, vs = self._locate(tau, mode, hs, g0, g1, st, stepper)
+            self._commit(qs, vs, st.a, st.lam, s, mode)
             remaining -= s
             t_switch = self.t
+            switches += 1
             self._switch(tau)
-        if remaining > 1e-12:
-            # Out of mode switches (or cycling through modes at one instant: the pinned foot
-            # needs a pull, the free foot falls back, the slide reverses): finish the step in
-            # the current mode rather than let the plant's clock fall behind the controller's.
-            self.events.append(SimEvent(self.t, "mode_chatter",
-                                        f"{switches_now + 1} mode switches at one instant"
-                                        if switches_now >= ZERO_TIME_SWITCHES else
-                                        f"{MAX_SWITCHES_PER_STEP} mode switches in one step"))
-            mode = self.mode
-            qn, vn, a, lam = self._rk4(self.q, self.v, remaining, tau, mode)
-            self._commit(qn, vn, a, lam, remaining, mode)
 
-    def _locate(self, tau: np.ndarray, mode: str, h: float, g0: float, g1: float,
-                qn: np.ndarray, vn: np.ndarray, a0: np.ndarray
-                ) -> tuple[float, np.ndarray, np.ndarray]:
-        """Where the guard of ``mode`` crosses zero inside the step ``h``; returns the step
-        size to it and the RK4 state there.
+    def _locate(self, tau: np.ndarray, mode: str, h: float, g0: float, g1: float, st: _Step,
+                stepper: Callable[[float], _Step]) -> tuple[float, np.ndarray, np.ndarray]:
+        """Find where the guard of ``mode`` crosses zero inside the sub-step ``h``.
 
-        Done when the guard of the RK4 state is within 1 ns of its zero (at the guard's mean
-        rate over the step) or the bracket is that narrow: a force guard never reaches 1e-10 N.
-        The Illinois (regula falsi) search runs first on the step's cubic Hermite interpolant
-        (positions from the velocities, velocities from the accelerations at both ends), which
-        costs no integration, then on RK4 states from the bracket that leaves: 2-4 RK4 steps
-        where a search on RK4 states alone took 5-14.
+        Returns the step size to it and the integrated state there.
+
+        Done when the guard of the integrated state is within 1 ns of its zero (at the guard's
+        mean rate over the step) or the bracket is that narrow: a force guard never reaches
+        1e-10 N. The Illinois (regula falsi) search runs first on the step's cubic Hermite
+        interpolant (positions from the velocities, velocities from the accelerations at both
+        ends), which costs no integration, then on states integrated by ``stepper`` (the
+        sub-step's own method) from the bracket that leaves: 2-4 steps where a search on
+        integrated states alone took 5-14.
         """
         g_tol = max(EVENT_TIME_TOL_S * abs(g1 - g0) / h, 1e-12)
-        q0, v0 = self.q, self.v
-        an = self._accel(qn, vn, tau, mode)[0] if mode != FLIGHT else None
+        q0, v0, a0 = self.q, self.v, st.a
+        qn, vn = st.q, st.v
+        an = None
+        if mode != FLIGHT:
+            an = st.a_end if st.a_end is not None else self._accel(qn, vn, tau, mode)[0]
 
         def interpolated(s: float) -> float:
             th = s / h
@@ -715,12 +1040,12 @@ class Simulator:
                  else (1 - th) * v0 + th * vn)  # the flight guard reads positions only
             return self._event_value(q, v, tau, mode)
 
-        state: list[np.ndarray] = []  # the RK4 state of the last point integrated
+        state: list[np.ndarray] = []  # the integrated state of the last point evaluated
 
         def integrated(s: float) -> float:
-            qs, vs, _, _ = self._rk4(q0, v0, s, tau, mode)
-            state[:] = [qs, vs]
-            return self._event_value(qs, vs, tau, mode)
+            step = stepper(s)
+            state[:] = [step.q, step.v]
+            return self._event_value(step.q, step.v, tau, mode)
 
         s = _illinois(interpolated, 0.0, h, g0, g1, g_tol)[0]
         # polish on RK4 states: the estimate, then a point just across the zero from it
@@ -758,6 +1083,11 @@ class Simulator:
             raise SimulationError(f"t={self.t:.4f}s: non-finite state q={q} v={v} ({mode})")
         self.q, self.v, self.a = q, v, a
         self.t += h
+        if self.thesis_plant and self._limits_on:
+            # the torque the joints received at the sub-step's start (the law solved there)
+            self.tau_applied = np.array([min(max(float(self._tau_drive[j]), lo), hi) for j, (lo, hi)
+                                         in enumerate(self._clutch_bounds(j, float(a[1 + j]))
+                                                      for j in (0, 1))])
         if mode in (STICK, SLIDE, TRAMP):
             self.grf = lam
             self._check_stance(tau_lam=lam)
@@ -779,7 +1109,7 @@ class Simulator:
         J = self.model.jacobian_foot_world(self.q)
         vt = float(J[0] @ self.v)
         # Direction of incipient sliding: the sign of the tangential force excess.
-        _, lam = self._accel(self.q, self.v, self.tau_applied, STICK)
+        _, lam = self._accel(self.q, self.v, self._tau_drive, STICK)
         self._slide_sign = math.copysign(1.0, vt if abs(vt) > 1e-6 else -lam[0])
         self.mode = SLIDE
         self.events.append(SimEvent(self.t, "foot_slip", why))
@@ -843,10 +1173,10 @@ class Simulator:
         # foot only needs the pull to stay in place: then the ground pushes while the foot
         # slides. (Taking off there would put the free foot into the ground again within
         # microseconds: a touchdown every microsecond, up to the step's limit of mode switches.)
-        _, lam = self._accel(self.q, self.v, self.tau_applied, self.mode)
+        _, lam = self._accel(self.q, self.v, self._tau_drive, self.mode)
         if self.mode == STICK and lam[1] < 0.0:
             self._slide_sign = math.copysign(1.0, -lam[0])
-            _, lam_slide = self._accel(self.q, self.v, self.tau_applied, SLIDE)
+            _, lam_slide = self._accel(self.q, self.v, self._tau_drive, SLIDE)
             if lam_slide[1] >= 0.0:
                 self.mode = SLIDE
                 self.events.append(SimEvent(self.t, "liftoff_slide",
