@@ -204,3 +204,66 @@ def test_contact_events_cost_a_few_integrations(ghent):
                 worst[ev.kind] = max(worst.get(ev.kind, 0), sim.integrations - n_rk4)
     assert set(worst) == {"touchdown", "takeoff"}
     assert max(worst.values()) <= 6, worst
+
+
+# --- the thesis's plant (thesis 5.1.2): no rotor in the dynamics, the limit T_slip - I_act qdd
+def test_thesis_plant_below_its_limit_is_the_leg_without_rotors(ghent):
+    """Below the limit the thesis's plant is exactly the robot without the armature effect."""
+    from hopper_rt.core.effects import Armature
+
+    no_rotor = ghent.robot.with_effects(ghent.robot.effects.without(Armature))
+    runs = []
+    for robot, plant in ((ghent.robot, "thesis"), (no_rotor, "ours")):
+        sim = Simulator(robot, SimOptions(clamped=True, plant=plant))
+        sim.reset(np.array([1.5, 0.2, -0.8]))
+        for i in range(300):
+            sim.step(np.array([20.0 * math.sin(i * 0.02), -15.0]))
+        runs.append(sim)
+    assert float(runs[0].model.model.armature.max()) == 0.0
+    np.testing.assert_array_equal(runs[0].q, runs[1].q)
+    np.testing.assert_array_equal(runs[0].v, runs[1].v)
+    # and the rotors make a difference: our plant with them moves less
+    ours = Simulator(ghent.robot, SimOptions(clamped=True))
+    ours.reset(np.array([1.5, 0.2, -0.8]))
+    for i in range(300):
+        ours.step(np.array([20.0 * math.sin(i * 0.02), -15.0]))
+    assert abs(ours.q[2] - runs[0].q[2]) > 0.05
+
+
+def test_thesis_plant_at_its_limit_is_a_rotor_driven_at_the_slip_torque(ghent):
+    """Where T_slip - I_act qdd binds, the joint gets T_slip less what accelerates the rotor:
+    the same motion as our plant (rotors in the dynamics) driven at exactly +-T_slip, whose
+    clutch then carries T_slip - I |qdd| < T_slip and does not slip. The law holds at each
+    instant, with that instant's acceleration."""
+    q0 = np.array([1.5, -0.4, -1.2])
+    thesis = Simulator(ghent.robot, SimOptions(clamped=True, plant="thesis"))
+    ours = Simulator(ghent.robot, SimOptions(clamped=True))
+    thesis.reset(q0)
+    ours.reset(q0)
+    for _ in range(80):  # until the knee nears its end stop
+        thesis.step(np.array([1000.0, -1000.0]))  # both limits bind
+        ours.step(np.array([270.0, -270.0]))
+        assert thesis.a[1] > 0.0 > thesis.a[2]
+        np.testing.assert_allclose(thesis.tau_applied, [270.0 - 0.43 * thesis.a[1],
+                                                        -270.0 - 0.43 * thesis.a[2]], atol=1e-9)
+    np.testing.assert_allclose(thesis.q, ours.q, atol=1e-9)
+    np.testing.assert_allclose(thesis.v, ours.v, atol=1e-8)
+    assert thesis.q[1] > q0[1] + 0.3  # it moved
+    assert any(e.kind == "clutch_slip" for e in thesis.events)
+    assert not any(e.kind == "clutch_slip" for e in ours.events)
+
+
+def test_thesis_plant_jumps_through_the_pipeline(ghent):
+    """Closed loop on the thesis's plant: the controller's model drops the rotors as the plant
+    does, the velocity trip is off (no speed limit), the leg hops and the limit binds."""
+    from hopper_rt.studies.scenario import run_jumping, study_limits
+
+    opts = SimOptions(plant="thesis")
+    assert math.isinf(study_limits(ghent.safety.ground, opts).velocity_limit_rad_s)
+    assert study_limits(ghent.safety.ground, SimOptions()) == ghent.safety.ground
+    res = run_jumping(ghent.robot, ghent.controller, duration_s=4.0, target=1.5,
+                      limits=ghent.safety.ground, options=opts)
+    assert not res.failed and not res.slips
+    assert len(res.apex_heights) >= 2
+    assert res.event_counts().get("clutch_slip", 0) >= 1
+    assert np.abs(res.tau_applied).max() < 270.0 + 0.43 * 200.0  # bounded by the law

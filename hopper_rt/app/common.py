@@ -14,7 +14,14 @@ from typing import Any
 
 from hopper_rt import __version__
 from hopper_rt.core.errors import UsageError
-from hopper_rt.core.names import ACTUATOR_LIMITS, ACTUATOR_LIMITS_HELP, DEFAULT_ACTUATOR_LIMITS
+from hopper_rt.core.names import (
+    ACTUATOR_LIMITS,
+    ACTUATOR_LIMITS_HELP,
+    DEFAULT_ACTUATOR_LIMITS,
+    DEFAULT_PLANT,
+    PLANT_HELP,
+    PLANTS,
+)
 
 __all__ = ["add_robot_args", "add_sim_args", "add_actuator_limits_arg", "add_output_args",
            "add_json_arg", "load_robot_args", "load_robot_named", "out_folder",
@@ -45,6 +52,7 @@ def add_actuator_limits_arg(p: argparse.ArgumentParser, prefix: str = "") -> Non
 def add_sim_args(p: argparse.ArgumentParser) -> None:
     """Simulated-plant options shared by sim and the experiments."""
     add_actuator_limits_arg(p)
+    p.add_argument("--plant", choices=PLANTS, default=DEFAULT_PLANT, help=PLANT_HELP)
     p.add_argument("--rail-friction", type=float, default=None, metavar="N_S_M",
                    help="override the rail viscous friction [N s/m]")
     p.add_argument("--added-mass", type=float, default=0.0, metavar="KG",

@@ -29,11 +29,21 @@ EXPERIMENTS = ("stiffness", "friction", "drop", "trampoline")
 
 
 def _options(args: argparse.Namespace, **extra: Any) -> Any:
-    """Build the SimOptions of --actuator-limits, --rail-friction and --added-mass."""
+    """Build the SimOptions of --actuator-limits, --plant, --rail-friction and --added-mass."""
     from hopper_rt.core.sim import SimOptions
 
     return SimOptions(actuator_limits=args.actuator_limits, rail_friction_n_s_m=args.rail_friction,
-                      extra_payload_kg=args.added_mass, **extra)
+                      extra_payload_kg=args.added_mass, plant=args.plant, **extra)
+
+
+def _plant_note(args: argparse.Namespace, rf: Any) -> list[str]:
+    """Return the summary line that says what ``--plant thesis`` changed (none for ours)."""
+    if args.plant != "thesis":
+        return []
+    act = rf.robot.actuator
+    return [f"  plant thesis     rotor inertia out of the dynamics; torque limit "
+            f"{act.clutch_slip_torque_nm:g} N m - {act.inertia_kg_m2:g} kg m^2 qdd; no speed "
+            "limit (the supervisor's velocity trip off)"]
 
 
 def _strip(obj: Any) -> Any:
@@ -52,13 +62,15 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     rf = load_robot_args(args)
     ctl = rf.controller
+    if args.engine != "ours" and args.plant != "ours":
+        raise UsageError(f"--plant {args.plant} is a plant of our simulator (--engine ours), "
+                         f"not of --engine {args.engine}")
     if args.trajectory:
         target: Any = parse_trajectory(args.trajectory, args.duration)
     else:
         target = args.target if args.target is not None else ctl.target_height_m
     ground = "trampoline" if args.trampoline else args.ground
     from hopper_rt.core.sensors import SensorNoise, SwitchSettings
-    from hopper_rt.core.sim import SimOptions
     from hopper_rt.drivers.mujoco import DEFAULT_NOISE as RIG_NOISE
 
     noise = {"rig": RIG_NOISE, "none": SensorNoise(), None: None}[args.noise]
@@ -79,21 +91,21 @@ def cmd_sim(args: argparse.Namespace) -> int:
     elif switches is not None:
         robot = dataclasses.replace(robot, contact=dataclasses.replace(robot.contact,
                                                                        switches=switches))
-    opts = SimOptions(actuator_limits=args.actuator_limits, rail_friction_n_s_m=args.rail_friction,
-                      extra_payload_kg=args.added_mass, seed=args.seed, ground=ground,
-                      noise=noise if noise is not None else SensorNoise())
+    opts = _options(args, seed=args.seed, ground=ground,
+                    noise=noise if noise is not None else SensorNoise())
     with Progress("sim") as prog:
         res = run_jumping(robot, ctl, duration_s=args.duration, options=opts, target=target,
                           limits=rf.safety.stage("ground"), progress=prog, engine=args.engine,
                           mujoco=mujoco)
     folder = out_folder(args, "sim")
     meta = run_meta(rf, "sim", {"sim_options": dataclasses.asdict(opts), "command": sys.argv})
-    res.save(folder, meta, title=f"hopper sim — {rf.robot.name}, limits {args.actuator_limits}")
+    res.save(folder, meta, title=f"hopper sim — {rf.robot.name}, limits {args.actuator_limits}"
+             + (f", plant {args.plant}" if args.plant != "ours" else ""))
     summary = res.summary()
     summary.update({"target": args.trajectory or target, "actuator_limits": args.actuator_limits,
-                    "engine": args.engine,
+                    "engine": args.engine, "plant": args.plant,
                     "log": str(folder / "log.csv"), "plot": str(folder / "plot.png")})
-    limits = (f"limits {args.actuator_limits}" if args.engine == "ours"
+    limits = (f"limits {args.actuator_limits}, plant {args.plant}" if args.engine == "ours"
               else f"torque clipped at {rf.robot.actuator.clutch_slip_torque_nm:g} N m")
     lines = [f"hopper sim: {rf.robot.name} on {args.engine}, target {summary['target']} m, "
              f"{limits}, {summary['duration_s']:.1f} s simulated",
@@ -105,6 +117,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
                        for s in summary["slips"][:5]),
              f"  peak GRF         {summary['peak_grf']:.0f} N",
              f"  clutch slips     {summary['clutch_slips']}",
+             *_plant_note(args, rf),
              f"  log              {summary['log']}",
              f"  plot             {summary['plot']}"]
     if res.failed:
@@ -155,13 +168,13 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     folder = out_folder(args, f"experiment-{args.name}")
     robot, ctl = rf.robot, rf.controller
     limits = rf.safety.stage("ground")  # every study runs through the supervisor
-    lines: list[str] = []
+    lines: list[str] = _plant_note(args, rf)
     with Progress(f"experiment {args.name}") as prog:
         if args.name == "stiffness":
             res = stiffness_experiment(robot, ctl, opts, limits, progress=prog)
             th = THESIS["stiffness"]
             lines.append(f"impedance step 0.35 -> 0.8 m without damping "
-                         f"(limits {args.actuator_limits})")
+                         f"(limits {args.actuator_limits}, plant {args.plant})")
             lines.append(f"  {'added kg':>8} {'stiffness':>10} {'k_bar':>7} {'NRMSE':>7}   thesis")
             thesis_rows = {r[0]: r for r in th["rows"]}
             for r in res["rows"]:
@@ -190,7 +203,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         elif args.name == "friction":
             res = friction_experiment(robot, ctl, opts, limits, progress=prog)
             lines.append(f"max continuous apex vs rail friction (target 3 m, limits "
-                         f"{args.actuator_limits})")
+                         f"{args.actuator_limits}, plant {args.plant})")
             lines.append(f"  {'b [N s/m]':>9} {'added kg':>8} {'apex [m]':>8} {'h_bar':>6} "
                          f"{'slips':>5}  thesis h_bar")
             for r in res["rows"]:
@@ -235,6 +248,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             raise UsageError(f"unknown experiment {args.name}")
     clean = _strip(res)
     clean["output"] = str(folder)
+    clean["plant"] = args.plant
+    clean["actuator_limits"] = args.actuator_limits
     (folder / "results.json").write_text(json.dumps(clean, indent=2, default=str))
     lines.append(f"  results in {folder}")
     emit(args, clean, "\n".join(lines))

@@ -78,7 +78,7 @@ from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import ContactSwitches, SensorNoise
 from hopper_rt.core.types import Measurement
 
-__all__ = ["SensorNoise", "SimOptions", "SimEvent", "Simulator", "MODES"]
+__all__ = ["SensorNoise", "SimOptions", "SimEvent", "Simulator", "MODES", "plant_robot"]
 
 FLIGHT, STICK, SLIDE, TRAMP, CLAMPED = "flight", "stick", "slide", "trampoline", "clamped"
 COMPLIANT = "compliant"
@@ -131,6 +131,22 @@ class SimOptions:
             raise ValueError(f"plant must be {'|'.join(PLANTS)}, got '{self.plant}'")
         if self.substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {self.substeps}")
+
+
+def plant_robot(robot: RobotConfig, options: SimOptions) -> RobotConfig:
+    """Return the robot as the simulated plant's dynamics model it.
+
+    On the thesis's plant without the ``armature`` effect (thesis 5.1.2: the actuator inertia
+    only lowers the torque limit); a controller built on this robot's model assumes the same
+    dynamics as the plant, as the thesis's controller did on PyBullet's.
+
+    Args:
+        robot: the robot file's description.
+        options: the simulator settings (their ``plant``).
+    """
+    if options.plant == "thesis":
+        return dataclasses.replace(robot, effects=robot.effects.without(Armature))
+    return robot
 
 
 @dataclass(frozen=True)
@@ -334,10 +350,7 @@ class Simulator:
         self.robot = robot
         self.thesis_plant = opts.plant == "thesis"
         """The thesis's plant: no rotor in the dynamics, the limit ``T_slip - I_act qdd``."""
-        plant_robot = robot
-        if self.thesis_plant:
-            plant_robot = dataclasses.replace(robot, effects=robot.effects.without(Armature))
-        self.model = HopperModel(plant_robot, extra_payload_kg=opts.extra_payload_kg)
+        self.model = HopperModel(plant_robot(robot, opts), extra_payload_kg=opts.extra_payload_kg)
         self.effects: EffectSet = effects
         self._sensing = effects.of_kind("sensing")
         # actuation in library order: torque scale, then delay (its own buffer), then the clutch
@@ -686,33 +699,67 @@ class Simulator:
         """Return the accelerations and contact force with the clutch law solved at this instant.
 
         Where the drive torque ``tau_j`` lies outside :meth:`_clutch_bounds` at the acceleration
-        ``a`` it produces, the law binds: the joint receives ``+-T_slip`` and its inertia changes
-        by ``-d`` (our clutch slips: its rotor leaves the joint; the thesis's limit
-        ``T_slip - I_act qdd``: the rotor's inertia joins it). Solved again with those joints
-        until no other joint binds (at most twice: two joints).
+        it produces, the law binds: the joint receives ``+-T_slip`` and its inertia changes by
+        ``-d`` (our clutch slips: its rotor leaves the joint; the thesis's limit
+        ``T_slip - I_act qdd``: the rotor's inertia joins it). Which joints bind, and on which
+        side, is the set whose solution is consistent (a free joint's torque inside its bounds,
+        a bound one's beyond: ``s (tau_j - d a_j) >= T_slip``); on the thesis's plant that set
+        is unique (a box-constrained problem with the P-matrix ``1 + I_act M^-1``). The set the
+        free solution points to is tried first, then the others.
         """
-        bound: dict[int, float] = {}
-        for _ in range(2):
-            added = False
-            for j in (0, 1):
-                if j in bound:
-                    continue
-                lo, hi = self._clutch_bounds(j, float(a[1 + j]))
-                x = float(tau[j])
-                if x > hi or x < lo:
-                    bound[j] = self.tau_slip if x > hi else -self.tau_slip
-                    added = True
-            if not added:
-                break
-            f_bound = f.copy()
-            rotor = list(self._rotor)
-            for j, out in bound.items():
-                f_bound[1 + j] += out - float(tau[j])
-                rotor[j] -= self._clutch_inertia[j]
-            a, lam = self._dynamics(q, v, f_bound, mode, self.model.with_rotors(*rotor))
-        if bound:
-            self._clutch_slipping_now = True
-        return a, lam
+        guess = self._binding(tau, a, {})
+        if guess is None:
+            return a, lam
+        self._clutch_slipping_now = True
+        first: tuple[np.ndarray, np.ndarray] | None = None
+        for bound in (guess, *self._CLUTCH_SETS):
+            if bound == guess and first is not None:
+                continue
+            a_b, lam_b = self._dynamics_bound(q, v, f, tau, mode, bound)
+            if first is None:
+                first = (a_b, lam_b)
+            if self._binding(tau, a_b, bound) is None:
+                return a_b, lam_b
+        return first  # no consistent set: the free solution's (our clutch, quasi-static)
+
+    _CLUTCH_SETS: tuple[dict[int, float], ...] = tuple(
+        {j: s for j, s in ((0, s0), (1, s1)) if s != 0.0}
+        for s0 in (1.0, -1.0, 0.0) for s1 in (1.0, -1.0, 0.0) if (s0, s1) != (0.0, 0.0))
+    """Every set of bound joints (joint: side), for :meth:`_clutch`."""
+
+    def _binding(self, tau: np.ndarray, a: np.ndarray, bound: dict[int, float]
+                 ) -> dict[int, float] | None:
+        """Return None if the solution ``a`` with the joints ``bound`` obeys the clutch law, else
+        the set of bound joints the violations point to."""
+        t_slip = self.tau_slip
+        ok = True
+        want: dict[int, float] = {}
+        for j in (0, 1):
+            x = float(tau[j])
+            lo, hi = self._clutch_bounds(j, float(a[1 + j]))
+            if j in bound:
+                s = bound[j]
+                beyond = (x >= hi - 1e-9 * t_slip) if s > 0.0 else (x <= lo + 1e-9 * t_slip)
+                if beyond:
+                    want[j] = s
+                else:
+                    ok = False
+            elif x > hi or x < lo:
+                ok = False
+                want[j] = t_slip if x > hi else -t_slip
+        if ok:
+            return None
+        return {j: math.copysign(1.0, s) for j, s in want.items()}
+
+    def _dynamics_bound(self, q: np.ndarray, v: np.ndarray, f: np.ndarray, tau: np.ndarray,
+                        mode: str, bound: dict[int, float]) -> tuple[np.ndarray, np.ndarray]:
+        """Solve the dynamics with the joints ``bound`` (joint: side) at ``+-T_slip``."""
+        f_bound = f.copy()
+        rotor = list(self._rotor)
+        for j, side in bound.items():
+            f_bound[1 + j] += side * self.tau_slip - float(tau[j])
+            rotor[j] -= self._clutch_inertia[j]
+        return self._dynamics(q, v, f_bound, mode, self.model.with_rotors(*rotor))
 
     def _foot_force(self, p: np.ndarray, vel: np.ndarray) -> tuple[float, float]:
         """Return the compliant floor's force on the foot (tangential x, normal y) [N].

@@ -17,9 +17,9 @@ from hopper_rt.control.controller import Controller, Phase
 from hopper_rt.core.metrics import nrmse
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.robot import RobotConfig
-from hopper_rt.core.sim import SimOptions, Simulator
+from hopper_rt.core.sim import SimOptions, Simulator, plant_robot
 from hopper_rt.safety.config import StageLimits
-from hopper_rt.studies.scenario import run_jumping
+from hopper_rt.studies.scenario import run_jumping, study_limits
 
 __all__ = ["impedance_step", "max_continuous_apex", "stiffness_experiment",
            "friction_experiment", "drop_experiment", "trampoline_experiment", "THESIS"]
@@ -77,9 +77,10 @@ def impedance_step(robot: RobotConfig, controller: Any, *, added_mass_kg: float,
     from hopper_rt.runtime.pipeline import build_estimator, build_runtime
 
     opts = dataclasses.replace(options, extra_payload_kg=options.extra_payload_kg + added_mass_kg)
+    limits = study_limits(limits, opts)
     period = opts.control_period_s
     sim = Simulator(robot, opts)
-    model = HopperModel(robot, extra_payload_kg=opts.extra_payload_kg)
+    model = HopperModel(plant_robot(robot, opts), extra_payload_kg=opts.extra_payload_kg)
     ctl = Controller(model, controller)
     ctl.stand(low_m, k=stiffness, d=0.0)
     drv = SimDriver(plant=sim, start_q=sim.model.neutral(ctl.state.stand_angle_rad))

@@ -22,11 +22,11 @@ from hopper_rt.control.estimator import HeightEstimator
 from hopper_rt.core.metrics import apexes, nrmse
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.robot import RobotConfig
-from hopper_rt.core.sim import SLIP_KINDS, SimEvent, SimOptions, Simulator
+from hopper_rt.core.sim import SLIP_KINDS, SimEvent, SimOptions, Simulator, plant_robot
 from hopper_rt.drivers.sim import SimDriver
 from hopper_rt.safety.config import StageLimits
 
-__all__ = ["RunResult", "run_jumping", "nrmse", "Trajectory"]
+__all__ = ["RunResult", "run_jumping", "nrmse", "Trajectory", "study_limits"]
 
 Trajectory = Callable[[float], float]
 """Desired apex height [m] as a function of time [s]."""
@@ -174,6 +174,23 @@ class _PlantChannels:
                 float(f[0]), float(f[1]))
 
 
+def study_limits(limits: StageLimits, options: SimOptions) -> StageLimits:
+    """Return the supervisor's limits for a study on the simulated plant ``options``.
+
+    The robot file's, except on the thesis's plant, which has no speed limit (thesis 5.1.2: its
+    PyBullet runs enforced none): there the velocity trip is off (its braking envelope with it),
+    every other check stays. That plant's leg is lighter by the rotors and extends faster
+    (Ghent knee 24.5 rad/s at a 1.5 m jump, against the ground stage's 23 rad/s trip).
+
+    Args:
+        limits: the robot file's stage limits.
+        options: the simulator settings.
+    """
+    if options.plant == "thesis":
+        return dataclasses.replace(limits, velocity_limit_rad_s=math.inf)
+    return limits
+
+
 def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s: float,
                 limits: StageLimits, options: SimOptions | None = None,
                 target: float | Trajectory | None = None, start_height_m: float | None = None,
@@ -195,8 +212,8 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
         robot: the plant (its effects are simulated).
         controller: controller parameters.
         duration_s: simulated time [s].
-        limits: the safety supervisor's limits (the robot file's ground stage); a trip ends the
-            run (``failed`` says which).
+        limits: the safety supervisor's limits (the robot file's ground stage; see
+            :func:`study_limits`); a trip ends the run (``failed`` says which).
         options: simulator options (its control period is the pipeline's).
         target: a constant apex height [m] or a function of time; default the config's.
         start_height_m: drop from this hip height instead of starting on the ground.
@@ -211,8 +228,11 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
     from hopper_rt.runtime.pipeline import build_estimator, build_runtime
 
     options = options or SimOptions()
+    limits = study_limits(limits, options)
     period = options.control_period_s
-    ctl_model = HopperModel(robot, extra_payload_kg=options.extra_payload_kg)
+    # the controller's model: the plant's dynamics (on MuJoCo the robot file's)
+    ctl_model = HopperModel(plant_robot(robot, options) if engine == "ours" else robot,
+                            extra_payload_kg=options.extra_payload_kg)
     if engine == "mujoco":
         from hopper_rt.drivers.mujoco import MujocoDriver
 

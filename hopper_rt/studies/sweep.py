@@ -3,7 +3,8 @@
 A spec (TOML) names the experiment, the base robot, a grid and/or a random sample over any
 parameter by its path in the robot/controller file (``controller.touchdown.omega_rad_s``,
 ``effects.rail_viscous.b``, ``contact.trampoline_stiffness_n_m``) or a run option
-(``added_mass``, ``rail_friction``, ``target``, ``actuator_limits``), seeds, and the metrics.
+(``added_mass``, ``rail_friction``, ``target``, ``actuator_limits``, ``plant``), seeds, and the
+metrics.
 Every point is an independent, deterministic task; workers need only the installed package.
 
 Results are one Parquet table (a row per point: parameters, seed, metrics, runtime, software
@@ -34,7 +35,8 @@ from hopper_rt.core.errors import ModelFileError
 __all__ = ["SweepSpec", "load_spec", "points", "run_point", "run_sweep", "plot_results"]
 
 EXPERIMENTS = ("sim", "max_apex", "stiffness_step", "drop")
-RUN_OPTIONS = ("added_mass", "rail_friction", "target", "actuator_limits", "start_height")
+RUN_OPTIONS = ("added_mass", "rail_friction", "target", "actuator_limits", "start_height",
+               "plant")
 METRICS = ("nrmse", "max_apex", "mean_apex", "slips", "peak_grf", "jumps", "k_bar", "success")
 
 
@@ -152,7 +154,7 @@ def _apply(robot_file: Any, params: dict[str, Any]) -> tuple[Any, Any, dict[str,
 
 def run_point(spec_path: str, point: dict[str, Any]) -> dict[str, Any]:
     """One point (runs on a worker): the metrics, the runtime and the software version."""
-    from hopper_rt.core.names import DEFAULT_ACTUATOR_LIMITS
+    from hopper_rt.core.names import DEFAULT_ACTUATOR_LIMITS, DEFAULT_PLANT
     from hopper_rt.core.sim import SimOptions
     from hopper_rt.robots import load_robot
     from hopper_rt.studies.experiments import impedance_step
@@ -165,7 +167,8 @@ def run_point(spec_path: str, point: dict[str, Any]) -> dict[str, Any]:
     opts = SimOptions(actuator_limits=o.get("actuator_limits", DEFAULT_ACTUATOR_LIMITS),
                       seed=point["seed"],
                       extra_payload_kg=float(o.get("added_mass", 0.0)),
-                      rail_friction_n_s_m=o.get("rail_friction"))
+                      rail_friction_n_s_m=o.get("rail_friction"),
+                      plant=o.get("plant", DEFAULT_PLANT))
     metrics: dict[str, Any] = {}
     if spec.experiment in ("sim", "max_apex", "drop"):
         res = run_jumping(robot, ctl, duration_s=spec.duration_s, options=opts,
@@ -182,7 +185,8 @@ def run_point(spec_path: str, point: dict[str, Any]) -> dict[str, Any]:
     elif spec.experiment == "stiffness_step":
         r = impedance_step(robot, ctl, added_mass_kg=float(o.get("added_mass", 0.0)),
                            stiffness=float(point["params"].get("stiffness", 1000.0)),
-                           options=SimOptions(actuator_limits=opts.actuator_limits),
+                           options=SimOptions(actuator_limits=opts.actuator_limits,
+                                              plant=opts.plant),
                            limits=rf.safety.stage("ground"))
         k = float(point["params"].get("stiffness", 1000.0))
         metrics = {"nrmse": r["nrmse"], "success": r["success"], "slips": r["slips"],
