@@ -13,14 +13,13 @@ import itertools
 import re
 import sys
 import types
-from pathlib import Path
 
-import hopper_rt.safety.supervisor as real
 import pytest
 import test_safety
+from hopper_rt.core.compiled import source_path
 from hypothesis import Phase, given, settings
 
-SOURCE = Path(real.__file__).read_text()
+SOURCE = source_path("hopper_rt.safety.supervisor").read_text()  # also when it runs compiled
 CHECKS = re.findall(r"^\s*# check: (\w+)$", SOURCE, flags=re.M)
 
 

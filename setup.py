@@ -1,0 +1,103 @@
+"""Build of hopper_rt: the package (pyproject.toml), plus its optional compiled core.
+
+The modules listed in ``hopper_rt/core/compiled.py`` (``COMPILED_MODULES``) are compiled by
+Cython from their own ``.py`` source (pure-Python mode) into extension modules beside them. The
+compiled core is optional: with ``HOPPER_RT_PURE_PYTHON=1`` set, without Cython, or when the C
+compiler is missing or fails (``CC=/bin/false``), the build says so and the package installs
+without it; the Python sources then run (``hopper run`` and ``hopper bench`` say which path
+runs). Nothing is downloaded but the build requirements in ``pyproject.toml``.
+"""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import json
+import os
+import sys
+import tomllib
+from pathlib import Path
+
+from setuptools import Extension, setup
+from setuptools.command.build_ext import build_ext
+
+ROOT = Path(__file__).resolve().parent
+LIST = ROOT / "hopper_rt" / "core" / "compiled.py"
+
+
+def _literal(path: Path, name: str) -> object:
+    """The value of the module-level literal ``name`` in ``path`` (without importing it)."""
+    for node in ast.parse(path.read_text()).body:
+        target = node.target if isinstance(node, ast.AnnAssign) else (
+            node.targets[0] if isinstance(node, ast.Assign) else None)
+        if isinstance(target, ast.Name) and target.id == name and node.value is not None:
+            return ast.literal_eval(node.value)
+    raise RuntimeError(f"{path}: no literal {name}")
+
+
+PURE_ENV = str(_literal(LIST, "PURE_ENV"))
+MANIFEST = str(_literal(LIST, "MANIFEST"))
+
+
+def _source(module: str, package_dirs: dict[str, str]) -> str:
+    """The ``.py`` file of ``module`` under the package-dir mapping of pyproject.toml."""
+    pkg, _, leaf = module.rpartition(".")
+    folder = package_dirs.get(pkg, pkg.replace(".", "/"))
+    return f"{folder}/{leaf}.py"
+
+
+def _log(text: str) -> None:
+    print(f"hopper_rt build: {text}", file=sys.stderr)
+
+
+def compiled_extensions() -> list[Extension]:
+    """The Cython extensions, or none (and why) when the compiled core is not wanted."""
+    if os.environ.get(PURE_ENV, "").strip().lower() not in ("", "0", "false", "no"):
+        _log(f"{PURE_ENV} is set: no compiled core, the Python sources run")
+        return []
+    try:
+        from Cython.Build import cythonize
+    except ImportError:
+        _log("Cython is not installed: no compiled core, the Python sources run")
+        return []
+    conf = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    dirs = dict(conf.get("package-dir", {}))
+    # IEEE arithmetic as Python does it: no fused multiply-add, so both paths agree to the bit
+    args = [] if sys.platform == "win32" else ["-O2", "-ffp-contract=off"]
+    modules = list(_literal(LIST, "COMPILED_MODULES"))  # type: ignore[arg-type]
+    exts = [Extension(m, [_source(m, dirs)], optional=True, extra_compile_args=args)
+            for m in modules]
+    return cythonize(exts, build_dir="build/cython", quiet=True, compiler_directives={
+        "language_level": 3, "binding": True, "embedsignature": True})
+
+
+class BuildCompiledCore(build_ext):
+    """build_ext that records which sources it compiled (``MANIFEST`` beside compiled.py).
+
+    A module whose compile failed (no compiler) is left out, so its stale extension from an
+    earlier build is not used either.
+    """
+
+    def run(self) -> None:
+        self._built: dict[str, str] = {}
+        super().run()
+        self._write_manifest()
+
+    def build_extension(self, ext: Extension) -> None:
+        super().build_extension(ext)  # raises on failure (then build_ext skips the optional ext)
+        src = ROOT / _source(ext.name, dict(self.distribution.package_dir or {}))
+        self._built[ext.name] = hashlib.sha256(src.read_bytes()).hexdigest()
+
+    def _write_manifest(self) -> None:
+        target = Path(self.get_ext_fullpath("hopper_rt.core.compiled")).with_name(MANIFEST)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(json.dumps(self._built, indent=1, sort_keys=True) + "\n")
+        missing = sorted(set(e.name for e in self.extensions) - set(self._built))
+        if missing:
+            _log("not compiled (no working C compiler?): " + ", ".join(missing)
+                 + "; the Python sources run for them")
+        else:
+            _log(f"compiled core built: {len(self._built)} modules")
+
+
+setup(ext_modules=compiled_extensions(), cmdclass={"build_ext": BuildCompiledCore})
