@@ -67,8 +67,11 @@ def compiled_extensions() -> list[Extension]:
     modules = list(_literal(LIST, "COMPILED_MODULES"))  # type: ignore[arg-type]
     exts = [Extension(m, [_source(m, dirs)], optional=True, extra_compile_args=args)
             for m in modules]
-    return cythonize(exts, build_dir="build/cython", quiet=True, compiler_directives={
+    exts = cythonize(exts, build_dir="build/cython", quiet=True, compiler_directives={
         "language_level": 3, "binding": True, "embedsignature": True})
+    for ext in exts:
+        ext.optional = True  # cythonize drops it: a failed compile must not fail the install
+    return exts
 
 
 class BuildCompiledCore(build_ext):

@@ -291,7 +291,12 @@ def test_hopper_run_cli_end_to_end(tmp_path, hopper):
         assert key in res
     assert len(res["apex_heights"]) >= 1
     assert (out / "log.csv").exists() and (out / "plot.png").exists()
-    assert json.loads((out / "meta.json").read_text())["robot_file_text"].startswith("#")
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["robot_file_text"].startswith("#")
+    # which path ran (compiled core or Python), in the summary and the log's meta
+    from hopper_rt.core.compiled import status
+
+    assert res["core"]["path"] == meta["core"] == status()["path"]
 
 
 def test_hopper_run_on_the_replay_driver_runs_the_log_length(tmp_path, hopper):
@@ -332,9 +337,15 @@ def test_hopper_bench_reports_the_issue_keys_and_its_verdict(tmp_path, hopper):
     assert res["ticks"] == 1000 and res["replay_speedup"] > 0 and res["sim_realtime_factor"] > 0
     assert res["replay_max_command_difference"] == 0.0  # the replay reproduces its recording
     targets = res["targets"]
-    assert set(targets) == {"tick_compute_p99_us", "missed_per_10k", "replay_speedup"}
-    assert targets["replay_speedup"]["met"] == (res["replay_speedup"] >= 50)
+    assert set(targets) == {"tick_compute_p99_us", "missed_per_10k", "replay_speedup",
+                            "missed_over_floor_per_10k"}
+    assert targets["replay_speedup"]["met"] == (res["replay_speedup"] >= 100)
     assert targets["missed_per_10k"]["value"] == res["missed_per_10k"]
+    # the deadline figure judged against the machine: the loop's misses less the floor's
+    assert res["missed_over_floor_per_10k"] == pytest.approx(
+        res["missed_per_10k"] - res["floor_missed_per_10k"], abs=1e-2)
+    assert len(res["missed_by_round"]) == res["bench_rounds"]
+    assert res["core"]["path"] in ("compiled", "python", "mixed")
 
 
 FULL_DISK_SCRIPT = textwrap.dedent("""

@@ -129,6 +129,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     Exit code 1 when the supervisor latched.
     """
     from hopper_rt.app.common import emit, load_robot_args, out_folder, run_meta
+    from hopper_rt.core.compiled import describe as describe_core
+    from hopper_rt.core.compiled import status as core_status
     from hopper_rt.app.progress import Progress
     from hopper_rt.runtime.bench import machine_floor
     from hopper_rt.runtime.loop import MonotonicClock, realtime_setup, rt_throttled
@@ -164,7 +166,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                                     warmup_ticks=warmup, handle_signals=True)
             meta = run_meta(rf, args.driver, {"stage": args.stage, "command": sys.argv,
                                               "period_s": args.period,
-                                              "warmup_ticks": runtime.warmup_ticks})
+                                              "warmup_ticks": runtime.warmup_ticks,
+                                              "core": core_status()["path"]})
             writer = open_log(folder, meta, csv=not args.no_csv)
             stack.callback(writer.close)
             runtime.writer = writer
@@ -189,6 +192,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             floor = machine_floor(rf, 1.0)  # was it this machine? (the run is over)
         summary = summarize_log(folder, stats, sup, floor=floor, simulated=simulated)
     summary["driver"] = args.driver
+    summary["core"] = core_status()
     if floor is not None:
         summary["preflight"] = floor
     t = summary
@@ -210,6 +214,7 @@ def cmd_run(args: argparse.Namespace) -> int:
              f"; warm-up {stats.warmup_ticks} ticks not counted)",
              "  real-time        " + ", ".join(f"{k} {'on' if v else 'off'}"
                                                for k, v in stats.realtime.items()),
+             f"  core             {describe_core(t['core'])}",
              f"  safety           latched {sup.latched}, faults "
              + (", ".join(f"{k} x{n}" for k, n in t["safety"]["fault_counts"].items())
                 or "none") + f", clamps {sup.clamp_counts}",
@@ -243,7 +248,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         bench_loop,
         machine_floor,
         merged_stats,
+        over_floor,
     )
+    from hopper_rt.core.compiled import describe as describe_core
+    from hopper_rt.core.compiled import status as core_status
     from hopper_rt.runtime.loop import LOG_COLUMNS, RunStats, realtime_setup
     from hopper_rt.studies.scenario import run_jumping
 
@@ -277,7 +285,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
     results["floor_work_p50_us"] = floor["tick_compute_p50_us"]
     results["floor_work_p99_us"] = floor["tick_compute_p99_us"]
     results["floor_missed_per_10k"] = floor["missed_per_10k"]
+    judged = over_floor(runs["spin"], runs["floor"])
+    results["missed_over_floor_per_10k"] = judged["missed_over_floor_per_10k"]
+    results["missed_by_round"] = judged["by_round"]
     results["bench_rounds"] = BENCH_ROUNDS
+    results["core"] = core_status()
     # 2. log writer cost per row in the loop's process (background writer vs inline blocks)
     for mode, bg in (("log_writer_us_per_tick", True), ("log_writer_inline_us_per_tick", False)):
         w = LogWriter(tmp / f"logcost-{bg}", LOG_COLUMNS, {}, background=bg)
@@ -325,7 +337,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
              f"max {results['tick_compute_max_us']} us",
              f"  start lateness    p99 {results['lateness_p99_us']} us",
              f"  missed deadlines  {results['missed_deadlines']} in {results['ticks']} ticks "
-             f"({results['missed_per_10k']} per 10k)",
+             f"({results['missed_per_10k']} per 10k; the floor's loop of the same rounds "
+             f"{results['floor_missed_per_10k']}: the runtime adds "
+             f"{results['missed_over_floor_per_10k']} per 10k)",
              f"  --wait sleep      compute p99 {sw['tick_compute_p99_us']} us, p99.9 "
              f"{sw['tick_compute_p999_us']} us, missed {sw['missed_per_10k']} per 10k",
              f"  machine floor     a loop doing 20 ABA calls a tick ({results['floor_work_p50_us']}"
@@ -337,6 +351,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
              f"{results['log_writer_inline_max_us']} us)",
              f"  simulator         {results['sim_realtime_factor']} x real time",
              f"  replay            {results['replay_speedup']} x real time",
+             f"  core              {describe_core(results['core'])}",
              "  real-time         " + ", ".join(f"{k} {'on' if v else 'off'}"
                                                for k, v in results["realtime"].items()),
              "  targets           " + verdict]

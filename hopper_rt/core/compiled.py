@@ -34,13 +34,20 @@ from types import ModuleType
 from typing import Any
 
 __all__ = ["COMPILED_MODULES", "PURE_ENV", "MANIFEST", "install_finder", "status", "describe",
-           "source_path"]
+           "source_path", "load_source"]
 
 COMPILED_MODULES: tuple[str, ...] = (
+    "hopper_rt.core.model",
     "hopper_rt.control.contact",
     "hopper_rt.control.estimator",
+    "hopper_rt.control.kalman",
     "hopper_rt.control.controller",
     "hopper_rt.safety.supervisor",
+    "hopper_rt.drivers.base",
+    "hopper_rt.drivers.sim",
+    "hopper_rt.drivers.replay",
+    "hopper_rt.runtime.loop",
+    "hopper_rt.runtime.replay",
 )
 """The modules compiled by Cython from their own ``.py`` source (import names)."""
 
@@ -115,6 +122,19 @@ def source_path(name: str) -> Path:
     """Return the ``.py`` source of a module of :data:`COMPILED_MODULES` (whichever runs)."""
     mod = sys.modules.get(name) or importlib.import_module(name)
     return Path(mod.__file__ or "").with_name(name.rpartition(".")[2] + ".py")
+
+
+def load_source(name: str) -> ModuleType:
+    """Return a fresh module executed from the ``.py`` source of ``name`` (the Python path).
+
+    Named ``name + "__python"``; for the equality tests of the two paths in one process.
+    """
+    source = source_path(name)
+    mod = ModuleType(name + "__python")
+    mod.__file__ = str(source)
+    sys.modules[mod.__name__] = mod  # dataclasses look their module up
+    exec(compile(source.read_text(), str(source), "exec"), mod.__dict__)  # noqa: S102
+    return mod
 
 
 def status(import_all: bool = True) -> dict[str, Any]:

@@ -18,7 +18,7 @@ from hopper_rt.runtime.loop import WARMUP_TICKS, RunStats, next_slot
 from hopper_rt.runtime.pipeline import build_runtime, open_log
 
 __all__ = ["BENCH_ROUNDS", "BENCH_TARGETS", "BENCH_WARMUP_TICKS", "bench_loop", "bench_floor",
-           "machine_floor", "merged_stats", "FLOOR_MAX_MISSED_PER_10K"]
+           "machine_floor", "merged_stats", "over_floor", "FLOOR_MAX_MISSED_PER_10K"]
 
 
 BENCH_WARMUP_TICKS = WARMUP_TICKS
@@ -27,9 +27,11 @@ BENCH_ROUNDS = 5
 """``hopper bench`` interleaves its loop configurations in this many rounds: the machine's
 noise comes in bursts, and one long run per configuration would compare different moments."""
 
-BENCH_TARGETS = {"tick_compute_p99_us": ("<=", 150.0), "missed_per_10k": ("<=", 1.0),
-                 "replay_speedup": (">=", 50.0)}
-"""The runtime's targets (issue: 1 kHz runtime); the deadline target is for an idle machine."""
+BENCH_TARGETS = {"tick_compute_p99_us": ("<=", 100.0), "missed_per_10k": ("<=", 1.0),
+                 "replay_speedup": (">=", 100.0), "missed_over_floor_per_10k": ("<=", 1.0)}
+"""The runtime's targets (issue 17, the compiled core). ``missed_per_10k`` is for an idle
+machine; ``missed_over_floor_per_10k`` judges the runtime against the machine: what its loop
+misses beyond what the floor's trivial loop missed in the same interleaved rounds."""
 
 FLOOR_MAX_MISSED_PER_10K = 10.0
 """The preflight says this machine cannot hold 1 kHz when a trivial 1 kHz loop misses more
@@ -121,3 +123,24 @@ def merged_stats(runs: list[RunStats]) -> RunStats:
     return RunStats(ticks=sum(r.ticks for r in runs), overruns=sum(r.overruns for r in runs),
                     lateness_us=cat("lateness_us"), compute_us=cat("compute_us"),
                     driver_us=cat("driver_us"))
+
+
+def over_floor(loop_runs: list[RunStats], floor_runs: list[RunStats]) -> dict[str, Any]:
+    """The runtime's missed deadlines judged against the machine's floor of the same rounds.
+
+    Args:
+        loop_runs: the runtime's timed loops, one per interleaved round.
+        floor_runs: the floor's loops of the same rounds (same order).
+
+    Returns:
+        ``missed_over_floor_per_10k``: the loop's misses per 10 000 ticks minus the floor's
+        (all rounds together; negative when the floor missed more), and ``by_round``: each
+        round's pair of figures (one stall of the machine lands in one loop of one round).
+    """
+    loop, floor = merged_stats(loop_runs), merged_stats(floor_runs)
+    per = [(round(1e4 * a.overruns / max(a.ticks, 1), 2), round(1e4 * b.overruns
+                                                                / max(b.ticks, 1), 2))
+           for a, b in zip(loop_runs, floor_runs, strict=True)]
+    diff = 1e4 * (loop.overruns / max(loop.ticks, 1) - floor.overruns / max(floor.ticks, 1))
+    return {"missed_over_floor_per_10k": round(diff, 3),
+            "by_round": [{"loop_per_10k": a, "floor_per_10k": b} for a, b in per]}
