@@ -26,7 +26,7 @@ LIST = ROOT / "hopper_rt" / "core" / "compiled.py"
 
 
 def _literal(path: Path, name: str) -> object:
-    """The value of the module-level literal ``name`` in ``path`` (without importing it)."""
+    """Return the value of the module-level literal ``name`` in ``path`` (without importing it)."""
     for node in ast.parse(path.read_text()).body:
         target = node.target if isinstance(node, ast.AnnAssign) else (
             node.targets[0] if isinstance(node, ast.Assign) else None)
@@ -40,7 +40,7 @@ MANIFEST = str(_literal(LIST, "MANIFEST"))
 
 
 def _source(module: str, package_dirs: dict[str, str]) -> str:
-    """The ``.py`` file of ``module`` under the package-dir mapping of pyproject.toml."""
+    """Return the ``.py`` file of ``module`` under the package-dir mapping of pyproject.toml."""
     pkg, _, leaf = module.rpartition(".")
     folder = package_dirs.get(pkg, pkg.replace(".", "/"))
     return f"{folder}/{leaf}.py"
@@ -51,7 +51,7 @@ def _log(text: str) -> None:
 
 
 def compiled_extensions() -> list[Extension]:
-    """The Cython extensions, or none (and why) when the compiled core is not wanted."""
+    """Return the Cython extensions, or none (saying why) when the compiled core is not wanted."""
     if os.environ.get(PURE_ENV, "").strip().lower() not in ("", "0", "false", "no"):
         _log(f"{PURE_ENV} is set: no compiled core, the Python sources run")
         return []
@@ -82,11 +82,13 @@ class BuildCompiledCore(build_ext):
     """
 
     def run(self) -> None:
+        """Build the extensions, then write the manifest."""
         self._built: dict[str, str] = {}
         super().run()
         self._write_manifest()
 
     def build_extension(self, ext: Extension) -> None:
+        """Build one extension and record the hash of its source."""
         super().build_extension(ext)  # raises on failure (then build_ext skips the optional ext)
         src = ROOT / _source(ext.name, dict(self.distribution.package_dir or {}))
         self._built[ext.name] = hashlib.sha256(src.read_bytes()).hexdigest()

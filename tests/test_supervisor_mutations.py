@@ -14,10 +14,12 @@ import re
 import sys
 import types
 
+import hopper_rt.safety.supervisor as real
 import pytest
 import test_safety
-from hopper_rt.core.compiled import source_path
 from hypothesis import Phase, given, settings
+
+from hopper_rt.core.compiled import source_path
 
 SOURCE = source_path("hopper_rt.safety.supervisor").read_text()  # also when it runs compiled
 CHECKS = re.findall(r"^\s*# check: (\w+)$", SOURCE, flags=re.M)

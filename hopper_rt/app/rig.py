@@ -129,9 +129,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     Exit code 1 when the supervisor latched.
     """
     from hopper_rt.app.common import emit, load_robot_args, out_folder, run_meta
+    from hopper_rt.app.progress import Progress
     from hopper_rt.core.compiled import describe as describe_core
     from hopper_rt.core.compiled import status as core_status
-    from hopper_rt.app.progress import Progress
     from hopper_rt.runtime.bench import machine_floor
     from hopper_rt.runtime.loop import MonotonicClock, realtime_setup, rt_throttled
     from hopper_rt.runtime.pipeline import build_runtime, open_log, summarize_log
@@ -229,7 +229,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed.
+    """Hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed.
 
     ``--check``: the machine's floor alone (exit code 1 when it cannot hold 1 kHz).
     """
@@ -239,6 +239,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     from hopper_rt.app.common import emit, load_robot_args
     from hopper_rt.app.progress import Progress
+    from hopper_rt.core.compiled import describe as describe_core
+    from hopper_rt.core.compiled import status as core_status
     from hopper_rt.core.sim import SimOptions
     from hopper_rt.logs.store import LogWriter
     from hopper_rt.runtime.bench import (
@@ -250,8 +252,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
         merged_stats,
         over_floor,
     )
-    from hopper_rt.core.compiled import describe as describe_core
-    from hopper_rt.core.compiled import status as core_status
     from hopper_rt.runtime.loop import LOG_COLUMNS, RunStats, realtime_setup
     from hopper_rt.studies.scenario import run_jumping
 
@@ -360,7 +360,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    """hopper replay LOG."""
+    """Hopper replay LOG."""
     from hopper_rt.app.common import emit, load_robot_args, out_folder
     from hopper_rt.app.progress import Progress
     from hopper_rt.runtime.replay import COMMAND_TOLERANCE_NM
@@ -398,7 +398,7 @@ def replay_log_fn() -> Any:
 
 
 def cmd_log_import_scope(args: argparse.Namespace) -> int:
-    """hopper log import-scope SCOPE.csv -o log.csv."""
+    """Hopper log import-scope SCOPE.csv -o log.csv."""
     from hopper_rt.app.common import emit
     from hopper_rt.logs.scope import DEFAULT_MAP, import_scope, parse_pairs
     from hopper_rt.logs.store import read_log
@@ -426,7 +426,7 @@ def cmd_log_import_scope(args: argparse.Namespace) -> int:
 
 
 def cmd_log_export(args: argparse.Namespace) -> int:
-    """hopper log export LOG --to csv|parquet|mcap."""
+    """Hopper log export LOG --to csv|parquet|mcap."""
     from hopper_rt.app.common import emit
     from hopper_rt.app.progress import Progress
     from hopper_rt.logs.export import export_columns, export_log
@@ -458,7 +458,7 @@ def cmd_plc_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_faults(args: argparse.Namespace) -> int:
-    """hopper faults: the fault-injection matrix, on every stage with its shipped limits."""
+    """Hopper faults: the fault-injection matrix, on every stage with its shipped limits."""
     from hopper_rt.app.common import emit, load_robot_args
     from hopper_rt.app.progress import Progress
     from hopper_rt.bringup.fault_matrix import run_matrix
@@ -484,7 +484,7 @@ def cmd_faults(args: argparse.Namespace) -> int:
 
 
 def cmd_stage(args: argparse.Namespace) -> int:
-    """hopper stage STAGE."""
+    """Hopper stage STAGE."""
     from hopper_rt.app.common import emit, load_robot_args, out_folder
     from hopper_rt.bringup.stage import run_stage
 
@@ -515,7 +515,7 @@ def cmd_stage(args: argparse.Namespace) -> int:
 
 
 def cmd_calib(args: argparse.Namespace) -> int:
-    """hopper calib zero|signs."""
+    """Hopper calib zero|signs."""
     import numpy as np
 
     from hopper_rt.app.common import load_robot_args

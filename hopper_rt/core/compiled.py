@@ -146,6 +146,7 @@ def status(import_all: bool = True) -> dict[str, Any]:
 
     ``path`` is ``compiled`` when every module runs compiled, ``python`` when none does,
     ``mixed`` otherwise; ``reasons`` gives, per module on the Python path, why.
+
     """
     if import_all:
         for name in COMPILED_MODULES:

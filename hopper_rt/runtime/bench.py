@@ -126,7 +126,7 @@ def merged_stats(runs: list[RunStats]) -> RunStats:
 
 
 def over_floor(loop_runs: list[RunStats], floor_runs: list[RunStats]) -> dict[str, Any]:
-    """The runtime's missed deadlines judged against the machine's floor of the same rounds.
+    """Judge the runtime's missed deadlines against the machine's floor of the same rounds.
 
     Args:
         loop_runs: the runtime's timed loops, one per interleaved round.
@@ -136,6 +136,7 @@ def over_floor(loop_runs: list[RunStats], floor_runs: list[RunStats]) -> dict[st
         ``missed_over_floor_per_10k``: the loop's misses per 10 000 ticks minus the floor's
         (all rounds together; negative when the floor missed more), and ``by_round``: each
         round's pair of figures (one stall of the machine lands in one loop of one round).
+
     """
     loop, floor = merged_stats(loop_runs), merged_stats(floor_runs)
     per = [(round(1e4 * a.overruns / max(a.ticks, 1), 2), round(1e4 * b.overruns
