@@ -276,6 +276,13 @@ class Supervisor:
                 [s] (the loop stalled, or the previous tick took that long).
 
         """
+        # Annotated floats are C doubles in the compiled core (hopper_rt.core.compiled); in
+        # Python the annotations do nothing.
+        q0: float; q1: float; v0: float; v1: float; m0: float; m1: float  # noqa: E702
+        c0: float; c1: float; cmd0: float; cmd1: float; t: float; dt: float  # noqa: E702
+        x: float; v: float; tau: float; lo: float; hi: float; u: float; p: float  # noqa: E702
+        tl: float; step: float; o0: float; o1: float; room_hi: float; room_lo: float  # noqa: E702
+        vmax: float; step_q: float; bound: float; prev: float  # noqa: E702
         lim = self.limits
         t = meas.t_s
         dt = self.period_s

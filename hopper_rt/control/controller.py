@@ -339,6 +339,13 @@ class Controller:
         Closed-form elimination with M^-1 on plain floats (lists): for 3x3 / 2x2 algebra that is
         several times faster than numpy's per-call overhead.
         """
+        # annotated floats: C doubles in the compiled core (nothing in Python)
+        vy: float; dh: float; dk: float; b0: float; b1: float; b2: float  # noqa: E702
+        rx: float; ry: float; det: float; a00: float; a01: float; a11: float  # noqa: E702
+        i00: float; i01: float; i11: float; lx0: float; ly0: float  # noqa: E702
+        gxh: float; gxk: float; gyh: float; gyk: float; cx: float; cy: float  # noqa: E702
+        b00: float; b01: float; b10: float; b11: float  # noqa: E702
+        t0h: float; t0k: float; t1h: float; t1k: float  # noqa: E702
         q3, v3 = self._q3, self._v3
         q3[0] = kin.height_m  # the hip at the leg height over the pinned foot (q3[1:] is q)
         vy = kin.vy_m_s
