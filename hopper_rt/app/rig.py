@@ -224,7 +224,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed.
+    """Run ``hopper bench``: tick timing on the simulated rig, log cost, replay and simulator speed.
 
     ``--check``: the machine's floor alone (exit code 1 when it cannot hold 1 kHz).
     """
@@ -345,7 +345,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    """hopper replay LOG."""
+    """Run ``hopper replay LOG``."""
     from hopper_rt.app.common import emit, load_robot_args, out_folder
     from hopper_rt.app.progress import Progress
     from hopper_rt.runtime.replay import COMMAND_TOLERANCE_NM
@@ -383,7 +383,7 @@ def replay_log_fn() -> Any:
 
 
 def cmd_log_import_scope(args: argparse.Namespace) -> int:
-    """hopper log import-scope SCOPE.csv -o log.csv."""
+    """Run ``hopper log import-scope SCOPE.csv -o log.csv``."""
     from hopper_rt.app.common import emit
     from hopper_rt.logs.scope import DEFAULT_MAP, import_scope, parse_pairs
     from hopper_rt.logs.store import read_log
@@ -411,7 +411,7 @@ def cmd_log_import_scope(args: argparse.Namespace) -> int:
 
 
 def cmd_log_export(args: argparse.Namespace) -> int:
-    """hopper log export LOG --to csv|parquet|mcap."""
+    """Run ``hopper log export LOG --to csv|parquet|mcap``."""
     from hopper_rt.app.common import emit
     from hopper_rt.app.progress import Progress
     from hopper_rt.logs.export import export_columns, export_log
@@ -443,7 +443,7 @@ def cmd_plc_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_faults(args: argparse.Namespace) -> int:
-    """hopper faults: the fault-injection matrix, on every stage with its shipped limits."""
+    """Run ``hopper faults``: the fault-injection matrix, on every stage with its shipped limits."""
     from hopper_rt.app.common import emit, load_robot_args
     from hopper_rt.app.progress import Progress
     from hopper_rt.bringup.fault_matrix import run_matrix
@@ -469,7 +469,7 @@ def cmd_faults(args: argparse.Namespace) -> int:
 
 
 def cmd_stage(args: argparse.Namespace) -> int:
-    """hopper stage STAGE."""
+    """Run ``hopper stage STAGE``."""
     from hopper_rt.app.common import emit, load_robot_args, out_folder
     from hopper_rt.bringup.stage import run_stage
 
@@ -500,7 +500,7 @@ def cmd_stage(args: argparse.Namespace) -> int:
 
 
 def cmd_calib(args: argparse.Namespace) -> int:
-    """hopper calib zero|signs."""
+    """Run ``hopper calib zero|signs``."""
     import numpy as np
 
     from hopper_rt.app.common import load_robot_args

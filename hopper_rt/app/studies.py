@@ -46,7 +46,7 @@ def _strip(obj: Any) -> Any:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
-    """hopper sim: continuous jumping on the simulated plant, as fast as possible."""
+    """Run ``hopper sim``: continuous jumping on the simulated plant, as fast as possible."""
     from hopper_rt.app.progress import Progress
     from hopper_rt.studies.scenario import run_jumping
 
@@ -138,7 +138,7 @@ def _plot_xy(path: Path, xs: list[Any], series: dict[str, list[Any]], xlabel: st
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
-    """hopper experiment NAME."""
+    """Run ``hopper experiment NAME``."""
     import numpy as np
 
     from hopper_rt.app.progress import Progress
@@ -242,7 +242,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    """hopper sweep SPEC.toml | hopper sweep plot RESULTS.parquet --x ... [--y ...] --metric ..."""
+    """Run ``hopper sweep SPEC.toml`` or ``hopper sweep plot RESULTS.parquet``."""
     from hopper_rt.app.progress import Progress
     from hopper_rt.studies.sweep import load_spec, plot_results, run_sweep
 
@@ -273,7 +273,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def add_commands(sub: Any) -> None:
     """Register ``hopper sim``, ``hopper experiment`` and ``hopper sweep``."""
-    s = sub.add_parser("sim", help="continuous jumping on the simulated plant (as fast as possible)")
+    s = sub.add_parser("sim",
+                       help="continuous jumping on the simulated plant (as fast as possible)")
     add_robot_args(s)
     add_sim_args(s)
     g = s.add_mutually_exclusive_group()
