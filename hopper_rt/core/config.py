@@ -119,10 +119,14 @@ def from_table(cls: type[T], table: dict[str, Any], path: str, prefix: str = "")
 
     Raises:
         ModelFileError: unknown key, missing key, wrong type or value out of range.
+
     """
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    dotted = (lambda k: f"{prefix}.{k}" if prefix else k)
+
+    def dotted(key: str) -> str:
+        return f"{prefix}.{key}" if prefix else key
+
     for key in table:
         if key not in fields:
             raise ModelFileError(path, dotted(key),

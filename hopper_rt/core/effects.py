@@ -51,8 +51,10 @@ RAIL, HIP, KNEE = 0, 1, 2
 
 
 class DynamicsModel(Protocol):
-    """What an effect's regressor asks of the rigid-body model (:class:`hopper_rt.core.model.
-    HopperModel` provides it)."""
+    """What an effect's regressor asks of the rigid-body model.
+
+    :class:`hopper_rt.core.model.HopperModel` provides it.
+    """
 
     gravity: float
 
@@ -89,6 +91,7 @@ class Samples:
         tau: actuator torques (N, 2) at the output [N m], hip then knee, as the drive reports
             them (before the physical actuation effects).
         t: sample times (N,) [s]; needed by ``delay``.
+
     """
 
     q: np.ndarray
@@ -167,7 +170,10 @@ class Effect(ABC):
         return np.einsum("nij,j->ni", y, self.theta) + self.offset(s, model)
 
     def regressor(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
-        """d force / d theta, shape (N, 3, p). Only for linear effects."""
+        """Derivative of the force by the parameters, d force / d theta, (N, 3, p).
+
+        Only for linear effects.
+        """
         raise NotImplementedError(f"effect '{self.name}' is not linear in its parameters")
 
     def offset(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
@@ -275,8 +281,11 @@ class _CoulombBase(Effect):
 
     @property
     def constraint(self) -> bool:
-        """Constraint-type friction (a physics engine's friction loss): while a coordinate is at
-        rest its friction force is whatever holds it, up to the Coulomb force."""
+        """Constraint-type friction (a physics engine's friction loss).
+
+        While a coordinate is at rest its friction force is whatever holds it, up to the Coulomb
+        force.
+        """
         return self.opts["variant"] == "constraint"
 
     def _shape(self, v: np.ndarray) -> np.ndarray:
@@ -289,8 +298,11 @@ class _CoulombBase(Effect):
         return y
 
     def sliding_regressor(self, s: Samples) -> np.ndarray:
-        """Inverse-dynamics regressor of the constraint variant: ``-sign(v)`` while sliding, 0
-        at rest (there the force is bounded, not known: :meth:`stick_bound`) (N, 3, p)."""
+        """Inverse-dynamics regressor of the constraint variant (N, 3, p).
+
+        ``-sign(v)`` while sliding, 0 at rest (there the force is bounded, not known:
+        :meth:`stick_bound`).
+        """
         y = np.zeros((len(s), 3, len(self.coordinates)))
         for k, row in enumerate(self.coordinates):
             y[:, row, k] = -_sliding_shape(s.v[:, row], self.opts["stick_velocity"])
@@ -304,8 +316,10 @@ class _CoulombBase(Effect):
         return m
 
     def stick_bound(self, s: Samples) -> np.ndarray:
-        """(N, 3): the largest friction force a coordinate at rest can hold (0 while sliding,
-        and always 0 for the smooth variants)."""
+        """(N, 3): the largest friction force a coordinate at rest can hold.
+
+        0 while sliding, and always 0 for the smooth variants.
+        """
         b = np.zeros_like(s.q)
         if not self.constraint:
             return b
@@ -662,6 +676,7 @@ def validate_effects(effects: dict[str, Any], path: str) -> None:
 
     Raises:
         ModelFileError: unknown effect, unknown parameter, wrong type or out-of-range value.
+
     """
     for name, table in effects.items():
         key = f"effects.{name}"
@@ -720,6 +735,7 @@ class EffectSet:
 
         Raises:
             ModelFileError: unknown effect, parameter or option, wrong type, value out of range.
+
         """
         if isinstance(table, EffectSet):
             return table

@@ -59,7 +59,10 @@ class CalibrationError(HopperError, ValueError):
 
 
 class HopperWarning(UserWarning):
-    """Root of the warnings hopper_rt gives (the command line prints them as ``hopper: warning``)."""
+    """Root of the warnings hopper_rt gives.
+
+    The command line prints them as ``hopper: warning: ...``.
+    """
 
 
 class LogFormatWarning(HopperWarning):

@@ -46,6 +46,7 @@ class HopperModel:
         inertial_effects: build the ``armature`` and ``payload`` effects of the robot file into
             the model (True for simulation and for the controller).
         extra_payload_kg: mass added to the hip base on top of the file's payload effect.
+
     """
 
     def __init__(self, robot: RobotConfig, *, inertial_effects: bool = True,

@@ -3,8 +3,8 @@
 A robot file describes one rig: link geometry and inertia, actuators, contact, joint limits, the
 physical effects its model has, and (in ``[controller]``) the controller's tuned parameters. The
 built-in files and their loader live in :mod:`hopper_rt.robots`; users copy one, edit it and
-pass it with ``--model FILE``. Loading is strict: unknown keys, missing keys and out-of-range values raise
-:class:`~hopper_rt.errors.ModelFileError` naming the file and the dotted key.
+pass it with ``--model FILE``. Loading is strict: unknown keys, missing keys and out-of-range
+values raise :class:`~hopper_rt.core.errors.ModelFileError` naming the file and the dotted key.
 
 Conventions (fixed; logs and tests depend on them):
     q = (q_rail, q_hip, q_knee). ``q_rail`` is the hip-axis height above the ground [m];

@@ -74,6 +74,7 @@ class SimOptions:
         clamped: the base is clamped to the rail (hanging tests).
         vibration_window_s: a touchdown this soon after a take-off is a bounce; three bounces
             within twice this window are foot vibration.
+
     """
 
     control_period_s: float = 1e-3
@@ -137,9 +138,11 @@ def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _illinois(g: Callable[[float], float], lo: float, hi: float, glo: float, ghi: float,
               g_tol: float, iterations: int = 30) -> tuple[float, float]:
-    """Zero of ``g`` in ``[lo, hi]`` (``glo >= 0 > ghi``) by the Illinois (regula falsi)
-    method: ``(s, g(s))`` once ``|g(s)| < g_tol`` or the bracket is narrower than
-    ``EVENT_TIME_TOL_S``; the last point evaluated is the one returned."""
+    """Zero of ``g`` in ``[lo, hi]`` (``glo >= 0 > ghi``) by the Illinois (regula falsi) method.
+
+    ``(s, g(s))`` once ``|g(s)| < g_tol`` or the bracket is narrower than ``EVENT_TIME_TOL_S``;
+    the last point evaluated is the one returned.
+    """
     s, gs, side = hi, ghi, 0
     for _ in range(iterations):
         s = hi - ghi * (hi - lo) / (ghi - glo)
@@ -227,6 +230,7 @@ class Simulator:
     Args:
         robot: the robot description; its effects are applied exactly.
         options: simulator settings.
+
     """
 
     def __init__(self, robot: RobotConfig, options: SimOptions | None = None) -> None:
@@ -370,6 +374,7 @@ class Simulator:
 
         Args:
             tau_cmd_nm: commanded hip and knee torques [N m] (2,).
+
         """
         tau_cmd = np.asarray(tau_cmd_nm, dtype=float)
         if not np.all(np.isfinite(tau_cmd)):
@@ -692,8 +697,9 @@ class Simulator:
     def _locate(self, tau: np.ndarray, mode: str, h: float, g0: float, g1: float,
                 qn: np.ndarray, vn: np.ndarray, a0: np.ndarray
                 ) -> tuple[float, np.ndarray, np.ndarray]:
-        """Where the guard of ``mode`` crosses zero inside the step ``h``; returns the step
-        size to it and the RK4 state there.
+        """Where the guard of ``mode`` crosses zero inside the step ``h``.
+
+        Returns the step size to it and the RK4 state there.
 
         Done when the guard of the RK4 state is within 1 ns of its zero (at the guard's mean
         rate over the step) or the bracket is that narrow: a force guard never reaches 1e-10 N.

@@ -38,6 +38,7 @@ class Measurement:
         estop: e-stop input (True = pressed).
         q_rail_m: rail height if a rail encoder exists, NaN otherwise.
         fault: driver fault text, "" when healthy.
+
     """
 
     t_s: float = 0.0

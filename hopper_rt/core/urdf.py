@@ -26,7 +26,8 @@ def _inertial(mass: float, com_y: float, izz: float) -> str:
 
 
 def _visual(length: float, radius: float = 0.02) -> str:
-    return (f'    <visual>\n      <origin xyz="0 {-length / 2:.6g} 0" rpy="{math.pi / 2:.6f} 0 0"/>\n'
+    return (f'    <visual>\n'
+            f'      <origin xyz="0 {-length / 2:.6g} 0" rpy="{math.pi / 2:.6f} 0 0"/>\n'
             f'      <geometry><cylinder length="{length:.6g}" radius="{radius}"/></geometry>\n'
             f'    </visual>\n')
 
@@ -39,6 +40,7 @@ def to_urdf(robot: RobotConfig) -> str:
     lu, ll = robot.geometry.upper_length_m, robot.geometry.lower_length_m
     act = robot.actuator
     speed = act.speed_limit_rpm * 2 * math.pi / 60
+    rating = f'effort="{act.clutch_slip_torque_nm:.6g}" velocity="{speed:.6g}"'
     lim = robot.joint_limits
     up, lo = robot.upper_leg, robot.lower_leg
     return f"""<?xml version="1.0"?>
@@ -64,7 +66,7 @@ def to_urdf(robot: RobotConfig) -> str:
     <child link="upper_leg"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="{lim.hip_rad[0]:.6g}" upper="{lim.hip_rad[1]:.6g}" effort="{act.clutch_slip_torque_nm:.6g}" velocity="{speed:.6g}"/>
+    <limit lower="{lim.hip_rad[0]:.6g}" upper="{lim.hip_rad[1]:.6g}" {rating}/>
     <dynamics damping="{damping['hip']:.6g}" friction="0"/>
   </joint>
   <link name="lower_leg">
@@ -74,7 +76,7 @@ def to_urdf(robot: RobotConfig) -> str:
     <child link="lower_leg"/>
     <origin xyz="0 {-lu:.6g} 0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="{lim.knee_rad[0]:.6g}" upper="{lim.knee_rad[1]:.6g}" effort="{act.clutch_slip_torque_nm:.6g}" velocity="{speed:.6g}"/>
+    <limit lower="{lim.knee_rad[0]:.6g}" upper="{lim.knee_rad[1]:.6g}" {rating}/>
     <dynamics damping="{damping['knee']:.6g}" friction="0"/>
   </joint>
   <link name="foot">
