@@ -120,6 +120,7 @@ class Controller:
     Args:
         model: the Pinocchio model (kinematics, Jacobian, total mass).
         config: controller parameters.
+
     """
 
     def __init__(self, model: HopperModel, config: ControllerConfig) -> None:
@@ -151,8 +152,10 @@ class Controller:
 
     # --- gains ---------------------------------------------------------------------------------
     def leg_gains(self, omega: float, zeta: float) -> tuple[float, float]:
-        """Leg impedance K = omega^2 m_tot, D = 2 m_tot omega zeta (with the trampoline's
-        series-spring correction of omega when enabled, thesis 4.2)."""
+        """Leg impedance K = omega^2 m_tot, D = 2 m_tot omega zeta.
+
+        With the trampoline's series-spring correction of omega when enabled (thesis 4.2).
+        """
         k_des = omega ** 2 * self.m_tot
         tr = self.config.trampoline
         if tr.enabled:
@@ -192,8 +195,10 @@ class Controller:
         self.state.tau_nm[:] = 0.0
 
     def stand(self, height_m: float, k: float | None = None, d: float | None = None) -> None:
-        """STANDING set-point from a desired hip height (thesis 5.3.1, foot under the hip):
-        theta_hip = arccos(y / (l_upp + l_low)), theta_knee = -2 theta_hip."""
+        """STANDING set-point from a desired hip height (thesis 5.3.1, foot under the hip).
+
+        theta_hip = arccos(y / (l_upp + l_low)), theta_knee = -2 theta_hip.
+        """
         s = self.state
         ratio = min(max(height_m / (self.lu + self.ll), -1.0), 1.0)
         s.stand_angle_rad = math.acos(ratio)
@@ -230,6 +235,7 @@ class Controller:
 
         Returns:
             The hip and knee torque commands [N m] (the state's preallocated array).
+
         """
         s = self.state
         if kin is None or kin is not self.kin:
@@ -471,7 +477,8 @@ class Controller:
         tau[1] = x0[4] + f * x1[4]
 
     def _add_foot(self, tau: np.ndarray, kin: LegKinematics) -> None:
-        fx = self.k_foot * (self.config.foot.offset_m - kin.foot_x_m) - self.d_foot * kin.foot_vx_m_s
+        fx = (self.k_foot * (self.config.foot.offset_m - kin.foot_x_m)
+              - self.d_foot * kin.foot_vx_m_s)
         Jx = self._Jx
         tau[0] += Jx[1] * fx
         tau[1] += Jx[2] * fx
