@@ -2,9 +2,9 @@
 
 Both sides come from this table: the Python driver packs/unpacks with :data:`CMD`, :data:`STATE`
 and :data:`SAMPLE` (``struct`` formats, little endian, no padding = TwinCAT ``pack_mode 1``),
-and ``drivers/plc/*.TcDUT``/``GVL_Hopper.TcGVL`` are generated from it
-(``python -m hopper_rt.drivers.ads_layout --write``). A test parses the ST declarations and checks that
-they agree with this table, field by field.
+and ``drivers/plc/ST_Hopper*.st``/``GVL_Hopper.st`` are generated from it
+(``python -m hopper_rt.drivers.ads_layout --write``). A test parses the ST declarations and checks
+that they agree with this table, field by field.
 
 Units: SI at the actuator output. The PLC converts from and to its motor-side axes
 (gear ratio 19, thesis 6.1.4: position_act = position_motor / 19, torque_act = torque_motor * 19)

@@ -57,6 +57,7 @@ class SimServos:
         sim: a :class:`hopper_rt.sim.Simulator` (its joints are the servos' outputs).
         servo_ids: CAN ids of hip and knee.
         joint_ratio: joint turns per servo-output turn.
+
     """
 
     def __init__(self, bus_kwargs: dict[str, Any], sim: Any, servo_ids: tuple[int, int] = (1, 2),
