@@ -29,6 +29,7 @@ class LeverPlant:
         robot: the robot (its actuator inertia and upper leg for the one-actuator stage).
         real_hip: the hip is the real actuator with half the upper leg.
         period_s: control period.
+
     """
 
     def __init__(self, robot: RobotConfig, real_hip: bool, period_s: float = 1e-3) -> None:

@@ -291,7 +291,10 @@ def plot_results(results: str | Path, x: str, metric: str, y: str | None = None,
     from hopper_rt.core.plots import plt
 
     rows = pq.read_table(results).to_pylist()
-    col = (lambda k: k if k in rows[0] else f"param.{k}")
+
+    def col(key: str) -> str:
+        return key if key in rows[0] else f"param.{key}"
+
     xs, ms = col(x), metric
     fig, ax = plt.subplots(figsize=(7, 4.5))
     if y is None:
