@@ -1,5 +1,7 @@
-"""The model against measurements: residuals by equation and phase, forward re-simulation, and
-the thesis's power-balance estimate of the rail friction.
+"""The model against measurements.
+
+Residuals by equation and phase, forward re-simulation, and the thesis's power-balance estimate
+of the rail friction.
 """
 
 from __future__ import annotations
@@ -44,8 +46,10 @@ def compare(segments: list[Any], model: HopperModel) -> tuple[dict[str, Any], An
 
 
 def resimulate(log_path: str, robot: Any, window_s: float = 0.5) -> dict[str, Any] | None:
-    """Forward re-simulation with the logged torques in windows restarted from the measured
-    state (multiple shooting), for hanging logs: joint-angle RMS error and the traces.
+    """Forward re-simulation with the logged torques, for hanging logs.
+
+    Windows restarted from the measured state (multiple shooting): joint-angle RMS error and the
+    traces.
     """
     log = read_log(log_path)
     if not log.hanging:

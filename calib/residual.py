@@ -419,7 +419,7 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
             rho -= q_model[i]
             blk = block_base + min(int((s.t[i] - t0) / (t1 - t0 + 1e-12) * blocks_per_segment),
                                    blocks_per_segment - 1)
-            gi = offset + i
+            first_row = len(rows_r)
 
             def add(r: float, name: str, proj: np.ndarray, scale: float, vel: float,
                     dproj: np.ndarray) -> None:
@@ -428,15 +428,7 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
                 rows_proj.append(proj)
                 rows_scale.append(scale)
                 rows_vel.append(vel)
-                rows_phase.append(ph)
-                rows_block.append(blk)
-                rows_sample.append(gi)
-                rows_t.append(s.t[i])
-                rows_seg.append(si)
-                rows_rho.append(rho)
                 rows_dproj.append(dproj)
-                rows_mass.append(M)
-                rows_bound.append(bound[i])
                 rows_rolling.append(0.0)
 
             if ph in ("hanging", "flight"):
@@ -462,6 +454,12 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
                 f0, f1 = (J @ rho).tolist()
                 lam_x = (e * f0 - b * f1) / (a * e - b * c)
                 rows_rolling[-1] = lam_x * float(nvec[1] + nvec[2])
+            # the sample's own columns, once for each row it gave
+            n_rows = len(rows_r) - first_row
+            for column, value in ((rows_phase, ph), (rows_block, blk), (rows_sample, offset + i),
+                                  (rows_t, s.t[i]), (rows_seg, si), (rows_rho, rho),
+                                  (rows_mass, M), (rows_bound, bound[i])):
+                column.extend([value] * n_rows)
         qs.append(s.q)
         vs.append(s.v)
         as_.append(s.a)
