@@ -384,9 +384,9 @@ def test_hopper_run_says_when_the_disk_stopped_the_log(tmp_path):
         resource.setrlimit(resource.RLIMIT_FSIZE, (5_000_000, 5_000_000))
 
     out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "hopper_rt.app.main", "run", "--fast", "--duration", "30",
-                        "--out", str(out), "--json"], capture_output=True, text=True,
-                       timeout=300, preexec_fn=small_files)
+    r = subprocess.run([sys.executable, "-m", "hopper_rt.app.main", "run", "--fast",
+                        "--duration", "30", "--out", str(out), "--json"],
+                       capture_output=True, text=True, timeout=300, preexec_fn=small_files)
     assert r.returncode == 0, r.stderr  # the run itself completed, zero torque at the end
     res = json.loads(r.stdout)
     assert "File too large" in res["log_error"]

@@ -101,6 +101,7 @@ def _tcp_floor(ticks: int) -> dict[str, float]:
 
 
 def main() -> None:
+    """Measure the round trips of each driver and print them (a table, or JSON with --json)."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--ticks", type=int, default=5000)
     p.add_argument("--json", action="store_true")
@@ -118,7 +119,8 @@ def main() -> None:
     rf = load_robot("ghent")
     with SimDriver(rf.robot) as d:
         out["sim"] = _driver(d, args.ticks)
-    plc = subprocess.Popen([sys.executable, "-m", "hopper_rt.drivers.plc_emulator", "--duration", "300"],
+    plc = subprocess.Popen([sys.executable, "-m", "hopper_rt.drivers.plc_emulator",
+                            "--duration", "300"],
                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         plc.stdout.readline()

@@ -1,7 +1,7 @@
 """README figure: max continuous apex vs rail friction, ours (a sweep) next to the thesis's.
 
-    hopper sweep tools/sweeps/friction_mass.toml --out runs/friction_mass.parquet
-    python tools/figure_friction.py runs/friction_mass.parquet docs/figures/friction_vs_thesis.png
+hopper sweep tools/sweeps/friction_mass.toml --out runs/friction_mass.parquet
+python tools/figure_friction.py runs/friction_mass.parquet docs/figures/friction_vs_thesis.png
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ THESIS = {0.0: 2.8 * 0.9, 1.5: 1.5 * 0.9, 2.28: 1.15}  # h_bar * leg length, and
 
 
 def main(results: str, out: str) -> None:
+    """Plot the sweep's apex over rail friction next to the thesis's figures, to ``out`` (PNG)."""
     rows = pq.read_table(results).to_pylist()
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for mass in sorted({r["param.added_mass"] for r in rows}):
@@ -23,7 +24,8 @@ def main(results: str, out: str) -> None:
                      if r["param.added_mass"] == mass)
         ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-",
                 label=f"hopper_rt, {mass:.0f} kg added (torque limits)")
-    ax.plot(list(THESIS), list(THESIS.values()), "ks--", label="thesis (Fig. 5.7, exp. 6.1.4), 0 kg")
+    ax.plot(list(THESIS), list(THESIS.values()), "ks--",
+            label="thesis (Fig. 5.7, exp. 6.1.4), 0 kg")
     ax.axhline(0.9, color="grey", lw=0.8, ls=":")
     ax.text(2.9, 0.93, "standing hip height", ha="right", fontsize=8, color="grey")
     ax.set_xlabel("rail viscous friction [N s/m]")

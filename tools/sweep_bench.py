@@ -1,6 +1,6 @@
 """Sweep throughput: points per minute, serial vs a local Dask cluster, in one run.
 
-    python tools/sweep_bench.py [--points 16] [--duration 3] [--json]
+python tools/sweep_bench.py [--points 16] [--duration 3] [--json]
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ actuator_limits = "torque"
 
 
 def main() -> None:
+    """Run the same sweep serially and on a local Dask cluster; print points per minute."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--points", type=int, default=16)
     p.add_argument("--duration", type=float, default=3.0)
