@@ -122,7 +122,8 @@ def test_the_floor_estimated_from_the_data_is_the_true_models_residual(own_hangi
     own noise says how much, hanging and in the squat's stance."""
     rf = load_robot("ghent")
     squat = write_synth(tmp_path / "squat.csv",
-                        synthesize(rf.robot, rf.controller, "squat", 20.0, 8, {}))
+                        synthesize(rf.robot, rf.controller, "squat", 20.0, 8, {},
+                                      limits=rf.safety.stage("ground")))
     eq, model = _equations([own_hanging["clean"][0], str(squat)], rf.robot)
     rms, floor = eq.rms(), eq.floor()
     for nm in ("hip", "knee", "stance_power"):

@@ -98,7 +98,7 @@ def test_a_file_without_its_safety_tables_does_not_load(tmp_path):
 
 
 @pytest.mark.parametrize("stage,old,new,key,words", [
-    ("ground", "torque_limit_nm = 270.0", "torque_limit_nm = 1e9", "torque_limit_nm",
+    ("ground", "torque_limit_nm = 265.0", "torque_limit_nm = 1e9", "torque_limit_nm",
      "above the actuator's rated 270.0 N m"),
     ("hanging", "trip_torque_nm = 150.0", "trip_torque_nm = 300.0", "trip_torque_nm",
      "above the actuator's rated"),
