@@ -75,8 +75,6 @@ def plc_clock(request):
     _stop(p)
 
 
-@pytest.mark.slow  # real-time over cross-process ADS on the fixed port 48898: host load breaks
-# it (issue 14 moves it to an ephemeral port and condition waits; until then run with -m slow)
 def test_round_trip_clamp_and_sequence(plc_clock):
     with AdsDriver(torque_limit_nm=50.0, tcp_port=plc_clock, timeout_ms=TIMEOUT_MS,
                    arm_timeout_s=30.0) as d:
@@ -160,8 +158,6 @@ def test_full_pipeline_on_the_emulated_plc_then_connection_loss(ghent):
         _stop(p)
 
 
-@pytest.mark.slow  # real-time over cross-process ADS on the fixed port 48898: host load breaks
-# it (issue 14 moves it to an ephemeral port and condition waits; until then run with -m slow)
 def test_hopper_run_rehearses_on_the_in_process_plc(tmp_path, hopper):
     # hopper run --driver ads --sim-plc: pyads's ADS server, the PLC program and the plant in
     # threads of the run's process, on an ephemeral port; real ADS/TCP on 127.0.0.1. In

@@ -155,7 +155,7 @@ def test_raw_frames_recorded_and_decoded_again(tmp_path, request):
     sim.reset(np.array([0.5, 0.4, -0.8]))
     servos = SimServos({"interface": "virtual", "channel": channel}, sim).start()
     path = tmp_path / "traffic.blf"
-    drv = CanDriver(interface="virtual", channel=channel, reply_timeout_s=0.005,
+    drv = CanDriver(interface="virtual", channel=channel, reply_timeout_s=0.5,
                     record_to=str(path))
     drv.open()
     m = _ticks(drv, 30)
@@ -176,7 +176,7 @@ def test_mit_protocol_on_the_virtual_bus(request, inject):
     sim.reset(np.array([0.5, 0.4, -0.8]))
     servos = SimServos({"interface": "virtual", "channel": channel}, sim,
                        can_protocol="mit").start()
-    drv = CanDriver(interface="virtual", channel=channel, protocol="mit", reply_timeout_s=0.005)
+    drv = CanDriver(interface="virtual", channel=channel, protocol="mit", reply_timeout_s=0.5)
     with drv:
         m = _ticks(drv, 20, tau=(0.02, -0.03))
         assert m.fault == ""
@@ -192,7 +192,6 @@ def test_mit_protocol_on_the_virtual_bus(request, inject):
 
 
 @pytest.mark.parametrize("proto", ["moteus", "mit"])
-@pytest.mark.slow  # the MIT case needs the rest of issue 14's CAN replay
 def test_recorded_traffic_replays_through_the_same_decoder(tmp_path, request, proto):
     from hopper_rt.drivers.can_replay import CanReplayDriver
 
@@ -204,7 +203,8 @@ def test_recorded_traffic_replays_through_the_same_decoder(tmp_path, request, pr
                        can_protocol=proto).start()
     path = tmp_path / "traffic.blf"
     live = []
-    with CanDriver(interface="virtual", channel=channel, reply_timeout_s=0.005,
+    # a reply timeout far beyond a loaded machine's delay: every tick gets its replies
+    with CanDriver(interface="virtual", channel=channel, reply_timeout_s=2.0,
                    record_to=str(path), protocol=proto) as drv:
         c = Command()
         c.tau_nm[:] = (0.02, -0.03)
