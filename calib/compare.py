@@ -10,8 +10,8 @@ import math
 from typing import Any
 
 import numpy as np
-from hopper_rt.calib.residual import EQUATIONS, build_equations
 
+from hopper_rt.calib.residual import EQUATIONS, build_equations
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.sim import SimOptions, Simulator
 from hopper_rt.logs.store import read_log

@@ -45,9 +45,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
 from hopper_rt.calib.residual import EQUATIONS, Equations, delay_force, soft_threshold
 from hopper_rt.calib.stats import Blocks, effective_samples, make_blocks, paired_z
-
 from hopper_rt.core.effects import EFFECTS, Effect, JointSpring, make_effect
 from hopper_rt.core.model import HopperModel
 

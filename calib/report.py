@@ -10,8 +10,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from hopper_rt.calib.residual import EQUATIONS, Equations
 
+from hopper_rt.calib.residual import EQUATIONS, Equations
 from hopper_rt.core.effects import make_effect
 from hopper_rt.core.plots import plt
 

@@ -42,8 +42,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from hopper_rt.calib.data import Segment
 
+from hopper_rt.calib.data import Segment
 from hopper_rt.core.effects import Effect, Samples, make_effect
 from hopper_rt.core.errors import CalibrationError
 from hopper_rt.core.model import HopperModel

@@ -24,8 +24,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from hopper_rt.drivers import Driver, open_driver
-from hopper_rt.safety.config import StageLimits
 
 from hopper_rt.control.controller import Controller, Phase
 from hopper_rt.core.effects import EFFECTS, validate_effects
@@ -34,7 +32,9 @@ from hopper_rt.core.model import HopperModel
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import SensorNoise
 from hopper_rt.core.sim import SimOptions
+from hopper_rt.drivers import Driver, open_driver
 from hopper_rt.logs.store import write_interchange_csv
+from hopper_rt.safety.config import StageLimits
 from hopper_rt.studies.scenario import run_jumping
 
 __all__ = ["parse_effect_spec", "truth_robot", "synthesize", "EXPERIMENTS", "ENGINES"]

@@ -20,7 +20,6 @@ from pathlib import Path
 from typing import Any
 
 from hopper_rt.calib.synth import synthesize, truth_robot, write_synth
-
 from hopper_rt.core.effects import EFFECTS
 from hopper_rt.core.robot import RobotConfig
 

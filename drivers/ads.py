@@ -20,11 +20,10 @@ import ctypes
 import time
 from typing import TYPE_CHECKING, Any
 
-from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
-from hopper_rt.drivers.base import Driver, DriverError, DriverTimeout
-
 from hopper_rt.core.names import ADS_TCP_PORT
 from hopper_rt.core.types import Command, Measurement
+from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
+from hopper_rt.drivers.base import Driver, DriverError, DriverTimeout
 
 if TYPE_CHECKING:
     import numpy as np

@@ -24,6 +24,8 @@ import math
 import time
 from typing import Any
 
+from hopper_rt.core.names import CAN_PROTOCOLS
+from hopper_rt.core.types import Command, Measurement
 from hopper_rt.drivers.base import Driver, DriverError
 from hopper_rt.drivers.mit import (
     Frame,
@@ -32,9 +34,6 @@ from hopper_rt.drivers.mit import (
     ServoProtocol,
     ServoReply,
 )
-
-from hopper_rt.core.names import CAN_PROTOCOLS
-from hopper_rt.core.types import Command, Measurement
 
 __all__ = ["CanDriver", "make_protocol", "PROTOCOLS", "to_joint"]
 

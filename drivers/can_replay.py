@@ -13,11 +13,10 @@ import math
 from pathlib import Path
 from typing import Any
 
+from hopper_rt.core.types import Command, Measurement
 from hopper_rt.drivers.base import Driver, DriverError
 from hopper_rt.drivers.can import make_protocol, to_joint
 from hopper_rt.drivers.mit import MalformedReply
-
-from hopper_rt.core.types import Command, Measurement
 
 __all__ = ["CanReplayDriver", "decode_ticks", "RAW_CAN_SUFFIXES"]
 

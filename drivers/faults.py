@@ -13,10 +13,9 @@ import copy
 import math
 from dataclasses import dataclass
 
-from hopper_rt.drivers.base import Driver, DriverError
-
 from hopper_rt.core.clock import Clock, FakeClock
 from hopper_rt.core.types import Command, Measurement
+from hopper_rt.drivers.base import Driver, DriverError
 
 __all__ = ["FaultSpec", "FaultInjector", "FAULT_KINDS"]
 

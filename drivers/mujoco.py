@@ -42,7 +42,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from hopper_rt.drivers.base import Driver, DriverError
 
 from hopper_rt.core.errors import UsageError
 from hopper_rt.core.mjcf import MujocoContact, to_mjcf
@@ -50,6 +49,7 @@ from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import ContactSwitches, SensorNoise, SwitchSettings
 from hopper_rt.core.sim import FOOT_SLIP_DISTANCE_M, FootEvents, SimEvent
 from hopper_rt.core.types import Command, Measurement
+from hopper_rt.drivers.base import Driver, DriverError
 
 __all__ = ["MujocoDriver", "FootState", "DEFAULT_NOISE", "DEFAULT_SWITCHES", "contact_from_args",
            "kwargs_from_args"]

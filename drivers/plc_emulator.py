@@ -22,9 +22,9 @@ import time
 from typing import Any, TextIO
 
 import numpy as np
-from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
 
 from hopper_rt.core.names import ADS_TCP_PORT, PLC_CLOCKS, PLC_WATCHDOG_CYCLES
+from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
 
 __all__ = ["EmulatedPlc", "PlcEmulator", "keep_off_loop_cpu", "main", "serve", "CLOCKS"]
 

@@ -15,9 +15,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from hopper_rt.drivers.base import Driver, DriverError
 
 from hopper_rt.core.types import Command, Measurement
+from hopper_rt.drivers.base import Driver, DriverError
 from hopper_rt.logs.store import LogData, check_sample_times, read_log, resample_log
 
 __all__ = ["ReplayDriver"]

@@ -6,11 +6,11 @@ import argparse
 from typing import Any
 
 import numpy as np
-from hopper_rt.drivers.base import Driver, DriverError, Plant
 
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sim import SimOptions, Simulator
 from hopper_rt.core.types import Command, Measurement
+from hopper_rt.drivers.base import Driver, DriverError, Plant
 
 __all__ = ["SimDriver"]
 

@@ -40,9 +40,9 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
-from hopper_rt.safety.config import StageLimits
 
 from hopper_rt.core.types import Measurement
+from hopper_rt.safety.config import StageLimits
 
 __all__ = ["TripCode", "Fault", "Clamp", "Supervisor", "RING_TICKS", "summarize_faults"]
 

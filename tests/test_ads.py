@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hopper_rt.drivers.ads import AdsDriver
-from hopper_rt.drivers.ads_layout import CMD, SAMPLE, STATE
 
 from hopper_rt.core.types import Command
+from hopper_rt.drivers.ads import AdsDriver
+from hopper_rt.drivers.ads_layout import CMD, SAMPLE, STATE
 from hopper_rt.logs.store import read_log
 
 PLC_DIR = Path(__file__).parents[1] / "drivers" / "plc"

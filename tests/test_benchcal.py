@@ -2,13 +2,13 @@ import dataclasses
 
 import numpy as np
 import pytest
-from hopper_rt.calib.modelfile import replace_table
-from hopper_rt.calib.synth import truth_robot
-from hopper_rt.drivers.faults import FaultInjector, FaultSpec
-from hopper_rt.drivers.sim import SimDriver
 
 from hopper_rt.bringup.zeroing import calib_signs, calib_zero
+from hopper_rt.calib.modelfile import replace_table
+from hopper_rt.calib.synth import truth_robot
 from hopper_rt.core.sim import SimOptions
+from hopper_rt.drivers.faults import FaultInjector, FaultSpec
+from hopper_rt.drivers.sim import SimDriver
 from hopper_rt.robots import load_robot
 
 

@@ -4,11 +4,11 @@ import subprocess
 
 import numpy as np
 import pytest
+
 from hopper_rt.calib.data import prepare
 from hopper_rt.calib.diagnose import diagnose
 from hopper_rt.calib.residual import build_equations
 from hopper_rt.calib.synth import parse_effect_spec, synthesize, truth_robot, write_synth
-
 from hopper_rt.core.model import HopperModel
 from hopper_rt.logs.store import read_log
 from hopper_rt.robots import load_robot

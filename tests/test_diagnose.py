@@ -6,13 +6,13 @@ import math
 
 import numpy as np
 import pytest
+
 from hopper_rt.calib.data import noise_std, prepare
 from hopper_rt.calib.diagnose import diagnose, fit_delay
 from hopper_rt.calib.residual import build_equations
 from hopper_rt.calib.stats import integrated_autocorrelation, make_blocks, paired_z
 from hopper_rt.calib.synth import synthesize, write_synth
 from hopper_rt.calib.validation import CI_CASES, TUNING, VALIDATION, check, generate
-
 from hopper_rt.core.effects import EFFECTS, make_effect
 from hopper_rt.core.model import HopperModel
 from hopper_rt.logs.store import read_log

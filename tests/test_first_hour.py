@@ -8,11 +8,11 @@ import sys
 import numpy as np
 import pytest
 import tomlkit
+
+from hopper_rt.app.progress import Progress
 from hopper_rt.calib.compare import rail_friction
 from hopper_rt.calib.data import Segment
 from hopper_rt.calib.modelfile import copy_model, replace_table, write_model
-
-from hopper_rt.app.progress import Progress
 from hopper_rt.core.effects import Samples
 from hopper_rt.core.model import HopperModel
 from hopper_rt.robots import load_robot

@@ -1,4 +1,5 @@
 import pytest
+
 from hopper_rt.drivers.mit import (
     AK80_6,
     Ranges,

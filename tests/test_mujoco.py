@@ -7,15 +7,14 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from hopper_rt.drivers import DriverError, open_driver  # noqa: E402
-from hopper_rt.drivers.mujoco import MujocoDriver  # noqa: E402
-
 from hopper_rt.core.errors import ModelFileError  # noqa: E402
 from hopper_rt.core.mjcf import MujocoContact, to_mjcf  # noqa: E402
 from hopper_rt.core.model import HopperModel  # noqa: E402
 from hopper_rt.core.sensors import SensorNoise, SwitchSettings  # noqa: E402
 from hopper_rt.core.sim import SimOptions, Simulator  # noqa: E402
 from hopper_rt.core.types import Command  # noqa: E402
+from hopper_rt.drivers import DriverError, open_driver  # noqa: E402
+from hopper_rt.drivers.mujoco import MujocoDriver  # noqa: E402
 
 PERFECT = SensorNoise()
 

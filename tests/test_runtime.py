@@ -8,11 +8,11 @@ import time
 
 import numpy as np
 import pytest
-from hopper_rt.drivers.sim import SimDriver
 
 from hopper_rt.control.controller import Phase
 from hopper_rt.core.errors import LogFormatError
 from hopper_rt.core.sim import SimOptions
+from hopper_rt.drivers.sim import SimDriver
 from hopper_rt.logs.export import export_log
 from hopper_rt.logs.store import LogWriter, read_log, write_interchange_csv
 from hopper_rt.runtime.loop import LOG_COLUMNS, FakeClock, MonotonicClock

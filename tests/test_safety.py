@@ -3,8 +3,6 @@ import math
 
 import numpy as np
 import pytest
-from hopper_rt.safety import Supervisor, TripCode
-from hopper_rt.safety.config import STAGES
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -12,6 +10,8 @@ from hopper_rt.bringup.fault_matrix import CASES, run_case, run_matrix
 from hopper_rt.bringup.reaction import reaction_problem
 from hopper_rt.core.types import Measurement
 from hopper_rt.robots import load_robot
+from hopper_rt.safety import Supervisor, TripCode
+from hopper_rt.safety.config import STAGES
 
 GHENT = load_robot("ghent")
 LIM = dataclasses.replace(GHENT.safety.stage("ground"), torque_limit_nm=100.0,
@@ -466,9 +466,8 @@ def test_stage_without_pull_does_not_trip(ghent, tmp_path):
 def test_stage_on_a_driver_sees_stale_data_and_always_closes(ghent, tmp_path):
     # before: hopper stage on a driver ran without stale-data or overrun inputs and without
     # try/finally
-    from hopper_rt.drivers.faults import FaultInjector, FaultSpec
-
     from hopper_rt.bringup.stage import run_stage, sim_stage_driver
+    from hopper_rt.drivers.faults import FaultInjector, FaultSpec
     from hopper_rt.logs.store import read_log
 
     inner = sim_stage_driver(ghent, "dummy")

@@ -55,7 +55,6 @@ def write_scope_sample(path):
     Coulomb friction, on the channel names of the PLC reference program (``ST_HopperState``):
     the file a user gets from the rig's Scope, to rehearse import-scope -> compare."""
     from hopper_rt.calib.synth import synthesize
-
     from hopper_rt.robots import load_robot
 
     rf = load_robot("ghent")

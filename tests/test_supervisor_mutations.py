@@ -15,10 +15,11 @@ import sys
 import types
 from pathlib import Path
 
-import hopper_rt.safety.supervisor as real
 import pytest
 import test_safety
 from hypothesis import Phase, given, settings
+
+import hopper_rt.safety.supervisor as real
 
 SOURCE = Path(real.__file__).read_text()
 CHECKS = re.findall(r"^\s*# check: (\w+)$", SOURCE, flags=re.M)

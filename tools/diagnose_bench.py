@@ -50,7 +50,6 @@ def _logs(args: argparse.Namespace, folder: Path) -> list[str]:
     if args.logs:
         return list(args.logs)
     from hopper_rt.calib.validation import VALIDATION, generate
-
     from hopper_rt.robots import load_robot
 
     case = next(c for c in VALIDATION if c.name == "coulomb+payload")
@@ -66,7 +65,6 @@ def _round(paths: list[str]) -> dict[str, float]:
     from hopper_rt.calib.diagnose import diagnose
     from hopper_rt.calib.report import before_after_figure, floor_figure, residual_figures
     from hopper_rt.calib.residual import build_equations
-
     from hopper_rt.core.model import HopperModel
     from hopper_rt.logs.store import read_log
     from hopper_rt.robots import load_robot

@@ -113,7 +113,6 @@ def main() -> None:
     realtime_setup()
     out = {"tcp_floor": _tcp_floor(args.ticks)}
     from hopper_rt.drivers.sim import SimDriver
-
     from hopper_rt.robots import load_robot
 
     rf = load_robot("ghent")
@@ -142,10 +141,9 @@ def main() -> None:
             out["ads_in_process"] = _driver(d, args.ticks)
     finally:
         emulated.stop()
+    from hopper_rt.core.sim import SimOptions, Simulator
     from hopper_rt.drivers.can import CanDriver
     from hopper_rt.drivers.can_sim import SimServos
-
-    from hopper_rt.core.sim import SimOptions, Simulator
 
     drf = load_robot("dfki")
     sim = Simulator(drf.robot, SimOptions(clamped=True))

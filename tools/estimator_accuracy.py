@@ -15,7 +15,6 @@ import json
 import math
 
 import numpy as np
-from hopper_rt.drivers.sim import SimDriver
 
 from hopper_rt.control.contact import ContactGains
 from hopper_rt.control.controller import Controller, Phase
@@ -24,6 +23,7 @@ from hopper_rt.control.kalman import KalmanHeightEstimator
 from hopper_rt.core.metrics import apexes
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.sim import SensorNoise, SimOptions, Simulator
+from hopper_rt.drivers.sim import SimDriver
 from hopper_rt.logs.store import LOG_COLUMNS, MemoryLog
 from hopper_rt.robots import load_robot
 from hopper_rt.runtime.pipeline import build_runtime

@@ -33,7 +33,6 @@ def _cases(name: str) -> Any:
 
 def _generate_one(args: tuple[str, str, str]) -> str:
     from hopper_rt.calib.validation import generate
-
     from hopper_rt.robots import load_robot
 
     set_name, case_name, out = args
@@ -51,7 +50,6 @@ def _evaluate_one(args: tuple[str, str, str]) -> dict[str, Any]:
     from hopper_rt.calib.modelfile import write_model
     from hopper_rt.calib.residual import build_equations
     from hopper_rt.calib.validation import check
-
     from hopper_rt.core.model import HopperModel
     from hopper_rt.logs.store import read_log
     from hopper_rt.robots import load_robot

@@ -37,13 +37,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from hopper_rt.drivers.mujoco import DEFAULT_NOISE
 
 from hopper_rt.app.common import parse_trajectory
 from hopper_rt.control.contact import ContactGains
 from hopper_rt.core.mjcf import MujocoContact
 from hopper_rt.core.sensors import SensorNoise, SwitchSettings
 from hopper_rt.core.sim import SimOptions
+from hopper_rt.drivers.mujoco import DEFAULT_NOISE
 from hopper_rt.robots import load_robot
 from hopper_rt.studies.scenario import run_jumping
 
