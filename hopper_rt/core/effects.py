@@ -275,7 +275,7 @@ def _sliding_shape(v: np.ndarray, stick_velocity: float) -> np.ndarray:
 class _CoulombBase(Effect):
     """Shared form of joint and rail Coulomb friction (see :class:`JointCoulomb`)."""
 
-    variants = ("smooth", "stiction", "constraint")
+    variants: ClassVar[tuple[str, ...]] = ("smooth", "stiction", "constraint")
     coordinates: ClassVar[tuple[int, ...]] = ()
     """The generalized coordinates the friction acts on, in parameter order."""
 
