@@ -100,7 +100,7 @@ class KalmanHeightEstimator(HeightEstimator):
         kf.P = np.diag([1e-4, 1e-2, self.sigma_beta0 ** 2])
         kf.R = self.R
         self.contact.reset(contact)
-        self._t = None
+        self._t: float | None = None
         self._peak = y_m
         kf.flight = not contact
         e = self.estimate
