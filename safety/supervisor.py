@@ -220,7 +220,7 @@ class Supervisor:
         self._reset_prev = pressed
         if not (edge and self.latched):
             return False
-        ok = (np.all(np.abs(command) == 0.0)
+        ok = (bool(np.all(np.abs(command) == 0.0))
               and bool(np.all(np.abs(meas.dq) < self.limits.reset_speed_rad_s))
               and data_fresh and not meas.estop and not meas.fault)
         if ok:
