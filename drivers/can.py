@@ -200,7 +200,8 @@ class CanDriver(Driver):
     def _write(self, command: Command) -> None:
         if self.bus is None:
             return
-        tau = tuple(float(command.tau_nm[j]) / self.ratio[j] if command.enable else 0.0
-                    for j in (0, 1))
-        limit = tuple(self.torque_limit_nm / self.ratio[j] for j in (0, 1))
+        r_hip, r_knee = self.ratio
+        tau = ((float(command.tau_nm[0]) / r_hip, float(command.tau_nm[1]) / r_knee)
+               if command.enable else (0.0, 0.0))
+        limit = (self.torque_limit_nm / r_hip, self.torque_limit_nm / r_knee)
         self._send(self.proto.command_frames(tau, limit, self.watchdog_timeout_s))
