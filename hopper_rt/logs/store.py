@@ -253,7 +253,9 @@ class LogWriter:
             # Windows (the writer is a module-level function with plain arguments)
             ctx = mp.get_context(start_method or (
                 "fork" if "fork" in mp.get_all_start_methods() else "spawn"))
-            self._proc = ctx.Process(target=_writer_process, daemon=False,
+            # typeshed types get_context(str) as BaseContext, which lacks the Process that
+            # every start method's context has
+            self._proc = ctx.Process(target=_writer_process, daemon=False,  # type: ignore[attr-defined]
                                      args=(self._shm.name, ring_rows, self.columns,
                                            str(self.path), flush_s, os.getpid(), csv,
                                            trip_dumps))
@@ -402,7 +404,7 @@ class _CsvStream:
 
     def finish(self, bin_path: Path) -> None:
         """Close and publish ``log.csv`` (rewritten from ``log.bin`` if a channel came late)."""
-        if self.file is None:
+        if self.file is None or self.present is None:
             return
         try:
             self.file.close()
