@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -51,11 +52,12 @@ def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: 
             "period_s": period_s}
     out = Path(out)
     with drv:
+        target: Callable[[float], float] | None = None
         if target_col is not None:
             t_log, targets = log.t.tolist(), target_col.tolist()
             cursor = [0]
 
-            def target(t: float) -> float:
+            def logged_target(t: float) -> float:
                 """Return the logged target at t (the last row with t_log <= t)."""
                 k = cursor[0]
                 if k > 0 and t_log[k] > t:  # time went back (out-of-order rows): search
@@ -64,8 +66,8 @@ def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: 
                     k += 1
                 cursor[0] = k
                 return targets[k]
-        else:
-            target = None
+
+            target = logged_target
         writer = open_log(out, meta)  # log.bin and log.csv off-CPU
         try:
             rt = build_runtime(rf, drv, stage=stage, period_s=period_s, sink=writer,
