@@ -189,7 +189,7 @@ class StagePattern:
             if self.say is not None:
                 self.say("PULL the lever / the leg now (the torque trip must fire)")
             self.told = True
-        if pulling and self.plant is not None:
+        if pulling and self.plant is not None and since is not None:
             # the operator's hand: a stiff pull towards a pose 0.4 rad away, growing over
             # 0.5 s and never stronger than the stage's pull torque
             ramp = min(1.0, (since - PULL_START_S) / 0.5)

@@ -113,10 +113,11 @@ def impedance_step(robot: RobotConfig, controller: Any, *, added_mass_kg: float,
     # The thesis's slip criteria (5.2.2): knee-ground contact and foot vibration.
     slips = [ev for ev in sim.events if ev.kind in ("knee_contact", "foot_vibration")]
     tripped = rt.supervisor.latched
+    fault = rt.supervisor.first_fault
     ok = bool(err < 0.2 and not slips and sim.in_contact and not tripped)
     return {"nrmse": err, "success": ok, "slips": len(slips), "y": y, "y_des": yd,
             "t": np.arange(n) * opts.control_period_s,
-            "safety_trip": rt.supervisor.first_fault.describe() if tripped else None}
+            "safety_trip": fault.describe() if tripped and fault is not None else None}
 
 
 def stiffness_experiment(robot: RobotConfig, controller: Any, options: SimOptions,

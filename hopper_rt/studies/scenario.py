@@ -32,6 +32,11 @@ Trajectory = Callable[[float], float]
 """Desired apex height [m] as a function of time [s]."""
 
 
+def _constant(height_m: float) -> Trajectory:
+    """The trajectory that stays at ``height_m`` [m]."""
+    return lambda _t: height_m
+
+
 @dataclass
 class RunResult:
     """A recorded closed-loop run (arrays sampled at the control period)."""
@@ -226,7 +231,7 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
         raise ValueError(f"engine must be 'ours' or 'mujoco', got {engine!r}")
     if target is None:
         target = controller.target_height_m
-    target_fn: Trajectory = target if callable(target) else (lambda _t, h=float(target): h)
+    target_fn: Trajectory = target if callable(target) else _constant(float(target))
     ctl = Controller(ctl_model, dataclasses.replace(controller, target_height_m=target_fn(0.0)))
     est = estimator or build_estimator(controller.estimator, robot, ctl_model, period,
                                        sim.h_tramp if ground == "trampoline" else 0.0,
