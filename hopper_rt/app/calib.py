@@ -94,7 +94,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         prog(0.8, "report")
         folder = out_folder(args, "compare")
         figs: dict[str, str] = {}
-        if before is not None:
+        if old is not None:
             figs["before and after"] = comparison_heatmap(
                 eq_before, eq_before.r, eq, eq.r,
                 labels=(f"before: {old.path}", f"after: {rf.path}"))
@@ -109,7 +109,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     res["report"] = str(report)
     (folder / "compare.json").write_text(json.dumps(res, indent=2))
     lines = [f"hopper compare: {len(args.logs)} log(s) against {rf.robot.name} ({rf.path})"]
-    if before is not None:
+    if old is not None:
         lines.append(f"  {'equation':<13} {'before':>9} {'after':>9} {'fall':>7}   RMS [N m]; "
                      f"before = {old.path}")
         for nm, f in res["fall"]["residual_rms"].items():

@@ -284,11 +284,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         n = 20000
         per = np.zeros(n)
         for i in range(n):
-            t0 = time.perf_counter_ns()
-            r = w.row()
-            r[:] = 1.2345
+            t0_ns = time.perf_counter_ns()
+            row = w.row()
+            row[:] = 1.2345
             w.commit()
-            per[i] = time.perf_counter_ns() - t0
+            per[i] = time.perf_counter_ns() - t0_ns
         w.close(csv=False)
         results[mode] = round(float(np.median(per)) * 1e-3, 3)
         results[mode.replace("_us_per_tick", "_max_us")] = round(float(per.max()) * 1e-3, 1)

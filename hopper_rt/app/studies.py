@@ -250,9 +250,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         if not args.results or not args.x or not args.metric:
             raise UsageError("hopper sweep plot RESULTS.parquet --x PARAM [--y PARAM] "
                              "--metric METRIC")
-        out = plot_results(args.results, args.x, args.metric, args.y, args.output)
-        emit(args, {"plot": str(out), "results": args.results, "x": args.x, "y": args.y,
-                    "metric": args.metric}, f"hopper sweep plot: wrote {out}")
+        plot = plot_results(args.results, args.x, args.metric, args.y, args.output)
+        emit(args, {"plot": str(plot), "results": args.results, "x": args.x, "y": args.y,
+                    "metric": args.metric}, f"hopper sweep plot: wrote {plot}")
         return 0
     if args.results:
         raise UsageError(f"hopper sweep {args.spec}: unexpected argument {args.results!r} "
