@@ -158,9 +158,16 @@ class Segment:
     rail_from_joints: np.ndarray | None = None
     filter_window: int = 0
 
+    @property
+    def t_s(self) -> np.ndarray:
+        """The sample times (N,) [s]."""
+        if self.samples.t is None:
+            raise CalibrationError(f"{self.name}: samples without times")
+        return self.samples.t
+
     def acceleration_of(self, x: np.ndarray) -> np.ndarray:
         """Second derivative of ``x`` (N, ...) by the same filter as the accelerations."""
-        dt = float(np.median(np.diff(self.samples.t)))
+        dt = float(np.median(np.diff(self.t_s)))
         return _sg(x, dt, self.filter_window, 2)
 
     def smoothed(self, x: np.ndarray) -> np.ndarray:
@@ -169,7 +176,7 @@ class Segment:
         That is how a force that changes within the filter window appears in the analysed
         equations.
         """
-        dt = float(np.median(np.diff(self.samples.t)))
+        dt = float(np.median(np.diff(self.t_s)))
         return _sg(x, dt, self.filter_window, 0)
 
 
@@ -260,8 +267,8 @@ def prepare(log: LogData, model: HopperModel, *, window_s: float = 0.031,
         steps = np.max(np.abs(np.diff(tau_raw, axis=0)), axis=1)
         edges += list(np.flatnonzero(steps > step_nm))
         g = int(round(guard_s / dt)) + win // 2
-        for e in edges:
-            use[max(0, e - g): e + g + 1] = False
+        for edge in edges:
+            use[max(0, edge - g): edge + g + 1] = False
     if log.hanging:
         v[:, 0] = 0.0
         a[:, 0] = 0.0

@@ -316,7 +316,7 @@ class _Search:
                 if not active.any():
                     continue  # this data cannot see the effect at all
                 start = len(cols)
-                idx = []
+                idx: list[int] = []
                 for k in np.flatnonzero(active):
                     cols.append(Y[:, k])
                     idx.append(start + len(idx))
@@ -714,15 +714,15 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
     missing = [c for c in table if c.added]
     # the order the effects enter (greedy within the chosen set) for the staircase
     order: list[int] = []
-    steps = [{"added": None, "residual": eq.rms(S.residual(empty)),
+    steps: list[dict[str, Any]] = [{"added": None, "residual": eq.rms(S.residual(empty)),
               "sse": float(np.sum(eq.r ** 2))}]
     left = list(best)
     while left:
-        nxt = min(left, key=lambda i: float(np.sum(S.residual(S.fit(tuple(order + [i]))) ** 2)))
-        order.append(nxt)
-        left.remove(nxt)
+        added = min(left, key=lambda i: float(np.sum(S.residual(S.fit(tuple(order + [i]))) ** 2)))
+        order.append(added)
+        left.remove(added)
         rr = S.residual(S.fit(tuple(order)))
-        steps.append({"added": S.terms[nxt].label, "residual": eq.rms(rr),
+        steps.append({"added": S.terms[added].label, "residual": eq.rms(rr),
                       "sse": float(np.sum(rr ** 2))})
     missing.sort(key=lambda c: [S.terms[i].label for i in order].index(
         c.effect + (f" ({c.variant})" if c.variant else "")))
@@ -746,9 +746,9 @@ def diagnose(eq: Equations, model: HopperModel, *, candidates: list[str] | None 
         t = S.terms[i]
         tbl = _table(t, params[i])
         cls = EFFECTS[t.effect]
-        for p in cls.params:  # a value within the minimum of a bound is the bound
-            if p.name in tbl:
-                tbl[p.name] = float(min(max(tbl[p.name], p.min), p.max))
+        for par in cls.params:  # a value within the minimum of a bound is the bound
+            if par.name in tbl:
+                tbl[par.name] = float(min(max(tbl[par.name], par.min), par.max))
         corrected.setdefault(t.effect, {}).update(tbl)
     stats = {"blocks": blocks.n_blocks, "folds": blocks.n_folds,
              "block_seconds": round(blocks.block_seconds, 3),
@@ -836,7 +836,7 @@ def _reason(S: _Search, i: int, c: Candidate, best: tuple[int, ...],
 
 def _where(eq: Equations, r: np.ndarray, floor: dict[str, float]) -> list[dict[str, Any]]:
     """Residual RMS by equation and phase, against the floor, largest excess first."""
-    out = []
+    out: list[dict[str, Any]] = []
     for nm in floor:
         for ph in np.unique(eq.phase[eq.name == nm]):
             m = (eq.name == nm) & (eq.phase == ph)

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import tomlkit
-from tomlkit.items import Comment, Table, Whitespace
+from tomlkit.items import Comment, Item, Table, Whitespace
 
 from hopper_rt.robots import parse_robot
 
@@ -52,10 +52,11 @@ def _update_table(table: Table, values: dict[str, Any]) -> None:
         if k in table:
             item = table.item(k)
             new = tomlkit.item(_value(v))
-            # the comment stays in its column (units are often aligned in one)
-            grow = len(new.as_string()) - len(item.as_string())
-            new.trivia.comment_ws = " " * max(1, len(item.trivia.comment_ws) - grow)
-            new.trivia.comment = item.trivia.comment
+            if isinstance(item, Item):  # a value, not a table split over the file
+                # the comment stays in its column (units are often aligned in one)
+                grow = len(new.as_string()) - len(item.as_string())
+                new.trivia.comment_ws = " " * max(1, len(item.trivia.comment_ws) - grow)
+                new.trivia.comment = item.trivia.comment
             table[k] = new
         else:
             table.add(k, _value(v))
@@ -108,7 +109,7 @@ def write_model(robot_file: Any, effects: dict[str, dict[str, Any]], path: str |
     for key, value in (contact or {}).items():
         if "contact" not in doc:
             doc.add("contact", tomlkit.table())
-        doc["contact"][key] = _value(value)  # type: ignore[index]
+        doc["contact"][key] = _value(value)
     if "effects" not in doc:
         doc.add("effects", tomlkit.table(is_super_table=True))
     eff = doc["effects"]

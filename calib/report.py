@@ -315,7 +315,6 @@ def before_after_figure(eq: Equations, r_before: np.ndarray, r_after: np.ndarray
     norm = LogNorm(vmin=max(lo, 1e-6), vmax=max(hi, 2 * lo))
     fig, axes = plt.subplots(1, 2, figsize=(3.6 * len(names) + 3, 0.8 * len(phases) + 2.2),
                              sharey=True, layout="constrained")
-    im = None
     for ax, H, title in ((axes[0], Hb, "before"), (axes[1], Ha, "after")):
         im = _heat_panel(ax, H, phases, names, norm,
                          lambda i, j, H=H: f"{H[i, j]:.3g}\n{H[i, j] / fl[j]:.1f}x floor")
@@ -340,9 +339,9 @@ def floor_figure(steps: list[dict[str, Any]], floor: dict[str, float], tolerance
                [st["residual"].get(nm, np.nan) for nm in names], width, label=label)
     for j, nm in enumerate(names):
         ax.hlines(floor[nm], j - 0.45, j + 0.45, color="k", lw=2,
-                  label="noise floor" if j == 0 else None)
+                  label="noise floor" if j == 0 else "_nolegend_")
         ax.hlines(tolerance * floor[nm], j - 0.45, j + 0.45, color="k", lw=1, ls="--",
-                  label=f"{tolerance:g} x floor" if j == 0 else None)
+                  label=f"{tolerance:g} x floor" if j == 0 else "_nolegend_")
     ax.set_xticks(x, names)
     ax.set_yscale("log")
     ax.set_ylabel("RMS residual [N m]")

@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from hopper_rt.calib.data import Segment
-from hopper_rt.core.effects import Effect, Samples, make_effect
+from hopper_rt.core.effects import Effect, JointCoulomb, RailCoulomb, Samples, make_effect
 from hopper_rt.core.errors import CalibrationError
 from hopper_rt.core.model import HopperModel
 
@@ -227,7 +227,8 @@ class Equations:
 
         Smoothed like the torques (:data:`FILTERED_EFFECTS`).
         """
-        return self._per_segment(lambda seg: seg.smoothed(effect.sliding_regressor(seg.samples)))
+        friction = _coulomb(effect)
+        return self._per_segment(lambda seg: seg.smoothed(friction.sliding_regressor(seg.samples)))
 
     def stick_weights(self, effect: Effect) -> np.ndarray:
         """Return how much of a unit friction force a row's coordinates at rest hold (m, p).
@@ -235,11 +236,13 @@ class Equations:
         ``|proj|`` times the smoothed share of the filter window the coordinate spends at rest
         (0 while it slides throughout).
         """
+        friction = _coulomb(effect)
+
         def gen(seg: Segment) -> np.ndarray:
-            mask = effect.stick_mask(seg.samples).astype(float)
+            mask = friction.stick_mask(seg.samples).astype(float)
             share = np.clip(seg.smoothed(mask), 0.0, 1.0)
-            y = np.zeros(mask.shape + (len(effect.params),))
-            for k, row in enumerate(effect.coordinates):
+            y = np.zeros(mask.shape + (len(friction.params),))
+            for k, row in enumerate(friction.coordinates):
                 y[:, row, k] = share[:, row]
             return y
 
@@ -337,6 +340,13 @@ def _null_vector_dq(model: HopperModel, q: np.ndarray, n: np.ndarray,
     return d
 
 
+def _coulomb(effect: Effect) -> JointCoulomb | RailCoulomb:
+    """``effect`` as a Coulomb friction, the only effects with a ``constraint`` variant."""
+    if not isinstance(effect, JointCoulomb | RailCoulomb):
+        raise CalibrationError(f"effect '{effect.name}' has no constraint variant")
+    return effect
+
+
 def _viscous(effects: list[Effect]) -> np.ndarray:
     d = np.zeros(3)
     for e in effects:
@@ -371,9 +381,21 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
     act = model.robot.actuator
     clutch = ((act.clutch_slip_torque_nm, act.inertia_kg_m2) if act.kind == "series_clutched"
               else None)
-    rows_r, rows_name, rows_phase, rows_block, rows_sample, rows_proj = [], [], [], [], [], []
-    rows_scale, rows_t, rows_seg, rows_vel = [], [], [], []
-    rows_rho, rows_dproj, rows_mass, rows_bound, rows_rolling = [], [], [], [], []
+    rows_r: list[float] = []
+    rows_name: list[str] = []
+    rows_phase: list[str] = []
+    rows_block: list[int] = []
+    rows_sample: list[int] = []
+    rows_t: list[float] = []
+    rows_seg: list[int] = []
+    rows_proj: list[np.ndarray] = []
+    rows_scale: list[float] = []
+    rows_vel: list[float] = []
+    rows_rho: list[np.ndarray] = []
+    rows_dproj: list[np.ndarray] = []
+    rows_mass: list[np.ndarray] = []
+    rows_bound: list[np.ndarray] = []
+    rows_rolling: list[float] = []
     qs, vs, as_, taus, ts = [], [], [], [], []
     offset = 0
     block_base = 0
@@ -386,7 +408,7 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
         q_model = np.zeros((n, 3))
         bound = np.zeros((n, 3))
         for e in others:  # whole segment: delay needs the time history
-            if getattr(e, "constraint", False):
+            if isinstance(e, JointCoulomb | RailCoulomb) and e.constraint:
                 q_model += seg.smoothed(np.einsum("nip,p->ni", e.sliding_regressor(s),
                                                   e.theta))
                 bound += np.clip(seg.smoothed(e.stick_bound(s)), 0.0, None)
@@ -394,7 +416,8 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
                 q_model += seg.smoothed(e.force(s, model))
             else:
                 q_model += e.force(s, model)
-        t0, t1 = s.t[0], s.t[-1]
+        t_s = seg.t_s
+        t0, t1 = t_s[0], t_s[-1]
         for i in idx:
             ph = seg.phase[i]
             if ph == "flight" and not np.isfinite(s.q[i, 0]):
@@ -417,7 +440,7 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
             rho[1] -= th
             rho[2] -= tk
             rho -= q_model[i]
-            blk = block_base + min(int((s.t[i] - t0) / (t1 - t0 + 1e-12) * blocks_per_segment),
+            blk = block_base + min(int((t_s[i] - t0) / (t1 - t0 + 1e-12) * blocks_per_segment),
                                    blocks_per_segment - 1)
             first_row = len(rows_r)
 
@@ -456,15 +479,19 @@ def build_equations(segments: list[Segment], model: HopperModel, effects: list[E
                 rows_rolling[-1] = lam_x * float(nvec[1] + nvec[2])
             # the sample's own columns, once for each row it gave
             n_rows = len(rows_r) - first_row
-            for column, value in ((rows_phase, ph), (rows_block, blk), (rows_sample, offset + i),
-                                  (rows_t, s.t[i]), (rows_seg, si), (rows_rho, rho),
-                                  (rows_mass, M), (rows_bound, bound[i])):
-                column.extend([value] * n_rows)
+            rows_phase += [ph] * n_rows
+            rows_block += [blk] * n_rows
+            rows_sample += [offset + int(i)] * n_rows
+            rows_t += [t_s[i]] * n_rows
+            rows_seg += [si] * n_rows
+            rows_rho += [rho] * n_rows
+            rows_mass += [M] * n_rows
+            rows_bound += [bound[i]] * n_rows
         qs.append(s.q)
         vs.append(s.v)
         as_.append(s.a)
         taus.append(s.tau)
-        ts.append(s.t)
+        ts.append(t_s)
         offset += n
         block_base += blocks_per_segment
     if not rows_r:

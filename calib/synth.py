@@ -201,9 +201,10 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
                            estimator=build_estimator("ballistic", robot, model, period))
         rt.start(phase, height_m=float(q0[0]))
         rt.run(ticks=n, until=lambda: rt.supervisor.latched, progress=progress)
+    fault = rt.supervisor.first_fault
     if rt.supervisor.latched:
         raise SafetyTrip(f"synth {experiment}: the supervisor tripped: "
-                         f"{rt.supervisor.first_fault.describe()}")
+                         f"{fault.describe() if fault is not None else 'latched'}")
     out = {"t": log.column("t_meas"), "q_rail": log.column("q_rail"),
            "q_hip": log.column("q_hip"), "q_knee": log.column("q_knee"),
            "dq_hip": log.column("dq_hip"), "dq_knee": log.column("dq_knee"),
