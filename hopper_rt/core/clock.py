@@ -11,6 +11,8 @@ from __future__ import annotations
 import time
 from typing import Protocol
 
+from hopper_rt.core.errors import OptionError
+
 __all__ = ["Clock", "MonotonicClock", "FakeClock"]
 
 
@@ -51,7 +53,7 @@ class MonotonicClock:
 
     def __init__(self, wait: str = "spin", spin_ns: int = 200_000) -> None:
         if wait not in ("spin", "sleep"):
-            raise ValueError(f"wait must be 'spin' or 'sleep', not {wait!r}")
+            raise OptionError(f"wait must be 'spin' or 'sleep', not {wait!r}")
         self.wait = wait
         self.spin_ns = spin_ns
 

@@ -33,7 +33,7 @@ from typing import Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
 
-from hopper_rt.core.errors import ModelFileError
+from hopper_rt.core.errors import ModelFileError, OptionError
 
 __all__ = [
     "Param",
@@ -138,10 +138,12 @@ class Effect(ABC):
         values = dict(values or {})
         self.values = {p.name: float(values.pop(p.name, p.nominal)) for p in self.params}
         if values:
-            raise KeyError(f"effect '{self.name}': unknown parameters {sorted(values)}")
+            raise OptionError(f"effect '{self.name}': unknown parameters {sorted(values)}; "
+                              f"it has {[p.name for p in self.params]}")
         unknown = set(options) - set(self.options)
         if unknown:
-            raise KeyError(f"effect '{self.name}': unknown options {sorted(unknown)}")
+            raise OptionError(f"effect '{self.name}': unknown options {sorted(unknown)}; "
+                              f"it has {sorted(self.options)}")
         self.opts = {**self.options, **options}
 
     # --- parameters -------------------------------------------------------------------------

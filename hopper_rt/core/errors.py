@@ -17,6 +17,7 @@ __all__ = [
     "LogFormatWarning",
     "SafetyTrip",
     "UsageError",
+    "OptionError",
     "MissingDependencyError",
 ]
 
@@ -75,6 +76,14 @@ class SafetyTrip(HopperError, RuntimeError):
 
 class UsageError(HopperError, ValueError):
     """A command-line value is invalid or options do not fit together: names the option."""
+
+
+class OptionError(HopperError, ValueError):
+    """An option of a library call is outside its allowed values: names it, the value, the choices.
+
+    The command line's own options fail as :class:`UsageError`; this is the same mistake made
+    through the library (or a sweep spec's run option).
+    """
 
 
 class MissingDependencyError(HopperError, ModuleNotFoundError):

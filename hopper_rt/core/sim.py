@@ -43,7 +43,7 @@ import numpy as np
 import pinocchio as pin
 
 from hopper_rt.core.effects import EffectSet, RailViscous, Samples
-from hopper_rt.core.errors import SimulationError
+from hopper_rt.core.errors import OptionError, SimulationError
 from hopper_rt.core.model import HIP, KNEE, RAIL, HopperModel
 from hopper_rt.core.names import ACTUATOR_LIMITS, DEFAULT_ACTUATOR_LIMITS
 from hopper_rt.core.robot import RobotConfig
@@ -90,10 +90,10 @@ class SimOptions:
 
     def __post_init__(self) -> None:
         if self.actuator_limits not in ACTUATOR_LIMITS:
-            raise ValueError(f"actuator_limits must be all|torque|none, got "
+            raise OptionError(f"actuator_limits must be all|torque|none, got "
                              f"'{self.actuator_limits}'")
         if self.substeps < 1:
-            raise ValueError(f"substeps must be >= 1, got {self.substeps}")
+            raise OptionError(f"substeps must be >= 1, got {self.substeps}")
 
 
 @dataclass(frozen=True)
