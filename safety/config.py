@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from hopper_rt.core.config import field
-from hopper_rt.core.errors import ModelFileError
+from hopper_rt.core.errors import ModelFileError, OptionError
 from hopper_rt.core.names import STAGES
 
 __all__ = ["StageLimits", "SafetyConfig", "STAGES", "GROUND_BACKDRIVE_FACTOR",
@@ -114,7 +114,7 @@ class SafetyConfig:
     def stage(self, name: str) -> StageLimits:
         """Return the limits of stage ``name`` (dummy, one-actuator, hanging, ground)."""
         if name not in STAGES:
-            raise ValueError(f"unknown stage '{name}'; stages are {list(STAGES)}")
+            raise OptionError(f"unknown stage '{name}'; stages are {list(STAGES)}")
         return getattr(self, name.replace("-", "_"))
 
     def check_ratings(self, robot: Any, path: str) -> None:
