@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass
 
 from hopper_rt.core.clock import Clock, FakeClock
+from hopper_rt.core.errors import OptionError
 from hopper_rt.core.types import Command, Measurement
 from hopper_rt.drivers.base import Driver, DriverError
 
@@ -56,7 +57,7 @@ class FaultInjector(Driver):
         super().__init__()
         for f in faults:
             if f.kind not in FAULT_KINDS:
-                raise ValueError(f"unknown fault kind '{f.kind}'; kinds are {list(FAULT_KINDS)}")
+                raise OptionError(f"unknown fault kind '{f.kind}'; kinds are {list(FAULT_KINDS)}")
         self.name = f"faults({inner.name})"
         self.inner = inner
         self.faults = faults

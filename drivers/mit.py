@@ -20,12 +20,14 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import NamedTuple, Protocol
 
+from hopper_rt.core.errors import HopperError
+
 __all__ = ["Special", "Ranges", "AK80_6", "make_command", "parse_command", "make_reply",
            "parse_reply", "make_special", "float_to_uint", "uint_to_float", "Frame",
            "ServoReply", "ServoProtocol", "MitProtocol", "MalformedReply"]
 
 
-class MalformedReply(ValueError):
+class MalformedReply(HopperError, ValueError):
     """A frame from one of our servos that does not decode (``joint``: which one)."""
 
     def __init__(self, joint: int, message: str) -> None:

@@ -23,6 +23,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from hopper_rt.core.errors import OptionError
 from hopper_rt.core.names import ADS_TCP_PORT, PLC_CLOCKS, PLC_WATCHDOG_CYCLES
 from hopper_rt.drivers.ads_layout import CMD, GVL, RING_SIZE, SAMPLE, STATE
 
@@ -73,7 +74,7 @@ class PlcEmulator:
     def __init__(self, robot: str | Any = "ghent", start_angle_rad: float | None = None,
                  clock: str = "sync", watchdog_cycles: int = WATCHDOG_CYCLES) -> None:
         if clock not in CLOCKS:
-            raise ValueError(f"clock must be one of {CLOCKS}, not {clock!r}")
+            raise OptionError(f"clock must be one of {CLOCKS}, not {clock!r}")
         self.watchdog_cycles = watchdog_cycles
         self.clock = clock
         self._lock = threading.Lock()
