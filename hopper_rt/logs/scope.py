@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hopper_rt.core.errors import LogFormatError, MissingDependencyError
+from hopper_rt.core.errors import LogFormatError, MissingDependencyError, UsageError
 from hopper_rt.logs.store import read_log, write_interchange_csv
 
 __all__ = ["import_scope", "DEFAULT_MAP", "parse_pairs"]
@@ -29,7 +29,7 @@ def parse_pairs(text: str | None, what: str) -> dict[str, str]:
     for item in filter(None, (x.strip() for x in (text or "").split(","))):
         k, eq, v = item.partition("=")
         if not eq:
-            raise ValueError(f"--{what}: expected column=value, got {item!r}")
+            raise UsageError(f"--{what}: expected column=value, got {item!r}")
         out[k.strip()] = v.strip()
     return out
 
