@@ -53,6 +53,12 @@ def test_spec_errors_name_file_and_key(tmp_path):
     p.write_text('experiment = "sim"\ncolour = 1\n')
     with pytest.raises(ModelFileError, match="colour"):
         load_spec(p)
+    p.write_text('experiment = "sim"\n')  # no base robot: the sweep would have none to run
+    with pytest.raises(ModelFileError, match="bad.toml: key 'robot'"):
+        load_spec(p)
+    p.write_text('experiment = "sim"\nrobot = "ghent"\n[grid]\nactuator_limits = ["all", "al"]\n')
+    with pytest.raises(ModelFileError, match="key 'grid.actuator_limits': 'al' is not one of"):
+        load_spec(p)
 
 
 def test_local_cluster_matches_serial_and_resumes(tmp_path):

@@ -19,6 +19,7 @@ import numpy as np
 
 from hopper_rt.control.controller import Controller, ControllerConfig, Phase
 from hopper_rt.control.estimator import HeightEstimator
+from hopper_rt.core.errors import OptionError
 from hopper_rt.core.metrics import apexes, nrmse
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.robot import RobotConfig
@@ -228,7 +229,7 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
         plant = sim = Simulator(robot, options)
         ground = sim.ground
     else:
-        raise ValueError(f"engine must be 'ours' or 'mujoco', got {engine!r}")
+        raise OptionError(f"engine must be 'ours' or 'mujoco', got {engine!r}")
     if target is None:
         target = controller.target_height_m
     target_fn: Trajectory = target if callable(target) else _constant(float(target))

@@ -30,6 +30,7 @@ import numpy as np
 
 from hopper_rt import __version__
 from hopper_rt.core.errors import ModelFileError
+from hopper_rt.core.names import ACTUATOR_LIMITS
 
 __all__ = ["SweepSpec", "load_spec", "points", "run_point", "run_sweep", "plot_results"]
 
@@ -75,6 +76,15 @@ def load_spec(path: str | Path) -> SweepSpec:
     for m in metrics:
         if m not in METRICS:
             raise ModelFileError(where, "metrics", f"unknown metric {m!r}; known: {list(METRICS)}")
+    if ("robot" in d) == ("model" in d):
+        raise ModelFileError(where, "robot", "name the base robot: robot = NAME (a built-in "
+                             "robot file) or model = FILE, one of the two")
+    for table in ("base", "grid"):  # the run options the robot file does not check
+        given = d.get(table, {}).get("actuator_limits", [])
+        for value in given if isinstance(given, list) else [given]:
+            if value not in ACTUATOR_LIMITS:
+                raise ModelFileError(where, f"{table}.actuator_limits",
+                                     f"{value!r} is not one of {list(ACTUATOR_LIMITS)}")
     grid = {k: list(v) if isinstance(v, list) else [v] for k, v in d.get("grid", {}).items()}
     rnd = dict(d.get("random", {}))
     n = int(rnd.pop("n", 0))
