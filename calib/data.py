@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.signal import savgol_coeffs, savgol_filter
 
+from hopper_rt.control.controller import Phase
 from hopper_rt.core.effects import Samples
 from hopper_rt.core.errors import CalibrationError
 from hopper_rt.core.model import HopperModel
@@ -227,7 +228,8 @@ def prepare(log: LogData, model: HopperModel, *, window_s: float = 0.031,
         phase = np.where(contact, "stance", "flight").astype(object)
         if "phase" in log.columns:
             code = log.columns["phase"]
-            phase = np.where(code == 3, "touchdown", np.where(code == 4, "liftoff", phase))
+            phase = np.where(code == Phase.TOUCHDOWN, "touchdown",
+                             np.where(code == Phase.LIFTOFF, "liftoff", phase))
         has_rail = log.has_rail
         if not has_rail:
             # reconstruct q_rail in stance from the kinematics: the foot is on the ground

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import wilcoxon
 
+from hopper_rt.core.errors import OptionError
+
 __all__ = ["Blocks", "make_blocks", "integrated_autocorrelation", "effective_samples",
            "paired_z"]
 
@@ -60,7 +62,7 @@ def make_blocks(t: np.ndarray, segment: np.ndarray, n_folds: int = 5,
 
     """
     if n_folds < 2:
-        raise ValueError(f"n_folds must be >= 2, got {n_folds}")
+        raise OptionError(f"n_folds must be >= 2, got {n_folds}")
     fold = np.zeros(len(t), dtype=int)
     block = np.zeros(len(t), dtype=int)
     per_seg = n_folds * blocks_per_fold

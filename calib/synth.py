@@ -27,7 +27,7 @@ import numpy as np
 
 from hopper_rt.control.controller import Controller, Phase
 from hopper_rt.core.effects import EFFECTS, validate_effects
-from hopper_rt.core.errors import SafetyTrip
+from hopper_rt.core.errors import OptionError, SafetyTrip, UsageError
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import SensorNoise
@@ -50,23 +50,23 @@ def parse_effect_spec(spec: str, option: str = "--effect") -> tuple[str, dict[st
         option: the command-line option the spec came from, named in errors.
 
     Raises:
-        ValueError: an unknown effect, a malformed pair or a value that is not a number.
+        UsageError: an unknown effect, a malformed pair or a value that is not a number.
 
     """
     name, _, rest = spec.partition(":")
     name = name.strip()
     if name not in EFFECTS:
-        raise ValueError(f"{option} {spec!r}: unknown effect '{name}'; the library has "
+        raise UsageError(f"{option} {spec!r}: unknown effect '{name}'; the library has "
                          f"{sorted(EFFECTS)}")
     params: dict[str, float] = {}
     for item in filter(None, (x.strip() for x in rest.split(","))):
         k, eq, v = item.partition("=")
         if not eq:
-            raise ValueError(f"{option} {spec!r}: expected key=value, got {item!r}")
+            raise UsageError(f"{option} {spec!r}: expected key=value, got {item!r}")
         try:
             params[k.strip()] = float(v)
         except ValueError:
-            raise ValueError(f"{option} {spec!r}: {k}={v!r} is not a number") from None
+            raise UsageError(f"{option} {spec!r}: {k}={v!r} is not a number") from None
     return name, params
 
 
@@ -112,7 +112,7 @@ def _open_plant(engine: str, truth: RobotConfig, hanging: bool, start_q: np.ndar
         if noise is not None:
             kwargs["noise"] = noise
         return open_driver("mujoco", **kwargs).open()
-    raise ValueError(f"unknown engine '{engine}'; choose from {list(ENGINES)}")
+    raise OptionError(f"unknown engine '{engine}'; choose from {list(ENGINES)}")
 
 
 class _SquatTarget:
@@ -150,7 +150,7 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
     phase_shift = rng.uniform(0, 2 * math.pi, 6)
     if experiment == "jumping":
         if engine != "sim":
-            raise ValueError("the jumping experiment runs on our simulator only; on MuJoCo use "
+            raise OptionError("the jumping experiment runs on our simulator only; on MuJoCo use "
                              "hopper run --driver mujoco")
         noise = noise if noise is not None else SensorNoise.realistic(robot.actuator.gear_ratio)
         res = run_jumping(truth, controller, duration_s=seconds, limits=limits,
@@ -167,7 +167,7 @@ def synthesize(robot: RobotConfig, controller: Any, experiment: str, seconds: fl
             cols["q_rail"] = res.q[:, 0]
         return cols
     if experiment not in EXPERIMENTS:
-        raise ValueError(f"unknown experiment '{experiment}'; choose from {list(EXPERIMENTS)}")
+        raise OptionError(f"unknown experiment '{experiment}'; choose from {list(EXPERIMENTS)}")
     hanging = experiment == "hanging"
     period = 1e-3
     n = int(round(seconds / period))
