@@ -90,6 +90,7 @@ def data(tmp_path_factory):
     assert r.returncode == 0, r.stderr
     (d / "notes.txt").write_text("not a log\n")
     (d / "robot.toml").write_text('name = "x"\n[geometry]\nupper_length_m = -1\n')
+    (d / "nobase.toml").write_text('experiment = "sim"\nduration_s = 0.2\n')
     return d
 
 
@@ -121,10 +122,14 @@ BAD_INPUTS = [
     (["synth", "--effect", "magic:x=1", "-o", "x.csv"], "unknown effect 'magic'"),
     (["synth", "--effect", "delay:seconds=abc", "-o", "x.csv"], "not a number"),
     (["synth", "--seconds", "-1", "-o", "x.csv"], "--seconds"),
+    (["synth", "--effect", "joint_viscous:zz=1", "-o", "x.csv"], "'effects.joint_viscous.zz'"),
+    (["synth", "--experiment", "jumping", "--engine", "mujoco", "-o", "x.csv"],
+     "runs on our simulator only"),
     (["calib", "zero", "--sim-effect", "bogus:x=1"], "--sim-effect 'bogus:x=1'"),
     (["calib", "zero", "--write"], "needs --model"),
     (["stage", "flying"], "invalid choice"),
     (["sweep", "missing.toml"], "missing.toml"),
+    (["sweep", "nobase.toml"], "nobase.toml: key 'robot'"),
     (["sweep", "plot", "missing.parquet"], "--metric"),
     (["model", "show", "--robot", "nope"], "nope"),
     (["model", "copy", "nope", "x.toml"], "neither a built-in robot"),

@@ -265,20 +265,14 @@ def cmd_synth(args: argparse.Namespace) -> int:
     rf = load_robot_args(args)
     hidden: dict[str, dict[str, float]] = {}
     for spec in args.effect or []:
-        try:
-            name, params = parse_effect_spec(spec)
-        except ValueError as err:
-            raise UsageError(str(err)) from None
+        name, params = parse_effect_spec(spec)
         hidden[name] = params
     if args.seconds <= 0:
         raise UsageError(f"--seconds {args.seconds:g}: must be positive")
     with Progress("synth") as prog:
-        try:
-            cols = synthesize(rf.robot, rf.controller, args.experiment, args.seconds, args.seed,
-                              hidden, limits=rf.safety.stage("ground"),
-                              with_rail=args.with_rail, progress=prog, engine=args.engine)
-        except ValueError as err:
-            raise SystemExit(str(err)) from None
+        cols = synthesize(rf.robot, rf.controller, args.experiment, args.seconds, args.seed,
+                          hidden, limits=rf.safety.stage("ground"),
+                          with_rail=args.with_rail, progress=prog, engine=args.engine)
     out = write_synth(args.output, cols)
     res = {"output": str(out), "experiment": args.experiment, "seconds": args.seconds,
            "seed": args.seed, "hidden_effects": hidden, "rows": int(len(cols["t"])),

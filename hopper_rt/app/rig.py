@@ -388,16 +388,13 @@ def cmd_log_import_scope(args: argparse.Namespace) -> int:
     from hopper_rt.logs.scope import DEFAULT_MAP, import_scope, parse_pairs
     from hopper_rt.logs.store import read_log
 
-    try:
-        mapping = {**DEFAULT_MAP, **parse_pairs(args.map, "map")}
-        scales: dict[str, float] = {}
-        for k, v in parse_pairs(args.scale, "scale").items():
-            try:
-                scales[k] = float(v)
-            except ValueError:
-                raise UsageError(f"--scale {k}={v!r}: the factor is not a number") from None
-    except ValueError as err:
-        raise UsageError(str(err)) from None
+    mapping = {**DEFAULT_MAP, **parse_pairs(args.map, "map")}
+    scales: dict[str, float] = {}
+    for k, v in parse_pairs(args.scale, "scale").items():
+        try:
+            scales[k] = float(v)
+        except ValueError:
+            raise UsageError(f"--scale {k}={v!r}: the factor is not a number") from None
     out = import_scope(args.scope, args.output, mapping, scales,
                        hanging_height_m=args.hanging)
     log = read_log(out)
@@ -528,10 +525,7 @@ def cmd_calib(args: argparse.Namespace) -> int:
     if args.sim_effect:
         from hopper_rt.calib.synth import parse_effect_spec, truth_robot
 
-        try:
-            hidden = dict(parse_effect_spec(e, option="--sim-effect") for e in args.sim_effect)
-        except ValueError as err:
-            raise UsageError(str(err)) from None
+        hidden = dict(parse_effect_spec(e, option="--sim-effect") for e in args.sim_effect)
         plant = truth_robot(rf.robot, hidden)
     drv = SimDriver(plant, SimOptions(clamped=True),
                     start_q=np.array([1.2, *REFERENCE_POSE]))
