@@ -158,3 +158,32 @@ def test_plc_sources_ship_as_package_data():
 
     names = {p.name for p in (resources.files("hopper_rt.drivers") / "plc").iterdir()}
     assert {"MAIN.st", "GVL_Hopper.st"} <= names
+
+
+def _readme_layout_rows() -> list[tuple[list[str], set[str]]]:
+    """The README's layout table: each row's folders and the ``.py`` files it names."""
+    import re
+
+    text = (ROOT / "README.md").read_text()
+    table = text.split("| layer (top to bottom) |", 1)[1].split("\n\n", 1)[0]
+    rows = []
+    for line in table.splitlines()[2:]:
+        cells = line.strip().strip("|").split("|")
+        folders = [f for f in re.findall(r"`([\w/]+/)`", cells[1])]
+        rows.append((folders, set(re.findall(r"`([\w]+\.py)`", "|".join(cells[2:])))))
+    return rows
+
+
+def test_the_readme_layout_table_matches_the_tree():
+    rows = _readme_layout_rows()
+    listed = {f for folders, _ in rows for f in folders}
+    tops = {Path(folder).as_posix() + "/" for folder in
+            tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
+                "package-dir"].values()}
+    subpackages = {p.parent.relative_to(ROOT).as_posix() + "/"
+                   for p in (ROOT / "hopper_rt").glob("*/__init__.py")}
+    assert (tops - {"hopper_rt/"}) | subpackages | {"tools/"} <= listed, "a package is missing"
+    for folders, named in rows:
+        files = {p.name for f in folders for p in (ROOT / f).glob("*.py")} - {"__init__.py"}
+        assert named - files == set(), f"{folders}: listed but not in the tree"
+        assert files - named == set(), f"{folders}: in the tree but not in the README's table"

@@ -9,11 +9,12 @@ the trajectory 1.1/1.5/1.3 m on
     with the rig's sensors (17-bit encoders, velocity and torque noise, three switches);
 (d) bounce of the contact switches (4 ms) and sensor noise on each engine;
 
-and, for comparison, the controller as it was before (the switches are the phase, no touchdown
-brake) on MuJoCo. Every run starts standing, lasts ``--duration`` seconds (24 s for the
-trajectory) with the torque clipped at the clutch's 270 N m (``--actuator-limits torque`` on
-ours), and is judged on the true hip height: NRMSE of the apexes after the first two jumps,
-slips (knee contact, foot vibration, foot slip) and collapse.
+and, for comparison, the controller with the thesis's contact handling (the switches are the
+phase, no touchdown brake; the rows labelled "before") on MuJoCo. Every run starts standing,
+lasts ``--duration`` seconds (24 s for the trajectory) with the torque clipped at the clutch's
+270 N m (``--actuator-limits torque`` on ours), and is judged on the true hip height: NRMSE of
+the apexes after the first two jumps, slips (knee contact, foot vibration, foot slip) and
+collapse.
 
 Usage::
 

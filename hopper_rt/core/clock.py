@@ -40,10 +40,10 @@ class MonotonicClock:
     """``time.perf_counter_ns``; waits by spinning, or by sleeping and then spinning.
 
     Args:
-        wait: ``"spin"`` busy-waits to every deadline: the loop's CPU never goes idle. On this
-            2-core VM that halves the compute tail and removes most missed deadlines (a vCPU
-            that halts between ticks wakes up late and runs the next tick cold; ``hopper bench``
-            measures both). It costs one core at 100 %, which the loop owns anyway (pinned).
+        wait: ``"spin"`` busy-waits to every deadline: the loop's CPU never goes idle. On a
+            virtual machine that halves the compute tail and removes most missed deadlines (a
+            vCPU that halts between ticks wakes up late and runs the next tick cold; ``hopper
+            bench`` measures both). It costs one core at 100 %, which the loop owns (pinned).
             ``"sleep"`` sleeps to ``spin_ns`` before the deadline, then spins (saves the core).
         spin_ns: with ``wait="sleep"``, spin this long before the deadline (OS sleep jitter).
 
