@@ -279,16 +279,8 @@ class MujocoDriver(Driver):
         pass
 
     def _read_into(self, m: Measurement) -> Measurement:
-        src = self.sample
-        m.t_s = src.t_s
-        m.seq = src.seq
-        m.q[:] = src.q
-        m.dq[:] = src.dq
-        m.tau_nm[:] = src.tau_nm
-        m.contact = src.contact
-        m.estop = False
-        m.q_rail_m = src.q_rail_m
-        m.fault = ""
+        m.copy_from(self.sample)
+        m.estop, m.fault = False, ""
         return m
 
     def _write(self, command: Command) -> None:

@@ -66,16 +66,8 @@ class SimDriver(Driver):
         self.sim.reset(self._start_q)
 
     def _read_into(self, m: Measurement) -> Measurement:
-        s = self.sim.measurement
-        m.t_s = s.t_s
-        m.seq = s.seq
-        m.q[:] = s.q
-        m.dq[:] = s.dq
-        m.tau_nm[:] = s.tau_nm
-        m.contact = s.contact
-        m.estop = False
-        m.q_rail_m = s.q_rail_m
-        m.fault = ""
+        m.copy_from(self.sim.measurement)
+        m.estop, m.fault = False, ""
         q, v = self.sim.q, self.sim.v
         self._truth = (float(q[0]), float(v[0])) if len(q) == 3 else (float("nan"),) * 2
         return m

@@ -50,6 +50,16 @@ class Measurement:
     q_rail_m: float = math.nan
     fault: str = ""
 
+    def copy_from(self, src: Measurement) -> Measurement:
+        """Copy ``src`` into this measurement in place (the arrays keep their identity)."""
+        self.t_s, self.seq = src.t_s, src.seq
+        self.q[:] = src.q
+        self.dq[:] = src.dq
+        self.tau_nm[:] = src.tau_nm
+        self.contact, self.estop = src.contact, src.estop
+        self.q_rail_m, self.fault = src.q_rail_m, src.fault
+        return self
+
 
 @dataclass
 class Command:
