@@ -102,7 +102,8 @@ def machine_floor(rf: Any, seconds: float = 1.0) -> dict[str, Any]:
     worst_ms = float(np.max(st.lateness_us)) * 1e-3
     stall_ms = rf.safety.stage("ground").stall_limit_s * 1e3
     holds = t["missed_per_10k"] <= FLOOR_MAX_MISSED_PER_10K and worst_ms < stall_ms
-    text = (f"a 1 kHz loop doing 25 us of work missed {t['missed_deadlines']} of {ticks} "
+    slots = ticks + t["missed_deadlines"]  # a missed slot is skipped, not run late
+    text = (f"a 1 kHz loop doing 25 us of work missed {t['missed_deadlines']} of {slots} "
             f"deadlines, its latest start {worst_ms:.2f} ms late (work p99 "
             f"{t['tick_compute_p99_us']} us)")
     text += (": this machine can hold 1 kHz now" if holds else

@@ -160,7 +160,7 @@ class RunStats:
             "lateness_p99_us": round(float(np.percentile(late, 99)), 2),
             "driver_p50_us": round(float(np.percentile(self.driver_us[: self.ticks], 50)), 2),
             "missed_deadlines": int(self.overruns),
-            "missed_per_10k": round(1e4 * self.overruns / max(self.ticks, 1), 3),
+            "missed_per_10k": round(1e4 * self.overruns / max(self.ticks + self.overruns, 1), 3),
         }
 
 
