@@ -208,8 +208,9 @@ def cmd_run(args: argparse.Namespace) -> int:
              f"  start lateness   p99 {t.get('lateness_p99_us')} us",
              f"  missed deadlines {t.get('missed_deadlines')} ({t.get('missed_per_10k')} per 10k"
              f"; warm-up {stats.warmup_ticks} ticks not counted)",
-             "  real-time        " + ", ".join(f"{k} {'on' if v else 'off'}"
-                                               for k, v in stats.realtime.items()),
+             "  real-time        " + (", ".join(f"{k} {'on' if v else 'off'}"
+                                                for k, v in stats.realtime.items())
+                                      or "none (as fast as possible: no wall-clock deadlines)"),
              f"  safety           latched {sup.latched}, faults "
              + (", ".join(f"{k} x{n}" for k, n in t["safety"]["fault_counts"].items())
                 or "none") + f", clamps {sup.clamp_counts}",
