@@ -24,6 +24,8 @@ import math
 import time
 from typing import Any
 
+from hopper_rt.core.names import CAN_PROTOCOLS
+from hopper_rt.core.types import Command, Measurement
 from hopper_rt.drivers.base import Driver, DriverError
 from hopper_rt.drivers.mit import (
     Frame,
@@ -32,9 +34,6 @@ from hopper_rt.drivers.mit import (
     ServoProtocol,
     ServoReply,
 )
-
-from hopper_rt.core.names import CAN_PROTOCOLS
-from hopper_rt.core.types import Command, Measurement
 
 __all__ = ["CanDriver", "make_protocol", "PROTOCOLS", "to_joint"]
 
@@ -201,7 +200,8 @@ class CanDriver(Driver):
     def _write(self, command: Command) -> None:
         if self.bus is None:
             return
-        tau = tuple(float(command.tau_nm[j]) / self.ratio[j] if command.enable else 0.0
-                    for j in (0, 1))
-        limit = tuple(self.torque_limit_nm / self.ratio[j] for j in (0, 1))
+        r_hip, r_knee = self.ratio
+        tau = ((float(command.tau_nm[0]) / r_hip, float(command.tau_nm[1]) / r_knee)
+               if command.enable else (0.0, 0.0))
+        limit = (self.torque_limit_nm / r_hip, self.torque_limit_nm / r_knee)
         self._send(self.proto.command_frames(tau, limit, self.watchdog_timeout_s))

@@ -40,9 +40,9 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
-from hopper_rt.safety.config import StageLimits
 
 from hopper_rt.core.types import Measurement
+from hopper_rt.safety.config import StageLimits
 
 __all__ = ["TripCode", "Fault", "Clamp", "Supervisor", "RING_TICKS", "summarize_faults"]
 
@@ -220,7 +220,7 @@ class Supervisor:
         self._reset_prev = pressed
         if not (edge and self.latched):
             return False
-        ok = (np.all(np.abs(command) == 0.0)
+        ok = (bool(np.all(np.abs(command) == 0.0))
               and bool(np.all(np.abs(meas.dq) < self.limits.reset_speed_rad_s))
               and data_fresh and not meas.estop and not meas.fault)
         if ok:

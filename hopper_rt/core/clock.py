@@ -11,6 +11,8 @@ from __future__ import annotations
 import time
 from typing import Protocol
 
+from hopper_rt.core.errors import OptionError
+
 __all__ = ["Clock", "MonotonicClock", "FakeClock"]
 
 
@@ -38,10 +40,10 @@ class MonotonicClock:
     """``time.perf_counter_ns``; waits by spinning, or by sleeping and then spinning.
 
     Args:
-        wait: ``"spin"`` busy-waits to every deadline: the loop's CPU never goes idle. On this
-            2-core VM that halves the compute tail and removes most missed deadlines (a vCPU
-            that halts between ticks wakes up late and runs the next tick cold; ``hopper bench``
-            measures both). It costs one core at 100 %, which the loop owns anyway (pinned).
+        wait: ``"spin"`` busy-waits to every deadline: the loop's CPU never goes idle. On a
+            virtual machine that halves the compute tail and removes most missed deadlines (a
+            vCPU that halts between ticks wakes up late and runs the next tick cold; ``hopper
+            bench`` measures both). It costs one core at 100 %, which the loop owns (pinned).
             ``"sleep"`` sleeps to ``spin_ns`` before the deadline, then spins (saves the core).
         spin_ns: with ``wait="sleep"``, spin this long before the deadline (OS sleep jitter).
 
@@ -51,7 +53,7 @@ class MonotonicClock:
 
     def __init__(self, wait: str = "spin", spin_ns: int = 200_000) -> None:
         if wait not in ("spin", "sleep"):
-            raise ValueError(f"wait must be 'spin' or 'sleep', not {wait!r}")
+            raise OptionError(f"wait must be 'spin' or 'sleep', not {wait!r}")
         self.wait = wait
         self.spin_ns = spin_ns
 

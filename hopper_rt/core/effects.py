@@ -33,7 +33,7 @@ from typing import Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
 
-from hopper_rt.core.errors import ModelFileError
+from hopper_rt.core.errors import ModelFileError, OptionError
 
 __all__ = [
     "Param",
@@ -51,8 +51,10 @@ RAIL, HIP, KNEE = 0, 1, 2
 
 
 class DynamicsModel(Protocol):
-    """What an effect's regressor asks of the rigid-body model (:class:`hopper_rt.core.model.
-    HopperModel` provides it)."""
+    """What an effect's regressor asks of the rigid-body model.
+
+    :class:`hopper_rt.core.model.HopperModel` provides it.
+    """
 
     gravity: float
 
@@ -89,6 +91,7 @@ class Samples:
         tau: actuator torques (N, 2) at the output [N m], hip then knee, as the drive reports
             them (before the physical actuation effects).
         t: sample times (N,) [s]; needed by ``delay``.
+
     """
 
     q: np.ndarray
@@ -135,10 +138,12 @@ class Effect(ABC):
         values = dict(values or {})
         self.values = {p.name: float(values.pop(p.name, p.nominal)) for p in self.params}
         if values:
-            raise KeyError(f"effect '{self.name}': unknown parameters {sorted(values)}")
+            raise OptionError(f"effect '{self.name}': unknown parameters {sorted(values)}; "
+                              f"it has {[p.name for p in self.params]}")
         unknown = set(options) - set(self.options)
         if unknown:
-            raise KeyError(f"effect '{self.name}': unknown options {sorted(unknown)}")
+            raise OptionError(f"effect '{self.name}': unknown options {sorted(unknown)}; "
+                              f"it has {sorted(self.options)}")
         self.opts = {**self.options, **options}
 
     # --- parameters -------------------------------------------------------------------------
@@ -167,7 +172,10 @@ class Effect(ABC):
         return np.einsum("nij,j->ni", y, self.theta) + self.offset(s, model)
 
     def regressor(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
-        """d force / d theta, shape (N, 3, p). Only for linear effects."""
+        """Derivative of the force by the parameters, d force / d theta, (N, 3, p).
+
+        Only for linear effects.
+        """
         raise NotImplementedError(f"effect '{self.name}' is not linear in its parameters")
 
     def offset(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
@@ -269,14 +277,17 @@ def _sliding_shape(v: np.ndarray, stick_velocity: float) -> np.ndarray:
 class _CoulombBase(Effect):
     """Shared form of joint and rail Coulomb friction (see :class:`JointCoulomb`)."""
 
-    variants = ("smooth", "stiction", "constraint")
+    variants: ClassVar[tuple[str, ...]] = ("smooth", "stiction", "constraint")
     coordinates: ClassVar[tuple[int, ...]] = ()
     """The generalized coordinates the friction acts on, in parameter order."""
 
     @property
     def constraint(self) -> bool:
-        """Constraint-type friction (a physics engine's friction loss): while a coordinate is at
-        rest its friction force is whatever holds it, up to the Coulomb force."""
+        """Constraint-type friction (a physics engine's friction loss).
+
+        While a coordinate is at rest its friction force is whatever holds it, up to the Coulomb
+        force.
+        """
         return self.opts["variant"] == "constraint"
 
     def _shape(self, v: np.ndarray) -> np.ndarray:
@@ -289,8 +300,11 @@ class _CoulombBase(Effect):
         return y
 
     def sliding_regressor(self, s: Samples) -> np.ndarray:
-        """Inverse-dynamics regressor of the constraint variant: ``-sign(v)`` while sliding, 0
-        at rest (there the force is bounded, not known: :meth:`stick_bound`) (N, 3, p)."""
+        """Inverse-dynamics regressor of the constraint variant (N, 3, p).
+
+        ``-sign(v)`` while sliding, 0 at rest (there the force is bounded, not known:
+        :meth:`stick_bound`).
+        """
         y = np.zeros((len(s), 3, len(self.coordinates)))
         for k, row in enumerate(self.coordinates):
             y[:, row, k] = -_sliding_shape(s.v[:, row], self.opts["stick_velocity"])
@@ -304,8 +318,10 @@ class _CoulombBase(Effect):
         return m
 
     def stick_bound(self, s: Samples) -> np.ndarray:
-        """(N, 3): the largest friction force a coordinate at rest can hold (0 while sliding,
-        and always 0 for the smooth variants)."""
+        """(N, 3): the largest friction force a coordinate at rest can hold.
+
+        0 while sliding, and always 0 for the smooth variants.
+        """
         b = np.zeros_like(s.q)
         if not self.constraint:
             return b
@@ -662,6 +678,7 @@ def validate_effects(effects: dict[str, Any], path: str) -> None:
 
     Raises:
         ModelFileError: unknown effect, unknown parameter, wrong type or out-of-range value.
+
     """
     for name, table in effects.items():
         key = f"effects.{name}"
@@ -720,6 +737,7 @@ class EffectSet:
 
         Raises:
             ModelFileError: unknown effect, parameter or option, wrong type, value out of range.
+
         """
         if isinstance(table, EffectSet):
             return table
