@@ -18,6 +18,7 @@ from hopper_rt.logs.store import LogWriter, read_log, write_interchange_csv
 from hopper_rt.runtime.loop import LOG_COLUMNS, FakeClock, MonotonicClock
 from hopper_rt.runtime.pipeline import build_runtime
 from hopper_rt.runtime.replay import replay_log
+from hopper_rt.safety.supervisor import TripCode
 
 
 class SlowSimDriver(SimDriver):
@@ -601,7 +602,7 @@ def test_trip_dumps_are_written_by_the_log_writer_and_survive_kill_9(tmp_path):
     assert [d.name for d in dumps] == ["trip_0_tick100.csv"]
     rows = np.genfromtxt(dumps[0], delimiter=",", names=True)
     assert len(rows) == 101  # ticks 0..100: all there were, up to the trip
-    assert rows["trip_code"][-1] == 9 and np.all(rows["trip_code"][:-1] == 0)  # ESTOP
+    assert rows["trip_code"][-1] == TripCode.ESTOP and np.all(rows["trip_code"][:-1] == 0)
     for name in ("t", "cmd_hip", "out_knee", "lateness_s"):
         assert name in rows.dtype.names
 
