@@ -6,13 +6,13 @@ import math
 
 import numpy as np
 import pytest
+
 from hopper_rt.calib.data import noise_std, prepare
 from hopper_rt.calib.diagnose import diagnose, fit_delay
 from hopper_rt.calib.residual import build_equations
 from hopper_rt.calib.stats import integrated_autocorrelation, make_blocks, paired_z
 from hopper_rt.calib.synth import synthesize, write_synth
 from hopper_rt.calib.validation import CI_CASES, TUNING, VALIDATION, check, generate
-
 from hopper_rt.core.effects import EFFECTS, make_effect
 from hopper_rt.core.model import HopperModel
 from hopper_rt.logs.store import read_log
@@ -122,7 +122,8 @@ def test_the_floor_estimated_from_the_data_is_the_true_models_residual(own_hangi
     own noise says how much, hanging and in the squat's stance."""
     rf = load_robot("ghent")
     squat = write_synth(tmp_path / "squat.csv",
-                        synthesize(rf.robot, rf.controller, "squat", 20.0, 8, {}))
+                        synthesize(rf.robot, rf.controller, "squat", 20.0, 8, {},
+                                      limits=rf.safety.stage("ground")))
     eq, model = _equations([own_hanging["clean"][0], str(squat)], rf.robot)
     rms, floor = eq.rms(), eq.floor()
     for nm in ("hip", "knee", "stance_power"):

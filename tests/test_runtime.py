@@ -8,16 +8,17 @@ import time
 
 import numpy as np
 import pytest
-from hopper_rt.drivers.sim import SimDriver
 
 from hopper_rt.control.controller import Phase
 from hopper_rt.core.errors import LogFormatError
 from hopper_rt.core.sim import SimOptions
+from hopper_rt.drivers.sim import SimDriver
 from hopper_rt.logs.export import export_log
 from hopper_rt.logs.store import LogWriter, read_log, write_interchange_csv
 from hopper_rt.runtime.loop import LOG_COLUMNS, FakeClock, MonotonicClock
 from hopper_rt.runtime.pipeline import build_runtime
 from hopper_rt.runtime.replay import replay_log
+from hopper_rt.safety.supervisor import TripCode
 
 
 class SlowSimDriver(SimDriver):
@@ -395,9 +396,9 @@ def test_hopper_run_says_when_the_disk_stopped_the_log(tmp_path):
         resource.setrlimit(resource.RLIMIT_FSIZE, (5_000_000, 5_000_000))
 
     out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "hopper_rt.app.main", "run", "--fast", "--duration", "30",
-                        "--out", str(out), "--json"], capture_output=True, text=True,
-                       timeout=300, preexec_fn=small_files)
+    r = subprocess.run([sys.executable, "-m", "hopper_rt.app.main", "run", "--fast",
+                        "--duration", "30", "--out", str(out), "--json"],
+                       capture_output=True, text=True, timeout=300, preexec_fn=small_files)
     assert r.returncode == 0, r.stderr  # the run itself completed, zero torque at the end
     res = json.loads(r.stdout)
     assert "File too large" in res["log_error"]
@@ -612,7 +613,7 @@ def test_trip_dumps_are_written_by_the_log_writer_and_survive_kill_9(tmp_path):
     assert [d.name for d in dumps] == ["trip_0_tick100.csv"]
     rows = np.genfromtxt(dumps[0], delimiter=",", names=True)
     assert len(rows) == 101  # ticks 0..100: all there were, up to the trip
-    assert rows["trip_code"][-1] == 9 and np.all(rows["trip_code"][:-1] == 0)  # ESTOP
+    assert rows["trip_code"][-1] == TripCode.ESTOP and np.all(rows["trip_code"][:-1] == 0)
     for name in ("t", "cmd_hip", "out_knee", "lateness_s"):
         assert name in rows.dtype.names
 

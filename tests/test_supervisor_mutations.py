@@ -14,11 +14,11 @@ import re
 import sys
 import types
 
-import hopper_rt.safety.supervisor as real
 import pytest
 import test_safety
 from hypothesis import Phase, given, settings
 
+import hopper_rt.safety.supervisor as real
 from hopper_rt.core.compiled import source_path
 
 SOURCE = source_path("hopper_rt.safety.supervisor").read_text()  # also when it runs compiled

@@ -104,7 +104,8 @@ def machine_floor(rf: Any, seconds: float = 1.0) -> dict[str, Any]:
     worst_ms = float(np.max(st.lateness_us)) * 1e-3
     stall_ms = rf.safety.stage("ground").stall_limit_s * 1e3
     holds = t["missed_per_10k"] <= FLOOR_MAX_MISSED_PER_10K and worst_ms < stall_ms
-    text = (f"a 1 kHz loop doing 25 us of work missed {t['missed_deadlines']} of {ticks} "
+    slots = ticks + t["missed_deadlines"]  # a missed slot is skipped, not run late
+    text = (f"a 1 kHz loop doing 25 us of work missed {t['missed_deadlines']} of {slots} "
             f"deadlines, its latest start {worst_ms:.2f} ms late (work p99 "
             f"{t['tick_compute_p99_us']} us)")
     text += (": this machine can hold 1 kHz now" if holds else
@@ -133,15 +134,16 @@ def over_floor(loop_runs: list[RunStats], floor_runs: list[RunStats]) -> dict[st
         floor_runs: the floor's loops of the same rounds (same order).
 
     Returns:
-        ``missed_over_floor_per_10k``: the loop's misses per 10 000 ticks minus the floor's
+        ``missed_over_floor_per_10k``: the loop's misses per 10 000 slots minus the floor's
         (all rounds together; negative when the floor missed more), and ``by_round``: each
         round's pair of figures (one stall of the machine lands in one loop of one round).
 
     """
-    loop, floor = merged_stats(loop_runs), merged_stats(floor_runs)
-    per = [(round(1e4 * a.overruns / max(a.ticks, 1), 2), round(1e4 * b.overruns
-                                                                / max(b.ticks, 1), 2))
+    def per_10k(st: RunStats) -> float:  # per slot, as RunStats.timing counts them
+        return 1e4 * st.overruns / max(st.ticks + st.overruns, 1)
+
+    per = [(round(per_10k(a), 2), round(per_10k(b), 2))
            for a, b in zip(loop_runs, floor_runs, strict=True)]
-    diff = 1e4 * (loop.overruns / max(loop.ticks, 1) - floor.overruns / max(floor.ticks, 1))
+    diff = per_10k(merged_stats(loop_runs)) - per_10k(merged_stats(floor_runs))
     return {"missed_over_floor_per_10k": round(diff, 3),
             "by_round": [{"loop_per_10k": a, "floor_per_10k": b} for a, b in per]}
