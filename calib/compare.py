@@ -1,5 +1,7 @@
-"""The model against measurements: residuals by equation and phase, forward re-simulation, and
-the thesis's power-balance estimate of the rail friction.
+"""The model against measurements.
+
+Residuals by equation and phase, forward re-simulation, and the thesis's power-balance estimate
+of the rail friction.
 """
 
 from __future__ import annotations
@@ -8,8 +10,8 @@ import math
 from typing import Any
 
 import numpy as np
-from hopper_rt.calib.residual import EQUATIONS, build_equations
 
+from hopper_rt.calib.residual import EQUATIONS, build_equations
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.sim import SimOptions, Simulator
 from hopper_rt.logs.store import read_log
@@ -44,8 +46,10 @@ def compare(segments: list[Any], model: HopperModel) -> tuple[dict[str, Any], An
 
 
 def resimulate(log_path: str, robot: Any, window_s: float = 0.5) -> dict[str, Any] | None:
-    """Forward re-simulation with the logged torques in windows restarted from the measured
-    state (multiple shooting), for hanging logs: joint-angle RMS error and the traces.
+    """Forward re-simulation with the logged torques, for hanging logs.
+
+    Windows restarted from the measured state (multiple shooting): joint-angle RMS error and the
+    traces.
     """
     log = read_log(log_path)
     if not log.hanging:

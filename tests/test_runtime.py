@@ -8,16 +8,17 @@ import time
 
 import numpy as np
 import pytest
-from hopper_rt.drivers.sim import SimDriver
 
 from hopper_rt.control.controller import Phase
 from hopper_rt.core.errors import LogFormatError
 from hopper_rt.core.sim import SimOptions
+from hopper_rt.drivers.sim import SimDriver
 from hopper_rt.logs.export import export_log
 from hopper_rt.logs.store import LogWriter, read_log, write_interchange_csv
 from hopper_rt.runtime.loop import LOG_COLUMNS, FakeClock, MonotonicClock
 from hopper_rt.runtime.pipeline import build_runtime
 from hopper_rt.runtime.replay import replay_log
+from hopper_rt.safety.supervisor import TripCode
 
 
 class SlowSimDriver(SimDriver):
@@ -291,7 +292,12 @@ def test_hopper_run_cli_end_to_end(tmp_path, hopper):
         assert key in res
     assert len(res["apex_heights"]) >= 1
     assert (out / "log.csv").exists() and (out / "plot.png").exists()
-    assert json.loads((out / "meta.json").read_text())["robot_file_text"].startswith("#")
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["robot_file_text"].startswith("#")
+    # which path ran (compiled core or Python), in the summary and the log's meta
+    from hopper_rt.core.compiled import status
+
+    assert res["core"]["path"] == meta["core"] == status()["path"]
 
 
 def test_hopper_run_on_the_replay_driver_runs_the_log_length(tmp_path, hopper):
@@ -332,9 +338,15 @@ def test_hopper_bench_reports_the_issue_keys_and_its_verdict(tmp_path, hopper):
     assert res["ticks"] == 1000 and res["replay_speedup"] > 0 and res["sim_realtime_factor"] > 0
     assert res["replay_max_command_difference"] == 0.0  # the replay reproduces its recording
     targets = res["targets"]
-    assert set(targets) == {"tick_compute_p99_us", "missed_per_10k", "replay_speedup"}
-    assert targets["replay_speedup"]["met"] == (res["replay_speedup"] >= 50)
+    assert set(targets) == {"tick_compute_p99_us", "missed_per_10k", "replay_speedup",
+                            "missed_over_floor_per_10k"}
+    assert targets["replay_speedup"]["met"] == (res["replay_speedup"] >= 100)
     assert targets["missed_per_10k"]["value"] == res["missed_per_10k"]
+    # the deadline figure judged against the machine: the loop's misses less the floor's
+    assert res["missed_over_floor_per_10k"] == pytest.approx(
+        res["missed_per_10k"] - res["floor_missed_per_10k"], abs=1e-2)
+    assert len(res["missed_by_round"]) == res["bench_rounds"]
+    assert res["core"]["path"] in ("compiled", "python", "mixed")
 
 
 FULL_DISK_SCRIPT = textwrap.dedent("""
@@ -384,9 +396,9 @@ def test_hopper_run_says_when_the_disk_stopped_the_log(tmp_path):
         resource.setrlimit(resource.RLIMIT_FSIZE, (5_000_000, 5_000_000))
 
     out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "hopper_rt.app.main", "run", "--fast", "--duration", "30",
-                        "--out", str(out), "--json"], capture_output=True, text=True,
-                       timeout=300, preexec_fn=small_files)
+    r = subprocess.run([sys.executable, "-m", "hopper_rt.app.main", "run", "--fast",
+                        "--duration", "30", "--out", str(out), "--json"],
+                       capture_output=True, text=True, timeout=300, preexec_fn=small_files)
     assert r.returncode == 0, r.stderr  # the run itself completed, zero torque at the end
     res = json.loads(r.stdout)
     assert "File too large" in res["log_error"]
@@ -601,7 +613,7 @@ def test_trip_dumps_are_written_by_the_log_writer_and_survive_kill_9(tmp_path):
     assert [d.name for d in dumps] == ["trip_0_tick100.csv"]
     rows = np.genfromtxt(dumps[0], delimiter=",", names=True)
     assert len(rows) == 101  # ticks 0..100: all there were, up to the trip
-    assert rows["trip_code"][-1] == 9 and np.all(rows["trip_code"][:-1] == 0)  # ESTOP
+    assert rows["trip_code"][-1] == TripCode.ESTOP and np.all(rows["trip_code"][:-1] == 0)
     for name in ("t", "cmd_hip", "out_knee", "lateness_s"):
         assert name in rows.dtype.names
 

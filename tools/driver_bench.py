@@ -101,6 +101,7 @@ def _tcp_floor(ticks: int) -> dict[str, float]:
 
 
 def main() -> None:
+    """Measure the round trips of each driver and print them (a table, or JSON with --json)."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--ticks", type=int, default=5000)
     p.add_argument("--json", action="store_true")
@@ -112,13 +113,13 @@ def main() -> None:
     realtime_setup()
     out = {"tcp_floor": _tcp_floor(args.ticks)}
     from hopper_rt.drivers.sim import SimDriver
-
     from hopper_rt.robots import load_robot
 
     rf = load_robot("ghent")
     with SimDriver(rf.robot) as d:
         out["sim"] = _driver(d, args.ticks)
-    plc = subprocess.Popen([sys.executable, "-m", "hopper_rt.drivers.plc_emulator", "--duration", "300"],
+    plc = subprocess.Popen([sys.executable, "-m", "hopper_rt.drivers.plc_emulator",
+                            "--duration", "300"],
                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         plc.stdout.readline()
@@ -140,10 +141,9 @@ def main() -> None:
             out["ads_in_process"] = _driver(d, args.ticks)
     finally:
         emulated.stop()
+    from hopper_rt.core.sim import SimOptions, Simulator
     from hopper_rt.drivers.can import CanDriver
     from hopper_rt.drivers.can_sim import SimServos
-
-    from hopper_rt.core.sim import SimOptions, Simulator
 
     drf = load_robot("dfki")
     sim = Simulator(drf.robot, SimOptions(clamped=True))

@@ -94,7 +94,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         prog(0.8, "report")
         folder = out_folder(args, "compare")
         figs: dict[str, str] = {}
-        if before is not None:
+        if old is not None:
             figs["before and after"] = comparison_heatmap(
                 eq_before, eq_before.r, eq, eq.r,
                 labels=(f"before: {old.path}", f"after: {rf.path}"))
@@ -109,7 +109,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     res["report"] = str(report)
     (folder / "compare.json").write_text(json.dumps(res, indent=2))
     lines = [f"hopper compare: {len(args.logs)} log(s) against {rf.robot.name} ({rf.path})"]
-    if before is not None:
+    if old is not None:
         lines.append(f"  {'equation':<13} {'before':>9} {'after':>9} {'fall':>7}   RMS [N m]; "
                      f"before = {old.path}")
         for nm, f in res["fall"]["residual_rms"].items():
@@ -265,20 +265,14 @@ def cmd_synth(args: argparse.Namespace) -> int:
     rf = load_robot_args(args)
     hidden: dict[str, dict[str, float]] = {}
     for spec in args.effect or []:
-        try:
-            name, params = parse_effect_spec(spec)
-        except ValueError as err:
-            raise UsageError(str(err)) from None
+        name, params = parse_effect_spec(spec)
         hidden[name] = params
     if args.seconds <= 0:
         raise UsageError(f"--seconds {args.seconds:g}: must be positive")
     with Progress("synth") as prog:
-        try:
-            cols = synthesize(rf.robot, rf.controller, args.experiment, args.seconds, args.seed,
-                              hidden, limits=rf.safety.stage("ground"),
-                              with_rail=args.with_rail, progress=prog, engine=args.engine)
-        except ValueError as err:
-            raise SystemExit(str(err)) from None
+        cols = synthesize(rf.robot, rf.controller, args.experiment, args.seconds, args.seed,
+                          hidden, limits=rf.safety.stage("ground"),
+                          with_rail=args.with_rail, progress=prog, engine=args.engine)
     out = write_synth(args.output, cols)
     res = {"output": str(out), "experiment": args.experiment, "seconds": args.seconds,
            "seed": args.seed, "hidden_effects": hidden, "rows": int(len(cols["t"])),

@@ -130,6 +130,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     """
     from hopper_rt.app.common import emit, load_robot_args, out_folder, run_meta
     from hopper_rt.app.progress import Progress
+    from hopper_rt.core.compiled import describe as describe_core
+    from hopper_rt.core.compiled import status as core_status
     from hopper_rt.runtime.bench import machine_floor
     from hopper_rt.runtime.loop import MonotonicClock, realtime_setup, rt_throttled
     from hopper_rt.runtime.pipeline import build_runtime, open_log, summarize_log
@@ -164,7 +166,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                                     warmup_ticks=warmup, handle_signals=True)
             meta = run_meta(rf, args.driver, {"stage": args.stage, "command": sys.argv,
                                               "period_s": args.period,
-                                              "warmup_ticks": runtime.warmup_ticks})
+                                              "warmup_ticks": runtime.warmup_ticks,
+                                              "core": core_status()["path"]})
             writer = open_log(folder, meta, csv=not args.no_csv)
             stack.callback(writer.close)
             runtime.writer = writer
@@ -189,6 +192,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             floor = machine_floor(rf, 1.0)  # was it this machine? (the run is over)
         summary = summarize_log(folder, stats, sup, floor=floor, simulated=simulated)
     summary["driver"] = args.driver
+    summary["core"] = core_status()
     if floor is not None:
         summary["preflight"] = floor
     t = summary
@@ -208,8 +212,10 @@ def cmd_run(args: argparse.Namespace) -> int:
              f"  start lateness   p99 {t.get('lateness_p99_us')} us",
              f"  missed deadlines {t.get('missed_deadlines')} ({t.get('missed_per_10k')} per 10k"
              f"; warm-up {stats.warmup_ticks} ticks not counted)",
-             "  real-time        " + ", ".join(f"{k} {'on' if v else 'off'}"
-                                               for k, v in stats.realtime.items()),
+             "  real-time        " + (", ".join(f"{k} {'on' if v else 'off'}"
+                                                for k, v in stats.realtime.items())
+                                      or "none (as fast as possible: no wall-clock deadlines)"),
+             f"  core             {describe_core(t['core'])}",
              f"  safety           latched {sup.latched}, faults "
              + (", ".join(f"{k} x{n}" for k, n in t["safety"]["fault_counts"].items())
                 or "none") + f", clamps {sup.clamp_counts}",
@@ -224,7 +230,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed.
+    """Run ``hopper bench``: tick timing on the simulated rig, log cost, replay and simulator speed.
 
     ``--check``: the machine's floor alone (exit code 1 when it cannot hold 1 kHz).
     """
@@ -234,6 +240,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     from hopper_rt.app.common import emit, load_robot_args
     from hopper_rt.app.progress import Progress
+    from hopper_rt.core.compiled import describe as describe_core
+    from hopper_rt.core.compiled import status as core_status
     from hopper_rt.core.sim import SimOptions
     from hopper_rt.logs.store import LogWriter
     from hopper_rt.runtime.bench import (
@@ -243,6 +251,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         bench_loop,
         machine_floor,
         merged_stats,
+        over_floor,
     )
     from hopper_rt.runtime.loop import LOG_COLUMNS, RunStats, realtime_setup
     from hopper_rt.studies.scenario import run_jumping
@@ -277,18 +286,22 @@ def cmd_bench(args: argparse.Namespace) -> int:
     results["floor_work_p50_us"] = floor["tick_compute_p50_us"]
     results["floor_work_p99_us"] = floor["tick_compute_p99_us"]
     results["floor_missed_per_10k"] = floor["missed_per_10k"]
+    judged = over_floor(runs["spin"], runs["floor"])
+    results["missed_over_floor_per_10k"] = judged["missed_over_floor_per_10k"]
+    results["missed_by_round"] = judged["by_round"]
     results["bench_rounds"] = BENCH_ROUNDS
+    results["core"] = core_status()
     # 2. log writer cost per row in the loop's process (background writer vs inline blocks)
     for mode, bg in (("log_writer_us_per_tick", True), ("log_writer_inline_us_per_tick", False)):
         w = LogWriter(tmp / f"logcost-{bg}", LOG_COLUMNS, {}, background=bg)
         n = 20000
         per = np.zeros(n)
         for i in range(n):
-            t0 = time.perf_counter_ns()
-            r = w.row()
-            r[:] = 1.2345
+            t0_ns = time.perf_counter_ns()
+            row = w.row()
+            row[:] = 1.2345
             w.commit()
-            per[i] = time.perf_counter_ns() - t0
+            per[i] = time.perf_counter_ns() - t0_ns
         w.close(csv=False)
         results[mode] = round(float(np.median(per)) * 1e-3, 3)
         results[mode.replace("_us_per_tick", "_max_us")] = round(float(per.max()) * 1e-3, 1)
@@ -325,7 +338,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
              f"max {results['tick_compute_max_us']} us",
              f"  start lateness    p99 {results['lateness_p99_us']} us",
              f"  missed deadlines  {results['missed_deadlines']} in {results['ticks']} ticks "
-             f"({results['missed_per_10k']} per 10k)",
+             f"({results['missed_per_10k']} per 10k; the floor's loop of the same rounds "
+             f"{results['floor_missed_per_10k']}: the runtime adds "
+             f"{results['missed_over_floor_per_10k']} per 10k)",
              f"  --wait sleep      compute p99 {sw['tick_compute_p99_us']} us, p99.9 "
              f"{sw['tick_compute_p999_us']} us, missed {sw['missed_per_10k']} per 10k",
              f"  machine floor     a loop doing 20 ABA calls a tick ({results['floor_work_p50_us']}"
@@ -337,6 +352,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
              f"{results['log_writer_inline_max_us']} us)",
              f"  simulator         {results['sim_realtime_factor']} x real time",
              f"  replay            {results['replay_speedup']} x real time",
+             f"  core              {describe_core(results['core'])}",
              "  real-time         " + ", ".join(f"{k} {'on' if v else 'off'}"
                                                for k, v in results["realtime"].items()),
              "  targets           " + verdict]
@@ -345,7 +361,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    """hopper replay LOG."""
+    """Run ``hopper replay LOG``."""
     from hopper_rt.app.common import emit, load_robot_args, out_folder
     from hopper_rt.app.progress import Progress
     from hopper_rt.runtime.replay import COMMAND_TOLERANCE_NM
@@ -383,21 +399,18 @@ def replay_log_fn() -> Any:
 
 
 def cmd_log_import_scope(args: argparse.Namespace) -> int:
-    """hopper log import-scope SCOPE.csv -o log.csv."""
+    """Run ``hopper log import-scope SCOPE.csv -o log.csv``."""
     from hopper_rt.app.common import emit
     from hopper_rt.logs.scope import DEFAULT_MAP, import_scope, parse_pairs
     from hopper_rt.logs.store import read_log
 
-    try:
-        mapping = {**DEFAULT_MAP, **parse_pairs(args.map, "map")}
-        scales: dict[str, float] = {}
-        for k, v in parse_pairs(args.scale, "scale").items():
-            try:
-                scales[k] = float(v)
-            except ValueError:
-                raise UsageError(f"--scale {k}={v!r}: the factor is not a number") from None
-    except ValueError as err:
-        raise UsageError(str(err)) from None
+    mapping = {**DEFAULT_MAP, **parse_pairs(args.map, "map")}
+    scales: dict[str, float] = {}
+    for k, v in parse_pairs(args.scale, "scale").items():
+        try:
+            scales[k] = float(v)
+        except ValueError:
+            raise UsageError(f"--scale {k}={v!r}: the factor is not a number") from None
     out = import_scope(args.scope, args.output, mapping, scales,
                        hanging_height_m=args.hanging)
     log = read_log(out)
@@ -411,7 +424,7 @@ def cmd_log_import_scope(args: argparse.Namespace) -> int:
 
 
 def cmd_log_export(args: argparse.Namespace) -> int:
-    """hopper log export LOG --to csv|parquet|mcap."""
+    """Run ``hopper log export LOG --to csv|parquet|mcap``."""
     from hopper_rt.app.common import emit
     from hopper_rt.app.progress import Progress
     from hopper_rt.logs.export import export_columns, export_log
@@ -443,7 +456,7 @@ def cmd_plc_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_faults(args: argparse.Namespace) -> int:
-    """hopper faults: the fault-injection matrix, on every stage with its shipped limits."""
+    """Run ``hopper faults``: the fault-injection matrix, on every stage with its shipped limits."""
     from hopper_rt.app.common import emit, load_robot_args
     from hopper_rt.app.progress import Progress
     from hopper_rt.bringup.fault_matrix import run_matrix
@@ -469,7 +482,7 @@ def cmd_faults(args: argparse.Namespace) -> int:
 
 
 def cmd_stage(args: argparse.Namespace) -> int:
-    """hopper stage STAGE."""
+    """Run ``hopper stage STAGE``."""
     from hopper_rt.app.common import emit, load_robot_args, out_folder
     from hopper_rt.bringup.stage import run_stage
 
@@ -500,7 +513,7 @@ def cmd_stage(args: argparse.Namespace) -> int:
 
 
 def cmd_calib(args: argparse.Namespace) -> int:
-    """hopper calib zero|signs."""
+    """Run ``hopper calib zero|signs``."""
     import numpy as np
 
     from hopper_rt.app.common import load_robot_args
@@ -528,10 +541,7 @@ def cmd_calib(args: argparse.Namespace) -> int:
     if args.sim_effect:
         from hopper_rt.calib.synth import parse_effect_spec, truth_robot
 
-        try:
-            hidden = dict(parse_effect_spec(e, option="--sim-effect") for e in args.sim_effect)
-        except ValueError as err:
-            raise UsageError(str(err)) from None
+        hidden = dict(parse_effect_spec(e, option="--sim-effect") for e in args.sim_effect)
         plant = truth_robot(rf.robot, hidden)
     drv = SimDriver(plant, SimOptions(clamped=True),
                     start_q=np.array([1.2, *REFERENCE_POSE]))

@@ -71,7 +71,7 @@ import numpy as np
 import pinocchio as pin
 
 from hopper_rt.core.effects import Armature, EffectSet, RailViscous, Samples
-from hopper_rt.core.errors import SimulationError
+from hopper_rt.core.errors import OptionError, SimulationError
 from hopper_rt.core.model import HIP, KNEE, RAIL, HopperModel
 from hopper_rt.core.names import ACTUATOR_LIMITS, DEFAULT_ACTUATOR_LIMITS, DEFAULT_PLANT, PLANTS
 from hopper_rt.core.robot import RobotConfig
@@ -125,12 +125,12 @@ class SimOptions:
 
     def __post_init__(self) -> None:
         if self.actuator_limits not in ACTUATOR_LIMITS:
-            raise ValueError(f"actuator_limits must be all|torque|none, got "
+            raise OptionError(f"actuator_limits must be all|torque|none, got "
                              f"'{self.actuator_limits}'")
         if self.plant not in PLANTS:
-            raise ValueError(f"plant must be {'|'.join(PLANTS)}, got '{self.plant}'")
+            raise OptionError(f"plant must be {'|'.join(PLANTS)}, got '{self.plant}'")
         if self.substeps < 1:
-            raise ValueError(f"substeps must be >= 1, got {self.substeps}")
+            raise OptionError(f"substeps must be >= 1, got {self.substeps}")
 
 
 def plant_robot(robot: RobotConfig, options: SimOptions) -> RobotConfig:
@@ -143,6 +143,7 @@ def plant_robot(robot: RobotConfig, options: SimOptions) -> RobotConfig:
     Args:
         robot: the robot file's description.
         options: the simulator settings (their ``plant``).
+
     """
     if options.plant == "thesis":
         return dataclasses.replace(robot, effects=robot.effects.without(Armature))
@@ -711,15 +712,14 @@ class Simulator:
         if guess is None:
             return a, lam
         self._clutch_slipping_now = True
-        first: tuple[np.ndarray, np.ndarray] | None = None
-        for bound in (guess, *self._CLUTCH_SETS):
-            if bound == guess and first is not None:
-                continue
-            a_b, lam_b = self._dynamics_bound(q, v, f, tau, mode, bound)
-            if first is None:
-                first = (a_b, lam_b)
-            if self._binding(tau, a_b, bound) is None:
-                return a_b, lam_b
+        first = self._dynamics_bound(q, v, f, tau, mode, guess)
+        if self._binding(tau, first[0], guess) is None:
+            return first
+        for bound in self._CLUTCH_SETS:
+            if bound != guess:
+                a_b, lam_b = self._dynamics_bound(q, v, f, tau, mode, bound)
+                if self._binding(tau, a_b, bound) is None:
+                    return a_b, lam_b
         return first  # no consistent set: the free solution's (our clutch, quasi-static)
 
     _CLUTCH_SETS: tuple[dict[int, float], ...] = tuple(
@@ -729,8 +729,12 @@ class Simulator:
 
     def _binding(self, tau: np.ndarray, a: np.ndarray, bound: dict[int, float]
                  ) -> dict[int, float] | None:
-        """Return None if the solution ``a`` with the joints ``bound`` obeys the clutch law, else
-        the set of bound joints the violations point to."""
+        """Check the clutch law on the solution ``a`` with the joints ``bound``.
+
+        Returns:
+            None if it holds, else the set of bound joints its violations point to.
+
+        """
         t_slip = self.tau_slip
         ok = True
         want: dict[int, float] = {}
@@ -964,7 +968,7 @@ class Simulator:
         proposal = min(self.h, max(h * grow, MIN_STEP_S))
         # a step cut short by the period's end or an event says nothing against a longer one
         self._h_next = proposal if rejected else max(self._h_next, proposal)
-        if stiff:
+        if stiff and jac is not None:
             jac_used = jac
             if h * float(np.abs(np.linalg.eigvals(jac)).max()) < STIFF_RHO_H:
                 # RK4 would be stable at this step: the accuracy, not stiffness, limits it

@@ -18,7 +18,7 @@ from hopper_rt.runtime.loop import WARMUP_TICKS, RunStats, next_slot
 from hopper_rt.runtime.pipeline import build_runtime, open_log
 
 __all__ = ["BENCH_ROUNDS", "BENCH_TARGETS", "BENCH_WARMUP_TICKS", "bench_loop", "bench_floor",
-           "machine_floor", "merged_stats", "FLOOR_MAX_MISSED_PER_10K"]
+           "machine_floor", "merged_stats", "over_floor", "FLOOR_MAX_MISSED_PER_10K"]
 
 
 BENCH_WARMUP_TICKS = WARMUP_TICKS
@@ -27,9 +27,11 @@ BENCH_ROUNDS = 5
 """``hopper bench`` interleaves its loop configurations in this many rounds: the machine's
 noise comes in bursts, and one long run per configuration would compare different moments."""
 
-BENCH_TARGETS = {"tick_compute_p99_us": ("<=", 150.0), "missed_per_10k": ("<=", 1.0),
-                 "replay_speedup": (">=", 50.0)}
-"""The runtime's targets (issue: 1 kHz runtime); the deadline target is for an idle machine."""
+BENCH_TARGETS = {"tick_compute_p99_us": ("<=", 100.0), "missed_per_10k": ("<=", 1.0),
+                 "replay_speedup": (">=", 100.0), "missed_over_floor_per_10k": ("<=", 1.0)}
+"""The runtime's targets (issue 17, the compiled core). ``missed_per_10k`` is for an idle
+machine; ``missed_over_floor_per_10k`` judges the runtime against the machine: what its loop
+misses beyond what the floor's trivial loop missed in the same interleaved rounds."""
 
 FLOOR_MAX_MISSED_PER_10K = 10.0
 """The preflight says this machine cannot hold 1 kHz when a trivial 1 kHz loop misses more
@@ -102,7 +104,8 @@ def machine_floor(rf: Any, seconds: float = 1.0) -> dict[str, Any]:
     worst_ms = float(np.max(st.lateness_us)) * 1e-3
     stall_ms = rf.safety.stage("ground").stall_limit_s * 1e3
     holds = t["missed_per_10k"] <= FLOOR_MAX_MISSED_PER_10K and worst_ms < stall_ms
-    text = (f"a 1 kHz loop doing 25 us of work missed {t['missed_deadlines']} of {ticks} "
+    slots = ticks + t["missed_deadlines"]  # a missed slot is skipped, not run late
+    text = (f"a 1 kHz loop doing 25 us of work missed {t['missed_deadlines']} of {slots} "
             f"deadlines, its latest start {worst_ms:.2f} ms late (work p99 "
             f"{t['tick_compute_p99_us']} us)")
     text += (": this machine can hold 1 kHz now" if holds else
@@ -121,3 +124,26 @@ def merged_stats(runs: list[RunStats]) -> RunStats:
     return RunStats(ticks=sum(r.ticks for r in runs), overruns=sum(r.overruns for r in runs),
                     lateness_us=cat("lateness_us"), compute_us=cat("compute_us"),
                     driver_us=cat("driver_us"))
+
+
+def over_floor(loop_runs: list[RunStats], floor_runs: list[RunStats]) -> dict[str, Any]:
+    """Judge the runtime's missed deadlines against the machine's floor of the same rounds.
+
+    Args:
+        loop_runs: the runtime's timed loops, one per interleaved round.
+        floor_runs: the floor's loops of the same rounds (same order).
+
+    Returns:
+        ``missed_over_floor_per_10k``: the loop's misses per 10 000 slots minus the floor's
+        (all rounds together; negative when the floor missed more), and ``by_round``: each
+        round's pair of figures (one stall of the machine lands in one loop of one round).
+
+    """
+    def per_10k(st: RunStats) -> float:  # per slot, as RunStats.timing counts them
+        return 1e4 * st.overruns / max(st.ticks + st.overruns, 1)
+
+    per = [(round(per_10k(a), 2), round(per_10k(b), 2))
+           for a, b in zip(loop_runs, floor_runs, strict=True)]
+    diff = per_10k(merged_stats(loop_runs)) - per_10k(merged_stats(floor_runs))
+    return {"missed_over_floor_per_10k": round(diff, 3),
+            "by_round": [{"loop_per_10k": a, "floor_per_10k": b} for a, b in per]}

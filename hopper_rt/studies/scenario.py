@@ -19,6 +19,7 @@ import numpy as np
 
 from hopper_rt.control.controller import Controller, ControllerConfig, Phase
 from hopper_rt.control.estimator import HeightEstimator
+from hopper_rt.core.errors import OptionError
 from hopper_rt.core.metrics import apexes, nrmse
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.robot import RobotConfig
@@ -30,6 +31,11 @@ __all__ = ["RunResult", "run_jumping", "nrmse", "Trajectory", "study_limits"]
 
 Trajectory = Callable[[float], float]
 """Desired apex height [m] as a function of time [s]."""
+
+
+def _constant(height_m: float) -> Trajectory:
+    """The trajectory that stays at ``height_m`` [m]."""
+    return lambda _t: height_m
 
 
 @dataclass
@@ -185,6 +191,7 @@ def study_limits(limits: StageLimits, options: SimOptions) -> StageLimits:
     Args:
         limits: the robot file's stage limits.
         options: the simulator settings.
+
     """
     if options.plant == "thesis":
         return dataclasses.replace(limits, velocity_limit_rad_s=math.inf)
@@ -243,10 +250,10 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
         plant = sim = Simulator(robot, options)
         ground = sim.ground
     else:
-        raise ValueError(f"engine must be 'ours' or 'mujoco', got {engine!r}")
+        raise OptionError(f"engine must be 'ours' or 'mujoco', got {engine!r}")
     if target is None:
         target = controller.target_height_m
-    target_fn: Trajectory = target if callable(target) else (lambda _t, h=float(target): h)
+    target_fn: Trajectory = target if callable(target) else _constant(float(target))
     ctl = Controller(ctl_model, dataclasses.replace(controller, target_height_m=target_fn(0.0)))
     est = estimator or build_estimator(controller.estimator, robot, ctl_model, period,
                                        sim.h_tramp if ground == "trampoline" else 0.0,
