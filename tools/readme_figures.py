@@ -184,6 +184,49 @@ def render_drop(res: list[Any]) -> str:
         ["rail friction", "added mass", "ours (`torque`)", "ours (`all`)", "thesis"], rows)
 
 
+PLANT_COMMANDS = ("hopper experiment stiffness --actuator-limits all",
+                  "hopper experiment stiffness --actuator-limits all --plant thesis",
+                  "hopper experiment friction", "hopper experiment friction --plant thesis",
+                  "hopper experiment drop", "hopper experiment drop --plant thesis")
+
+
+def render_plant(res: list[Any]) -> str:
+    """Render the thesis's figures next to our plant and the thesis's plant (``--plant``)."""
+    stiff, stiff_th, fric, fric_th, drop, drop_th = res
+    rows: list[list[Any]] = []
+
+    def k(r: dict[str, Any] | None) -> str:
+        return f"{r['stiffness']:.0f} N/m" if r and r["success"] else "fails"
+
+    thesis = {row[0]: row for row in stiff["thesis"]["rows"]}
+    by_mass = [{x["added_mass"]: x for x in r["rows"]} for r in (stiff, stiff_th)]
+    for mass in sorted(thesis):
+        rows.append(["Table 5.2 (`all`)", f"softest stiffness, +{mass:g} kg",
+                     f"{thesis[mass][1]} N/m", k(by_mass[0].get(mass)), k(by_mass[1].get(mass))])
+    rows.append(["Table 5.2 (`all`)", "heaviest added mass", "50 kg",
+                 *(f"{r['max_added_mass']:g} kg" if r["max_added_mass"] is not None else "none"
+                   for r in (stiff, stiff_th))])
+    h_bar = {0.0: 2.8, 1.5: 1.5, 2.28: 1.28}
+    cells = [{x["rail_friction"]: x for x in r["rows"] if x["added_mass"] == 0.0}
+             for r in (fric, fric_th)]
+    for b, th in h_bar.items():
+        rows.append(["Fig. 5.7 (`torque`)", f"h̄ at b = {b:g} N s/m", f"{th}",
+                     *(f"{c[b]['h_bar']:.2f} ({c[b]['max_apex']:.2f} m)" for c in cells)])
+
+    def d(r: dict[str, Any]) -> str:
+        h = r["max_drop_height"]
+        return ("fails from 1 m" if h is None else f"≥ {h:g} m" if h == r["tested_up_to"]
+                else f"{h:g} m")
+
+    for r, r_th in zip(drop["rows"], drop_th["rows"], strict=True):
+        th = "∞" if r["thesis_unbounded"] else f"{r['thesis_max_drop_height']:g} m"
+        rows.append(["Table 5.3 (`torque`)", f"highest drop, b = {r['rail_friction']:g} N s/m, "
+                     f"+{r['added_mass']:.0f} kg", th, d(r), d(r_th)])
+    return commands_line(PLANT_COMMANDS) + table(
+        ["thesis figure", "case", "thesis", "ours", "the thesis's plant (`--plant thesis`)"],
+        rows)
+
+
 TRAMPOLINE_COMMANDS = ("hopper experiment trampoline",)
 
 
@@ -257,6 +300,7 @@ FIGURES = {f.name: f for f in (
     Figure("stiffness", STIFFNESS_COMMANDS, render_stiffness, 15.0),
     Figure("friction", FRICTION_COMMANDS, render_friction, 7.0),
     Figure("drop", DROP_COMMANDS, render_drop, 4.0),
+    Figure("plant", PLANT_COMMANDS, render_plant, 50.0),
     Figure("trampoline", TRAMPOLINE_COMMANDS, render_trampoline, 1.5),
     Figure("calib", CALIB_COMMANDS, render_calib, 4.0),
     Figure("estimator", ESTIMATOR_COMMANDS, render_estimator, 1.0),
