@@ -1,5 +1,12 @@
 """Build of hopper_rt: the package (pyproject.toml), plus its optional compiled core.
 
+Two parts, both optional: the tick modules compiled by Cython (below), and the simulator's
+compiled step ``hopper_rt.core._simcore`` (C++ from ``hopper_rt/core/_simcore.cpp``, bound with
+nanobind, on Pinocchio's headers from the ``libpinocchio`` wheel and Eigen's from
+``cmeel-eigen``: all build requirements in ``pyproject.toml``; header-only, so the extension does
+not depend on the installed Pinocchio's binary). Without a C++ compiler or those headers it is
+left out and the Python simulator runs (``Simulator.core`` says which).
+
 The modules listed in ``hopper_rt/core/compiled.py`` (``COMPILED_MODULES``) are compiled by
 Cython from their own ``.py`` source (pure-Python mode) into extension modules beside them. The
 compiled core is optional: with ``HOPPER_RT_PURE_PYTHON=1`` set, without Cython, or when the C
@@ -74,6 +81,59 @@ def compiled_extensions() -> list[Extension]:
     return exts
 
 
+SIMCORE = "hopper_rt.core._simcore"
+SIMCORE_SOURCE = "hopper_rt/core/_simcore.cpp"
+
+
+def _distribution_path(dist: str, suffix: str) -> Path | None:
+    """Return the file of the installed distribution ``dist`` whose path ends with ``suffix``."""
+    import importlib.metadata as md
+
+    try:
+        files = md.files(dist) or []
+    except md.PackageNotFoundError:
+        return None
+    for f in files:
+        if str(f).replace("\\", "/").endswith(suffix):
+            return Path(str(f.locate())).resolve()
+    return None
+
+
+def simulator_extension() -> list[Extension]:
+    """Return the C++ extension of the simulator's step, or none (saying why)."""
+    if os.environ.get(PURE_ENV, "").strip().lower() not in ("", "0", "false", "no"):
+        _log(f"{PURE_ENV} is set: no compiled simulator step")
+        return []
+    try:
+        import nanobind
+    except ImportError:
+        _log("nanobind is not installed: no compiled simulator step, the Python one runs")
+        return []
+    pin_h = _distribution_path("libpinocchio", "include/pinocchio/multibody.hpp")
+    eigen_h = _distribution_path("cmeel-eigen", "include/eigen3/Eigen/Core")
+    boost_h = _distribution_path("cmeel-boost", "include/boost/version.hpp")
+    if pin_h is None or eigen_h is None or boost_h is None:
+        missing = [n for n, h in (("libpinocchio", pin_h), ("cmeel-eigen", eigen_h),
+                                  ("cmeel-boost", boost_h)) if h is None]
+        _log(f"no headers of {', '.join(missing)}: no compiled simulator step")
+        return []
+    nb_dir = Path(nanobind.__file__).resolve().parent
+    includes = [str(nanobind.include_dir()), str(nb_dir / "ext" / "robin_map" / "include"),
+                str(eigen_h.parents[1]), str(pin_h.parents[1]), str(boost_h.parents[1])]
+    if sys.platform == "win32":
+        args = ["/std:c++17", "/O2", "/bigobj"]
+    else:  # no fused multiply-add: the arithmetic of the Python path, so both agree to 1e-9
+        args = ["-std=c++17", "-O2", "-ffp-contract=off", "-fvisibility=hidden", "-g0",
+                "-Wno-deprecated-declarations"]
+    defines = [("NDEBUG", "1"), ("EIGEN_MPL2_ONLY", "1"), ("BOOST_MPL_LIMIT_LIST_SIZE", "30"),
+               ("BOOST_MPL_LIMIT_VECTOR_SIZE", "30"),
+               ("BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", "1"),
+               ("BOOST_FUSION_INVOKE_MAX_ARITY", "12")]  # Pinocchio's own settings
+    return [Extension(SIMCORE, [SIMCORE_SOURCE, str(nb_dir / "src" / "nb_combined.cpp")],
+                      include_dirs=includes, define_macros=defines, extra_compile_args=args,
+                      language="c++", optional=True)]
+
+
 class BuildCompiledCore(build_ext):
     """build_ext that records which sources it compiled (``MANIFEST`` beside compiled.py).
 
@@ -90,7 +150,8 @@ class BuildCompiledCore(build_ext):
     def build_extension(self, ext: Extension) -> None:
         """Build one extension and record the hash of its source."""
         super().build_extension(ext)  # raises on failure (then build_ext skips the optional ext)
-        src = ROOT / _source(ext.name, dict(self.distribution.package_dir or {}))
+        src = ROOT / (SIMCORE_SOURCE if ext.name == SIMCORE
+                      else _source(ext.name, dict(self.distribution.package_dir or {})))
         self._built[ext.name] = hashlib.sha256(src.read_bytes()).hexdigest()
 
     def _write_manifest(self) -> None:
@@ -105,4 +166,5 @@ class BuildCompiledCore(build_ext):
             _log(f"compiled core built: {len(self._built)} modules")
 
 
-setup(ext_modules=compiled_extensions(), cmdclass={"build_ext": BuildCompiledCore})
+setup(ext_modules=compiled_extensions() + simulator_extension(),
+      cmdclass={"build_ext": BuildCompiledCore})

@@ -34,7 +34,7 @@ from types import ModuleType
 from typing import Any
 
 __all__ = ["COMPILED_MODULES", "PURE_ENV", "MANIFEST", "install_finder", "status", "describe",
-           "source_path", "load_source"]
+           "source_path", "load_source", "stale_reason"]
 
 COMPILED_MODULES: tuple[str, ...] = (
     "hopper_rt.core.model",
@@ -116,6 +116,22 @@ def install_finder() -> None:
     """Put the chooser in front of the import system (idempotent)."""
     if _CHOOSER not in sys.meta_path:
         sys.meta_path.insert(0, _CHOOSER)
+
+
+def stale_reason(name: str, source: Path) -> str:
+    """Say why the built extension ``name`` must not run ("" if it may).
+
+    It may if the build recorded (in :data:`MANIFEST`) the SHA-256 of the ``source`` that is
+    there now; used for the simulator's C++ step, which is imported by its own module.
+    """
+    if not source.exists():
+        return ""
+    built = _CHOOSER.manifest().get(name)
+    if built is None:
+        return "not recorded by the build"
+    if built != _sha256(source):
+        return "its source changed after the build (pip install -e . compiles it again)"
+    return ""
 
 
 def source_path(name: str) -> Path:

@@ -65,7 +65,8 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -333,6 +334,83 @@ class FootEvents:
             self.events.append(SimEvent(t_s, "knee_contact", f"knee height {knee_y_m:.3f} m"))
 
 
+SIMCORE_FORCE_EFFECTS = ("joint_coulomb", "rail_coulomb", "joint_spring")
+"""The force effects (besides viscous friction) the compiled core has, in library order."""
+
+
+def _compiled_core(sim: Simulator) -> tuple[Any | None, str]:
+    """Return the compiled core for ``sim`` (``hopper_rt.core._simcore``), or None and why."""
+    from hopper_rt.core import compiled
+
+    if compiled.pure_requested():
+        return None, f"{compiled.PURE_ENV} is set"
+    if not sim.options.error_control:
+        return None, "fixed-step RK4 asked for"
+    try:
+        from hopper_rt.core import _simcore  # type: ignore[attr-defined]
+    except ImportError:
+        return None, "the C++ step is not built"
+    stale = compiled.stale_reason("hopper_rt.core._simcore",
+                                  Path(__file__).with_name("_simcore.cpp"))
+    if stale:
+        return None, stale
+    other = [e.name for e in sim._other_forces if e.name not in SIMCORE_FORCE_EFFECTS]
+    if other:
+        return None, f"effect {other[0]} has no compiled form"
+    m = sim.model.model
+    kinds = [j.shortname() for j in m.joints[1:]]
+    foot, knee = m.frames[sim.model.foot_frame], m.frames[sim.model.knee_frame]
+    if kinds != ["JointModelPY", "JointModelRZ", "JointModelRZ"] or not (
+            foot.parentJoint == knee.parentJoint == 3):
+        return None, "a model tree the core does not know"
+    joints = [{"kind": k.removeprefix("JointModel"), "name": m.names[i + 1],
+               "placement": np.ascontiguousarray(m.jointPlacements[i + 1].homogeneous),
+               "mass": float(m.inertias[i + 1].mass),
+               "lever": np.ascontiguousarray(m.inertias[i + 1].lever),
+               "inertia": np.ascontiguousarray(m.inertias[i + 1].inertia)}
+              for i, k in enumerate(kinds)]
+    desc = {"joints": joints, "foot": np.ascontiguousarray(foot.placement.homogeneous),
+            "knee": np.ascontiguousarray(knee.placement.homogeneous),
+            "gravity": np.ascontiguousarray(m.gravity.linear),
+            "armature": np.ascontiguousarray(m.armature, dtype=float)}
+    effects = {e.name: e for e in sim._other_forces}
+    jc, rc, js = (effects.get(n) for n in SIMCORE_FORCE_EFFECTS)
+    c = sim.foot
+    br, bh, bk = sim._viscous_f
+    params: dict[str, Any] = {
+        "br": br, "bh": bh, "bk": bk, "lo_hip": sim._lo[HIP], "lo_knee": sim._lo[KNEE],
+        "hi_hip": sim._hi[HIP], "hi_knee": sim._hi[KNEE], "stop_stiffness": STOP_STIFFNESS,
+        "stop_damping": STOP_DAMPING,
+        "jc_on": jc is not None, "jc_hip": jc.values["hip"] if jc else 0.0,
+        "jc_knee": jc.values["knee"] if jc else 0.0,
+        "jc_velocity_scale": jc.opts["velocity_scale"] if jc else 1.0,
+        "jc_stiction": bool(jc and jc.opts["variant"] == "stiction"),
+        "jc_stiction_ratio": jc.opts["stiction_ratio"] if jc else 1.0,
+        "jc_stribeck_velocity": jc.opts["stribeck_velocity"] if jc else 1.0,
+        "rc_on": rc is not None, "rc_f": rc.values["f"] if rc else 0.0,
+        "rc_velocity_scale": rc.opts["velocity_scale"] if rc else 1.0,
+        "js_on": js is not None, "js_hip": js.values["hip"] if js else 0.0,
+        "js_knee": js.values["knee"] if js else 0.0,
+        "js_rest_hip": js.values["rest_hip"] if js else 0.0,
+        "js_rest_knee": js.values["rest_knee"] if js else 0.0,
+        "effect_order": "".join({"joint_coulomb": "j", "rail_coulomb": "r",
+                                 "joint_spring": "s"}[e.name] for e in sim._other_forces),
+        "mu": sim.mu, "k_tramp": sim.k_tramp, "c_tramp": sim.c_tramp, "h_tramp": sim.h_tramp,
+        "foot_hunt_crossley": c.foot_model == "hunt_crossley", "foot_k": c.foot_stiffness_n_m,
+        "foot_n": c.foot_exponent, "foot_c": c.foot_damping_n_s_m,
+        "foot_lambda": c.foot_hc_damping_s_m, "shear_k": c.shear_stiffness_n_m,
+        "shear_c": c.shear_damping_n_s_m, "tau_slip": sim.tau_slip,
+        "clutch_inertia_hip": sim._clutch_inertia[0],
+        "clutch_inertia_knee": sim._clutch_inertia[1], "thesis": sim.thesis_plant,
+        "limits_on": sim._limits_on, "weight": sim._weight, "atol_q": ATOL_Q, "atol_v": ATOL_V,
+        "rtol": RTOL, "min_step": MIN_STEP_S, "stiff_steps": float(STIFF_STEPS),
+        "stiff_rho_h": STIFF_RHO_H, "guard_hysteresis": GUARD_HYSTERESIS_M,
+        "slide_start_speed": SLIDE_START_SPEED_M_S, "foot_slip_distance": FOOT_SLIP_DISTANCE_M}
+    params = {k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v)
+              for k, v in params.items()}
+    return _simcore.SimCore(desc, params), ""
+
+
 class Simulator:
     """The simulated rig. Step it one control period at a time with :meth:`step`.
 
@@ -411,6 +489,11 @@ class Simulator:
         self.measurement = Measurement()
         self.external_torque = np.zeros(2)
         """A disturbance on the hip and knee [N m] (an operator pulling the leg)."""
+        self._core, why = _compiled_core(self)
+        self.core = "compiled (C++)" if self._core is not None else f"Python ({why})"
+        """Which path integrates: ``compiled (C++)`` or ``Python (why)``."""
+        self.core_steps = 0
+        """Control (sub-)steps the compiled core took; the others were the Python path's."""
         self.reset(self.model.neutral(0.5))
 
     def compliant_step_s(self) -> float:
@@ -511,7 +594,9 @@ class Simulator:
         self._cmd_history.append((self.t, tau_cmd.copy()))
         for _ in range(self.substeps):
             tau = self._actuate(tau_cmd)
-            self._advance(self.h, tau)
+            if not (self._core is not None and self._stiff_periods == 0
+                    and self._compiled_advance(self.h, tau)):
+                self._advance(self.h, tau)
             if self._stiff_periods > 0:
                 self._stiff_periods -= 1
         if self.thesis_plant and self._limits_on and self.ground != "compliant":
@@ -550,6 +635,14 @@ class Simulator:
         """
         rotor = self._clutch_inertia[j] * a_j
         return -self.tau_slip + rotor, self.tau_slip + rotor
+
+    def _torque_received(self, a: np.ndarray) -> np.ndarray:
+        """Return the torque the joints receive at the acceleration ``a`` (the clutch law)."""
+        out = []
+        for j in (0, 1):
+            lo, hi = self._clutch_bounds(j, float(a[1 + j]))
+            out.append(min(max(float(self._tau_drive[j]), lo), hi))
+        return np.array(out)
 
     def _actuate(self, tau_cmd: np.ndarray) -> np.ndarray:
         """Return the drive torque: delay, torque scale, clutch saturation, actuator limits."""
@@ -1004,6 +1097,39 @@ class Simulator:
             return min(vt * self._slide_sign * 1e3, float(lam[1]))
         return 1.0
 
+    def _compiled_advance(self, h: float, tau: np.ndarray) -> bool:
+        """Let the compiled core integrate ``h`` seconds; False if the Python path must.
+
+        The core takes a step only if nothing happens in it (no guard crossed, no contact or
+        clutch event, no stiff or out-of-tolerance sub-step); then it returns the state and the
+        records :meth:`_advance` would have made. Otherwise nothing has changed.
+        """
+        core = self._core
+        if core is None:
+            return False
+        res = core.advance(self.q, self.v, self.a, self.t, MODES.index(self.mode),
+                           self.contact_point, self._slide_sign, tau,
+                           np.asarray(self.external_torque, dtype=float), h, self.h,
+                           self._h_next, self._anchor_x, self._slid_m, self._loaded,
+                           self._clutch_slipping)
+        if res is None:
+            return False
+        (self.q, self.v, self.a, self.t, fx, fy, self._h_next, n_int, n_rej, foot_max, slipped,
+         anchor, slid, slipping) = res
+        self.grf = np.array([fx, fy])
+        self.integrations += n_int
+        self.rejected_steps += n_rej
+        if foot_max > -math.inf:
+            self.foot_events.airborne(foot_max)
+        if self.thesis_plant and self._limits_on:
+            self.tau_applied = self._torque_received(self.a)
+        if self.mode == COMPLIANT:
+            self._anchor_x, self._slid_m, self._clutch_slipping = anchor, slid, slipping
+        else:
+            self._clutch_slipping_now = self._clutch_slipping_now or slipped
+        self.core_steps += 1
+        return True
+
     def _advance(self, h: float, tau: np.ndarray) -> None:
         """Integrate ``h`` seconds, in error-controlled sub-steps, locating mode switches."""
         remaining = h
@@ -1135,10 +1261,7 @@ class Simulator:
         self.q, self.v, self.a = q, v, a
         self.t += h
         if self.thesis_plant and self._limits_on:
-            # the torque the joints received at the sub-step's start (the law solved there)
-            self.tau_applied = np.array([min(max(float(self._tau_drive[j]), lo), hi) for j, (lo, hi)
-                                         in enumerate(self._clutch_bounds(j, float(a[1 + j]))
-                                                      for j in (0, 1))])
+            self.tau_applied = self._torque_received(a)
         if mode in (STICK, SLIDE, TRAMP):
             self.grf = lam
             self._check_stance(tau_lam=lam)

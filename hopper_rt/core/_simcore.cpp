@@ -1,0 +1,616 @@
+// The compiled step of the simulator (hopper_rt/core/sim.py): one control step of integration
+// in one contact mode, when nothing happens in it.
+//
+// hopper_rt.core.sim.Simulator is the reference and keeps every decision: it calls
+// SimCore.advance() for each control step and takes the result only when the core says the
+// step was uneventful (no guard crossed, no contact or clutch event, no stiff or
+// out-of-tolerance sub-step, a finite state); otherwise nothing has changed and the Python path
+// integrates the step itself. The laws here are those of sim.py, line for line, on the same
+// Pinocchio algorithms (header-only, compiled in): tests/test_simcore.py checks that both paths
+// agree to 1e-9 over every contact mode, event and force effect.
+//
+// Units: SI; angles in rad; q = (rail height, hip, knee).
+
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/tuple.h>
+
+#include <pinocchio/multibody.hpp>
+#include <pinocchio/algorithm/aba.hpp>
+#include <pinocchio/algorithm/contact-dynamics.hpp>
+#include <pinocchio/algorithm/frames.hpp>
+#include <pinocchio/algorithm/jacobian.hpp>
+#include <pinocchio/algorithm/kinematics.hpp>
+#include <pinocchio/algorithm/rnea.hpp>
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <limits>
+#include <string>
+
+namespace nb = nanobind;
+namespace pin = pinocchio;
+
+namespace {
+
+using Vec3 = Eigen::Vector3d;
+using Vec = Eigen::VectorXd;
+using Arr3 = nb::ndarray<const double, nb::numpy, nb::shape<3>, nb::c_contig, nb::device::cpu>;
+using Arr2 = nb::ndarray<const double, nb::numpy, nb::shape<2>, nb::c_contig, nb::device::cpu>;
+
+enum Mode { FLIGHT = 0, STICK = 1, SLIDE = 2, TRAMP = 3, CLAMPED = 4, COMPLIANT = 5 };
+
+double get(const nb::dict &d, const char *key) { return nb::cast<double>(d[key]); }
+
+struct Accel {
+  Vec3 a;
+  double lam0 = 0.0, lam1 = 0.0;
+};
+
+struct Step {
+  Vec3 q, v, a;
+  double lam0, lam1;
+  double err;
+  Vec3 a_end;
+  double lam_end0, lam_end1;
+  double stiffness;
+};
+
+// Why an advance gave the step back to the Python path.
+enum Bail { NONE = 0, PULL, CROSSING, STIFF, TOLERANCE, NONFINITE, CONE, CONTACT, FOOT_SLIP,
+            CLUTCH, KNEE };
+const char *BAIL_NAMES[] = {"", "pull", "crossing", "stiff", "tolerance", "non-finite", "cone",
+                            "contact", "foot-slip", "clutch", "knee"};
+
+class SimCore {
+ public:
+  SimCore(nb::dict model_desc, nb::dict p) {
+    // --- the Pinocchio tree of HopperModel, rebuilt from its pin.Model's numbers -------------
+    auto placement = [](nb::handle h) {
+      auto m = nb::cast<nb::ndarray<const double, nb::shape<4, 4>, nb::c_contig>>(h);
+      Eigen::Matrix3d R;
+      Vec3 t;
+      for (int i = 0; i < 3; ++i) {
+        for (int j = 0; j < 3; ++j) R(i, j) = m(i, j);
+        t[i] = m(i, 3);
+      }
+      return pin::SE3(R, t);
+    };
+    nb::list joints = nb::cast<nb::list>(model_desc["joints"]);
+    pin::JointIndex parent = 0;
+    for (size_t i = 0; i < joints.size(); ++i) {
+      nb::dict j = nb::cast<nb::dict>(joints[i]);
+      std::string kind = nb::cast<std::string>(j["kind"]);
+      pin::SE3 place = placement(j["placement"]);
+      pin::JointIndex id;
+      if (kind == "PY") id = model_.addJoint(parent, pin::JointModelPY(), place, nb::cast<std::string>(j["name"]));
+      else if (kind == "RZ") id = model_.addJoint(parent, pin::JointModelRZ(), place, nb::cast<std::string>(j["name"]));
+      else throw std::invalid_argument("SimCore: joint kind " + kind);
+      auto lever = nb::cast<nb::ndarray<const double, nb::shape<3>, nb::c_contig>>(j["lever"]);
+      auto inertia = nb::cast<nb::ndarray<const double, nb::shape<3, 3>, nb::c_contig>>(j["inertia"]);
+      Eigen::Matrix3d I;
+      for (int r = 0; r < 3; ++r)
+        for (int c = 0; c < 3; ++c) I(r, c) = inertia(r, c);
+      model_.appendBodyToJoint(id, pin::Inertia(nb::cast<double>(j["mass"]),
+                                                Vec3(lever(0), lever(1), lever(2)), I),
+                               pin::SE3::Identity());
+      parent = id;
+    }
+    foot_ = model_.addFrame(pin::Frame("foot", parent, placement(model_desc["foot"]), pin::OP_FRAME));
+    knee_ = model_.addFrame(pin::Frame("knee", parent, placement(model_desc["knee"]), pin::OP_FRAME));
+    auto g = nb::cast<nb::ndarray<const double, nb::shape<3>, nb::c_contig>>(model_desc["gravity"]);
+    model_.gravity.linear(Vec3(g(0), g(1), g(2)));
+    auto arm = nb::cast<nb::ndarray<const double, nb::shape<3>, nb::c_contig>>(model_desc["armature"]);
+    model_.armature = Vec3(arm(0), arm(1), arm(2));
+    data_ = pin::Data(model_);
+    rotor_ = {arm(1), arm(2)};
+
+    // --- the simulator's parameters (sim.py's names) ------------------------------------------
+    br_ = get(p, "br"); bh_ = get(p, "bh"); bk_ = get(p, "bk");
+    lo_ = {0.0, get(p, "lo_hip"), get(p, "lo_knee")};
+    hi_ = {0.0, get(p, "hi_hip"), get(p, "hi_knee")};
+    stop_k_ = get(p, "stop_stiffness"); stop_c_ = get(p, "stop_damping");
+    jc_ = {get(p, "jc_hip"), get(p, "jc_knee")}; jc_on_ = nb::cast<bool>(p["jc_on"]);
+    jc_vs_ = get(p, "jc_velocity_scale"); jc_stiction_ = nb::cast<bool>(p["jc_stiction"]);
+    jc_ratio_ = get(p, "jc_stiction_ratio"); jc_stribeck_ = get(p, "jc_stribeck_velocity");
+    rc_on_ = nb::cast<bool>(p["rc_on"]); rc_f_ = get(p, "rc_f"); rc_vs_ = get(p, "rc_velocity_scale");
+    js_on_ = nb::cast<bool>(p["js_on"]);
+    js_k_ = {get(p, "js_hip"), get(p, "js_knee")}; js_rest_ = {get(p, "js_rest_hip"), get(p, "js_rest_knee")};
+    effect_order_ = nb::cast<std::string>(p["effect_order"]);
+    mu_ = get(p, "mu"); k_tramp_ = get(p, "k_tramp"); c_tramp_ = get(p, "c_tramp");
+    h_tramp_ = get(p, "h_tramp");
+    foot_hc_ = nb::cast<bool>(p["foot_hunt_crossley"]);
+    foot_k_ = get(p, "foot_k"); foot_n_ = get(p, "foot_n"); foot_c_ = get(p, "foot_c");
+    foot_lambda_ = get(p, "foot_lambda"); shear_k_ = get(p, "shear_k"); shear_c_ = get(p, "shear_c");
+    tau_slip_ = get(p, "tau_slip");
+    clutch_inertia_ = {get(p, "clutch_inertia_hip"), get(p, "clutch_inertia_knee")};
+    thesis_ = nb::cast<bool>(p["thesis"]); limits_on_ = nb::cast<bool>(p["limits_on"]);
+    weight_ = get(p, "weight");
+    atol_q_ = get(p, "atol_q"); atol_v_ = get(p, "atol_v"); rtol_ = get(p, "rtol");
+    min_step_ = get(p, "min_step"); stiff_steps_ = get(p, "stiff_steps");
+    stiff_rho_h_ = get(p, "stiff_rho_h"); hysteresis_ = get(p, "guard_hysteresis");
+    slide_start_ = get(p, "slide_start_speed"); foot_slip_ = get(p, "foot_slip_distance");
+    // the rotor variants of the clutch law: joint j bound -> its rotor inertia less d_j
+    for (int hb = 0; hb < 2; ++hb)
+      for (int kb = 0; kb < 2; ++kb) {
+        pin::Model m = model_;
+        m.armature = Vec3(arm(0), arm(1) - (hb ? clutch_inertia_[0] : 0.0),
+                          arm(2) - (kb ? clutch_inertia_[1] : 0.0));
+        variants_[hb * 2 + kb] = m;
+        variant_data_[hb * 2 + kb] = pin::Data(m);
+      }
+  }
+
+  // One control step h [s] in mode `mode` from the state given; None if the Python path must
+  // take it (the reason in last_bail), else the new state and what the Python path records.
+  nb::object advance(Arr3 q_in, Arr3 v_in, Arr3 a_in, double t, int mode, Arr2 contact_point,
+                     double slide_sign, Arr2 tau_in, Arr2 ext_in, double h, double h_period,
+                     double h_next, double anchor_x, double slid_m, bool loaded,
+                     bool clutch_slipping) {
+    Vec3 q(q_in(0), q_in(1), q_in(2)), v(v_in(0), v_in(1), v_in(2)), a(a_in(0), a_in(1), a_in(2));
+    mode_ = static_cast<Mode>(mode);
+    cp_ = Eigen::Vector2d(contact_point(0), contact_point(1));
+    slide_sign_ = slide_sign;
+    tau_ = {tau_in(0), tau_in(1)};
+    ext_ = {ext_in(0), ext_in(1)};
+    anchor_ = anchor_x;
+    slid_ = slid_m;
+    loaded_ = loaded;
+    slipping_ = clutch_slipping;
+    slipping_now_ = false;
+    bool slipped_any = false;
+    h_period_ = h_period;
+    h_next_ = h_next;
+    integrations_ = 0;
+    rejected_ = 0;
+    double foot_max = -std::numeric_limits<double>::infinity();
+    double g0 = 1.0, grf0 = 0.0, grf1 = 0.0;
+    double remaining = h;
+    bail_ = NONE;
+    while (remaining > 1e-12) {
+      Accel first = accel(q, v);
+      if (mode_ == STICK || mode_ == SLIDE || mode_ == TRAMP) {
+        g0 = event_value(q, v, &first);
+        if (g0 < -1e-9) return give_back(PULL);
+      } else {
+        g0 = event_value(q, v, nullptr);
+      }
+      double hs;
+      Step st;
+      if (!substep(q, v, a, remaining, first, st, hs)) return nb::none();
+      if (mode_ != CLAMPED) {
+        Accel end{st.a_end, st.lam_end0, st.lam_end1};
+        double g1 = event_value(st.q, st.v, &end);
+        if (g0 >= -1e-9 && g1 < 0.0) return give_back(CROSSING);
+      }
+      // --- commit (sim.py _commit, without its events) ----------------------------------------
+      Vec3 qc = st.q, vc = st.v;
+      if (mode_ == STICK) {
+        Eigen::Vector2d err = foot_position(qc) - cp_;
+        Eigen::Matrix<double, 2, 3> J = foot_jacobian(qc);
+        qc = qc - J.transpose() * solve_spd(J * J.transpose(), err);
+        J = foot_jacobian(qc);
+        vc = vc - J.transpose() * solve_spd(J * J.transpose(), J * vc);
+      } else if (mode_ == CLAMPED) {
+        vc[0] = 0.0;
+      }
+      if (!std::isfinite(qc.sum() + vc.sum())) return give_back(NONFINITE);
+      q = qc;
+      v = vc;
+      a = st.a;
+      t += hs;
+      if (mode_ == STICK || mode_ == SLIDE || mode_ == TRAMP) {
+        grf0 = st.lam0;
+        grf1 = st.lam1;
+        if (mode_ == STICK && grf1 > 0.02 * weight_ && std::abs(grf0) > mu_ * grf1)
+          return give_back(CONE);
+      } else if (mode_ == COMPLIANT) {
+        Eigen::Vector2d p = foot_position(q);
+        Eigen::Matrix<double, 2, 3> Jf = foot_jacobian(q);
+        Eigen::Vector2d vel = Jf * v;
+        double fx, fy;
+        foot_force(p, vel, fx, fy);
+        bool now_loaded = fy > 0.0;
+        if (slipping_now_ && !slipping_) return give_back(CLUTCH);
+        slipping_ = slipping_now_;
+        slipping_now_ = false;
+        if (now_loaded != loaded_) return give_back(CONTACT);
+        if (now_loaded) {
+          double stretch = p[0] - anchor_;
+          double limit = mu_ * fy / shear_k_;
+          if (std::abs(stretch) > limit) {
+            double moved = p[0] - std::copysign(limit, stretch);
+            double before = slid_;
+            slid_ += std::abs(moved - anchor_);
+            if (before < foot_slip_ && foot_slip_ <= slid_) return give_back(FOOT_SLIP);
+            anchor_ = moved;
+          }
+        } else {
+          foot_max = std::max(foot_max, p[1]);
+        }
+        grf0 = fx;
+        grf1 = fy;
+      } else {
+        grf0 = grf1 = 0.0;
+        if (mode_ == FLIGHT) foot_max = std::max(foot_max, foot_position(q)[1]);
+      }
+      if (knee_height(q) < 0.0) return give_back(KNEE);
+      slipped_any = slipped_any || slipping_now_;
+      remaining -= hs;
+    }
+    return nb::make_tuple(vec_out(q), vec_out(v), vec_out(a), t, grf0, grf1, h_next_,
+                          integrations_, rejected_, foot_max, slipped_any, anchor_, slid_,
+                          slipping_);
+  }
+
+  // sim.py's _accel at (q, v) in `mode` for the drive torque `tau` (for the equality tests).
+  nb::tuple accel_at(Arr3 q_in, Arr3 v_in, int mode, Arr2 tau_in, Arr2 ext_in, double slide_sign,
+                     double anchor_x) {
+    Vec3 q(q_in(0), q_in(1), q_in(2)), v(v_in(0), v_in(1), v_in(2));
+    mode_ = static_cast<Mode>(mode);
+    tau_ = {tau_in(0), tau_in(1)};
+    ext_ = {ext_in(0), ext_in(1)};
+    slide_sign_ = slide_sign;
+    anchor_ = anchor_x;
+    Accel r = accel(q, v);
+    return nb::make_tuple(vec_out(r.a), r.lam0, r.lam1);
+  }
+
+  std::string last_bail() const { return BAIL_NAMES[bail_]; }
+
+ private:
+  nb::object give_back(Bail why) {
+    bail_ = why;
+    return nb::none();
+  }
+
+  static nb::object vec_out(const Vec3 &x) {
+    double *buf = new double[3]{x[0], x[1], x[2]};
+    nb::capsule owner(buf, [](void *p) noexcept { delete[] static_cast<double *>(p); });
+    return nb::cast(nb::ndarray<nb::numpy, double, nb::shape<3>>(buf, {3}, owner));
+  }
+
+  static Eigen::Vector2d solve_spd(const Eigen::Matrix2d &A, const Eigen::Vector2d &b) {
+    double a = A(0, 0), c = A(0, 1), d = A(1, 1);
+    double det = a * d - c * c;
+    return Eigen::Vector2d(d * b[0] - c * b[1], a * b[1] - c * b[0]) / det;
+  }
+
+  // --- kinematics (HopperModel's) -------------------------------------------------------------
+  Eigen::Vector2d foot_position(const Vec3 &q) {
+    pin::framesForwardKinematics(model_, data_, q);
+    return data_.oMf[foot_].translation().head<2>();
+  }
+  double knee_height(const Vec3 &q) {
+    pin::framesForwardKinematics(model_, data_, q);
+    return data_.oMf[knee_].translation()[1];
+  }
+  Eigen::Matrix<double, 2, 3> foot_jacobian(const Vec3 &q) {
+    J6_.setZero();
+    pin::computeFrameJacobian(model_, data_, q, foot_, pin::LOCAL_WORLD_ALIGNED, J6_);
+    return J6_.topRows<2>();
+  }
+  Eigen::Vector2d foot_drift(const Vec3 &q, const Vec3 &v) {
+    pin::forwardKinematics(model_, data_, q, v, Vec3::Zero());
+    return pin::getFrameClassicalAcceleration(model_, data_, foot_, pin::LOCAL_WORLD_ALIGNED)
+        .linear()
+        .head<2>();
+  }
+
+  // --- forces (sim.py _gen_force, the effects' force()) ----------------------------------------
+  Vec3 gen_force(const Vec3 &q, const Vec3 &v, const std::array<double, 2> &tau) const {
+    double qh = q[1], qk = q[2], vr = v[0], vh = v[1], vk = v[2];
+    double fh = -bh_ * vh + tau[0] + ext_[0];
+    double fk = -bk_ * vk + tau[1] + ext_[1];
+    if (qh < lo_[1]) fh += stop_k_ * (lo_[1] - qh) - stop_c_ * std::min(vh, 0.0);
+    else if (qh > hi_[1]) fh -= stop_k_ * (qh - hi_[1]) + stop_c_ * std::max(vh, 0.0);
+    if (qk < lo_[2]) fk += stop_k_ * (lo_[2] - qk) - stop_c_ * std::min(vk, 0.0);
+    else if (qk > hi_[2]) fk -= stop_k_ * (qk - hi_[2]) + stop_c_ * std::max(vk, 0.0);
+    Vec3 f(-br_ * vr, fh, fk);
+    for (char e : effect_order_) {  // the library's order
+      if (e == 'j' && jc_on_) {
+        f[1] += -coulomb_shape(vh) * jc_[0] + 0.0;
+        f[2] += -coulomb_shape(vk) * jc_[1] + 0.0;
+      } else if (e == 'r' && rc_on_) {
+        f[0] += -std::tanh(vr / rc_vs_) * rc_f_;
+      } else if (e == 's' && js_on_) {
+        f[1] += -js_k_[0] * (qh - js_rest_[0]);
+        f[2] += -js_k_[1] * (qk - js_rest_[1]);
+      }
+    }
+    return f;
+  }
+  double coulomb_shape(double v) const {
+    double shape = std::tanh(v / jc_vs_);
+    if (jc_stiction_) {
+      double x = v / jc_stribeck_;
+      shape = shape * (1.0 + (jc_ratio_ - 1.0) * std::exp(-(x * x)));
+    }
+    return shape;
+  }
+  void foot_force(const Eigen::Vector2d &p, const Eigen::Vector2d &vel, double &fx,
+                  double &fy) const {
+    fx = fy = 0.0;
+    double x = -p[1];
+    if (x <= 0.0) return;
+    double xdot = -vel[1];
+    double fn = foot_hc_ ? foot_k_ * std::pow(x, foot_n_) * (1.0 + foot_lambda_ * xdot)
+                         : foot_k_ * x + foot_c_ * xdot;
+    if (fn <= 0.0) return;
+    double anchor = std::isfinite(anchor_) ? anchor_ : p[0];
+    double ft = -shear_k_ * (p[0] - anchor) - shear_c_ * vel[0];
+    double cap = mu_ * fn;
+    fx = std::min(std::max(ft, -cap), cap);
+    fy = fn;
+  }
+
+  // --- dynamics (sim.py _accel, _dynamics, _clutch) ---------------------------------------------
+  Accel accel(const Vec3 &q, const Vec3 &v) {
+    Vec3 f = gen_force(q, v, tau_);
+    Accel r = dynamics(q, v, f, model_, data_);
+    if (limits_on_ && (thesis_ || mode_ == COMPLIANT)) r = clutch(q, v, f, r);
+    return r;
+  }
+
+  Accel dynamics(const Vec3 &q, const Vec3 &v, Vec3 f, const pin::Model &model, pin::Data &data) {
+    Accel r;
+    if (mode_ == FLIGHT) {
+      r.a = pin::aba(model, data, q, v, f);
+      return r;
+    }
+    if (mode_ == STICK) {
+      Eigen::Matrix<double, 2, 3> J = foot_jacobian(q);
+      Eigen::Vector2d gamma = foot_drift(q, v);
+      Jc2_ = J;
+      gam2_ = gamma;
+      r.a = pin::forwardDynamics(model, data, q, v, f, Jc2_, gam2_, 0.0);
+      r.lam0 = data.lambda_c[0];
+      r.lam1 = data.lambda_c[1];
+      return r;
+    }
+    if (mode_ == CLAMPED) {
+      Jc1_.setZero();
+      Jc1_(0, 0) = 1.0;
+      gam1_.setZero();
+      r.a = pin::forwardDynamics(model, data, q, v, f, Jc1_, gam1_, 0.0);
+      return r;
+    }
+    if (mode_ == COMPLIANT) {
+      Eigen::Matrix<double, 2, 3> Jf = foot_jacobian(q);
+      Eigen::Vector2d p = foot_position(q);
+      Eigen::Vector2d vel = Jf * v;
+      double fx, fy;
+      foot_force(p, vel, fx, fy);
+      if (fy > 0.0) f = f + Jf.row(0).transpose() * fx + Jf.row(1).transpose() * fy;
+      r.a = pin::aba(model, data, q, v, f);
+      r.lam0 = fx;
+      r.lam1 = fy;
+      return r;
+    }
+    if (mode_ == TRAMP) {
+      Eigen::Matrix<double, 2, 3> Jf = foot_jacobian(q);
+      double y = foot_position(q)[1];
+      double fy = k_tramp_ * (h_tramp_ - y) - c_tramp_ * Jf.row(1).dot(v);
+      f = f + Jf.row(1).transpose() * fy;
+      Eigen::Vector2d gamma = foot_drift(q, v);
+      Jc1_ = Jf.topRows<1>();
+      gam1_[0] = gamma[0];
+      r.a = pin::forwardDynamics(model, data, q, v, f, Jc1_, gam1_, 0.0);
+      r.lam0 = data.lambda_c[0];
+      r.lam1 = fy;
+      return r;
+    }
+    // SLIDE: the normal constraint, Coulomb friction opposing the sliding velocity
+    Eigen::Matrix<double, 2, 3> Jf = foot_jacobian(q);
+    double vt = Jf.row(0).dot(v);
+    double s = std::abs(vt) > slide_start_ ? std::copysign(1.0, vt) : slide_sign_;
+    pin::computeMinverse(model, data, q);
+    Eigen::Matrix3d Mi = data.Minv;
+    Mi(1, 0) = Mi(0, 1);
+    Mi(2, 0) = Mi(0, 2);
+    Mi(2, 1) = Mi(1, 2);
+    Vec3 b = pin::nonLinearEffects(model_, data_, q, v);
+    double gamma_n = foot_drift(q, v)[1];
+    Vec3 jn = Jf.row(1).transpose(), jt = Jf.row(0).transpose();
+    Vec3 minv_f = Mi * (f - b);
+    Vec3 minv_d = Mi * (jn - mu_ * s * jt);
+    Vec3 minv_n = Mi * jn;
+    double denom = jn.dot(minv_d);
+    if (denom < 1e-3 * jn.dot(minv_n)) {
+      minv_d = minv_n;
+      denom = jn.dot(minv_d);
+      s = 0.0;
+    }
+    double lam_n = -(jn.dot(minv_f) + gamma_n) / denom;
+    r.a = minv_f + minv_d * lam_n;
+    r.lam0 = -mu_ * s * lam_n;
+    r.lam1 = lam_n;
+    return r;
+  }
+
+  std::pair<double, double> clutch_bounds(int j, double a_j) const {
+    double rotor = clutch_inertia_[j] * a_j;
+    return {-tau_slip_ + rotor, tau_slip_ + rotor};
+  }
+
+  // Joints bound (side per joint: +1, -1, 0 free); returns whether `a` obeys the law, and the
+  // set its violations point to in `want`.
+  bool law_holds(const Vec3 &a, const std::array<double, 2> &bound,
+                 std::array<double, 2> &want) const {
+    bool ok = true;
+    want = {0.0, 0.0};
+    for (int j = 0; j < 2; ++j) {
+      double x = tau_[j];
+      auto [lo, hi] = clutch_bounds(j, a[1 + j]);
+      if (bound[j] != 0.0) {
+        bool beyond = bound[j] > 0.0 ? (x >= hi - 1e-9 * tau_slip_) : (x <= lo + 1e-9 * tau_slip_);
+        if (beyond) want[j] = bound[j];
+        else ok = false;
+      } else if (x > hi || x < lo) {
+        ok = false;
+        want[j] = x > hi ? 1.0 : -1.0;
+      }
+    }
+    return ok;
+  }
+
+  Accel dynamics_bound(const Vec3 &q, const Vec3 &v, const Vec3 &f,
+                       const std::array<double, 2> &bound) {
+    Vec3 fb = f;
+    for (int j = 0; j < 2; ++j)
+      if (bound[j] != 0.0) fb[1 + j] += bound[j] * tau_slip_ - tau_[j];
+    int k = (bound[0] != 0.0 ? 2 : 0) + (bound[1] != 0.0 ? 1 : 0);
+    return dynamics(q, v, fb, variants_[k], variant_data_[k]);
+  }
+
+  Accel clutch(const Vec3 &q, const Vec3 &v, const Vec3 &f, const Accel &free) {
+    std::array<double, 2> guess;
+    if (law_holds(free.a, {0.0, 0.0}, guess)) return free;
+    slipping_now_ = true;
+    std::array<double, 2> want;
+    Accel first = dynamics_bound(q, v, f, guess);
+    if (law_holds(first.a, guess, want)) return first;
+    static const double sides[3] = {1.0, -1.0, 0.0};
+    for (double s0 : sides)
+      for (double s1 : sides) {
+        if (s0 == 0.0 && s1 == 0.0) continue;
+        std::array<double, 2> bound = {s0, s1};
+        if (bound == guess) continue;
+        Accel r = dynamics_bound(q, v, f, bound);
+        if (law_holds(r.a, bound, want)) return r;
+      }
+    return first;
+  }
+
+  // --- guards (sim.py _event_value) ------------------------------------------------------------
+  double event_value(const Vec3 &q, const Vec3 &v, const Accel *known) {
+    if (mode_ == FLIGHT) return foot_position(q)[1] - h_tramp_ + hysteresis_;
+    if (mode_ == STICK) return known ? known->lam1 : accel(q, v).lam1;
+    if (mode_ == TRAMP) {
+      Eigen::Matrix<double, 2, 3> Jf = foot_jacobian(q);
+      double y = foot_position(q)[1];
+      return k_tramp_ * (h_tramp_ - y) - c_tramp_ * Jf.row(1).dot(v);
+    }
+    if (mode_ == SLIDE) {
+      double vt = foot_jacobian(q).row(0).dot(v);
+      double lam1 = known ? known->lam1 : accel(q, v).lam1;
+      return std::min(vt * slide_sign_ * 1e3, lam1);
+    }
+    return 1.0;
+  }
+
+  // --- integration (sim.py _rk4, _error_norm, _substep) ----------------------------------------
+  double error_norm(const Vec3 &dq, const Vec3 &dv, const Vec3 &q0, const Vec3 &v0,
+                    const Vec3 &qn, const Vec3 &vn) const {
+    double worst = 0.0;
+    for (int i = 0; i < 3; ++i) {
+      double e = std::abs(dq[i]) / (atol_q_ + rtol_ * std::max(std::abs(q0[i]), std::abs(qn[i])));
+      if (e > worst) worst = e;
+      e = std::abs(dv[i]) / (atol_v_ + rtol_ * std::max(std::abs(v0[i]), std::abs(vn[i])));
+      if (e > worst) worst = e;
+    }
+    return std::isfinite(worst) ? worst : std::numeric_limits<double>::infinity();
+  }
+
+  Step rk4(const Vec3 &q0, const Vec3 &v0, double h, const Accel &first) {
+    ++integrations_;
+    const Vec3 &k1 = first.a;
+    double hh = 0.5 * h;
+    Vec3 q2, v2, q3, v3, q4, v4, qn, vn;
+    for (int i = 0; i < 3; ++i) { q2[i] = q0[i] + hh * v0[i]; v2[i] = v0[i] + hh * k1[i]; }
+    Vec3 k2 = accel(q2, v2).a;
+    for (int i = 0; i < 3; ++i) { q3[i] = q0[i] + hh * v2[i]; v3[i] = v0[i] + hh * k2[i]; }
+    Vec3 k3 = accel(q3, v3).a;
+    for (int i = 0; i < 3; ++i) { q4[i] = q0[i] + h * v3[i]; v4[i] = v0[i] + h * k3[i]; }
+    Vec3 k4 = accel(q4, v4).a;
+    double h6 = h / 6.0;
+    for (int i = 0; i < 3; ++i) {
+      qn[i] = q0[i] + h6 * (v0[i] + 2.0 * v2[i] + 2.0 * v3[i] + v4[i]);
+      vn[i] = v0[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    }
+    Accel end = accel(qn, vn);
+    Vec3 dq, dv;
+    for (int i = 0; i < 3; ++i) { dq[i] = h6 * (v4[i] - vn[i]); dv[i] = h6 * (k4[i] - end.a[i]); }
+    double err = error_norm(dq, dv, q0, v0, qn, vn);
+    double num = 0.0, den = 0.0;
+    for (int i = 0; i < 3; ++i) {
+      num += (v3[i] - v2[i]) * (v3[i] - v2[i]) + (k3[i] - k2[i]) * (k3[i] - k2[i]);
+      den += (q3[i] - q2[i]) * (q3[i] - q2[i]) + (v3[i] - v2[i]) * (v3[i] - v2[i]);
+    }
+    double rho_h = den > 0.0 ? h * std::sqrt(num / den) : 0.0;
+    return Step{qn, vn, first.a, first.lam0, first.lam1, err, end.a, end.lam0, end.lam1, rho_h};
+  }
+
+  // An error-controlled sub-step of at most `remaining`; false (and bail_) where the Python
+  // path must take it: a stiff step (ROS2) or one above the tolerance at the shortest step.
+  bool substep(const Vec3 &q, const Vec3 &v, const Vec3 &, double remaining, const Accel &first,
+               Step &st, double &h_out) {
+    double h = std::min(remaining, h_next_);
+    if (remaining - h < 0.05 * h) h = remaining;
+    bool rejected = false;
+    double err;
+    while (true) {
+      st = rk4(q, v, h, first);
+      err = st.err;
+      if (err <= 1.0 || h <= min_step_) break;
+      ++rejected_;
+      rejected = true;
+      h = std::max(min_step_, h * std::max(0.1, 0.9 * std::pow(err, -1.0 / 4.0)));
+      if (h < h_period_ / stiff_steps_ && st.stiffness > stiff_rho_h_) {
+        bail_ = STIFF;
+        return false;
+      }
+    }
+    if (err > 1.0) {
+      bail_ = TOLERANCE;
+      return false;
+    }
+    double grow = err < 1e-4 ? 5.0 : std::min(5.0, 0.9 * std::pow(err, -1.0 / 4.0));
+    double proposal = std::min(h_period_, std::max(h * grow, min_step_));
+    h_next_ = rejected ? proposal : std::max(h_next_, proposal);
+    h_out = h;
+    return true;
+  }
+
+  pin::Model model_;
+  pin::Data data_;
+  std::array<pin::Model, 4> variants_;
+  std::array<pin::Data, 4> variant_data_;
+  pin::FrameIndex foot_ = 0, knee_ = 0;
+  pin::Data::Matrix6x J6_ = pin::Data::Matrix6x::Zero(6, 3);
+  Eigen::MatrixXd Jc2_ = Eigen::MatrixXd::Zero(2, 3), Jc1_ = Eigen::MatrixXd::Zero(1, 3);
+  Eigen::VectorXd gam2_ = Eigen::VectorXd::Zero(2), gam1_ = Eigen::VectorXd::Zero(1);
+  std::array<double, 2> rotor_{}, clutch_inertia_{}, tau_{}, ext_{}, jc_{}, js_k_{}, js_rest_{};
+  std::array<double, 3> lo_{}, hi_{};
+  double br_ = 0, bh_ = 0, bk_ = 0, stop_k_ = 0, stop_c_ = 0;
+  bool jc_on_ = false, jc_stiction_ = false, rc_on_ = false, js_on_ = false;
+  double jc_vs_ = 1, jc_ratio_ = 1, jc_stribeck_ = 1, rc_f_ = 0, rc_vs_ = 1;
+  std::string effect_order_;
+  double mu_ = 0, k_tramp_ = 0, c_tramp_ = 0, h_tramp_ = 0;
+  bool foot_hc_ = false;
+  double foot_k_ = 0, foot_n_ = 1, foot_c_ = 0, foot_lambda_ = 0, shear_k_ = 1, shear_c_ = 0;
+  double tau_slip_ = 0, weight_ = 0;
+  bool thesis_ = false, limits_on_ = false;
+  double atol_q_ = 0, atol_v_ = 0, rtol_ = 0, min_step_ = 0, stiff_steps_ = 1, stiff_rho_h_ = 0;
+  double hysteresis_ = 0, slide_start_ = 0, foot_slip_ = 0;
+  // the state of one advance
+  Mode mode_ = FLIGHT;
+  Eigen::Vector2d cp_ = Eigen::Vector2d::Zero();
+  double slide_sign_ = 0, anchor_ = 0, slid_ = 0, h_period_ = 0, h_next_ = 0;
+  bool loaded_ = false, slipping_ = false, slipping_now_ = false;
+  long integrations_ = 0, rejected_ = 0;
+  Bail bail_ = NONE;
+};
+
+}  // namespace
+
+NB_MODULE(_simcore, m) {
+  m.doc() = "The compiled step of hopper_rt.core.sim (C++, Pinocchio, nanobind).";
+  nb::class_<SimCore>(m, "SimCore")
+      .def(nb::init<nb::dict, nb::dict>(), nb::arg("model"), nb::arg("params"))
+      .def("advance", &SimCore::advance)
+      .def("accel_at", &SimCore::accel_at)
+      .def_prop_ro("last_bail", &SimCore::last_bail);
+}

@@ -1,0 +1,154 @@
+"""The simulator's compiled step (C++, ``hopper_rt.core._simcore``) against the Python path.
+
+The Python simulator is the reference: the compiled core takes a control step only when nothing
+happens in it, so both must give the same states, contact forces and events, to 1e-9, over every
+contact mode (flight, stick, slide, trampoline, clamped, compliant), every event (touchdown,
+take-off, lift-off slide, foot slip, clutch slip, bounce) and every force effect it has (joint
+and rail Coulomb friction, stiction, joint springs), on our plant and the thesis's.
+"""
+
+import dataclasses
+import os
+
+import numpy as np
+import pytest
+
+from hopper_rt.core.sim import MODES, SimOptions, Simulator
+from hopper_rt.studies.scenario import run_jumping
+
+
+def _built():
+    try:
+        from hopper_rt.core import _simcore  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+pytestmark = pytest.mark.skipif(
+    not _built() and os.environ.get("CI") != "true",
+    reason="the C++ step is not built here (no C++ compiler at install time)")
+
+
+def pair(robot, **kw):
+    """A Python-path simulator and a compiled one, same settings."""
+    py = Simulator(robot, SimOptions(**kw))
+    py._core, py.core = None, "Python (test)"
+    cc = Simulator(robot, SimOptions(**kw))
+    assert cc.core == "compiled (C++)", cc.core
+    return py, cc
+
+
+def lockstep(py, cc, q0, torques, v0=None):
+    """Step both with the same torques; compare after every step, then give the compiled one
+    the reference's continuous state (so the comparison is per step, not chaotic growth)."""
+    py.reset(q0, v0)
+    cc.reset(q0, v0)
+    modes: dict[str, int] = {}
+    for k, tau in enumerate(torques):
+        mp, mc = py.step(tau), cc.step(tau)
+        assert py.mode == cc.mode, (k, py.mode, cc.mode)
+        modes[py.mode] = modes.get(py.mode, 0) + 1
+        for a, b in ((py.q, cc.q), (py.v, cc.v), (mp.q, mc.q), (mp.dq, mc.dq)):
+            np.testing.assert_allclose(b, a, rtol=0, atol=1e-9, err_msg=f"step {k}")
+        np.testing.assert_allclose(cc.grf, py.grf, rtol=1e-9, atol=1e-6, err_msg=f"step {k}")
+        np.testing.assert_allclose(cc.tau_applied, py.tau_applied, atol=1e-9)
+        assert mp.contact == mc.contact
+        cc.q, cc.v, cc.a = py.q.copy(), py.v.copy(), py.a.copy()
+        cc._h_next, cc._anchor_x, cc._slid_m = py._h_next, py._anchor_x, py._slid_m
+    kinds = [(e.kind, round(e.t_s, 9)) for e in py.events]
+    assert [(e.kind, round(e.t_s, 9)) for e in cc.events] == kinds
+    return modes
+
+
+def jumping_torques(rf, seconds, **kw):
+    """The torques the closed loop commanded (supervisor output), to replay on both paths."""
+    res = run_jumping(rf.robot, rf.controller, duration_s=seconds, target=1.5,
+                      limits=rf.safety.ground, options=SimOptions(**kw))
+    return res.tau_out, res
+
+
+@pytest.mark.parametrize("plant", ["ours", "thesis"])
+def test_accelerations_agree_in_every_mode(ghent, plant):
+    """_accel of both paths at random states, in every mode, with every force effect."""
+    robot = ghent.robot.with_effects({
+        **ghent.robot.effects.to_table(),
+        "joint_coulomb": {"hip": 3.0, "knee": 7.0, "variant": "stiction"},
+        "rail_coulomb": {"f": 4.0}, "joint_spring": {"hip": 20.0, "knee": 30.0,
+                                                      "rest_hip": 0.3, "rest_knee": -0.6}})
+    rng = np.random.default_rng(5)
+    for ground in ("rigid", "compliant"):
+        py, cc = pair(robot, plant=plant, ground=ground)
+        for mode in MODES:
+            for _ in range(25):
+                q = np.array([rng.uniform(0.3, 1.0), rng.uniform(-0.7, 1.7),
+                              rng.uniform(-3.1, 0.7)])
+                if mode == "compliant":
+                    q[0] = py.model.hip_height_from_foot(q) - rng.uniform(0.0, 3e-3)
+                v = rng.normal(0, 3, 3)
+                tau = rng.uniform(-400, 400, 2)
+                py._slide_sign = float(rng.choice([-1.0, 1.0]))
+                py._anchor_x = float(py.model.foot_position_world(q)[0] + rng.normal(0, 1e-3))
+                a, lam = py._accel(q, v, tau, mode)
+                ac, l0, l1 = cc._core.accel_at(q, v, MODES.index(mode), tau, np.zeros(2),
+                                               py._slide_sign, py._anchor_x)
+                scale = max(1.0, float(np.abs(a).max()))
+                np.testing.assert_allclose(ac, a, rtol=0, atol=1e-9 * scale, err_msg=mode)
+                np.testing.assert_allclose([l0, l1], lam, rtol=0,
+                                           atol=1e-9 * max(1.0, float(np.abs(lam).max())))
+
+
+def test_jumping_on_rigid_ground_agrees_step_by_step(ghent):
+    """Flight, touchdown, stick, lift-off slides and take-offs, on our plant."""
+    torques, _ = jumping_torques(ghent, 3.0)
+    py, cc = pair(ghent.robot)
+    modes = lockstep(py, cc, py.model.neutral(ghent.controller.touchdown.start_angle_rad),
+                     torques)
+    assert modes.get("flight", 0) > 100 and modes.get("stick", 0) > 100
+    assert {"touchdown", "takeoff"} <= {e.kind for e in py.events}
+    assert cc.core_steps > 0.9 * len(torques)  # the compiled core took the quiet steps
+
+
+def test_thesis_plant_and_effects_agree_step_by_step(ghent):
+    """The thesis's limit solved per stage, Coulomb friction with stiction, rail friction and
+    springs, a drop with an impact."""
+    robot = ghent.robot.with_effects({
+        **ghent.robot.effects.to_table(),
+        "joint_coulomb": {"hip": 2.0, "knee": 3.0, "variant": "stiction"},
+        "rail_coulomb": {"f": 3.0}, "joint_spring": {"hip": 5.0, "knee": 5.0}})
+    torques, _ = jumping_torques(dataclasses.replace(ghent, robot=robot), 2.5, plant="thesis")
+    py, cc = pair(robot, plant="thesis")
+    lockstep(py, cc, py.model.neutral(ghent.controller.touchdown.start_angle_rad), torques)
+    assert any(e.kind == "clutch_slip" for e in py.events)
+    assert cc.core_steps > 0.8 * len(torques)
+
+
+def test_clamped_trampoline_and_compliant_agree_step_by_step(ghent):
+    t = np.arange(1500) * 1e-3
+    swing = np.column_stack((120 * np.sin(7 * t), -150 * np.sin(5 * t + 1)))
+    py, cc = pair(ghent.robot, clamped=True)
+    lockstep(py, cc, np.array([1.5, 0.3, -0.6]), swing)
+    assert cc.core_steps > 0.9 * len(t)
+    # jumping on the trampoline and on the compliant foot (the closed loop's torques replayed)
+    for ground in ("trampoline", "compliant"):
+        torques, _ = jumping_torques(ghent, 2.0, ground=ground)
+        py, cc = pair(ghent.robot, ground=ground)
+        q0 = py.model.neutral(ghent.controller.touchdown.start_angle_rad)
+        if ground == "trampoline":
+            q0[0] += py.h_tramp - py.model.total_mass_kg * 9.81 / py.k_tramp
+        lockstep(py, cc, q0, torques)
+        assert {"touchdown", "takeoff"} <= {e.kind for e in py.events}, ground
+        assert cc.core_steps > 0.8 * len(torques) * cc.substeps, (ground, cc.core_steps)
+
+
+def test_sliding_and_foot_slip_agree_step_by_step(ghent):
+    """A low friction coefficient: the foot slides, sticks and slips."""
+    robot = dataclasses.replace(ghent.robot, contact=dataclasses.replace(
+        ghent.robot.contact, friction_coefficient=0.15))
+    t = np.arange(1200) * 1e-3
+    torques = np.column_stack((80 + 60 * np.sin(9 * t), -120 - 60 * np.sin(9 * t)))
+    py, cc = pair(robot)
+    modes = lockstep(py, cc, py.model.neutral(0.6), torques)
+    assert modes.get("slide", 0) > 100
+    assert {"foot_slip", "stick", "touchdown", "takeoff"} <= {e.kind for e in py.events}
+    assert cc.core_steps > 0.9 * len(torques)
