@@ -97,10 +97,13 @@ def test_fixed_step_rk4_diverges_on_these_files():
     assert len(diverged) >= 5, diverged
 
 
-def test_nominal_file_is_exactly_fixed_step_rk4(ghent):
+def test_nominal_file_is_exactly_fixed_step_rk4(ghent, monkeypatch):
     """On the nominal file every 1 ms step passes the error test: the same states, bit for bit,
-    as fixed-step RK4 (events still located), through touchdowns, stance and take-offs."""
+    as fixed-step RK4 (events still located), through touchdowns, stance and take-offs. (The
+    Python path; the compiled step agrees with it to 1e-9: tests/test_simcore.py.)"""
     from hopper_rt.studies.scenario import run_jumping
+
+    monkeypatch.setenv("HOPPER_RT_PURE_PYTHON", "1")
 
     runs = [run_jumping(ghent.robot, ghent.controller, duration_s=2.5, target=1.5,
                         limits=ghent.safety.ground, options=SimOptions(error_control=ec))

@@ -117,6 +117,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
                        for s in summary["slips"][:5]),
              f"  peak GRF         {summary['peak_grf']:.0f} N",
              f"  clutch slips     {summary['clutch_slips']}",
+             f"  simulator step   {summary['sim_core']}",
              *_plant_note(args, rf),
              f"  log              {summary['log']}",
              f"  plot             {summary['plot']}"]

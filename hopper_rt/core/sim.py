@@ -589,9 +589,10 @@ class Simulator:
 
         """
         tau_cmd = np.asarray(tau_cmd_nm, dtype=float)
-        if not np.all(np.isfinite(tau_cmd)):
+        if not (math.isfinite(float(tau_cmd[0])) and math.isfinite(float(tau_cmd[1]))):
             raise SimulationError(f"t={self.t:.4f}s: non-finite torque command {tau_cmd}")
-        self._cmd_history.append((self.t, tau_cmd.copy()))
+        if self.delay_s > 0.0:  # the delay effect's buffer
+            self._cmd_history.append((self.t, tau_cmd.copy()))
         for _ in range(self.substeps):
             tau = self._actuate(tau_cmd)
             if not (self._core is not None and self._stiff_periods == 0

@@ -65,6 +65,8 @@ class RunResult:
     """The torques the safety supervisor let through (what the plant was commanded)."""
     clamps: dict[str, int] = field(default_factory=dict)
     """The supervisor's clamp counts."""
+    sim_core: str = ""
+    """Which path integrated the plant (:attr:`hopper_rt.core.sim.Simulator.core`)."""
 
     @property
     def slips(self) -> list[SimEvent]:
@@ -132,6 +134,7 @@ class RunResult:
             "duration_s": round(float(self.t[-1]) if len(self.t) else 0.0, 4),
             "failed": self.failed,
             "clamps": dict(self.clamps),
+            "sim_core": self.sim_core,
         }
 
     def save(self, folder: str | Path, meta: dict[str, Any], title: str = "") -> Path:
@@ -310,7 +313,8 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
         dq_meas=two("dq_hip", "dq_knee"), contact=c["contact"], phase=c["phase"],
         grf=two("grf_x", "grf_y"), y_est=c["y_est"], dy_est=c["dy_est"], target=c["target"],
         events=events, failed=failed, tau_out=two("tau_out_hip", "tau_out_knee"),
-        clamps=dict(rt.supervisor.clamp_counts))
+        clamps=dict(rt.supervisor.clamp_counts),
+        sim_core=plant.core if engine == "ours" else "MuJoCo")
     res.apex_t, res.apex_heights, res.apex_targets = apexes(res.t, res.q[:, 0], res.contact,
                                                              res.target)
     if progress is not None:
