@@ -354,7 +354,9 @@ def _compiled_core(sim: Simulator) -> tuple[Any | None, str]:
                                   Path(__file__).with_name("_simcore.cpp"))
     if stale:
         return None, stale
-    other = [e.name for e in sim._other_forces if e.name not in SIMCORE_FORCE_EFFECTS]
+    # (viscous friction of zero, which _other_forces keeps as a force effect, adds nothing)
+    other = [e.name for e in sim._other_forces
+             if e.name not in (*SIMCORE_FORCE_EFFECTS, "joint_viscous", "rail_viscous")]
     if other:
         return None, f"effect {other[0]} has no compiled form"
     m = sim.model.model
@@ -394,7 +396,7 @@ def _compiled_core(sim: Simulator) -> tuple[Any | None, str]:
         "js_rest_hip": js.values["rest_hip"] if js else 0.0,
         "js_rest_knee": js.values["rest_knee"] if js else 0.0,
         "effect_order": "".join({"joint_coulomb": "j", "rail_coulomb": "r",
-                                 "joint_spring": "s"}[e.name] for e in sim._other_forces),
+                                 "joint_spring": "s"}.get(e.name, "") for e in sim._other_forces),
         "mu": sim.mu, "k_tramp": sim.k_tramp, "c_tramp": sim.c_tramp, "h_tramp": sim.h_tramp,
         "foot_hunt_crossley": c.foot_model == "hunt_crossley", "foot_k": c.foot_stiffness_n_m,
         "foot_n": c.foot_exponent, "foot_c": c.foot_damping_n_s_m,
