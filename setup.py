@@ -124,7 +124,7 @@ def simulator_extension() -> list[Extension]:
         args = ["/std:c++17", "/O2", "/bigobj"]
     else:  # no fused multiply-add: the arithmetic of the Python path, so both agree to 1e-9
         args = ["-std=c++17", "-O2", "-ffp-contract=off", "-fvisibility=hidden", "-g0",
-                "-Wno-deprecated-declarations"]
+                "-fno-strict-aliasing", "-Wno-deprecated-declarations"]  # nanobind's flags
     defines = [("NDEBUG", "1"), ("EIGEN_MPL2_ONLY", "1"), ("BOOST_MPL_LIMIT_LIST_SIZE", "30"),
                ("BOOST_MPL_LIMIT_VECTOR_SIZE", "30"),
                ("BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", "1"),
