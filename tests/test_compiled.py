@@ -82,6 +82,7 @@ def _child(scenario: str, out, pure: bool) -> tuple[dict, np.ndarray]:
     env = {k: v for k, v in os.environ.items() if k != compiled.PURE_ENV}
     if pure:
         env[compiled.PURE_ENV] = "1"
+    env[compiled.SIM_PYTHON_ENV] = "1"  # the same plant in both: the tick's paths compared
     r = subprocess.run([sys.executable, "-c", CHILD, scenario, str(out)], env=env,
                        capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]

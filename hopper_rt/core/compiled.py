@@ -33,7 +33,8 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-__all__ = ["COMPILED_MODULES", "PURE_ENV", "MANIFEST", "install_finder", "status", "describe",
+__all__ = ["COMPILED_MODULES", "PURE_ENV", "SIM_PYTHON_ENV", "MANIFEST", "install_finder",
+           "status", "describe",
            "source_path", "load_source", "stale_reason"]
 
 COMPILED_MODULES: tuple[str, ...] = (
@@ -53,6 +54,10 @@ COMPILED_MODULES: tuple[str, ...] = (
 
 PURE_ENV = "HOPPER_RT_PURE_PYTHON"
 """Set to 1 while installing: compile nothing; set to 1 at run time: run the Python sources."""
+
+SIM_PYTHON_ENV = "HOPPER_RT_SIM_PYTHON"
+"""Set to 1 at run time: the simulator's Python step, whatever :data:`PURE_ENV` says (to compare
+the tick's two paths on the same plant)."""
 
 MANIFEST = "_compiled_manifest.json"
 """Written by the build beside this module: ``{module: sha256 of the source it compiled}``."""

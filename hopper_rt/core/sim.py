@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -344,6 +345,8 @@ def _compiled_core(sim: Simulator) -> tuple[Any | None, str]:
 
     if compiled.pure_requested():
         return None, f"{compiled.PURE_ENV} is set"
+    if os.environ.get(compiled.SIM_PYTHON_ENV, "").strip().lower() not in ("", "0", "false", "no"):
+        return None, f"{compiled.SIM_PYTHON_ENV} is set"
     if not sim.options.error_control:
         return None, "fixed-step RK4 asked for"
     try:
