@@ -13,15 +13,15 @@ import itertools
 import re
 import sys
 import types
-from pathlib import Path
 
 import pytest
 import test_safety
 from hypothesis import Phase, given, settings
 
 import hopper_rt.safety.supervisor as real
+from hopper_rt.core.compiled import source_path
 
-SOURCE = Path(real.__file__).read_text()
+SOURCE = source_path("hopper_rt.safety.supervisor").read_text()  # also when it runs compiled
 CHECKS = re.findall(r"^\s*# check: (\w+)$", SOURCE, flags=re.M)
 
 
