@@ -2,11 +2,15 @@
 
 Each case is a hanging log (base clamped, 40 s) and a squat log (foot on the ground, no rail
 encoder, 40 s), both the thesis's experiment settings (:func:`calib.synth.synthesize`), run in
-MuJoCo with the hidden effects. Two separate sets:
+MuJoCo with the hidden effects. Three separate sets:
 
 - :data:`TUNING`: what the thresholds of :func:`calib.diagnose.diagnose` were chosen on;
 - :data:`VALIDATION`: other seeds and other effect values, never used for tuning: the figures
-  reported in the README come from this set.
+  reported in the README come from this set;
+- :data:`PROBE`: made afterwards by a reviewer who did not tune anything, with effects and
+  settings neither set has: values near the practical minimums and large ones, effects the
+  other sets never hide (joint viscous friction, backlash), a 1-period delay that must not be
+  reported, three-effect combinations, other sensor noise and other log lengths.
 
 :func:`check` compares a diagnosis with the truth: exactly the hidden effects found, their values
 within a tolerance, and the residual after the correction against the noise floor.
@@ -23,8 +27,10 @@ from hopper_rt.calib.synth import synthesize, truth_robot, write_synth
 
 from hopper_rt.core.effects import EFFECTS
 from hopper_rt.core.robot import RobotConfig
+from hopper_rt.core.sensors import SensorNoise
 
-__all__ = ["Case", "TUNING", "VALIDATION", "generate", "check", "CI_CASES"]
+__all__ = ["Case", "TUNING", "VALIDATION", "PROBE", "SETS", "generate", "check", "CI_CASES",
+           "PROBE_CI_CASES"]
 
 
 @dataclass(frozen=True)
@@ -35,7 +41,10 @@ class Case:
         name: short name.
         hidden: effect -> parameters added to the robot file's model (the truth).
         seed: seed of the hanging log; the squat log uses ``seed + 500``.
-        seconds: length of each log [s].
+        seconds: length of each log [s] (of the hanging log when ``squat_seconds`` is set).
+        squat_seconds: length of the squat log [s] (None: ``seconds``).
+        noise: the sensors' noise (None: the engine's default; MuJoCo: 17-bit encoders,
+            0.01 rad/s, 0.3 N m).
 
     """
 
@@ -43,6 +52,8 @@ class Case:
     hidden: dict[str, dict[str, float]] = field(default_factory=dict)
     seed: int = 1
     seconds: float = 40.0
+    squat_seconds: float | None = None
+    noise: SensorNoise | None = None
 
 
 TUNING: tuple[Case, ...] = (
@@ -95,8 +106,45 @@ VALIDATION: tuple[Case, ...] = (
 )
 """The validation set (seeds 101-116, other values): the README's figures."""
 
+PROBE: tuple[Case, ...] = (
+    Case("clean-quiet", {}, 201,
+         noise=SensorNoise.encoder_bits(19, velocity_std_rad_s=0.003, torque_std_nm=0.1)),
+    Case("clean-noisy", {}, 202,
+         noise=SensorNoise.encoder_bits(14, velocity_std_rad_s=0.03, torque_std_nm=1.0)),
+    Case("clean-20s-60s", {}, 203, seconds=20.0, squat_seconds=60.0),
+    Case("joint-viscous", {"joint_viscous": {"hip": 2.0, "knee": 3.0}}, 204),
+    Case("small-payload", {"payload": {"mass": 0.5}}, 205),
+    Case("small-scale", {"torque_scale": {"knee": 0.96}}, 206),
+    Case("small-armature", {"armature": {"hip": 0.06}}, 207),
+    Case("small-offset", {"encoder_offset": {"hip": 0.015}}, 208),
+    Case("delay-1", {"delay": {"seconds": 0.001}}, 209),
+    Case("delay-3", {"delay": {"seconds": 0.003}}, 210),
+    Case("backlash", {"backlash": {"hip": 0.006, "knee": 0.008}}, 211),
+    Case("large-coulomb", {"joint_coulomb": {"hip": 12.0, "knee": 15.0}}, 212),
+    Case("large-payload", {"payload": {"mass": 8.0}}, 213),
+    Case("stiff-spring", {"joint_spring": {"hip": 30.0, "knee": 25.0, "rest_hip": 0.4,
+                                           "rest_knee": -1.3}}, 214),
+    Case("offset+payload+scale", {"encoder_offset": {"hip": 0.03},
+                                  "payload": {"mass": 2.0},
+                                  "torque_scale": {"hip": 0.95, "knee": 0.95}}, 215),
+    Case("rail+joint-coulomb", {"rail_coulomb": {"f": 6.0},
+                                "joint_coulomb": {"hip": 2.0, "knee": 1.5}}, 216),
+    Case("delay-3+armature", {"delay": {"seconds": 0.003},
+                              "armature": {"hip": 0.08, "knee": 0.1}}, 217),
+    Case("viscous+spring-20s-60s", {"joint_viscous": {"hip": 1.5, "knee": 1.5},
+                                    "joint_spring": {"knee": 4.0, "rest_knee": -1.0}},
+         218, seconds=20.0, squat_seconds=60.0),
+)
+"""The probe set (seeds 201-218): made by a reviewer after the tuning, nothing chosen on it."""
+
+SETS: dict[str, tuple[Case, ...]] = {"tuning": TUNING, "validation": VALIDATION, "probe": PROBE}
+"""The case sets by name."""
+
 CI_CASES = ("clean-a", "coulomb+payload")
 """The representative validation cases that run in CI (all of them run under ``-m slow``)."""
+
+PROBE_CI_CASES = ("offset+payload+scale",)
+"""The representative probe case that runs in CI (all of them run under ``-m slow``)."""
 
 
 def generate(case: Case, robot: RobotConfig, controller: Any, folder: str | Path,
@@ -108,9 +156,11 @@ def generate(case: Case, robot: RobotConfig, controller: Any, folder: str | Path
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
-    for exp, seed in (("hanging", case.seed), ("squat", case.seed + 500)):
-        cols = synthesize(robot, controller, exp, case.seconds, seed, case.hidden,
-                          limits=limits, engine=engine)
+    squat_s = case.seconds if case.squat_seconds is None else case.squat_seconds
+    for exp, seed, seconds in (("hanging", case.seed, case.seconds),
+                               ("squat", case.seed + 500, squat_s)):
+        cols = synthesize(robot, controller, exp, seconds, seed, case.hidden,
+                          limits=limits, engine=engine, noise=case.noise)
         paths.append(write_synth(folder / f"{case.name}_{exp}.csv", cols))
     return paths
 

@@ -9,7 +9,8 @@ interchange CSVs. ``evaluate`` diagnoses each case against the nominal ``ghent``
 the corrected model, compares again with it, and prints the table the README shows (case ->
 effects found -> values -> residual before and after against the noise floor; ``--json`` for
 the raw figures). ``TUNING`` is what the thresholds were chosen on; ``VALIDATION`` (other seeds
-and values) is what is reported.
+and values) is what is reported; ``PROBE`` (``--set probe``) is a reviewer's third set, made after
+the tuning: effects near their practical minimums and large ones, other noise and log lengths.
 """
 
 from __future__ import annotations
@@ -22,13 +23,13 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-SETS = ("tuning", "validation")
+SETS = ("tuning", "validation", "probe")
 
 
 def _cases(name: str) -> Any:
-    from hopper_rt.calib.validation import TUNING, VALIDATION
+    from hopper_rt.calib.validation import SETS as CASE_SETS
 
-    return TUNING if name == "tuning" else VALIDATION
+    return CASE_SETS[name]
 
 
 def _generate_one(args: tuple[str, str, str]) -> str:
