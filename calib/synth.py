@@ -4,7 +4,8 @@
 -o data.csv`` simulates the robot file's model *plus* the given effects (the "truth"), with
 realistic sensor noise (14-bit motor encoders behind the gear, drive velocity and current noise),
 and writes an interchange CSV. ``--engine mujoco`` runs the same experiment on another engine
-(MuJoCo, through its driver: its own integrator, contact and friction loss; 17-bit encoders).
+(MuJoCo, through its driver: its own integrator, contact and friction loss; 17-bit encoders);
+``--engine pybullet`` the hanging experiment on a third (Bullet).
 Experiments:
 
 - ``hanging``: base clamped at 1.2 m, both joints track a multi-sine (thesis 6.1.3 set-up);
@@ -88,10 +89,13 @@ def _multisine(t: float, parts: list[tuple[float, float, float]]) -> float:
     return sum(a * math.sin(2 * math.pi * f * t + p) for a, f, p in parts)
 
 
-ENGINES = ("sim", "mujoco")
+ENGINES = ("sim", "mujoco", "pybullet")
 """``sim``: our simulator (RK4, hybrid contact, smooth friction); ``mujoco``: MuJoCo through
 :class:`hopper_rt.drivers.mujoco.MujocoDriver` (its own integrator, soft contact, constraint-type
-friction loss, 17-bit encoders, 0.01 rad/s and 0.3 N m noise, contact switches)."""
+friction loss, 17-bit encoders, 0.01 rad/s and 0.3 N m noise, contact switches); ``pybullet``:
+Bullet through :class:`hopper_rt.drivers.pybullet.PybulletDriver`, the hanging experiment only
+(its multibody integrator, dry friction as a velocity motor, the same sensors as MuJoCo; a URDF
+has no armature: the robot file must not have one)."""
 
 HANGING_HEIGHT_M = 1.2
 """Hip-axis height of the clamped base in the hanging experiment [m]."""
@@ -112,6 +116,14 @@ def _open_plant(engine: str, truth: RobotConfig, hanging: bool, start_q: np.ndar
         if noise is not None:
             kwargs["noise"] = noise
         return open_driver("mujoco", **kwargs).open()
+    if engine == "pybullet":
+        if not hanging:
+            raise ValueError("the pybullet engine runs the hanging experiment only (base "
+                             "clamped); use --engine mujoco for the squat")
+        from hopper_rt.drivers.pybullet import PybulletDriver
+
+        return PybulletDriver(truth, clamp_height_m=float(start_q[0]), start_q=start_q,
+                              noise=noise, seed=seed).open()
     raise ValueError(f"unknown engine '{engine}'; choose from {list(ENGINES)}")
 
 

@@ -30,7 +30,7 @@ from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import SensorNoise
 
 __all__ = ["Case", "TUNING", "VALIDATION", "PROBE", "SETS", "generate", "check", "CI_CASES",
-           "PROBE_CI_CASES"]
+           "PROBE_CI_CASES", "engine_robot", "ENGINE_CANNOT_EXPRESS"]
 
 
 @dataclass(frozen=True)
@@ -43,8 +43,9 @@ class Case:
         seed: seed of the hanging log; the squat log uses ``seed + 500``.
         seconds: length of each log [s] (of the hanging log when ``squat_seconds`` is set).
         squat_seconds: length of the squat log [s] (None: ``seconds``).
-        noise: the sensors' noise (None: the engine's default; MuJoCo: 17-bit encoders,
-            0.01 rad/s, 0.3 N m).
+        noise: the sensors' noise (None: the engine's default; MuJoCo and PyBullet: 17-bit
+            encoders, 0.01 rad/s, 0.3 N m).
+        engine: ``mujoco``, or ``pybullet`` (a third engine; the hanging log only).
 
     """
 
@@ -54,6 +55,30 @@ class Case:
     seconds: float = 40.0
     squat_seconds: float | None = None
     noise: SensorNoise | None = None
+    engine: str = "mujoco"
+
+    @property
+    def experiments(self) -> tuple[str, ...]:
+        """The experiments logged (PyBullet: hanging only)."""
+        return ("hanging",) if self.engine == "pybullet" else ("hanging", "squat")
+
+
+ENGINE_CANNOT_EXPRESS: dict[str, tuple[str, ...]] = {"pybullet": ("armature",)}
+"""Nominal effects an engine's model format cannot hold (a URDF has no reflected rotor
+inertia): that engine's rig, and the model it is analysed with, go without them."""
+
+
+def engine_robot(robot: RobotConfig, engine: str) -> RobotConfig:
+    """Return the robot as ``engine`` can model it: the robot file less what it cannot express.
+
+    That is the engine's nominal rig and the model a user analyses its logs with (for PyBullet,
+    ``hopper model copy ghent`` with the ``[effects.armature]`` table deleted).
+    """
+    drop = ENGINE_CANNOT_EXPRESS.get(engine, ())
+    if not drop:
+        return robot
+    return robot.with_effects({k: v for k, v in robot.effects.to_table().items()
+                               if k not in drop})
 
 
 TUNING: tuple[Case, ...] = (
@@ -134,8 +159,16 @@ PROBE: tuple[Case, ...] = (
     Case("viscous+spring-20s-60s", {"joint_viscous": {"hip": 1.5, "knee": 1.5},
                                     "joint_spring": {"knee": 4.0, "rest_knee": -1.0}},
          218, seconds=20.0, squat_seconds=60.0),
+    # a third engine, Bullet (hanging logs only; analysed with the robot file less armature)
+    Case("pb-clean-a", {}, 301, engine="pybullet"),
+    Case("pb-clean-b", {}, 302, engine="pybullet"),
+    Case("pb-coulomb", {"joint_coulomb": {"hip": 3.0, "knee": 2.0}}, 303, engine="pybullet"),
+    Case("pb-torque-scale", {"torque_scale": {"hip": 0.93, "knee": 1.05}}, 304,
+         engine="pybullet"),
+    Case("pb-encoder-offset", {"encoder_offset": {"knee": 0.03}}, 305, engine="pybullet"),
 )
-"""The probe set (seeds 201-218): made by a reviewer after the tuning, nothing chosen on it."""
+"""The probe set (seeds 201-218 on MuJoCo, 301-305 on PyBullet): made by a reviewer after the
+tuning, nothing chosen on it."""
 
 SETS: dict[str, tuple[Case, ...]] = {"tuning": TUNING, "validation": VALIDATION, "probe": PROBE}
 """The case sets by name."""
@@ -148,17 +181,20 @@ PROBE_CI_CASES = ("offset+payload+scale",)
 
 
 def generate(case: Case, robot: RobotConfig, controller: Any, folder: str | Path,
-             engine: str = "mujoco", *, limits: Any) -> list[Path]:
-    """Write the case's hanging and squat logs into ``folder``; returns their paths.
+             engine: str | None = None, *, limits: Any) -> list[Path]:
+    """Write the case's logs (hanging, and squat) into ``folder``; returns their paths.
 
-    ``limits``: the safety supervisor's (the robot file's ground stage).
+    ``engine``: None for the case's own. ``limits``: the safety supervisor's (the robot file's
+    ground stage).
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    engine = case.engine if engine is None else engine
+    robot = engine_robot(robot, engine)
     paths = []
     squat_s = case.seconds if case.squat_seconds is None else case.squat_seconds
-    for exp, seed, seconds in (("hanging", case.seed, case.seconds),
-                               ("squat", case.seed + 500, squat_s)):
+    runs = (("hanging", case.seed, case.seconds), ("squat", case.seed + 500, squat_s))
+    for exp, seed, seconds in (r for r in runs if r[0] in case.experiments):
         cols = synthesize(robot, controller, exp, seconds, seed, case.hidden,
                           limits=limits, engine=engine, noise=case.noise)
         paths.append(write_synth(folder / f"{case.name}_{exp}.csv", cols))

@@ -1,4 +1,4 @@
-"""Diagnosis on another engine: generate the MuJoCo case sets and evaluate them.
+"""Diagnosis on another engine: generate the MuJoCo (and PyBullet) case sets and evaluate them.
 
     python tools/mujoco_validation.py generate --set validation --out data/mj-validation
     python tools/mujoco_validation.py evaluate --set validation --data data/mj-validation
@@ -51,7 +51,7 @@ def _evaluate_one(args: tuple[str, str, str]) -> dict[str, Any]:
     from hopper_rt.calib.diagnose import diagnose
     from hopper_rt.calib.modelfile import write_model
     from hopper_rt.calib.residual import build_equations
-    from hopper_rt.calib.validation import check
+    from hopper_rt.calib.validation import ENGINE_CANNOT_EXPRESS, check, engine_robot
 
     from hopper_rt.core.model import HopperModel
     from hopper_rt.logs.store import read_log
@@ -60,7 +60,12 @@ def _evaluate_one(args: tuple[str, str, str]) -> dict[str, Any]:
     set_name, case_name, data = args
     case = next(c for c in _cases(set_name) if c.name == case_name)
     rf = load_robot("ghent")
-    paths = [str(Path(data) / f"{case.name}_{exp}.csv") for exp in ("hanging", "squat")]
+    if case.engine in ENGINE_CANNOT_EXPRESS:  # the user's copy of ghent, less what it lacks
+        nominal = Path(data) / f"{case.name}_nominal.toml"
+        write_model(rf, engine_robot(rf.robot, case.engine).effects.to_table(), nominal,
+                    note=f"{case.engine} cannot express {ENGINE_CANNOT_EXPRESS[case.engine]}")
+        rf = load_robot(path=nominal)
+    paths = [str(Path(data) / f"{case.name}_{exp}.csv") for exp in case.experiments]
     model = HopperModel(rf.robot)
     t0 = time.perf_counter()
     logs = [read_log(p) for p in paths]
@@ -68,6 +73,7 @@ def _evaluate_one(args: tuple[str, str, str]) -> dict[str, Any]:
     d = diagnose(eq, model)
     elapsed = time.perf_counter() - t0
     res = check(case, rf.robot, d)
+    res["engine"] = case.engine
     fixed = Path(data) / f"{case.name}_fixed.toml"
     write_model(rf, d.corrected_effects, fixed, note=f"corrected by diagnose ({case.name})",
                 contact=d.corrected_contact)
@@ -109,7 +115,8 @@ def _table(results: list[dict[str, Any]]) -> str:
     good = sum(r["exact"] and r["values_ok"] for r in effect_cases)
     clean = [r for r in results if not r["hidden"]]
     lines.append("")
-    lines.append(f"{n} cases (equations: hip / knee / stance_power). Clean: "
+    lines.append(f"{n} cases (equations: hip / knee / stance_power; hanging-only cases: hip / "
+                 f"knee). Clean: "
                  f"{sum(not r['found'] for r in clean)} of {len(clean)} report nothing. "
                  f"With hidden effects: exactly the hidden effects, values within 25 %: {good} of "
                  f"{len(effect_cases)}. Residual after --write-model within 1.5x the floor "

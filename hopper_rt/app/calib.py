@@ -338,9 +338,11 @@ def add_commands(sub: Any) -> None:
                    help="length of the data set [s] (default %(default)s)")
     s.add_argument("--seed", type=int, default=1, help="seed of the sensor noise (default 1)")
     s.add_argument("--with-rail", action="store_true", help="also log the rail height")
-    s.add_argument("--engine", choices=("sim", "mujoco"), default="sim",
+    s.add_argument("--engine", choices=("sim", "mujoco", "pybullet"), default="sim",
                    help="sim: our simulator; mujoco: another engine (its own integrator, soft "
-                        "contact, friction loss; 17-bit encoders), hanging and squat only")
+                        "contact, friction loss; 17-bit encoders), hanging and squat only; "
+                        "pybullet: a third (Bullet), hanging only, a robot file without "
+                        "armature (a URDF has none)")
     s.add_argument("-o", "--output", required=True, metavar="FILE.csv",
                    help="the interchange CSV to write")
     s.add_argument("--write-truth", default=None, metavar="TRUE.toml",

@@ -78,6 +78,11 @@ def to_urdf(robot: RobotConfig) -> str:
     <dynamics damping="{damping['knee']:.6g}" friction="0"/>
   </joint>
   <link name="foot">
+    <!-- massless (the foot's mass is in the lower leg); explicit, or PyBullet gives 1 kg -->
+    <inertial>
+      <mass value="0"/>
+      <inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/>
+    </inertial>
     <collision>
       <geometry><sphere radius="0.01"/></geometry>
     </collision>
