@@ -30,7 +30,7 @@ from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import SensorNoise
 
 __all__ = ["Case", "TUNING", "VALIDATION", "PROBE", "SETS", "generate", "check", "CI_CASES",
-           "PROBE_CI_CASES", "engine_robot", "ENGINE_CANNOT_EXPRESS"]
+           "PROBE_CI_CASES", "engine_robot", "ENGINE_CANNOT_EXPRESS", "expected_effects"]
 
 
 @dataclass(frozen=True)
@@ -209,12 +209,34 @@ def _truth_values(robot: RobotConfig, case: Case) -> dict[str, dict[str, float]]
             for name in case.hidden}
 
 
+def expected_effects(case: Case, robot: RobotConfig) -> list[str]:
+    """Return the hidden effects the diagnosis must report (sorted).
+
+    Those with a parameter that moves from the robot file's value by at least the effect's
+    declared practical minimum (:attr:`hopper_rt.core.effects.Effect.practical_min`).
+    """
+    base = robot.effects.to_table()
+    truth = _truth_values(robot, case)
+    out = []
+    for name, params in truth.items():
+        mins = EFFECTS[name].practical_min
+        nominal = {p.name: p.nominal for p in EFFECTS[name].params} | {
+            k: v for k, v in base.get(name, {}).items() if isinstance(v, (int, float))}
+        if not mins or any(abs(params.get(k, nominal.get(k, 0.0)) - nominal.get(k, 0.0)) >= m
+                           for k, m in mins.items()):
+            out.append(name)
+    return sorted(out)
+
+
 def check(case: Case, robot: RobotConfig, diagnosis: Any, *, rel_tol: float = 0.25,
           floor_factor: float = 1.5) -> dict[str, Any]:
     """Compare a diagnosis with the case's truth.
 
+    A hidden effect whose change is below the effect's practical minimum (a 1-period delay)
+    must *not* be reported: ``expected`` lists the hidden effects above their minimums.
+
     Returns:
-        ``found`` (effects reported missing), ``exact`` (exactly the hidden ones), ``values``
+        ``found`` (effects reported missing), ``exact`` (exactly the expected ones), ``values``
         (per hidden parameter: true total, found total, error relative to the hidden change,
         e.g. 0.2 kg m^2 of armature on top of the nominal 0.43), ``values_ok`` (all within
         ``rel_tol``; a rest angle within 0.1 rad), ``after_vs_floor`` (per equation) and
@@ -223,7 +245,8 @@ def check(case: Case, robot: RobotConfig, diagnosis: Any, *, rel_tol: float = 0.
     """
     found = sorted({c.effect for c in diagnosis.missing})
     hidden = sorted(case.hidden)
-    truth = _truth_values(robot, case)
+    expected = expected_effects(case, robot)
+    truth = {k: v for k, v in _truth_values(robot, case).items() if k in expected}
     got = {c.effect: c.params for c in diagnosis.missing}
     values: dict[str, Any] = {}
     ok = True
@@ -245,7 +268,8 @@ def check(case: Case, robot: RobotConfig, diagnosis: Any, *, rel_tol: float = 0.
             values[f"{name}.{k}"] = {"true": v, "found": f, "error": err}
             ok = ok and bool(good)
     ratio = {k: diagnosis.residual_after[k] / diagnosis.floor[k] for k in diagnosis.floor}
-    return {"case": case.name, "hidden": hidden, "found": found, "exact": found == hidden,
+    return {"case": case.name, "hidden": hidden, "expected": expected, "found": found,
+            "exact": found == expected,
             "values": values, "values_ok": ok, "after_vs_floor": ratio,
             "at_floor": all(r <= floor_factor for r in ratio.values()),
             "verdict": diagnosis.verdict}

@@ -107,17 +107,22 @@ def _table(results: list[dict[str, Any]]) -> str:
         found = ", ".join(m["effect"] + (" (constraint)" if m["variant"] == "constraint" else "")
                           for m in r["missing"]) or "none"
         ok = "" if r["exact"] and r["values_ok"] else " **x**"
-        lines.append(f"| {r['case']} | {', '.join(r['hidden']) or 'none'} | {found}{ok} | "
+        hidden = ", ".join(h if h in r["expected"] else f"{h} (below its minimum: not to be "
+                           "reported)" for h in r["hidden"]) or "none"
+        lines.append(f"| {r['case']} | {hidden} | {found}{ok} | "
                      f"{vals or '-'} | {_fmt(r['before'])} | {_fmt(r['after'])} | "
                      f"{_fmt(r['floor'])} | {_fmt(r['compare_after_vs_floor'])} |")
     n = len(results)
-    effect_cases = [r for r in results if r["hidden"]]
+    effect_cases = [r for r in results if r["expected"]]
     good = sum(r["exact"] and r["values_ok"] for r in effect_cases)
     clean = [r for r in results if not r["hidden"]]
+    below = [r for r in results if r["hidden"] and not r["expected"]]
     lines.append("")
     lines.append(f"{n} cases (equations: hip / knee / stance_power; hanging-only cases: hip / "
                  f"knee). Clean: "
-                 f"{sum(not r['found'] for r in clean)} of {len(clean)} report nothing. "
+                 f"{sum(not r['found'] for r in clean)} of {len(clean)} report nothing"
+                 + (f"; hidden below the practical minimum: {sum(not r['found'] for r in below)}"
+                    f" of {len(below)} report nothing" if below else "") + ". "
                  f"With hidden effects: exactly the hidden effects, values within 25 %: {good} of "
                  f"{len(effect_cases)}. Residual after --write-model within 1.5x the floor "
                  f"(compare): {sum(r['compare_at_floor'] for r in results)} of {n}. "
