@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.ndimage import correlate1d
 from scipy.signal import savgol_coeffs, savgol_filter
 
 from hopper_rt.core.effects import Samples
@@ -96,25 +97,19 @@ def _estimate_noise(log: LogData, dt: float, win: int, zoh_torque: bool) -> Sens
             same = noise_std(log.tau[:, j] - log.tau_cmd[:, j])
             tau_std[j] = min(tau_std[j], held, same)
         source = "measured - commanded"
-    h0 = savgol_coeffs(win, 3, deriv=0)
-    if zoh_torque:
-        h0 = np.convolve(h0, [0.5, 0.5])
+    kernel = torque_kernel(dt, win, zoh_torque)
     h1 = savgol_coeffs(win, 3, deriv=1, delta=dt)
     h2 = savgol_coeffs(win, 3, deriv=2, delta=dt)
     return SensorNoiseEstimate(q_rad=q_std, tau_nm=tau_std, tau_source=source,
                                gain_q_to_v=float(np.linalg.norm(h1)),
                                gain_q_to_a=float(np.linalg.norm(h2)),
-                               gain_tau=float(np.linalg.norm(h0)), tau_applied_nm=applied,
-                               gain_applied=_applied_torque_gain(dt, win, zoh_torque))
+                               gain_tau=float(np.linalg.norm(kernel)), tau_applied_nm=applied,
+                               gain_applied=_applied_torque_gain(dt, win, kernel))
 
 
-def _applied_torque_gain(dt: float, win: int, zoh_torque: bool) -> float:
-    """Return the norm of the equation's response to a unit torque held over one period.
-
-    As :func:`prepare` sees it: the plant (a unit inertia, exact zero-order hold) through the
-    acceleration filter, the logged torque (the logging convention, re-centred) through the
-    smoother, and their difference. Inertia cancels while M changes slowly within the window.
-    """
+def _plant_response(dt: float, win: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """A unit command held over one period (row k0) on a unit inertia (exact zero-order hold):
+    the command sequence, the acceleration filter's output, and k0."""
     n, k0 = 8 * win + 1, 4 * win
     cmd = np.zeros(n)
     cmd[k0] = 1.0
@@ -123,11 +118,40 @@ def _applied_torque_gain(dt: float, win: int, zoh_torque: bool) -> float:
     for k in range(n - 1):  # the command of row k acts over [t_k, t_k+1)
         q[k + 1] = q[k] + v * dt + 0.5 * cmd[k] * dt * dt
         v += cmd[k] * dt
+    return cmd, _sg(q, dt, win, 2), k0
+
+
+def torque_kernel(dt: float, win: int, held_before: bool = True) -> np.ndarray:
+    """Return the filter a logged torque goes through so the equation stays exact.
+
+    The acceleration is the Savitzky-Golay second derivative of the measured angles, so a torque
+    reaches the equation through the plant (it is held over a period and integrated twice) and
+    that filter. Filtering the logged torque with the same path keeps ``M a = tau`` exact for a
+    rigid body at every frequency (a plain smoother does not: the controller's high-frequency
+    torque then leaves a residual that torque-scale and inertia terms could fit). ``held_before``:
+    the torque of row k was held over ``[t_k-1, t_k]`` (the logging convention); else over
+    ``[t_k, t_k+1)``. Returns the kernel ``K[d]``, d = -L..L: ``tau_eq[i] = sum K[d] tau[i-d]``.
+    """
+    _, a, k0 = _plant_response(dt, win)
+    L = win // 2 + 2
+    j0 = k0 + (1 if held_before else 0)
+    return np.array([a[j0 + d] for d in range(-L, L + 1)])
+
+
+def apply_kernel(x: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """``sum_d kernel[d] x[i-d]`` along the first axis (ends held)."""
+    return correlate1d(np.asarray(x, dtype=float), kernel[::-1], axis=0, mode="nearest")
+
+
+def _applied_torque_gain(dt: float, win: int, kernel: np.ndarray) -> float:
+    """Return the norm of the equation's response to a unit torque the plant receives.
+
+    The plant's response through the acceleration filter minus the logged torque through
+    ``kernel``: zero (to rounding) with :func:`torque_kernel`, the analysis' own filter.
+    """
+    cmd, a, _ = _plant_response(dt, win)
     logged = np.concatenate(([0.0], cmd[:-1]))  # row k reports the torque of row k-1
-    if zoh_torque:
-        logged = np.concatenate((0.5 * (logged[:-1] + logged[1:]), logged[-1:]))
-    h = _sg(q, dt, win, 2) - _sg(logged, dt, win, 0)
-    return float(np.linalg.norm(h))
+    return float(np.linalg.norm(a - apply_kernel(logged, kernel)))
 
 
 @dataclass
@@ -164,13 +188,15 @@ class Segment:
         return _sg(x, dt, self.filter_window, 2)
 
     def smoothed(self, x: np.ndarray) -> np.ndarray:
-        """Pass ``x`` (N, ...) through the same smoother as the torques.
+        """Pass a force sampled at the rows ``x`` (N, ...) through the plant and its filter.
 
         That is how a force that changes within the filter window appears in the analysed
-        equations.
+        equations (:func:`torque_kernel`, for a force acting around each sample time).
         """
         dt = float(np.median(np.diff(self.samples.t)))
-        return _sg(x, dt, self.filter_window, 0)
+        k = 0.5 * (torque_kernel(dt, self.filter_window, True)
+                   + torque_kernel(dt, self.filter_window, False))
+        return apply_kernel(x, k)
 
 
 def _sg(x: np.ndarray, dt: float, window: int, deriv: int) -> np.ndarray:
@@ -182,8 +208,9 @@ def prepare(log: LogData, model: HopperModel, *, window_s: float = 0.031,
     """Analysis samples of ``log`` (see the module docstring).
 
     ``zoh_torque``: the logged torque of a row is the one held over the preceding period (the
-    runtime logs the measurement, then writes the new command), so it is re-centred by half a
-    sample; without this, torque steps (phase switches) leave residual spikes.
+    runtime logs the measurement, then writes the new command); the torque is filtered along
+    the plant's path to the filtered acceleration (:func:`torque_kernel`), so the equation stays
+    exact at every frequency.
     ``step_nm``: samples within the filter window of a torque step larger than this per sample
     are skipped, like those around contact changes.
 
@@ -244,11 +271,9 @@ def prepare(log: LogData, model: HopperModel, *, window_s: float = 0.031,
     if not log.hanging and not log.has_rail:
         qs[:, 0] = np.where(np.isfinite(q[:, 0]), qs[:, 0], np.nan)
     tau_raw = np.where(np.isfinite(log.tau), log.tau, 0.0)
-    if zoh_torque:
-        # The torque in row i was held over the period that ended at t_i (zero-order hold of
-        # the previous command): centred on t_i it is the mean of rows i and i+1.
-        tau_raw = np.vstack((0.5 * (tau_raw[:-1] + tau_raw[1:]), tau_raw[-1:]))
-    tau = _sg(tau_raw, dt, win, 0)
+    # The torque in row i was held over the period that ended at t_i (the logging convention):
+    # it goes through the plant's path to the filtered acceleration (torque_kernel)
+    tau = apply_kernel(tau_raw, torque_kernel(dt, win, zoh_torque))
     use = np.ones(n, dtype=bool) & finite
     use[:win] = False
     use[-win:] = False
