@@ -8,9 +8,9 @@ and the constraint type of a physics engine's friction loss (held at rest up to 
 rest are left out of the fit and shrunk by the bound when judged).
 
 **Statistics** (:mod:`calib.stats`): the held-out error comes from ``n_folds`` contiguous folds
-across every log; a difference between two sets of effects is judged block by block (a paired
-t statistic over the blocks, each much longer than the residual's correlation time), in units
-of the rows' noise floor.
+across every log; a difference between two sets of effects is judged block by block (a
+Wilcoxon signed-rank z over the blocks, each much longer than the residual's correlation time),
+in units of the rows' noise floor.
 
 **Contact**: in stance rows the foot's rolling radius (:mod:`calib.residual`) is fitted with
 every set, the empty one included: it is geometry of the contact, not an effect, so it is

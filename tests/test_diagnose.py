@@ -11,7 +11,17 @@ from hopper_rt.calib.diagnose import diagnose, fit_delay
 from hopper_rt.calib.residual import build_equations
 from hopper_rt.calib.stats import integrated_autocorrelation, make_blocks, paired_z
 from hopper_rt.calib.synth import synthesize, write_synth
-from hopper_rt.calib.validation import CI_CASES, TUNING, VALIDATION, check, generate
+from hopper_rt.calib.validation import (
+    CI_CASES,
+    PROBE,
+    PROBE_CI_CASES,
+    TUNING,
+    VALIDATION,
+    check,
+    engine_robot,
+    expected_effects,
+    generate,
+)
 
 from hopper_rt.core.effects import EFFECTS, make_effect
 from hopper_rt.core.model import HopperModel
@@ -122,7 +132,8 @@ def test_the_floor_estimated_from_the_data_is_the_true_models_residual(own_hangi
     own noise says how much, hanging and in the squat's stance."""
     rf = load_robot("ghent")
     squat = write_synth(tmp_path / "squat.csv",
-                        synthesize(rf.robot, rf.controller, "squat", 20.0, 8, {}))
+                        synthesize(rf.robot, rf.controller, "squat", 20.0, 8, {},
+                                   limits=rf.safety.stage("ground")))
     eq, model = _equations([own_hanging["clean"][0], str(squat)], rf.robot)
     rms, floor = eq.rms(), eq.floor()
     for nm in ("hip", "knee", "stance_power"):
@@ -194,10 +205,24 @@ def test_case_sets_are_separate():
     assert sum(1 for c in VALIDATION if len(c.hidden) >= 2) >= 3
 
 
+def test_the_probe_set_is_a_third_set():
+    """The reviewer's probe set shares no seed with the other two and holds what they lack."""
+    seeds = {c.seed for c in TUNING + VALIDATION} | {c.seed + 500 for c in TUNING + VALIDATION}
+    assert not seeds & ({c.seed for c in PROBE} | {c.seed + 500 for c in PROBE})
+    others = {name for c in TUNING + VALIDATION for name in c.hidden}
+    assert {"joint_viscous", "backlash"} <= {n for c in PROBE for n in c.hidden} - others
+    assert sum(1 for c in PROBE if len(c.hidden) >= 3) >= 1
+    assert {c.engine for c in PROBE} == {"mujoco", "pybullet"}
+    robot = load_robot("ghent").robot
+    # a 1-period delay is below the delay's practical minimum: the check expects nothing
+    assert expected_effects(next(c for c in PROBE if c.name == "delay-1"), robot) == []
+    assert expected_effects(next(c for c in PROBE if c.name == "delay-3"), robot) == ["delay"]
+
+
 def _run_case(case, folder):
     rf = load_robot("ghent")
     paths = generate(case, rf.robot, rf.controller, folder, limits=rf.safety.stage("ground"))
-    eq, model = _equations(paths, rf.robot)
+    eq, model = _equations(paths, engine_robot(rf.robot, case.engine))
     d = diagnose(eq, model)
     return rf, paths, d, check(case, rf.robot, d)
 
@@ -212,6 +237,17 @@ def test_mujoco_representative_cases(name, tmp_path):
     assert res["at_floor"], res["after_vs_floor"]
     assert d.verdict == ("explained" if not case.hidden else "missing")
     assert 0.005 < d.contact["rolling_radius_m"] < 0.015  # MuJoCo's 1 cm sphere rolls
+
+
+@pytest.mark.parametrize("name", PROBE_CI_CASES)
+def test_mujoco_probe_case(name, tmp_path):
+    """The probe set's three-effect case (encoder offset + payload + torque scale), 20 s logs."""
+    case = dataclasses.replace(next(c for c in PROBE if c.name == name), seconds=20.0)
+    rf, paths, d, res = _run_case(case, tmp_path)
+    assert res["exact"], (res["found"], d.verdict_text)
+    assert res["values_ok"], res["values"]
+    assert res["at_floor"], res["after_vs_floor"]
+    assert d.verdict == "missing"
 
 
 @pytest.mark.slow
