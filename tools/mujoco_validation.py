@@ -7,8 +7,9 @@
 squat excitations for every case of the set (:mod:`hopper_rt.calib.validation`) and writes
 interchange CSVs. ``evaluate`` diagnoses each case against the nominal ``ghent`` model, writes
 the corrected model, compares again with it, and prints the table the README shows (case ->
-effects found -> values -> residual before and after against the noise floor; ``--json`` for
-the raw figures). ``TUNING`` is what the thresholds were chosen on; ``VALIDATION`` (other seeds
+effects found -> values -> residual before and after against the noise floor, the last column
+against the floor ``hopper compare`` reports with the written model; ``--json`` for the raw
+figures). ``TUNING`` is what the thresholds were chosen on; ``VALIDATION`` (other seeds
 and values) is what is reported; ``PROBE`` (``--set probe``) is a reviewer's third set, made after
 the tuning: effects near their practical minimums and large ones, other noise and log lengths.
 """
@@ -81,7 +82,12 @@ def _evaluate_one(args: tuple[str, str, str]) -> dict[str, Any]:
     m2 = HopperModel(rf2.robot)
     after, eq2 = compare([prepare(lg, m2) for lg in logs], m2)
     res["compare_after"] = after["residual_rms"]
-    res["compare_after_vs_floor"] = {k: after["residual_rms"][k] / d.floor[k] for k in d.floor}
+    # against the floor hopper compare itself reports: the written model's (its mass matrix
+    # carries the noise to the rows; a large payload raises it)
+    res["compare_floor"] = after["noise_floor"]
+    res["compare_after_vs_floor"] = dict(after["residual_vs_floor"])
+    res["compare_after_vs_diagnose_floor"] = {k: after["residual_rms"][k] / d.floor[k]
+                                              for k in d.floor}
     res["compare_at_floor"] = all(v <= 1.5 for v in res["compare_after_vs_floor"].values())
     res["before"] = d.residual_before
     res["after"] = d.residual_after
