@@ -42,7 +42,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from hopper_rt.drivers.base import Driver, DriverError
 
 from hopper_rt.core.errors import UsageError
 from hopper_rt.core.mjcf import MujocoContact, to_mjcf
@@ -50,6 +49,7 @@ from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import ContactSwitches, SensorNoise, SwitchSettings
 from hopper_rt.core.sim import FOOT_SLIP_DISTANCE_M, FootEvents, SimEvent
 from hopper_rt.core.types import Command, Measurement
+from hopper_rt.drivers.base import Driver, DriverError
 
 __all__ = ["MujocoDriver", "FootState", "DEFAULT_NOISE", "DEFAULT_SWITCHES", "contact_from_args",
            "kwargs_from_args"]
@@ -279,16 +279,8 @@ class MujocoDriver(Driver):
         pass
 
     def _read_into(self, m: Measurement) -> Measurement:
-        src = self.sample
-        m.t_s = src.t_s
-        m.seq = src.seq
-        m.q[:] = src.q
-        m.dq[:] = src.dq
-        m.tau_nm[:] = src.tau_nm
-        m.contact = src.contact
-        m.estop = False
-        m.q_rail_m = src.q_rail_m
-        m.fault = ""
+        m.copy_from(self.sample)
+        m.estop, m.fault = False, ""
         return m
 
     def _write(self, command: Command) -> None:

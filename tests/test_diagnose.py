@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from hopper_rt.calib.data import noise_std, prepare
 from hopper_rt.calib.diagnose import diagnose, fit_delay
 from hopper_rt.calib.residual import build_equations
@@ -133,7 +134,7 @@ def test_the_floor_estimated_from_the_data_is_the_true_models_residual(own_hangi
     rf = load_robot("ghent")
     squat = write_synth(tmp_path / "squat.csv",
                         synthesize(rf.robot, rf.controller, "squat", 20.0, 8, {},
-                                   limits=rf.safety.stage("ground")))
+                                      limits=rf.safety.stage("ground")))
     eq, model = _equations([own_hanging["clean"][0], str(squat)], rf.robot)
     rms, floor = eq.rms(), eq.floor()
     for nm in ("hip", "knee", "stance_power"):

@@ -35,7 +35,6 @@ def _cases(name: str) -> Any:
 
 def _generate_one(args: tuple[str, str, str]) -> str:
     from hopper_rt.calib.validation import generate
-
     from hopper_rt.robots import load_robot
 
     set_name, case_name, out = args

@@ -208,8 +208,9 @@ def cmd_run(args: argparse.Namespace) -> int:
              f"  start lateness   p99 {t.get('lateness_p99_us')} us",
              f"  missed deadlines {t.get('missed_deadlines')} ({t.get('missed_per_10k')} per 10k"
              f"; warm-up {stats.warmup_ticks} ticks not counted)",
-             "  real-time        " + ", ".join(f"{k} {'on' if v else 'off'}"
-                                               for k, v in stats.realtime.items()),
+             "  real-time        " + (", ".join(f"{k} {'on' if v else 'off'}"
+                                                for k, v in stats.realtime.items())
+                                      or "none (as fast as possible: no wall-clock deadlines)"),
              f"  safety           latched {sup.latched}, faults "
              + (", ".join(f"{k} x{n}" for k, n in t["safety"]["fault_counts"].items())
                 or "none") + f", clamps {sup.clamp_counts}",
@@ -224,7 +225,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    """hopper bench: tick timing on the simulated rig, log cost, replay and simulator speed.
+    """Run ``hopper bench``: tick timing on the simulated rig, log cost, replay and simulator speed.
 
     ``--check``: the machine's floor alone (exit code 1 when it cannot hold 1 kHz).
     """
@@ -284,11 +285,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         n = 20000
         per = np.zeros(n)
         for i in range(n):
-            t0 = time.perf_counter_ns()
-            r = w.row()
-            r[:] = 1.2345
+            t0_ns = time.perf_counter_ns()
+            row = w.row()
+            row[:] = 1.2345
             w.commit()
-            per[i] = time.perf_counter_ns() - t0
+            per[i] = time.perf_counter_ns() - t0_ns
         w.close(csv=False)
         results[mode] = round(float(np.median(per)) * 1e-3, 3)
         results[mode.replace("_us_per_tick", "_max_us")] = round(float(per.max()) * 1e-3, 1)
@@ -345,7 +346,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    """hopper replay LOG."""
+    """Run ``hopper replay LOG``."""
     from hopper_rt.app.common import emit, load_robot_args, out_folder
     from hopper_rt.app.progress import Progress
     from hopper_rt.runtime.replay import COMMAND_TOLERANCE_NM
@@ -383,21 +384,18 @@ def replay_log_fn() -> Any:
 
 
 def cmd_log_import_scope(args: argparse.Namespace) -> int:
-    """hopper log import-scope SCOPE.csv -o log.csv."""
+    """Run ``hopper log import-scope SCOPE.csv -o log.csv``."""
     from hopper_rt.app.common import emit
     from hopper_rt.logs.scope import DEFAULT_MAP, import_scope, parse_pairs
     from hopper_rt.logs.store import read_log
 
-    try:
-        mapping = {**DEFAULT_MAP, **parse_pairs(args.map, "map")}
-        scales: dict[str, float] = {}
-        for k, v in parse_pairs(args.scale, "scale").items():
-            try:
-                scales[k] = float(v)
-            except ValueError:
-                raise UsageError(f"--scale {k}={v!r}: the factor is not a number") from None
-    except ValueError as err:
-        raise UsageError(str(err)) from None
+    mapping = {**DEFAULT_MAP, **parse_pairs(args.map, "map")}
+    scales: dict[str, float] = {}
+    for k, v in parse_pairs(args.scale, "scale").items():
+        try:
+            scales[k] = float(v)
+        except ValueError:
+            raise UsageError(f"--scale {k}={v!r}: the factor is not a number") from None
     out = import_scope(args.scope, args.output, mapping, scales,
                        hanging_height_m=args.hanging)
     log = read_log(out)
@@ -411,7 +409,7 @@ def cmd_log_import_scope(args: argparse.Namespace) -> int:
 
 
 def cmd_log_export(args: argparse.Namespace) -> int:
-    """hopper log export LOG --to csv|parquet|mcap."""
+    """Run ``hopper log export LOG --to csv|parquet|mcap``."""
     from hopper_rt.app.common import emit
     from hopper_rt.app.progress import Progress
     from hopper_rt.logs.export import export_columns, export_log
@@ -443,7 +441,7 @@ def cmd_plc_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_faults(args: argparse.Namespace) -> int:
-    """hopper faults: the fault-injection matrix, on every stage with its shipped limits."""
+    """Run ``hopper faults``: the fault-injection matrix, on every stage with its shipped limits."""
     from hopper_rt.app.common import emit, load_robot_args
     from hopper_rt.app.progress import Progress
     from hopper_rt.bringup.fault_matrix import run_matrix
@@ -469,7 +467,7 @@ def cmd_faults(args: argparse.Namespace) -> int:
 
 
 def cmd_stage(args: argparse.Namespace) -> int:
-    """hopper stage STAGE."""
+    """Run ``hopper stage STAGE``."""
     from hopper_rt.app.common import emit, load_robot_args, out_folder
     from hopper_rt.bringup.stage import run_stage
 
@@ -500,7 +498,7 @@ def cmd_stage(args: argparse.Namespace) -> int:
 
 
 def cmd_calib(args: argparse.Namespace) -> int:
-    """hopper calib zero|signs."""
+    """Run ``hopper calib zero|signs``."""
     import numpy as np
 
     from hopper_rt.app.common import load_robot_args
@@ -528,10 +526,7 @@ def cmd_calib(args: argparse.Namespace) -> int:
     if args.sim_effect:
         from hopper_rt.calib.synth import parse_effect_spec, truth_robot
 
-        try:
-            hidden = dict(parse_effect_spec(e, option="--sim-effect") for e in args.sim_effect)
-        except ValueError as err:
-            raise UsageError(str(err)) from None
+        hidden = dict(parse_effect_spec(e, option="--sim-effect") for e in args.sim_effect)
         plant = truth_robot(rf.robot, hidden)
     drv = SimDriver(plant, SimOptions(clamped=True),
                     start_q=np.array([1.2, *REFERENCE_POSE]))
