@@ -109,8 +109,10 @@ def _estimate_noise(log: LogData, dt: float, win: int, zoh_torque: bool) -> Sens
 
 
 def _plant_response(dt: float, win: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """A unit command held over one period (row k0) on a unit inertia (exact zero-order hold):
-    the command sequence, the acceleration filter's output, and k0."""
+    """Return a unit command held over one period (row k0) on a unit inertia, filtered.
+
+    Exact zero-order hold: the command sequence, the acceleration filter's output, and k0.
+    """
     n, k0 = 8 * win + 1, 4 * win
     cmd = np.zeros(n)
     cmd[k0] = 1.0

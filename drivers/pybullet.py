@@ -30,13 +30,13 @@ import re
 import tempfile
 
 import numpy as np
-from hopper_rt.drivers.base import Driver, DriverError
 
 from hopper_rt.core.effects import JointCoulomb
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import SensorNoise
 from hopper_rt.core.types import Command, Measurement
 from hopper_rt.core.urdf import to_urdf
+from hopper_rt.drivers.base import Driver, DriverError
 
 __all__ = ["PybulletDriver", "UNSUPPORTED_EFFECTS", "IGNORED_EFFECTS"]
 

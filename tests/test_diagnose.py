@@ -23,7 +23,6 @@ from hopper_rt.calib.validation import (
     expected_effects,
     generate,
 )
-
 from hopper_rt.core.effects import EFFECTS, make_effect
 from hopper_rt.core.model import HopperModel
 from hopper_rt.logs.store import read_log

@@ -67,7 +67,6 @@ def test_diagnosis_on_pybullet_hanging_logs(name, tmp_path):
     from hopper_rt.calib.diagnose import diagnose
     from hopper_rt.calib.residual import build_equations
     from hopper_rt.calib.validation import PROBE, check, engine_robot, generate
-
     from hopper_rt.logs.store import read_log
 
     case = dataclasses.replace(next(c for c in PROBE if c.name == name), seconds=20.0)

@@ -52,7 +52,6 @@ def _evaluate_one(args: tuple[str, str, str]) -> dict[str, Any]:
     from hopper_rt.calib.modelfile import write_model
     from hopper_rt.calib.residual import build_equations
     from hopper_rt.calib.validation import ENGINE_CANNOT_EXPRESS, check, engine_robot
-
     from hopper_rt.core.model import HopperModel
     from hopper_rt.logs.store import read_log
     from hopper_rt.robots import load_robot
