@@ -29,7 +29,8 @@ from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import SensorNoise
 
 __all__ = ["Case", "TUNING", "VALIDATION", "PROBE", "SETS", "generate", "check", "CI_CASES",
-           "PROBE_CI_CASES", "engine_robot", "ENGINE_CANNOT_EXPRESS", "expected_effects"]
+           "PROBE_CI_CASES", "PROBE_KNOWN_LIMITS", "engine_robot", "ENGINE_CANNOT_EXPRESS",
+           "expected_effects"]
 
 
 @dataclass(frozen=True)
@@ -168,6 +169,14 @@ PROBE: tuple[Case, ...] = (
 )
 """The probe set (seeds 201-218 on MuJoCo, 301-305 on PyBullet): made by a reviewer after the
 tuning, nothing chosen on it."""
+
+PROBE_KNOWN_LIMITS: dict[str, str] = {
+    "backlash": "the test plants apply the library's first-order backlash to the command torque "
+                "within the tick: the encoder jumps across the gap whenever the noisy command "
+                "crosses zero, which in the squat's stance impedance becomes a limit cycle and "
+                "a floor 40 x too high; a real gap needs a plant with motor and link apart",
+}
+"""Probe cases the diagnosis is not validated on, and why (it must still invent nothing)."""
 
 SETS: dict[str, tuple[Case, ...]] = {"tuning": TUNING, "validation": VALIDATION, "probe": PROBE}
 """The case sets by name."""

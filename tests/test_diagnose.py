@@ -16,6 +16,7 @@ from hopper_rt.calib.validation import (
     CI_CASES,
     PROBE,
     PROBE_CI_CASES,
+    PROBE_KNOWN_LIMITS,
     TUNING,
     VALIDATION,
     check,
@@ -273,3 +274,25 @@ def test_mujoco_validation_set(tmp_path):
                                                          for r in effects if r not in good]
     assert all(max(r["compare"].values()) <= 1.5 for r in results), [
         (r["case"], r["compare"]) for r in results]
+
+
+@pytest.mark.slow
+def test_mujoco_and_pybullet_probe_set(tmp_path):
+    """The reviewer's probe set (40 s logs): nothing invented anywhere; exactly the effects
+    above their minimums, values within 25 % and compare at its floor except the known limits."""
+    from hopper_rt.calib.compare import compare
+    from hopper_rt.calib.modelfile import write_model
+
+    for case in PROBE:
+        rf, paths, d, res = _run_case(case, tmp_path)
+        assert set(res["found"]) <= set(res["expected"]), (case.name, res["found"])
+        if case.name in PROBE_KNOWN_LIMITS:
+            continue
+        assert res["exact"] and res["values_ok"], (case.name, res["found"], res["values"])
+        nominal = engine_robot(rf.robot, case.engine).effects.to_table()
+        base = write_model(rf, nominal, tmp_path / f"{case.name}_nominal.toml")
+        fixed = write_model(load_robot(path=base), d.corrected_effects,
+                            tmp_path / f"{case.name}.toml", contact=d.corrected_contact)
+        m2 = HopperModel(load_robot(path=fixed).robot)
+        after, _ = compare([prepare(read_log(p), m2) for p in paths], m2)
+        assert max(after["residual_vs_floor"].values()) <= 1.5, (case.name, after)
