@@ -190,15 +190,8 @@ class PybulletDriver(Driver):
         self._client = None
 
     def _read_into(self, m: Measurement) -> Measurement:
-        src = self.sample
-        m.t_s, m.seq = src.t_s, src.seq
-        m.q[:] = src.q
-        m.dq[:] = src.dq
-        m.tau_nm[:] = src.tau_nm
-        m.contact = False
-        m.estop = False
-        m.q_rail_m = self.clamp_height_m
-        m.fault = ""
+        m.copy_from(self.sample)
+        m.estop, m.fault = False, ""
         return m
 
     def _write(self, command: Command) -> None:

@@ -228,27 +228,19 @@ def _run_case(case, folder):
     return rf, paths, d, check(case, rf.robot, d)
 
 
-@pytest.mark.parametrize("name", CI_CASES)
-def test_mujoco_representative_cases(name, tmp_path):
-    """A clean case and a combination from the validation set, on 20 s logs (CI)."""
-    case = dataclasses.replace(next(c for c in VALIDATION if c.name == name), seconds=20.0)
+@pytest.mark.parametrize(("set_name", "name"), [("validation", n) for n in CI_CASES]
+                         + [("probe", n) for n in PROBE_CI_CASES])
+def test_mujoco_representative_cases(set_name, name, tmp_path):
+    """A clean case and a combination from the validation set, and the probe set's three-effect
+    case (encoder offset + payload + torque scale), on 20 s logs (CI)."""
+    cases = VALIDATION if set_name == "validation" else PROBE
+    case = dataclasses.replace(next(c for c in cases if c.name == name), seconds=20.0)
     rf, paths, d, res = _run_case(case, tmp_path)
     assert res["exact"], (res["found"], d.verdict_text)
     assert res["values_ok"], res["values"]
     assert res["at_floor"], res["after_vs_floor"]
     assert d.verdict == ("explained" if not case.hidden else "missing")
     assert 0.005 < d.contact["rolling_radius_m"] < 0.015  # MuJoCo's 1 cm sphere rolls
-
-
-@pytest.mark.parametrize("name", PROBE_CI_CASES)
-def test_mujoco_probe_case(name, tmp_path):
-    """The probe set's three-effect case (encoder offset + payload + torque scale), 20 s logs."""
-    case = dataclasses.replace(next(c for c in PROBE if c.name == name), seconds=20.0)
-    rf, paths, d, res = _run_case(case, tmp_path)
-    assert res["exact"], (res["found"], d.verdict_text)
-    assert res["values_ok"], res["values"]
-    assert res["at_floor"], res["after_vs_floor"]
-    assert d.verdict == "missing"
 
 
 @pytest.mark.slow
