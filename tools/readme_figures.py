@@ -294,18 +294,19 @@ def render_estimator(res: list[Any]) -> str:
          "friction the filter learned"], rows)
 
 
+PLANT_FIGURE = Figure("plant", PLANT_COMMANDS, render_plant, 50.0)
+
 FIGURES = {f.name: f for f in (
     Figure("model", MODEL_COMMANDS, render_model, 0.1),
     Figure("sim", SIM_COMMANDS, render_sim, 1.5),
     Figure("stiffness", STIFFNESS_COMMANDS, render_stiffness, 15.0),
     Figure("friction", FRICTION_COMMANDS, render_friction, 7.0),
     Figure("drop", DROP_COMMANDS, render_drop, 4.0),
-    Figure("plant", PLANT_COMMANDS, render_plant, 50.0),
     Figure("trampoline", TRAMPOLINE_COMMANDS, render_trampoline, 1.5),
     Figure("calib", CALIB_COMMANDS, render_calib, 4.0),
     Figure("estimator", ESTIMATOR_COMMANDS, render_estimator, 1.0),
 )}
-"""Every generated README block, by name."""
+"""Every generated README block, by name (``PLANT_FIGURE``: written, not yet in the README)."""
 
 
 def blocks(text: str) -> dict[str, str]:
