@@ -12,7 +12,18 @@ from hopper_rt.calib.diagnose import diagnose, fit_delay
 from hopper_rt.calib.residual import build_equations
 from hopper_rt.calib.stats import integrated_autocorrelation, make_blocks, paired_z
 from hopper_rt.calib.synth import synthesize, write_synth
-from hopper_rt.calib.validation import CI_CASES, TUNING, VALIDATION, check, generate
+from hopper_rt.calib.validation import (
+    CI_CASES,
+    PROBE,
+    PROBE_CI_CASES,
+    PROBE_KNOWN_LIMITS,
+    TUNING,
+    VALIDATION,
+    check,
+    engine_robot,
+    expected_effects,
+    generate,
+)
 from hopper_rt.core.effects import EFFECTS, make_effect
 from hopper_rt.core.model import HopperModel
 from hopper_rt.logs.store import read_log
@@ -195,18 +206,35 @@ def test_case_sets_are_separate():
     assert sum(1 for c in VALIDATION if len(c.hidden) >= 2) >= 3
 
 
+def test_the_probe_set_is_a_third_set():
+    """The reviewer's probe set shares no seed with the other two and holds what they lack."""
+    seeds = {c.seed for c in TUNING + VALIDATION} | {c.seed + 500 for c in TUNING + VALIDATION}
+    assert not seeds & ({c.seed for c in PROBE} | {c.seed + 500 for c in PROBE})
+    others = {name for c in TUNING + VALIDATION for name in c.hidden}
+    assert {"joint_viscous", "backlash"} <= {n for c in PROBE for n in c.hidden} - others
+    assert sum(1 for c in PROBE if len(c.hidden) >= 3) >= 1
+    assert {c.engine for c in PROBE} == {"mujoco", "pybullet"}
+    robot = load_robot("ghent").robot
+    # a 1-period delay is below the delay's practical minimum: the check expects nothing
+    assert expected_effects(next(c for c in PROBE if c.name == "delay-1"), robot) == []
+    assert expected_effects(next(c for c in PROBE if c.name == "delay-3"), robot) == ["delay"]
+
+
 def _run_case(case, folder):
     rf = load_robot("ghent")
     paths = generate(case, rf.robot, rf.controller, folder, limits=rf.safety.stage("ground"))
-    eq, model = _equations(paths, rf.robot)
+    eq, model = _equations(paths, engine_robot(rf.robot, case.engine))
     d = diagnose(eq, model)
     return rf, paths, d, check(case, rf.robot, d)
 
 
-@pytest.mark.parametrize("name", CI_CASES)
-def test_mujoco_representative_cases(name, tmp_path):
-    """A clean case and a combination from the validation set, on 20 s logs (CI)."""
-    case = dataclasses.replace(next(c for c in VALIDATION if c.name == name), seconds=20.0)
+@pytest.mark.parametrize(("set_name", "name"), [("validation", n) for n in CI_CASES]
+                         + [("probe", n) for n in PROBE_CI_CASES])
+def test_mujoco_representative_cases(set_name, name, tmp_path):
+    """A clean case and a combination from the validation set, and the probe set's three-effect
+    case (encoder offset + payload + torque scale), on 20 s logs (CI)."""
+    cases = VALIDATION if set_name == "validation" else PROBE
+    case = dataclasses.replace(next(c for c in cases if c.name == name), seconds=20.0)
     rf, paths, d, res = _run_case(case, tmp_path)
     assert res["exact"], (res["found"], d.verdict_text)
     assert res["values_ok"], res["values"]
@@ -238,3 +266,25 @@ def test_mujoco_validation_set(tmp_path):
                                                          for r in effects if r not in good]
     assert all(max(r["compare"].values()) <= 1.5 for r in results), [
         (r["case"], r["compare"]) for r in results]
+
+
+@pytest.mark.slow
+def test_mujoco_and_pybullet_probe_set(tmp_path):
+    """The reviewer's probe set (40 s logs): nothing invented anywhere; exactly the effects
+    above their minimums, values within 25 % and compare at its floor except the known limits."""
+    from hopper_rt.calib.compare import compare
+    from hopper_rt.calib.modelfile import write_model
+
+    for case in PROBE:
+        rf, paths, d, res = _run_case(case, tmp_path)
+        assert set(res["found"]) <= set(res["expected"]), (case.name, res["found"])
+        if case.name in PROBE_KNOWN_LIMITS:
+            continue
+        assert res["exact"] and res["values_ok"], (case.name, res["found"], res["values"])
+        nominal = engine_robot(rf.robot, case.engine).effects.to_table()
+        base = write_model(rf, nominal, tmp_path / f"{case.name}_nominal.toml")
+        fixed = write_model(load_robot(path=base), d.corrected_effects,
+                            tmp_path / f"{case.name}.toml", contact=d.corrected_contact)
+        m2 = HopperModel(load_robot(path=fixed).robot)
+        after, _ = compare([prepare(read_log(p), m2) for p in paths], m2)
+        assert max(after["residual_vs_floor"].values()) <= 1.5, (case.name, after)

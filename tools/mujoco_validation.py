@@ -1,4 +1,4 @@
-"""Diagnosis on another engine: generate the MuJoCo case sets and evaluate them.
+"""Diagnosis on another engine: generate the MuJoCo (and PyBullet) case sets and evaluate them.
 
     python tools/mujoco_validation.py generate --set validation --out data/mj-validation
     python tools/mujoco_validation.py evaluate --set validation --data data/mj-validation
@@ -7,9 +7,11 @@
 squat excitations for every case of the set (:mod:`hopper_rt.calib.validation`) and writes
 interchange CSVs. ``evaluate`` diagnoses each case against the nominal ``ghent`` model, writes
 the corrected model, compares again with it, and prints the table the README shows (case ->
-effects found -> values -> residual before and after against the noise floor; ``--json`` for
-the raw figures). ``TUNING`` is what the thresholds were chosen on; ``VALIDATION`` (other seeds
-and values) is what is reported.
+effects found -> values -> residual before and after against the noise floor, the last column
+against the floor ``hopper compare`` reports with the written model; ``--json`` for the raw
+figures). ``TUNING`` is what the thresholds were chosen on; ``VALIDATION`` (other seeds
+and values) is what is reported; ``PROBE`` (``--set probe``) is a reviewer's third set, made after
+the tuning: effects near their practical minimums and large ones, other noise and log lengths.
 """
 
 from __future__ import annotations
@@ -22,13 +24,13 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-SETS = ("tuning", "validation")
+SETS = ("tuning", "validation", "probe")
 
 
 def _cases(name: str) -> Any:
-    from hopper_rt.calib.validation import TUNING, VALIDATION
+    from hopper_rt.calib.validation import SETS as CASE_SETS
 
-    return TUNING if name == "tuning" else VALIDATION
+    return CASE_SETS[name]
 
 
 def _generate_one(args: tuple[str, str, str]) -> str:
@@ -49,7 +51,7 @@ def _evaluate_one(args: tuple[str, str, str]) -> dict[str, Any]:
     from hopper_rt.calib.diagnose import diagnose
     from hopper_rt.calib.modelfile import write_model
     from hopper_rt.calib.residual import build_equations
-    from hopper_rt.calib.validation import check
+    from hopper_rt.calib.validation import ENGINE_CANNOT_EXPRESS, check, engine_robot
     from hopper_rt.core.model import HopperModel
     from hopper_rt.logs.store import read_log
     from hopper_rt.robots import load_robot
@@ -57,7 +59,12 @@ def _evaluate_one(args: tuple[str, str, str]) -> dict[str, Any]:
     set_name, case_name, data = args
     case = next(c for c in _cases(set_name) if c.name == case_name)
     rf = load_robot("ghent")
-    paths = [str(Path(data) / f"{case.name}_{exp}.csv") for exp in ("hanging", "squat")]
+    if case.engine in ENGINE_CANNOT_EXPRESS:  # the user's copy of ghent, less what it lacks
+        nominal = Path(data) / f"{case.name}_nominal.toml"
+        write_model(rf, engine_robot(rf.robot, case.engine).effects.to_table(), nominal,
+                    note=f"{case.engine} cannot express {ENGINE_CANNOT_EXPRESS[case.engine]}")
+        rf = load_robot(path=nominal)
+    paths = [str(Path(data) / f"{case.name}_{exp}.csv") for exp in case.experiments]
     model = HopperModel(rf.robot)
     t0 = time.perf_counter()
     logs = [read_log(p) for p in paths]
@@ -65,6 +72,7 @@ def _evaluate_one(args: tuple[str, str, str]) -> dict[str, Any]:
     d = diagnose(eq, model)
     elapsed = time.perf_counter() - t0
     res = check(case, rf.robot, d)
+    res["engine"] = case.engine
     fixed = Path(data) / f"{case.name}_fixed.toml"
     write_model(rf, d.corrected_effects, fixed, note=f"corrected by diagnose ({case.name})",
                 contact=d.corrected_contact)
@@ -72,7 +80,12 @@ def _evaluate_one(args: tuple[str, str, str]) -> dict[str, Any]:
     m2 = HopperModel(rf2.robot)
     after, eq2 = compare([prepare(lg, m2) for lg in logs], m2)
     res["compare_after"] = after["residual_rms"]
-    res["compare_after_vs_floor"] = {k: after["residual_rms"][k] / d.floor[k] for k in d.floor}
+    # against the floor hopper compare itself reports: the written model's (its mass matrix
+    # carries the noise to the rows; a large payload raises it)
+    res["compare_floor"] = after["noise_floor"]
+    res["compare_after_vs_floor"] = dict(after["residual_vs_floor"])
+    res["compare_after_vs_diagnose_floor"] = {k: after["residual_rms"][k] / d.floor[k]
+                                              for k in d.floor}
     res["compare_at_floor"] = all(v <= 1.5 for v in res["compare_after_vs_floor"].values())
     res["before"] = d.residual_before
     res["after"] = d.residual_after
@@ -98,16 +111,22 @@ def _table(results: list[dict[str, Any]]) -> str:
         found = ", ".join(m["effect"] + (" (constraint)" if m["variant"] == "constraint" else "")
                           for m in r["missing"]) or "none"
         ok = "" if r["exact"] and r["values_ok"] else " **x**"
-        lines.append(f"| {r['case']} | {', '.join(r['hidden']) or 'none'} | {found}{ok} | "
+        hidden = ", ".join(h if h in r["expected"] else f"{h} (below its minimum: not to be "
+                           "reported)" for h in r["hidden"]) or "none"
+        lines.append(f"| {r['case']} | {hidden} | {found}{ok} | "
                      f"{vals or '-'} | {_fmt(r['before'])} | {_fmt(r['after'])} | "
                      f"{_fmt(r['floor'])} | {_fmt(r['compare_after_vs_floor'])} |")
     n = len(results)
-    effect_cases = [r for r in results if r["hidden"]]
+    effect_cases = [r for r in results if r["expected"]]
     good = sum(r["exact"] and r["values_ok"] for r in effect_cases)
     clean = [r for r in results if not r["hidden"]]
+    below = [r for r in results if r["hidden"] and not r["expected"]]
     lines.append("")
-    lines.append(f"{n} cases (equations: hip / knee / stance_power). Clean: "
-                 f"{sum(not r['found'] for r in clean)} of {len(clean)} report nothing. "
+    lines.append(f"{n} cases (equations: hip / knee / stance_power; hanging-only cases: hip / "
+                 f"knee). Clean: "
+                 f"{sum(not r['found'] for r in clean)} of {len(clean)} report nothing"
+                 + (f"; hidden below the practical minimum: {sum(not r['found'] for r in below)}"
+                    f" of {len(below)} report nothing" if below else "") + ". "
                  f"With hidden effects: exactly the hidden effects, values within 25 %: {good} of "
                  f"{len(effect_cases)}. Residual after --write-model within 1.5x the floor "
                  f"(compare): {sum(r['compare_at_floor'] for r in results)} of {n}. "
