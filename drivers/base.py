@@ -27,7 +27,7 @@ from hopper_rt.core.types import Command, Measurement
 if TYPE_CHECKING:
     import numpy as np
 
-__all__ = ["Driver", "DriverError", "DriverTimeout", "StaleData", "Plant"]
+__all__ = ["Driver", "DriverError", "DriverTimeout", "StaleData", "Plant", "EngineDriver"]
 
 
 class Plant(Protocol):
@@ -219,3 +219,33 @@ class Driver(ABC):
 
     def _close(self) -> None:  # noqa: B027 - optional hook
         """Release the transport."""
+
+
+class EngineDriver(Driver):
+    """A driver over another physics engine's plant (MuJoCo, PyBullet): no transport.
+
+    Reading returns a copy of :attr:`sample`, the plant's latest measurement; writing holds the
+    command's torques (zero when disabled) for one control period through :meth:`step`.
+    """
+
+    sample: Measurement
+
+    def _open(self) -> None:
+        pass
+
+    def _read_into(self, m: Measurement) -> Measurement:
+        m.copy_from(self.sample)
+        m.estop, m.fault = False, ""
+        return m
+
+    def _write(self, command: Command) -> None:
+        import numpy as np
+
+        tau_cmd = np.array(command.tau_nm if command.enable else (0.0, 0.0), dtype=float)
+        if not np.all(np.isfinite(tau_cmd)):
+            raise DriverError(f"driver '{self.name}': non-finite torque command {tau_cmd}")
+        self.step(tau_cmd)
+
+    @abstractmethod
+    def step(self, tau_cmd_nm: np.ndarray) -> Measurement:
+        """Hold the hip/knee torque command [N m] for one control period; the new sample."""

@@ -48,8 +48,8 @@ from hopper_rt.core.mjcf import MujocoContact, to_mjcf
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import ContactSwitches, SensorNoise, SwitchSettings
 from hopper_rt.core.sim import FOOT_SLIP_DISTANCE_M, FootEvents, SimEvent
-from hopper_rt.core.types import Command, Measurement
-from hopper_rt.drivers.base import Driver, DriverError
+from hopper_rt.core.types import Measurement
+from hopper_rt.drivers.base import DriverError, EngineDriver
 
 __all__ = ["MujocoDriver", "FootState", "DEFAULT_NOISE", "DEFAULT_SWITCHES", "contact_from_args",
            "kwargs_from_args"]
@@ -77,7 +77,7 @@ class FootState:
     force_n: np.ndarray
 
 
-class MujocoDriver(Driver):
+class MujocoDriver(EngineDriver):
     """Driver over a MuJoCo simulation of the robot.
 
     Args:
@@ -275,20 +275,6 @@ class MujocoDriver(Driver):
         return FootState(np.array([p[0], p[1]]), vel[:2].copy(), force)
 
     # --- transport ------------------------------------------------------------------------------
-    def _open(self) -> None:
-        pass
-
-    def _read_into(self, m: Measurement) -> Measurement:
-        m.copy_from(self.sample)
-        m.estop, m.fault = False, ""
-        return m
-
-    def _write(self, command: Command) -> None:
-        tau_cmd = np.array(command.tau_nm if command.enable else (0.0, 0.0), dtype=float)
-        if not np.all(np.isfinite(tau_cmd)):
-            raise DriverError(f"driver 'mujoco': non-finite torque command {tau_cmd}")
-        self.step(tau_cmd)
-
     def step(self, tau_cmd_nm: np.ndarray) -> Measurement:
         """Hold the hip/knee torque command [N m] for one control period.
 

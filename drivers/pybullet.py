@@ -34,9 +34,9 @@ import numpy as np
 from hopper_rt.core.effects import JointCoulomb
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sensors import SensorNoise
-from hopper_rt.core.types import Command, Measurement
+from hopper_rt.core.types import Measurement
 from hopper_rt.core.urdf import to_urdf
-from hopper_rt.drivers.base import Driver, DriverError
+from hopper_rt.drivers.base import DriverError, EngineDriver
 
 __all__ = ["PybulletDriver", "UNSUPPORTED_EFFECTS", "IGNORED_EFFECTS"]
 
@@ -47,7 +47,7 @@ IGNORED_EFFECTS = ("rail_viscous", "rail_coulomb", "payload")
 """Effects that do not act on the clamped base's joints."""
 
 
-class PybulletDriver(Driver):
+class PybulletDriver(EngineDriver):
     """Driver over a PyBullet simulation of the hanging leg (base clamped).
 
     Args:
@@ -181,25 +181,6 @@ class PybulletDriver(Driver):
         return self.clamp_height_m, 0.0
 
     # --- transport ------------------------------------------------------------------------------
-    def _open(self) -> None:
-        pass
-
-    def _close(self) -> None:
-        if self._client is not None and self._pb.isConnected(self._client):
-            self._pb.disconnect(self._client)
-        self._client = None
-
-    def _read_into(self, m: Measurement) -> Measurement:
-        m.copy_from(self.sample)
-        m.estop, m.fault = False, ""
-        return m
-
-    def _write(self, command: Command) -> None:
-        tau_cmd = np.array(command.tau_nm if command.enable else (0.0, 0.0), dtype=float)
-        if not np.all(np.isfinite(tau_cmd)):
-            raise DriverError(f"driver 'pybullet': non-finite torque command {tau_cmd}")
-        self.step(tau_cmd)
-
     def step(self, tau_cmd_nm: np.ndarray) -> Measurement:
         """Hold the hip/knee torque command [N m] for one control period."""
         pb, c = self._pb, self._client
