@@ -3,14 +3,24 @@
 ``python tools/sim_bench.py [--rounds 7] [--steps 2000] [--json]``
 
 The same work: the clamped Ghent leg (hanging) swinging under a joint PD that tracks a 1 Hz
-sine, one 1 ms control step at a time, the measurement out and the next torque in. Three plants
-in alternating rounds (the machine's noise comes in bursts): our simulator on its compiled step
-(``Simulator.core``), our simulator on the Python path, and the MuJoCo rig
-(``hopper_rt.drivers.mujoco.MujocoDriver``: 5 steps of 0.2 ms through MuJoCo's Python bindings,
-its torque path and sensors). Each figure is the median over rounds of the median step [us];
-the ratios are taken in each round, then their median. Then closed-loop jumping: ``run_jumping``
-for 10 s on the compiled and on the Python step, as real-time factors (simulated time over wall
-time, supervisor, estimator and controller included).
+sine, one 1 ms control step at a time, the torque in and the joint angles and velocities out.
+Four plants in alternating rounds (the machine's noise comes in bursts):
+
+- ``ours``: our simulator on its compiled step (``Simulator.step``, all of it: torque path,
+  error-controlled RK4, sensor model and the measurement);
+- ``python``: the same simulator on its Python step;
+- ``mujoco`` (**the peer**): bare MuJoCo on the MJCF of the same robot file
+  (:func:`hopper_rt.core.mjcf.to_mjcf`, the base welded): ``d.ctrl[:] = tau``, 5 ``mj_step``
+  of 0.2 ms (``implicitfast``), ``qpos``/``qvel`` copied out: the same I/O as ours;
+- ``mujoco_driver``: the MuJoCo rig (:class:`hopper_rt.drivers.mujoco.MujocoDriver`), the same 5
+  steps plus its Python torque path, sensors, contact forces and foot events (a second row, for
+  scale: it is not the peer).
+
+Each figure is the median over rounds of the median step [us]; the ratios are taken in each
+round, then their median. Then closed-loop jumping: ``run_jumping`` for ``--jump-s`` seconds on
+the compiled and on the Python step, as real-time factors (simulated time over wall time,
+supervisor, estimator, controller and log included), with the share of the wall time spent in
+``Simulator.step``.
 """
 
 from __future__ import annotations
@@ -20,6 +30,7 @@ import json
 import statistics
 import sys
 import time
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -31,6 +42,33 @@ from hopper_rt.robots import load_robot
 def _pd(q: np.ndarray, dq: np.ndarray, t: float) -> np.ndarray:
     s = np.sin(2 * np.pi * t)
     return 300.0 * (np.array([0.4 + 0.3 * s, -0.8 - 0.4 * s]) - q) - 20.0 * dq
+
+
+class BareMujoco:
+    """MuJoCo's own step on the driver's model: torque in, hip/knee angles and velocities out."""
+
+    def __init__(self, driver: Any) -> None:
+        import mujoco
+
+        self._step = mujoco.mj_step
+        self.model, self.data, self.substeps = driver.model, driver.data, driver.substeps
+        m = self.model
+        ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in ("hip", "knee")]
+        self._qadr = [int(m.jnt_qposadr[i]) for i in ids]
+        self._dadr = [int(m.jnt_dofadr[i]) for i in ids]
+        self._driver = driver
+
+    def reset(self, q: np.ndarray) -> None:
+        """Place the plant at ``q`` (rail, hip, knee) at rest."""
+        self._driver.reset(q)
+
+    def step(self, tau: np.ndarray) -> SimpleNamespace:
+        """One 1 ms control step: MuJoCo's sub-steps under the torque ``tau`` [N m]."""
+        m, d, step = self.model, self.data, self._step
+        d.ctrl[:] = tau
+        for _ in range(self.substeps):
+            step(m, d)
+        return SimpleNamespace(q=d.qpos[self._qadr], dq=d.qvel[self._dadr])
 
 
 def _round(plant: Any, steps: int) -> float:
@@ -45,6 +83,35 @@ def _round(plant: Any, steps: int) -> float:
     return float(np.median(times)) * 1e-3
 
 
+def _jump(rf: Any, seconds: float, core: bool) -> tuple[float, float]:
+    """Closed-loop jumping: (real-time factor, share of the wall time in ``Simulator.step``)."""
+    import hopper_rt.core.sim as sim_module
+    from hopper_rt.studies.scenario import run_jumping
+
+    real_core, real_step = sim_module._compiled_core, Simulator.step
+    spent = [0]
+
+    def timed_step(self: Simulator, tau: np.ndarray) -> Any:
+        t0 = time.perf_counter_ns()
+        try:
+            return real_step(self, tau)
+        finally:
+            spent[0] += time.perf_counter_ns() - t0
+
+    if not core:
+        sim_module._compiled_core = lambda _sim: (None, "benchmark")  # type: ignore
+    Simulator.step = timed_step  # type: ignore[method-assign]
+    try:
+        t0 = time.perf_counter_ns()
+        run_jumping(rf.robot, rf.controller, duration_s=seconds, target=1.5,
+                    limits=rf.safety.ground, options=SimOptions())
+        wall = time.perf_counter_ns() - t0
+    finally:
+        sim_module._compiled_core = real_core
+        Simulator.step = real_step  # type: ignore[method-assign]
+    return seconds / (wall * 1e-9), spent[0] / wall
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; print a table (or JSON)."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -55,46 +122,40 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     args = p.parse_args(argv)
     from hopper_rt.drivers.mujoco import MujocoDriver
-    from hopper_rt.studies.scenario import run_jumping
 
     rf = load_robot("ghent")
     start = np.array([1.5, 0.4, -0.8])
     ours = Simulator(rf.robot, SimOptions(clamped=True))
     python = Simulator(rf.robot, SimOptions(clamped=True))
     python._core, python.core = None, "Python (benchmark)"
-    mujoco = MujocoDriver(rf.robot, clamped=True)
-    plants = {"ours": ours, "python": python, "mujoco": mujoco}
+    bare = BareMujoco(MujocoDriver(rf.robot, clamped=True))
+    driver = MujocoDriver(rf.robot, clamped=True)
+    plants: dict[str, Any] = {"ours": ours, "python": python, "mujoco": bare,
+                              "mujoco_driver": driver}
     for plant in plants.values():
         plant.reset(start)
     times: dict[str, list[float]] = {k: [] for k in plants}
     for _ in range(args.rounds):
         for name, plant in plants.items():
             times[name].append(_round(plant, args.steps))
-    ratio = [o / m for o, m in zip(times["ours"], times["mujoco"], strict=True)]
-    ratio_py = [o / m for o, m in zip(times["python"], times["mujoco"], strict=True)]
 
-    def jump(core: bool) -> float:
-        import hopper_rt.core.sim as sim_module
+    def ratio(a: str, b: str) -> float:
+        return round(statistics.median(
+            x / y for x, y in zip(times[a], times[b], strict=True)), 3)
 
-        real = sim_module._compiled_core
-        if not core:
-            sim_module._compiled_core = lambda _sim: (None, "benchmark")  # type: ignore
-        try:
-            t0 = time.perf_counter()
-            run_jumping(rf.robot, rf.controller, duration_s=args.jump_s, target=1.5,
-                        limits=rf.safety.ground, options=SimOptions())
-            return args.jump_s / (time.perf_counter() - t0)
-        finally:
-            sim_module._compiled_core = real
-
-    rt_core, rt_python = jump(True), jump(False)
+    _jump(rf, 0.2, True)  # warm-up: the first run_jumping imports and builds the runtime
+    (rt_core, share_core), (rt_python, share_python) = (_jump(rf, args.jump_s, True),
+                                                        _jump(rf, args.jump_s, False))
     out = {"core": ours.core, "rounds": args.rounds, "steps_per_round": args.steps,
            "step_us": {k: round(statistics.median(v), 2) for k, v in times.items()},
-           "ratio_ours_to_mujoco": round(statistics.median(ratio), 3),
-           "ratio_python_to_mujoco": round(statistics.median(ratio_py), 3),
+           "ratio_ours_to_mujoco": ratio("ours", "mujoco"),
+           "ratio_python_to_mujoco": ratio("python", "mujoco"),
+           "ratio_mujoco_driver_to_mujoco": ratio("mujoco_driver", "mujoco"),
            "core_steps_fraction": round(ours.core_steps / max(1, ours.seq), 4),
            "jumping_real_time_factor": {"compiled": round(rt_core, 1),
                                         "python": round(rt_python, 1)},
+           "jumping_sim_step_share": {"compiled": round(share_core, 3),
+                                      "python": round(share_python, 3)},
            "jump_s": args.jump_s}
     if args.json:
         print(json.dumps(out, indent=2))
@@ -102,14 +163,19 @@ def main(argv: list[str] | None = None) -> int:
         s = out["step_us"]
         print(f"simulator step, clamped swing under a PD (median of {args.rounds} rounds x "
               f"{args.steps} steps), core: {out['core']}")
-        print(f"  ours (compiled) {s['ours']:8.1f} us   ratio to MuJoCo "
-              f"{out['ratio_ours_to_mujoco']:.2f}")
-        print(f"  ours (Python)   {s['python']:8.1f} us   ratio to MuJoCo "
+        print(f"  ours (compiled)  {s['ours']:8.1f} us   ratio to MuJoCo "
+              f"{out['ratio_ours_to_mujoco']:.2f}   (Simulator.step: torque path, RK4, sensors)")
+        print(f"  ours (Python)    {s['python']:8.1f} us   ratio to MuJoCo "
               f"{out['ratio_python_to_mujoco']:.2f}")
-        print(f"  MuJoCo          {s['mujoco']:8.1f} us   (5 x 0.2 ms, its Python bindings)")
-        j = out["jumping_real_time_factor"]
-        print(f"closed-loop jumping {args.jump_s:g} s: {j['compiled']:.1f} x real time compiled, "
-              f"{j['python']:.1f} x on the Python step")
+        print(f"  MuJoCo (peer)    {s['mujoco']:8.1f} us   1               (5 x mj_step of 0.2 ms, "
+              "qpos/qvel out)")
+        print(f"  MuJoCo driver    {s['mujoco_driver']:8.1f} us   ratio to MuJoCo "
+              f"{out['ratio_mujoco_driver_to_mujoco']:.2f}   (MujocoDriver.step: + its Python "
+              "torque path, sensors, events)")
+        j, sh = out["jumping_real_time_factor"], out["jumping_sim_step_share"]
+        print(f"closed-loop jumping {args.jump_s:g} s: {j['compiled']:.1f} x real time compiled "
+              f"(simulator step {100 * sh['compiled']:.0f} % of the wall time), "
+              f"{j['python']:.1f} x on the Python step ({100 * sh['python']:.0f} %)")
     return 0
 
 
