@@ -18,11 +18,13 @@
 
 #include <pinocchio/multibody.hpp>
 #include <pinocchio/algorithm/aba.hpp>
-#include <pinocchio/algorithm/contact-dynamics.hpp>
+#include <pinocchio/algorithm/crba.hpp>
 #include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/algorithm/kinematics.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
+
+#include <Eigen/Cholesky>
 
 #include <algorithm>
 #include <array>
@@ -354,6 +356,28 @@ class SimCore {
     return r;
   }
 
+  // M(q) (with the armature on its diagonal) into M_ and the bias b(q, v) = C v + g into b_, by
+  // Pinocchio's CRBA and RNEA: what pin.forwardDynamics's computeAllTerms gives sim.py, without
+  // the Jacobians, centre of mass and energies it also computes.
+  void mass_bias(const pin::Model &model, pin::Data &data, const Vec3 &q, const Vec3 &v) {
+    pin::crba(model, data, q);
+    M_ = data.M.selfadjointView<Eigen::Upper>();
+    b_ = pin::nonLinearEffects(model, data, q, v);
+  }
+
+  // pin.forwardDynamics's KKT system with M_ and b_ (mass_bias): M a = f - b + J^T lam,
+  // J a + gamma = 0, solved by its Schur complement (K constraints, fixed sizes, no allocation).
+  template <int K>
+  Vec3 constrained(const Eigen::Matrix<double, K, 3> &J, const Eigen::Matrix<double, K, 1> &gamma,
+                   const Vec3 &f, Eigen::Matrix<double, K, 1> &lam) const {
+    Eigen::LLT<Eigen::Matrix3d> llt(M_);
+    Vec3 a_free = llt.solve(f - b_);
+    Eigen::Matrix<double, 3, K> minv_jt = llt.solve(J.transpose());
+    Eigen::Matrix<double, K, K> schur = J * minv_jt;
+    lam = schur.llt().solve(-(J * a_free + gamma));
+    return a_free + minv_jt * lam;
+  }
+
   Accel dynamics(const Vec3 &q, const Vec3 &v, Vec3 f, const pin::Model &model, pin::Data &data) {
     Accel r;
     if (mode_ == FLIGHT) {
@@ -362,19 +386,17 @@ class SimCore {
     }
     if (mode_ == STICK) {
       Eigen::Matrix<double, 2, 3> J = foot_jacobian(q);
-      Eigen::Vector2d gamma = foot_drift(q, v);
-      Jc2_ = J;
-      gam2_ = gamma;
-      r.a = pin::forwardDynamics(model, data, q, v, f, Jc2_, gam2_, 0.0);
-      r.lam0 = data.lambda_c[0];
-      r.lam1 = data.lambda_c[1];
+      Eigen::Vector2d gamma = foot_drift(q, v), lam;
+      mass_bias(model, data, q, v);
+      r.a = constrained<2>(J, gamma, f, lam);
+      r.lam0 = lam[0];
+      r.lam1 = lam[1];
       return r;
     }
-    if (mode_ == CLAMPED) {
-      Jc1_.setZero();
-      Jc1_(0, 0) = 1.0;
-      gam1_.setZero();
-      r.a = pin::forwardDynamics(model, data, q, v, f, Jc1_, gam1_, 0.0);
+    if (mode_ == CLAMPED) {  // the rail fixed (J = e_rail, no drift): M_jj a_j = f_j - b_j
+      mass_bias(model, data, q, v);
+      r.a[0] = 0.0;
+      r.a.tail<2>() = M_.bottomRightCorner<2, 2>().llt().solve((f - b_).tail<2>());
       return r;
     }
     if (mode_ == COMPLIANT) {
@@ -394,11 +416,10 @@ class SimCore {
       double y = foot_position(q)[1];
       double fy = k_tramp_ * (h_tramp_ - y) - c_tramp_ * Jf.row(1).dot(v);
       f = f + Jf.row(1).transpose() * fy;
-      Eigen::Vector2d gamma = foot_drift(q, v);
-      Jc1_ = Jf.topRows<1>();
-      gam1_[0] = gamma[0];
-      r.a = pin::forwardDynamics(model, data, q, v, f, Jc1_, gam1_, 0.0);
-      r.lam0 = data.lambda_c[0];
+      Eigen::Matrix<double, 1, 1> gamma(foot_drift(q, v)[0]), lam;
+      mass_bias(model, data, q, v);
+      r.a = constrained<1>(Jf.topRows<1>(), gamma, f, lam);
+      r.lam0 = lam[0];
       r.lam1 = fy;
       return r;
     }
@@ -580,8 +601,8 @@ class SimCore {
   std::array<pin::Data, 4> variant_data_;
   pin::FrameIndex foot_ = 0, knee_ = 0;
   pin::Data::Matrix6x J6_ = pin::Data::Matrix6x::Zero(6, 3);
-  Eigen::MatrixXd Jc2_ = Eigen::MatrixXd::Zero(2, 3), Jc1_ = Eigen::MatrixXd::Zero(1, 3);
-  Eigen::VectorXd gam2_ = Eigen::VectorXd::Zero(2), gam1_ = Eigen::VectorXd::Zero(1);
+  Eigen::Matrix3d M_ = Eigen::Matrix3d::Zero();
+  Vec3 b_ = Vec3::Zero();
   std::array<double, 2> rotor_{}, clutch_inertia_{}, tau_{}, ext_{}, jc_{}, js_k_{}, js_rest_{};
   std::array<double, 3> lo_{}, hi_{};
   double br_ = 0, bh_ = 0, bk_ = 0, stop_k_ = 0, stop_c_ = 0;

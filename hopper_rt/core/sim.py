@@ -437,6 +437,7 @@ class Simulator:
         self.model = HopperModel(plant_robot(robot, opts), extra_payload_kg=opts.extra_payload_kg)
         self.effects: EffectSet = effects
         self._sensing = effects.of_kind("sensing")
+        self._perfect_sensors = not self._sensing and opts.noise == SensorNoise()
         # actuation in library order: torque scale, then delay (its own buffer), then the clutch
         self._actuation = [e for e in effects.of_kind("actuation") if e.delay_s() == 0.0]
         self.delay_s = effects.delay_s()
@@ -661,17 +662,18 @@ class Simulator:
         # Our clutch on the rigid ground and trampoline: the law with the last step's
         # acceleration; elsewhere (thesis plant, compliant floor) it is solved at each stage.
         one_step_late = (self._limits_on and not self.thesis_plant and self.mode != COMPLIANT)
+        a, v = self.a.tolist(), self.v.tolist()
         for j in (0, 1):
             x = out[j]
             if one_step_late:
-                lo, hi = self._clutch_bounds(j, float(self.a[1 + j]))
+                lo, hi = self._clutch_bounds(j, a[1 + j])
                 if x > hi or x < lo:
                     slipping = True
                     x = min(max(x, lo), hi)
             if limits == "all":
                 # Speed governor: torque in the direction of motion fades out over the last
                 # 5 % below the output speed limit, so the speed never exceeds it.
-                w = float(self.v[1 + j])
+                w = v[1 + j]
                 if x * w > 0.0:
                     band = 0.05 * self.speed_max
                     x *= min(max((self.speed_max - abs(w)) / band, 0.0), 1.0)
@@ -1368,17 +1370,22 @@ class Simulator:
     # --- sensing --------------------------------------------------------------------------------
     def _fill_measurement(self, tau_cmd: np.ndarray) -> None:
         meas = self.measurement
-        noise = self.options.noise
-        q = self.q.copy()
-        for e in self._sensing:
-            q = e.measured(q, tau_cmd)
-        qj, dq, tau = noise.apply(q[1:], self.v[1:], tau_cmd, self._rng)
-        self.tau_reported = tau
+        if self._perfect_sensors:  # the true state (what noise.apply gives without noise)
+            meas.q[:] = self.q[1:]
+            meas.dq[:] = self.v[1:]
+            meas.tau_nm[:] = tau_cmd
+            self.tau_reported = meas.tau_nm.copy()
+        else:
+            q = self.q.copy()
+            for e in self._sensing:
+                q = e.measured(q, tau_cmd)
+            qj, dq, tau = self.options.noise.apply(q[1:], self.v[1:], tau_cmd, self._rng)
+            self.tau_reported = tau
+            meas.q[:] = qj
+            meas.dq[:] = dq
+            meas.tau_nm[:] = tau
         meas.t_s = self.t
         meas.seq = self.seq
-        meas.q[:] = qj
-        meas.dq[:] = dq
-        meas.tau_nm[:] = tau
         if self.switches is not None:
             meas.contact = self.switches.update(self.t, float(self.grf[1]))
         else:
