@@ -6,8 +6,11 @@
 // step was uneventful (no guard crossed, no contact or clutch event, no stiff or
 // out-of-tolerance sub-step, a finite state); otherwise nothing has changed and the Python path
 // integrates the step itself. The laws here are those of sim.py, line for line, on the same
-// Pinocchio algorithms (header-only, compiled in): tests/test_simcore.py checks that both paths
-// agree to 1e-9 over every contact mode, event and force effect.
+// Pinocchio algorithms (header-only, compiled in), except one solve: where sim.py calls
+// pin.forwardDynamics (stick, trampoline, clamped), this takes Pinocchio's CRBA and RNEA and
+// solves the same KKT system by its Schur complement on fixed-size matrices (forwardDynamics'
+// computeAllTerms and dynamic-size KKT matrices were 3/4 of the step). tests/test_simcore.py
+// checks that both paths agree to 1e-9 over every contact mode, event and force effect.
 //
 // Units: SI; angles in rad; q = (rail height, hip, knee).
 
@@ -41,6 +44,7 @@ using Vec3 = Eigen::Vector3d;
 using Vec = Eigen::VectorXd;
 using Arr3 = nb::ndarray<const double, nb::numpy, nb::shape<3>, nb::c_contig, nb::device::cpu>;
 using Arr2 = nb::ndarray<const double, nb::numpy, nb::shape<2>, nb::c_contig, nb::device::cpu>;
+using Out11 = nb::ndarray<double, nb::numpy, nb::shape<11>, nb::c_contig, nb::device::cpu>;
 
 enum Mode { FLIGHT = 0, STICK = 1, SLIDE = 2, TRAMP = 3, CLAMPED = 4, COMPLIANT = 5 };
 
@@ -146,17 +150,20 @@ class SimCore {
   }
 
   // One control step h [s] in mode `mode` from the state given; None if the Python path must
-  // take it (the reason in last_bail), else the new state and what the Python path records.
-  nb::object advance(Arr3 q_in, Arr3 v_in, Arr3 a_in, double t, int mode, Arr2 contact_point,
-                     double slide_sign, Arr2 tau_in, Arr2 ext_in, double h, double h_period,
-                     double h_next, double anchor_x, double slid_m, bool loaded,
-                     bool clutch_slipping) {
+  // take it (the reason in last_bail), else the new state (q, v, a, then the contact force
+  // (fx, fy) written into `out`, a fresh array of the caller's) and, as a tuple, what the Python
+  // path records. (Numpy arrays cost more to pass and to make than this arithmetic: the
+  // two-element inputs come as floats, the outputs go into one array.)
+  nb::object advance(Out11 out, Arr3 q_in, Arr3 v_in, Arr3 a_in, double t, int mode, double cp_x,
+                     double cp_y, double slide_sign, double tau_hip, double tau_knee,
+                     double ext_hip, double ext_knee, double h, double h_period, double h_next,
+                     double anchor_x, double slid_m, bool loaded, bool clutch_slipping) {
     Vec3 q(q_in(0), q_in(1), q_in(2)), v(v_in(0), v_in(1), v_in(2)), a(a_in(0), a_in(1), a_in(2));
     mode_ = static_cast<Mode>(mode);
-    cp_ = Eigen::Vector2d(contact_point(0), contact_point(1));
+    cp_ = Eigen::Vector2d(cp_x, cp_y);
     slide_sign_ = slide_sign;
-    tau_ = {tau_in(0), tau_in(1)};
-    ext_ = {ext_in(0), ext_in(1)};
+    tau_ = {tau_hip, tau_knee};
+    ext_ = {ext_hip, ext_knee};
     anchor_ = anchor_x;
     slid_ = slid_m;
     loaded_ = loaded;
@@ -242,9 +249,16 @@ class SimCore {
       slipped_any = slipped_any || slipping_now_;
       remaining -= hs;
     }
-    return nb::make_tuple(vec_out(q), vec_out(v), vec_out(a), t, grf0, grf1, h_next_,
-                          integrations_, rejected_, foot_max, slipped_any, anchor_, slid_,
-                          slipping_);
+    double *o = out.data();
+    for (int i = 0; i < 3; ++i) {
+      o[i] = q[i];
+      o[3 + i] = v[i];
+      o[6 + i] = a[i];
+    }
+    o[9] = grf0;
+    o[10] = grf1;
+    return nb::make_tuple(t, h_next_, integrations_, rejected_, foot_max, slipped_any, anchor_,
+                          slid_, slipping_);
   }
 
   // sim.py's _accel at (q, v) in `mode` for the drive torque `tau` (for the equality tests).

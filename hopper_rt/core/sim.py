@@ -595,7 +595,8 @@ class Simulator:
 
         """
         tau_cmd = np.asarray(tau_cmd_nm, dtype=float)
-        if not (math.isfinite(float(tau_cmd[0])) and math.isfinite(float(tau_cmd[1]))):
+        hip, knee = tau_cmd.tolist()
+        if not (math.isfinite(hip) and math.isfinite(knee)):
             raise SimulationError(f"t={self.t:.4f}s: non-finite torque command {tau_cmd}")
         if self.delay_s > 0.0:  # the delay effect's buffer
             self._cmd_history.append((self.t, tau_cmd.copy()))
@@ -683,7 +684,7 @@ class Simulator:
                 self.events.append(SimEvent(self.t, "clutch_slip",
                                             f"command {tau_cmd.round(1)}"))
             self._clutch_slipping = slipping
-        self._tau_drive = np.array(out)
+        self._tau_drive = np.array((out[0], out[1]))  # (a tuple: numpy takes it faster)
         self.tau_applied = self._tau_drive.copy()
         return self._tau_drive
 
@@ -1115,16 +1116,16 @@ class Simulator:
         core = self._core
         if core is None:
             return False
-        res = core.advance(self.q, self.v, self.a, self.t, MODES.index(self.mode),
-                           self.contact_point, self._slide_sign, tau,
-                           np.asarray(self.external_torque, dtype=float), h, self.h,
-                           self._h_next, self._anchor_x, self._slid_m, self._loaded,
-                           self._clutch_slipping)
+        cp, ext = self.contact_point, self.external_torque
+        out = np.empty(11)  # the new q, v, a and contact force (views of it: a new one each step)
+        res = core.advance(out, self.q, self.v, self.a, self.t, MODES.index(self.mode),
+                           *cp.tolist(), self._slide_sign, *tau.tolist(),
+                           float(ext[0]), float(ext[1]), h, self.h, self._h_next,
+                           self._anchor_x, self._slid_m, self._loaded, self._clutch_slipping)
         if res is None:
             return False
-        (self.q, self.v, self.a, self.t, fx, fy, self._h_next, n_int, n_rej, foot_max, slipped,
-         anchor, slid, slipping) = res
-        self.grf = np.array([fx, fy])
+        self.t, self._h_next, n_int, n_rej, foot_max, slipped, anchor, slid, slipping = res
+        self.q, self.v, self.a, self.grf = out[0:3], out[3:6], out[6:9], out[9:11]
         self.integrations += n_int
         self.rejected_steps += n_rej
         if foot_max > -math.inf:
