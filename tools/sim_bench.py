@@ -83,15 +83,21 @@ def _round(plant: Any, steps: int) -> float:
     return float(np.median(times)) * 1e-3
 
 
-def _jump(rf: Any, seconds: float, core: bool) -> tuple[float, float]:
-    """Closed-loop jumping: (real-time factor, share of the wall time in ``Simulator.step``)."""
+def _jump(rf: Any, seconds: float, core: bool) -> tuple[float, float, float]:
+    """Run closed-loop jumping; return its real-time factor and two shares.
+
+    The shares: of the wall time spent in ``Simulator.step``, and of the control steps the
+    compiled core took.
+    """
     import hopper_rt.core.sim as sim_module
     from hopper_rt.studies.scenario import run_jumping
 
     real_core, real_step = sim_module._compiled_core, Simulator.step
     spent = [0]
+    sims: set[Simulator] = set()
 
     def timed_step(self: Simulator, tau: np.ndarray) -> Any:
+        sims.add(self)
         t0 = time.perf_counter_ns()
         try:
             return real_step(self, tau)
@@ -109,7 +115,8 @@ def _jump(rf: Any, seconds: float, core: bool) -> tuple[float, float]:
     finally:
         sim_module._compiled_core = real_core
         Simulator.step = real_step  # type: ignore[method-assign]
-    return seconds / (wall * 1e-9), spent[0] / wall
+    (sim,) = sims
+    return seconds / (wall * 1e-9), spent[0] / wall, sim.core_steps / max(1, sim.seq)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -144,8 +151,8 @@ def main(argv: list[str] | None = None) -> int:
             x / y for x, y in zip(times[a], times[b], strict=True)), 3)
 
     _jump(rf, 0.2, True)  # warm-up: the first run_jumping imports and builds the runtime
-    (rt_core, share_core), (rt_python, share_python) = (_jump(rf, args.jump_s, True),
-                                                        _jump(rf, args.jump_s, False))
+    (rt_core, share_core, core_steps), (rt_python, share_python, _) = (
+        _jump(rf, args.jump_s, True), _jump(rf, args.jump_s, False))
     out = {"core": ours.core, "rounds": args.rounds, "steps_per_round": args.steps,
            "step_us": {k: round(statistics.median(v), 2) for k, v in times.items()},
            "ratio_ours_to_mujoco": ratio("ours", "mujoco"),
@@ -156,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
                                         "python": round(rt_python, 1)},
            "jumping_sim_step_share": {"compiled": round(share_core, 3),
                                       "python": round(share_python, 3)},
+           "jumping_core_steps_fraction": round(core_steps, 4),
            "jump_s": args.jump_s}
     if args.json:
         print(json.dumps(out, indent=2))
@@ -174,7 +182,8 @@ def main(argv: list[str] | None = None) -> int:
               "torque path, sensors, events)")
         j, sh = out["jumping_real_time_factor"], out["jumping_sim_step_share"]
         print(f"closed-loop jumping {args.jump_s:g} s: {j['compiled']:.1f} x real time compiled "
-              f"(simulator step {100 * sh['compiled']:.0f} % of the wall time), "
+              f"(simulator step {100 * sh['compiled']:.0f} % of the wall time, "
+              f"{100 * out['jumping_core_steps_fraction']:.1f} % of its steps compiled), "
               f"{j['python']:.1f} x on the Python step ({100 * sh['python']:.0f} %)")
     return 0
 
