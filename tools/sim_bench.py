@@ -1,6 +1,6 @@
 """Time our simulator's step against MuJoCo's on the same work, in one process.
 
-``python tools/sim_bench.py [--rounds 7] [--steps 2000] [--json]``
+``python tools/sim_bench.py [--rounds 7] [--steps 2000] [--jump-s 10] [--split] [--json]``
 
 The same work: the clamped Ghent leg (hanging) swinging under a joint PD that tracks a 1 Hz
 sine, one 1 ms control step at a time, the torque in and the joint angles and velocities out.
@@ -20,7 +20,7 @@ Each figure is the median over rounds of the median step [us]; the ratios are ta
 round, then their median. Then closed-loop jumping: ``run_jumping`` for ``--jump-s`` seconds on
 the compiled and on the Python step, as real-time factors (simulated time over wall time,
 supervisor, estimator, controller and log included), with the share of the wall time spent in
-``Simulator.step``.
+``Simulator.step``. ``--split`` also times the parts of the compiled step (``split_us``).
 """
 
 from __future__ import annotations
@@ -83,6 +83,40 @@ def _round(plant: Any, steps: int) -> float:
     return float(np.median(times)) * 1e-3
 
 
+def _split(rf: Any, steps: int) -> dict[str, float]:
+    """Where the compiled ``Simulator.step`` goes: mean [us] of each part over ``steps``.
+
+    ``core.advance`` (the C++ integration, its arguments and results included), the rest of
+    ``_compiled_advance`` (the Python around it), ``_actuate`` (torque path) and
+    ``_fill_measurement`` (sensors); ``step`` is the whole, timers' overhead included.
+    """
+    sim = Simulator(rf.robot, SimOptions(clamped=True))
+    sim.reset(np.array([1.5, 0.4, -0.8]))
+    spent: dict[str, int] = {}
+
+    def timed(name: str, fn: Any) -> Any:
+        def run(*args: Any) -> Any:
+            t0 = time.perf_counter_ns()
+            try:
+                return fn(*args)
+            finally:
+                spent[name] = spent.get(name, 0) + time.perf_counter_ns() - t0
+        return run
+
+    core = sim._core
+    sim._core = SimpleNamespace(advance=timed("core.advance", core.advance))
+    for name in ("_actuate", "_compiled_advance", "_fill_measurement"):
+        setattr(sim, name, timed(name, getattr(sim, name)))
+    step = timed("step", sim.step)
+    m = step(np.zeros(2))
+    spent.clear()
+    for i in range(steps):
+        m = step(_pd(m.q, m.dq, i * 1e-3))
+    out = {k: round(v / steps * 1e-3, 2) for k, v in spent.items()}
+    out["_compiled_advance"] = round(out["_compiled_advance"] - out["core.advance"], 2)
+    return out
+
+
 def _jump(rf: Any, seconds: float, core: bool) -> tuple[float, float, float]:
     """Run closed-loop jumping; return its real-time factor and two shares.
 
@@ -127,6 +161,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jump-s", type=float, default=10.0,
                    help="simulated seconds of closed-loop jumping (default 10)")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--split", action="store_true",
+                   help="also time the parts of the compiled step (split_us)")
     args = p.parse_args(argv)
     from hopper_rt.drivers.mujoco import MujocoDriver
 
@@ -165,6 +201,8 @@ def main(argv: list[str] | None = None) -> int:
                                       "python": round(share_python, 3)},
            "jumping_core_steps_fraction": round(core_steps, 4),
            "jump_s": args.jump_s}
+    if args.split and ours._core is not None:
+        out["split_us"] = _split(rf, args.steps)
     if args.json:
         print(json.dumps(out, indent=2))
     else:
@@ -180,6 +218,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  MuJoCo driver    {s['mujoco_driver']:8.1f} us   ratio to MuJoCo "
               f"{out['ratio_mujoco_driver_to_mujoco']:.2f}   (MujocoDriver.step: + its Python "
               "torque path, sensors, events)")
+        if "split_us" in out:
+            print("  compiled step, its parts [us]: " + ", ".join(
+                f"{k} {v:.1f}" for k, v in out["split_us"].items()))
         j, sh = out["jumping_real_time_factor"], out["jumping_sim_step_share"]
         print(f"closed-loop jumping {args.jump_s:g} s: {j['compiled']:.1f} x real time compiled "
               f"(simulator step {100 * sh['compiled']:.0f} % of the wall time, "
