@@ -84,37 +84,51 @@ def _round(plant: Any, steps: int) -> float:
 
 
 def _split(rf: Any, steps: int) -> dict[str, float]:
-    """Where the compiled ``Simulator.step`` goes: mean [us] of each part over ``steps``.
+    """Where the compiled ``Simulator.step`` goes: the median [us] of each part over ``steps``.
 
-    ``core.advance`` (the C++ integration, its arguments and results included), the rest of
-    ``_compiled_advance`` (the Python around it), ``_actuate`` (torque path) and
-    ``_fill_measurement`` (sensors); ``step`` is the whole, timers' overhead included.
+    Each part is timed in its own run of the swing (one timer at a time, none nested), less the
+    timer's own cost (measured around a no-op): ``core.advance`` (the C++ integration, its
+    arguments and results included), ``python_around_core`` (the rest of ``_compiled_advance``),
+    ``_actuate`` (torque path) and ``_fill_measurement`` (sensors).
     """
-    sim = Simulator(rf.robot, SimOptions(clamped=True))
-    sim.reset(np.array([1.5, 0.4, -0.8]))
-    spent: dict[str, int] = {}
+    def run(part: str) -> float:
+        sim = Simulator(rf.robot, SimOptions(clamped=True))
+        sim.reset(np.array([1.5, 0.4, -0.8]))
+        spent: list[int] = []
+        owner, name = (sim._core, "advance") if part == "core.advance" else (sim, part)
+        fn = getattr(owner, name)
 
-    def timed(name: str, fn: Any) -> Any:
-        def run(*args: Any) -> Any:
+        def timed(*args: Any) -> Any:
             t0 = time.perf_counter_ns()
             try:
                 return fn(*args)
             finally:
-                spent[name] = spent.get(name, 0) + time.perf_counter_ns() - t0
-        return run
+                spent.append(time.perf_counter_ns() - t0)
 
-    core = sim._core
-    sim._core = SimpleNamespace(advance=timed("core.advance", core.advance))
-    for name in ("_actuate", "_compiled_advance", "_fill_measurement"):
-        setattr(sim, name, timed(name, getattr(sim, name)))
-    step = timed("step", sim.step)
-    m = step(np.zeros(2))
-    spent.clear()
-    for i in range(steps):
-        m = step(_pd(m.q, m.dq, i * 1e-3))
-    out = {k: round(v / steps * 1e-3, 2) for k, v in spent.items()}
-    out["_compiled_advance"] = round(out["_compiled_advance"] - out["core.advance"], 2)
-    return out
+        if part == "core.advance":
+            sim._core = SimpleNamespace(advance=timed)
+        else:
+            setattr(sim, name, timed)
+        m = sim.step(np.zeros(2))
+        spent.clear()
+        for i in range(steps):
+            m = sim.step(_pd(m.q, m.dq, i * 1e-3))
+        return float(np.median(spent)) * 1e-3
+
+    noop, spent = len, []  # the timer around a C no-op
+    for _ in range(steps):
+        t0 = time.perf_counter_ns()
+        try:
+            noop(())
+        finally:
+            spent.append(time.perf_counter_ns() - t0)
+    timer = float(np.median(spent)) * 1e-3
+    t = {part: run(part) - timer
+         for part in ("core.advance", "_compiled_advance", "_actuate", "_fill_measurement")}
+    return {"core.advance": round(t["core.advance"], 2),
+            "python_around_core": round(t["_compiled_advance"] - t["core.advance"], 2),
+            "_actuate": round(t["_actuate"], 2),
+            "_fill_measurement": round(t["_fill_measurement"], 2)}
 
 
 def _jump(rf: Any, seconds: float, core: bool) -> tuple[float, float, float]:
@@ -219,8 +233,10 @@ def main(argv: list[str] | None = None) -> int:
               f"{out['ratio_mujoco_driver_to_mujoco']:.2f}   (MujocoDriver.step: + its Python "
               "torque path, sensors, events)")
         if "split_us" in out:
-            print("  compiled step, its parts [us]: " + ", ".join(
-                f"{k} {v:.1f}" for k, v in out["split_us"].items()))
+            parts = out["split_us"]
+            print("  compiled step, its parts (medians) [us]: " + ", ".join(
+                f"{k} {v:.1f}" for k, v in parts.items())
+                  + f"; the rest of Simulator.step {s['ours'] - sum(parts.values()):.1f}")
         j, sh = out["jumping_real_time_factor"], out["jumping_sim_step_share"]
         print(f"closed-loop jumping {args.jump_s:g} s: {j['compiled']:.1f} x real time compiled "
               f"(simulator step {100 * sh['compiled']:.0f} % of the wall time, "
