@@ -367,6 +367,10 @@ FULL_DISK_SCRIPT = textwrap.dedent("""
         if i % 500 == 0:
             seen = seen or w.failure()
             time.sleep(0.02)
+    deadline = time.monotonic() + 60.0  # a loaded machine's writer may lag: wait for it
+    while not seen and time.monotonic() < deadline:
+        seen = w.failure()
+        time.sleep(0.01)
     w.close()
     print(repr(seen))
     print(repr(w.failed))
@@ -385,7 +389,12 @@ def test_a_log_writer_that_cannot_write_is_reported_and_the_rows_it_wrote_stay(t
     raw = np.fromfile(folder / "log.bin", dtype="<f8")
     rows = raw[: raw.size // 5 * 5].reshape(-1, 5)
     assert 0 < len(rows) < 20000
-    np.testing.assert_array_equal(rows[:, 3], np.arange(len(rows), dtype=float))  # no tear
+    # no tear: every row whole and in order (a lagging writer may drop rows, never mix them)
+    i = rows[:, 3]
+    assert np.all(np.diff(i) > 0)
+    np.testing.assert_array_equal(rows[:, 4], -i)
+    np.testing.assert_array_equal(rows[:, 0], i * 1e-3)
+    np.testing.assert_array_equal(rows[:, 1:3], np.tile([0.1, -0.2], (len(rows), 1)))
 
 
 def test_hopper_run_says_when_the_disk_stopped_the_log(tmp_path):

@@ -471,8 +471,20 @@ def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str
         while not failed and done < committed:
             a = done % ring_rows
             b = min(ring_rows, a + (committed - done))
+            chunk = ring[a:b].copy()
+            # the loop never waits: while this copy was taken it may have lapped the ring.
+            # Rows before the oldest one it cannot have touched since are dropped, not torn
+            # (until it closes it may be filling row `now`, the slot of row now - ring_rows).
+            now = int(ctl[0])
+            lapped = now - ring_rows + (0 if closing else 1) - done
+            if lapped > 0:
+                dropped += min(lapped, committed - done)
+                done = min(committed, done + lapped)
+                if lapped >= b - a:
+                    continue
+                chunk, a = chunk[lapped:], a + lapped
             try:
-                f.write(ring[a:b].tobytes())
+                f.write(chunk.tobytes())
                 f.flush()  # the binary record first: it is what survives a crash
             except OSError as err:
                 # disk full, file too large: say so (the loop polls the flag) and stop; what
@@ -487,8 +499,8 @@ def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str
                 break
             done += b - a
             if dumper is not None:
-                dumper.feed(ring[a:b])
-            csv.write(ring[a:b])  # a convenience: a failed CSV write drops only the CSV
+                dumper.feed(chunk)
+            csv.write(chunk)  # a convenience: a failed CSV write drops only the CSV
         if closing:
             break
         time.sleep(flush_s)
