@@ -183,7 +183,8 @@ JSON_CASES = [
      {"thesis_power_balance_n_s_m", "thesis_power_balance_median_n_s_m", "identified_n_s_m",
       "model_n_s_m", "well_conditioned", "joint_viscous_n_m_s_rad", "armature_kg_m2"}),
     (["calib", "zero"], {"zero_hip_rad", "zero_knee_rad", "sign_hip", "sign_knee"}),
-    (["plc-sim", "--duration", "0.3"], {"served_s", "cycles", "watchdog_tripped", "clock"}),
+    (["plc-sim", "--duration", "0.3", "--tcp-port", "0"],  # an ephemeral port: no collision
+     {"served_s", "cycles", "watchdog_tripped", "clock"}),
 ]
 
 
