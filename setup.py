@@ -1,11 +1,13 @@
 """Build of hopper_rt: the package (pyproject.toml), plus its optional compiled core.
 
-Two parts, both optional: the tick modules compiled by Cython (below), and the simulator's
-compiled step ``hopper_rt.core._simcore`` (C++ from ``hopper_rt/core/_simcore.cpp``, bound with
-nanobind, on Pinocchio's headers from the ``libpinocchio`` wheel and Eigen's from
-``cmeel-eigen``: all build requirements in ``pyproject.toml``; header-only, so the extension does
-not depend on the installed Pinocchio's binary). Without a C++ compiler or those headers it is
-left out and the Python simulator runs (``Simulator.core`` says which).
+All parts optional: the tick modules compiled by Cython (below), the simulator's compiled step
+``hopper_rt.core._simcore`` and HopperModel's compiled terms ``hopper_rt.core._modelcore`` (C++
+from ``hopper_rt/core/_simcore.cpp`` and ``_modelcore.cpp``, both building the model's tree with
+``_pinmodel.hpp``, bound with nanobind, on Pinocchio's headers from the ``libpinocchio`` wheel
+and Eigen's from ``cmeel-eigen``: all build requirements in ``pyproject.toml``; header-only, so
+the extensions do not depend on the installed Pinocchio's binary). Without a C++ compiler or
+those headers they are left out and the Python simulator and terms run (``Simulator.core`` and
+``HopperModel.terms_core`` say which).
 
 The modules listed in ``hopper_rt/core/compiled.py`` (``COMPILED_MODULES``) are compiled by
 Cython from their own ``.py`` source (pure-Python mode) into extension modules beside them. The
@@ -83,6 +85,11 @@ def compiled_extensions() -> list[Extension]:
 
 SIMCORE = "hopper_rt.core._simcore"
 SIMCORE_SOURCE = "hopper_rt/core/_simcore.cpp"
+MODELCORE = "hopper_rt.core._modelcore"  # HopperModel's terms (compiled.TERMS_CORE)
+PINMODEL_HEADER = "hopper_rt/core/_pinmodel.hpp"  # the tree both build, included by both
+CPP_SOURCES = {SIMCORE: (SIMCORE_SOURCE, PINMODEL_HEADER),
+               MODELCORE: ("hopper_rt/core/_modelcore.cpp", PINMODEL_HEADER)}
+"""Each C++ extension: its source, then the headers of ours it includes (hashed after it)."""
 
 
 def _distribution_path(dist: str, suffix: str) -> Path | None:
@@ -99,15 +106,16 @@ def _distribution_path(dist: str, suffix: str) -> Path | None:
     return None
 
 
-def simulator_extension() -> list[Extension]:
-    """Return the C++ extension of the simulator's step, or none (saying why)."""
+def cpp_extensions() -> list[Extension]:
+    """Return the C++ extensions (the simulator's step, the model's terms), or none (saying why)."""
     if os.environ.get(PURE_ENV, "").strip().lower() not in ("", "0", "false", "no"):
-        _log(f"{PURE_ENV} is set: no compiled simulator step")
+        _log(f"{PURE_ENV} is set: no compiled simulator step or model terms")
         return []
     try:
         import nanobind
     except ImportError:
-        _log("nanobind is not installed: no compiled simulator step, the Python one runs")
+        _log("nanobind is not installed: no compiled simulator step or model terms, the Python "
+             "ones run")
         return []
     pin_h = _distribution_path("libpinocchio", "include/pinocchio/multibody.hpp")
     eigen_h = _distribution_path("cmeel-eigen", "include/eigen3/Eigen/Core")
@@ -115,7 +123,7 @@ def simulator_extension() -> list[Extension]:
     if pin_h is None or eigen_h is None or boost_h is None:
         missing = [n for n, h in (("libpinocchio", pin_h), ("cmeel-eigen", eigen_h),
                                   ("cmeel-boost", boost_h)) if h is None]
-        _log(f"no headers of {', '.join(missing)}: no compiled simulator step")
+        _log(f"no headers of {', '.join(missing)}: no compiled simulator step or model terms")
         return []
     nb_dir = Path(nanobind.__file__).resolve().parent
     includes = [str(nanobind.include_dir()), str(nb_dir / "ext" / "robin_map" / "include"),
@@ -129,9 +137,10 @@ def simulator_extension() -> list[Extension]:
                ("BOOST_MPL_LIMIT_VECTOR_SIZE", "30"),
                ("BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", "1"),
                ("BOOST_FUSION_INVOKE_MAX_ARITY", "12")]  # Pinocchio's own settings
-    return [Extension(SIMCORE, [SIMCORE_SOURCE, str(nb_dir / "src" / "nb_combined.cpp")],
-                      include_dirs=includes, define_macros=defines, extra_compile_args=args,
-                      language="c++", optional=True)]
+    return [Extension(name, [sources[0], str(nb_dir / "src" / "nb_combined.cpp")],
+                      depends=list(sources[1:]), include_dirs=includes, define_macros=defines,
+                      extra_compile_args=args, language="c++", optional=True)
+            for name, sources in CPP_SOURCES.items()]
 
 
 class BuildCompiledCore(build_ext):
@@ -150,9 +159,12 @@ class BuildCompiledCore(build_ext):
     def build_extension(self, ext: Extension) -> None:
         """Build one extension and record the hash of its source."""
         super().build_extension(ext)  # raises on failure (then build_ext skips the optional ext)
-        src = ROOT / (SIMCORE_SOURCE if ext.name == SIMCORE
-                      else _source(ext.name, dict(self.distribution.package_dir or {})))
-        self._built[ext.name] = hashlib.sha256(src.read_bytes()).hexdigest()
+        sources = CPP_SOURCES.get(ext.name) or (
+            _source(ext.name, dict(self.distribution.package_dir or {})),)
+        digest = hashlib.sha256()
+        for src in sources:  # as hopper_rt.core.compiled hashes them
+            digest.update((ROOT / src).read_bytes())
+        self._built[ext.name] = digest.hexdigest()
 
     def _write_manifest(self) -> None:
         target = Path(self.get_ext_fullpath("hopper_rt.core.compiled")).with_name(MANIFEST)
@@ -166,5 +178,5 @@ class BuildCompiledCore(build_ext):
             _log(f"compiled core built: {len(self._built)} modules")
 
 
-setup(ext_modules=compiled_extensions() + simulator_extension(),
+setup(ext_modules=compiled_extensions() + cpp_extensions(),
       cmdclass={"build_ext": BuildCompiledCore})

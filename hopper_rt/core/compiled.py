@@ -16,6 +16,12 @@ Which one an import gets is decided here, by a finder that ``hopper_rt/__init__.
   editable install) runs as Python, and :func:`status` says which and why, until
   ``pip install -e .`` compiles it again.
 
+Beside them, two C++ extensions (``setup.py`` builds both with nanobind on Pinocchio's headers
+when a C++ compiler is there): the simulator's step (``_simcore``, chosen in ``sim.py``) and
+HopperModel's Pinocchio terms (:data:`TERMS_CORE`, chosen by :func:`terms_core`; off with
+:data:`PURE_ENV` or :data:`TERMS_PYTHON_ENV` at run time, or when its sources changed after the
+build). :func:`status` reports the terms' path too (key ``terms``).
+
 ``hopper run`` and ``hopper bench`` print :func:`describe`. This module imports nothing heavy
 (``hopper --help`` stays light) and is read by ``setup.py`` without importing the package.
 """
@@ -33,9 +39,9 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-__all__ = ["COMPILED_MODULES", "PURE_ENV", "SIM_PYTHON_ENV", "MANIFEST", "install_finder",
-           "status", "describe",
-           "source_path", "load_source", "stale_reason"]
+__all__ = ["COMPILED_MODULES", "PURE_ENV", "SIM_PYTHON_ENV", "TERMS_PYTHON_ENV", "TERMS_CORE",
+           "TERMS_SOURCES", "MANIFEST", "install_finder", "status", "describe",
+           "source_path", "load_source", "stale_reason", "terms_core"]
 
 COMPILED_MODULES: tuple[str, ...] = (
     "hopper_rt.core.model",
@@ -59,17 +65,35 @@ SIM_PYTHON_ENV = "HOPPER_RT_SIM_PYTHON"
 """Set to 1 at run time: the simulator's Python step, whatever :data:`PURE_ENV` says (to compare
 the tick's two paths on the same plant)."""
 
+TERMS_PYTHON_ENV = "HOPPER_RT_TERMS_PYTHON"
+"""Set to 1 at run time: :class:`~hopper_rt.core.model.HopperModel`'s Python/Pinocchio terms,
+whatever :data:`PURE_ENV` says (to compare its two paths in one process)."""
+
+TERMS_CORE = "hopper_rt.core._modelcore"
+"""The C++ extension of HopperModel's per-tick Pinocchio terms (built by ``setup.py``)."""
+
+TERMS_SOURCES = ("_modelcore.cpp", "_pinmodel.hpp")
+"""Its sources beside this module (the build records their SHA-256 together)."""
+
 MANIFEST = "_compiled_manifest.json"
 """Written by the build beside this module: ``{module: sha256 of the source it compiled}``."""
 
 
 def pure_requested() -> bool:
     """Tell whether :data:`PURE_ENV` asks for the Python path (any value but "", 0, false)."""
-    return os.environ.get(PURE_ENV, "").strip().lower() not in ("", "0", "false", "no")
+    return _flag(PURE_ENV)
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+def _flag(name: str) -> bool:
+    return os.environ.get(name, "").strip().lower() not in ("", "0", "false", "no")
+
+
+def _sha256(*paths: Path) -> str:
+    """SHA-256 of the files' bytes, one after the other (``setup.py`` hashes the same way)."""
+    h = hashlib.sha256()
+    for path in paths:
+        h.update(path.read_bytes())
+    return h.hexdigest()
 
 
 class _Chooser(importlib.abc.MetaPathFinder):
@@ -123,20 +147,40 @@ def install_finder() -> None:
         sys.meta_path.insert(0, _CHOOSER)
 
 
-def stale_reason(name: str, source: Path) -> str:
+def stale_reason(name: str, source: Path, *headers: Path) -> str:
     """Say why the built extension ``name`` must not run ("" if it may).
 
-    It may if the build recorded (in :data:`MANIFEST`) the SHA-256 of the ``source`` that is
-    there now; used for the simulator's C++ step, which is imported by its own module.
+    It may if the build recorded (in :data:`MANIFEST`) the SHA-256 of the ``source`` (and the
+    ``headers`` of ours it includes, hashed after it) that are there now; used for the C++
+    extensions, which are imported by their own modules.
     """
     if not source.exists():
         return ""
     built = _CHOOSER.manifest().get(name)
     if built is None:
         return "not recorded by the build"
-    if built != _sha256(source):
+    if built != _sha256(source, *headers):
         return "its source changed after the build (pip install -e . compiles it again)"
     return ""
+
+
+def terms_core() -> tuple[ModuleType | None, str]:
+    """Return the extension of HopperModel's terms (:data:`TERMS_CORE`), or None and why not.
+
+    None when :data:`PURE_ENV` or :data:`TERMS_PYTHON_ENV` is set, when it was not built, or
+    when its sources changed after the build; :func:`status` reports the same (key ``terms``).
+    """
+    if pure_requested():
+        return None, f"{PURE_ENV} is set"
+    if _flag(TERMS_PYTHON_ENV):
+        return None, f"{TERMS_PYTHON_ENV} is set"
+    try:
+        mod = importlib.import_module(TERMS_CORE)
+    except ImportError:
+        return None, "the C++ terms are not built"
+    here = Path(__file__).parent
+    stale = stale_reason(TERMS_CORE, *(here / s for s in TERMS_SOURCES))
+    return (None, stale) if stale else (mod, "")
 
 
 def source_path(name: str) -> Path:
@@ -159,14 +203,16 @@ def load_source(name: str) -> ModuleType:
 
 
 def status(import_all: bool = True) -> dict[str, Any]:
-    """Return which path runs: ``{"path", "compiled", "python", "reasons"}``.
+    """Return which path runs: ``{"path", "compiled", "python", "reasons", "terms"}``.
 
     Args:
         import_all: import every module of :data:`COMPILED_MODULES` first (otherwise only
             those imported so far are reported).
 
     ``path`` is ``compiled`` when every module runs compiled, ``python`` when none does,
-    ``mixed`` otherwise; ``reasons`` gives, per module on the Python path, why.
+    ``mixed`` otherwise; ``reasons`` gives, per module on the Python path, why. ``terms`` says
+    which path computes HopperModel's Pinocchio terms: ``{"compiled": bool, "reason": str}``
+    (:func:`terms_core`).
 
     """
     if import_all:
@@ -178,19 +224,28 @@ def status(import_all: bool = True) -> dict[str, Any]:
     on = sorted(n for n, c in chosen.items() if c["compiled"])
     off = sorted(n for n, c in chosen.items() if not c["compiled"])
     path = "compiled" if on and not off else ("python" if not on else "mixed")
+    core, why = terms_core()
     return {"path": path, "compiled": on, "python": off,
-            "reasons": {n: chosen[n]["reason"] for n in off}}
+            "reasons": {n: chosen[n]["reason"] for n in off},
+            "terms": {"compiled": core is not None, "reason": why}}
 
 
 def describe(info: dict[str, Any] | None = None) -> str:
-    """One line for a summary, e.g. ``compiled (Cython): 4 of 4 tick modules``."""
+    """One line for a summary.
+
+    E.g. ``compiled (Cython): 11 of 11 tick modules; Pinocchio terms: C++``.
+    """
     info = info or status()
     n = len(COMPILED_MODULES)
+    terms = info.get("terms")
+    tail = "" if terms is None else (
+        "; Pinocchio terms: C++" if terms["compiled"]
+        else f"; Pinocchio terms: Python ({terms['reason']})")
     if info["path"] == "compiled":
-        return f"compiled (Cython): {len(info['compiled'])} of {n} tick modules"
+        return f"compiled (Cython): {len(info['compiled'])} of {n} tick modules{tail}"
     reasons = sorted(set(info["reasons"].values()))
     why = "; ".join(reasons) if reasons else "not built"
     if info["path"] == "python":
-        return f"pure Python ({why})"
+        return f"pure Python ({why}){tail}"
     short = ", ".join(m.rpartition(".")[2] for m in info["python"])
-    return f"mixed: {len(info['compiled'])} of {n} compiled, Python: {short} ({why})"
+    return f"mixed: {len(info['compiled'])} of {n} compiled, Python: {short} ({why}){tail}"
