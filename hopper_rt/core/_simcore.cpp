@@ -11,6 +11,8 @@
 //
 // Units: SI; angles in rad; q = (rail height, hip, knee).
 
+#include "_pinmodel.hpp"
+
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/string.h>
@@ -68,42 +70,10 @@ class SimCore {
  public:
   SimCore(nb::dict model_desc, nb::dict p) {
     // --- the Pinocchio tree of HopperModel, rebuilt from its pin.Model's numbers -------------
-    auto placement = [](nb::handle h) {
-      auto m = nb::cast<nb::ndarray<const double, nb::shape<4, 4>, nb::c_contig>>(h);
-      Eigen::Matrix3d R;
-      Vec3 t;
-      for (int i = 0; i < 3; ++i) {
-        for (int j = 0; j < 3; ++j) R(i, j) = m(i, j);
-        t[i] = m(i, 3);
-      }
-      return pin::SE3(R, t);
-    };
-    nb::list joints = nb::cast<nb::list>(model_desc["joints"]);
-    pin::JointIndex parent = 0;
-    for (size_t i = 0; i < joints.size(); ++i) {
-      nb::dict j = nb::cast<nb::dict>(joints[i]);
-      std::string kind = nb::cast<std::string>(j["kind"]);
-      pin::SE3 place = placement(j["placement"]);
-      pin::JointIndex id;
-      if (kind == "PY") id = model_.addJoint(parent, pin::JointModelPY(), place, nb::cast<std::string>(j["name"]));
-      else if (kind == "RZ") id = model_.addJoint(parent, pin::JointModelRZ(), place, nb::cast<std::string>(j["name"]));
-      else throw std::invalid_argument("SimCore: joint kind " + kind);
-      auto lever = nb::cast<nb::ndarray<const double, nb::shape<3>, nb::c_contig>>(j["lever"]);
-      auto inertia = nb::cast<nb::ndarray<const double, nb::shape<3, 3>, nb::c_contig>>(j["inertia"]);
-      Eigen::Matrix3d I;
-      for (int r = 0; r < 3; ++r)
-        for (int c = 0; c < 3; ++c) I(r, c) = inertia(r, c);
-      model_.appendBodyToJoint(id, pin::Inertia(nb::cast<double>(j["mass"]),
-                                                Vec3(lever(0), lever(1), lever(2)), I),
-                               pin::SE3::Identity());
-      parent = id;
-    }
-    foot_ = model_.addFrame(pin::Frame("foot", parent, placement(model_desc["foot"]), pin::OP_FRAME));
-    knee_ = model_.addFrame(pin::Frame("knee", parent, placement(model_desc["knee"]), pin::OP_FRAME));
-    auto g = nb::cast<nb::ndarray<const double, nb::shape<3>, nb::c_contig>>(model_desc["gravity"]);
-    model_.gravity.linear(Vec3(g(0), g(1), g(2)));
-    auto arm = nb::cast<nb::ndarray<const double, nb::shape<3>, nb::c_contig>>(model_desc["armature"]);
-    model_.armature = Vec3(arm(0), arm(1), arm(2));
+    model_ = hopper_rt::build_model(model_desc);
+    foot_ = model_.getFrameId("foot");
+    knee_ = model_.getFrameId("knee");
+    const Eigen::VectorXd arm = model_.armature;
     data_ = pin::Data(model_);
     rotor_ = {arm(1), arm(2)};
 

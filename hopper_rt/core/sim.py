@@ -354,7 +354,8 @@ def _compiled_core(sim: Simulator) -> tuple[Any | None, str]:
     except ImportError:
         return None, "the C++ step is not built"
     stale = compiled.stale_reason("hopper_rt.core._simcore",
-                                  Path(__file__).with_name("_simcore.cpp"))
+                                  Path(__file__).with_name("_simcore.cpp"),
+                                  Path(__file__).with_name("_pinmodel.hpp"))
     if stale:
         return None, stale
     # (viscous friction of zero, which _other_forces keeps as a force effect, adds nothing)
@@ -368,16 +369,7 @@ def _compiled_core(sim: Simulator) -> tuple[Any | None, str]:
     if kinds != ["JointModelPY", "JointModelRZ", "JointModelRZ"] or not (
             foot.parentJoint == knee.parentJoint == 3):
         return None, "a model tree the core does not know"
-    joints = [{"kind": k.removeprefix("JointModel"), "name": m.names[i + 1],
-               "placement": np.ascontiguousarray(m.jointPlacements[i + 1].homogeneous),
-               "mass": float(m.inertias[i + 1].mass),
-               "lever": np.ascontiguousarray(m.inertias[i + 1].lever),
-               "inertia": np.ascontiguousarray(m.inertias[i + 1].inertia)}
-              for i, k in enumerate(kinds)]
-    desc = {"joints": joints, "foot": np.ascontiguousarray(foot.placement.homogeneous),
-            "knee": np.ascontiguousarray(knee.placement.homogeneous),
-            "gravity": np.ascontiguousarray(m.gravity.linear),
-            "armature": np.ascontiguousarray(m.armature, dtype=float)}
+    desc = sim.model.tree_description()
     effects = {e.name: e for e in sim._other_forces}
     jc, rc, js = (effects.get(n) for n in SIMCORE_FORCE_EFFECTS)
     c = sim.foot
