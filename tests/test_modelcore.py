@@ -252,4 +252,7 @@ def test_whole_jumping_runs_command_the_same_torques(case, monkeypatch):
         np.testing.assert_allclose(getattr(cc, what), getattr(py, what), rtol=0,
                                    atol=TOLERANCE, err_msg=f"{case}: {what}")
     np.testing.assert_array_equal(cc.phase, py.phase)
-    assert len(py.apex_heights) >= 2  # it jumped: flight, touchdown and lift-off were reached
+    from hopper_rt.control.controller import Phase
+
+    # it jumped: every hopping phase was reached (the stance ticks use pinned_foot_terms)
+    assert {Phase.FLIGHT, Phase.TOUCHDOWN, Phase.LIFTOFF} <= set(py.phase.astype(int))
