@@ -64,7 +64,31 @@ using Out = nb::ndarray<nb::numpy, double, nb::ndim<1>, nb::c_contig>;
 
 constexpr std::size_t OUT_SIZE = 32;  // the longest result: inverse_dynamics_terms, 21
 
-Vec3 vec(const Arr3 &a) { return Vec3(a(0), a(1), a(2)); }
+// A state vector (3 floats) from a Python object. A float64 vector (any stride) is read through
+// the buffer protocol (cheaper than nanobind's general ndarray conversion, which takes the
+// rest: other dtypes).
+Vec3 vec(nb::handle h) {
+  Py_buffer b;
+  if (PyObject_GetBuffer(h.ptr(), &b, PyBUF_RECORDS_RO) == 0) {
+    const char *f = b.format ? b.format : "";
+    if (*f == '<' || *f == '=' || *f == '@') ++f;
+    if (b.ndim == 1 && b.shape[0] == 3 && b.itemsize == 8 && f[0] == 'd' && f[1] == '\0') {
+      const char *p = static_cast<const char *>(b.buf);
+      const Py_ssize_t s = b.strides[0];
+      Vec3 r(*reinterpret_cast<const double *>(p), *reinterpret_cast<const double *>(p + s),
+             *reinterpret_cast<const double *>(p + 2 * s));
+      PyBuffer_Release(&b);
+      return r;
+    }
+    PyBuffer_Release(&b);
+  } else {
+    PyErr_Clear();
+  }
+  Arr3 a;
+  if (!nb::try_cast<Arr3>(h, a))
+    throw nb::type_error("ModelCore: a state is a numpy vector of 3 floats");
+  return Vec3(a(0), a(1), a(2));
+}
 
 class ModelCore {
  public:
@@ -80,43 +104,43 @@ class ModelCore {
 
   // --- dynamics -------------------------------------------------------------------------------
   // M(q), row-major 3x3, both triangles.
-  void mass_matrix(const Arr3 &q) {
+  void mass_matrix(nb::handle q) {
     pin::crba(model_, data_, vec(q));
     put_symmetric(data_.M, 0);
   }
   // M(q)^-1, row-major 3x3, both triangles.
-  void mass_matrix_inverse(const Arr3 &q) {
+  void mass_matrix_inverse(nb::handle q) {
     pin::computeMinverse(model_, data_, vec(q));
     put_symmetric(data_.Minv, 0);
   }
-  void bias(const Arr3 &q, const Arr3 &v) {
+  void bias(nb::handle q, nb::handle v) {
     put3(pin::nonLinearEffects(model_, data_, vec(q), vec(v)), 0);
   }
-  void gravity_force(const Arr3 &q) {
+  void gravity_force(nb::handle q) {
     put3(pin::computeGeneralizedGravity(model_, data_, vec(q)), 0);
   }
-  void inverse_dynamics(const Arr3 &q, const Arr3 &v, const Arr3 &a) {
+  void inverse_dynamics(nb::handle q, nb::handle v, nb::handle a) {
     put3(pin::rnea(model_, data_, vec(q), vec(v), vec(a)), 0);
   }
   // (M a + h) [0:3], M [3:12] (both triangles), d(M a + h)/dq [12:21]: one pass.
-  void inverse_dynamics_terms(const Arr3 &q, const Arr3 &v, const Arr3 &a) {
+  void inverse_dynamics_terms(nb::handle q, nb::handle v, nb::handle a) {
     pin::computeRNEADerivatives(model_, data_, vec(q), vec(v), vec(a));
     put3(data_.tau, 0);
     put_symmetric(data_.M, 3);
     for (int r = 0; r < 3; ++r)
       for (int c = 0; c < 3; ++c) out_[12 + 3 * r + c] = data_.dtau_dq(r, c);
   }
-  void forward_dynamics(const Arr3 &q, const Arr3 &v, const Arr3 &tau) {
+  void forward_dynamics(nb::handle q, nb::handle v, nb::handle tau) {
     put3(pin::aba(model_, data_, vec(q), vec(v), vec(tau)), 0);
   }
   // Centre of mass (x, y, z) [0:3] and its velocity [3:6], world frame.
-  void center_of_mass(const Arr3 &q, const Arr3 &v) {
+  void center_of_mass(nb::handle q, nb::handle v) {
     pin::centerOfMass(model_, data_, vec(q), vec(v));
     put3(data_.com[0], 0);
     put3(data_.vcom[0], 3);
   }
   // Kinetic energy (rotors included) [0] and potential energy [1] [J].
-  void energy(const Arr3 &q, const Arr3 &v) {
+  void energy(nb::handle q, nb::handle v) {
     Vec3 qe = vec(q), ve = vec(v);
     double kin = pin::computeKineticEnergy(model_, data_, qe, ve);
     kin += 0.5 * (model_.armature.array() * ve.array()).matrix().dot(ve);
@@ -126,19 +150,19 @@ class ModelCore {
 
   // --- kinematics -----------------------------------------------------------------------------
   // (x, y) of frame `frame` in the world.
-  void placement(const Arr3 &q, std::size_t frame) {
+  void placement(nb::handle q, std::size_t frame) {
     check_frame(frame);
     pin::framesForwardKinematics(model_, data_, vec(q));
     put2(data_.oMf[frame].translation(), 0);
   }
   // (x, y) of the frame [0:2] and its world-aligned (x, y) Jacobian rows [2:8] (one pass).
-  void placement_and_jacobian(const Arr3 &q, std::size_t frame) {
+  void placement_and_jacobian(nb::handle q, std::size_t frame) {
     jacobian(vec(q), frame);
     put2(data_.oMf[frame].translation(), 0);
     put_jacobian(2);
   }
   // J_dot v of the frame's origin (world (x, y)) at zero joint acceleration.
-  void drift(const Arr3 &q, const Arr3 &v, std::size_t frame) {
+  void drift(nb::handle q, nb::handle v, std::size_t frame) {
     check_frame(frame);
     put2(drift_of(vec(q), vec(v), frame), 0);
   }
@@ -146,7 +170,7 @@ class ModelCore {
   // --- per tick -------------------------------------------------------------------------------
   // HopperModel.leg_terms: foot (x, y - q_rail) [0:2], Jx [2:5], Jy [5:8],
   // com_y - q_rail [8], vcom_y [9].
-  void leg_terms(const Arr3 &q, const Arr3 &v, std::size_t foot) {
+  void leg_terms(nb::handle q, nb::handle v, std::size_t foot) {
     Vec3 qe = vec(q);
     jacobian(qe, foot);
     const auto &p = data_.oMf[foot].translation();
@@ -159,7 +183,7 @@ class ModelCore {
   }
   // HopperModel.pinned_foot_terms: M^-1 [0:9] (row-major, both triangles), h [9:12],
   // Jx [12:15], Jy [15:18], J_dot v (x, y) [18:20].
-  void pinned_foot_terms(const Arr3 &q, const Arr3 &v, std::size_t foot) {
+  void pinned_foot_terms(nb::handle q, nb::handle v, std::size_t foot) {
     Vec3 qe = vec(q), ve = vec(v);
     pin::computeMinverse(model_, data_, qe);
     put_symmetric(data_.Minv, 0);
