@@ -6,8 +6,11 @@
 // step was uneventful (no guard crossed, no contact or clutch event, no stiff or
 // out-of-tolerance sub-step, a finite state); otherwise nothing has changed and the Python path
 // integrates the step itself. The laws here are those of sim.py, line for line, on the same
-// Pinocchio algorithms (header-only, compiled in): tests/test_simcore.py checks that both paths
-// agree to 1e-9 over every contact mode, event and force effect.
+// Pinocchio algorithms (header-only, compiled in), except one solve: where sim.py calls
+// pin.forwardDynamics (stick, trampoline, clamped), this takes Pinocchio's CRBA and RNEA and
+// solves the same KKT system by its Schur complement on fixed-size matrices (forwardDynamics'
+// computeAllTerms and dynamic-size KKT matrices were 3/4 of the step). tests/test_simcore.py
+// checks that both paths agree to 1e-9 over every contact mode, event and force effect.
 //
 // Units: SI; angles in rad; q = (rail height, hip, knee).
 
@@ -20,11 +23,13 @@
 
 #include <pinocchio/multibody.hpp>
 #include <pinocchio/algorithm/aba.hpp>
-#include <pinocchio/algorithm/contact-dynamics.hpp>
+#include <pinocchio/algorithm/crba.hpp>
 #include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/algorithm/kinematics.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
+
+#include <Eigen/Cholesky>
 
 #include <algorithm>
 #include <array>
@@ -41,6 +46,7 @@ using Vec3 = Eigen::Vector3d;
 using Vec = Eigen::VectorXd;
 using Arr3 = nb::ndarray<const double, nb::numpy, nb::shape<3>, nb::c_contig, nb::device::cpu>;
 using Arr2 = nb::ndarray<const double, nb::numpy, nb::shape<2>, nb::c_contig, nb::device::cpu>;
+using Out11 = nb::ndarray<double, nb::numpy, nb::shape<11>, nb::c_contig, nb::device::cpu>;
 
 enum Mode { FLIGHT = 0, STICK = 1, SLIDE = 2, TRAMP = 3, CLAMPED = 4, COMPLIANT = 5 };
 
@@ -114,17 +120,20 @@ class SimCore {
   }
 
   // One control step h [s] in mode `mode` from the state given; None if the Python path must
-  // take it (the reason in last_bail), else the new state and what the Python path records.
-  nb::object advance(Arr3 q_in, Arr3 v_in, Arr3 a_in, double t, int mode, Arr2 contact_point,
-                     double slide_sign, Arr2 tau_in, Arr2 ext_in, double h, double h_period,
-                     double h_next, double anchor_x, double slid_m, bool loaded,
-                     bool clutch_slipping) {
+  // take it (the reason in last_bail), else the new state (q, v, a, then the contact force
+  // (fx, fy) written into `out`, a fresh array of the caller's) and, as a tuple, what the Python
+  // path records. (Numpy arrays cost more to pass and to make than this arithmetic: the
+  // two-element inputs come as floats, the outputs go into one array.)
+  nb::object advance(Out11 out, Arr3 q_in, Arr3 v_in, Arr3 a_in, double t, int mode, double cp_x,
+                     double cp_y, double slide_sign, double tau_hip, double tau_knee,
+                     double ext_hip, double ext_knee, double h, double h_period, double h_next,
+                     double anchor_x, double slid_m, bool loaded, bool clutch_slipping) {
     Vec3 q(q_in(0), q_in(1), q_in(2)), v(v_in(0), v_in(1), v_in(2)), a(a_in(0), a_in(1), a_in(2));
     mode_ = static_cast<Mode>(mode);
-    cp_ = Eigen::Vector2d(contact_point(0), contact_point(1));
+    cp_ = Eigen::Vector2d(cp_x, cp_y);
     slide_sign_ = slide_sign;
-    tau_ = {tau_in(0), tau_in(1)};
-    ext_ = {ext_in(0), ext_in(1)};
+    tau_ = {tau_hip, tau_knee};
+    ext_ = {ext_hip, ext_knee};
     anchor_ = anchor_x;
     slid_ = slid_m;
     loaded_ = loaded;
@@ -210,9 +219,16 @@ class SimCore {
       slipped_any = slipped_any || slipping_now_;
       remaining -= hs;
     }
-    return nb::make_tuple(vec_out(q), vec_out(v), vec_out(a), t, grf0, grf1, h_next_,
-                          integrations_, rejected_, foot_max, slipped_any, anchor_, slid_,
-                          slipping_);
+    double *o = out.data();
+    for (int i = 0; i < 3; ++i) {
+      o[i] = q[i];
+      o[3 + i] = v[i];
+      o[6 + i] = a[i];
+    }
+    o[9] = grf0;
+    o[10] = grf1;
+    return nb::make_tuple(t, h_next_, integrations_, rejected_, foot_max, slipped_any, anchor_,
+                          slid_, slipping_);
   }
 
   // sim.py's _accel at (q, v) in `mode` for the drive torque `tau` (for the equality tests).
@@ -324,6 +340,28 @@ class SimCore {
     return r;
   }
 
+  // M(q) (with the armature on its diagonal) into M_ and the bias b(q, v) = C v + g into b_, by
+  // Pinocchio's CRBA and RNEA: what pin.forwardDynamics's computeAllTerms gives sim.py, without
+  // the Jacobians, centre of mass and energies it also computes.
+  void mass_bias(const pin::Model &model, pin::Data &data, const Vec3 &q, const Vec3 &v) {
+    pin::crba(model, data, q);
+    M_ = data.M.selfadjointView<Eigen::Upper>();
+    b_ = pin::nonLinearEffects(model, data, q, v);
+  }
+
+  // pin.forwardDynamics's KKT system with M_ and b_ (mass_bias): M a = f - b + J^T lam,
+  // J a + gamma = 0, solved by its Schur complement (K constraints, fixed sizes, no allocation).
+  template <int K>
+  Vec3 constrained(const Eigen::Matrix<double, K, 3> &J, const Eigen::Matrix<double, K, 1> &gamma,
+                   const Vec3 &f, Eigen::Matrix<double, K, 1> &lam) const {
+    Eigen::LLT<Eigen::Matrix3d> llt(M_);
+    Vec3 a_free = llt.solve(f - b_);
+    Eigen::Matrix<double, 3, K> minv_jt = llt.solve(J.transpose());
+    Eigen::Matrix<double, K, K> schur = J * minv_jt;
+    lam = schur.llt().solve(-(J * a_free + gamma));
+    return a_free + minv_jt * lam;
+  }
+
   Accel dynamics(const Vec3 &q, const Vec3 &v, Vec3 f, const pin::Model &model, pin::Data &data) {
     Accel r;
     if (mode_ == FLIGHT) {
@@ -332,19 +370,17 @@ class SimCore {
     }
     if (mode_ == STICK) {
       Eigen::Matrix<double, 2, 3> J = foot_jacobian(q);
-      Eigen::Vector2d gamma = foot_drift(q, v);
-      Jc2_ = J;
-      gam2_ = gamma;
-      r.a = pin::forwardDynamics(model, data, q, v, f, Jc2_, gam2_, 0.0);
-      r.lam0 = data.lambda_c[0];
-      r.lam1 = data.lambda_c[1];
+      Eigen::Vector2d gamma = foot_drift(q, v), lam;
+      mass_bias(model, data, q, v);
+      r.a = constrained<2>(J, gamma, f, lam);
+      r.lam0 = lam[0];
+      r.lam1 = lam[1];
       return r;
     }
-    if (mode_ == CLAMPED) {
-      Jc1_.setZero();
-      Jc1_(0, 0) = 1.0;
-      gam1_.setZero();
-      r.a = pin::forwardDynamics(model, data, q, v, f, Jc1_, gam1_, 0.0);
+    if (mode_ == CLAMPED) {  // the rail fixed (J = e_rail, no drift): M_jj a_j = f_j - b_j
+      mass_bias(model, data, q, v);
+      r.a[0] = 0.0;
+      r.a.tail<2>() = M_.bottomRightCorner<2, 2>().llt().solve((f - b_).tail<2>());
       return r;
     }
     if (mode_ == COMPLIANT) {
@@ -364,11 +400,10 @@ class SimCore {
       double y = foot_position(q)[1];
       double fy = k_tramp_ * (h_tramp_ - y) - c_tramp_ * Jf.row(1).dot(v);
       f = f + Jf.row(1).transpose() * fy;
-      Eigen::Vector2d gamma = foot_drift(q, v);
-      Jc1_ = Jf.topRows<1>();
-      gam1_[0] = gamma[0];
-      r.a = pin::forwardDynamics(model, data, q, v, f, Jc1_, gam1_, 0.0);
-      r.lam0 = data.lambda_c[0];
+      Eigen::Matrix<double, 1, 1> gamma(foot_drift(q, v)[0]), lam;
+      mass_bias(model, data, q, v);
+      r.a = constrained<1>(Jf.topRows<1>(), gamma, f, lam);
+      r.lam0 = lam[0];
       r.lam1 = fy;
       return r;
     }
@@ -550,8 +585,8 @@ class SimCore {
   std::array<pin::Data, 4> variant_data_;
   pin::FrameIndex foot_ = 0, knee_ = 0;
   pin::Data::Matrix6x J6_ = pin::Data::Matrix6x::Zero(6, 3);
-  Eigen::MatrixXd Jc2_ = Eigen::MatrixXd::Zero(2, 3), Jc1_ = Eigen::MatrixXd::Zero(1, 3);
-  Eigen::VectorXd gam2_ = Eigen::VectorXd::Zero(2), gam1_ = Eigen::VectorXd::Zero(1);
+  Eigen::Matrix3d M_ = Eigen::Matrix3d::Zero();
+  Vec3 b_ = Vec3::Zero();
   std::array<double, 2> rotor_{}, clutch_inertia_{}, tau_{}, ext_{}, jc_{}, js_k_{}, js_rest_{};
   std::array<double, 3> lo_{}, hi_{};
   double br_ = 0, bh_ = 0, bk_ = 0, stop_k_ = 0, stop_c_ = 0;

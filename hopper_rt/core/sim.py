@@ -429,6 +429,7 @@ class Simulator:
         self.model = HopperModel(plant_robot(robot, opts), extra_payload_kg=opts.extra_payload_kg)
         self.effects: EffectSet = effects
         self._sensing = effects.of_kind("sensing")
+        self._perfect_sensors = not self._sensing and opts.noise == SensorNoise()
         # actuation in library order: torque scale, then delay (its own buffer), then the clutch
         self._actuation = [e for e in effects.of_kind("actuation") if e.delay_s() == 0.0]
         self.delay_s = effects.delay_s()
@@ -586,7 +587,8 @@ class Simulator:
 
         """
         tau_cmd = np.asarray(tau_cmd_nm, dtype=float)
-        if not (math.isfinite(float(tau_cmd[0])) and math.isfinite(float(tau_cmd[1]))):
+        hip, knee = tau_cmd.tolist()
+        if not (math.isfinite(hip) and math.isfinite(knee)):
             raise SimulationError(f"t={self.t:.4f}s: non-finite torque command {tau_cmd}")
         if self.delay_s > 0.0:  # the delay effect's buffer
             self._cmd_history.append((self.t, tau_cmd.copy()))
@@ -653,17 +655,18 @@ class Simulator:
         # Our clutch on the rigid ground and trampoline: the law with the last step's
         # acceleration; elsewhere (thesis plant, compliant floor) it is solved at each stage.
         one_step_late = (self._limits_on and not self.thesis_plant and self.mode != COMPLIANT)
+        a, v = self.a.tolist(), self.v.tolist()
         for j in (0, 1):
             x = out[j]
             if one_step_late:
-                lo, hi = self._clutch_bounds(j, float(self.a[1 + j]))
+                lo, hi = self._clutch_bounds(j, a[1 + j])
                 if x > hi or x < lo:
                     slipping = True
                     x = min(max(x, lo), hi)
             if limits == "all":
                 # Speed governor: torque in the direction of motion fades out over the last
                 # 5 % below the output speed limit, so the speed never exceeds it.
-                w = float(self.v[1 + j])
+                w = v[1 + j]
                 if x * w > 0.0:
                     band = 0.05 * self.speed_max
                     x *= min(max((self.speed_max - abs(w)) / band, 0.0), 1.0)
@@ -673,7 +676,7 @@ class Simulator:
                 self.events.append(SimEvent(self.t, "clutch_slip",
                                             f"command {tau_cmd.round(1)}"))
             self._clutch_slipping = slipping
-        self._tau_drive = np.array(out)
+        self._tau_drive = np.array((out[0], out[1]))  # (a tuple: numpy takes it faster)
         self.tau_applied = self._tau_drive.copy()
         return self._tau_drive
 
@@ -1105,16 +1108,16 @@ class Simulator:
         core = self._core
         if core is None:
             return False
-        res = core.advance(self.q, self.v, self.a, self.t, MODES.index(self.mode),
-                           self.contact_point, self._slide_sign, tau,
-                           np.asarray(self.external_torque, dtype=float), h, self.h,
-                           self._h_next, self._anchor_x, self._slid_m, self._loaded,
-                           self._clutch_slipping)
+        cp, ext = self.contact_point, self.external_torque
+        out = np.empty(11)  # the new q, v, a and contact force (views of it: a new one each step)
+        res = core.advance(out, self.q, self.v, self.a, self.t, MODES.index(self.mode),
+                           *cp.tolist(), self._slide_sign, *tau.tolist(),
+                           float(ext[0]), float(ext[1]), h, self.h, self._h_next,
+                           self._anchor_x, self._slid_m, self._loaded, self._clutch_slipping)
         if res is None:
             return False
-        (self.q, self.v, self.a, self.t, fx, fy, self._h_next, n_int, n_rej, foot_max, slipped,
-         anchor, slid, slipping) = res
-        self.grf = np.array([fx, fy])
+        self.t, self._h_next, n_int, n_rej, foot_max, slipped, anchor, slid, slipping = res
+        self.q, self.v, self.a, self.grf = out[0:3], out[3:6], out[6:9], out[9:11]
         self.integrations += n_int
         self.rejected_steps += n_rej
         if foot_max > -math.inf:
@@ -1360,17 +1363,22 @@ class Simulator:
     # --- sensing --------------------------------------------------------------------------------
     def _fill_measurement(self, tau_cmd: np.ndarray) -> None:
         meas = self.measurement
-        noise = self.options.noise
-        q = self.q.copy()
-        for e in self._sensing:
-            q = e.measured(q, tau_cmd)
-        qj, dq, tau = noise.apply(q[1:], self.v[1:], tau_cmd, self._rng)
-        self.tau_reported = tau
+        if self._perfect_sensors:  # the true state (what noise.apply gives without noise)
+            meas.q[:] = self.q[1:]
+            meas.dq[:] = self.v[1:]
+            meas.tau_nm[:] = tau_cmd
+            self.tau_reported = meas.tau_nm.copy()
+        else:
+            q = self.q.copy()
+            for e in self._sensing:
+                q = e.measured(q, tau_cmd)
+            qj, dq, tau = self.options.noise.apply(q[1:], self.v[1:], tau_cmd, self._rng)
+            self.tau_reported = tau
+            meas.q[:] = qj
+            meas.dq[:] = dq
+            meas.tau_nm[:] = tau
         meas.t_s = self.t
         meas.seq = self.seq
-        meas.q[:] = qj
-        meas.dq[:] = dq
-        meas.tau_nm[:] = tau
         if self.switches is not None:
             meas.contact = self.switches.update(self.t, float(self.grf[1]))
         else:
