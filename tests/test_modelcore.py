@@ -224,6 +224,29 @@ def test_an_edited_source_runs_as_python():
     assert not terms["compiled"] and "source changed" in terms["reason"]
 
 
+def test_without_the_extension_the_python_path_runs():
+    # an install without a C++ compiler has no _modelcore: the model still works, and says so
+    script = (
+        "import json, sys\n"
+        "sys.modules['hopper_rt.core._modelcore'] = None  # import fails: not built\n"
+        "import numpy as np\n"
+        "import hopper_rt.core.compiled as c\n"
+        "from hopper_rt.core.model import HopperModel\n"
+        "from hopper_rt.robots import load_robot\n"
+        "m = HopperModel(load_robot('ghent').robot)\n"
+        "J = m.jacobian_foot_world(np.array([0.8, 0.4, -0.8])).tolist()\n"
+        "print(json.dumps([m.terms_core, c.describe(c.status(import_all=False)), J]))\n")
+    env = {k: v for k, v in os.environ.items() if k != compiled.PURE_ENV}
+    r = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
+                       check=True)
+    core, line, J = __import__("json").loads(r.stdout)
+    assert core == "Python (the C++ terms are not built)"
+    assert line.endswith("; Pinocchio terms: Python (the C++ terms are not built)")
+    reference = HopperModel(load_robot("ghent").robot, compiled_terms=False)
+    np.testing.assert_allclose(J, reference.jacobian_foot_world(np.array([0.8, 0.4, -0.8])),
+                               rtol=0, atol=TOLERANCE)
+
+
 JUMPS = {  # robot, seconds, simulator settings
     "ghent": ("ghent", 2.5, {}),
     "dfki": ("dfki", 2.0, {}),
