@@ -11,6 +11,8 @@ controller's terms.
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
+import json
 import os
 import subprocess
 import sys
@@ -27,17 +29,18 @@ from hopper_rt.studies.scenario import run_jumping
 TOLERANCE = 1e-9
 
 
-def _built() -> bool:
-    try:
-        from hopper_rt.core import _modelcore  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
+# CI builds it (a missing build there must fail, not skip)
 pytestmark = pytest.mark.skipif(
-    not _built() and os.environ.get("CI") != "true",
+    importlib.util.find_spec(compiled.TERMS_CORE) is None and os.environ.get("CI") != "true",
     reason="the C++ terms are not built here (no C++ compiler at install time)")
+
+
+def _child(script: str) -> list:
+    """Run ``script`` in a fresh interpreter (the compiled path allowed); its JSON output."""
+    env = {k: v for k, v in os.environ.items() if k != compiled.PURE_ENV}
+    r = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
+                       check=True)
+    return json.loads(r.stdout)
 
 
 def _robot(name: str):
@@ -216,10 +219,7 @@ def test_an_edited_source_runs_as_python():
         "from hopper_rt.robots import load_robot\n"
         "print(json.dumps([HopperModel(load_robot('ghent').robot).terms_core,"
         " c.status(import_all=False)['terms']]))\n")
-    env = {k: v for k, v in os.environ.items() if k != compiled.PURE_ENV}
-    r = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
-                       check=True)
-    core, terms = __import__("json").loads(r.stdout)
+    core, terms = _child(script)
     assert "source changed after the build" in core and core.startswith("Python (")
     assert not terms["compiled"] and "source changed" in terms["reason"]
 
@@ -236,10 +236,7 @@ def test_without_the_extension_the_python_path_runs():
         "m = HopperModel(load_robot('ghent').robot)\n"
         "J = m.jacobian_foot_world(np.array([0.8, 0.4, -0.8])).tolist()\n"
         "print(json.dumps([m.terms_core, c.describe(c.status(import_all=False)), J]))\n")
-    env = {k: v for k, v in os.environ.items() if k != compiled.PURE_ENV}
-    r = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
-                       check=True)
-    core, line, J = __import__("json").loads(r.stdout)
+    core, line, J = _child(script)
     assert core == "Python (the C++ terms are not built)"
     assert line.endswith("; Pinocchio terms: Python (the C++ terms are not built)")
     reference = HopperModel(load_robot("ghent").robot, compiled_terms=False)
