@@ -153,6 +153,8 @@ class Supervisor:
         self.period_s = period_s
         self.max_records = max_records
         self.out = np.zeros(2)
+        self._out_v = memoryview(self.out)
+        """Element access to :attr:`out` (a typed memoryview in the compiled core)."""
         self._prev_out = [0.0, 0.0]
         self._prev_q = [math.nan, math.nan]
         self._frozen = [0, 0]
@@ -172,8 +174,20 @@ class Supervisor:
         """|torque| of each joint on the tick before the trip."""
         self.ring = np.zeros((RING_TICKS, 12))
         """Last ticks: t, q(2), dq(2), tau_meas(2), cmd(2), out(2), lateness."""
+        self._ring_v = memoryview(self.ring)
         self.ring_pos = 0
         self.dumps: list[np.ndarray] = []
+        # This tick's values per joint (filled at the start of every check; C arrays in the
+        # compiled core, so always index them through self: a local alias would be a copy there)
+        self._q = [0.0, 0.0]
+        self._v = [0.0, 0.0]
+        self._m = [0.0, 0.0]
+        self._outs = [0.0, 0.0]
+        """The command per joint as the checks limit it."""
+        self._block = [0, 0]
+        """Per joint: +1 positive torque blocked by the envelope, -1 negative, 0 none."""
+        self._v_pos = [math.nan, math.nan]
+        """Velocity from the positions over the last period (for the damping's trust)."""
 
     # --- latch ----------------------------------------------------------------------------------
     def trip(self, code: TripCode, joint: str, value: float, limit: float, t_s: float,
@@ -276,21 +290,25 @@ class Supervisor:
                 [s] (the loop stalled, or the previous tick took that long).
 
         """
-        # Annotated floats are C doubles in the compiled core (hopper_rt.core.compiled); in
-        # Python the annotations do nothing.
-        q0: float; q1: float; v0: float; v1: float; m0: float; m1: float  # noqa: E702
-        c0: float; c1: float; cmd0: float; cmd1: float; t: float; dt: float  # noqa: E702
-        x: float; v: float; tau: float; lo: float; hi: float; u: float; p: float  # noqa: E702
-        tl: float; step: float; o0: float; o1: float; room_hi: float; room_lo: float  # noqa: E702
-        vmax: float; step_q: float; bound: float; prev: float  # noqa: E702
-        lim = self.limits
-        t = meas.t_s
-        dt = self.period_s
-        # Plain floats from here on: per-element numpy access costs more than these checks.
         q0, q1 = meas.q.tolist()
         v0, v1 = meas.dq.tolist()
         m0, m1 = meas.tau_nm.tolist()
-        c0, c1 = float(command[0]), float(command[1])
+        return self._check(meas, q0, q1, v0, v1, m0, m1, float(command[0]), float(command[1]),
+                           missed_frames, stale_ticks, out_of_order, overrun, lateness_s,
+                           watchdog_ok, stall_s)
+
+    def _check(self, meas: Measurement, q0: float, q1: float, v0: float, v1: float, m0: float,
+               m1: float, c0: float, c1: float, missed_frames: int, stale_ticks: int,
+               out_of_order: bool, overrun: bool, lateness_s: float, watchdog_ok: bool,
+               stall_s: float) -> np.ndarray:
+        """:meth:`check` on plain floats: positions, velocities, measured torques, commands.
+
+        The compiled core types its locals (``supervisor.pxd``: C doubles and ints); in Python
+        plain floats beat per-element numpy access.
+        """
+        lim = self.limits
+        t = meas.t_s
+        dt = self.period_s
         finite = True
         cmd0, cmd1 = c0, c1
         # 1. finite values (one sum is finite only if every term is)
@@ -304,68 +322,67 @@ class Supervisor:
         cmd0 = c0 if math.isfinite(c0) else 0.0
         cmd1 = c1 if math.isfinite(c1) else 0.0
         # end check: finite
-        qs, vs, ms, outs = (q0, q1), (v0, v1), (m0, m1), [cmd0, cmd1]
+        self._q[0], self._q[1] = q0, q1
+        self._v[0], self._v[1] = v0, v1
+        self._m[0], self._m[1] = m0, m1
+        self._outs[0], self._outs[1] = cmd0, cmd1
+        self._block[0] = self._block[1] = 0
         # 2. envelope: torque towards a limit is blocked at the limit, and inside the braking
         # distance once the speed towards it exceeds what the remaining room allows
-        lims = (lim.hip_rad, lim.knee_rad)
-        block = [0, 0]
-        """Per joint: +1 positive torque blocked, -1 negative, 0 none."""
         if finite:
             d = lim.brake_distance_rad
             vmax = lim.velocity_limit_rad_s
-            for j in (0, 1):
-                lo, hi = lims[j]
-                x, v = qs[j], vs[j]
+            for j in range(2):
+                lo, hi = lim.hip_rad if j == 0 else lim.knee_rad
+                x, v = self._q[j], self._v[j]
                 # check: envelope_limit
                 if x >= hi:
-                    block[j] = 1
+                    self._block[j] = 1
                 elif x <= lo:
-                    block[j] = -1
+                    self._block[j] = -1
                 # end check: envelope_limit
                 # check: envelope_brake
-                if d > 0.0 and not block[j]:
+                if d > 0.0 and not self._block[j]:
                     # allowed speed towards a limit falls linearly to zero at it
                     room_hi, room_lo = hi - x, x - lo
                     if v > 0.0 and room_hi < d and v > vmax * room_hi / d:
-                        block[j] = 1
+                        self._block[j] = 1
                     elif v < 0.0 and room_lo < d and -v > vmax * room_lo / d:
-                        block[j] = -1
+                        self._block[j] = -1
                 # end check: envelope_brake
-                if block[j] and outs[j] * block[j] > 0.0:
-                    self._clamp("envelope", j, outs[j], 0.0)
-                    outs[j] = 0.0
+                if self._block[j] and self._outs[j] * self._block[j] > 0.0:
+                    self._clamp("envelope", j, self._outs[j], 0.0)
+                    self._outs[j] = 0.0
         # 3. torque clamp
         tl = lim.torque_limit_nm
         # check: torque_clamp
-        for j in (0, 1):
-            u = outs[j]
+        for j in range(2):
+            u = self._outs[j]
             if u > tl or u < -tl:
                 self._clamp("torque", j, u, tl)
-                outs[j] = tl if u > 0 else -tl
+                self._outs[j] = tl if u > 0 else -tl
         # end check: torque_clamp
         # 4. rate limit; then the envelope again on what it let through (its zero is never
         # rate-limited: 0 N m is always safe)
         step = lim.rate_limit_nm_s * dt
-        prev_out = self._prev_out
         # check: rate_limit
-        for j in (0, 1):
-            p = prev_out[j]
-            d = outs[j] - p
+        for j in range(2):
+            p = self._prev_out[j]
+            d = self._outs[j] - p
             if d > step or d < -step:
-                self._clamp("rate", j, outs[j], step)
-                outs[j] = p + (step if d > 0 else -step)
+                self._clamp("rate", j, self._outs[j], step)
+                self._outs[j] = p + (step if d > 0 else -step)
         # end check: rate_limit
-        for j in (0, 1):
-            if block[j] and outs[j] * block[j] > 0.0:
-                outs[j] = 0.0
+        for j in range(2):
+            if self._block[j] and self._outs[j] * self._block[j] > 0.0:
+                self._outs[j] = 0.0
         # 5. trips
-        v_pos = [math.nan, math.nan]
-        """Velocity from the positions over the last period (for the damping's trust)."""
+        self._v_pos[0] = self._v_pos[1] = math.nan
         fresh = stale_ticks == 0 and missed_frames == 0 and not out_of_order
         if finite:
-            for j in (0, 1):
-                x, v, tau = qs[j], vs[j], ms[j]
-                lo, hi = lims[j]
+            for j in range(2):
+                x, v, tau = self._q[j], self._v[j], self._m[j]
+                lo, hi = lim.hip_rad if j == 0 else lim.knee_rad
                 # check: trip_torque
                 if abs(tau) > lim.trip_torque_nm:
                     self.trip(TripCode.TORQUE, JOINTS[j], tau, lim.trip_torque_nm, t)
@@ -382,7 +399,7 @@ class Supervisor:
                 if math.isfinite(prev):
                     step_q = abs(x - prev)
                     if fresh:
-                        v_pos[j] = (x - prev) / dt
+                        self._v_pos[j] = (x - prev) / dt
                     bound = lim.encoder_jump_rad * (1 + max(missed_frames, 0))  # per frame
                     # check: trip_encoder_jump
                     if step_q > bound:
@@ -407,8 +424,9 @@ class Supervisor:
                         self._frozen[j] = 0
                 self._prev_q[j] = x
         else:
-            for j in (0, 1):  # a non-finite position has no successor to compare with
-                self._prev_q[j] = qs[j] if math.isfinite(qs[j]) else math.nan
+            for j in range(2):  # a non-finite position has no successor to compare with
+                x = self._q[j]
+                self._prev_q[j] = x if math.isfinite(x) else math.nan
         # check: trip_missed_frames
         if missed_frames > lim.max_missed_frames:
             self.trip(TripCode.STALE_DATA, "-", missed_frames, lim.max_missed_frames, t,
@@ -448,30 +466,34 @@ class Supervisor:
             self.trip(TripCode.WATCHDOG, "-", 1, 0, t)
         # end check: trip_watchdog
         # latch action
-        o0, o1 = outs
+        o0, o1 = self._outs[0], self._outs[1]
         if self.latched:
             o0 = o1 = 0.0
             # check: latch_damp
             since = (self.tick - self.latch_tick) * dt
             if lim.trip_action == "damp" and since < lim.damp_s:
                 decay = 1.0 - since / lim.damp_s
-                o0, o1 = (self._damp(j, qs[j], vs[j], v_pos[j], fresh and watchdog_ok
-                                     and not meas.fault, decay, step) for j in (0, 1))
+                trusted = fresh and watchdog_ok and not meas.fault
+                o0 = self._damp(0, q0, v0, self._v_pos[0], trusted, decay, step)
+                o1 = self._damp(1, q1, v1, self._v_pos[1], trusted, decay, step)
             # end check: latch_damp
         elif self.needs_enable:
             # check: needs_enable
             o0 = o1 = 0.0
             # end check: needs_enable
-        prev_out[0] = o0
-        prev_out[1] = o1
-        out = self.out
+        self._prev_out[0] = o0
+        self._prev_out[1] = o1
+        out = self._out_v
         out[0] = o0
         out[1] = o1
-        # ring buffer
-        self.ring[self.ring_pos] = (t, q0, q1, v0, v1, m0, m1, cmd0, cmd1, o0, o1, lateness_s)
-        self.ring_pos = (self.ring_pos + 1) % RING_TICKS
+        # ring buffer: t, q(2), dq(2), tau_meas(2), cmd(2), out(2), lateness
+        ring, k = self._ring_v, self.ring_pos
+        ring[k, 0], ring[k, 1], ring[k, 2], ring[k, 3], ring[k, 4] = t, q0, q1, v0, v1
+        ring[k, 5], ring[k, 6], ring[k, 7], ring[k, 8] = m0, m1, cmd0, cmd1
+        ring[k, 9], ring[k, 10], ring[k, 11] = o0, o1, lateness_s
+        self.ring_pos = (k + 1) % RING_TICKS
         self.tick += 1
-        return out
+        return self.out
 
     def _damp(self, j: int, x: float, v: float, v_pos: float, fresh: bool, decay: float,
               step: float) -> float:
