@@ -1,8 +1,9 @@
 """Where a replayed tick's time goes, part by part, on the path that runs (compiled or Python).
 
 Replays a log of the simulated rig through :func:`~hopper_rt.runtime.pipeline.build_runtime`'s
-parts, calling them in :meth:`Runtime.run`'s order with a CPU clock read between the calls (thread time, so other processes on a shared machine do not count):
-driver read, kinematics (of which the Pinocchio call ``leg_terms``), estimator, controller,
+parts, calling them in :meth:`Runtime.run`'s order with a CPU clock read between the calls
+(thread time: other processes on a shared machine do not count): driver read, kinematics (of
+which the Pinocchio call ``leg_terms``), estimator, controller (``pinned_foot_terms``),
 supervisor, driver write, log row. The Pinocchio calls' own cost (``leg_terms``,
 ``pinned_foot_terms``) is timed on the same states afterwards, in isolation: the floor of the
 tick as long as they stay Python calls. Then ``Runtime.run`` itself on the same log, for the

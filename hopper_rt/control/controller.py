@@ -21,8 +21,10 @@ measurement, the height estimate and that state, writing the torque into a preal
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Any
 
 import numpy as np
 
@@ -43,9 +45,10 @@ def _inv2(A: np.ndarray) -> np.ndarray:
     return np.array([[d, -b], [-c, a]]) / det
 
 
-def _dot3(a: list[float], b: list[float]) -> float:
-    """Dot product of two 3-vectors of plain floats."""
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+def _dot3(a: Sequence[float], b: Sequence[float]) -> float:
+    """Dot product of two 3-vectors of plain floats (C doubles when compiled)."""
+    a0, a1, a2, b0, b1, b2 = a[0], a[1], a[2], b[0], b[1], b[2]
+    return a0 * b0 + a1 * b1 + a2 * b2
 
 
 MIN_STANCE_FORCE_FRACTION = 0.3
@@ -143,6 +146,10 @@ class Controller:
         self.kin = LegKinematics()
         self._q3 = np.zeros(3)
         self._v3 = np.zeros(3)
+        # element access to the arrays above and to the torque (typed memoryviews when compiled)
+        self._q3v = memoryview(self._q3)
+        self._v3v = memoryview(self._v3)
+        self._tau_v = memoryview(self.state.tau_nm)
         self.tau_limit_nm = model.robot.actuator.clutch_slip_torque_nm
         self.i_act = model.robot.actuator.inertia_kg_m2
         self.viscous = model.robot.effects.viscous_damping()
@@ -173,11 +180,11 @@ class Controller:
         """Leg height, hip vertical velocity and foot x from the joints (Pinocchio Jacobian)."""
         h, kn = q.tolist()
         dh, dk = dq.tolist()
-        q3, v3 = self._q3, self._v3
+        q3, v3 = self._q3v, self._v3v
         # hip at the origin: the centre of mass comes out relative to the hip
         q3[0], q3[1], q3[2] = 0.0, h, kn
         v3[0], v3[1], v3[2] = 0.0, dh, dk
-        foot_x, foot_y, Jx, Jy, com_y, vcom_y = self.model.leg_terms(q3, v3)
+        foot_x, foot_y, Jx, Jy, com_y, vcom_y = self.model.leg_terms(self._q3, self._v3)
         self._Jx, self._Jy = Jx, Jy
         k = self.kin
         k.height_m = -foot_y
@@ -240,6 +247,8 @@ class Controller:
         s = self.state
         if kin is None or kin is not self.kin:
             kin = self.kinematics(q, dq)
+        q0, q1 = q.tolist()  # plain floats (C doubles when compiled): numpy scalars are slow
+        dq0, dq1 = dq.tolist()
         left = False  # lift-off: the switches stayed open long enough for a take-off
         if self._debounced:
             if contact:
@@ -259,7 +268,7 @@ class Controller:
             ph = Phase.TOUCHDOWN
         elif (ph in (Phase.TOUCHDOWN, Phase.LIFTOFF) and (not contact or left)
               and t_s - s.stance_start_s >= self.config.touchdown.min_stance_s):
-            s.takeoff_angle_rad = float(q[0])
+            s.takeoff_angle_rad = q0
             self._enter(Phase.FLIGHT, t_s)
             ph = Phase.FLIGHT
         elif ph == Phase.TOUCHDOWN:
@@ -267,13 +276,13 @@ class Controller:
             # also require the leg to be compressed (near the start angle) or the hip to move
             # up already, so a soft landing does not start the push at full leg length.
             td = self.config.touchdown
-            compressed = q[0] > td.start_angle_rad - START_ANGLE_MARGIN_RAD or kin.vy_m_s >= 0.0
+            compressed = q0 > td.start_angle_rad - START_ANGLE_MARGIN_RAD or kin.vy_m_s >= 0.0
             settled = t_s - s.phase_start_s >= MIN_TOUCHDOWN_S
             if settled and kin.vy_m_s > -td.velocity_threshold_m_s and compressed:
                 self._enter(Phase.LIFTOFF, t_s)
                 ph = Phase.LIFTOFF
         # --- torque laws ---
-        tau = s.tau_nm
+        tau = self._tau_v  # s.tau_nm, element by element
         c = self.config
         if ph in (Phase.IDLE, Phase.SAFE):
             tau[0] = 0.0
@@ -285,34 +294,34 @@ class Controller:
             if blend > 0.0 and since < blend and math.isfinite(s.takeoff_angle_rad):
                 w = since / blend
                 th = (1.0 - w) * s.takeoff_angle_rad + w * th
-            tau[0] = c.flight.kp_nm_rad * (th - q[0]) - c.flight.kd_nm_s_rad * dq[0]
-            tau[1] = c.flight.kp_nm_rad * (-2.0 * th - q[1]) - c.flight.kd_nm_s_rad * dq[1]
+            tau[0] = c.flight.kp_nm_rad * (th - q0) - c.flight.kd_nm_s_rad * dq0
+            tau[1] = c.flight.kp_nm_rad * (-2.0 * th - q1) - c.flight.kd_nm_s_rad * dq1
         elif ph == Phase.STANDING:
             # Leg impedance to a standing set-point (thesis 5.3: trajectory following).
             th = s.stand_angle_rad
             k, d = s.stand_k, s.stand_d
-            tau[0] = k * (th - q[0]) - d * dq[0]
-            tau[1] = k * (-2.0 * th - q[1]) - d * dq[1]
+            tau[0] = k * (th - q0) - d * dq0
+            tau[1] = k * (-2.0 * th - q1) - d * dq1
             self._add_foot(tau, kin)
         elif ph == Phase.TOUCHDOWN:
             th = c.touchdown.start_angle_rad
-            tau[0] = self.k_leg * (th - q[0]) - self.d_leg * dq[0]
-            tau[1] = self.k_leg * (-2.0 * th - q[1]) - self.d_leg * dq[1]
+            tau[0] = self.k_leg * (th - q0) - self.d_leg * dq0
+            tau[1] = self.k_leg * (-2.0 * th - q1) - self.d_leg * dq1
             self._add_foot(tau, kin)
             if c.stance_force_mode == "contact":
-                self._null_horizontal_force(tau, dq, kin)
+                self._null_horizontal_force(tau, dq0, dq1, kin)
         elif ph == Phase.LIFTOFF:
             f = self.energy_shaping_force(kin, est)
             s.f_step_n = f
             if f <= 0.0 and s.pushed and c.stance_force_mode == "contact":
                 # Improvement: the energy is there; retract into flight instead of hovering on
                 # the ground with zero force (and stubbing the foot when the PD extends it).
-                s.takeoff_angle_rad = float(q[0])
+                s.takeoff_angle_rad = q0
                 self._enter(Phase.FLIGHT, t_s)
                 return self.update(t_s, q, dq, contact, est, kin)
             s.pushed = s.pushed or f > 0.0
             if c.stance_force_mode == "contact":
-                self._contact_consistent(tau, q, dq, kin, f)
+                self._contact_consistent(tau, dq0, dq1, kin, f)
             else:
                 Jy = self._Jy
                 tau[0] = -Jy[1] * f
@@ -325,13 +334,13 @@ class Controller:
             # above it and trips the supervisor. (Touchdown keeps the full torque: a heavy
             # landing needs it.)
             limit = TORQUE_BUDGET * self.tau_limit_nm
-            for j in (0, 1):
+            for j in range(2):
                 if abs(tau[j]) > limit:
                     tau[j] = math.copysign(limit, tau[j])
                     s.budget_clips += 1
-        return tau
+        return s.tau_nm
 
-    def _stance_maps(self, dq: np.ndarray, kin: LegKinematics, lam_x_free: bool
+    def _stance_maps(self, dh: float, dk: float, kin: LegKinematics, lam_x_free: bool
                      ) -> tuple[list[float], list[float], list[float]]:
         """Affine maps of the pinned-foot dynamics at the measured state.
 
@@ -343,21 +352,14 @@ class Controller:
           x = (a (3), lam (2)) = x0 + G_hip tau_hip + G_knee tau_knee (the columns of G).
 
         Closed-form elimination with M^-1 on plain floats (lists): for 3x3 / 2x2 algebra that is
-        several times faster than numpy's per-call overhead.
+        several times faster than numpy's per-call overhead (``controller.pxd`` types the
+        locals: C doubles when compiled).
         """
-        # annotated floats: C doubles in the compiled core (nothing in Python)
-        vy: float; dh: float; dk: float; b0: float; b1: float; b2: float  # noqa: E702
-        rx: float; ry: float; det: float; a00: float; a01: float; a11: float  # noqa: E702
-        i00: float; i01: float; i11: float; lx0: float; ly0: float  # noqa: E702
-        gxh: float; gxk: float; gyh: float; gyk: float; cx: float; cy: float  # noqa: E702
-        b00: float; b01: float; b10: float; b11: float  # noqa: E702
-        t0h: float; t0k: float; t1h: float; t1k: float  # noqa: E702
-        q3, v3 = self._q3, self._v3
+        q3, v3 = self._q3v, self._v3v
         q3[0] = kin.height_m  # the hip at the leg height over the pinned foot (q3[1:] is q)
         vy = kin.vy_m_s
-        dh, dk = dq.tolist()
         v3[0], v3[1], v3[2] = vy, dh, dk
-        M, hh, Jx, Jy, g0, g1 = self.model.pinned_foot_terms(q3, v3)
+        M, hh, Jx, Jy, g0, g1 = self.model.pinned_foot_terms(self._q3, self._v3)
         b0, b1, b2 = self.viscous
         hh = [hh[0] + b0 * vy, hh[1] + b1 * dh, hh[2] + b2 * dk]
         M0, M1, M2 = M  # rows of the symmetric M^-1 (so also its columns)
@@ -399,14 +401,15 @@ class Controller:
         g_knee = [M[i][2] + JMx[i] * gxk + JMy[i] * gyk for i in range(3)]
         return [*x0, lx0, ly0], [*g_hip, gxh, gyh], [*g_knee, gxk, gyk]
 
-    def _null_horizontal_force(self, tau: np.ndarray, dq: np.ndarray, kin: LegKinematics) -> None:
+    def _null_horizontal_force(self, tau: Any, dh: float, dk: float, kin: LegKinematics
+                               ) -> None:
         """Correct the torques so the predicted horizontal ground force is zero.
 
         The knee keeps its impedance torque within the clutch budget (|tau - I_act qdd| below
         the slip threshold, with qdd from the same affine model); the hip torque then nulls the
         horizontal force.
         """
-        x0, gh, gk = self._stance_maps(dq, kin, lam_x_free=True)
+        x0, gh, gk = self._stance_maps(dh, dk, kin, True)  # lam_x free
         limit = TORQUE_BUDGET * self.tau_limit_nm
         i_act = self.i_act
         lam_y = x0[4] + gh[4] * tau[0] + gk[4] * tau[1]
@@ -414,7 +417,7 @@ class Controller:
         if lam_y < f_min:
             # The impedance would fold the leg faster than the body falls and lift the foot:
             # keep the foot loaded instead (the torques whose ground reaction is (0, f_min)).
-            self._contact_consistent(tau, np.zeros(2), dq, kin, f_min)
+            self._contact_consistent(tau, dh, dk, kin, f_min)
             return
         for _ in range(3):
             # hip torque that nulls lam_x for the current knee torque
@@ -449,8 +452,8 @@ class Controller:
             f = max(f, mg + self.m_tot * kin.vy_m_s ** 2 / (2.0 * d))
         return f
 
-    def _contact_consistent(self, tau: np.ndarray, q: np.ndarray, dq: np.ndarray,
-                            kin: LegKinematics, f_up: float) -> None:
+    def _contact_consistent(self, tau: Any, dh: float, dk: float, kin: LegKinematics,
+                            f_up: float) -> None:
         """Torques whose ground reaction on the pinned foot is (0, F), F <= f_up.
 
         The torques and accelerations are affine in F; F is reduced until both joints stay
@@ -458,7 +461,7 @@ class Controller:
         thesis 5), so the clutch never clips the ratio between hip and knee (which would tilt
         the ground force and slip the foot).
         """
-        x0, x1, _ = self._stance_maps(dq, kin, lam_x_free=False)
+        x0, x1, _ = self._stance_maps(dh, dk, kin, False)  # lam = (0, F)
         limit = TORQUE_BUDGET * self.tau_limit_nm
         i_act = self.i_act
 
@@ -483,7 +486,7 @@ class Controller:
         tau[0] = x0[3] + f * x1[3]
         tau[1] = x0[4] + f * x1[4]
 
-    def _add_foot(self, tau: np.ndarray, kin: LegKinematics) -> None:
+    def _add_foot(self, tau: Any, kin: LegKinematics) -> None:
         fx = (self.k_foot * (self.config.foot.offset_m - kin.foot_x_m)
               - self.d_foot * kin.foot_vx_m_s)
         Jx = self._Jx
