@@ -1,7 +1,8 @@
 """Build of hopper_rt: the package (pyproject.toml), plus its optional compiled core.
 
 The modules listed in ``hopper_rt/core/compiled.py`` (``COMPILED_MODULES``) are compiled by
-Cython from their own ``.py`` source (pure-Python mode) into extension modules beside them. The
+Cython from their own ``.py`` source (pure-Python mode) into extension modules beside them, with
+the types of the augmenting ``.pxd`` beside a source where there is one. The
 compiled core is optional: with ``HOPPER_RT_PURE_PYTHON=1`` set, without Cython, or when the C
 compiler is missing or fails (``CC=/bin/false``), the build says so and the package installs
 without it; the Python sources then run (``hopper run`` and ``hopper bench`` say which path
@@ -11,9 +12,10 @@ runs). Nothing is downloaded but the build requirements in ``pyproject.toml``.
 from __future__ import annotations
 
 import ast
-import hashlib
+import importlib.util
 import json
 import os
+import shutil
 import sys
 import tomllib
 from pathlib import Path
@@ -37,6 +39,19 @@ def _literal(path: Path, name: str) -> object:
 
 PURE_ENV = str(_literal(LIST, "PURE_ENV"))
 MANIFEST = str(_literal(LIST, "MANIFEST"))
+PXD_DIR = ROOT / "build" / "cython" / "pxd"
+"""Where the build puts each module's augmenting ``.pxd`` under its import name: Cython finds a
+module's ``.pxd`` by that name, and ``drivers/``, ``safety/`` install under another."""
+
+
+def _source_digest(path: Path) -> str:
+    """The digest ``hopper_rt.core.compiled`` checks (its own function, loaded from the file)."""
+    spec = importlib.util.spec_from_file_location("_hopper_rt_compiled", LIST)
+    if spec is None or spec.loader is None:
+        raise RuntimeError(f"{LIST}: cannot be loaded")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return str(mod.source_digest(path))
 
 
 def _source(module: str, package_dirs: dict[str, str]) -> str:
@@ -67,8 +82,20 @@ def compiled_extensions() -> list[Extension]:
     modules = list(_literal(LIST, "COMPILED_MODULES"))  # type: ignore[arg-type]
     exts = [Extension(m, [_source(m, dirs)], optional=True, extra_compile_args=args)
             for m in modules]
-    exts = cythonize(exts, build_dir="build/cython", quiet=True, compiler_directives={
-        "language_level": 3, "binding": True, "embedsignature": True})
+    shutil.rmtree(PXD_DIR, ignore_errors=True)
+    for m in modules:
+        pxd = (ROOT / _source(m, dirs)).with_suffix(".pxd")
+        if pxd.exists():
+            target = PXD_DIR.joinpath(*m.split(".")).with_suffix(".pxd")
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(pxd, target)
+            for parent in target.parents:  # packages, for Cython's search by import name
+                if parent == PXD_DIR:
+                    break
+                (parent / "__init__.pxd").touch()
+    exts = cythonize(exts, build_dir="build/cython", quiet=True, include_path=[str(PXD_DIR)],
+                     compiler_directives={"language_level": 3, "binding": True,
+                                          "embedsignature": True})
     for ext in exts:
         ext.optional = True  # cythonize drops it: a failed compile must not fail the install
     return exts
@@ -91,7 +118,7 @@ class BuildCompiledCore(build_ext):
         """Build one extension and record the hash of its source."""
         super().build_extension(ext)  # raises on failure (then build_ext skips the optional ext)
         src = ROOT / _source(ext.name, dict(self.distribution.package_dir or {}))
-        self._built[ext.name] = hashlib.sha256(src.read_bytes()).hexdigest()
+        self._built[ext.name] = _source_digest(src)
 
     def _write_manifest(self) -> None:
         target = Path(self.get_ext_fullpath("hopper_rt.core.compiled")).with_name(MANIFEST)

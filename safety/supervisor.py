@@ -49,6 +49,11 @@ __all__ = ["TripCode", "Fault", "Clamp", "Supervisor", "RING_TICKS", "summarize_
 JOINTS = ("hip", "knee")
 RING_TICKS = 200
 
+JointIndex = int
+"""A joint's index in :data:`JOINTS` (an alias: ``supervisor.pxd`` makes it a C int)."""
+Count = int
+"""A count of frames or ticks (an alias: ``supervisor.pxd`` makes it a C integer)."""
+
 TRUST_TOLERANCE_RAD_S = 0.5
 """The reported velocity of a joint is trusted for damping only while it agrees with the
 velocity its positions show (finite difference over one period) within this plus
@@ -263,7 +268,7 @@ class Supervisor:
             return self.ring[:n].copy()
         return np.roll(self.ring, -self.ring_pos, axis=0).copy()
 
-    def _clamp(self, kind: str, j: int, value: float, limit: float) -> None:
+    def _clamp(self, kind: str, j: JointIndex, value: float, limit: float) -> None:
         self.clamp_counts[kind] += 1
         if len(self.clamps) < self.max_records:
             self.clamps.append(Clamp(self.tick, kind, JOINTS[j], value, limit))
@@ -298,7 +303,7 @@ class Supervisor:
                            watchdog_ok, stall_s)
 
     def _check(self, meas: Measurement, q0: float, q1: float, v0: float, v1: float, m0: float,
-               m1: float, c0: float, c1: float, missed_frames: int, stale_ticks: int,
+               m1: float, c0: float, c1: float, missed_frames: Count, stale_ticks: Count,
                out_of_order: bool, overrun: bool, lateness_s: float, watchdog_ok: bool,
                stall_s: float) -> np.ndarray:
         """:meth:`check` on plain floats: positions, velocities, measured torques, commands.
@@ -495,7 +500,7 @@ class Supervisor:
         self.tick += 1
         return self.out
 
-    def _damp(self, j: int, x: float, v: float, v_pos: float, fresh: bool, decay: float,
+    def _damp(self, j: JointIndex, x: float, v: float, v_pos: float, fresh: bool, decay: float,
               step: float) -> float:
         """Return the damping torque of joint ``j`` after a trip (see the module docstring)."""
         lim = self.limits

@@ -3,9 +3,10 @@
 The tick's modules are plain Python and the only source of each law. When the package is
 installed with a C compiler, ``setup.py`` also compiles each module of
 :data:`COMPILED_MODULES` with Cython (pure-Python mode: the same ``.py`` file, no second
-language), and the extension module sits beside its source. Without a compiler, or with
-``HOPPER_RT_PURE_PYTHON=1`` set while installing, nothing is compiled and the package is the same
-without them.
+language; the types the compiled core needs are in an augmenting ``.pxd`` beside the
+module, which Python never reads), and the extension module sits beside its source. Without a
+compiler, or with ``HOPPER_RT_PURE_PYTHON=1`` set while installing, nothing is compiled and the
+package is the same without them.
 
 Which one an import gets is decided here, by a finder that ``hopper_rt/__init__.py`` installs:
 
@@ -34,7 +35,7 @@ from types import ModuleType
 from typing import Any
 
 __all__ = ["COMPILED_MODULES", "PURE_ENV", "MANIFEST", "install_finder", "status", "describe",
-           "source_path", "load_source"]
+           "source_path", "source_digest", "load_source"]
 
 COMPILED_MODULES: tuple[str, ...] = (
     "hopper_rt.core.model",
@@ -63,8 +64,18 @@ def pure_requested() -> bool:
     return os.environ.get(PURE_ENV, "").strip().lower() not in ("", "0", "false", "no")
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+def source_digest(path: Path) -> str:
+    """SHA-256 of a module's ``.py`` source and, if there is one, the ``.pxd`` beside it.
+
+    The ``.pxd`` holds only the compiled core's types (Cython's "augmenting .pxd"); a change
+    to either means the extension module was built from something else. ``setup.py`` records
+    the same digest (it loads this module from its file).
+    """
+    h = hashlib.sha256(path.read_bytes())
+    pxd = path.with_suffix(".pxd")
+    if pxd.exists():
+        h.update(b"\0pxd\0" + pxd.read_bytes())
+    return h.hexdigest()
 
 
 class _Chooser(importlib.abc.MetaPathFinder):
@@ -99,7 +110,7 @@ class _Chooser(importlib.abc.MetaPathFinder):
         reason = ""
         if pure_requested():
             reason = f"{PURE_ENV} is set"
-        elif source.exists() and self.manifest().get(fullname) != _sha256(source):
+        elif source.exists() and self.manifest().get(fullname) != source_digest(source):
             reason = "its source changed after the build (pip install -e . compiles it again)"
         if not reason:
             self.chosen[fullname] = {"compiled": True, "reason": "", "file": str(origin)}
