@@ -41,7 +41,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from hopper_rt.core.types import Measurement
+from hopper_rt.core.types import Measurement, float_view
 from hopper_rt.safety.config import StageLimits
 
 __all__ = ["TripCode", "Fault", "Clamp", "Supervisor", "RING_TICKS", "summarize_faults"]
@@ -158,7 +158,7 @@ class Supervisor:
         self.period_s = period_s
         self.max_records = max_records
         self.out = np.zeros(2)
-        self._out_v = memoryview(self.out)
+        self._out_v = float_view(self.out)
         """Element access to :attr:`out` (a typed memoryview in the compiled core)."""
         self._prev_out = [0.0, 0.0]
         self._prev_q = [math.nan, math.nan]
@@ -179,7 +179,7 @@ class Supervisor:
         """|torque| of each joint on the tick before the trip."""
         self.ring = np.zeros((RING_TICKS, 12))
         """Last ticks: t, q(2), dq(2), tau_meas(2), cmd(2), out(2), lateness."""
-        self._ring_v = memoryview(self.ring)
+        self._ring_v = float_view(self.ring)
         self.ring_pos = 0
         self.dumps: list[np.ndarray] = []
         # This tick's values per joint (filled at the start of every check; C arrays in the

@@ -7,6 +7,9 @@ import cython
                b1=cython.double, b2=cython.double)
 cdef double _dot3(object a, object b) except? -1.0
 
+cdef bint _within_budget(double f, double tau0, double tau1, double acc0, double acc1,
+                         double i_act, double limit)
+
 cdef class Controller:
     cdef public object model
     cdef public object config
@@ -49,6 +52,13 @@ cdef class Controller:
     @cython.locals(limit=cython.double, i_act=cython.double, lam_y=cython.double,
                    f_min=cython.double, ak=cython.double, out=cython.double)
     cdef _null_horizontal_force(self, double[::1] tau, double dh, double dk, object kin)
+
+    @cython.locals(limit=cython.double, i_act=cython.double, t0h=cython.double,
+                   t1h=cython.double, t0k=cython.double, t1k=cython.double, a0h=cython.double,
+                   a1h=cython.double, a0k=cython.double, a1k=cython.double, f=cython.double,
+                   lo=cython.double, hi=cython.double, mid=cython.double)
+    cdef _contact_consistent(self, double[::1] tau, double dh, double dk, object kin,
+                             double f_up)
 
     @cython.locals(mg=cython.double, f=cython.double, d=cython.double)
     cpdef double touchdown_min_force_n(self, kin) except? -1.0

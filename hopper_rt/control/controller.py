@@ -31,6 +31,7 @@ import numpy as np
 from hopper_rt.control.config import ControllerConfig
 from hopper_rt.control.estimator import HeightEstimate, LegKinematics
 from hopper_rt.core.model import HopperModel
+from hopper_rt.core.types import float_view
 
 __all__ = ["Phase", "ControllerConfig", "ControllerState", "Controller"]
 
@@ -49,6 +50,16 @@ def _dot3(a: Sequence[float], b: Sequence[float]) -> float:
     """Dot product of two 3-vectors of plain floats (C doubles when compiled)."""
     a0, a1, a2, b0, b1, b2 = a[0], a[1], a[2], b[0], b[1], b[2]
     return a0 * b0 + a1 * b1 + a2 * b2
+
+
+def _within_budget(f: float, tau0: float, tau1: float, acc0: float, acc1: float,
+                   i_act: float, limit: float) -> bool:
+    """Whether a joint stays within the clutch at the ground force ``f`` [N].
+
+    Its torque is ``tau0 + f tau1`` [N m] and its acceleration ``acc0 + f acc1`` [rad/s^2]:
+    within means ``|tau| + I_act |qdd| <= limit`` [N m].
+    """
+    return abs(tau0 + f * tau1) + i_act * abs(acc0 + f * acc1) <= limit
 
 
 MIN_STANCE_FORCE_FRACTION = 0.3
@@ -147,9 +158,9 @@ class Controller:
         self._q3 = np.zeros(3)
         self._v3 = np.zeros(3)
         # element access to the arrays above and to the torque (typed memoryviews when compiled)
-        self._q3v = memoryview(self._q3)
-        self._v3v = memoryview(self._v3)
-        self._tau_v = memoryview(self.state.tau_nm)
+        self._q3v = float_view(self._q3)
+        self._v3v = float_view(self._v3)
+        self._tau_v = float_view(self.state.tau_nm)
         self.tau_limit_nm = model.robot.actuator.clutch_slip_torque_nm
         self.i_act = model.robot.actuator.inertia_kg_m2
         self.viscous = model.robot.effects.viscous_damping()
@@ -467,17 +478,14 @@ class Controller:
 
         t0h, t1h, t0k, t1k = x0[3], x1[3], x0[4], x1[4]
         a0h, a1h, a0k, a1k = x0[1], x1[1], x0[2], x1[2]
-
-        def fits(f: float) -> bool:
-            return (abs(t0h + f * t1h) + i_act * abs(a0h + f * a1h) <= limit
-                    and abs(t0k + f * t1k) + i_act * abs(a0k + f * a1k) <= limit)
-
         f = f_up
-        if not fits(f):
+        if not (_within_budget(f, t0h, t1h, a0h, a1h, i_act, limit)
+                and _within_budget(f, t0k, t1k, a0k, a1k, i_act, limit)):
             lo, hi = 0.0, f
             for _ in range(14):  # 0.006 % of f_up
                 mid = 0.5 * (lo + hi)
-                if fits(mid):
+                if (_within_budget(mid, t0h, t1h, a0h, a1h, i_act, limit)
+                        and _within_budget(mid, t0k, t1k, a0k, a1k, i_act, limit)):
                     lo = mid
                 else:
                     hi = mid

@@ -38,6 +38,8 @@ __all__ = ["COMPILED_MODULES", "PURE_ENV", "MANIFEST", "install_finder", "status
            "source_path", "source_digest", "load_source"]
 
 COMPILED_MODULES: tuple[str, ...] = (
+    "hopper_rt.core.clock",
+    "hopper_rt.core.types",
     "hopper_rt.core.model",
     "hopper_rt.control.contact",
     "hopper_rt.control.estimator",
@@ -47,6 +49,7 @@ COMPILED_MODULES: tuple[str, ...] = (
     "hopper_rt.drivers.base",
     "hopper_rt.drivers.sim",
     "hopper_rt.drivers.replay",
+    "hopper_rt.logs.store",
     "hopper_rt.runtime.loop",
     "hopper_rt.runtime.replay",
 )

@@ -21,7 +21,17 @@ def _pair() -> np.ndarray:
 
     return np.zeros(2)
 
-__all__ = ["Measurement", "Command"]
+__all__ = ["Measurement", "Command", "float_view"]
+
+
+def float_view(a: np.ndarray) -> memoryview[float]:
+    """Element access to a preallocated float64 array, without numpy's per-element cost.
+
+    A ``memoryview`` of the array's own memory (same shape; writes go into the array). The
+    compiled core reads it as a typed memoryview (C loads and stores); in Python its item access
+    is a few times cheaper than numpy's.
+    """
+    return a.data.cast("B").cast("d", a.shape)
 
 
 @dataclass
