@@ -1,14 +1,16 @@
 """Where a replayed tick's time goes, part by part, on the path that runs (compiled or Python).
 
-Replays a log of the simulated rig through :func:`~hopper_rt.runtime.pipeline.build_runtime`'s
-parts, calling them in :meth:`Runtime.run`'s order with a CPU clock read between the calls
-(thread time: other processes on a shared machine do not count): driver read, kinematics (of
-which the Pinocchio call ``leg_terms``), estimator, controller (``pinned_foot_terms``),
-supervisor, driver write, log row. The Pinocchio calls' own cost (``leg_terms``,
-``pinned_foot_terms``) is timed on the same states afterwards, in isolation: the floor of the
-tick as long as they stay Python calls. Then ``Runtime.run`` itself on the same log, for the
-glue's share. Run it twice, once with ``HOPPER_RT_PURE_PYTHON=1``, to compare the paths (the
-medians of ``--rounds``; the machine may be shared: compare within one run of both).
+Replays a log of the simulated rig through :meth:`Runtime.run`, with each part of the tick
+standing in for itself behind a timing wrapper (CPU time of the thread: other processes on a
+shared machine do not count): driver read, kinematics (of which the Pinocchio call
+``leg_terms``), estimator, controller (of which ``pinned_foot_terms`` in stance), supervisor,
+driver write, log commit; ``wrapper`` is the wrapper's own cost, included in each part. The
+Pinocchio calls' own cost (``leg_terms``, ``pinned_foot_terms``) is timed on the log's states
+afterwards, in isolation: the floor of the tick as long as they stay Python calls. Then
+``Runtime.run`` itself on the same log without the wrappers (beyond the parts' sum: its own
+per-tick glue, within the wrappers' error). Run it twice, once with
+``HOPPER_RT_PURE_PYTHON=1``, to compare the paths (the medians of ``--rounds``; the machine may
+be shared: compare within one run of both).
 
     python tools/tick_parts.py [--seconds 10] [--rounds 3] [--json]
 """
@@ -30,46 +32,56 @@ from hopper_rt.robots import load_robot
 from hopper_rt.runtime.bench import bench_loop
 from hopper_rt.runtime.pipeline import build_runtime
 
-PARTS = ("read", "kinematics", "estimator", "controller", "supervisor", "write", "log_row")
+PARTS = {"read": ("driver", "read"), "write": ("driver", "write"),
+         "kinematics": ("controller", "kinematics"), "estimator": ("estimator", "update"),
+         "controller": ("controller", "update"), "supervisor": ("supervisor", "check"),
+         "log_commit": ("writer", "commit")}
+"""Part -> (the runtime's attribute, the method timed)."""
+
+
+class Timed:
+    """Stands in for one of the runtime's parts: times the named methods, forwards the rest."""
+
+    def __init__(self, inner: object, methods: dict[str, str], acc: dict[str, int]) -> None:
+        self._inner, self._methods, self._acc = inner, methods, acc
+
+    def __getattr__(self, name: str):
+        attr = getattr(self._inner, name)
+        part = self._methods.get(name)
+        if part is None:
+            return attr
+        acc, ns = self._acc, time.thread_time_ns
+
+        def timed(*args, **kwargs):
+            t0 = ns()
+            out = attr(*args, **kwargs)
+            acc[part] += ns() - t0
+            return out
+
+        return timed
 
 
 def parts_once(log, rf) -> dict[str, float]:
-    """One replay, part by part: mean us per tick of each part."""
-    ns = time.thread_time_ns
+    """One replay through Runtime.run with its parts timed: mean us of CPU per tick of each.
+
+    Each figure includes one timing wrapper; ``wrapper`` is that wrapper's own cost, timed
+    around a method that does nothing.
+    """
     drv = ReplayDriver(log=log)
     n = len(log)
     sink = MemoryLog(LOG_COLUMNS, n)
+    acc = dict.fromkeys([*PARTS, "wrapper"], 0)
     with drv:
         rt = build_runtime(rf, drv, sink=sink)
         rt.start()
-        ctl, est, sup, cmd = rt.controller, rt.estimator, rt.supervisor, rt.command
-        acc = dict.fromkeys(PARTS, 0)
-        drv.reset_sequence()
-        for _ in range(n):
-            t0 = ns()
-            m = drv.read()
-            t1 = ns()
-            kin = ctl.kinematics(m.q, m.dq)
-            t2 = ns()
-            e = est.update(m.t_s, m.contact, kin)
-            t3 = ns()
-            tau = ctl.update(m.t_s, m.q, m.dq, m.contact, e, kin)
-            t4 = ns()
-            out = sup.check(m, tau, missed_frames=drv.last_gap, stale_ticks=drv.repeats,
-                            out_of_order=drv.went_back)
-            cmd.tau_nm[0] = out[0]
-            cmd.tau_nm[1] = out[1]
-            t5 = ns()
-            drv.write(cmd)
-            t6 = ns()
-            row = sink.row()
-            row[:4] = (m.t_s, m.t_s, m.q[0], m.q[1])
-            sink.commit()
-            t7 = ns()
-            for p, a, b in zip(PARTS, (t0, t1, t2, t3, t4, t5, t6), (t1, t2, t3, t4, t5, t6, t7),
-                               strict=True):
-                acc[p] += b - a
-    return {p: acc[p] / n * 1e-3 for p in PARTS}
+        for owner in ("driver", "controller", "estimator", "supervisor", "writer"):
+            methods = {m: p for p, (o, m) in PARTS.items() if o == owner}
+            setattr(rt, owner, Timed(getattr(rt, owner), methods, acc))
+        rt.run(ticks=n)
+    empty = Timed(sink, {"failure": "wrapper"}, acc)
+    for _ in range(n):
+        empty.failure()
+    return {p: acc[p] / n * 1e-3 for p in acc}
 
 
 def pinocchio_once(log, rf) -> dict[str, float]:
@@ -123,11 +135,12 @@ def main() -> int:
         log = read_log(src)
     rounds = [(parts_once(log, rf), pinocchio_once(log, rf), runtime_once(log, rf))
               for _ in range(args.rounds)]
-    med = {p: round(statistics.median(r[0][p] for r in rounds), 2) for p in PARTS}
+    med = {p: round(statistics.median(r[0][p] for r in rounds), 2) for p in rounds[0][0]}
     pin = {p: round(statistics.median(r[1][p] for r in rounds), 2) for p in rounds[0][1]}
     run_us = round(statistics.median(r[2] for r in rounds), 2)
+    parts_sum = sum(v - med["wrapper"] for p, v in med.items() if p != "wrapper")
     out = {"path": status()["path"], "core": describe(), "ticks": len(log),
-           "rounds": args.rounds, "parts_us": med, "parts_sum_us": round(sum(med.values()), 2),
+           "rounds": args.rounds, "parts_us": med, "parts_sum_us": round(parts_sum, 2),
            "pinocchio_us": pin, "runtime_run_cpu_us": run_us, "shared_machine": True}
     print(json.dumps(out, indent=1) if args.json else
           "\n".join(f"{k}: {v}" for k, v in out.items()))
