@@ -197,6 +197,17 @@ class Effect(ABC):
         """Its inertia added to the diagonal of the mass matrix (rail, hip, knee) [kg, kg m^2]."""
         return (0.0, 0.0, 0.0)
 
+    def compiled_form(self) -> tuple[str, tuple[float, ...]] | None:
+        """Its force law as the simulator's compiled step computes it, or None if it has none.
+
+        Returns ``(law, numbers)``: ``"viscous"`` (in :meth:`viscous_damping`, nothing more),
+        ``"joint_coulomb"`` (F_hip, F_knee [N m], velocity_scale [rad/s], stiction (1 or 0),
+        stiction_ratio, stribeck_velocity [rad/s]), ``"rail_coulomb"`` (f [N],
+        velocity_scale [m/s]) or ``"joint_spring"`` (k_hip, k_knee [N m/rad], rest_hip,
+        rest_knee [rad]); hopper_rt/core/_simcore.cpp holds the same laws.
+        """
+        return None
+
     def base_mass_kg(self) -> float:
         """Mass it adds to the hip base [kg]."""
         return 0.0
@@ -253,6 +264,10 @@ class JointViscous(Effect):
 
     def viscous_damping(self) -> tuple[float, float, float]:
         return (0.0, self.values["hip"], self.values["knee"])
+
+    def compiled_form(self) -> tuple[str, tuple[float, ...]] | None:
+        """In the viscous damping (:meth:`Effect.compiled_form`)."""
+        return ("viscous", ())
 
 
 def _coulomb_shape(v: np.ndarray, opts: dict[str, Any]) -> np.ndarray:
@@ -355,6 +370,16 @@ class JointCoulomb(_CoulombBase):
                         "torque: less cannot be told from torque-sensor offset and ripple")
     coordinates = (HIP, KNEE)
 
+    def compiled_form(self) -> tuple[str, tuple[float, ...]] | None:
+        """The smooth or stiction law (:meth:`Effect.compiled_form`).
+
+        ``constraint`` integrates as ``smooth``, as in the Python simulator.
+        """
+        o = self.opts
+        return (self.name, (self.values["hip"], self.values["knee"], o["velocity_scale"],
+                            1.0 if o["variant"] == "stiction" else 0.0, o["stiction_ratio"],
+                            o["stribeck_velocity"]))
+
 
 class RailViscous(Effect):
     """Viscous friction of the linear rail: ``Q_rail = -b v_rail`` (thesis eq. 3.3)."""
@@ -374,6 +399,10 @@ class RailViscous(Effect):
 
     def viscous_damping(self) -> tuple[float, float, float]:
         return (self.values["b"], 0.0, 0.0)
+
+    def compiled_form(self) -> tuple[str, tuple[float, ...]] | None:
+        """In the viscous damping (:meth:`Effect.compiled_form`)."""
+        return ("viscous", ())
 
 
 class RailCoulomb(_CoulombBase):
@@ -395,6 +424,10 @@ class RailCoulomb(_CoulombBase):
 
     def _shape(self, v: np.ndarray) -> np.ndarray:
         return np.tanh(v / self.opts["velocity_scale"])
+
+    def compiled_form(self) -> tuple[str, tuple[float, ...]] | None:
+        """The smooth law (:meth:`Effect.compiled_form`)."""
+        return (self.name, (self.values["f"], self.opts["velocity_scale"]))
 
 
 class Armature(Effect):
@@ -501,6 +534,11 @@ class JointSpring(Effect):
     practical_min = {"hip": 1.0, "knee": 1.0}
     practical_reason = ("over the tests' +-0.5 rad swings 1 N m/rad is 0.5 N m, the size of cable "
                         "drag and torque noise")
+
+    def compiled_form(self) -> tuple[str, tuple[float, ...]] | None:
+        """The linear spring (:meth:`Effect.compiled_form`)."""
+        v = self.values
+        return (self.name, (v["hip"], v["knee"], v["rest_hip"], v["rest_knee"]))
 
     def force(self, s: Samples, model: DynamicsModel | None = None) -> np.ndarray:
         v = self.values

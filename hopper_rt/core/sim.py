@@ -72,7 +72,15 @@ from typing import Any, NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from hopper_rt.core.effects import Armature, EffectSet, RailViscous, Samples
+from hopper_rt.core.effects import (
+    Armature,
+    EffectSet,
+    JointCoulomb,
+    JointSpring,
+    RailCoulomb,
+    RailViscous,
+    Samples,
+)
 from hopper_rt.core.errors import OptionError, SimulationError
 from hopper_rt.core.model import HIP, KNEE, RAIL, HopperModel
 from hopper_rt.core.names import ACTUATOR_LIMITS, DEFAULT_ACTUATOR_LIMITS, DEFAULT_PLANT, PLANTS
@@ -335,8 +343,9 @@ class FootEvents:
             self.events.append(SimEvent(t_s, "knee_contact", f"knee height {knee_y_m:.3f} m"))
 
 
-SIMCORE_FORCE_EFFECTS = ("joint_coulomb", "rail_coulomb", "joint_spring")
-"""The force effects (besides viscous friction) the compiled core has, in library order."""
+SIMCORE_LAWS = {JointCoulomb.name: "j", RailCoulomb.name: "r", JointSpring.name: "s"}
+"""The force laws (besides viscous friction) the compiled core has (``Effect.compiled_form``),
+with the letter it knows each by."""
 
 
 def _compiled_core(sim: Simulator) -> tuple[Any | None, str]:
@@ -357,11 +366,18 @@ def _compiled_core(sim: Simulator) -> tuple[Any | None, str]:
                                   Path(__file__).with_name("_simcore.cpp"))
     if stale:
         return None, stale
+    # each force effect's law as the core computes it (Effect.compiled_form), in library order
     # (viscous friction of zero, which _other_forces keeps as a force effect, adds nothing)
-    other = [e.name for e in sim._other_forces
-             if e.name not in (*SIMCORE_FORCE_EFFECTS, "joint_viscous", "rail_viscous")]
-    if other:
-        return None, f"effect {other[0]} has no compiled form"
+    forms = []
+    for e in sim._other_forces:
+        form = e.compiled_form()
+        if form is None:
+            return None, f"effect {e.name} has no compiled form"
+        if form[0] != "viscous":
+            forms.append(form)
+    laws = dict(forms)
+    if len(laws) != len(forms) or not set(laws) <= set(SIMCORE_LAWS):
+        return None, "a force law the core does not know"
     m = sim.model.model
     kinds = [j.shortname() for j in m.joints[1:]]
     foot, knee = m.frames[sim.model.foot_frame], m.frames[sim.model.knee_frame]
@@ -374,32 +390,26 @@ def _compiled_core(sim: Simulator) -> tuple[Any | None, str]:
                "lever": np.ascontiguousarray(m.inertias[i + 1].lever),
                "inertia": np.ascontiguousarray(m.inertias[i + 1].inertia)}
               for i, k in enumerate(kinds)]
-    desc = {"joints": joints, "foot": np.ascontiguousarray(foot.placement.homogeneous),
-            "knee": np.ascontiguousarray(knee.placement.homogeneous),
-            "gravity": np.ascontiguousarray(m.gravity.linear),
-            "armature": np.ascontiguousarray(m.armature, dtype=float)}
-    effects = {e.name: e for e in sim._other_forces}
-    jc, rc, js = (effects.get(n) for n in SIMCORE_FORCE_EFFECTS)
+    # (keywords: the core's keys are the pin.Model's fields; its armature is not the effect)
+    desc = dict(joints=joints, foot=np.ascontiguousarray(foot.placement.homogeneous),
+                knee=np.ascontiguousarray(knee.placement.homogeneous),
+                gravity=np.ascontiguousarray(m.gravity.linear),
+                armature=np.ascontiguousarray(m.armature, dtype=float))
+    jc, rc, js = (laws.get(law) for law in SIMCORE_LAWS)
     c = sim.foot
     br, bh, bk = sim._viscous_f
     params: dict[str, Any] = {
         "br": br, "bh": bh, "bk": bk, "lo_hip": sim._lo[HIP], "lo_knee": sim._lo[KNEE],
         "hi_hip": sim._hi[HIP], "hi_knee": sim._hi[KNEE], "stop_stiffness": STOP_STIFFNESS,
         "stop_damping": STOP_DAMPING,
-        "jc_on": jc is not None, "jc_hip": jc.values["hip"] if jc else 0.0,
-        "jc_knee": jc.values["knee"] if jc else 0.0,
-        "jc_velocity_scale": jc.opts["velocity_scale"] if jc else 1.0,
-        "jc_stiction": bool(jc and jc.opts["variant"] == "stiction"),
-        "jc_stiction_ratio": jc.opts["stiction_ratio"] if jc else 1.0,
-        "jc_stribeck_velocity": jc.opts["stribeck_velocity"] if jc else 1.0,
-        "rc_on": rc is not None, "rc_f": rc.values["f"] if rc else 0.0,
-        "rc_velocity_scale": rc.opts["velocity_scale"] if rc else 1.0,
-        "js_on": js is not None, "js_hip": js.values["hip"] if js else 0.0,
-        "js_knee": js.values["knee"] if js else 0.0,
-        "js_rest_hip": js.values["rest_hip"] if js else 0.0,
-        "js_rest_knee": js.values["rest_knee"] if js else 0.0,
-        "effect_order": "".join({"joint_coulomb": "j", "rail_coulomb": "r",
-                                 "joint_spring": "s"}.get(e.name, "") for e in sim._other_forces),
+        "jc_on": jc is not None, "jc_hip": jc[0] if jc else 0.0, "jc_knee": jc[1] if jc else 0.0,
+        "jc_velocity_scale": jc[2] if jc else 1.0, "jc_stiction": bool(jc and jc[3]),
+        "jc_stiction_ratio": jc[4] if jc else 1.0, "jc_stribeck_velocity": jc[5] if jc else 1.0,
+        "rc_on": rc is not None, "rc_f": rc[0] if rc else 0.0,
+        "rc_velocity_scale": rc[1] if rc else 1.0,
+        "js_on": js is not None, "js_hip": js[0] if js else 0.0, "js_knee": js[1] if js else 0.0,
+        "js_rest_hip": js[2] if js else 0.0, "js_rest_knee": js[3] if js else 0.0,
+        "effect_order": "".join(SIMCORE_LAWS[law] for law, _ in forms),
         "mu": sim.mu, "k_tramp": sim.k_tramp, "c_tramp": sim.c_tramp, "h_tramp": sim.h_tramp,
         "foot_hunt_crossley": c.foot_model == "hunt_crossley", "foot_k": c.foot_stiffness_n_m,
         "foot_n": c.foot_exponent, "foot_c": c.foot_damping_n_s_m,
