@@ -148,9 +148,10 @@ class HopperModel:
         frames = [{"name": f.name, "parent": int(f.parentJoint),
                    "placement": np.ascontiguousarray(f.placement.homogeneous)}
                   for f in list(m.frames)[1:]]
-        return {"joints": joints, "frames": frames,
-                "gravity": np.ascontiguousarray(m.gravity.linear, dtype=float),
-                "armature": np.ascontiguousarray(m.armature, dtype=float)}
+        # keywords: the keys are the pin.Model's fields (its armature is not the effect's table)
+        return dict(joints=joints, frames=frames,
+                    gravity=np.ascontiguousarray(m.gravity.linear, dtype=float),
+                    armature=np.ascontiguousarray(m.armature, dtype=float))
 
     # --- dynamics -----------------------------------------------------------------------------
     def with_rotors(self, hip_kg_m2: float, knee_kg_m2: float) -> tuple[pin.Model, pin.Data]:
