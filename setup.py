@@ -75,9 +75,14 @@ def _log(text: str) -> None:
     print(f"hopper_rt build: {text}", file=sys.stderr)
 
 
+def _pure_requested() -> bool:
+    """Tell whether :data:`PURE_ENV` asks for no compiled parts (as hopper_rt.core.compiled)."""
+    return os.environ.get(PURE_ENV, "").strip().lower() not in ("", "0", "false", "no")
+
+
 def compiled_extensions() -> list[Extension]:
     """Return the Cython extensions, or none (saying why) when the compiled core is not wanted."""
-    if os.environ.get(PURE_ENV, "").strip().lower() not in ("", "0", "false", "no"):
+    if _pure_requested():
         _log(f"{PURE_ENV} is set: no compiled core, the Python sources run")
         return []
     try:
@@ -136,7 +141,7 @@ def _distribution_path(dist: str, suffix: str) -> Path | None:
 
 def cpp_extensions() -> list[Extension]:
     """Return the C++ extensions (the simulator's step, the model's terms), or none (saying why)."""
-    if os.environ.get(PURE_ENV, "").strip().lower() not in ("", "0", "false", "no"):
+    if _pure_requested():
         _log(f"{PURE_ENV} is set: no compiled simulator step or model terms")
         return []
     try:
