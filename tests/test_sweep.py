@@ -91,7 +91,15 @@ def dask_cluster():
     addr = f"tcp://127.0.0.1:{port}"
     sched = _start([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
                     "--no-dashboard"])
-    time.sleep(2.0)
+    deadline = time.monotonic() + 60.0  # wait for the scheduler to listen, not a fixed time
+    while True:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+            break
+        except OSError:
+            if time.monotonic() > deadline or sched.poll() is not None:
+                raise
+            time.sleep(0.05)
     workers = [_start([dask, "worker", addr, "--nworkers", "1", "--nthreads", "1",
                        "--no-dashboard", "--host", "127.0.0.1"]) for _ in range(2)]
     from dask.distributed import Client
