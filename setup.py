@@ -120,9 +120,14 @@ SIMCORE = "hopper_rt.core._simcore"
 SIMCORE_SOURCE = "hopper_rt/core/_simcore.cpp"
 MODELCORE = "hopper_rt.core._modelcore"  # HopperModel's terms (compiled.TERMS_CORE)
 PINMODEL_HEADER = "hopper_rt/core/_pinmodel.hpp"  # the tree both build, included by both
+TICK_PARTS = tuple(f"hopper_rt/core/_tick_{part}.cpp"
+                   for part in ("estimator", "controller", "supervisor", "fused"))
+"""The compiled tick's parts, in the terms' extension (the controller uses the terms)."""
 CPP_SOURCES = {SIMCORE: (SIMCORE_SOURCE, PINMODEL_HEADER),
-               MODELCORE: ("hopper_rt/core/_modelcore.cpp", PINMODEL_HEADER)}
-"""Each C++ extension: its source, then the headers of ours it includes (hashed after it)."""
+               MODELCORE: ("hopper_rt/core/_modelcore.cpp", *TICK_PARTS, PINMODEL_HEADER,
+                           "hopper_rt/core/_tick.hpp")}
+"""Each C++ extension: its sources (``.cpp``, compiled), then the headers of ours they include
+(``.hpp``); the build hashes all of them in this order."""
 
 
 def _distribution_path(dist: str, suffix: str) -> Path | None:
@@ -170,8 +175,9 @@ def cpp_extensions() -> list[Extension]:
                ("BOOST_MPL_LIMIT_VECTOR_SIZE", "30"),
                ("BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", "1"),
                ("BOOST_FUSION_INVOKE_MAX_ARITY", "12")]  # Pinocchio's own settings
-    return [Extension(name, [sources[0], str(nb_dir / "src" / "nb_combined.cpp")],
-                      depends=list(sources[1:]), include_dirs=includes, define_macros=defines,
+    return [Extension(name, [s for s in sources if s.endswith(".cpp")]
+                      + [str(nb_dir / "src" / "nb_combined.cpp")],
+                      depends=[s for s in sources if not s.endswith(".cpp")], include_dirs=includes, define_macros=defines,
                       extra_compile_args=args, language="c++", optional=True)
             for name, sources in CPP_SOURCES.items()]
 
@@ -204,7 +210,14 @@ class BuildCompiledCore(build_ext):
     def _write_manifest(self) -> None:
         target = Path(self.get_ext_fullpath("hopper_rt.core.compiled")).with_name(MANIFEST)
         target.parent.mkdir(parents=True, exist_ok=True)
-        target.write_text(json.dumps(self._built, indent=1, sort_keys=True) + "\n")
+        record = dict(self._built)
+        if ONLY_ENV in os.environ and target.exists():
+            # a partial build: the other modules keep what they were built from
+            record = json.loads(target.read_text())
+            for ext in self.extensions:
+                record.pop(ext.name, None)
+            record.update(self._built)
+        target.write_text(json.dumps(record, indent=1, sort_keys=True) + "\n")
         missing = sorted(set(e.name for e in self.extensions) - set(self._built))
         if missing:
             _log("not compiled (no working C compiler?): " + ", ".join(missing)
@@ -213,5 +226,21 @@ class BuildCompiledCore(build_ext):
             _log(f"compiled core built: {len(self._built)} modules")
 
 
-setup(ext_modules=compiled_extensions() + cpp_extensions(),
+ONLY_ENV = "HOPPER_RT_BUILD_ONLY"
+"""Comma-separated extension names: build only those (``python setup.py build_ext --inplace``
+while working on one of them; the manifest keeps the others' records)."""
+
+
+def selected(exts: list[Extension]) -> list[Extension]:
+    """Return the extensions :data:`ONLY_ENV` asks for (all when it is not set)."""
+    only = {n.strip() for n in os.environ.get(ONLY_ENV, "").split(",") if n.strip()}
+    if not only:
+        return exts
+    unknown = only - {e.name for e in exts}
+    if unknown:
+        raise SystemExit(f"{ONLY_ENV}: no extension {', '.join(sorted(unknown))}")
+    return [e for e in exts if e.name in only]
+
+
+setup(ext_modules=selected(compiled_extensions() + cpp_extensions()),
       cmdclass={"build_ext": BuildCompiledCore})

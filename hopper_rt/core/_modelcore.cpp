@@ -13,6 +13,7 @@
 // Units: SI; angles in rad; q = (rail height, hip, knee).
 
 #include "_pinmodel.hpp"
+#include "_tick.hpp"
 
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
@@ -90,7 +91,7 @@ Vec3 vec(nb::handle h) {
   return Vec3(a(0), a(1), a(2));
 }
 
-class ModelCore {
+class ModelCore : public hopper_tick::Terms {
  public:
   explicit ModelCore(nb::dict desc) : model_(hopper_rt::build_model<Model>(desc)), data_(model_) {
     if (model_.nq != 3 || model_.nv != 3)
@@ -170,21 +171,32 @@ class ModelCore {
   // --- per tick -------------------------------------------------------------------------------
   // HopperModel.leg_terms: foot (x, y - q_rail) [0:2], Jx [2:5], Jy [5:8],
   // com_y - q_rail [8], vcom_y [9].
-  void leg_terms(nb::handle q, nb::handle v, std::size_t foot) {
-    Vec3 qe = vec(q);
+  void leg_terms(nb::handle q, nb::handle v, std::size_t foot) { leg(vec(q), vec(v), foot); }
+  // The same for the compiled tick (hopper_tick::Terms): a pointer to the output buffer.
+  const double *leg_terms(const double *q, const double *v, std::size_t foot) override {
+    leg(Vec3(q[0], q[1], q[2]), Vec3(v[0], v[1], v[2]), foot);
+    return out_;
+  }
+  void leg(const Vec3 &qe, const Vec3 &ve, std::size_t foot) {
     jacobian(qe, foot);
     const auto &p = data_.oMf[foot].translation();
     out_[0] = p[0];
     out_[1] = p[1] - qe[0];
     put_jacobian(2);
-    pin::centerOfMass(model_, data_, qe, vec(v));
+    pin::centerOfMass(model_, data_, qe, ve);
     out_[8] = data_.com[0][1] - qe[0];
     out_[9] = data_.vcom[0][1];
   }
   // HopperModel.pinned_foot_terms: M^-1 [0:9] (row-major, both triangles), h [9:12],
   // Jx [12:15], Jy [15:18], J_dot v (x, y) [18:20].
   void pinned_foot_terms(nb::handle q, nb::handle v, std::size_t foot) {
-    Vec3 qe = vec(q), ve = vec(v);
+    pinned(vec(q), vec(v), foot);
+  }
+  const double *pinned_foot_terms(const double *q, const double *v, std::size_t foot) override {
+    pinned(Vec3(q[0], q[1], q[2]), Vec3(v[0], v[1], v[2]), foot);
+    return out_;
+  }
+  void pinned(const Vec3 &qe, const Vec3 &ve, std::size_t foot) {
     pin::computeMinverse(model_, data_, qe);
     put_symmetric(data_.Minv, 0);
     put3(pin::nonLinearEffects(model_, data_, qe, ve), 9);
@@ -240,7 +252,9 @@ class ModelCore {
 NB_MODULE(_modelcore, m) {
   m.doc() = "The compiled terms of hopper_rt.core.model.HopperModel (C++, Pinocchio, nanobind).";
   m.attr("OUT_SIZE") = OUT_SIZE;
-  nb::class_<ModelCore>(m, "ModelCore")
+  // the base of the compiled tick's view of the model (the controller core takes a ModelCore)
+  nb::class_<hopper_tick::Terms>(m, "Terms");
+  nb::class_<ModelCore, hopper_tick::Terms>(m, "ModelCore")
       .def(nb::init<nb::dict>(), nb::arg("tree"))
       .def_prop_ro("out", [](nb::handle self) { return nb::cast<ModelCore &>(self).out(self); },
                    nb::rv_policy::reference_internal)
@@ -260,7 +274,15 @@ NB_MODULE(_modelcore, m) {
       .def("placement_and_jacobian", &ModelCore::placement_and_jacobian, nb::arg("q"),
            nb::arg("frame"))
       .def("drift", &ModelCore::drift, nb::arg("q"), nb::arg("v"), nb::arg("frame"))
-      .def("leg_terms", &ModelCore::leg_terms, nb::arg("q"), nb::arg("v"), nb::arg("foot"))
-      .def("pinned_foot_terms", &ModelCore::pinned_foot_terms, nb::arg("q"), nb::arg("v"),
-           nb::arg("foot"));
+      .def("leg_terms",
+           nb::overload_cast<nb::handle, nb::handle, std::size_t>(&ModelCore::leg_terms),
+           nb::arg("q"), nb::arg("v"), nb::arg("foot"))
+      .def("pinned_foot_terms",
+           nb::overload_cast<nb::handle, nb::handle, std::size_t>(&ModelCore::pinned_foot_terms),
+           nb::arg("q"), nb::arg("v"), nb::arg("foot"));
+  // the compiled tick's parts
+  hopper_tick::bind_estimator(m);
+  hopper_tick::bind_controller(m);
+  hopper_tick::bind_supervisor(m);
+  hopper_tick::bind_tick(m);
 }

@@ -76,8 +76,10 @@ whatever :data:`PURE_ENV` says (to compare its two paths in one process)."""
 TERMS_CORE = "hopper_rt.core._modelcore"
 """The C++ extension of HopperModel's per-tick Pinocchio terms (built by ``setup.py``)."""
 
-TERMS_SOURCES = ("_modelcore.cpp", "_pinmodel.hpp")
-"""Its sources beside this module (the build records their SHA-256 together)."""
+TERMS_SOURCES = ("_modelcore.cpp", "_tick_estimator.cpp", "_tick_controller.cpp",
+                 "_tick_supervisor.cpp", "_tick_fused.cpp", "_pinmodel.hpp", "_tick.hpp")
+"""Its sources beside this module, as ``setup.py`` lists them (the build records their SHA-256
+together): the terms, the compiled tick's parts, the headers."""
 
 MANIFEST = "_compiled_manifest.json"
 """Written by the build beside this module: ``{module: sha256 of the source it compiled}``."""
