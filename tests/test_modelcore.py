@@ -198,7 +198,7 @@ def test_which_path_runs_is_reported(monkeypatch):
         assert info["terms"] == {"compiled": False, "reason": f"{compiled.PURE_ENV} is set"}
         return
     assert info["terms"] == {"compiled": True, "reason": ""}
-    assert compiled.describe(info).endswith("; Pinocchio terms: C++")
+    assert "; Pinocchio terms: C++" in compiled.describe(info)
     monkeypatch.setenv(compiled.TERMS_PYTHON_ENV, "1")
     model = HopperModel(load_robot("dfki").robot)
     assert model.terms_core == f"Python ({compiled.TERMS_PYTHON_ENV} is set)"

@@ -41,6 +41,7 @@ from types import ModuleType
 from typing import Any
 
 __all__ = ["COMPILED_MODULES", "PURE_ENV", "SIM_PYTHON_ENV", "TERMS_PYTHON_ENV", "TERMS_CORE",
+           "TICK_PYTHON_ENV", "tick_core",
            "TERMS_SOURCES", "MANIFEST", "install_finder", "status", "describe",
            "source_path", "source_digest", "load_source", "stale_reason", "terms_core"]
 
@@ -72,6 +73,10 @@ the tick's two paths on the same plant)."""
 TERMS_PYTHON_ENV = "HOPPER_RT_TERMS_PYTHON"
 """Set to 1 at run time: :class:`~hopper_rt.core.model.HopperModel`'s Python/Pinocchio terms,
 whatever :data:`PURE_ENV` says (to compare its two paths in one process)."""
+
+TICK_PYTHON_ENV = "HOPPER_RT_TICK_PYTHON"
+"""Set to 1 at run time: the runtime runs the Python estimator, controller and supervisor, not
+their fused C++ tick (:mod:`hopper_rt.runtime.tick`), whatever :data:`PURE_ENV` says."""
 
 TERMS_CORE = "hopper_rt.core._modelcore"
 """The C++ extension of HopperModel's per-tick Pinocchio terms (built by ``setup.py``)."""
@@ -203,6 +208,22 @@ def terms_core() -> tuple[ModuleType | None, str]:
     return (None, stale) if stale else (mod, "")
 
 
+def tick_core() -> tuple[ModuleType | None, str]:
+    """Return the extension holding the fused C++ tick, or None and why not.
+
+    It is the terms' extension (:func:`terms_core`, the controller's part needs the terms);
+    None also when :data:`TICK_PYTHON_ENV` is set or the build has no ``TickCore``.
+    """
+    if _flag(TICK_PYTHON_ENV):
+        return None, f"{TICK_PYTHON_ENV} is set"
+    mod, why = terms_core()
+    if mod is None:
+        return None, why
+    if not hasattr(mod, "TickCore"):
+        return None, "the C++ tick is not built"
+    return mod, ""
+
+
 def source_path(name: str) -> Path:
     """Return the ``.py`` source of a module of :data:`COMPILED_MODULES` (whichever runs)."""
     mod = sys.modules.get(name) or importlib.import_module(name)
@@ -245,9 +266,11 @@ def status(import_all: bool = True) -> dict[str, Any]:
     off = sorted(n for n, c in chosen.items() if not c["compiled"])
     path = "compiled" if on and not off else ("python" if not on else "mixed")
     core, why = terms_core()
+    tick, tick_why = tick_core()
     return {"path": path, "compiled": on, "python": off,
             "reasons": {n: chosen[n]["reason"] for n in off},
-            "terms": {"compiled": core is not None, "reason": why}}
+            "terms": {"compiled": core is not None, "reason": why},
+            "tick": {"compiled": tick is not None, "reason": tick_why}}
 
 
 def describe(info: dict[str, Any] | None = None) -> str:
@@ -257,10 +280,12 @@ def describe(info: dict[str, Any] | None = None) -> str:
     """
     info = info or status()
     n = len(COMPILED_MODULES)
-    terms = info.get("terms")
+    terms, tick = info.get("terms"), info.get("tick")
     tail = "" if terms is None else (
         "; Pinocchio terms: C++" if terms["compiled"]
         else f"; Pinocchio terms: Python ({terms['reason']})")
+    if tick is not None:
+        tail += ("; tick: C++" if tick["compiled"] else f"; tick: Python ({tick['reason']})")
     if info["path"] == "compiled":
         return f"compiled (Cython): {len(info['compiled'])} of {n} tick modules{tail}"
     reasons = sorted(set(info["reasons"].values()))

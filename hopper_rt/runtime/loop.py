@@ -57,6 +57,7 @@ from hopper_rt.core.clock import Clock, FakeClock, MonotonicClock
 from hopper_rt.core.types import Command, Measurement
 from hopper_rt.drivers.base import Driver
 from hopper_rt.logs.store import LOG_COLUMNS, LogSink
+from hopper_rt.runtime.tick import fused_tick
 from hopper_rt.safety.supervisor import Supervisor
 
 __all__ = ["Clock", "MonotonicClock", "FakeClock", "Runtime", "RunStats", "LOG_COLUMNS",
@@ -138,6 +139,9 @@ class RunStats:
     """The first ticks, at zero torque before the controller started (real time)."""
     warmup_overruns: int = 0
     """Slots missed during the warm-up (not counted as overruns)."""
+    tick: str = ""
+    """Which tick ran: ``C++`` (the fused tick, :mod:`hopper_rt.runtime.tick`) or
+    ``Python (why)``."""
     slots: int = 0
     """Control periods the run spanned (ticks plus missed slots)."""
     stop_signal: str = ""
@@ -243,6 +247,10 @@ class Runtime:
         handle_signals: SIGINT, SIGTERM and SIGHUP stop the loop cleanly (the main thread
             only; the previous handlers are restored after the run).
 
+    The estimator, the controller and the supervisor run as one C++ call a tick when they
+    have compiled twins (:func:`~hopper_rt.runtime.tick.fused_tick`; :attr:`tick` says which
+    path runs); their Python objects keep the state between runs either way.
+
     """
 
     def __init__(self, driver: Driver, controller: TickController, estimator: HeightEstimator,
@@ -271,6 +279,9 @@ class Runtime:
         self.stop_signal = ""
         self.start_phase: Phase | None = None
         self._warmed = warmup_ticks == 0
+        self.fused, why = fused_tick(controller, estimator, supervisor)
+        self.tick = "C++" if self.fused is not None else f"Python ({why})"
+        """Which tick runs: ``C++`` (fused) or ``Python (why)``."""
         if writer is not None:
             want = LOG_COLUMNS + (extras.columns if extras is not None else [])
             if writer.columns != want:
@@ -314,7 +325,7 @@ class Runtime:
         if ticks is None:
             ticks = int(round((duration_s or 0.0) * 1e9 / self.period_ns))
         stats = RunStats(lateness_us=np.zeros(ticks), compute_us=np.zeros(ticks),
-                         driver_us=np.zeros(ticks), realtime=dict(rt or {}))
+                         driver_us=np.zeros(ticks), realtime=dict(rt or {}), tick=self.tick)
         w = self.writer
         extras = self.extras
         ctl, est, sup, drv = self.controller, self.estimator, self.supervisor, self.driver
@@ -337,6 +348,12 @@ class Runtime:
         drv.reset_sequence()
         if warmup:
             sup.hold()
+        fused = self.fused
+        if fused is not None:
+            fused.load()
+            fused_tick, result = fused.tick, fused.result
+            sup_core, ctl_core = fused.supervisor_core, fused.controller_core
+        nan = math.nan
         next_deadline = clock.now_ns()
         prev_t0 = next_deadline
         k = 0
@@ -358,26 +375,52 @@ class Runtime:
                     meas.fault = f"read failed: {err}"
                 rail, drail = truth()
                 t1 = clock.now_ns()
-                kin = ctl.kinematics(meas.q, meas.dq)
-                e = est.update(meas.t_s, meas.contact, kin)
-                if self.target is not None:
-                    ctl.state.target_m = self.target(meas.t_s)
-                if sup.latched and ctl.state.phase != Phase.SAFE:
-                    ctl.force_safe(meas.t_s)
-                tau = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e, kin)
                 warming = k < warmup
-                out = sup.check(meas, tau, missed_frames=drv.last_gap, stale_ticks=drv.repeats,
-                                out_of_order=drv.went_back,
-                                overrun=last_overrun and not warming,
-                                lateness_s=lateness * 1e-9, stall_s=stall if stall > 0 else 0.0)
-                cmd.tau_nm[0] = out[0]
-                cmd.tau_nm[1] = out[1]
+                if fused is not None:
+                    fused_tick(meas, drv.last_gap, drv.repeats, drv.went_back,
+                               last_overrun and not warming, lateness * 1e-9,
+                               stall if stall > 0 else 0.0,
+                               self.target(meas.t_s) if self.target is not None else nan)
+                    (o0, o1, c0, c1, phase, y, dy, var_y, target_m, latched, code, var_dy,
+                     friction, _) = result.tolist()
+                    if latched and not sup.latched:
+                        fused.store()  # the trip: the Python parts see it at once
+                else:
+                    kin = ctl.kinematics(meas.q, meas.dq)
+                    e = est.update(meas.t_s, meas.contact, kin)
+                    if self.target is not None:
+                        ctl.state.target_m = self.target(meas.t_s)
+                    if sup.latched and ctl.state.phase != Phase.SAFE:
+                        ctl.force_safe(meas.t_s)
+                    tau = ctl.update(meas.t_s, meas.q, meas.dq, meas.contact, e, kin)
+                    out = sup.check(meas, tau, missed_frames=drv.last_gap,
+                                    stale_ticks=drv.repeats, out_of_order=drv.went_back,
+                                    overrun=last_overrun and not warming,
+                                    lateness_s=lateness * 1e-9,
+                                    stall_s=stall if stall > 0 else 0.0)
+                    o0, o1, c0, c1 = out[0], out[1], tau[0], tau[1]
+                    phase, target_m = int(ctl.state.phase), ctl.state.target_m
+                    y, dy, var_y, var_dy, friction = (e.y_m, e.dy_m_s, e.var_y, e.var_dy,
+                                                      e.rail_friction_n_s_m)
+                    latched = 1.0 if sup.latched else 0.0
+                    ff = sup.first_fault
+                    code = int(ff.code) if ff is not None else 0
+                cmd.tau_nm[0] = o0
+                cmd.tau_nm[1] = o1
                 t2 = clock.now_ns()
                 try:
                     drv.write(cmd)
                 except Exception as err:  # noqa: BLE001 - a failed write trips on this tick
                     meas.fault = f"write failed: {err}"
-                    sup.report_driver_fault(meas.fault, meas.t_s)
+                    if fused is not None:
+                        sup_core.report_driver_fault(meas.fault, meas.t_s)
+                        fused.store()
+                    else:
+                        sup.report_driver_fault(meas.fault, meas.t_s)
+                    o0 = o1 = 0.0  # this tick's row: what the trip made of it
+                    latched = 1.0
+                    ff = sup.first_fault
+                    code = int(ff.code) if ff is not None else 0
                     stats.error = meas.fault
                     cmd.tau_nm[:] = 0.0  # and zero torque is tried at once
                     try:
@@ -387,17 +430,14 @@ class Runtime:
                 t3 = clock.now_ns()
                 if w is not None:
                     # one row in LOG_COLUMNS order, written with a single slice assignment
-                    ff = sup.first_fault
                     q, dq, tm = meas.q, meas.dq, meas.tau_nm
                     row = w.row()
                     row[:28] = (
                         t_start + slot * period * 1e-9, meas.t_s, rail, q[0], q[1], drail,
-                        dq[0], dq[1], tm[0], tm[1], tau[0], tau[1],
-                        1.0 if meas.contact else 0.0, out[0], out[1], int(ctl.state.phase),
-                        e.y_m, e.dy_m_s, e.var_y, ctl.state.target_m,
-                        1.0 if sup.latched else 0.0, int(ff.code) if ff is not None else 0,
-                        meas.seq, lateness * 1e-3, (t2 - t1) * 1e-3, (t1 - t0 + t3 - t2) * 1e-3,
-                        e.var_dy, e.rail_friction_n_s_m)
+                        dq[0], dq[1], tm[0], tm[1], c0, c1,
+                        1.0 if meas.contact else 0.0, o0, o1, phase, y, dy, var_y, target_m,
+                        latched, code, meas.seq, lateness * 1e-3, (t2 - t1) * 1e-3,
+                        (t1 - t0 + t3 - t2) * 1e-3, var_dy, friction)
                     if extras is not None:
                         row[28:] = extras.values()
                     w.commit()
@@ -412,9 +452,14 @@ class Runtime:
                 slot += 1
                 if warmup and k == warmup:  # warm: the controller starts now
                     self._warmed = True
-                    sup.enable()
-                    if self.start_phase is not None and not sup.latched:
-                        ctl.reset(self.start_phase, meas.t_s)
+                    if fused is not None:
+                        sup_core.enable()
+                        if self.start_phase is not None and not sup.latched:
+                            ctl_core.reset(int(self.start_phase), meas.t_s)
+                    else:
+                        sup.enable()
+                        if self.start_phase is not None and not sup.latched:
+                            ctl.reset(self.start_phase, meas.t_s)
                 last_overrun = False
                 if not realtime:
                     next_deadline += period
@@ -432,6 +477,8 @@ class Runtime:
                 if until is not None and until():
                     break
         finally:
+            if fused is not None:
+                fused.store()
             # zero torque out, whatever happened
             cmd.tau_nm[:] = 0.0
             try:

@@ -1,0 +1,90 @@
+"""The fused tick: kinematics, estimator, controller and supervisor in one C++ call.
+
+When the compiled core is built (``hopper_rt.core._modelcore``, with HopperModel's terms) and a
+runtime's parts are the package's own :class:`~hopper_rt.control.controller.Controller`,
+:class:`~hopper_rt.control.kalman.KalmanHeightEstimator` and
+:class:`~hopper_rt.safety.supervisor.Supervisor`, :class:`~hopper_rt.runtime.loop.Runtime`
+runs their C++ twins (``_tick_controller.cpp``, ``_tick_estimator.cpp``,
+``_tick_supervisor.cpp``, composed by ``_tick_fused.cpp``) in one call a tick instead of the
+three Python parts. Any other part (the ballistic estimator, a bring-up pattern, a subclass)
+runs the Python tick.
+
+The Python parts stay the reference and keep the state: the twins take it in at the start of
+every run (:meth:`FusedTick.load`) and put it back at its end and on the tick the latch trips
+(:meth:`FusedTick.store`), so everything else reads the Python objects as before (a study's stop
+condition reads ``supervisor.latched`` during the run). ``HOPPER_RT_TICK_PYTHON=1`` runs the
+Python parts (:data:`~hopper_rt.core.compiled.TICK_PYTHON_ENV`); tests/test_tick_fused.py runs
+whole runs both ways and compares every log row.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from hopper_rt.control.controller import Controller
+from hopper_rt.control.estimator import HeightEstimator
+from hopper_rt.control.kalman import KalmanHeightEstimator
+from hopper_rt.core import compiled
+from hopper_rt.safety.supervisor import Supervisor
+
+__all__ = ["FusedTick", "fused_tick"]
+
+
+class FusedTick:
+    """The C++ twins of a runtime's three parts, and their fused tick.
+
+    Args:
+        ext: the compiled extension (:func:`~hopper_rt.core.compiled.tick_core`).
+        controller: the phase controller (its model has the compiled terms).
+        estimator: the Kalman height estimator.
+        supervisor: the supervisor.
+
+    """
+
+    def __init__(self, ext: Any, controller: Controller, estimator: KalmanHeightEstimator,
+                 supervisor: Supervisor) -> None:
+        self.controller = controller
+        self.estimator = estimator
+        self.supervisor = supervisor
+        self.controller_core = ext.ControllerCore(controller, controller.model._core)
+        self.estimator_core = ext.KalmanCore(estimator)
+        self.supervisor_core = ext.SupervisorCore(supervisor)
+        self.core = ext.TickCore(self.controller_core, self.estimator_core,
+                                 self.supervisor_core)
+        self.tick = self.core.tick
+        """One tick (``meas, missed_frames, stale_ticks, out_of_order, overrun, lateness_s,
+        stall_s, target_m``; NaN: keep the controller's target); its values go to
+        :attr:`result`."""
+        self.result = self.core.result
+        """The last tick's values, in ``TICK_RESULT_FIELDS`` order (a view of the core's memory):
+        out (2), command (2), phase, y_m, dy_m_s, var_y, target_m, latched, first fault code,
+        var_dy, rail_friction_n_s_m, flight."""
+
+    def load(self) -> None:
+        """Take the Python parts' state in (the start of a run)."""
+        self.controller_core.load(self.controller)
+        self.estimator_core.load(self.estimator)
+        self.supervisor_core.load(self.supervisor)
+
+    def store(self) -> None:
+        """Put the state back into the Python parts (the end of a run, a trip)."""
+        self.controller_core.store(self.controller)
+        self.estimator_core.store(self.estimator)
+        self.supervisor_core.store(self.supervisor)
+
+
+def fused_tick(controller: Any, estimator: HeightEstimator,
+               supervisor: Supervisor) -> tuple[FusedTick | None, str]:
+    """Return the fused tick of these parts, or None and why the Python parts run."""
+    ext, why = compiled.tick_core()
+    if ext is None:
+        return None, why
+    if type(controller) is not Controller:
+        return None, f"the controller is a {type(controller).__name__}"
+    if type(estimator) is not KalmanHeightEstimator:
+        return None, f"the estimator is a {type(estimator).__name__}"
+    if type(supervisor) is not Supervisor:
+        return None, f"the supervisor is a {type(supervisor).__name__}"
+    if controller.model._core is None:
+        return None, f"the controller's model runs the {controller.model.terms_core} terms"
+    return FusedTick(ext, controller, estimator, supervisor), ""
