@@ -59,10 +59,9 @@ class TickCore {
       : ctl_(ctl), est_(est), sup_(sup) {}
 
   // One tick of Runtime.run between the driver's read and its write.
-  void tick(const Meas &m, const CheckInputs &in, double target_m) {
+  void tick(const Meas &m, const CheckInputs &in) {
     const LegKin &kin = ctl_.kinematics(m.q, m.dq);
     const Estimate &e = est_.update(m.t_s, m.contact, kin);
-    if (std::isfinite(target_m)) ctl_.set_target_m(target_m);
     if (sup_.latched() && ctl_.phase() != SAFE_PHASE) ctl_.force_safe(m.t_s);
     const double *tau = ctl_.update(m.t_s, m.q, m.dq, m.contact, e, kin);
     const double cmd[2] = {tau[0], tau[1]};
@@ -86,8 +85,7 @@ class TickCore {
 
   // The Python-facing tick: a Measurement and Supervisor.check's keywords.
   void tick_py(nb::handle meas, std::int64_t missed_frames, std::int64_t stale_ticks,
-               bool out_of_order, bool overrun, double lateness_s, double stall_s,
-               double target_m) {
+               bool out_of_order, bool overrun, double lateness_s, double stall_s) {
     Meas &m = meas_;
     m.t_s = nb::cast<double>(meas.attr(s_t_));
     m.seq = nb::cast<std::int64_t>(meas.attr(s_seq_));
@@ -109,7 +107,7 @@ class TickCore {
     in.lateness_s = lateness_s;
     in.watchdog_ok = true;
     in.stall_s = stall_s;
-    tick(m, in, target_m);
+    tick(m, in);
   }
 
   nb::ndarray<nb::numpy, double, nb::ndim<1>> result(nb::handle self) {
@@ -140,7 +138,7 @@ void bind_tick(nb::module_ &m) {
            nb::keep_alive<1, 3>(), nb::keep_alive<1, 4>())
       .def("tick", &TickCore::tick_py, nb::arg("meas"), nb::arg("missed_frames"),
            nb::arg("stale_ticks"), nb::arg("out_of_order"), nb::arg("overrun"),
-           nb::arg("lateness_s"), nb::arg("stall_s"), nb::arg("target_m"),
+           nb::arg("lateness_s"), nb::arg("stall_s"),
            "One tick: kinematics, estimator, controller, supervisor; see `result`.")
       .def_prop_ro(
           "result", [](nb::handle self) { return nb::cast<TickCore &>(self).result(self); },

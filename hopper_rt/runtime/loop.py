@@ -353,7 +353,7 @@ class Runtime:
             fused.load()
             fused_tick, result = fused.tick, fused.result
             sup_core, ctl_core = fused.supervisor_core, fused.controller_core
-        nan = math.nan
+            load_setpoints = fused.load_setpoints
         next_deadline = clock.now_ns()
         prev_t0 = next_deadline
         k = 0
@@ -377,10 +377,12 @@ class Runtime:
                 t1 = clock.now_ns()
                 warming = k < warmup
                 if fused is not None:
+                    if self.target is not None:
+                        ctl.state.target_m = self.target(meas.t_s)  # it may move set-points
+                        load_setpoints(ctl)
                     fused_tick(meas, drv.last_gap, drv.repeats, drv.went_back,
                                last_overrun and not warming, lateness * 1e-9,
-                               stall if stall > 0 else 0.0,
-                               self.target(meas.t_s) if self.target is not None else nan)
+                               stall if stall > 0 else 0.0)
                     (o0, o1, c0, c1, phase, y, dy, var_y, target_m, latched, code, var_dy,
                      friction, _) = result.tolist()
                     if latched and not sup.latched:

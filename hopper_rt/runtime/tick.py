@@ -13,7 +13,10 @@ The Python parts stay the reference and keep the state: the twins take it in at 
 every run (:meth:`FusedTick.load`) and put it back at its end and on the tick the latch trips
 (:meth:`FusedTick.store`), so everything else reads the Python objects as before (a study's stop
 condition reads ``supervisor.latched`` during the run). ``HOPPER_RT_TICK_PYTHON=1`` runs the
-Python parts (:data:`~hopper_rt.core.compiled.TICK_PYTHON_ENV`); tests/test_tick_fused.py runs
+Python parts (:data:`~hopper_rt.core.compiled.TICK_PYTHON_ENV`), and so does a part whose method
+is replaced on the object (the fault matrix's "test build" replaces the supervisor's ``trip``).
+A run's ``target`` may move the controller's set-points (a study calls ``Controller.stand``):
+the set-points are taken in again on every tick that has a target. tests/test_tick_fused.py runs
 whole runs both ways and compares every log row.
 """
 
@@ -53,8 +56,10 @@ class FusedTick:
                                  self.supervisor_core)
         self.tick = self.core.tick
         """One tick (``meas, missed_frames, stale_ticks, out_of_order, overrun, lateness_s,
-        stall_s, target_m``; NaN: keep the controller's target); its values go to
-        :attr:`result`."""
+        stall_s``); its values go to :attr:`result`."""
+        self.load_setpoints = self.controller_core.load_setpoints
+        """Take the controller's set-points in (``state.target_m``, the standing pose and
+        gains): after a run's ``target`` moved them."""
         self.result = self.core.result
         """The last tick's values, in ``TICK_RESULT_FIELDS`` order (a view of the core's memory):
         out (2), command (2), phase, y_m, dy_m_s, var_y, target_m, latched, first fault code,
@@ -85,6 +90,12 @@ def fused_tick(controller: Any, estimator: HeightEstimator,
         return None, f"the estimator is a {type(estimator).__name__}"
     if type(supervisor) is not Supervisor:
         return None, f"the supervisor is a {type(supervisor).__name__}"
+    for name, part in (("controller", controller), ("estimator", estimator),
+                       ("supervisor", supervisor)):
+        patched = sorted(n for n, v in vars(part).items()
+                         if callable(v) and callable(getattr(type(part), n, None)))
+        if patched:  # e.g. the fault matrix's "test build" whose latch does nothing
+            return None, f"the {name}'s {', '.join(patched)} is replaced on the object"
     if controller.model._core is None:
         return None, f"the controller's model runs the {controller.model.terms_core} terms"
     return FusedTick(ext, controller, estimator, supervisor), ""
