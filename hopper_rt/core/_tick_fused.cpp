@@ -55,13 +55,15 @@ void pair(nb::handle h, double *out) {
 
 class TickCore {
  public:
-  TickCore(ControllerCore &ctl, KalmanCore &est, SupervisorCore &sup)
+  TickCore(ControllerCore &ctl, EstimatorPart &est, SupervisorCore &sup)
       : ctl_(ctl), est_(est), sup_(sup) {}
 
   // One tick of Runtime.run between the driver's read and its write.
-  void tick(const Meas &m, const CheckInputs &in) {
+  // False when the estimator stopped where the Python one raises (the tick is not finished).
+  bool tick(const Meas &m, const CheckInputs &in) {
     const LegKin &kin = ctl_.kinematics(m.q, m.dq);
     const Estimate &e = est_.update(m.t_s, m.contact, kin);
+    if (est_.failed()) return false;  // where the Python estimator raises
     if (sup_.latched() && ctl_.phase() != SAFE_PHASE) ctl_.force_safe(m.t_s);
     const double *tau = ctl_.update(m.t_s, m.q, m.dq, m.contact, e, kin);
     const double cmd[2] = {tau[0], tau[1]};
@@ -81,6 +83,7 @@ class TickCore {
     r[11] = e.var_dy;
     r[12] = e.rail_friction_n_s_m;
     r[13] = e.flight ? 1.0 : 0.0;
+    return true;
   }
 
   // The Python-facing tick: a Measurement and Supervisor.check's keywords.
@@ -107,7 +110,22 @@ class TickCore {
     in.lateness_s = lateness_s;
     in.watchdog_ok = true;
     in.stall_s = stall_s;
-    tick(m, in);
+    if (!tick(m, in)) {  // numpy.linalg.inv's error, as the Python estimator raises it
+      nb::object err = nb::module_::import_("numpy.linalg").attr("LinAlgError");
+      PyErr_SetString(err.ptr(), "Singular matrix");
+      throw nb::python_error();
+    }
+  }
+
+  // The controller's set-points from the Python controller (a run's target moved them):
+  // state.target_m and the standing pose and gains (Controller.stand).
+  void load_setpoints(nb::handle controller) {
+    nb::handle st = controller.attr(s_state_);
+    ControllerCore::State &s = ctl_.state();
+    s.target_m = nb::cast<double>(st.attr(s_target_));
+    s.stand_angle_rad = nb::cast<double>(st.attr(s_stand_angle_));
+    s.stand_k = nb::cast<double>(st.attr(s_stand_k_));
+    s.stand_d = nb::cast<double>(st.attr(s_stand_d_));
   }
 
   nb::ndarray<nb::numpy, double, nb::ndim<1>> result(nb::handle self) {
@@ -116,13 +134,15 @@ class TickCore {
 
  private:
   ControllerCore &ctl_;
-  KalmanCore &est_;
+  EstimatorPart &est_;
   SupervisorCore &sup_;
   Meas meas_;
   CheckInputs in_;
   double result_[RESULT_SIZE] = {};
   nb::str s_t_{"t_s"}, s_seq_{"seq"}, s_q_{"q"}, s_dq_{"dq"}, s_tau_{"tau_nm"},
-      s_contact_{"contact"}, s_estop_{"estop"}, s_fault_{"fault"};
+      s_contact_{"contact"}, s_estop_{"estop"}, s_fault_{"fault"}, s_state_{"state"},
+      s_target_{"target_m"}, s_stand_angle_{"stand_angle_rad"}, s_stand_k_{"stand_k"},
+      s_stand_d_{"stand_d"};
 };
 
 }  // namespace
@@ -133,13 +153,15 @@ void bind_tick(nb::module_ &m) {
   m.attr("TICK_RESULT_FIELDS") = nb::tuple(fields);
   nb::class_<TickCore>(m, "TickCore",
                        "The fused tick over a ControllerCore, a KalmanCore and a SupervisorCore.")
-      .def(nb::init<ControllerCore &, KalmanCore &, SupervisorCore &>(), nb::arg("controller"),
+      .def(nb::init<ControllerCore &, EstimatorPart &, SupervisorCore &>(), nb::arg("controller"),
            nb::arg("estimator"), nb::arg("supervisor"), nb::keep_alive<1, 2>(),
            nb::keep_alive<1, 3>(), nb::keep_alive<1, 4>())
       .def("tick", &TickCore::tick_py, nb::arg("meas"), nb::arg("missed_frames"),
            nb::arg("stale_ticks"), nb::arg("out_of_order"), nb::arg("overrun"),
            nb::arg("lateness_s"), nb::arg("stall_s"),
            "One tick: kinematics, estimator, controller, supervisor; see `result`.")
+      .def("load_setpoints", &TickCore::load_setpoints, nb::arg("controller"),
+           "The controller's target and standing set-point from the Python controller.")
       .def_prop_ro(
           "result", [](nb::handle self) { return nb::cast<TickCore &>(self).result(self); },
           nb::rv_policy::reference_internal);

@@ -57,7 +57,7 @@ class FusedTick:
         self.tick = self.core.tick
         """One tick (``meas, missed_frames, stale_ticks, out_of_order, overrun, lateness_s,
         stall_s``); its values go to :attr:`result`."""
-        self.load_setpoints = self.controller_core.load_setpoints
+        self.load_setpoints = self.core.load_setpoints
         """Take the controller's set-points in (``state.target_m``, the standing pose and
         gains): after a run's ``target`` moved them."""
         self.result = self.core.result
