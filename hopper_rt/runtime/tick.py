@@ -2,12 +2,12 @@
 
 When the compiled core is built (``hopper_rt.core._modelcore``, with HopperModel's terms) and a
 runtime's parts are the package's own :class:`~hopper_rt.control.controller.Controller`,
-:class:`~hopper_rt.control.kalman.KalmanHeightEstimator` and
+:class:`~hopper_rt.control.kalman.KalmanHeightEstimator` or
+:class:`~hopper_rt.control.estimator.BallisticEstimator`, and
 :class:`~hopper_rt.safety.supervisor.Supervisor`, :class:`~hopper_rt.runtime.loop.Runtime`
 runs their C++ twins (``_tick_controller.cpp``, ``_tick_estimator.cpp``,
 ``_tick_supervisor.cpp``, composed by ``_tick_fused.cpp``) in one call a tick instead of the
-three Python parts. Any other part (the ballistic estimator, a bring-up pattern, a subclass)
-runs the Python tick.
+three Python parts. Any other part (a bring-up pattern, a subclass) runs the Python tick.
 
 The Python parts stay the reference and keep the state: the twins take it in at the start of
 every run (:meth:`FusedTick.load`) and put it back at its end and on the tick the latch trips
@@ -25,7 +25,7 @@ from __future__ import annotations
 from typing import Any
 
 from hopper_rt.control.controller import Controller
-from hopper_rt.control.estimator import HeightEstimator
+from hopper_rt.control.estimator import BallisticEstimator, HeightEstimator
 from hopper_rt.control.kalman import KalmanHeightEstimator
 from hopper_rt.core import compiled
 from hopper_rt.safety.supervisor import Supervisor
@@ -39,18 +39,21 @@ class FusedTick:
     Args:
         ext: the compiled extension (:func:`~hopper_rt.core.compiled.tick_core`).
         controller: the phase controller (its model has the compiled terms).
-        estimator: the Kalman height estimator.
+        estimator: the Kalman or the ballistic height estimator.
         supervisor: the supervisor.
 
     """
 
-    def __init__(self, ext: Any, controller: Controller, estimator: KalmanHeightEstimator,
+    def __init__(self, ext: Any, controller: Controller,
+                 estimator: KalmanHeightEstimator | BallisticEstimator,
                  supervisor: Supervisor) -> None:
         self.controller = controller
         self.estimator = estimator
         self.supervisor = supervisor
         self.controller_core = ext.ControllerCore(controller, controller.model._core)
-        self.estimator_core = ext.KalmanCore(estimator)
+        self.estimator_core = (ext.KalmanCore(estimator)
+                               if isinstance(estimator, KalmanHeightEstimator)
+                               else ext.BallisticCore(estimator))
         self.supervisor_core = ext.SupervisorCore(supervisor)
         self.core = ext.TickCore(self.controller_core, self.estimator_core,
                                  self.supervisor_core)
@@ -86,7 +89,7 @@ def fused_tick(controller: Any, estimator: HeightEstimator,
         return None, why
     if type(controller) is not Controller:
         return None, f"the controller is a {type(controller).__name__}"
-    if type(estimator) is not KalmanHeightEstimator:
+    if type(estimator) not in (KalmanHeightEstimator, BallisticEstimator):
         return None, f"the estimator is a {type(estimator).__name__}"
     if type(supervisor) is not Supervisor:
         return None, f"the supervisor is a {type(supervisor).__name__}"
