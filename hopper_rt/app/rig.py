@@ -167,7 +167,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             meta = run_meta(rf, args.driver, {"stage": args.stage, "command": sys.argv,
                                               "period_s": args.period,
                                               "warmup_ticks": runtime.warmup_ticks,
-                                              "core": core_status()["path"]})
+                                              "core": core_status()["path"],
+                                              "tick": runtime.tick})
             writer = open_log(folder, meta, csv=not args.no_csv)
             stack.callback(writer.close)
             runtime.writer = writer
@@ -216,6 +217,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                                                 for k, v in stats.realtime.items())
                                       or "none (as fast as possible: no wall-clock deadlines)"),
              f"  core             {describe_core(t['core'])}",
+             f"  tick             {stats.tick}",
              f"  safety           latched {sup.latched}, faults "
              + (", ".join(f"{k} x{n}" for k, n in t["safety"]["fault_counts"].items())
                 or "none") + f", clamps {sup.clamp_counts}",
@@ -319,6 +321,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     rep = replay_log(tmp / "replay-input", rf, out=tmp / "replay", plot=False)
     wall = time.perf_counter() - t0
     results["replay_speedup"] = round(rep["ticks"] * 1e-3 / wall, 2)
+    results["tick"] = stats.tick
     results["replay_max_command_difference"] = rep["max_command_difference"]
     results["machine_idle"] = results["floor_missed_per_10k"] <= BENCH_TARGETS["missed_per_10k"][1]
     results["targets"] = {
@@ -353,6 +356,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
              f"  simulator         {results['sim_realtime_factor']} x real time",
              f"  replay            {results['replay_speedup']} x real time",
              f"  core              {describe_core(results['core'])}",
+             f"  tick              {results['tick']}",
              "  real-time         " + ", ".join(f"{k} {'on' if v else 'off'}"
                                                for k, v in results["realtime"].items()),
              "  targets           " + verdict]

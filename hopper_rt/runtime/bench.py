@@ -123,7 +123,8 @@ def merged_stats(runs: list[RunStats]) -> RunStats:
 
     return RunStats(ticks=sum(r.ticks for r in runs), overruns=sum(r.overruns for r in runs),
                     lateness_us=cat("lateness_us"), compute_us=cat("compute_us"),
-                    driver_us=cat("driver_us"))
+                    driver_us=cat("driver_us"),
+                    tick=", ".join(sorted({r.tick for r in runs if r.tick})))
 
 
 def over_floor(loop_runs: list[RunStats], floor_runs: list[RunStats]) -> dict[str, Any]:

@@ -216,6 +216,7 @@ def summarize_log(folder: Path, stats: RunStats | None, supervisor: Supervisor |
         out["zero_torque_written"] = stats.zero_torque_written
         out["warmup_ticks"] = stats.warmup_ticks
         out["log_error"] = stats.log_error
+        out["tick"] = stats.tick
     if supervisor is not None:
         out["safety"] = {
             "latched": supervisor.latched,
