@@ -44,7 +44,8 @@ import numpy as np
 from hopper_rt.core.types import Measurement, float_view
 from hopper_rt.safety.config import StageLimits
 
-__all__ = ["TripCode", "Fault", "Clamp", "Supervisor", "RING_TICKS", "summarize_faults"]
+__all__ = ["TripCode", "Detail", "Fault", "Clamp", "Supervisor", "RING_TICKS", "CLAMP_KINDS",
+           "fault_detail", "summarize_faults"]
 
 JOINTS = ("hip", "knee")
 RING_TICKS = 200
@@ -78,6 +79,61 @@ class TripCode(IntEnum):
     DRIVER = 10
     WATCHDOG = 11
 
+
+class Detail(IntEnum):
+    """Which words a fault's ``detail`` has (:func:`fault_detail`; the compiled twin records
+    this and the numbers, and :meth:`Supervisor.import_state` words them)."""
+
+    NONE = 0
+    NON_FINITE_Q = 1
+    NON_FINITE_DQ = 2
+    NON_FINITE_TAU = 3
+    NON_FINITE_COMMAND = 4
+    FROZEN = 5
+    MISSED_FRAMES = 6
+    STREAM_STALLED = 7
+    BACKWARDS = 8
+    OVERRUNS = 9
+    STALL = 10
+    TEXT = 11
+    """A text given by the caller (a driver's fault text)."""
+
+
+_DETAIL_FORMATS = (
+    "",
+    "q is {0}", "dq is {0}", "tau is {0}", "command is {0}",
+    "reported speed {0:.3f} rad/s, torque {1:.1f} N m",
+    "missed frames",
+    "the same frame again: stream stalled",
+    "sequence went backwards",
+    "{0} consecutive ticks over {1:g} ms",
+    "the loop stalled {0:.1f} ms (stall limit {1:g} ms): the last command was held that long",
+)
+"""The words of each :class:`Detail` (the one place that defines them)."""
+
+
+def fault_detail(kind: int, a: float = 0.0, b: float = 0.0, text: str = "") -> str:
+    """Return a fault's detail in words.
+
+    Args:
+        kind: a :class:`Detail`.
+        a: its first number: the non-finite value; the reported speed [rad/s] (frozen); the
+            count of consecutive overruns; the stall [ms].
+        b: its second number: the torque [N m] (frozen); the period [ms] (overruns); the stall
+            limit [ms].
+        text: the text of :attr:`Detail.TEXT`.
+
+    """
+    if kind == Detail.TEXT:
+        return text
+    if kind == Detail.OVERRUNS:
+        a = int(a)
+    return _DETAIL_FORMATS[kind].format(a, b)
+
+
+CLAMP_KINDS = ("envelope", "torque", "rate")
+"""The clamp stages, as :attr:`Supervisor.clamp_counts` keys them (the compiled twin numbers
+them in this order)."""
 
 _UNTRUST_JOINT = (TripCode.NON_FINITE, TripCode.VELOCITY, TripCode.ENCODER_JUMP,
                   TripCode.ENCODER_FROZEN)
@@ -268,6 +324,77 @@ class Supervisor:
             return self.ring[:n].copy()
         return np.roll(self.ring, -self.ring_pos, axis=0).copy()
 
+    # --- state of the compiled twin (hopper_rt.core._modelcore.SupervisorCore) ----------------
+    def export_state(self) -> dict[str, object]:
+        """Return the state a compiled twin takes over (its ``load``).
+
+        Keys: ``prev_out``, ``prev_q``, ``frozen``, ``frozen_tau``, ``trusted``, ``pre_trip``
+        (per joint), ``overruns``, ``reset_prev``, ``latched``, ``latch_tick``, ``tick``,
+        ``needs_enable``, ``ring_pos``, ``ring`` (the array itself), ``out``,
+        ``clamp_counts`` (in :data:`CLAMP_KINDS` order), ``n_clamps`` (records kept),
+        ``first_code`` (of :attr:`first_fault`, 0 without one). The per-tick scratch values
+        (``_q`` ... ``_v_pos``) are not state: every check sets them before reading them.
+        """
+        return {
+            "prev_out": (self._prev_out[0], self._prev_out[1]),
+            "prev_q": (self._prev_q[0], self._prev_q[1]),
+            "frozen": (self._frozen[0], self._frozen[1]),
+            "frozen_tau": (self._frozen_tau[0], self._frozen_tau[1]),
+            "trusted": (bool(self._trusted[0]), bool(self._trusted[1])),
+            "pre_trip": (self._pre_trip[0], self._pre_trip[1]),
+            "overruns": self._overruns, "reset_prev": bool(self._reset_prev),
+            "latched": bool(self.latched), "latch_tick": self.latch_tick, "tick": self.tick,
+            "needs_enable": bool(self.needs_enable), "ring_pos": self.ring_pos,
+            "ring": self.ring, "out": self.out,
+            "clamp_counts": tuple(self.clamp_counts[k] for k in CLAMP_KINDS),
+            "n_clamps": len(self.clamps),
+            "first_code": int(self.faults[0].code) if self.faults else 0,
+        }
+
+    def import_state(self, state: dict[str, object], faults: list[tuple] = (),
+                     clamps: list[tuple] = (), dumps: list[np.ndarray] = ()) -> None:
+        """Take back the state of a compiled twin (its ``store``), and its new records.
+
+        Args:
+            state: what :meth:`export_state` returns (``ring`` and ``out`` are copied into
+                this supervisor's arrays; ``n_clamps`` and ``first_code`` are ignored).
+            faults: new faults to append, each ``(code, joint index or -1, value, limit,
+                tick, t_s, detail kind, a, b, text)`` (see :func:`fault_detail`).
+            clamps: new clamp records, each ``(tick, kind index, joint index, value, limit)``.
+            dumps: new ring-buffer dumps.
+
+        """
+        # element by element: these are C arrays in the compiled core (no getattr there)
+        a, b = state["prev_out"]
+        self._prev_out[0], self._prev_out[1] = float(a), float(b)
+        a, b = state["prev_q"]
+        self._prev_q[0], self._prev_q[1] = float(a), float(b)
+        a, b = state["frozen_tau"]
+        self._frozen_tau[0], self._frozen_tau[1] = float(a), float(b)
+        a, b = state["pre_trip"]
+        self._pre_trip[0], self._pre_trip[1] = float(a), float(b)
+        a, b = state["frozen"]
+        self._frozen[0], self._frozen[1] = int(a), int(b)
+        a, b = state["trusted"]
+        self._trusted[0], self._trusted[1] = bool(a), bool(b)
+        self._overruns = int(state["overruns"])
+        self._reset_prev = bool(state["reset_prev"])
+        self.latched = bool(state["latched"])
+        self.latch_tick = int(state["latch_tick"])
+        self.tick = int(state["tick"])
+        self.needs_enable = bool(state["needs_enable"])
+        self.ring_pos = int(state["ring_pos"])
+        self.ring[...] = state["ring"]
+        self.out[...] = state["out"]
+        for kind, n in zip(CLAMP_KINDS, state["clamp_counts"], strict=True):
+            self.clamp_counts[kind] = int(n)
+        for code, j, value, limit, tick, t_s, kind, a, b, text in faults:
+            self.faults.append(Fault(TripCode(code), JOINTS[j] if j >= 0 else "-", value, limit,
+                                     tick, t_s, fault_detail(kind, a, b, text)))
+        for tick, kind, j, value, limit in clamps:
+            self.clamps.append(Clamp(tick, CLAMP_KINDS[kind], JOINTS[j], value, limit))
+        self.dumps.extend(dumps)
+
     def _clamp(self, kind: str, j: JointIndex, value: float, limit: float) -> None:
         self.clamp_counts[kind] += 1
         if len(self.clamps) < self.max_records:
@@ -320,9 +447,10 @@ class Supervisor:
         # check: finite
         if not math.isfinite(q0 + q1 + v0 + v1 + m0 + m1 + c0 + c1):
             for j, values in ((0, (q0, v0, m0, c0)), (1, (q1, v1, m1, c1))):
-                for name, x in zip(("q", "dq", "tau", "command"), values, strict=True):
+                for i, x in enumerate(values):
                     if not math.isfinite(x):
-                        self.trip(TripCode.NON_FINITE, JOINTS[j], x, 0.0, t, f"{name} is {x}")
+                        self.trip(TripCode.NON_FINITE, JOINTS[j], x, 0.0, t,
+                                  fault_detail(Detail.NON_FINITE_Q + i, x))
                         finite = False
         cmd0 = c0 if math.isfinite(c0) else 0.0
         cmd1 = c1 if math.isfinite(c1) else 0.0
@@ -422,8 +550,7 @@ class Supervisor:
                         # check: trip_frozen
                         if self._frozen[j] >= lim.frozen_ticks and inconsistent:
                             self.trip(TripCode.ENCODER_FROZEN, JOINTS[j], self._frozen[j],
-                                      lim.frozen_ticks, t,
-                                      f"reported speed {v:.3f} rad/s, torque {tau:.1f} N m")
+                                      lim.frozen_ticks, t, fault_detail(Detail.FROZEN, v, tau))
                         # end check: trip_frozen
                     else:
                         self._frozen[j] = 0
@@ -435,28 +562,27 @@ class Supervisor:
         # check: trip_missed_frames
         if missed_frames > lim.max_missed_frames:
             self.trip(TripCode.STALE_DATA, "-", missed_frames, lim.max_missed_frames, t,
-                      "missed frames")
+                      fault_detail(Detail.MISSED_FRAMES))
         # end check: trip_missed_frames
         # check: trip_stale
         if stale_ticks > lim.max_missed_frames:
             self.trip(TripCode.STALE_DATA, "-", stale_ticks, lim.max_missed_frames, t,
-                      "the same frame again: stream stalled")
+                      fault_detail(Detail.STREAM_STALLED))
         # end check: trip_stale
         # check: trip_out_of_order
         if out_of_order:
-            self.trip(TripCode.STALE_DATA, "-", meas.seq, 0, t, "sequence went backwards")
+            self.trip(TripCode.STALE_DATA, "-", meas.seq, 0, t, fault_detail(Detail.BACKWARDS))
         # end check: trip_out_of_order
         self._overruns = self._overruns + 1 if overrun else 0
         # check: trip_overrun
         if self._overruns >= lim.overrun_trip_ticks:
             self.trip(TripCode.OVERRUN, "-", self._overruns, lim.overrun_trip_ticks, t,
-                      f"{self._overruns} consecutive ticks over {dt * 1e3:g} ms")
+                      fault_detail(Detail.OVERRUNS, self._overruns, dt * 1e3))
         # end check: trip_overrun
         # check: trip_stall
         if stall_s > lim.stall_limit_s:
             self.trip(TripCode.OVERRUN, "-", stall_s, lim.stall_limit_s, t,
-                      f"the loop stalled {stall_s * 1e3:.1f} ms (stall limit "
-                      f"{lim.stall_limit_s * 1e3:g} ms): the last command was held that long")
+                      fault_detail(Detail.STALL, stall_s * 1e3, lim.stall_limit_s * 1e3))
         # end check: trip_stall
         # check: trip_estop
         if meas.estop:
