@@ -237,7 +237,7 @@ def test_a_replay_agrees(monkeypatch, ghent, tmp_path):
     drv = SimDriver(ghent.robot, SimOptions(actuator_limits="torque"),
                     start_angle_rad=ghent.controller.touchdown.start_angle_rad)
     src = tmp_path / "run"
-    log = open_log(src, LOG_COLUMNS, {"driver": "sim"})
+    log = open_log(src, {"driver": "sim"}, csv=False)
     with drv:
         rt = build_runtime(ghent, drv, estimator="kalman", sink=log, clock=clock)
         rt.start()
@@ -250,10 +250,14 @@ def test_a_replay_agrees(monkeypatch, ghent, tmp_path):
         results[path] = replay_log(src, ghent, out=tmp_path / path, plot=False)
     monkeypatch.delenv(compiled.TICK_PYTHON_ENV)
     a, b = read_log(tmp_path / "fused"), read_log(tmp_path / "python")
-    for name in LOG_COLUMNS:
+    assert sorted(a.columns) == sorted(b.columns)
+    for name in a.columns:
         if name not in TIMING:
             np.testing.assert_allclose(a.columns[name], b.columns[name], rtol=RTOL, atol=RTOL,
                                        err_msg=name)
+    for name in ("t", "q", "dq", "tau"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert {"tau_out_hip", "phase", "y_est"} <= set(a.columns)
     assert results["fused"]["max_command_difference"] == pytest.approx(
         results["python"]["max_command_difference"], abs=RTOL)
 

@@ -108,7 +108,13 @@ class KalmanHeightEstimator(HeightEstimator):
         e.var_dy, e.rail_friction_n_s_m = 1e-2, self.beta0 * self.mass_kg
 
     def update(self, t_s: float, contact: bool, kin: LegKinematics) -> HeightEstimate:
-        """One tick (see the module docstring)."""
+        """One tick (see the module docstring).
+
+        Kinematics that are not finite (a NaN joint angle: the supervisor trips on it in the
+        same tick) are no measurement: the filter holds its state and the estimate.
+        """
+        if not math.isfinite(kin.height_m + kin.vy_m_s + kin.com_offset_m + kin.com_rate_m_s):
+            return self.estimate
         kf = self.kf
         dt = self.period_s if self._t is None else max(t_s - self._t, 1e-6)
         self._t = t_s

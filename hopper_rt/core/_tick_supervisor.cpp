@@ -505,8 +505,9 @@ CheckInputs inputs(std::int64_t missed_frames, std::int64_t stale_ticks, bool ou
 
 void bind_supervisor(nb::module_ &m) {
   m.attr("SUPERVISOR_RING_TICKS") = RING_TICKS;
-  nb::class_<PySupervisorCore>(m, "SupervisorCore",
-                               "The compiled twin of hopper_rt.safety.supervisor.Supervisor.")
+  nb::class_<SupervisorCore>(m, "SupervisorPart", "What the fused tick asks of a supervisor.");
+  nb::class_<PySupervisorCore, SupervisorCore>(
+      m, "SupervisorCore", "The compiled twin of hopper_rt.safety.supervisor.Supervisor.")
       .def(
           "__init__",
           [](PySupervisorCore *self, nb::handle sup) {
