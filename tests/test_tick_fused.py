@@ -10,6 +10,7 @@ injected fault kind; each asserts it did.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -260,6 +261,91 @@ def test_a_replay_agrees(monkeypatch, ghent, tmp_path):
     assert {"tau_out_hip", "phase", "y_est"} <= set(a.columns)
     assert results["fused"]["max_command_difference"] == pytest.approx(
         results["python"]["max_command_difference"], abs=RTOL)
+
+
+def _record(rf, folder, ticks, faults=(), estimator="kalman"):
+    """A run of the simulated rig's pipeline, logged (the replays' input)."""
+    clock = FakeClock(0)
+    inner = SimDriver(rf.robot, SimOptions(actuator_limits="torque"),
+                      start_angle_rad=rf.controller.touchdown.start_angle_rad)
+    drv = FaultInjector(inner, list(faults), clock=clock) if faults else inner
+    log = open_log(folder, {"driver": "sim", "warmup_ticks": 25}, csv=False)
+    with drv:
+        rt = build_runtime(rf, drv, estimator=estimator, sink=log, clock=clock)
+        rt.start()
+        rt.run(ticks=ticks)
+    log.close()
+
+
+@pytest.mark.parametrize("fault", [None, "nan", "sequence_replay", "drop"])
+def test_a_replay_in_blocks_is_the_replay_tick_by_tick(monkeypatch, ghent, tmp_path, fault):
+    """Blocks of ticks in one C++ call (``TickCore.replay``) against the fused tick one tick at
+    a time (a stop condition keeps the loop tick by tick) and the Python tick: the same log
+    rows, state and driver bookkeeping; with the log's target, a warm-up and a trip."""
+    from hopper_rt.drivers.replay import ReplayDriver
+    from hopper_rt.runtime.replay import LoggedTarget
+
+    faults = [] if fault is None else [FaultSpec(fault, 1700, 1, 0, 3.0)]
+    _record(ghent, tmp_path / "in", 2600, faults)
+    src = read_log(tmp_path / "in")
+    outs, rts = {}, {}
+    for way in ("blocks", "ticks", "python"):
+        monkeypatch.setenv(compiled.TICK_PYTHON_ENV, "1" if way == "python" else "")
+        drv = ReplayDriver(log=src)
+        log = MemoryLog(LOG_COLUMNS, 2600)
+        with drv:
+            rt = build_runtime(ghent, drv, estimator="kalman", sink=log, clock=FakeClock(0),
+                               warmup_ticks=25,
+                               target=LoggedTarget(src.t.tolist(),
+                                                   (src.columns["target"] + 0.05).tolist()))
+            rt.start()
+            stats = rt.run(ticks=2600, until=(lambda: False) if way == "ticks" else None,
+                           progress=lambda f: None)
+        assert (rt.tick == "C++") == (way != "python"), (way, rt.tick)
+        outs[way], rts[way] = (log, stats, drv), rt
+    monkeypatch.delenv(compiled.TICK_PYTHON_ENV)
+    for way in ("ticks", "python"):
+        _assert_same_logs(outs["blocks"][0], outs[way][0])
+        _assert_same_state(_state(rts["blocks"]), _state(rts[way]))
+        a, b = outs["blocks"][2], outs[way][2]
+        np.testing.assert_array_equal(a.commands, b.commands)
+        assert (a.i, a._last_seq, a.repeats, a.missed_frames, a.out_of_order, a.last_gap,
+                a.went_back) == (b.i, b._last_seq, b.repeats, b.missed_frames, b.out_of_order,
+                                 b.last_gap, b.went_back)
+        ma, mb = a.measurement, b.measurement
+        for f in ("t_s", "seq", "contact", "estop", "q_rail_m", "fault"):
+            assert getattr(ma, f) == getattr(mb, f) or math.isnan(ma.q_rail_m), f
+        for f in ("q", "dq", "tau_nm"):
+            np.testing.assert_array_equal(getattr(ma, f), getattr(mb, f))
+    log = outs["blocks"][0]
+    assert np.all(log.column("tau_out_hip")[:25] == 0.0)  # the warm-up
+    np.testing.assert_allclose(log.column("target")[100:],
+                               src.columns["target"][100:2600] + 0.05)
+    if fault == "nan":
+        assert rts["blocks"].supervisor.first_fault.code == TripCode.NON_FINITE
+    elif fault is not None:
+        assert rts["blocks"].supervisor.first_fault.code == TripCode.STALE_DATA
+    else:
+        assert not rts["blocks"].supervisor.latched
+
+
+def test_a_replay_in_blocks_waits_for_the_log_writer(ghent, tmp_path):
+    """A ring smaller than the replay: the blocks wait for the writer process, no row lost."""
+    from hopper_rt.drivers.replay import ReplayDriver
+    from hopper_rt.logs.store import LogWriter
+
+    _record(ghent, tmp_path / "in", 3000)
+    drv = ReplayDriver(tmp_path / "in")
+    w = LogWriter(tmp_path / "out", LOG_COLUMNS, {}, background=True, ring_rows=1200)
+    with drv:
+        rt = build_runtime(ghent, drv, estimator="kalman", sink=w, clock=FakeClock(0))
+        rt.start()
+        rt.run(ticks=3000)
+    w.close(csv=False)
+    assert rt.tick == "C++" and not w.failed
+    out = read_log(tmp_path / "out")
+    assert len(out) == 3000
+    np.testing.assert_array_equal(out.columns["seq"], np.arange(3000) + out.columns["seq"][0])
 
 
 def test_other_parts_run_the_python_tick(ghent):

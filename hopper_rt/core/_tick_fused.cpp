@@ -53,6 +53,11 @@ void pair(nb::handle h, double *out) {
   out[1] = nb::cast<double>(h[1]);
 }
 
+using Rows = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+using Commands = nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+using Vector = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using Block = nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+
 class TickCore {
  public:
   TickCore(ControllerCore &ctl, EstimatorPart &est, SupervisorCore &sup)
@@ -128,6 +133,137 @@ class TickCore {
     s.stand_d = nb::cast<double>(st.attr(s_stand_d_));
   }
 
+  // Runtime.run's loop over a replay driver's rows, `n` ticks at most (as fast as possible, on a
+  // fake clock: no deadlines, no lateness, no timing). Per tick, as the Python loop does it:
+  // ReplayDriver's read of row min(i, rows - 1) and Driver.read's sequence checks (`seq`: the
+  // driver's state, updated), the run's target (`targets[j]`, or none when empty), the tick,
+  // ReplayDriver's write of the output into `commands[i]` (i += 1 while rows remain), and the
+  // log row (LOG_COLUMNS) into `block[j]`. Stops after a tick on which the latch tripped or
+  // the estimator failed. Returns the ticks done.
+  std::int64_t replay(Rows rows, Commands commands, Vector targets, Block block, std::int64_t n,
+                      std::int64_t slot0, std::int64_t period_ns, double t_start,
+                      nb::dict seq) {
+    const std::int64_t nrows = static_cast<std::int64_t>(rows.shape(0));
+    if (rows.shape(1) != 10 || commands.shape(0) != rows.shape(0) || block.shape(1) < 28 ||
+        static_cast<std::int64_t>(block.shape(0)) < n ||
+        (targets.shape(0) != 0 && static_cast<std::int64_t>(targets.shape(0)) < n))
+      throw std::invalid_argument("TickCore.replay: arrays of the wrong shape");
+    std::int64_t i = nb::cast<std::int64_t>(seq["i"]);
+    nb::object last = seq["last_seq"];
+    bool has_last = !last.is_none();
+    std::int64_t last_seq = has_last ? nb::cast<std::int64_t>(last) : 0;
+    std::int64_t repeats = nb::cast<std::int64_t>(seq["repeats"]);
+    std::int64_t missed = nb::cast<std::int64_t>(seq["missed_frames"]);
+    std::int64_t out_of_order = nb::cast<std::int64_t>(seq["out_of_order"]);
+    std::int64_t last_gap = 0;
+    bool went_back = false;
+    const bool was_latched = sup_.latched();
+    Meas &m = meas_;
+    m.estop = nb::cast<bool>(seq["estop"]);
+    m.fault.clear();
+    CheckInputs &in = in_;
+    in = CheckInputs();
+    const double *R = rows.data();
+    double *C = commands.data();
+    double *B = block.data();
+    const std::size_t bw = block.shape(1);
+    std::int64_t j = 0;
+    failed_ = false;
+    for (; j < n; ++j) {
+      // ReplayDriver._read_into
+      const double *r = R + 10 * (i < nrows - 1 ? i : nrows - 1);
+      m.t_s = r[0];
+      m.seq = static_cast<std::int64_t>(r[1]);
+      m.q[0] = r[2];
+      m.q[1] = r[3];
+      m.dq[0] = r[4];
+      m.dq[1] = r[5];
+      m.tau_nm[0] = r[6];
+      m.tau_nm[1] = r[7];
+      m.contact = r[8] > 0.5;
+      const double rail = r[9];
+      // Driver.read
+      last_gap = 0;
+      went_back = false;
+      if (has_last) {
+        if (m.seq == last_seq) {
+          ++repeats;
+        } else if (m.seq < last_seq) {
+          ++out_of_order;
+          went_back = true;
+          repeats = 0;
+        } else {
+          repeats = 0;
+          if (m.seq > last_seq + 1) {
+            last_gap = m.seq - last_seq - 1;
+            missed += last_gap;
+          }
+        }
+      }
+      last_seq = m.seq;
+      has_last = true;
+      if (targets.shape(0) != 0) ctl_.set_target_m(targets.data()[j]);
+      in.missed_frames = last_gap;
+      in.stale_ticks = repeats;
+      in.out_of_order = went_back;
+      if (!tick(m, in)) {
+        failed_ = true;
+        break;
+      }
+      const double *o = result_;
+      // ReplayDriver._write (enabled)
+      if (i < nrows) {
+        C[2 * i] = o[0];
+        C[2 * i + 1] = o[1];
+        ++i;
+      }
+      // the log row, in LOG_COLUMNS order
+      double *w = B + bw * static_cast<std::size_t>(j);
+      w[0] = t_start + static_cast<double>((slot0 + j) * period_ns) * 1e-9;
+      w[1] = m.t_s;
+      w[2] = rail;
+      w[3] = m.q[0];
+      w[4] = m.q[1];
+      w[5] = NaN;
+      w[6] = m.dq[0];
+      w[7] = m.dq[1];
+      w[8] = m.tau_nm[0];
+      w[9] = m.tau_nm[1];
+      w[10] = o[2];
+      w[11] = o[3];
+      w[12] = m.contact ? 1.0 : 0.0;
+      w[13] = o[0];
+      w[14] = o[1];
+      w[15] = o[4];
+      w[16] = o[5];
+      w[17] = o[6];
+      w[18] = o[7];
+      w[19] = o[8];
+      w[20] = o[9];
+      w[21] = o[10];
+      w[22] = static_cast<double>(m.seq);
+      w[23] = 0.0;  // lateness, compute, driver time: none on a fake clock
+      w[24] = 0.0;
+      w[25] = 0.0;
+      w[26] = o[11];
+      w[27] = o[12];
+      if (!was_latched && sup_.latched()) {
+        ++j;
+        break;
+      }
+    }
+    seq["i"] = i;
+    seq["last_seq"] = has_last ? nb::object(nb::int_(last_seq)) : nb::none();
+    seq["repeats"] = repeats;
+    seq["missed_frames"] = missed;
+    seq["out_of_order"] = out_of_order;
+    seq["last_gap"] = last_gap;
+    seq["went_back"] = went_back;
+    return j;
+  }
+
+  bool failed() const { return failed_; }
+
   nb::ndarray<nb::numpy, double, nb::ndim<1>> result(nb::handle self) {
     return nb::ndarray<nb::numpy, double, nb::ndim<1>>(result_, {RESULT_SIZE}, self);
   }
@@ -139,6 +275,7 @@ class TickCore {
   Meas meas_;
   CheckInputs in_;
   double result_[RESULT_SIZE] = {};
+  bool failed_ = false;
   nb::str s_t_{"t_s"}, s_seq_{"seq"}, s_q_{"q"}, s_dq_{"dq"}, s_tau_{"tau_nm"},
       s_contact_{"contact"}, s_estop_{"estop"}, s_fault_{"fault"}, s_state_{"state"},
       s_target_{"target_m"}, s_stand_angle_{"stand_angle_rad"}, s_stand_k_{"stand_k"},
@@ -160,6 +297,12 @@ void bind_tick(nb::module_ &m) {
            nb::arg("stale_ticks"), nb::arg("out_of_order"), nb::arg("overrun"),
            nb::arg("lateness_s"), nb::arg("stall_s"),
            "One tick: kinematics, estimator, controller, supervisor; see `result`.")
+      .def("replay", &TickCore::replay, nb::arg("rows"), nb::arg("commands"),
+           nb::arg("targets"), nb::arg("block"), nb::arg("n"), nb::arg("slot0"),
+           nb::arg("period_ns"), nb::arg("t_start"), nb::arg("seq"),
+           "Up to n ticks of a replay driver's rows (see the source); returns the ticks done.")
+      .def_prop_ro("failed", &TickCore::failed,
+                   "The last replay stopped where the Python estimator raises.")
       .def("load_setpoints", &TickCore::load_setpoints, nb::arg("controller"),
            "The controller's target and standing set-point from the Python controller.")
       .def_prop_ro(

@@ -131,6 +131,14 @@ class MemoryLog:
         """Count the row just filled."""
         self.n += 1
 
+    def commit_rows(self, rows: np.ndarray) -> None:
+        """Append filled rows at once (IndexError beyond the capacity)."""
+        k = len(rows)
+        if self.n + k > len(self.data):
+            raise IndexError(f"MemoryLog: {self.n + k} rows, capacity {len(self.data)}")
+        self.data[self.n:self.n + k] = rows
+        self.n += k
+
     def failure(self) -> str:
         """Memory does not fail: always ""."""
         return ""
@@ -230,6 +238,7 @@ class LogWriter:
             (self.folder / stale).unlink(missing_ok=True)
         self.path = self.folder / "log.bin"
         self.background = background
+        self.flush_s = flush_s
         self.n = 0
         self.rows_written = 0
         self.closed = False
@@ -245,7 +254,7 @@ class LogWriter:
                                                    size=8 * (ring_rows * ncol + _CTL_SLOTS))
             buf = np.ndarray((ring_rows * ncol + _CTL_SLOTS,), dtype="<f8", buffer=self._shm.buf)
             buf[:] = 0.0
-            self._ctl = buf[:_CTL_SLOTS]  # [rows committed, closing flag, writer failed]
+            self._ctl = buf[:_CTL_SLOTS]  # see _CTL_SLOTS
             self.ring = buf[_CTL_SLOTS:].reshape(ring_rows, ncol)
             self.ring_rows = ring_rows
             self.committed = 0
@@ -281,6 +290,39 @@ class LogWriter:
             self._ctl[0] = self.committed
         elif self.n == self.block.shape[0]:
             self.flush()
+
+    def commit_rows(self, rows: np.ndarray) -> None:
+        """Publish several filled rows at once (a loop that runs as fast as possible).
+
+        Unlike :meth:`commit` this waits while the writer process is a whole ring behind, so
+        a replay faster than the disk loses no row (it never waits on a failed or ended
+        writer: those rows are dropped and :meth:`failure` says why).
+        """
+        k = len(rows)
+        if not self.background:
+            done = 0
+            while done < k:
+                take = min(k - done, self.block.shape[0] - self.n)
+                self.block[self.n:self.n + take] = rows[done:done + take]
+                self.n += take
+                done += take
+                if self.n == self.block.shape[0]:
+                    self.flush()
+            return
+        import time
+
+        ring_rows = self.ring_rows
+        if k > ring_rows:
+            raise ValueError(f"commit_rows: {k} rows, the ring holds {ring_rows}")
+        while (self.committed + k - int(self._ctl[3]) > ring_rows and self._ctl[2] == 0.0
+               and self._proc.is_alive()):
+            time.sleep(self.flush_s / 4)
+        a = self.committed % ring_rows
+        first = min(k, ring_rows - a)
+        self.ring[a:a + first] = rows[:first]
+        self.ring[:k - first] = rows[first:]
+        self.committed += k
+        self._ctl[0] = self.committed
 
     def _reported_failure(self) -> str:
         """Return the failure the writer process flagged (also after it ended), or ""."""
@@ -358,8 +400,9 @@ class LogWriter:
 _CLOSE_WITH_CSV, _CLOSE_WITHOUT_CSV = 1.0, 2.0
 """Values of the ring's closing flag: the loop's process asks the writer to stop."""
 
-_CTL_SLOTS = 3
-"""Control words before the ring: rows committed, closing flag, writer failed."""
+_CTL_SLOTS = 4
+"""Control words before the ring: rows committed, closing flag, writer failed, rows the writer
+has taken from the ring (written or dropped)."""
 
 
 class _CsvStream:
@@ -498,6 +541,7 @@ def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str
                     pass
                 break
             done += b - a
+            ctl[3] = done
             if dumper is not None:
                 dumper.feed(chunk)
             csv.write(chunk)  # a convenience: a failed CSV write drops only the CSV

@@ -56,6 +56,7 @@ from hopper_rt.control.estimator import HeightEstimator, LegKinematics
 from hopper_rt.core.clock import Clock, FakeClock, MonotonicClock
 from hopper_rt.core.types import Command, Measurement
 from hopper_rt.drivers.base import Driver
+from hopper_rt.drivers.replay import ReplayDriver
 from hopper_rt.logs.store import LOG_COLUMNS, LogSink
 from hopper_rt.runtime.tick import fused_tick
 from hopper_rt.safety.supervisor import Supervisor
@@ -361,6 +362,12 @@ class Runtime:
         last_overrun = False
         t_start = float(drv.measurement.t_s)
         try:
+            if fused is not None and self._replays_in_blocks(until):
+                k = slot = self._run_replay_blocks(ticks, warmup, stats, progress, every,
+                                                   t_start)
+                if k:
+                    clock.sleep_until(next_deadline + (k - 1) * period)  # as tick by tick
+                    next_deadline += k * period
             while k < ticks and not self.stop_requested:
                 if realtime or virtual:
                     clock.sleep_until(next_deadline)
@@ -501,6 +508,89 @@ class Runtime:
         stats.interrupted = self.stop_requested
         stats.stop_signal = self.stop_signal
         return stats
+
+    def _replays_in_blocks(self, until: Callable[[], bool] | None) -> bool:
+        """Whether :meth:`run` may take blocks of ticks in one call of the fused tick.
+
+        A replay driver's rows as fast as possible on a fake clock, with nothing the loop calls
+        per tick but the parts themselves: no stop condition, no extras, the driver's own
+        truth, a target that is a function of the time alone.
+        """
+        drv = self.driver
+        return (type(drv) is ReplayDriver and drv.calibration is None and not self.realtime
+                and self.clock.virtual and self.extras is None and until is None
+                and self.truth == drv.truth
+                and (self.target is None or getattr(self.target, "pure_of_time", False))
+                and (self.writer is None or self.writer.columns == LOG_COLUMNS))
+
+    def _run_replay_blocks(self, ticks: int, warmup: int, stats: RunStats,
+                           progress: Callable[[float], None] | None, every: int,
+                           t_start: float) -> int:
+        """:meth:`run`'s loop for a replay driver, in blocks of ticks (``TickCore.replay``).
+
+        The same reads, ticks, writes, log rows, progress, warm-up and trip hand-over as the
+        loop tick by tick (tests/test_tick_fused.py compares both); returns the ticks run.
+        """
+        drv = self.driver
+        assert isinstance(drv, ReplayDriver) and self.fused is not None
+        fused, w, sup = self.fused, self.writer, self.supervisor
+        core, rows, commands = fused.core, drv._rows, drv.commands
+        nrows = len(rows)
+        block = np.empty((min(max(ticks, 1), LOG_CHECK_TICKS), len(LOG_COLUMNS)))
+        no_targets = np.empty(0)
+        seq: dict[str, Any] = {"i": drv.i, "last_seq": drv._last_seq, "repeats": drv.repeats,
+                               "missed_frames": drv.missed_frames,
+                               "out_of_order": drv.out_of_order,
+                               "estop": bool(drv.measurement.estop)}
+        commit_rows = getattr(w, "commit_rows", None)
+        m = drv.measurement
+        k = 0
+        while k < ticks and not self.stop_requested:
+            # blocks end where the tick-by-tick loop reports progress, checks the log and
+            # ends the warm-up
+            n = min(ticks - k, every - k % every, LOG_CHECK_TICKS - k % LOG_CHECK_TICKS)
+            if k < warmup:
+                n = min(n, warmup - k)
+            targets = no_targets
+            if self.target is not None:
+                i0 = drv.i
+                ts = rows[i0:i0 + n, 0].tolist()
+                ts += [float(rows[nrows - 1, 0])] * (n - len(ts))
+                targets = np.array([self.target(t) for t in ts])
+            check_log = k % LOG_CHECK_TICKS == 0
+            done = core.replay(rows, commands, targets, block, n, k, self.period_ns, t_start,
+                               seq)
+            drv.i, drv._last_seq, drv.repeats = seq["i"], seq["last_seq"], seq["repeats"]
+            drv.missed_frames, drv.out_of_order = seq["missed_frames"], seq["out_of_order"]
+            drv.last_gap, drv.went_back = seq["last_gap"], seq["went_back"]
+            if done:
+                last = block[done - 1].tolist()
+                m.t_s, m.seq, m.q_rail_m, m.contact, m.fault = (last[1], int(last[22]), last[2],
+                                                               last[12] > 0.5, "")
+                m.q[0], m.q[1], m.dq[0], m.dq[1] = last[3], last[4], last[6], last[7]
+                m.tau_nm[0], m.tau_nm[1] = last[8], last[9]
+                if w is not None:
+                    if commit_rows is not None:
+                        commit_rows(block[:done])
+                    else:
+                        for r in block[:done]:
+                            w.row()[:] = r
+                            w.commit()
+                    if check_log and not stats.log_error:
+                        stats.log_error = w.failure()
+            k += done
+            if core.failed:  # where the Python estimator raises
+                raise np.linalg.LinAlgError("Singular matrix")
+            if sup.latched != bool(fused.result[9]):
+                fused.store()  # the trip: the Python parts see it at once
+            if warmup and k == warmup:  # warm: the controller starts now
+                self._warmed = True
+                fused.supervisor_core.enable()
+                if self.start_phase is not None and not sup.latched:
+                    fused.controller_core.reset(int(self.start_phase), m.t_s)
+            if progress is not None and k % every == 0:
+                progress(k / ticks)
+        return k
 
     def _install_signals(self) -> dict[int, Any]:
         previous: dict[int, Any] = {}

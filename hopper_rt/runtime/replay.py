@@ -20,10 +20,35 @@ from hopper_rt.control.controller import Phase
 from hopper_rt.core.errors import HopperError
 from hopper_rt.logs.store import read_log
 
-__all__ = ["replay_log", "COMMAND_TOLERANCE_NM"]
+__all__ = ["replay_log", "LoggedTarget", "COMMAND_TOLERANCE_NM"]
 
 COMMAND_TOLERANCE_NM = 1e-9
 """A replayed command that differs from the logged one by more than this counts as different."""
+
+
+class LoggedTarget:
+    """The logged apex target as a function of time: the last row with ``t_log <= t``.
+
+    A function of the time alone (it moves no set-point: ``pure_of_time``), so the runtime may
+    evaluate it ahead, for a block of ticks.
+    """
+
+    pure_of_time = True
+
+    def __init__(self, t_log: list[float], targets: list[float]) -> None:
+        self.t_log, self.targets = t_log, targets
+        self.cursor = 0
+
+    def __call__(self, t: float) -> float:
+        """Return the logged target at ``t``."""
+        t_log = self.t_log
+        k = self.cursor
+        if k > 0 and t_log[k] > t:  # time went back (out-of-order rows): search
+            k = max(int(np.searchsorted(t_log, t, side="right")) - 1, 0)
+        while k + 1 < len(t_log) and t_log[k + 1] <= t:
+            k += 1
+        self.cursor = k
+        return self.targets[k]
 
 
 def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: bool = False,
@@ -54,20 +79,7 @@ def replay_log(path: str | Path, robot_file: Any, *, out: str | Path, realtime: 
     with drv:
         target: Callable[[float], float] | None = None
         if target_col is not None:
-            t_log, targets = log.t.tolist(), target_col.tolist()
-            cursor = [0]
-
-            def logged_target(t: float) -> float:
-                """Return the logged target at t (the last row with t_log <= t)."""
-                k = cursor[0]
-                if k > 0 and t_log[k] > t:  # time went back (out-of-order rows): search
-                    k = max(int(np.searchsorted(t_log, t, side="right")) - 1, 0)
-                while k + 1 < len(t_log) and t_log[k + 1] <= t:
-                    k += 1
-                cursor[0] = k
-                return targets[k]
-
-            target = logged_target
+            target = LoggedTarget(log.t.tolist(), target_col.tolist())
         writer = open_log(out, meta)  # log.bin and log.csv off-CPU
         try:
             rt = build_runtime(rf, drv, stage=stage, period_s=period_s, sink=writer,
