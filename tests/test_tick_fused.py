@@ -314,7 +314,8 @@ def test_a_replay_in_blocks_is_the_replay_tick_by_tick(monkeypatch, ghent, tmp_p
                                  b.last_gap, b.went_back)
         ma, mb = a.measurement, b.measurement
         for f in ("t_s", "seq", "contact", "estop", "q_rail_m", "fault"):
-            assert getattr(ma, f) == getattr(mb, f) or math.isnan(ma.q_rail_m), f
+            u, v = getattr(ma, f), getattr(mb, f)
+            assert u == v or (isinstance(u, float) and math.isnan(u) and math.isnan(v)), f
         for f in ("q", "dq", "tau_nm"):
             np.testing.assert_array_equal(getattr(ma, f), getattr(mb, f))
     log = outs["blocks"][0]
