@@ -14,7 +14,8 @@ every run (:meth:`FusedTick.load`) and put it back at its end and on the tick th
 (:meth:`FusedTick.store`), so everything else reads the Python objects as before (a study's stop
 condition reads ``supervisor.latched`` during the run). ``HOPPER_RT_TICK_PYTHON=1`` runs the
 Python parts (:data:`~hopper_rt.core.compiled.TICK_PYTHON_ENV`), and so does a part whose method
-is replaced on the object (the fault matrix's "test build" replaces the supervisor's ``trip``).
+is replaced on the object or its class (the fault matrix's "test build" replaces the
+supervisor's ``trip``; a test patches a method).
 A run's ``target`` may move the controller's set-points (a study calls ``Controller.stand``):
 the set-points are taken in again on every tick that has a target. tests/test_tick_fused.py runs
 whole runs both ways and compares every log row.
@@ -31,6 +32,11 @@ from hopper_rt.core import compiled
 from hopper_rt.safety.supervisor import Supervisor
 
 __all__ = ["FusedTick", "fused_tick"]
+
+_TWINNED = (Controller, KalmanHeightEstimator, BallisticEstimator, Supervisor)
+_METHODS = {cls: {n: v for n, v in vars(cls).items() if callable(v)} for cls in _TWINNED}
+"""Each twinned class's methods as imported: one replaced later (a test's patch) means the
+Python parts run."""
 
 
 class FusedTick:
@@ -95,8 +101,10 @@ def fused_tick(controller: Any, estimator: HeightEstimator,
         return None, f"the supervisor is a {type(supervisor).__name__}"
     for name, part in (("controller", controller), ("estimator", estimator),
                        ("supervisor", supervisor)):
-        patched = sorted(n for n, v in vars(part).items()
-                         if callable(v) and callable(getattr(type(part), n, None)))
+        cls = type(part)
+        patched = sorted({n for n, v in vars(part).items()
+                          if callable(v) and callable(getattr(cls, n, None))}
+                         | {n for n, v in _METHODS[cls].items() if vars(cls).get(n) is not v})
         if patched:  # e.g. the fault matrix's "test build" whose latch does nothing
             return None, f"the {name}'s {', '.join(patched)} is replaced on the object"
     if controller.model._core is None:
