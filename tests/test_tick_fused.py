@@ -365,6 +365,6 @@ def test_other_parts_run_the_python_tick(ghent):
         rt.supervisor.trip = lambda *a, **k: None
         rt2 = build_runtime(ghent, drv, estimator="kalman", supervisor=rt.supervisor,
                             clock=FakeClock(0))
-        assert rt2.tick == "Python (the supervisor's trip is replaced on the object)"
+        assert rt2.tick == "Python (the supervisor's trip is replaced)"
     finally:
         drv.close()

@@ -106,7 +106,7 @@ def fused_tick(controller: Any, estimator: HeightEstimator,
                           if callable(v) and callable(getattr(cls, n, None))}
                          | {n for n, v in _METHODS[cls].items() if vars(cls).get(n) is not v})
         if patched:  # e.g. the fault matrix's "test build" whose latch does nothing
-            return None, f"the {name}'s {', '.join(patched)} is replaced on the object"
+            return None, f"the {name}'s {', '.join(patched)} is replaced"
     if controller.model._core is None:
         return None, f"the controller's model runs the {controller.model.terms_core} terms"
     return FusedTick(ext, controller, estimator, supervisor), ""
