@@ -81,8 +81,10 @@ class TripCode(IntEnum):
 
 
 class Detail(IntEnum):
-    """Which words a fault's ``detail`` has (:func:`fault_detail`; the compiled twin records
-    this and the numbers, and :meth:`Supervisor.import_state` words them)."""
+    """Which words a fault's ``detail`` has (:func:`fault_detail`).
+
+    The compiled twin records this and the numbers; :meth:`Supervisor.import_state` words them.
+    """
 
     NONE = 0
     NON_FINITE_Q = 1
