@@ -337,6 +337,8 @@ using Ring = nb::ndarray<const double, nb::shape<RING_TICKS, RING_COLS>, nb::c_c
                          nb::device::cpu>;
 using Pair = nb::ndarray<nb::numpy, double, nb::shape<2>, nb::c_contig>;
 using Table = nb::ndarray<nb::numpy, double, nb::ndim<2>, nb::c_contig>;
+using Column = nb::ndarray<const double, nb::ndim<1>, nb::device::cpu>;
+using Rows = nb::ndarray<const double, nb::shape<-1, 2>, nb::device::cpu>;
 
 // Two floats from a Python object: a float64 numpy vector through the buffer protocol, anything
 // else indexable by its items' float().
@@ -550,22 +552,32 @@ void bind_supervisor(nb::module_ &m) {
           "Supervisor.check: returns the output (a view of the core's buffer).")
       .def(
           "bench",
-          [](PySupervisorCore &c, nb::handle meas, nb::handle command, std::int64_t n) {
-            // a copy runs n checks of the same inputs: the core itself is left as it was
+          [](PySupervisorCore &c, Column t, Rows q, Rows dq, Rows tau, Rows cmd) {
+            // check() on each row, on a copy of the core (the core itself is left as it was)
+            const std::size_t n = t.shape(0);
+            if (q.shape(0) != n || dq.shape(0) != n || tau.shape(0) != n || cmd.shape(0) != n)
+              throw nb::value_error("SupervisorCore.bench: the columns differ in length");
             PySupervisorCore copy = c;
-            read_meas(meas, copy.meas);
-            double cmd[2];
-            read2(command, cmd);
             const CheckInputs in;
-            const auto t0 = std::chrono::steady_clock::now();
+            Meas m;
             double sink = 0.0;
-            for (std::int64_t k = 0; k < n; ++k) sink += copy.check(copy.meas, cmd, in)[0];
+            const auto t0 = std::chrono::steady_clock::now();
+            for (std::size_t k = 0; k < n; ++k) {
+              m.t_s = t(k);
+              m.seq = static_cast<std::int64_t>(k);
+              m.q[0] = q(k, 0), m.q[1] = q(k, 1);
+              m.dq[0] = dq(k, 0), m.dq[1] = dq(k, 1);
+              m.tau_nm[0] = tau(k, 0), m.tau_nm[1] = tau(k, 1);
+              const double u[2] = {cmd(k, 0), cmd(k, 1)};
+              sink += copy.check(m, u, in)[0];
+            }
             const auto t1 = std::chrono::steady_clock::now();
             (void)sink;
             return std::chrono::duration<double>(t1 - t0).count();
           },
-          nb::arg("meas"), nb::arg("command"), nb::arg("n"),
-          "Seconds that n checks of these inputs take in C++ (on a copy of the core).")
+          nb::arg("t"), nb::arg("q"), nb::arg("dq"), nb::arg("tau"), nb::arg("command"),
+          "Seconds that check() takes in C++ on these rows (t (n,), the others (n, 2); seq = "
+          "row, no other inputs), on a copy of the core: the per-tick cost without Python.")
       .def("report_driver_fault", &PySupervisorCore::report_driver_fault, nb::arg("detail"),
            nb::arg("t_s"))
       .def("hold", &PySupervisorCore::hold)
