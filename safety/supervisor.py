@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -128,8 +129,8 @@ def fault_detail(kind: int, a: float = 0.0, b: float = 0.0, text: str = "") -> s
     """
     if kind == Detail.TEXT:
         return text
-    if kind == Detail.OVERRUNS:
-        a = int(a)
+    if kind == Detail.OVERRUNS:  # a count (not re-assigned to a: compiled, it is a C double)
+        return _DETAIL_FORMATS[kind].format(int(a), b)
     return _DETAIL_FORMATS[kind].format(a, b)
 
 
@@ -353,8 +354,8 @@ class Supervisor:
             "first_code": int(self.faults[0].code) if self.faults else 0,
         }
 
-    def import_state(self, state: dict[str, object], faults: list[tuple] = (),
-                     clamps: list[tuple] = (), dumps: list[np.ndarray] = ()) -> None:
+    def import_state(self, state: dict[str, object], faults: Sequence[tuple] = (),
+                     clamps: Sequence[tuple] = (), dumps: Sequence[np.ndarray] = ()) -> None:
         """Take back the state of a compiled twin (its ``store``), and its new records.
 
         Args:
