@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from test_safety import DAMP, LIM, meas, plausible_runs  # its limits: narrow envelopes
 
 from hopper_rt.core import compiled
 from hopper_rt.core.types import Measurement
@@ -47,15 +48,6 @@ SupervisorCore = _core.SupervisorCore
 
 ROBOTS = {name: load_robot(name) for name in builtin_robots()}
 GHENT = ROBOTS["ghent"]
-# test_safety's limits: narrow envelopes, a low rate limit, both trip actions
-LIM = dataclasses.replace(GHENT.safety.stage("ground"), torque_limit_nm=100.0,
-                          trip_torque_nm=150.0, velocity_limit_rad_s=6.0,
-                          rate_limit_nm_s=50000.0, hip_rad=(-0.5, 1.5), knee_rad=(-2.8, 0.3),
-                          trip_action="zero")
-DAMP = dataclasses.replace(LIM, trip_action="damp", damp_nm_s_rad=20.0, damp_s=0.5,
-                           damp_max_nm=60.0)
-
-
 def shipped_limits():
     """Every stage of every robot file with its shipped trip action, and with the other one."""
     out = {}
@@ -72,14 +64,6 @@ SHIPPED = shipped_limits()
 
 
 # --- the harness -------------------------------------------------------------------------------
-def meas(q=(0.5, -1.0), dq=(0.0, 0.0), tau=(0.0, 0.0), seq=0, t=0.0, **kw) -> Measurement:
-    m = Measurement(t_s=t, seq=seq, **kw)
-    m.q[:] = q
-    m.dq[:] = dq
-    m.tau_nm[:] = tau
-    return m
-
-
 def chk(m, cmd=(0.0, 0.0), **kw):
     """A check event: the measurement, the command, the keyword inputs."""
     return ("check", m, np.array(cmd, dtype=float), kw)
@@ -364,6 +348,14 @@ def scenarios() -> dict[str, tuple[list, object]]:
         q = q + np.array([2.0, -2.0]) * 1e-3
         evs.append(chk(meas(q=tuple(q), dq=(2.0 + 0.9 * (k > 100), -2.4), seq=k)))
     s["damp-from-zero"] = (evs, dataclasses.replace(DAMP, rate_limit_nm_s=2000.0))
+    # the limits' edge values: no braking distance, no damping time, no damping budget, none
+    # from the gain
+    for key, value in (("brake_distance_rad", 0.0), ("damp_s", 0.0), ("damp_max_nm", 0.0),
+                       ("damp_nm_s_rad", 0.0)):
+        lim = dataclasses.replace(DAMP, **{key: value})
+        evs, q = steady(30, q=(1.40, -2.70), dq=(3.0, -3.0), cmd=(20.0, -20.0))
+        evs.append(chk(meas(q=tuple(q), dq=(3.0, -3.0), seq=30, t=0.03, estop=True)))
+        s[f"edge-{key}-0"] = (evs + steady(100, q=tuple(q), dq=(-1.0, 1.0), t0=31)[0], lim)
     s["damp-from-zero-pre"] = (steady(40, dq=(2.0, -2.0), cmd=(12.0, -12.0))[0] + evs[40:],
                                dataclasses.replace(DAMP, rate_limit_nm_s=2000.0))
     return s
@@ -543,6 +535,14 @@ def test_random_streams_reach_every_trip_code_and_both_actions():
 def test_property_identical(seed, lim_name, fault, n):
     lim = {"LIM": LIM, "DAMP": DAMP}.get(lim_name) or SHIPPED[lim_name]
     compare(random_stream(seed, lim, n=n, fault=fault), lim)
+
+
+@settings(max_examples=100, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(plausible_runs(), st.sampled_from([LIM, DAMP]))
+def test_property_identical_on_the_property_tests_runs(ticks, limits):
+    compare([chk(meas(q=q, dq=dq, tau=tau, seq=k, t=k * 1e-3, estop=estop), cmd)
+             for k, (q, dq, tau, estop, cmd) in enumerate(ticks)], limits)
 
 
 def test_max_records_and_a_period_other_than_1_ms():

@@ -47,21 +47,12 @@ void SupervisorCore::trip(int code, int joint, double value, double limit, doubl
                           int detail, double a, double b, const std::string *text,
                           std::int64_t tick) {
   if (tick < 0) tick = tick_;
-  FaultRec r;
-  r.code = code;
-  r.joint = joint;
-  r.value = value;
-  r.limit = limit;
-  r.tick = tick;
-  r.t_s = t_s;
-  r.detail = detail;
-  r.a = a;
-  r.b = b;
+  int text_index = -1;
   if (text != nullptr) {
     if (texts.empty() || texts.back() != *text) texts.push_back(*text);
-    r.text = static_cast<int>(texts.size()) - 1;
+    text_index = static_cast<int>(texts.size()) - 1;
   }
-  faults.push_back(r);
+  faults.push_back(FaultRec{code, joint, value, limit, tick, t_s, detail, a, b, text_index});
   if (first_code_ == TRIP_NONE) first_code_ = code;
   if (code == TRIP_STALE_DATA || code == TRIP_DRIVER || code == TRIP_WATCHDOG) {
     trusted_[0] = trusted_[1] = false;
@@ -490,18 +481,6 @@ struct PySupervisorCore : SupervisorCore {
   Meas meas;
 };
 
-CheckInputs inputs(std::int64_t missed_frames, std::int64_t stale_ticks, bool out_of_order,
-                   bool overrun, double lateness_s, bool watchdog_ok, double stall_s) {
-  CheckInputs in;
-  in.missed_frames = missed_frames;
-  in.stale_ticks = stale_ticks;
-  in.out_of_order = out_of_order;
-  in.overrun = overrun;
-  in.lateness_s = lateness_s;
-  in.watchdog_ok = watchdog_ok;
-  in.stall_s = stall_s;
-  return in;
-}
 
 }  // namespace
 
@@ -541,8 +520,8 @@ void bind_supervisor(nb::module_ &m) {
             double cmd[2];
             read2(command, cmd);
             c.check(c.meas, cmd,
-                    inputs(missed_frames, stale_ticks, out_of_order, overrun, lateness_s,
-                           watchdog_ok, stall_s));
+                    CheckInputs{missed_frames, stale_ticks, out_of_order, overrun, lateness_s,
+                                watchdog_ok, stall_s});
             return Pair(c.out_, {2}, self);
           },
           nb::arg("meas"), nb::arg("command"), nb::kw_only(), nb::arg("missed_frames") = 0,
