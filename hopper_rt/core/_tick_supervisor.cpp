@@ -47,21 +47,12 @@ void SupervisorCore::trip(int code, int joint, double value, double limit, doubl
                           int detail, double a, double b, const std::string *text,
                           std::int64_t tick) {
   if (tick < 0) tick = tick_;
-  FaultRec r;
-  r.code = code;
-  r.joint = joint;
-  r.value = value;
-  r.limit = limit;
-  r.tick = tick;
-  r.t_s = t_s;
-  r.detail = detail;
-  r.a = a;
-  r.b = b;
+  int text_index = -1;
   if (text != nullptr) {
     if (texts.empty() || texts.back() != *text) texts.push_back(*text);
-    r.text = static_cast<int>(texts.size()) - 1;
+    text_index = static_cast<int>(texts.size()) - 1;
   }
-  faults.push_back(r);
+  faults.push_back(FaultRec{code, joint, value, limit, tick, t_s, detail, a, b, text_index});
   if (first_code_ == TRIP_NONE) first_code_ = code;
   if (code == TRIP_STALE_DATA || code == TRIP_DRIVER || code == TRIP_WATCHDOG) {
     trusted_[0] = trusted_[1] = false;
@@ -337,6 +328,8 @@ using Ring = nb::ndarray<const double, nb::shape<RING_TICKS, RING_COLS>, nb::c_c
                          nb::device::cpu>;
 using Pair = nb::ndarray<nb::numpy, double, nb::shape<2>, nb::c_contig>;
 using Table = nb::ndarray<nb::numpy, double, nb::ndim<2>, nb::c_contig>;
+using Column = nb::ndarray<const double, nb::ndim<1>, nb::device::cpu>;
+using Rows = nb::ndarray<const double, nb::shape<-1, 2>, nb::device::cpu>;
 
 // Two floats from a Python object: a float64 numpy vector through the buffer protocol, anything
 // else indexable by its items' float().
@@ -488,18 +481,6 @@ struct PySupervisorCore : SupervisorCore {
   Meas meas;
 };
 
-CheckInputs inputs(std::int64_t missed_frames, std::int64_t stale_ticks, bool out_of_order,
-                   bool overrun, double lateness_s, bool watchdog_ok, double stall_s) {
-  CheckInputs in;
-  in.missed_frames = missed_frames;
-  in.stale_ticks = stale_ticks;
-  in.out_of_order = out_of_order;
-  in.overrun = overrun;
-  in.lateness_s = lateness_s;
-  in.watchdog_ok = watchdog_ok;
-  in.stall_s = stall_s;
-  return in;
-}
 
 }  // namespace
 
@@ -540,8 +521,8 @@ void bind_supervisor(nb::module_ &m) {
             double cmd[2];
             read2(command, cmd);
             c.check(c.meas, cmd,
-                    inputs(missed_frames, stale_ticks, out_of_order, overrun, lateness_s,
-                           watchdog_ok, stall_s));
+                    CheckInputs{missed_frames, stale_ticks, out_of_order, overrun, lateness_s,
+                                watchdog_ok, stall_s});
             return Pair(c.out_, {2}, self);
           },
           nb::arg("meas"), nb::arg("command"), nb::kw_only(), nb::arg("missed_frames") = 0,
@@ -551,22 +532,32 @@ void bind_supervisor(nb::module_ &m) {
           "Supervisor.check: returns the output (a view of the core's buffer).")
       .def(
           "bench",
-          [](PySupervisorCore &c, nb::handle meas, nb::handle command, std::int64_t n) {
-            // a copy runs n checks of the same inputs: the core itself is left as it was
+          [](PySupervisorCore &c, Column t, Rows q, Rows dq, Rows tau, Rows cmd) {
+            // check() on each row, on a copy of the core (the core itself is left as it was)
+            const std::size_t n = t.shape(0);
+            if (q.shape(0) != n || dq.shape(0) != n || tau.shape(0) != n || cmd.shape(0) != n)
+              throw nb::value_error("SupervisorCore.bench: the columns differ in length");
             PySupervisorCore copy = c;
-            read_meas(meas, copy.meas);
-            double cmd[2];
-            read2(command, cmd);
             const CheckInputs in;
-            const auto t0 = std::chrono::steady_clock::now();
+            Meas m;
             double sink = 0.0;
-            for (std::int64_t k = 0; k < n; ++k) sink += copy.check(copy.meas, cmd, in)[0];
+            const auto t0 = std::chrono::steady_clock::now();
+            for (std::size_t k = 0; k < n; ++k) {
+              m.t_s = t(k);
+              m.seq = static_cast<std::int64_t>(k);
+              m.q[0] = q(k, 0), m.q[1] = q(k, 1);
+              m.dq[0] = dq(k, 0), m.dq[1] = dq(k, 1);
+              m.tau_nm[0] = tau(k, 0), m.tau_nm[1] = tau(k, 1);
+              const double u[2] = {cmd(k, 0), cmd(k, 1)};
+              sink += copy.check(m, u, in)[0];
+            }
             const auto t1 = std::chrono::steady_clock::now();
             (void)sink;
             return std::chrono::duration<double>(t1 - t0).count();
           },
-          nb::arg("meas"), nb::arg("command"), nb::arg("n"),
-          "Seconds that n checks of these inputs take in C++ (on a copy of the core).")
+          nb::arg("t"), nb::arg("q"), nb::arg("dq"), nb::arg("tau"), nb::arg("command"),
+          "Seconds that check() takes in C++ on these rows (t (n,), the others (n, 2); seq = "
+          "row, no other inputs), on a copy of the core: the per-tick cost without Python.")
       .def("report_driver_fault", &PySupervisorCore::report_driver_fault, nb::arg("detail"),
            nb::arg("t_s"))
       .def("hold", &PySupervisorCore::hold)
