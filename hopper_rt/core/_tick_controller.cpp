@@ -21,6 +21,14 @@ namespace {
 inline double py_max(double a, double b) { return b > a ? b : a; }
 inline double py_min(double a, double b) { return b < a ? b : a; }
 
+// Python's x ** 2 on a float: libm's pow(x, 2.0), which is not always x * x (glibc's pow is
+// within 1 ulp, not correctly rounded: about 1 square in 1000 differs). The compiler turns
+// std::pow(x, 2.0) into x * x; an exponent read from a volatile keeps the libm call.
+inline double py_square(double x) {
+  volatile double two = 2.0;
+  return std::pow(x, two);
+}
+
 // controller.py's _dot3: left to right.
 inline double dot3(const double *a, const double *b) {
   return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
@@ -279,7 +287,7 @@ double ControllerCore::touchdown_min_force_n(const LegKin &kin) const {
   double f = c.min_stance_force_fraction * mg;
   if (c.td_brake && kin.vy_m_s < 0.0 && !c.tramp_enabled) {
     const double d = py_max(kin.height_m - c.y_start_m, c.min_stroke_m);
-    f = py_max(f, mg + c.m_tot * std::pow(kin.vy_m_s, 2.0) / (2.0 * d));
+    f = py_max(f, mg + c.m_tot * py_square(kin.vy_m_s) / (2.0 * d));
   }
   return f;
 }
@@ -333,7 +341,7 @@ double ControllerCore::energy_shaping_force(const LegKin &kin, const Estimate &e
   const Params &c = p_;
   const double mg = c.m_tot * c.g;
   const double y = current_height_m(kin, est);
-  const double e_cur = s.e_mult * (mg * y + 0.5 * c.m_tot * std::pow(est.dy_m_s, 2.0));
+  const double e_cur = s.e_mult * (mg * y + 0.5 * c.m_tot * py_square(est.dy_m_s));
   const double e_des = mg * s.target_m;
   const double e_prev = std::isfinite(s.last_apex_m) ? mg * s.last_apex_m : e_des;
   s.k_rel = py_min(py_max(e_des / e_prev, c.lo_k_rel_min), c.lo_k_rel_max);
