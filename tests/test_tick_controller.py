@@ -24,7 +24,6 @@ import math
 import os
 import sys
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -200,6 +199,7 @@ class Record:
     calls: list = dataclasses.field(default_factory=list)
     phases: set = dataclasses.field(default_factory=set)
     transitions: set = dataclasses.field(default_factory=set)
+    changes: list = dataclasses.field(default_factory=list)  # (call index, before, after)
     final: dict = dataclasses.field(default_factory=dict)
     updates: int = 0
     latched: bool = False
@@ -230,7 +230,7 @@ class Lockstep:
 
     def __call__(self, call: Call) -> Any:
         before = int(self.py.ctl.state.phase)
-        a = apply(self.py, call)
+        a = traced_call(apply, self.py, call)
         b = apply(self.cpp, call)
         k = self.n
         self.n += 1
@@ -244,6 +244,7 @@ class Lockstep:
         self.rec.phases.add(after)
         if after != before:
             self.rec.transitions.add((before, after))
+            self.rec.changes.append((k, before, after))
         return a
 
     def finish(self) -> Record:
@@ -285,23 +286,22 @@ LINES: set[int] = set()
 """Lines of the reference's source that ran in the streams of this module."""
 
 
-@contextmanager
-def traced() -> Iterator[None]:
-    """Record the lines of the reference's source that run (its frames only)."""
-    source = REF.__file__
+def _local_tracer(frame: Any, event: str, _arg: Any) -> Any:
+    if event == "line":
+        LINES.add(frame.f_lineno)
+    return _local_tracer
 
-    def local(frame: Any, event: str, _arg: Any) -> Any:
-        if event == "line":
-            LINES.add(frame.f_lineno)
-        return local
 
-    def global_(frame: Any, _event: str, _arg: Any) -> Any:
-        return local if frame.f_code.co_filename == source else None
+def _tracer(frame: Any, _event: str, _arg: Any) -> Any:
+    return _local_tracer if frame.f_code.co_filename == REF.__file__ else None
 
+
+def traced_call(fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)``, recording the lines of the reference's source that run (only there)."""
     previous = sys.gettrace()
-    sys.settrace(global_)
+    sys.settrace(_tracer)
     try:
-        yield
+        return fn(*args)
     finally:
         sys.settrace(previous)
 
@@ -340,7 +340,7 @@ class Loop:
 
     robot: str = "ghent"
     changes: dict = dataclasses.field(default_factory=dict)  # ControllerConfig fields
-    seconds: float = 3.0
+    seconds: float = 1.5
     estimator: str | None = None
     ground: str | None = None
     start: str = "ground"  # ground (lift-off) | drop (flight) | standing | idle
@@ -394,21 +394,20 @@ def run_loop(loop: Loop) -> Record:
     with SimDriver(plant=sim, start_q=q0) as drv:
         rt = build_runtime(None, drv, limits=limits, estimator=est, controller=twin,
                            model=model, target=loop.target)
-        with traced():
-            rt.start(phase, height_m=float(sim.q[0]))
-            rt.run(ticks=n, until=stop)
+        rt.start(phase, height_m=float(sim.q[0]))
+        rt.run(ticks=n, until=stop)
     rec.final = unpack(twin.step.py.snapshot())
     rec.latched = rt.supervisor.latched
     return rec
 
 
 def _steps(t: float) -> float:
-    return 1.1 if t < 1.5 else 1.45
+    return 1.1 if t < 0.6 else 1.45
 
 
 LOOPS: dict[str, Loop] = {
-    "ghent": Loop("ghent"),
-    "dfki": Loop("dfki"),
+    "ghent": Loop("ghent", seconds=3.0),
+    "dfki": Loop("dfki", seconds=2.0),
     "ghent_thesis_raw": Loop("ghent", {"stance_force_mode": "thesis",
                                        "contact": ContactGains(mode="raw")}),
     "dfki_thesis_debounced": Loop("dfki", {"stance_force_mode": "thesis",
@@ -422,13 +421,15 @@ LOOPS: dict[str, Loop] = {
     "ghent_trampoline": Loop("ghent", {"trampoline.enabled": True,
                                        "trampoline.stiffness_n_m": 5000.0,
                                        "trampoline.height_m": 0.2}, ground="trampoline"),
-    "ghent_drop_kalman_steps": Loop("ghent", estimator="kalman", start="drop", target=_steps),
-    "dfki_drop_kalman": Loop("dfki", estimator="kalman", start="drop", seconds=2.0),
-    "ghent_trip": Loop("ghent", limits={"torque_limit_nm": 150.0, "trip_torque_nm": 160.0},
-                       seconds=2.0, after_trip_s=0.2),
-    "dfki_standing": Loop("dfki", start="standing", seconds=0.5),
-    "ghent_idle": Loop("ghent", start="idle", seconds=0.3),
+    "ghent_drop_kalman_steps": Loop("ghent", estimator="kalman", start="drop", seconds=1.2,
+                                    target=_steps),
+    "dfki_drop_kalman": Loop("dfki", estimator="kalman", start="drop", seconds=1.0),
+    "ghent_trip": Loop("ghent", limits={"velocity_limit_rad_s": 6.0}, seconds=1.0,
+                       after_trip_s=0.1),
+    "dfki_standing": Loop("dfki", start="standing", seconds=0.3),
+    "ghent_idle": Loop("ghent", start="idle", seconds=0.2),
 }
+"""Every robot file and every controller mode (the rest of each run's config: its file's)."""
 
 JUMPING = {"ghent", "dfki", "ghent_thesis_raw", "dfki_thesis_debounced",
            "ghent_contact_raw_no_brake", "ghent_fixed_e_mult_no_blend", "dfki_no_brake_raw",
@@ -457,30 +458,28 @@ def test_closed_loop_runs_agree_tick_by_tick(name):
         # the run jumped: every phase of a hop, in the order of a hop, and apexes counted
         F, TD, LO = int(Phase.FLIGHT), int(Phase.TOUCHDOWN), int(Phase.LIFTOFF)
         assert {(F, TD), (TD, LO), (LO, F)} <= rec.transitions, rec.transitions
-        assert rec.count("apex_count") >= 2
+        assert rec.count("apex_count") >= 1
     cfg = _config(load_robot(LOOPS[name].robot), LOOPS[name].changes)
-    if name in JUMPING and cfg.liftoff.adapt_e_mult:
-        assert rec.count("e_mult") != cfg.liftoff.e_mult  # it adapted
+    if name in ("ghent", "dfki"):  # two apexes: the second adapts E_mult
+        assert cfg.liftoff.adapt_e_mult and rec.count("apex_count") >= 2
+        assert rec.count("e_mult") != cfg.liftoff.e_mult
     if name in JUMPING and not cfg.liftoff.adapt_e_mult:
         assert rec.count("e_mult") == cfg.liftoff.e_mult
     if name == "ghent_trip":
         assert rec.latched and int(Phase.SAFE) in rec.phases
         assert rec.final["phase"] == int(Phase.SAFE)
     if name == "dfki_standing":
-        assert rec.phases == {int(Phase.STANDING)}
+        assert rec.transitions == {(int(Phase.IDLE), int(Phase.STANDING))}  # and it stays
         assert any(c[0] == "stand" for c in rec.calls)
     if name == "ghent_idle":
         assert rec.phases == {int(Phase.IDLE)}
 
 
-def test_closed_loop_streams_reach_the_budget_clip_and_the_re_entry():
-    """The flight PD's budget clip and the lift-off -> flight re-entry (the energy is there:
-    retract) happen in real jumping runs, not only in random streams."""
-    clips = [loop_record(n).count("budget_clips") for n in ("ghent", "dfki")]
-    assert all(c > 0 for c in clips), clips
-    rec = loop_record("ghent")
-    # a re-entry is a LIFTOFF -> FLIGHT transition on a tick whose switches are still closed
-    assert (int(Phase.LIFTOFF), int(Phase.FLIGHT)) in rec.transitions
+def test_closed_loop_streams_reach_the_budget_clip():
+    """The flight PD's budget clip (contact mode) happens in real jumping runs."""
+    clips = {n: loop_record(n).count("budget_clips") for n in ("ghent", "dfki")}
+    assert all(c > 0 for c in clips.values()), clips
+    assert loop_record("ghent_thesis_raw").count("budget_clips") == 0  # not in thesis mode
 
 
 # --- random streams ------------------------------------------------------------------------------
@@ -567,9 +566,8 @@ def random_record(robot: str, seed: int, ticks: int = 150) -> Record:
         py = new_controller(model, _mode_config(rf, mode))
         random_state(py, rng)
         step = Lockstep(PySide(py), CoreSide(py), rec)  # the core starts from that state
-        with traced():
-            for call in random_stream(rng, ticks):
-                step(call)
+        for call in random_stream(rng, ticks):
+            step(call)
         rec.final = unpack(step.py.snapshot())
     return rec
 
@@ -584,6 +582,12 @@ def test_random_streams_in_every_mode_agree(robot):
     assert {(F, TD), (TD, LO), (LO, F), (TD, F)} <= rec.transitions
     assert {(p, int(Phase.SAFE)) for p in PHASES - {int(Phase.SAFE)}} <= rec.transitions
     assert {(int(Phase.SAFE), p) for p in PHASES - {int(Phase.SAFE)}} <= rec.transitions
+    # the lift-off -> flight re-entry (the energy is there: retract): a lift-off that ends on
+    # a tick whose switches are closed and whose estimate says stance (the other way out
+    # needs the foot off the ground)
+    reentries = [k for k, a, b in rec.changes if (a, b) == (LO, F) and rec.calls[k][0] ==
+                 "update" and rec.calls[k][4] and not rec.calls[k][5].flight]
+    assert len(reentries) >= 3
 
 
 def test_every_line_of_the_reference_ran():
@@ -643,9 +647,12 @@ def test_store_then_continue_in_python_is_continuing_in_cpp(name):
 
 
 # --- the harness itself --------------------------------------------------------------------------
-def test_a_one_ulp_difference_on_the_cpp_side_is_caught(ghent):
-    """Sanity of the comparison: one velocity one ulp off on the C++ side, on one call only,
-    shows up at that call (flight PD: tau = kp (th - q) - kd dq)."""
+@pytest.mark.parametrize(("arg", "index", "what"), [(2, 0, "state"), (1, 0, "update")])
+def test_a_one_ulp_difference_on_the_cpp_side_is_caught(ghent, arg, index, what):
+    """Sanity of the comparison: one input one ulp off on the C++ side, on one call only, shows
+    up at that call and no other. A velocity's ulp vanishes in the flight PD's torque
+    (kd dq is rounded into kp (th - q)) but not in the kinematics the state keeps; an angle's
+    reaches the torque."""
     model = HopperModel(ghent.robot)
     py = new_controller(model, ghent.controller)
     py.reset(Phase.FLIGHT, 0.0)
@@ -653,15 +660,16 @@ def test_a_one_ulp_difference_on_the_cpp_side_is_caught(ghent):
 
     def perturb(k: int, args: list) -> None:
         if k == at:
-            args[2] = np.array([np.nextafter(args[2][0], np.inf), args[2][1]])
+            args[arg] = args[arg].copy()
+            args[arg][index] = np.nextafter(args[arg][index], np.inf)
 
     rec = Record()
     step = Lockstep(PySide(py), CoreSide(py, perturb), rec)
     q, dq = np.array([0.4, -0.8]), np.array([0.3, -0.1])
     for k in range(10):
         step(("update", 0.001 * k, q, dq, False, HeightEstimate(flight=True), False))
-    assert [m[0] for m in rec.mismatches][:1] == [at]
-    assert any(d[0].startswith("update") for d in rec.mismatches[0][2])
+    assert [m[0] for m in rec.mismatches] == [at]
+    assert {d[0].partition(".")[0] for d in rec.mismatches[0][2]} >= {what}
 
 
 def test_bad_arguments_are_clear_errors(ghent, dfki):

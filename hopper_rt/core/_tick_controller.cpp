@@ -599,7 +599,7 @@ void bind_controller(nb::module_ &m) {
             new (self) ControllerCore(controller_params(ctl), nb::cast<Terms &>(terms));
             load_controller(*self, ctl);
           },
-          nb::arg("controller"), nb::arg("terms"), nb::keep_alive<1, 3>())
+          nb::arg("controller"), nb::arg("terms").none(), nb::keep_alive<1, 3>())
       .def("load", [](ControllerCore &c, nb::handle ctl) { load_controller(c, ctl); },
            nb::arg("controller"), "The controller's state into the core (Python -> C++).")
       .def("store", [](const ControllerCore &c, nb::handle ctl) { store_controller(c, ctl); },
