@@ -20,7 +20,7 @@ cdef class Controller:
     cdef public object viscous
     cdef public object _q3, _v3  # the tests look at the stance model's state
     cdef double[::1] _q3v, _v3v, _tau_v
-    cdef object _Jx, _Jy
+    cdef public object _Jx, _Jy  # the compiled tick's ControllerCore loads and stores them
     cdef bint _debounced
 
     @cython.locals(h=cython.double, kn=cython.double, dh=cython.double, dk=cython.double,
