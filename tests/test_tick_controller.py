@@ -601,6 +601,77 @@ def test_every_line_of_the_reference_ran():
     assert not missing, f"lines of controller.py no stream ran: {missing}"
 
 
+def _scripted(ghent: Any, cfg: Any, phase: Any, ticks: list[tuple],
+              airborne: bool | None = None) -> Record:
+    """A scripted stream from ``phase`` at t = 0: (q_hip, contact, est flight) per tick."""
+    model = HopperModel(ghent.robot)
+    py = new_controller(model, cfg)
+    py.reset(phase, 0.0)
+    if airborne is not None:
+        py.state.airborne = airborne
+    step = Lockstep(PySide(py), CoreSide(py), Record())  # the core takes that state in
+    for k, (hip, contact, flight) in enumerate(ticks):
+        q, dq = np.array([hip, -2.0 * hip]), np.zeros(2)
+        step(("kinematics", q, dq))
+        step(("update", 1e-3 * k, q, dq, contact, HeightEstimate(y_m=0.5, flight=flight,
+                                                                last_apex_m=1.2), True))
+    return step.finish()
+
+
+def test_a_grounded_flight_becomes_a_touchdown_on_both_sides(ghent):
+    """FLIGHT entered with the foot down (lift-off ended on the ground): a closed switch is no
+    landing until FLIGHT_GROUNDED_S, then it is a touchdown without an apex."""
+    rec = _scripted(ghent, ghent.controller, Phase.FLIGHT, [(1.0, True, False)] * 150,
+                    airborne=False)  # entered from lift-off with the foot down
+    assert not rec.mismatches, _report(rec)
+    k, a, b = rec.changes[0]
+    assert (a, b) == (int(Phase.FLIGHT), int(Phase.TOUCHDOWN))
+    assert rec.calls[k][1] == pytest.approx(REF.FLIGHT_GROUNDED_S)
+    assert rec.count("apex_count") == 0
+
+
+@pytest.mark.parametrize("open_ticks", [5, 12])
+def test_debounced_lift_off_bridges_short_openings_and_ends_on_long_ones(ghent, open_ticks):
+    """In lift-off (debounced) the switches open for LIFTOFF_OPEN_S end the push even while the
+    estimate still says stance; shorter openings are bridged."""
+    th = ghent.controller.touchdown.start_angle_rad
+    ticks = [(th, True, False)] * 40 + [(th, False, False)] * open_ticks + [(th, True, False)]
+    rec = _scripted(ghent, ghent.controller, Phase.LIFTOFF, ticks)
+    assert not rec.mismatches, _report(rec)
+    flights = [k for k, a, b in rec.changes if (a, b) == (int(Phase.LIFTOFF),
+                                                          int(Phase.FLIGHT))]
+    if open_ticks * 1e-3 >= REF.LIFTOFF_OPEN_S:
+        assert len(flights) == 1 and rec.calls[flights[0]][1] == pytest.approx(0.040 + 0.010)
+    else:
+        assert not flights and rec.final["phase"] == int(Phase.LIFTOFF)
+
+
+def test_the_packages_controller_round_trips_through_the_core(ghent, rng):
+    """The package's own Controller (Cython-compiled where built: the one the fused tick takes)
+    gives and takes every field the core keeps, and runs like it. Against the compiled
+    Controller to 1e-12 relative: Cython's ``x ** 2`` is the C compiler's x * x, the Python
+    source's (and the core's) is libm's pow, 1 ulp apart now and then."""
+    from hopper_rt.control.controller import Controller
+
+    model = HopperModel(ghent.robot)
+    ctl = Controller(model, ghent.controller)
+    random_state(ctl, rng)
+    q, dq = np.array([1.2, -2.3]), np.array([0.4, -1.5])
+    ctl.kinematics(q, dq)
+    ctl.update(0.0, q, dq, True, HeightEstimate(y_m=0.5), ctl.kin)
+    core = EXT.ControllerCore(ctl, model._core)
+    other = Controller(model, ghent.controller)
+    core.store(other)
+    assert snapshot(other) == snapshot(ctl)
+    side = CoreSide(ctl)
+    for call in random_stream(np.random.default_rng(3), 300):
+        a, b = apply(PySide(ctl), call), apply(side, call)
+        if a is not None:
+            np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.frombuffer(side.snapshot()), np.frombuffer(snapshot(ctl)),
+                               rtol=1e-12, atol=1e-12)
+
+
 # --- the state round-trip ------------------------------------------------------------------------
 def _recorded(name: str) -> list[Call]:
     """A closed-loop run's calls (the inputs the reference had)."""
