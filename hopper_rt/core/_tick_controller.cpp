@@ -463,6 +463,36 @@ double *kin_field(LegKin &k, int i) {
 }
 
 using Tau = nb::ndarray<nb::numpy, double, nb::shape<2>, nb::c_contig>;
+using Col = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using Rows2 = nb::ndarray<const double, nb::shape<-1, 2>, nb::c_contig, nb::device::cpu>;
+using Rows4 = nb::ndarray<const double, nb::shape<-1, 4>, nb::c_contig, nb::device::cpu>;
+using Torques = nb::ndarray<nb::numpy, double, nb::shape<-1, 2>, nb::c_contig>;
+
+// ControllerCore.run: a whole stream of ticks in C++ (kinematics, then update with them, as the
+// runtime calls them), for benchmarks and fast replays; returns the torques (n x 2).
+Torques run_stream(ControllerCore &c, const Col &t, const Rows2 &q, const Rows2 &dq,
+                   const Col &contact, const Rows4 &est) {
+  const std::size_t n = t.shape(0);
+  if (q.shape(0) != n || dq.shape(0) != n || contact.shape(0) != n || est.shape(0) != n)
+    throw nb::value_error("ControllerCore.run: t_s, q, dq, contact and est need one row a tick");
+  double *tau = new double[2 * n];
+  nb::capsule owner(tau, [](void *p) noexcept { delete[] static_cast<double *>(p); });
+  const double *T = t.data(), *Q = q.data(), *V = dq.data(), *C = contact.data();
+  const double *E = est.data();
+  Estimate e;
+  for (std::size_t i = 0; i < n; ++i) {
+    const double *row = E + 4 * i;
+    e.y_m = row[0];
+    e.dy_m_s = row[1];
+    e.last_apex_m = row[2];
+    e.flight = row[3] != 0.0;
+    const LegKin &kin = c.kinematics(Q + 2 * i, V + 2 * i);
+    const double *out = c.update(T[i], Q + 2 * i, V + 2 * i, C[i] != 0.0, e, kin);
+    tau[2 * i] = out[0];
+    tau[2 * i + 1] = out[1];
+  }
+  return Torques(tau, {n, 2}, owner);
+}
 
 }  // namespace
 
@@ -636,6 +666,11 @@ void bind_controller(nb::module_ &m) {
           "Controller.update with a HeightEstimate; own_kin: use this tick's kinematics()\n"
           "(the runtime's call, Python's kin=self.kin), else compute them (kin=None).\n"
           "Returns the torque [N m] (a view of the core's state).")
+      .def("run", &run_stream, nb::arg("t_s"), nb::arg("q"), nb::arg("dq"), nb::arg("contact"),
+           nb::arg("est"),
+           "A stream of ticks in C++ (each: kinematics, then update with them): t_s (n),\n"
+           "q, dq (n x 2), contact (n; nonzero: closed), est (n x 4: y_m, dy_m_s,\n"
+           "last_apex_m, flight). Returns the torques (n x 2) [N m].")
       .def("force_safe", &ControllerCore::force_safe, nb::arg("t_s"))
       .def(
           "reset",
