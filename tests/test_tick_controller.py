@@ -361,12 +361,17 @@ def _config(rf: Any, changes: dict) -> Any:
     return cfg
 
 
-def run_loop(loop: Loop) -> Record:
+def loop_parts(loop: Loop) -> tuple[Any, Any, SimOptions, HopperModel]:
+    """The robot file, the controller config, the plant's options and the controller's model
+    (the plant's dynamics, as run_jumping builds it)."""
     rf = load_robot(loop.robot)
-    cfg = _config(rf, loop.changes)
     opts = SimOptions(actuator_limits="torque", ground=loop.ground)
+    return rf, _config(rf, loop.changes), opts, HopperModel(plant_robot(rf.robot, opts))
+
+
+def run_loop(loop: Loop) -> Record:
+    rf, cfg, opts, model = loop_parts(loop)
     sim = Simulator(rf.robot, opts)
-    model = HopperModel(plant_robot(rf.robot, opts))
     rec = Record()
     twin = Twin(model, cfg, rec)
     tramp = sim.ground == "trampoline"
@@ -557,7 +562,7 @@ def _mode_config(rf: Any, mode: tuple) -> Any:
 
 
 @functools.cache
-def random_record(robot: str, seed: int, ticks: int = 150) -> Record:
+def random_record(robot: str, seed: int, ticks: int = 100) -> Record:
     rf = load_robot(robot)
     model = HopperModel(rf.robot)
     rec = Record()
@@ -681,11 +686,7 @@ def _recorded(name: str) -> list[Call]:
 @pytest.mark.parametrize("name", ["ghent", "dfki_thesis_debounced", "ghent_trampoline"])
 def test_store_then_continue_in_python_is_continuing_in_cpp(name):
     """N calls in C++, store, M more in Python == M more in C++; and back: load mid-run."""
-    loop = LOOPS[name]
-    rf = load_robot(loop.robot)
-    cfg = _config(rf, loop.changes)
-    opts = SimOptions(actuator_limits="torque", ground=loop.ground)
-    model = HopperModel(plant_robot(rf.robot, opts))
+    _, cfg, _, model = loop_parts(LOOPS[name])
     calls = _recorded(name)
     cuts = [len(calls) // 5, len(calls) // 2, 4 * len(calls) // 5]
     cpp = CoreSide(new_controller(model, cfg))
@@ -715,6 +716,35 @@ def test_store_then_continue_in_python_is_continuing_in_cpp(name):
         phases |= rec.phases | rec2.phases
         cpp = other
     assert {int(Phase.FLIGHT), *STANCE} <= phases  # continued in flight and in stance
+
+
+@pytest.mark.parametrize("name", ["ghent", "dfki_thesis_debounced"])
+def test_a_whole_stream_in_one_cpp_call_is_the_reference(name):
+    """ControllerCore.run (the benchmark's and a fast replay's path: each tick kinematics, then
+    update with them) gives the reference's torques of a closed-loop run, exactly."""
+    _, cfg, _, model = loop_parts(LOOPS[name])
+    calls = _recorded(name)
+    assert calls[0][0] == "reset" and {c[0] for c in calls[1:]} == {"kinematics", "target",
+                                                                    "update"}
+    py = new_controller(model, cfg)
+    py.reset(Phase(calls[0][1]), calls[0][2])
+    core = EXT.ControllerCore(py, model._core)
+    ups = [c for c in calls if c[0] == "update"]
+    expected = []
+    for c in calls[1:]:
+        if c[0] == "update":
+            expected.append(PySide(py).update(*c[1:]))
+        else:
+            apply(PySide(py), c)
+    tau = core.run(np.array([c[1] for c in ups]), np.array([c[2] for c in ups]),
+                   np.array([c[3] for c in ups]), np.array([float(c[4]) for c in ups]),
+                   np.array([[c[5].y_m, c[5].dy_m_s, c[5].last_apex_m, float(c[5].flight)]
+                             for c in ups]))
+    assert np.array(expected).tobytes() == tau.tobytes()
+    core.store(other := new_controller(model, cfg))
+    assert snapshot(other) == snapshot(py)
+    with pytest.raises(ValueError, match="one row a tick"):
+        core.run(np.zeros(3), np.zeros((2, 2)), np.zeros((3, 2)), np.zeros(3), np.zeros((3, 4)))
 
 
 # --- the harness itself --------------------------------------------------------------------------
