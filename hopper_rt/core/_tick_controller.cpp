@@ -21,6 +21,14 @@ namespace {
 inline double py_max(double a, double b) { return b > a ? b : a; }
 inline double py_min(double a, double b) { return b < a ? b : a; }
 
+// Python's x ** 2 on a float: libm's pow(x, 2.0), which is not always x * x (glibc's pow is
+// within 1 ulp, not correctly rounded: about 1 square in 1000 differs). The compiler turns
+// std::pow(x, 2.0) into x * x; an exponent read from a volatile keeps the libm call.
+inline double py_square(double x) {
+  volatile double two = 2.0;
+  return std::pow(x, two);
+}
+
 // controller.py's _dot3: left to right.
 inline double dot3(const double *a, const double *b) {
   return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
@@ -279,7 +287,7 @@ double ControllerCore::touchdown_min_force_n(const LegKin &kin) const {
   double f = c.min_stance_force_fraction * mg;
   if (c.td_brake && kin.vy_m_s < 0.0 && !c.tramp_enabled) {
     const double d = py_max(kin.height_m - c.y_start_m, c.min_stroke_m);
-    f = py_max(f, mg + c.m_tot * std::pow(kin.vy_m_s, 2.0) / (2.0 * d));
+    f = py_max(f, mg + c.m_tot * py_square(kin.vy_m_s) / (2.0 * d));
   }
   return f;
 }
@@ -333,7 +341,7 @@ double ControllerCore::energy_shaping_force(const LegKin &kin, const Estimate &e
   const Params &c = p_;
   const double mg = c.m_tot * c.g;
   const double y = current_height_m(kin, est);
-  const double e_cur = s.e_mult * (mg * y + 0.5 * c.m_tot * std::pow(est.dy_m_s, 2.0));
+  const double e_cur = s.e_mult * (mg * y + 0.5 * c.m_tot * py_square(est.dy_m_s));
   const double e_des = mg * s.target_m;
   const double e_prev = std::isfinite(s.last_apex_m) ? mg * s.last_apex_m : e_des;
   s.k_rel = py_min(py_max(e_des / e_prev, c.lo_k_rel_min), c.lo_k_rel_max);
@@ -455,6 +463,36 @@ double *kin_field(LegKin &k, int i) {
 }
 
 using Tau = nb::ndarray<nb::numpy, double, nb::shape<2>, nb::c_contig>;
+using Col = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using Rows2 = nb::ndarray<const double, nb::shape<-1, 2>, nb::c_contig, nb::device::cpu>;
+using Rows4 = nb::ndarray<const double, nb::shape<-1, 4>, nb::c_contig, nb::device::cpu>;
+using Torques = nb::ndarray<nb::numpy, double, nb::shape<-1, 2>, nb::c_contig>;
+
+// ControllerCore.run: a whole stream of ticks in C++ (kinematics, then update with them, as the
+// runtime calls them), for benchmarks and fast replays; returns the torques (n x 2).
+Torques run_stream(ControllerCore &c, const Col &t, const Rows2 &q, const Rows2 &dq,
+                   const Col &contact, const Rows4 &est) {
+  const std::size_t n = t.shape(0);
+  if (q.shape(0) != n || dq.shape(0) != n || contact.shape(0) != n || est.shape(0) != n)
+    throw nb::value_error("ControllerCore.run: t_s, q, dq, contact and est need one row a tick");
+  double *tau = new double[2 * n];
+  nb::capsule owner(tau, [](void *p) noexcept { delete[] static_cast<double *>(p); });
+  const double *T = t.data(), *Q = q.data(), *V = dq.data(), *C = contact.data();
+  const double *E = est.data();
+  Estimate e;
+  for (std::size_t i = 0; i < n; ++i) {
+    const double *row = E + 4 * i;
+    e.y_m = row[0];
+    e.dy_m_s = row[1];
+    e.last_apex_m = row[2];
+    e.flight = row[3] != 0.0;
+    const LegKin &kin = c.kinematics(Q + 2 * i, V + 2 * i);
+    const double *out = c.update(T[i], Q + 2 * i, V + 2 * i, C[i] != 0.0, e, kin);
+    tau[2 * i] = out[0];
+    tau[2 * i + 1] = out[1];
+  }
+  return Torques(tau, {n, 2}, owner);
+}
 
 }  // namespace
 
@@ -591,7 +629,7 @@ void bind_controller(nb::module_ &m) {
             new (self) ControllerCore(controller_params(ctl), nb::cast<Terms &>(terms));
             load_controller(*self, ctl);
           },
-          nb::arg("controller"), nb::arg("terms"), nb::keep_alive<1, 3>())
+          nb::arg("controller"), nb::arg("terms").none(), nb::keep_alive<1, 3>())
       .def("load", [](ControllerCore &c, nb::handle ctl) { load_controller(c, ctl); },
            nb::arg("controller"), "The controller's state into the core (Python -> C++).")
       .def("store", [](const ControllerCore &c, nb::handle ctl) { store_controller(c, ctl); },
@@ -628,6 +666,11 @@ void bind_controller(nb::module_ &m) {
           "Controller.update with a HeightEstimate; own_kin: use this tick's kinematics()\n"
           "(the runtime's call, Python's kin=self.kin), else compute them (kin=None).\n"
           "Returns the torque [N m] (a view of the core's state).")
+      .def("run", &run_stream, nb::arg("t_s"), nb::arg("q"), nb::arg("dq"), nb::arg("contact"),
+           nb::arg("est"),
+           "A stream of ticks in C++ (each: kinematics, then update with them): t_s (n),\n"
+           "q, dq (n x 2), contact (n; nonzero: closed), est (n x 4: y_m, dy_m_s,\n"
+           "last_apex_m, flight). Returns the torques (n x 2) [N m].")
       .def("force_safe", &ControllerCore::force_safe, nb::arg("t_s"))
       .def(
           "reset",
