@@ -125,7 +125,7 @@ TICK_PARTS = tuple(f"hopper_rt/core/_tick_{part}.cpp"
 """The compiled tick's parts, in the terms' extension (the controller uses the terms)."""
 CPP_SOURCES = {SIMCORE: (SIMCORE_SOURCE, PINMODEL_HEADER),
                MODELCORE: ("hopper_rt/core/_modelcore.cpp", *TICK_PARTS, PINMODEL_HEADER,
-                           "hopper_rt/core/_tick.hpp")}
+                           "hopper_rt/core/_tick.hpp", "hopper_rt/core/_tick_estimator.hpp")}
 """Each C++ extension: its sources (``.cpp``, compiled), then the headers of ours they include
 (``.hpp``); the build hashes all of them in this order."""
 
