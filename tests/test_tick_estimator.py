@@ -1,4 +1,4 @@
-"""The compiled tick's estimator (C++ ``KalmanCore`` / ``ContactCore``) against its Python reference.
+"""The compiled tick's estimator (C++ ``KalmanCore``, ``ContactCore``) against the Python one.
 
 Both paths get the same input streams (seeded random ones and the measurements of simulated
 jumping runs of every robot file) and are compared on every tick (the estimate, the filter's
@@ -8,18 +8,20 @@ jumping runs of every robot file) and are compared on every tick (the estimate, 
   step, the process noise ``Q``, the first tick, the state after ``reset`` and after a
   ``store``/``load`` round trip;
 - to a relative tolerance: what the covariance update feeds (``P``, the gain, hence ``x``, the
-  estimate, ``F``, the apex). numpy runs the 3x3 products and the inverse through OpenBLAS
-  (fused multiply-adds, its own summation order, picked by the CPU at run time), the C++ path
-  as plain loops in index order: the operations cannot be the same. One tick from the same
-  state agrees to :data:`STEP_RTOL` (1e-12) times the condition number of the innovation
-  covariance S of that tick's update, scaled to unit diagonal (up to ~4e3 right after a
-  touchdown, when height and velocity are strongly correlated); a whole run, each path on its own, to
-  :data:`RUN_RTOL` (1e-9, the issue's figure): the filter's recursion compounds the last-bit
-  differences (up to ~1e-11 seen on the random streams, where the bounces at touchdown teach
-  the filter a large friction and its flight prediction contracts the velocity variance).
-  Relative means to the larger magnitude of the two values, floored at the quantity's unit
-  scale (1 m, 1 m/s, 1 N s/m, 1 1/s) for the quantities that cross zero; a covariance entry
-  relative to ``sqrt(P_ii P_jj)`` of the larger of it and the tick's prior.
+  estimate, ``F``, the apex). numpy runs the 3x3 products through OpenBLAS (fused
+  multiply-adds, its own summation order, picked by the CPU at run time) and filterpy inverts
+  with scipy.linalg.inv (Cholesky or LU, chosen by the matrix's exact symmetry); the C++ path
+  runs plain loops in index order and an LU: the operations cannot be the same. One tick from
+  the same state agrees to :data:`STEP_RTOL` (1e-12) times the condition number of that
+  tick's innovation covariance S scaled to unit diagonal (up to ~4e3 right after a
+  touchdown, when height and velocity are strongly correlated). A whole run, each path on
+  its own, agrees to :data:`RUN_RTOL` (1e-9, the issue's figure): the filter's recursion
+  compounds the last-bit differences (up to ~1e-11 seen on the random streams, where the
+  bounces at touchdown teach the filter a large friction and its flight prediction
+  contracts the velocity variance). Relative means to the larger magnitude of the two
+  values, floored at the quantity's unit scale (1 m, 1 m/s, 1 N s/m, 1 1/s) for the
+  quantities that cross zero; a covariance entry relative to ``sqrt(P_ii P_jj)`` of the
+  larger of it and the tick's prior.
 
 Each scenario also asserts that it reached its paths (touchdowns, take-offs, bounces, the
 friction clamp, the time-step floor...), so that it fails if a stream stops reaching them.
@@ -126,7 +128,7 @@ def same(a: tuple, b: tuple) -> bool:
     """Bit-equal tuples of floats (NaN equal to NaN) and bools."""
     return len(a) == len(b) and all(
         x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y))
-        for x, y in zip(a, b))
+        for x, y in zip(a, b, strict=True))
 
 
 EXACT_STATE = ("Q", "dt", "cdot", "flight", "ballistic", "t", "c0", "contact")
@@ -200,8 +202,10 @@ def scaled_condition(S: np.ndarray) -> float:
     """Condition number of S scaled to unit diagonal (its correlation matrix): what the
     inverse's and the gain's relative rounding scales with (a height variance of 1e-8 beside
     a velocity variance of 0.4 is a bad scaling, not an ill-conditioned matrix)."""
-    d = 1.0 / np.sqrt(np.abs(np.diag(S)))
-    return float(np.linalg.cond(S * d[:, None] * d[None, :]))
+    if S.shape == (1, 1):
+        return 1.0
+    r = abs(0.5 * (S[0, 1] + S[1, 0])) / math.sqrt(abs(S[0, 0] * S[1, 1]))
+    return (1.0 + r) / (1.0 - r) if r < 1.0 else math.inf  # of [[1, r], [r, 1]]
 
 
 class Trace:
@@ -209,9 +213,11 @@ class Trace:
 
     def __init__(self, n: int) -> None:
         self.e, self.x, self.P = np.empty((n, 7)), np.empty((n, 3)), np.empty((n, 3, 3))
+        self._P9 = self.P.reshape(n, 9)
 
     def put(self, k: int, estimate, x, P) -> None:
-        self.e[k], self.x[k], self.P[k] = estimate, np.ravel(x), np.reshape(P, (3, 3))
+        """One tick: the estimate tuple, x and P (flat sequences of 3 and 9)."""
+        self.e[k], self.x[k], self._P9[k] = estimate, x, P
 
     def assert_matches(self, ref: Trace, prior: np.ndarray, rtol, what: str) -> None:
         """Compare with the reference's trace; ``rtol``: a float or one per tick."""
@@ -260,7 +266,7 @@ def run_both(py: KalmanHeightEstimator, core, stream: Stream, *, reset: bool = T
             e = core_.update(t_s, c_closed, c_kin)
             st = core_.state
             trace.put(k, e, st["x"], st["P"])
-        ref.put(k, estimate_of(py), py.kf.x, py.kf.P)
+        ref.put(k, estimate_of(py), py.kf.x[:, 0], py.kf.P.ravel())
         prior[k] = py.kf.P_prior
         seen.update(paths_of(py, t_s, closed, before))
     if "one step" in checks:
@@ -609,3 +615,29 @@ def test_the_harness_catches_a_one_tick_difference(ghent, what, by, check):
     py, core = pair(ghent)
     with pytest.raises(AssertionError, match=check):
         run_both(py, core, stream, perturb=perturb, checks=(check,))
+
+
+def test_update_many_is_update_on_each_row(sim_streams):
+    """The batch call (the benchmark's, tools/tick_estimator_bench.py) runs the same C++ tick:
+    bit-equal to one update a tick; a row that raises is named."""
+    rf, stream, _ = sim_streams["dfki"]
+    est = KalmanHeightEstimator(HopperModel(rf.robot), contact=rf.controller.contact)
+    one, many = KalmanCore(est), KalmanCore(est)
+    for core in (one, many):
+        core.reset(*stream.start)
+    t_s = np.array([t for t, _, _ in stream.ticks])
+    contact = np.array([c for _, c, _ in stream.ticks])
+    kin = np.array([[getattr(k, f.name) for f in dataclasses.fields(k)]
+                    for _, _, k in stream.ticks])
+    rows = many.update_many(t_s, contact, kin)
+    for k, (t, c, kn) in enumerate(stream.ticks):
+        e = one.update(t, c, kn)
+        assert same(tuple(rows[k, :4]) + (bool(rows[k, 4]),) + tuple(rows[k, 5:]), e), k
+    assert one.state == many.state
+    assert np.count_nonzero(np.diff(rows[:, 4])) >= 4  # it flew
+    kin[1500:, 5] = math.nan  # com_rate from row 1500: P goes NaN, an update then raises
+    many.reset(*stream.start)
+    with pytest.raises(ValueError, match=r"not finite .*\(row \d+\)"):
+        many.update_many(t_s, contact, kin)
+    with pytest.raises(ValueError, match="same length"):
+        many.update_many(t_s[:-1], contact, kin)

@@ -11,6 +11,8 @@
 // - update(t_s, contact, kin) with kin a LegKinematics: one tick (returns the estimate as a
 //   tuple in HeightEstimate's field order; raises ValueError / numpy.linalg.LinAlgError where
 //   the Python update raises them, from scipy.linalg.inv); reset(y_m, contact, com_offset_m).
+// - update_many(t_s, contact, kin): update() on a whole stream in one call (the benchmark's
+//   per-tick C++ cost, without the binding's).
 // - ContactCore(debounce): the same for a hopper_rt.control.contact.ContactDebounce alone.
 //
 // Only this file talks to Python objects; the per-tick code is in the header.
@@ -213,6 +215,49 @@ LegKin leg_kin(nb::handle kin) {
   return k;
 }
 
+using Vec = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using Flags = nb::ndarray<const bool, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using Rows = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+
+// Raise what the Python update raises for k.error (at the stream's row `tick`, if >= 0).
+void raise_error(const KalmanCore &k, long long tick = -1) {
+  const std::string at = tick >= 0 ? " (row " + std::to_string(tick) + ")" : "";
+  if (k.error == KalmanCore::NONFINITE_S)  // where the Python path raises
+    throw nb::value_error(("KalmanCore: the innovation covariance is not finite "
+                           "(scipy.linalg.inv: array must not contain infs or NaNs)" + at)
+                              .c_str());
+  if (k.error == KalmanCore::SINGULAR_S) {
+    nb::object err = nb::module_::import_("numpy.linalg").attr("LinAlgError");
+    PyErr_SetString(err.ptr(), ("KalmanCore: the innovation covariance is singular" + at).c_str());
+    throw nb::python_error();
+  }
+}
+
+// update() over a whole stream in one call: the per-tick C++ cost without the binding's.
+nb::object update_many(KalmanCore &k, const Vec &t_s, const Flags &contact, const Rows &kin) {
+  const std::size_t n = t_s.shape(0);
+  if (contact.shape(0) != n || kin.shape(0) != n || kin.shape(1) != 6)
+    throw nb::value_error("KalmanCore.update_many: t_s (n), contact (n) and kin (n, 6: "
+                          "LegKinematics' fields in order) must have the same length");
+  nb::object out = nb::module_::import_("numpy").attr("empty")(nb::make_tuple(n, 7));
+  OutMat o = nb::cast<OutMat>(out);
+  double *row = o.data();
+  const double *kr = kin.data();
+  for (std::size_t i = 0; i < n; ++i, row += 7, kr += 6) {
+    const LegKin lk{kr[0], kr[1], kr[2], kr[3], kr[4], kr[5]};
+    const Estimate &e = k.update(t_s(i), contact(i), lk);
+    if (k.error != KalmanCore::OK) raise_error(k, static_cast<long long>(i));
+    row[0] = e.y_m;
+    row[1] = e.dy_m_s;
+    row[2] = e.var_y;
+    row[3] = e.last_apex_m;
+    row[4] = e.flight ? 1.0 : 0.0;
+    row[5] = e.var_dy;
+    row[6] = e.rail_friction_n_s_m;
+  }
+  return out;
+}
+
 }  // namespace
 
 void bind_estimator(nb::module_ &m) {
@@ -257,19 +302,15 @@ void bind_estimator(nb::module_ &m) {
           "update",
           [](KalmanCore &k, double t_s, bool contact, nb::handle kin) {
             const Estimate &e = k.update(t_s, contact, leg_kin(kin));
-            if (k.error == KalmanCore::NONFINITE_S)  // where the Python path raises
-              throw nb::value_error("KalmanCore: the innovation covariance is not finite "
-                                    "(scipy.linalg.inv: array must not contain infs or NaNs)");
-            if (k.error == KalmanCore::SINGULAR_S) {
-              nb::object err = nb::module_::import_("numpy.linalg").attr("LinAlgError");
-              PyErr_SetString(err.ptr(), "KalmanCore: the innovation covariance is singular");
-              throw nb::python_error();
-            }
+            if (k.error != KalmanCore::OK) raise_error(k);
             return estimate_tuple(e);
           },
           nb::arg("t_s"), nb::arg("contact"), nb::arg("kin"),
           "One tick; the estimate as a tuple in HeightEstimate's field order "
           "(ESTIMATE_FIELDS).")
+      .def("update_many", &update_many, nb::arg("t_s"), nb::arg("contact"), nb::arg("kin"),
+           "update() on each row (kin: n x 6, LegKinematics' fields in order) in one call; "
+           "the estimates, n x 7 (flight as 0/1).")
       .def_prop_ro("estimate", [](const KalmanCore &k) { return estimate_tuple(k.est); })
       .def_prop_ro("state", &kalman_state)
       .def_prop_ro("params", &kalman_param_dict)

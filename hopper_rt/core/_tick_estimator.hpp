@@ -6,9 +6,11 @@
 // expression it mirrors, in the same order of operations (the build has no fused multiply-add).
 // The scalar steps (the debounce, the prediction of the state, the estimate's bookkeeping) are
 // therefore bit-equal; the matrix products and the inverse are plain loops here, while numpy
-// runs them through OpenBLAS kernels (fused multiply-adds, another summation order, chosen by
-// the CPU at run time), so the covariance, the gain and everything they feed agree to 1e-12
-// relative, not bit for bit (tests/test_tick_estimator.py).
+// runs the products through OpenBLAS kernels (fused multiply-adds, another summation order,
+// chosen by the CPU at run time) and filterpy inverts with scipy.linalg.inv (Cholesky or LU
+// by the matrix's exact symmetry), so the covariance, the gain and everything they feed agree
+// to rounding, not bit for bit: one tick from the same state to 1e-12 relative (times the
+// innovation covariance's condition number), a whole run to 1e-9 (tests/test_tick_estimator.py).
 //
 // The per-tick functions (update, reset) allocate nothing, raise nothing and touch no Python
 // object; the Python binding (_tick_estimator.cpp) copies the parameters and the state in and
