@@ -27,11 +27,10 @@
 
 namespace hopper_tick {
 
-constexpr double Inf = std::numeric_limits<double>::infinity();
-
 // hopper_rt.control.contact.ContactDebounce
 class ContactCore {
  public:
+  static constexpr double Inf = std::numeric_limits<double>::infinity();
   // ContactGains (mode "raw" -> raw)
   bool raw = false;
   double open_s = 0.03;
@@ -71,6 +70,7 @@ class ContactCore {
 // hopper_rt.control.kalman.KalmanHeightEstimator (its filter: _RailEKF)
 class KalmanCore {
  public:
+  static constexpr double Inf = std::numeric_limits<double>::infinity();
   // --- parameters (KalmanHeightEstimator's, copied once) ----------------------------------------
   double period_s = 1e-3;
   double g = 9.81;           // _RailEKF.g [m/s^2]
