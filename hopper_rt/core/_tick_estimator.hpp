@@ -6,9 +6,11 @@
 // expression it mirrors, in the same order of operations (the build has no fused multiply-add).
 // The scalar steps (the debounce, the prediction of the state, the estimate's bookkeeping) are
 // therefore bit-equal; the matrix products and the inverse are plain loops here, while numpy
-// runs them through OpenBLAS kernels (fused multiply-adds, another summation order, chosen by
-// the CPU at run time), so the covariance, the gain and everything they feed agree to 1e-12
-// relative, not bit for bit (tests/test_tick_estimator.py).
+// runs the products through OpenBLAS kernels (fused multiply-adds, another summation order,
+// chosen by the CPU at run time) and filterpy inverts with scipy.linalg.inv (Cholesky or LU
+// by the matrix's exact symmetry), so the covariance, the gain and everything they feed agree
+// to rounding, not bit for bit: one tick from the same state to 1e-12 relative (times the
+// innovation covariance's condition number), a whole run to 1e-9 (tests/test_tick_estimator.py).
 //
 // The per-tick functions (update, reset) allocate nothing, raise nothing and touch no Python
 // object; the Python binding (_tick_estimator.cpp) copies the parameters and the state in and
@@ -25,11 +27,10 @@
 
 namespace hopper_tick {
 
-constexpr double Inf = std::numeric_limits<double>::infinity();
-
 // hopper_rt.control.contact.ContactDebounce
 class ContactCore {
  public:
+  static constexpr double Inf = std::numeric_limits<double>::infinity();
   // ContactGains (mode "raw" -> raw)
   bool raw = false;
   double open_s = 0.03;
@@ -79,6 +80,7 @@ class EstimatorPart {
 // hopper_rt.control.estimator.BallisticEstimator: kinematics in stance, free fall in flight.
 class BallisticCore : public EstimatorPart {
  public:
+  static constexpr double Inf = std::numeric_limits<double>::infinity();
   // parameters
   double g = 9.81;
   double ground = 0.0;  // ground_height_m
@@ -140,6 +142,7 @@ class BallisticCore : public EstimatorPart {
 // hopper_rt.control.kalman.KalmanHeightEstimator (its filter: _RailEKF)
 class KalmanCore : public EstimatorPart {
  public:
+  static constexpr double Inf = std::numeric_limits<double>::infinity();
   // --- parameters (KalmanHeightEstimator's, copied once) ----------------------------------------
   double period_s = 1e-3;
   double g = 9.81;           // _RailEKF.g [m/s^2]
@@ -167,11 +170,17 @@ class KalmanCore : public EstimatorPart {
   double c0 = 0.0;     // ._c0 [m]
   ContactCore contact;
   Estimate est;
-  // The innovation covariance of the last update was singular: numpy.linalg.inv raised there
-  // (numpy.linalg.LinAlgError, "Singular matrix") and the tick stopped where the Python one
-  // stops (the prediction made, no update, the estimate unchanged). Cleared by the next update.
-  bool singular = false;
-  bool failed() const override { return singular; }
+  // Where the Python tick raises, from filterpy's update (scipy.linalg.inv of the innovation
+  // covariance S): this tick stopped at the same point (the prediction made, no update, the
+  // estimate not refreshed) and says why; cleared by the next update. The fused tick must
+  // then do what the Python path does with the exception.
+  enum Error : int {
+    OK = 0,
+    NONFINITE_S = 1,  // S has a NaN or an infinity: scipy's check_finite raises ValueError
+    SINGULAR_S = 2,   // S is exactly singular: scipy raises numpy.linalg.LinAlgError
+  };
+  Error error = OK;
+  bool failed() const override { return error != OK; }
 
   // KalmanHeightEstimator.reset: at rest with the hip at y_m, the centre of mass
   // com_offset_m above it.
@@ -200,7 +209,7 @@ class KalmanCore : public EstimatorPart {
 
   // KalmanHeightEstimator.update: one tick (the raw switches, the leg's kinematics).
   const Estimate &update(double t_s, bool closed, const LegKin &kin) override {
-    singular = false;
+    error = OK;
     // not finite: no measurement, the filter holds (the supervisor trips on it)
     if (!std::isfinite(kin.height_m + kin.vy_m_s + kin.com_offset_m + kin.com_rate_m_s))
       return est;
@@ -310,8 +319,10 @@ class KalmanCore : public EstimatorPart {
     }
   }
 
-  // numpy.linalg.inv (LAPACK gesv on the identity: LU with partial pivoting). False when a
-  // pivot is exactly zero (numpy raises "Singular matrix").
+  // scipy.linalg.inv: 1 x 1, 1 / s (its triangular path); 2 x 2, by LU with partial pivoting,
+  // the pivots' reciprocals multiplied (scipy picks LU or Cholesky by the matrix's exact
+  // symmetry, and its BLAS kernels use fused multiply-adds: the result agrees to rounding, the
+  // tests' tolerance scales with the condition number). False when a pivot is exactly zero.
   static bool inverse(const double (&S)[1][1], double (&SI)[1][1]) {
     if (S[0][0] == 0.0) return false;
     SI[0][0] = 1.0 / S[0][0];
@@ -328,8 +339,8 @@ class KalmanCore : public EstimatorPart {
     for (int col = 0; col < 2; ++col) {
       const double b0 = r0 == col ? 1.0 : 0.0, b1 = r1 == col ? 1.0 : 0.0;  // P e_col
       const double y1 = b1 - l10 * b0;
-      const double x1 = y1 / u11;
-      SI[0][col] = (b0 - u01 * x1) / u00;
+      const double x1 = y1 * (1.0 / u11);
+      SI[0][col] = (b0 - u01 * x1) * (1.0 / u00);
       SI[1][col] = x1;
     }
     return true;
@@ -343,9 +354,13 @@ class KalmanCore : public EstimatorPart {
     matmul_t(P, H, PHT);
     matmul(H, PHT, HPHT);
     for (int i = 0; i < M; ++i)
-      for (int j = 0; j < M; ++j) S[i][j] = HPHT[i][j] + Rm[i][j];
+      for (int j = 0; j < M; ++j) {
+        S[i][j] = HPHT[i][j] + Rm[i][j];
+        if (!std::isfinite(S[i][j])) error = NONFINITE_S;
+      }
+    if (error != OK) return false;
     if (!inverse(S, SI)) {
-      singular = true;
+      error = SINGULAR_S;
       return false;
     }
     matmul(PHT, SI, K);
