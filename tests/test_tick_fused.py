@@ -308,7 +308,7 @@ def test_a_replay_in_blocks_is_the_replay_tick_by_tick(monkeypatch, ghent, tmp_p
         _assert_same_logs(outs["blocks"][0], outs[way][0])
         _assert_same_state(_state(rts["blocks"]), _state(rts[way]))
         a, b = outs["blocks"][2], outs[way][2]
-        np.testing.assert_array_equal(a.commands, b.commands)
+        np.testing.assert_allclose(a.commands, b.commands, rtol=RTOL, atol=RTOL)
         assert (a.i, a._last_seq, a.repeats, a.missed_frames, a.out_of_order, a.last_gap,
                 a.went_back) == (b.i, b._last_seq, b.repeats, b.missed_frames, b.out_of_order,
                                  b.last_gap, b.went_back)

@@ -314,7 +314,8 @@ class LogWriter:
         ring_rows = self.ring_rows
         if k > ring_rows:
             raise ValueError(f"commit_rows: {k} rows, the ring holds {ring_rows}")
-        while (self.committed + k - int(self._ctl[3]) > ring_rows and self._ctl[2] == 0.0
+        # the writer takes the slot the loop fills next as in use (commit's one row of slack)
+        while (self.committed + k - int(self._ctl[3]) >= ring_rows and self._ctl[2] == 0.0
                and self._proc.is_alive()):
             time.sleep(self.flush_s / 4)
         a = self.committed % ring_rows

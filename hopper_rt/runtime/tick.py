@@ -102,7 +102,7 @@ def fused_tick(controller: Any, estimator: HeightEstimator,
     for name, part in (("controller", controller), ("estimator", estimator),
                        ("supervisor", supervisor)):
         cls = type(part)
-        patched = sorted({n for n, v in vars(part).items()
+        patched = sorted({n for n, v in getattr(part, "__dict__", {}).items()
                           if callable(v) and callable(getattr(cls, n, None))}
                          | {n for n, v in _METHODS[cls].items() if vars(cls).get(n) is not v})
         if patched:  # e.g. the fault matrix's "test build" whose latch does nothing
