@@ -379,9 +379,20 @@ SupLimits limits_of(nb::handle lim) {
   return l;
 }
 
+// A numpy copy of rows x cols doubles (owned by the array).
+Table copy_of(const double *data, std::size_t rows, std::size_t cols) {
+  const std::size_t n = rows * cols;
+  double *copy = new double[n > 0 ? n : 1];
+  std::memcpy(copy, data, sizeof(double) * n);
+  nb::capsule owner(copy, [](void *p) noexcept { delete[] static_cast<double *>(p); });
+  return Table(copy, {rows, cols}, owner);
+}
+
+}  // namespace
+
 // Parameters and state from a Supervisor (load; the constructor too): the limits, period and
 // max_records are read again (a caller may have replaced them between runs).
-void load(SupervisorCore &c, nb::handle sup) {
+void load_supervisor(SupervisorCore &c, nb::handle sup) {
   c.lim = limits_of(sup.attr("limits"));
   c.period_s = nb::cast<double>(nb::float_(sup.attr("period_s")));
   c.max_records = nb::cast<std::int64_t>(sup.attr("max_records"));
@@ -418,7 +429,7 @@ void load(SupervisorCore &c, nb::handle sup) {
 }
 
 // State and the records since the last load/store back into the Supervisor.
-void store(SupervisorCore &c, nb::handle self, nb::handle sup) {
+void store_supervisor(SupervisorCore &c, nb::handle sup) {
   nb::dict s;
   s["prev_out"] = nb::make_tuple(c.prev_out_[0], c.prev_out_[1]);
   s["prev_q"] = nb::make_tuple(c.prev_q_[0], c.prev_q_[1]);
@@ -433,10 +444,8 @@ void store(SupervisorCore &c, nb::handle self, nb::handle sup) {
   s["tick"] = c.tick_;
   s["needs_enable"] = c.needs_enable_;
   s["ring_pos"] = c.ring_pos_;
-  // views of the core's memory: import_state copies them into the Supervisor's arrays
-  s["ring"] = Table(&c.ring_[0][0], {static_cast<std::size_t>(RING_TICKS),
-                                     static_cast<std::size_t>(RING_COLS)}, self);
-  s["out"] = Pair(c.out_, {2}, self);
+  s["ring"] = copy_of(&c.ring_[0][0], RING_TICKS, RING_COLS);
+  s["out"] = nb::make_tuple(c.out_[0], c.out_[1]);
   s["clamp_counts"] = nb::make_tuple(c.clamp_counts_[0], c.clamp_counts_[1], c.clamp_counts_[2]);
   s["n_clamps"] = c.n_clamps_;
   s["first_code"] = c.first_code_;
@@ -446,20 +455,15 @@ void store(SupervisorCore &c, nb::handle self, nb::handle sup) {
                                  f.b, f.text >= 0 ? c.texts[f.text] : std::string()));
   for (const ClampRec &k : c.clamps)
     clamps.append(nb::make_tuple(k.tick, k.kind, k.joint, k.value, k.limit));
-  if (c.dump_rows >= 0) {
-    const std::size_t n = static_cast<std::size_t>(c.dump_rows) * RING_COLS;
-    double *copy = new double[n > 0 ? n : 1];
-    std::memcpy(copy, c.dump.data(), sizeof(double) * n);
-    nb::capsule owner(copy, [](void *p) noexcept { delete[] static_cast<double *>(p); });
-    dumps.append(Table(copy, {static_cast<std::size_t>(c.dump_rows),
-                              static_cast<std::size_t>(RING_COLS)}, owner));
-  }
+  if (c.dump_rows >= 0)
+    dumps.append(copy_of(c.dump.data(), static_cast<std::size_t>(c.dump_rows), RING_COLS));
   sup.attr("import_state")(s, faults, clamps, dumps);
   c.clear_records();
 }
 
-// A measurement's fields as the tick reads them (into `m`, reused: no allocation for the
-// usual empty fault text).
+namespace {
+
+// A measurement's fields as the tick reads them.
 void read_meas(nb::handle meas, Meas &m) {
   m.t_s = nb::cast<double>(nb::float_(meas.attr("t_s")));
   m.seq = nb::cast<std::int64_t>(meas.attr("seq"));
@@ -475,39 +479,27 @@ void read_meas(nb::handle meas, Meas &m) {
     m.fault.clear();
 }
 
-// The core with the Python-facing per-tick entry (its Meas reused from call to call).
-struct PySupervisorCore : SupervisorCore {
-  using SupervisorCore::SupervisorCore;
-  Meas meas;
-};
-
-
 }  // namespace
 
 void bind_supervisor(nb::module_ &m) {
   m.attr("SUPERVISOR_RING_TICKS") = RING_TICKS;
-  nb::class_<PySupervisorCore>(m, "SupervisorCore",
-                               "The compiled twin of hopper_rt.safety.supervisor.Supervisor.")
+  nb::class_<SupervisorCore>(m, "SupervisorCore",
+                             "The compiled twin of hopper_rt.safety.supervisor.Supervisor.")
       .def(
           "__init__",
-          [](PySupervisorCore *self, nb::handle sup) {
-            new (self) PySupervisorCore(limits_of(sup.attr("limits")),
-                                        nb::cast<double>(nb::float_(sup.attr("period_s"))),
-                                        nb::cast<std::int64_t>(sup.attr("max_records")));
-            load(*self, sup);
+          [](SupervisorCore *self, nb::handle sup) {
+            new (self) SupervisorCore(limits_of(sup.attr("limits")),
+                                      nb::cast<double>(nb::float_(sup.attr("period_s"))),
+                                      nb::cast<std::int64_t>(sup.attr("max_records")));
+            load_supervisor(*self, sup);
           },
           nb::arg("supervisor"),
           "Copy the limits, period, max_records and the state of a Supervisor.")
-      .def("load", [](PySupervisorCore &c, nb::handle sup) { load(c, sup); },
+      .def("load", &load_supervisor,
            nb::arg("supervisor"),
            "Take the Supervisor's state (and its limits, period and max_records again); forget "
            "records not stored.")
-      .def(
-          "store",
-          [](nb::handle self, nb::handle sup) {
-            store(nb::cast<PySupervisorCore &>(self), self, sup);
-          },
-          nb::arg("supervisor"),
+      .def("store", &store_supervisor, nb::arg("supervisor"),
           "Put the state back into the Supervisor and append the faults, clamps and dump made "
           "since the last load/store.")
       .def(
@@ -515,11 +507,12 @@ void bind_supervisor(nb::module_ &m) {
           [](nb::handle self, nb::handle meas, nb::handle command, std::int64_t missed_frames,
              std::int64_t stale_ticks, bool out_of_order, bool overrun, double lateness_s,
              bool watchdog_ok, double stall_s) {
-            PySupervisorCore &c = nb::cast<PySupervisorCore &>(self);
-            read_meas(meas, c.meas);
+            SupervisorCore &c = nb::cast<SupervisorCore &>(self);
+            Meas m;  // its fault text allocates only beyond the short-string buffer
+            read_meas(meas, m);
             double cmd[2];
             read2(command, cmd);
-            c.check(c.meas, cmd,
+            c.check(m, cmd,
                     CheckInputs{missed_frames, stale_ticks, out_of_order, overrun, lateness_s,
                                 watchdog_ok, stall_s});
             return Pair(c.out_, {2}, self);
@@ -531,12 +524,12 @@ void bind_supervisor(nb::module_ &m) {
           "Supervisor.check: returns the output (a view of the core's buffer).")
       .def(
           "bench",
-          [](PySupervisorCore &c, Column t, Rows q, Rows dq, Rows tau, Rows cmd) {
+          [](SupervisorCore &c, Column t, Rows q, Rows dq, Rows tau, Rows cmd) {
             // check() on each row, on a copy of the core (the core itself is left as it was)
             const std::size_t n = t.shape(0);
             if (q.shape(0) != n || dq.shape(0) != n || tau.shape(0) != n || cmd.shape(0) != n)
               throw nb::value_error("SupervisorCore.bench: the columns differ in length");
-            PySupervisorCore copy = c;
+            SupervisorCore copy = c;
             const CheckInputs in;
             Meas m;
             double sink = 0.0;
@@ -557,16 +550,16 @@ void bind_supervisor(nb::module_ &m) {
           nb::arg("t"), nb::arg("q"), nb::arg("dq"), nb::arg("tau"), nb::arg("command"),
           "Seconds that check() takes in C++ on these rows (t (n,), the others (n, 2); seq = "
           "row, no other inputs), on a copy of the core: the per-tick cost without Python.")
-      .def("report_driver_fault", &PySupervisorCore::report_driver_fault, nb::arg("detail"),
+      .def("report_driver_fault", &SupervisorCore::report_driver_fault, nb::arg("detail"),
            nb::arg("t_s"))
-      .def("hold", &PySupervisorCore::hold)
-      .def("enable", &PySupervisorCore::enable)
-      .def_prop_ro("latched", &PySupervisorCore::latched)
-      .def_prop_ro("first_code", &PySupervisorCore::first_code)
-      .def_prop_ro("tick", [](const PySupervisorCore &c) { return c.tick_; })
+      .def("hold", &SupervisorCore::hold)
+      .def("enable", &SupervisorCore::enable)
+      .def_prop_ro("latched", &SupervisorCore::latched)
+      .def_prop_ro("first_code", &SupervisorCore::first_code)
+      .def_prop_ro("tick", [](const SupervisorCore &c) { return c.tick_; })
       .def_prop_ro(
           "out", [](nb::handle self) {
-            return Pair(nb::cast<PySupervisorCore &>(self).out_, {2}, self);
+            return Pair(nb::cast<SupervisorCore &>(self).out_, {2}, self);
           });
 }
 

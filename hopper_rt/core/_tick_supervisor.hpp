@@ -24,6 +24,10 @@
 #include <string>
 #include <vector>
 
+namespace nanobind {
+class handle;
+}
+
 namespace hopper_tick {
 
 // safety/supervisor.py::TripCode
@@ -177,5 +181,14 @@ class SupervisorCore {
   int block_[2] = {0, 0};
   double v_pos_[2] = {NaN, NaN};
 };
+
+// The state round trip with the Python object (a safety/supervisor.py::Supervisor; the fused
+// tick calls them at the start of a run and at its end or trip; the binding's load/store):
+// - load_supervisor: the Supervisor's state (Supervisor.export_state) into the core, and its
+//   limits, period and max_records again; records not stored are forgotten;
+// - store_supervisor: the core's state and the records since the last load/store into the
+//   Supervisor (Supervisor.import_state, which words the faults' details).
+void load_supervisor(SupervisorCore &core, nanobind::handle supervisor);
+void store_supervisor(SupervisorCore &core, nanobind::handle supervisor);
 
 }  // namespace hopper_tick
