@@ -1,18 +1,16 @@
 """The supervisor's tick: the Python reference against its C++ twin, on one run's inputs.
 
 Records a run of the simulated rig (``--seconds``, jumping, the Ghent leg's ground limits),
-then supervises the same measurements and commands (the log's columns) three ways, per round:
+then per round:
 
-- ``python_us``: :meth:`Supervisor.check` as it runs in this process (its compiled form when
-  built, else Python: ``supervisor_path`` says which);
-- ``core_call_us``: ``SupervisorCore.check`` called from Python (the binding's argument
-  reading included: what the equality tests call);
-- ``core_us``: ``SupervisorCore.check`` alone, the rows looped in C++ (what the fused tick
-  pays).
+- ``python_us``: :meth:`Supervisor.check` inside :meth:`Runtime.run`, replaying the log
+  (``tools/tick_parts.py``'s timed parts; its timing wrapper's own cost subtracted). It is the
+  supervisor's compiled form when built, else Python: ``supervisor_path`` says which;
+- ``core_us``: ``SupervisorCore.check`` on the same log's rows (measurement and command), the
+  rows looped in C++ (``SupervisorCore.bench``: what the fused tick pays, no Python).
 
-CPU time of the thread per tick (``time.thread_time``), medians of ``--rounds``; ratios
-against the Python reference of the same round. The machine may be shared: compare within a
-run only.
+CPU time of the thread per tick, medians of ``--rounds``; the ratio against the Python
+reference of the same round. The machine may be shared: compare within a run only.
 
     python tools/tick_supervisor_bench.py [--seconds 10] [--rounds 5] [--json]
 """
@@ -28,55 +26,37 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tick_parts import parts_once
 
 from hopper_rt.core import compiled
-from hopper_rt.core.types import Measurement
 from hopper_rt.logs.store import read_log
 from hopper_rt.robots import load_robot
 from hopper_rt.runtime.bench import bench_loop
 from hopper_rt.safety.supervisor import Supervisor
 
 
-def inputs(log) -> tuple[list[Measurement], list[np.ndarray], dict[str, np.ndarray]]:
-    """The supervisor's inputs of every tick of ``log``: measurements, commands, columns."""
+def rows(log) -> dict[str, np.ndarray]:
+    """The supervisor's inputs of every tick of ``log``, as columns."""
     c = log.columns
-    cols = {"t": np.ascontiguousarray(c["t_meas"], dtype=float),
+    return {"t": np.ascontiguousarray(c["t_meas"], dtype=float),
             "q": np.column_stack((c["q_hip"], c["q_knee"])),
             "dq": np.column_stack((c["dq_hip"], c["dq_knee"])),
             "tau": np.column_stack((c["tau_hip"], c["tau_knee"])),
             "command": np.column_stack((c["tau_cmd_hip"], c["tau_cmd_knee"]))}
-    meas, cmds = [], []
-    for k in range(len(cols["t"])):
-        m = Measurement(t_s=float(cols["t"][k]), seq=k)
-        m.q[:], m.dq[:], m.tau_nm[:] = cols["q"][k], cols["dq"][k], cols["tau"][k]
-        meas.append(m)
-        cmds.append(cols["command"][k].copy())
-    return meas, cmds, cols
 
 
-def round_once(limits, meas, cmds, cols) -> dict[str, float]:
-    """One round of the three: us of CPU per tick."""
-    core_cls = compiled.terms_core()[0].SupervisorCore
-    n = len(meas)
-    sup = Supervisor(limits)
-    t0 = time.thread_time()
-    for m, u in zip(meas, cmds, strict=True):
-        sup.check(m, u)
-    py = (time.thread_time() - t0) / n * 1e6
-    core = core_cls(Supervisor(limits))
-    t0 = time.thread_time()
-    for m, u in zip(meas, cmds, strict=True):
-        core.check(m, u)
-    call = (time.thread_time() - t0) / n * 1e6
-    core = core_cls(Supervisor(limits))
+def round_once(rf, log, cols) -> dict[str, float]:
+    """One round of both: us of CPU per tick."""
+    parts = parts_once(log, rf)
+    core = compiled.terms_core()[0].SupervisorCore(Supervisor(rf.safety.stage("ground")))
     t0 = time.thread_time()
     core.bench(cols["t"], cols["q"], cols["dq"], cols["tau"], cols["command"])
-    alone = (time.thread_time() - t0) / n * 1e6
-    return {"python_us": py, "core_call_us": call, "core_us": alone}
+    alone = (time.thread_time() - t0) / len(cols["t"]) * 1e6
+    return {"python_us": parts["supervisor"] - parts["wrapper"], "core_us": alone}
 
 
 def main() -> int:
-    """Record a run, time the three, print the medians and the ratios."""
+    """Record a run, time both, print the medians and the ratio."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="length of the run")
     ap.add_argument("--rounds", type=int, default=5)
@@ -90,14 +70,13 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         bench_loop(rf, int(args.seconds * 1000), "spin", Path(tmp) / "in", realtime=False)
         log = read_log(Path(tmp) / "in")
-    meas, cmds, cols = inputs(log)
-    limits = rf.safety.stage("ground")
-    rounds = [round_once(limits, meas, cmds, cols) for _ in range(args.rounds)]
+    cols = rows(log)
+    rounds = [round_once(rf, log, cols) for _ in range(args.rounds)]
     med = {k: round(statistics.median(r[k] for r in rounds), 3) for k in rounds[0]}
     ratio = {f"{k}_ratio": round(statistics.median(r[k] / r["python_us"] for r in rounds), 4)
-             for k in ("core_call_us", "core_us")}
+             for k in ("core_us",)}
     compiled_now = "hopper_rt.safety.supervisor" in compiled.status()["compiled"]
-    out = {"ticks": len(meas), "rounds": args.rounds,
+    out = {"ticks": len(log), "rounds": args.rounds,
            "supervisor_path": "compiled" if compiled_now else "python",
            **med, **ratio, "shared_machine": True}
     print(json.dumps(out, indent=1) if args.json else
