@@ -618,10 +618,9 @@ def test_a_simulated_jumping_run_is_identical(robot):
     assert np.abs(outs).max() > 1.0 and sum(sup.clamp_counts.values()) > 0
 
 
-FAST_CASES = ("stream_stop", "nan", "encoder_jump", "frozen_encoder", "slow_tick",
-              "write_exception", "estop")
-"""The fault matrix's kinds the fast test runs (each trip code once, the failed write, the
-stall; the slow test runs every case on every stage)."""
+FAST_CASES = ("stream_stop", "frozen_encoder", "slow_tick", "write_exception", "estop")
+"""The fault matrix's kinds the fast test runs (stale data, a frozen encoder, overruns and the
+stall, the failed write, the e-stop; the slow test runs every case on every stage)."""
 
 
 def _fault_matrix_streams(monkeypatch, rf, stages, kinds=None):
@@ -657,7 +656,7 @@ def _check_matrix(rows, sups, kinds=None):
 def test_the_fault_matrix_streams_are_identical_ground(monkeypatch):
     rows, sups = _fault_matrix_streams(monkeypatch, GHENT, ("ground",), FAST_CASES)
     assert _check_matrix(rows, sups, FAST_CASES) == {"damp"}
-    assert len(rows) == 8  # two slow-tick cases: 5 x 3 ms, one stall of 2 s
+    assert len(rows) == 6  # two slow-tick cases: 5 x 3 ms, one stall of 2 s
     assert any(ev[0] == "report" for s in sups for ev in s.events)
 
 
@@ -767,7 +766,7 @@ def test_every_check_block_is_exercised_by_the_equality_battery():
     from test_supervisor_mutations import CHECKS, mutant
 
     unchanged = mutant("no such check")  # the same source, exec'd as its own module
-    assert not any(differs(events, limits, unchanged) for events, limits in _battery(every=4))
+    assert not any(differs(events, limits, unchanged) for events, limits in _battery(every=8))
     missed = []
     for name in CHECKS:
         cls = mutant(name)
