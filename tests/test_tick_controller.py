@@ -42,10 +42,14 @@ from hopper_rt.studies.scenario import study_limits
 EXT, WHY = compiled.terms_core()
 BUILT = EXT is not None and hasattr(EXT, "ControllerCore")
 
+ASKED_PYTHON = compiled.pure_requested() or os.environ.get(
+    compiled.TERMS_PYTHON_ENV, "").strip().lower() not in ("", "0", "false", "no")
+"""The Python path was asked for (the suite's pure-Python run): nothing to compare with."""
+
 # CI builds it (a missing build there must fail, not skip)
 pytestmark = pytest.mark.skipif(
-    not BUILT and os.environ.get("CI") != "true",
-    reason=f"the C++ controller is not built here ({WHY or 'no ControllerCore in the build'})")
+    not BUILT and (ASKED_PYTHON or os.environ.get("CI") != "true"),
+    reason=f"no C++ controller to compare with: {WHY or 'no ControllerCore in the build'}")
 
 REF = compiled.load_source("hopper_rt.control.controller")
 """The Python reference, from its source (traceable, and the same law whatever path runs)."""
@@ -129,7 +133,7 @@ class PySide:
     def stand(self, height_m: float) -> None:
         self.ctl.stand(height_m)
 
-    def snapshot(self) -> dict[str, Any]:
+    def snapshot(self) -> bytes:
         return snapshot(self.ctl)
 
 
@@ -172,7 +176,7 @@ class CoreSide:
         self.shadow.stand(height_m)
         self.core.load(self.shadow)
 
-    def snapshot(self) -> dict[str, Any]:
+    def snapshot(self) -> bytes:
         self.core.store(self.shadow)
         return snapshot(self.shadow)
 
