@@ -703,6 +703,7 @@ def test_store_then_continue_in_python_is_continuing_in_cpp(name):
         # C++ -> Python: a fresh controller continues from the core's state
         py = new_controller(model, cfg)
         cpp.core.store(py)
+        assert type(py.state.phase) is Phase  # a Phase, as the Python code sets it
         rec = Record()
         step = Lockstep(PySide(py), cpp, rec)
         for call in calls[k:k + 400]:

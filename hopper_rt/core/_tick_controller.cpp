@@ -581,7 +581,9 @@ void load_controller(ControllerCore &core, nb::handle ctl) {
 void store_controller(const ControllerCore &core, nb::handle ctl) {
   const ControllerCore::State &s = core.state();
   nb::object st = ctl.attr("state");
-  nb::object phase_cls = nb::module_::import_("hopper_rt.control.controller").attr("Phase");
+  // the phase as the state holds it (controller.py's Phase): the class of its current value
+  nb::object phase = st.attr("phase");
+  nb::handle phase_cls(reinterpret_cast<PyObject *>(Py_TYPE(phase.ptr())));
   st.attr("phase") = phase_cls(s.phase);
   st.attr("phase_start_s") = s.phase_start_s;
   st.attr("stance_start_s") = s.stance_start_s;
