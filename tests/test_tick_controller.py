@@ -778,6 +778,27 @@ def test_a_one_ulp_difference_on_the_cpp_side_is_caught(ghent, arg, index, what)
     assert {d[0].partition(".")[0] for d in rec.mismatches[0][2]} >= {what}
 
 
+def test_the_cores_constants_are_the_modules(ghent, monkeypatch):
+    """The core reads controller.py's constants (TORQUE_BUDGET, ...) from the module when it is
+    made: one source for them. With a smaller budget both sides clip the flight PD sooner."""
+    calls = [("update", 1e-3 * k, np.array([0.5, -1.0]), np.zeros(2), False,
+              HeightEstimate(flight=True), False) for k in range(20)]
+
+    def clips() -> float:
+        py = new_controller(HopperModel(ghent.robot), ghent.controller)
+        py.reset(Phase.FLIGHT, 0.0)
+        step = Lockstep(PySide(py), CoreSide(py), Record())
+        for call in calls:
+            step(call)
+        rec = step.finish()
+        assert not rec.mismatches, _report(rec)
+        return rec.count("budget_clips")
+
+    assert clips() == 0  # 60 and 120 N m: within 0.95 x 270 N m
+    monkeypatch.setattr(REF, "TORQUE_BUDGET", 0.2)
+    assert clips() == 2 * len(calls)  # both joints above 0.2 x 270 N m, every tick
+
+
 def test_bad_arguments_are_clear_errors(ghent, dfki):
     model = HopperModel(ghent.robot)
     ctl = new_controller(model, ghent.controller)
