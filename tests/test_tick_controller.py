@@ -42,10 +42,14 @@ from hopper_rt.studies.scenario import study_limits
 EXT, WHY = compiled.terms_core()
 BUILT = EXT is not None and hasattr(EXT, "ControllerCore")
 
+ASKED_PYTHON = compiled.pure_requested() or os.environ.get(
+    compiled.TERMS_PYTHON_ENV, "").strip().lower() not in ("", "0", "false", "no")
+"""The Python path was asked for (the suite's pure-Python run): nothing to compare with."""
+
 # CI builds it (a missing build there must fail, not skip)
 pytestmark = pytest.mark.skipif(
-    not BUILT and os.environ.get("CI") != "true",
-    reason=f"the C++ controller is not built here ({WHY or 'no ControllerCore in the build'})")
+    not BUILT and (ASKED_PYTHON or os.environ.get("CI") != "true"),
+    reason=f"no C++ controller to compare with: {WHY or 'no ControllerCore in the build'}")
 
 REF = compiled.load_source("hopper_rt.control.controller")
 """The Python reference, from its source (traceable, and the same law whatever path runs)."""
@@ -129,7 +133,7 @@ class PySide:
     def stand(self, height_m: float) -> None:
         self.ctl.stand(height_m)
 
-    def snapshot(self) -> dict[str, Any]:
+    def snapshot(self) -> bytes:
         return snapshot(self.ctl)
 
 
@@ -172,7 +176,7 @@ class CoreSide:
         self.shadow.stand(height_m)
         self.core.load(self.shadow)
 
-    def snapshot(self) -> dict[str, Any]:
+    def snapshot(self) -> bytes:
         self.core.store(self.shadow)
         return snapshot(self.shadow)
 
@@ -699,6 +703,7 @@ def test_store_then_continue_in_python_is_continuing_in_cpp(name):
         # C++ -> Python: a fresh controller continues from the core's state
         py = new_controller(model, cfg)
         cpp.core.store(py)
+        assert type(py.state.phase) is Phase  # a Phase, as the Python code sets it
         rec = Record()
         step = Lockstep(PySide(py), cpp, rec)
         for call in calls[k:k + 400]:
@@ -771,6 +776,27 @@ def test_a_one_ulp_difference_on_the_cpp_side_is_caught(ghent, arg, index, what)
         step(("update", 0.001 * k, q, dq, False, HeightEstimate(flight=True), False))
     assert [m[0] for m in rec.mismatches] == [at]
     assert {d[0].partition(".")[0] for d in rec.mismatches[0][2]} >= {what}
+
+
+def test_the_cores_constants_are_the_modules(ghent, monkeypatch):
+    """The core reads controller.py's constants (TORQUE_BUDGET, ...) from the module when it is
+    made: one source for them. With a smaller budget both sides clip the flight PD sooner."""
+    calls = [("update", 1e-3 * k, np.array([0.5, -1.0]), np.zeros(2), False,
+              HeightEstimate(flight=True), False) for k in range(20)]
+
+    def clips() -> float:
+        py = new_controller(HopperModel(ghent.robot), ghent.controller)
+        py.reset(Phase.FLIGHT, 0.0)
+        step = Lockstep(PySide(py), CoreSide(py), Record())
+        for call in calls:
+            step(call)
+        rec = step.finish()
+        assert not rec.mismatches, _report(rec)
+        return rec.count("budget_clips")
+
+    assert clips() == 0  # 60 and 120 N m: within 0.95 x 270 N m
+    monkeypatch.setattr(REF, "TORQUE_BUDGET", 0.2)
+    assert clips() == 2 * len(calls)  # both joints above 0.2 x 270 N m, every tick
 
 
 def test_bad_arguments_are_clear_errors(ghent, dfki):
