@@ -43,6 +43,7 @@ from hopper_rt.control.kalman import KalmanHeightEstimator
 from hopper_rt.core import compiled
 from hopper_rt.core.clock import FakeClock
 from hopper_rt.core.model import HopperModel
+from hopper_rt.core.sensors import SensorNoise, SwitchSettings
 from hopper_rt.core.sim import SimOptions
 from hopper_rt.drivers.sim import SimDriver
 from hopper_rt.robots import load_robot
@@ -354,24 +355,34 @@ class _Recording(KalmanHeightEstimator):
         return super().update(t_s, contact, kin)
 
 
+SIM_RUNS = {"ghent": ("ghent", False), "dfki": ("dfki", False), "ghent-rig": ("ghent", True)}
+"""Simulated runs: robot file, the rig's sensors (three switches that bounce for up to 4 ms at
+every change, the encoders' quantization and noise: the simulator's sensor model)."""
+
+
 @pytest.fixture(scope="module")
 def sim_streams():
-    """Each robot file's simulated jumping run (the pipeline of ``hopper run``, Kalman
-    estimator): the estimator's inputs, and the estimates the runtime's estimator gave."""
+    """Each simulated jumping run (the pipeline of ``hopper run``, Kalman estimator): the
+    estimator's inputs, and the last estimate the runtime's estimator gave."""
     out = {}
-    for name in ROBOTS:
+    for key, (name, rig_sensors) in SIM_RUNS.items():
         rf = load_robot(name)
         rf = dataclasses.replace(rf, controller=dataclasses.replace(rf.controller,
                                                                     estimator="kalman"))
-        rec = _Recording(HopperModel(rf.robot), contact=rf.controller.contact)
-        drv = SimDriver(robot=rf.robot, options=SimOptions(actuator_limits="torque"),
+        robot, noise = rf.robot, SensorNoise()
+        if rig_sensors:
+            robot = dataclasses.replace(robot, contact=dataclasses.replace(
+                robot.contact, switches=SwitchSettings.rig(20.0, 0.004)))
+            noise = SensorNoise.realistic()
+        rec = _Recording(HopperModel(robot), contact=rf.controller.contact)
+        drv = SimDriver(robot=robot, options=SimOptions(actuator_limits="torque", noise=noise),
                         start_angle_rad=rf.controller.touchdown.start_angle_rad)
         drv.open()
         rt = build_runtime(rf, drv, estimator=rec, clock=FakeClock(0), realtime=False)
         rt.start()
         rt.run(ticks=3000)
         drv.close()
-        out[name] = (rf, rec.stream, estimate_of(rec))
+        out[key] = (rf, rec.stream, estimate_of(rec))
     return out
 
 
@@ -446,17 +457,19 @@ def test_a_run_that_starts_in_flight(dfki):
     assert seen["first_tick"] == 1 and seen["touchdown"] > 0
 
 
-@pytest.mark.parametrize("robot", ROBOTS)
+@pytest.mark.parametrize("run", SIM_RUNS)
 @pytest.mark.parametrize("mode", ["debounced", "raw"])
-def test_simulated_jumping_run(sim_streams, robot, mode):
+def test_simulated_jumping_run(sim_streams, run, mode):
     """The measurements of a closed-loop jumping run on the simulated rig, with the robot
     file's debounce and with the raw switches."""
-    rf, stream, runtime_estimate = sim_streams[robot]
+    rf, stream, runtime_estimate = sim_streams[run]
     gains = rf.controller.contact
     py, core = pair(rf, contact=dataclasses.replace(gains, mode=mode))
     seen = run_both(py, core, stream)
     assert seen["touchdown"] >= 2 and seen["takeoff"] >= 2 and seen["apex"] >= 1
     assert seen["stance_update"] > 500 and seen["flight"] > 100
+    if SIM_RUNS[run][1] and mode == "debounced":  # the switches bounced, the debounce held
+        assert seen["stance_open"] > 0
     if mode == gains.mode:  # the stream is what the runtime's estimator saw
         assert same(estimate_of(py), runtime_estimate)
 
