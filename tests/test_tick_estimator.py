@@ -18,10 +18,10 @@ jumping runs of every robot file) and are compared on every tick (the estimate, 
   its own, agrees to :data:`RUN_RTOL` (1e-9, the issue's figure): the filter's recursion
   compounds the last-bit differences (up to ~1e-11 seen on the random streams, where the
   bounces at touchdown teach the filter a large friction and its flight prediction
-  contracts the velocity variance). Relative means to the larger magnitude of the two
-  values, floored at the quantity's unit scale (1 m, 1 m/s, 1 N s/m, 1 1/s) for the
-  quantities that cross zero; a covariance entry relative to ``sqrt(P_ii P_jj)`` of the
-  larger of it and the tick's prior.
+  contracts the velocity variance; the simulated runs stay within 1e-12 and are held to
+  it). Relative means to the larger magnitude of the two values, floored at the quantity's
+  unit scale (1 m, 1 m/s, 1 N s/m, 1 1/s) for the quantities that cross zero; a covariance
+  entry relative to ``sqrt(P_ii P_jj)`` of the larger of it and the tick's prior.
 
 Each scenario also asserts that it reached its paths (touchdowns, take-offs, bounces, the
 friction clamp, the time-step floor...), so that it fails if a stream stops reaching them.
@@ -235,12 +235,13 @@ class Trace:
 
 
 def run_both(py: KalmanHeightEstimator, core, stream: Stream, *, reset: bool = True,
-             perturb=None, checks: tuple[str, ...] = ("one step", "free run")) -> Counter:
+             perturb=None, checks: tuple[str, ...] = ("one step", "free run"),
+             run_rtol: float = RUN_RTOL) -> Counter:
     """Feed ``stream`` to both; compare every tick and the final state; return the paths seen.
 
     Two comparisons: ``one step`` (a second core loaded with the reference's state before each
     tick: the same operations, to :data:`STEP_RTOL`) and ``free run`` (``core`` on its own
-    from the start, rounding differences compounding over the run: :data:`RUN_RTOL`).
+    from the start, rounding differences compounding over the run: ``run_rtol``).
     ``perturb(k, closed, kin) -> (closed, kin)`` alters the C++ side's input (harness check).
     """
     if reset:
@@ -273,8 +274,8 @@ def run_both(py: KalmanHeightEstimator, core, stream: Stream, *, reset: bool = T
     if "one step" in checks:
         one.assert_matches(ref, prior, STEP_RTOL * cond, "one step")
     if "free run" in checks:
-        free.assert_matches(ref, prior, RUN_RTOL, "free run")
-        assert_states(python_state(py), core.state, rtol=RUN_RTOL)
+        free.assert_matches(ref, prior, run_rtol, "free run")
+        assert_states(python_state(py), core.state, rtol=run_rtol)
     return seen
 
 
@@ -461,11 +462,12 @@ def test_a_run_that_starts_in_flight(dfki):
 @pytest.mark.parametrize("mode", ["debounced", "raw"])
 def test_simulated_jumping_run(sim_streams, run, mode):
     """The measurements of a closed-loop jumping run on the simulated rig, with the robot
-    file's debounce and with the raw switches."""
+    file's debounce and with the raw switches. The whole run agrees to 1e-12 (measured: 3e-14
+    at most; the random streams' large learned friction is what needs RUN_RTOL)."""
     rf, stream, runtime_estimate = sim_streams[run]
     gains = rf.controller.contact
     py, core = pair(rf, contact=dataclasses.replace(gains, mode=mode))
-    seen = run_both(py, core, stream)
+    seen = run_both(py, core, stream, run_rtol=STEP_RTOL)
     assert seen["touchdown"] >= 2 and seen["takeoff"] >= 2 and seen["apex"] >= 1
     assert seen["stance_update"] > 500 and seen["flight"] > 100
     if SIM_RUNS[run][1] and mode == "debounced":  # the switches bounced, the debounce held
