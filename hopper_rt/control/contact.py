@@ -14,7 +14,9 @@ a take-off. :class:`ContactDebounce` turns the raw "any switch closed" signal in
 
 ``mode = "raw"`` passes the switches through (the thesis's controller: the switch is the phase).
 The estimators own one (they decide ``HeightEstimate.flight``); the controller's phase follows
-their decision.
+their decision. :class:`ContactDebounce` is the reference of the compiled tick's
+``ContactCore`` (``hopper_rt/core/_tick_estimator.hpp``, compared in
+``tests/test_tick_estimator.py``).
 """
 
 from __future__ import annotations

@@ -18,6 +18,10 @@ the joint angles through Pinocchio).
   (the controller config's ``[controller.contact]``).
 
 The last apex is the maximum of the predicted height in the flight that just ended.
+
+This class is the reference of the compiled tick's ``KalmanCore``
+(``hopper_rt/core/_tick_estimator.hpp``): a change here must be made there too;
+``tests/test_tick_estimator.py`` compares both on every path.
 """
 
 from __future__ import annotations
