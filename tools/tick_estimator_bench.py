@@ -8,7 +8,9 @@ from the measured joints), then times, on the same stream, per tick:
 - ``cpp_binding``: ``KalmanCore.update`` called from Python once a tick (what a Python loop
   calling the C++ part would pay: the binding reads the ``LegKinematics`` and returns a tuple);
 - ``cpp``: ``KalmanCore.update_many`` on the whole stream (the C++ per-tick cost alone: what
-  the fused tick pays).
+  the fused tick pays);
+- ``python_ballistic``: ``BallisticEstimator.update`` (the robot files' default estimator, a
+  peer on the path that runs: Cython-compiled where built).
 
 Each figure is the median over ``--rounds`` of the CPU time of the thread (other processes on
 a shared machine do not count, but they still slow the caches: compare the ratios, which are
@@ -31,8 +33,9 @@ from pathlib import Path
 import numpy as np
 
 from hopper_rt.control.controller import Controller
+from hopper_rt.control.estimator import BallisticEstimator
 from hopper_rt.control.kalman import KalmanHeightEstimator
-from hopper_rt.core.compiled import terms_core
+from hopper_rt.core.compiled import describe, terms_core
 from hopper_rt.core.model import HopperModel
 from hopper_rt.logs.store import read_log
 from hopper_rt.robots import load_robot
@@ -54,7 +57,8 @@ def rounds_of(rf, t_s, contact, kins, rounds: int) -> dict[str, list[float]]:
     model = HopperModel(rf.robot)
     kin_rows = np.array([[getattr(k, f.name) for f in dataclasses.fields(k)] for k in kins])
     n = len(t_s)
-    out: dict[str, list[float]] = {"python": [], "cpp_binding": [], "cpp": []}
+    out: dict[str, list[float]] = {"python": [], "cpp_binding": [], "cpp": [],
+                                   "python_ballistic": []}
     ticks = list(zip(t_s.tolist(), contact.tolist(), kins, strict=True))
     for _ in range(rounds):
         est = KalmanHeightEstimator(model, contact=rf.controller.contact)
@@ -73,6 +77,12 @@ def rounds_of(rf, t_s, contact, kins, rounds: int) -> dict[str, list[float]]:
         c0 = time.thread_time_ns()
         core.update_many(t_s, contact, kin_rows)
         out["cpp"].append((time.thread_time_ns() - c0) / n * 1e-3)
+        ball = BallisticEstimator(rf.robot.gravity_m_s2, contact=rf.controller.contact)
+        ball.reset(kins[0].height_m, bool(contact[0]))
+        c0 = time.thread_time_ns()
+        for t, c, k in ticks:
+            ball.update(t, c, k)
+        out["python_ballistic"].append((time.thread_time_ns() - c0) / n * 1e-3)
     return out
 
 
@@ -96,7 +106,7 @@ def main() -> int:
     print(f"timing {len(t_s)} ticks x {args.rounds} rounds...", file=sys.stderr)
     res = rounds_of(rf, t_s, contact, kins, args.rounds)
     med = {k: statistics.median(v) for k, v in res.items()}
-    out = {"ticks": len(t_s), "rounds": args.rounds, "switch_changes":
+    out = {"core": describe(), "ticks": len(t_s), "rounds": args.rounds, "switch_changes":
            int(np.count_nonzero(contact[1:] != contact[:-1])),
            "us_per_tick": {k: round(v, 3) for k, v in med.items()},
            "python_over_cpp_binding": round(med["python"] / med["cpp_binding"], 1),
