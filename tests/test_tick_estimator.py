@@ -51,7 +51,7 @@ from hopper_rt.runtime.pipeline import build_runtime
 
 _core, _why = compiled.terms_core()
 if _core is None or not hasattr(_core, "KalmanCore"):
-    pytest.skip(f"the C++ estimator is not built ({_why or 'no KalmanCore'})",
+    pytest.skip(f"the C++ estimator does not run here: {_why or 'no KalmanCore'}",
                 allow_module_level=True)
 KalmanCore = _core.KalmanCore
 ContactCore = _core.ContactCore
