@@ -18,10 +18,10 @@ jumping runs of every robot file) and are compared on every tick (the estimate, 
   its own, agrees to :data:`RUN_RTOL` (1e-9, the issue's figure): the filter's recursion
   compounds the last-bit differences (up to ~1e-11 seen on the random streams, where the
   bounces at touchdown teach the filter a large friction and its flight prediction
-  contracts the velocity variance). Relative means to the larger magnitude of the two
-  values, floored at the quantity's unit scale (1 m, 1 m/s, 1 N s/m, 1 1/s) for the
-  quantities that cross zero; a covariance entry relative to ``sqrt(P_ii P_jj)`` of the
-  larger of it and the tick's prior.
+  contracts the velocity variance; the simulated runs stay within 1e-12 and are held to
+  it). Relative means to the larger magnitude of the two values, floored at the quantity's
+  unit scale (1 m, 1 m/s, 1 N s/m, 1 1/s) for the quantities that cross zero; a covariance
+  entry relative to ``sqrt(P_ii P_jj)`` of the larger of it and the tick's prior.
 
 Each scenario also asserts that it reached its paths (touchdowns, take-offs, bounces, the
 friction clamp, the time-step floor...), so that it fails if a stream stops reaching them.
@@ -43,6 +43,7 @@ from hopper_rt.control.kalman import KalmanHeightEstimator
 from hopper_rt.core import compiled
 from hopper_rt.core.clock import FakeClock
 from hopper_rt.core.model import HopperModel
+from hopper_rt.core.sensors import SensorNoise, SwitchSettings
 from hopper_rt.core.sim import SimOptions
 from hopper_rt.drivers.sim import SimDriver
 from hopper_rt.robots import load_robot
@@ -50,7 +51,7 @@ from hopper_rt.runtime.pipeline import build_runtime
 
 _core, _why = compiled.terms_core()
 if _core is None or not hasattr(_core, "KalmanCore"):
-    pytest.skip(f"the C++ estimator is not built ({_why or 'no KalmanCore'})",
+    pytest.skip(f"the C++ estimator does not run here: {_why or 'no KalmanCore'}",
                 allow_module_level=True)
 KalmanCore = _core.KalmanCore
 ContactCore = _core.ContactCore
@@ -234,12 +235,13 @@ class Trace:
 
 
 def run_both(py: KalmanHeightEstimator, core, stream: Stream, *, reset: bool = True,
-             perturb=None, checks: tuple[str, ...] = ("one step", "free run")) -> Counter:
+             perturb=None, checks: tuple[str, ...] = ("one step", "free run"),
+             run_rtol: float = RUN_RTOL) -> Counter:
     """Feed ``stream`` to both; compare every tick and the final state; return the paths seen.
 
     Two comparisons: ``one step`` (a second core loaded with the reference's state before each
     tick: the same operations, to :data:`STEP_RTOL`) and ``free run`` (``core`` on its own
-    from the start, rounding differences compounding over the run: :data:`RUN_RTOL`).
+    from the start, rounding differences compounding over the run: ``run_rtol``).
     ``perturb(k, closed, kin) -> (closed, kin)`` alters the C++ side's input (harness check).
     """
     if reset:
@@ -272,8 +274,8 @@ def run_both(py: KalmanHeightEstimator, core, stream: Stream, *, reset: bool = T
     if "one step" in checks:
         one.assert_matches(ref, prior, STEP_RTOL * cond, "one step")
     if "free run" in checks:
-        free.assert_matches(ref, prior, RUN_RTOL, "free run")
-        assert_states(python_state(py), core.state, rtol=RUN_RTOL)
+        free.assert_matches(ref, prior, run_rtol, "free run")
+        assert_states(python_state(py), core.state, rtol=run_rtol)
     return seen
 
 
@@ -354,24 +356,34 @@ class _Recording(KalmanHeightEstimator):
         return super().update(t_s, contact, kin)
 
 
+SIM_RUNS = {"ghent": ("ghent", False), "dfki": ("dfki", False), "ghent-rig": ("ghent", True)}
+"""Simulated runs: robot file, the rig's sensors (three switches that bounce for up to 4 ms at
+every change, the encoders' quantization and noise: the simulator's sensor model)."""
+
+
 @pytest.fixture(scope="module")
 def sim_streams():
-    """Each robot file's simulated jumping run (the pipeline of ``hopper run``, Kalman
-    estimator): the estimator's inputs, and the estimates the runtime's estimator gave."""
+    """Each simulated jumping run (the pipeline of ``hopper run``, Kalman estimator): the
+    estimator's inputs, and the last estimate the runtime's estimator gave."""
     out = {}
-    for name in ROBOTS:
+    for key, (name, rig_sensors) in SIM_RUNS.items():
         rf = load_robot(name)
         rf = dataclasses.replace(rf, controller=dataclasses.replace(rf.controller,
                                                                     estimator="kalman"))
-        rec = _Recording(HopperModel(rf.robot), contact=rf.controller.contact)
-        drv = SimDriver(robot=rf.robot, options=SimOptions(actuator_limits="torque"),
+        robot, noise = rf.robot, SensorNoise()
+        if rig_sensors:
+            robot = dataclasses.replace(robot, contact=dataclasses.replace(
+                robot.contact, switches=SwitchSettings.rig(20.0, 0.004)))
+            noise = SensorNoise.realistic()
+        rec = _Recording(HopperModel(robot), contact=rf.controller.contact)
+        drv = SimDriver(robot=robot, options=SimOptions(actuator_limits="torque", noise=noise),
                         start_angle_rad=rf.controller.touchdown.start_angle_rad)
         drv.open()
         rt = build_runtime(rf, drv, estimator=rec, clock=FakeClock(0), realtime=False)
         rt.start()
         rt.run(ticks=3000)
         drv.close()
-        out[name] = (rf, rec.stream, estimate_of(rec))
+        out[key] = (rf, rec.stream, estimate_of(rec))
     return out
 
 
@@ -446,17 +458,20 @@ def test_a_run_that_starts_in_flight(dfki):
     assert seen["first_tick"] == 1 and seen["touchdown"] > 0
 
 
-@pytest.mark.parametrize("robot", ROBOTS)
+@pytest.mark.parametrize("run", SIM_RUNS)
 @pytest.mark.parametrize("mode", ["debounced", "raw"])
-def test_simulated_jumping_run(sim_streams, robot, mode):
+def test_simulated_jumping_run(sim_streams, run, mode):
     """The measurements of a closed-loop jumping run on the simulated rig, with the robot
-    file's debounce and with the raw switches."""
-    rf, stream, runtime_estimate = sim_streams[robot]
+    file's debounce and with the raw switches. The whole run agrees to 1e-12 (measured: 3e-14
+    at most; the random streams' large learned friction is what needs RUN_RTOL)."""
+    rf, stream, runtime_estimate = sim_streams[run]
     gains = rf.controller.contact
     py, core = pair(rf, contact=dataclasses.replace(gains, mode=mode))
-    seen = run_both(py, core, stream)
+    seen = run_both(py, core, stream, run_rtol=STEP_RTOL)
     assert seen["touchdown"] >= 2 and seen["takeoff"] >= 2 and seen["apex"] >= 1
     assert seen["stance_update"] > 500 and seen["flight"] > 100
+    if SIM_RUNS[run][1] and mode == "debounced":  # the switches bounced, the debounce held
+        assert seen["stance_open"] > 0
     if mode == gains.mode:  # the stream is what the runtime's estimator saw
         assert same(estimate_of(py), runtime_estimate)
 
