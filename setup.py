@@ -179,7 +179,8 @@ def cpp_extensions() -> list[Extension]:
                ("BOOST_FUSION_INVOKE_MAX_ARITY", "12")]  # Pinocchio's own settings
     return [Extension(name, [s for s in sources if s.endswith(".cpp")]
                       + [str(nb_dir / "src" / "nb_combined.cpp")],
-                      depends=[s for s in sources if not s.endswith(".cpp")], include_dirs=includes, define_macros=defines,
+                      depends=[s for s in sources if not s.endswith(".cpp")],
+                      include_dirs=includes, define_macros=defines,
                       extra_compile_args=args, language="c++", optional=True)
             for name, sources in CPP_SOURCES.items()]
 

@@ -540,37 +540,34 @@ def test_a_singular_innovation_raises_where_python_raises(ghent):
     assert_states(python_state(py), core.state)
 
 
-@pytest.mark.parametrize("channel", ["com_rate_m_s", "vy_m_s"])
-def test_a_non_finite_measurement_raises_at_the_same_tick(ghent, channel):
-    """A NaN joint velocity: in flight (com_rate) it poisons the prediction and the next update
-    raises (scipy's check_finite on S, ValueError); in stance (vy) it reaches only x, which
-    goes NaN, and the next flight's prediction poisons P. Both paths raise on the same tick
-    and leave the same state."""
+@pytest.mark.parametrize("channel", ["com_rate_m_s", "vy_m_s", "height_m"])
+def test_a_non_finite_measurement_is_no_measurement(ghent, channel):
+    """A NaN joint angle or velocity (the supervisor trips on it in the same tick): both paths
+    hold the filter on that tick and go on from there, the same. (The Python filter used to let
+    it poison its covariance and raise a few ticks later, out of ``Runtime.run``.)"""
     stream = random_stream(4, n=2500, bounces=False)
-    want_flight = channel == "com_rate_m_s"
-    k_nan = next(k for k in range(300, 2500)
+    nan_ticks = []
+    for want_flight in (True, False):  # one in flight, one in stance
+        k = next(k for k in range(300 + 900 * want_flight, 2500)
                  if stream.ticks[k][1] != want_flight and stream.ticks[k - 1][1] != want_flight)
-    t_s, closed, kin = stream.ticks[k_nan]
-    stream.ticks[k_nan] = (t_s, closed, dataclasses.replace(kin, **{channel: math.nan}))
+        t_s, closed, kin = stream.ticks[k]
+        stream.ticks[k] = (t_s, closed, dataclasses.replace(kin, **{channel: math.nan}))
+        nan_ticks.append(k)
+    py, core = pair(ghent)
+    run_both(py, core, stream)  # every tick compared; neither raises
+    assert np.isfinite(core.state["P"]).all() and np.isfinite(core.state["x"]).all()
+    # the hold itself: the NaN tick changes nothing, on either path
     py, core = pair(ghent)
     py.reset(*stream.start)
     core.reset(*stream.start)
-    raised = None
-    for k, (t_s, closed, kin) in enumerate(stream.ticks):
-        try:
-            py.update(t_s, closed, kin)
-        except ValueError:
-            with pytest.raises(ValueError, match="not finite"):
-                core.update(t_s, closed, kin)
-            raised = k
-            break
+    for k, (t_s, closed, kin) in enumerate(stream.ticks[: nan_ticks[0] + 1]):
+        if k == nan_ticks[0]:
+            before, est_before = python_state(py), estimate_of(py)
+        py.update(t_s, closed, kin)
         core.update(t_s, closed, kin)
-        assert core.error == 0
-    assert raised is not None and raised > k_nan, "the Python path did not raise"
-    assert core.error == 1
-    state = core.state
-    assert np.isnan(state["P"]).any() and state["flight"] == py.kf.flight
-    assert_states(python_state(py), state, rtol=RUN_RTOL)  # NaN where NaN
+    assert_states(before, python_state(py), exact=True)
+    assert same(est_before, estimate_of(py)) and same(est_before, core.estimate)
+    assert core.error == 0
 
 
 @pytest.mark.parametrize("mode", ["debounced", "raw"])
@@ -650,9 +647,57 @@ def test_update_many_is_update_on_each_row(sim_streams):
         assert same(tuple(rows[k, :4]) + (bool(rows[k, 4]),) + tuple(rows[k, 5:]), e), k
     assert one.state == many.state
     assert np.count_nonzero(np.diff(rows[:, 4])) >= 4  # it flew
-    kin[1500:, 5] = math.nan  # com_rate from row 1500: P goes NaN, an update then raises
+    kin[1500:, 5] = math.nan  # com_rate from row 1500: no measurement, the filter holds
     many.reset(*stream.start)
-    with pytest.raises(ValueError, match=r"not finite .*\(row \d+\)"):
-        many.update_many(t_s, contact, kin)
+    rows = many.update_many(t_s, contact, kin)
+    held = rows[1500:]
+    assert np.array_equal(held, np.broadcast_to(rows[1499], held.shape), equal_nan=True)
+    assert np.isfinite(many.state["P"]).all()
     with pytest.raises(ValueError, match="same length"):
         many.update_many(t_s[:-1], contact, kin)
+
+
+# --- the ballistic estimator (the robot files' default) -----------------------------------------
+
+
+def ballistic_state(est) -> dict:
+    """The Python ballistic estimator's state, in BallisticCore.state's layout."""
+    return {"t0": est._t0, "y0": est._y0, "v0": est._v0, "peak": est._peak,
+            "flight": est._flight, "contact": contact_state(est.contact)}
+
+
+@pytest.mark.parametrize("mode", ["debounced", "raw"])
+@pytest.mark.parametrize("ground_m", [0.0, 0.12])
+def test_the_ballistic_estimator_matches_exactly(mode, ground_m):
+    """BallisticCore against BallisticEstimator on the random jumping streams (bounces,
+    glitches, repeated and late time stamps), both debounce modes, on the ground and on a
+    trampoline's top: every estimate and the final state bit for bit, every path reached; then
+    stored into a fresh estimator, both go on the same."""
+    from hopper_rt.control.estimator import BallisticEstimator
+
+    gains = ContactGains(mode=mode, open_s=0.02, blank_s=0.04)
+    py = BallisticEstimator(9.81, ground_m, contact=gains)
+    stream = random_stream(7, n=4000)
+    py.reset(*stream.start[:2])
+    core = _core.BallisticCore(py)
+    apexes = flights = 0
+    for t_s, closed, kin in stream.ticks:
+        was = py._flight
+        e = py.update(t_s, closed, kin)
+        assert same(estimate_of(py), core.update(t_s, closed, kin)), t_s
+        flights += e.flight and not was
+        apexes += was and not e.flight and math.isfinite(e.last_apex_m)
+    assert core.state == ballistic_state(py)
+    assert flights >= 5 and apexes >= 5
+    fresh = BallisticEstimator(9.81, ground_m, contact=gains)
+    core.store(fresh)
+    assert ballistic_state(fresh) == ballistic_state(py)
+    assert same(estimate_of(fresh), estimate_of(py))
+    for t_s, closed, kin in random_stream(8, n=500).ticks:  # go on from the stored state
+        t_s += stream.ticks[-1][0]
+        py.update(t_s, closed, kin)
+        fresh.update(t_s, closed, kin)
+        assert same(estimate_of(py), core.update(t_s, closed, kin))
+    assert same(estimate_of(fresh), estimate_of(py))
+    core.load(fresh)
+    assert core.state == ballistic_state(fresh)

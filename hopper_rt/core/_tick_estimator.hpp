@@ -72,9 +72,10 @@ class EstimatorPart {
  public:
   virtual ~EstimatorPart() = default;
   virtual const Estimate &update(double t_s, bool closed, const LegKin &kin) = 0;
-  // The last update stopped where the Python estimator raises (KalmanCore: a singular
-  // innovation covariance).
-  virtual bool failed() const { return false; }
+  // Where the last update stopped because the Python estimator raises there: 0 it did not,
+  // 1 ValueError (a non-finite innovation covariance), 2 numpy.linalg.LinAlgError (a
+  // singular one); KalmanCore's `error`.
+  virtual int failure() const { return 0; }
 };
 
 // hopper_rt.control.estimator.BallisticEstimator: kinematics in stance, free fall in flight.
@@ -180,7 +181,7 @@ class KalmanCore : public EstimatorPart {
     SINGULAR_S = 2,   // S is exactly singular: scipy raises numpy.linalg.LinAlgError
   };
   Error error = OK;
-  bool failed() const override { return error != OK; }
+  int failure() const override { return static_cast<int>(error); }
 
   // KalmanHeightEstimator.reset: at rest with the hip at y_m, the centre of mass
   // com_offset_m above it.

@@ -68,7 +68,7 @@ class TickCore {
   bool tick(const Meas &m, const CheckInputs &in) {
     const LegKin &kin = ctl_.kinematics(m.q, m.dq);
     const Estimate &e = est_.update(m.t_s, m.contact, kin);
-    if (est_.failed()) return false;  // where the Python estimator raises
+    if (est_.failure() != 0) return false;  // where the Python estimator raises
     if (sup_.latched() && ctl_.phase() != SAFE_PHASE) ctl_.force_safe(m.t_s);
     const double *tau = ctl_.update(m.t_s, m.q, m.dq, m.contact, e, kin);
     const double cmd[2] = {tau[0], tau[1]};
@@ -115,11 +115,7 @@ class TickCore {
     in.lateness_s = lateness_s;
     in.watchdog_ok = true;
     in.stall_s = stall_s;
-    if (!tick(m, in)) {  // numpy.linalg.inv's error, as the Python estimator raises it
-      nb::object err = nb::module_::import_("numpy.linalg").attr("LinAlgError");
-      PyErr_SetString(err.ptr(), "Singular matrix");
-      throw nb::python_error();
-    }
+    if (!tick(m, in)) raise_estimator_error(est_.failure());
   }
 
   // The controller's set-points from the Python controller (a run's target moved them):
@@ -262,7 +258,17 @@ class TickCore {
     return j;
   }
 
-  bool failed() const { return failed_; }
+  // What the last replay's estimator failure was (0: none): see raise_estimator_error.
+  int failed() const { return failed_ ? est_.failure() : 0; }
+
+  // The error the Python estimator raises where this one stopped (filterpy inverts with
+  // scipy.linalg.inv: ValueError for a non-finite matrix, LinAlgError for a singular one).
+  static void raise_estimator_error(int code) {
+    if (code == 1) throw nb::value_error("the innovation covariance is not finite");
+    nb::object err = nb::module_::import_("numpy.linalg").attr("LinAlgError");
+    PyErr_SetString(err.ptr(), "Singular matrix");
+    throw nb::python_error();
+  }
 
   nb::ndarray<nb::numpy, double, nb::ndim<1>> result(nb::handle self) {
     return nb::ndarray<nb::numpy, double, nb::ndim<1>>(result_, {RESULT_SIZE}, self);
@@ -302,7 +308,10 @@ void bind_tick(nb::module_ &m) {
            nb::arg("period_ns"), nb::arg("t_start"), nb::arg("seq"),
            "Up to n ticks of a replay driver's rows (see the source); returns the ticks done.")
       .def_prop_ro("failed", &TickCore::failed,
-                   "The last replay stopped where the Python estimator raises.")
+                   "Where the last replay stopped because the Python estimator raises there: "
+                   "0 it did not, 1 ValueError, 2 LinAlgError.")
+      .def_static("raise_estimator_error", &TickCore::raise_estimator_error, nb::arg("code"),
+                  "Raise the Python estimator's error of that code.")
       .def("load_setpoints", &TickCore::load_setpoints, nb::arg("controller"),
            "The controller's target and standing set-point from the Python controller.")
       .def_prop_ro(

@@ -579,8 +579,8 @@ class Runtime:
                     if check_log and not stats.log_error:
                         stats.log_error = w.failure()
             k += done
-            if core.failed:  # where the Python estimator raises
-                raise np.linalg.LinAlgError("Singular matrix")
+            if core.failed:  # where the Python estimator raises: its error
+                core.raise_estimator_error(core.failed)
             if sup.latched != bool(fused.result[9]):
                 fused.store()  # the trip: the Python parts see it at once
             if warmup and k == warmup:  # warm: the controller starts now
