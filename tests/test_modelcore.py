@@ -204,8 +204,8 @@ def test_which_path_runs_is_reported(monkeypatch):
     assert model.terms_core == f"Python ({compiled.TERMS_PYTHON_ENV} is set)"
     info = compiled.status(import_all=False)
     assert not info["terms"]["compiled"]
-    assert compiled.describe(info).endswith(
-        f"; Pinocchio terms: Python ({compiled.TERMS_PYTHON_ENV} is set)")
+    assert (f"; Pinocchio terms: Python ({compiled.TERMS_PYTHON_ENV} is set)"
+            in compiled.describe(info))
 
 
 def test_an_edited_source_runs_as_python():
@@ -238,7 +238,7 @@ def test_without_the_extension_the_python_path_runs():
         "print(json.dumps([m.terms_core, c.describe(c.status(import_all=False)), J]))\n")
     core, line, J = _child(script)
     assert core == "Python (the C++ terms are not built)"
-    assert line.endswith("; Pinocchio terms: Python (the C++ terms are not built)")
+    assert "; Pinocchio terms: Python (the C++ terms are not built)" in line
     reference = HopperModel(load_robot("ghent").robot, compiled_terms=False)
     np.testing.assert_allclose(J, reference.jacobian_foot_world(np.array([0.8, 0.4, -0.8])),
                                rtol=0, atol=TOLERANCE)

@@ -563,10 +563,12 @@ def test_a_non_finite_measurement_is_no_measurement(ghent, channel):
     for k, (t_s, closed, kin) in enumerate(stream.ticks[: nan_ticks[0] + 1]):
         if k == nan_ticks[0]:
             before, est_before = python_state(py), estimate_of(py)
+            core_before, core_est_before = core.state, core.estimate
         py.update(t_s, closed, kin)
         core.update(t_s, closed, kin)
     assert_states(before, python_state(py), exact=True)
-    assert same(est_before, estimate_of(py)) and same(est_before, core.estimate)
+    assert core.state == core_before
+    assert same(est_before, estimate_of(py)) and same(core_est_before, core.estimate)
     assert core.error == 0
 
 

@@ -368,3 +368,13 @@ def test_other_parts_run_the_python_tick(ghent):
         assert rt2.tick == "Python (the supervisor's trip is replaced)"
     finally:
         drv.close()
+
+
+def test_which_tick_runs_is_reported(monkeypatch):
+    assert compiled.describe(compiled.status(import_all=False)).endswith("; tick: C++")
+    monkeypatch.setenv(compiled.TICK_PYTHON_ENV, "1")
+    info = compiled.status(import_all=False)
+    assert info["tick"] == {"compiled": False,
+                            "reason": f"{compiled.TICK_PYTHON_ENV} is set"}
+    assert compiled.describe(info).endswith(
+        f"; tick: Python ({compiled.TICK_PYTHON_ENV} is set)")
