@@ -366,6 +366,12 @@ def test_other_parts_run_the_python_tick(ghent):
         rt2 = build_runtime(ghent, drv, estimator="kalman", supervisor=rt.supervisor,
                             clock=FakeClock(0))
         assert rt2.tick == "Python (the supervisor's trip is replaced)"
+        # replaced after the runtime was built: the run asks again
+        rt3 = build_runtime(ghent, drv, estimator="kalman", clock=FakeClock(0))
+        rt3.start()
+        assert rt3.run(ticks=3).tick == "C++"
+        rt3.supervisor.trip = lambda *a, **k: None
+        assert rt3.run(ticks=3).tick == "Python (the supervisor's trip is replaced)"
     finally:
         drv.close()
 

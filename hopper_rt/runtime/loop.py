@@ -58,7 +58,7 @@ from hopper_rt.core.types import Command, Measurement
 from hopper_rt.drivers.base import Driver
 from hopper_rt.drivers.replay import ReplayDriver
 from hopper_rt.logs.store import LOG_COLUMNS, LogSink
-from hopper_rt.runtime.tick import fused_tick
+from hopper_rt.runtime.tick import fused_tick, replaced_methods
 from hopper_rt.safety.supervisor import Supervisor
 
 __all__ = ["Clock", "MonotonicClock", "FakeClock", "Runtime", "RunStats", "LOG_COLUMNS",
@@ -325,6 +325,11 @@ class Runtime:
         """Run until ``duration_s``/``ticks``, ``until()`` or :attr:`stop_requested`."""
         if ticks is None:
             ticks = int(round((duration_s or 0.0) * 1e9 / self.period_ns))
+        fused = self.fused
+        if fused is not None:  # asked again: a method may have been replaced since
+            why = replaced_methods(self.controller, self.estimator, self.supervisor)
+            fused = None if why else fused
+            self.tick = f"Python ({why})" if why else "C++"
         stats = RunStats(lateness_us=np.zeros(ticks), compute_us=np.zeros(ticks),
                          driver_us=np.zeros(ticks), realtime=dict(rt or {}), tick=self.tick)
         w = self.writer
@@ -349,7 +354,6 @@ class Runtime:
         drv.reset_sequence()
         if warmup:
             sup.hold()
-        fused = self.fused
         if fused is not None:
             fused.load()
             fused_tick, result = fused.tick, fused.result

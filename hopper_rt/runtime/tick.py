@@ -31,7 +31,7 @@ from hopper_rt.control.kalman import KalmanHeightEstimator
 from hopper_rt.core import compiled
 from hopper_rt.safety.supervisor import Supervisor
 
-__all__ = ["FusedTick", "fused_tick"]
+__all__ = ["FusedTick", "fused_tick", "replaced_methods"]
 
 _TWINNED = (Controller, KalmanHeightEstimator, BallisticEstimator, Supervisor)
 _METHODS = {cls: {n: v for n, v in vars(cls).items() if callable(v)} for cls in _TWINNED}
@@ -87,6 +87,24 @@ class FusedTick:
         self.supervisor_core.store(self.supervisor)
 
 
+def replaced_methods(controller: Any, estimator: Any, supervisor: Any) -> str:
+    """Say which of the parts' methods is replaced on the object or its class ("" if none).
+
+    E.g. the fault matrix's "test build" whose latch does nothing; the runtime asks again at
+    the start of every run (a caller may replace one after building it).
+    """
+    for name, part in (("controller", controller), ("estimator", estimator),
+                       ("supervisor", supervisor)):
+        cls = type(part)
+        patched = sorted({n for n, v in getattr(part, "__dict__", {}).items()
+                          if callable(v) and callable(getattr(cls, n, None))}
+                         | {n for n, v in _METHODS.get(cls, {}).items()
+                            if vars(cls).get(n) is not v})
+        if patched:
+            return f"the {name}'s {', '.join(patched)} is replaced"
+    return ""
+
+
 def fused_tick(controller: Any, estimator: HeightEstimator,
                supervisor: Supervisor) -> tuple[FusedTick | None, str]:
     """Return the fused tick of these parts, or None and why the Python parts run."""
@@ -99,14 +117,9 @@ def fused_tick(controller: Any, estimator: HeightEstimator,
         return None, f"the estimator is a {type(estimator).__name__}"
     if type(supervisor) is not Supervisor:
         return None, f"the supervisor is a {type(supervisor).__name__}"
-    for name, part in (("controller", controller), ("estimator", estimator),
-                       ("supervisor", supervisor)):
-        cls = type(part)
-        patched = sorted({n for n, v in getattr(part, "__dict__", {}).items()
-                          if callable(v) and callable(getattr(cls, n, None))}
-                         | {n for n, v in _METHODS[cls].items() if vars(cls).get(n) is not v})
-        if patched:  # e.g. the fault matrix's "test build" whose latch does nothing
-            return None, f"the {name}'s {', '.join(patched)} is replaced"
+    why = replaced_methods(controller, estimator, supervisor)
+    if why:
+        return None, why
     if controller.model._core is None:
         return None, f"the controller's model runs the {controller.model.terms_core} terms"
     return FusedTick(ext, controller, estimator, supervisor), ""
