@@ -384,3 +384,21 @@ def test_which_tick_runs_is_reported(monkeypatch):
                             "reason": f"{compiled.TICK_PYTHON_ENV} is set"}
     assert compiled.describe(info).endswith(
         f"; tick: Python ({compiled.TICK_PYTHON_ENV} is set)")
+
+
+@pytest.mark.parametrize("t_log", [[0.0, 0.001, 0.002, 0.002, 0.004, 0.007],
+                                   [0.0, 0.002, 0.001, 0.003, 0.005, 0.004]])
+def test_the_logged_target_ahead_is_the_target_call_by_call(t_log):
+    """``LoggedTarget.values`` (a replay in blocks) against its calls one by one, times going
+    back and forth, on a sorted log (with a repeated time) and an unsorted one."""
+    from hopper_rt.runtime.replay import LoggedTarget
+
+    targets = [1.0, 1.1, 1.2, 1.3, 1.4, 1.5]
+    ts = [-0.001, 0.0, 0.0015, 0.002, 0.0005, 0.0041, 0.01, 0.003, 0.003, 0.0069]
+    one, ahead = LoggedTarget(t_log, targets), LoggedTarget(t_log, targets)
+    calls = [one(t) for t in ts[:5]]
+    got = list(ahead.values(ts[:5]))
+    assert ahead.cursor == one.cursor
+    calls += [one(t) for t in ts[5:]]
+    got += list(ahead.values(ts[5:]))
+    assert got == calls and len(set(calls)) > 3

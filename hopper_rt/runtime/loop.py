@@ -560,7 +560,9 @@ class Runtime:
                 i0 = drv.i
                 ts = rows[i0:i0 + n, 0].tolist()
                 ts += [float(rows[nrows - 1, 0])] * (n - len(ts))
-                targets = np.array([self.target(t) for t in ts])
+                values = getattr(self.target, "values", None)
+                targets = (values(ts) if values is not None
+                           else np.array([self.target(t) for t in ts]))
             check_log = k % LOG_CHECK_TICKS == 0
             done = core.replay(rows, commands, targets, block, n, k, self.period_ns, t_start,
                                seq)

@@ -30,7 +30,7 @@ class LoggedTarget:
     """The logged apex target as a function of time: the last row with ``t_log <= t``.
 
     A function of the time alone (it moves no set-point: ``pure_of_time``), so the runtime may
-    evaluate it ahead, for a block of ticks.
+    evaluate it ahead, for a block of ticks (:meth:`values`).
     """
 
     pure_of_time = True
@@ -38,6 +38,17 @@ class LoggedTarget:
     def __init__(self, t_log: list[float], targets: list[float]) -> None:
         self.t_log, self.targets = t_log, targets
         self.cursor = 0
+        self._t = np.asarray(t_log, dtype=float)
+        self._v = np.asarray(targets, dtype=float)
+        self._sorted = bool(np.all(np.diff(self._t) >= 0.0))
+
+    def values(self, ts: list[float]) -> np.ndarray:
+        """Return the target at each of the times ``ts``, as calls one by one would."""
+        if not self._sorted or not len(ts):  # the cursor's walk is the definition
+            return np.array([self(t) for t in ts])
+        k = np.maximum(np.searchsorted(self._t, ts, side="right") - 1, 0)
+        self.cursor = int(k[-1])
+        return self._v[k]
 
     def __call__(self, t: float) -> float:
         """Return the logged target at ``t``."""
