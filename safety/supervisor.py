@@ -39,6 +39,7 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Any
 
 import numpy as np
 
@@ -328,7 +329,7 @@ class Supervisor:
         return np.roll(self.ring, -self.ring_pos, axis=0).copy()
 
     # --- state of the compiled twin (hopper_rt.core._modelcore.SupervisorCore) ----------------
-    def export_state(self) -> dict[str, object]:
+    def export_state(self) -> dict[str, Any]:
         """Return the state a compiled twin takes over (its ``load``).
 
         Keys: ``prev_out``, ``prev_q``, ``frozen``, ``frozen_tau``, ``trusted``, ``pre_trip``
@@ -354,7 +355,7 @@ class Supervisor:
             "first_code": int(self.faults[0].code) if self.faults else 0,
         }
 
-    def import_state(self, state: dict[str, object], faults: Sequence[tuple] = (),
+    def import_state(self, state: dict[str, Any], faults: Sequence[tuple] = (),
                      clamps: Sequence[tuple] = (), dumps: Sequence[np.ndarray] = ()) -> None:
         """Take back the state of a compiled twin (its ``store``), and its new records.
 

@@ -50,8 +50,7 @@ class FusedTick:
 
     """
 
-    def __init__(self, ext: Any, controller: Controller,
-                 estimator: KalmanHeightEstimator | BallisticEstimator,
+    def __init__(self, ext: Any, controller: Controller, estimator: HeightEstimator,
                  supervisor: Supervisor) -> None:
         self.controller = controller
         self.estimator = estimator
