@@ -127,7 +127,8 @@ CPP_SOURCES = {SIMCORE: (SIMCORE_SOURCE, PINMODEL_HEADER),
                MODELCORE: ("hopper_rt/core/_modelcore.cpp", *TICK_PARTS, PINMODEL_HEADER,
                            "hopper_rt/core/_tick.hpp", "hopper_rt/core/_tick_estimator.hpp",
                            "hopper_rt/core/_tick_controller.hpp",
-                           "hopper_rt/core/_tick_supervisor.hpp")}
+                           "hopper_rt/core/_tick_supervisor.hpp",
+                           "hopper_rt/core/_tick_py.hpp")}
 """Each C++ extension: its sources (``.cpp``, compiled), then the headers of ours they include
 (``.hpp``); the build hashes all of them in this order."""
 

@@ -3,6 +3,7 @@
 // (class ControllerCore of hopper_rt.core._modelcore).
 
 #include "_tick_controller.hpp"
+#include "_tick_py.hpp"
 
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
@@ -428,19 +429,6 @@ void read2(nb::handle h, double out[2], const char *what) {
   read_doubles(h, out, 2, what);
 }
 
-// hopper_rt.control.estimator.HeightEstimate -> Estimate
-Estimate estimate_of(nb::handle e) {
-  Estimate r;
-  r.y_m = f64(e, "y_m");
-  r.dy_m_s = f64(e, "dy_m_s");
-  r.var_y = f64(e, "var_y");
-  r.last_apex_m = f64(e, "last_apex_m");
-  r.flight = flag(e, "flight");
-  r.var_dy = f64(e, "var_dy");
-  r.rail_friction_n_s_m = f64(e, "rail_friction_n_s_m");
-  return r;
-}
-
 nb::tuple kin_tuple(const LegKin &k) {
   return nb::make_tuple(k.height_m, k.vy_m_s, k.foot_x_m, k.foot_vx_m_s, k.com_offset_m,
                         k.com_rate_m_s);
@@ -658,7 +646,7 @@ void bind_controller(nb::module_ &m) {
             double qq[2], vv[2];
             read2(q, qq, "q");
             read2(dq, vv, "dq");
-            const Estimate e = estimate_of(est);
+            const Estimate e = estimate_from(est);
             LegKin other;  // not the core's: update recomputes the kinematics
             c.update(t_s, qq, vv, truth(contact), e, own_kin ? c.kin() : other);
             return Tau(c.state().tau_nm, {2}, self);

@@ -18,6 +18,7 @@
 // Only this file talks to Python objects; the per-tick code is in the header.
 
 #include "_tick_estimator.hpp"
+#include "_tick_py.hpp"
 
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
@@ -124,14 +125,7 @@ void kalman_load(KalmanCore &k, nb::handle estimator) {
   k.peak = num(estimator, "_peak");
   k.c0 = num(estimator, "_c0");
   contact_load(k.contact, estimator.attr("contact"));
-  nb::handle e = estimator.attr("estimate");
-  k.est.y_m = num(e, "y_m");
-  k.est.dy_m_s = num(e, "dy_m_s");
-  k.est.var_y = num(e, "var_y");
-  k.est.last_apex_m = num(e, "last_apex_m");
-  k.est.flight = flag(e, "flight");
-  k.est.var_dy = num(e, "var_dy");
-  k.est.rail_friction_n_s_m = num(e, "rail_friction_n_s_m");
+  k.est = estimate_from(estimator.attr("estimate"));
 }
 
 void kalman_params(KalmanCore &k, nb::handle estimator) {
@@ -161,14 +155,7 @@ void kalman_store(const KalmanCore &k, nb::handle estimator) {
   estimator.attr("_peak") = k.peak;
   estimator.attr("_c0") = k.c0;
   contact_store(k.contact, estimator.attr("contact"));
-  nb::handle e = estimator.attr("estimate");
-  e.attr("y_m") = k.est.y_m;
-  e.attr("dy_m_s") = k.est.dy_m_s;
-  e.attr("var_y") = k.est.var_y;
-  e.attr("last_apex_m") = k.est.last_apex_m;
-  e.attr("flight") = k.est.flight;
-  e.attr("var_dy") = k.est.var_dy;
-  e.attr("rail_friction_n_s_m") = k.est.rail_friction_n_s_m;
+  estimate_into(k.est, estimator.attr("estimate"));
 }
 
 nb::dict kalman_state(const KalmanCore &k) {
@@ -206,26 +193,6 @@ nb::dict kalman_param_dict(const KalmanCore &k) {
 
 // --- BallisticCore <-> BallisticEstimator ----------------------------------------------------
 
-void estimate_load(Estimate &est, nb::handle e) {
-  est.y_m = num(e, "y_m");
-  est.dy_m_s = num(e, "dy_m_s");
-  est.var_y = num(e, "var_y");
-  est.last_apex_m = num(e, "last_apex_m");
-  est.flight = flag(e, "flight");
-  est.var_dy = num(e, "var_dy");
-  est.rail_friction_n_s_m = num(e, "rail_friction_n_s_m");
-}
-
-void estimate_store(const Estimate &est, nb::handle e) {
-  e.attr("y_m") = est.y_m;
-  e.attr("dy_m_s") = est.dy_m_s;
-  e.attr("var_y") = est.var_y;
-  e.attr("last_apex_m") = est.last_apex_m;
-  e.attr("flight") = est.flight;
-  e.attr("var_dy") = est.var_dy;
-  e.attr("rail_friction_n_s_m") = est.rail_friction_n_s_m;
-}
-
 void ballistic_params(BallisticCore &b, nb::handle estimator) {
   b.g = num(estimator, "g");
   b.ground = num(estimator, "ground");
@@ -239,7 +206,7 @@ void ballistic_load(BallisticCore &b, nb::handle estimator) {
   b.peak = num(estimator, "_peak");
   b.flight = flag(estimator, "_flight");
   contact_load(b.contact, estimator.attr("contact"));
-  estimate_load(b.est, estimator.attr("estimate"));
+  b.est = estimate_from(estimator.attr("estimate"));
 }
 
 void ballistic_store(const BallisticCore &b, nb::handle estimator) {
@@ -249,7 +216,7 @@ void ballistic_store(const BallisticCore &b, nb::handle estimator) {
   estimator.attr("_peak") = b.peak;
   estimator.attr("_flight") = b.flight;
   contact_store(b.contact, estimator.attr("contact"));
-  estimate_store(b.est, estimator.attr("estimate"));
+  estimate_into(b.est, estimator.attr("estimate"));
 }
 
 nb::dict ballistic_state(const BallisticCore &b) {

@@ -10,6 +10,7 @@
 #include "_tick.hpp"
 #include "_tick_controller.hpp"
 #include "_tick_estimator.hpp"
+#include "_tick_py.hpp"
 #include "_tick_supervisor.hpp"
 
 #include <nanobind/nanobind.h>
@@ -31,27 +32,6 @@ const char *const RESULT_FIELDS[RESULT_SIZE] = {
     "out_hip",  "out_knee", "command_hip", "command_knee", "phase",
     "y_m",      "dy_m_s",   "var_y",       "target_m",     "latched",
     "fault_code", "var_dy", "rail_friction_n_s_m", "flight"};
-
-// Two float64 values of a Python sequence/array (a measurement's q, dq or tau_nm).
-void pair(nb::handle h, double *out) {
-  Py_buffer b;
-  if (PyObject_GetBuffer(h.ptr(), &b, PyBUF_RECORDS_RO) == 0) {
-    const char *f = b.format ? b.format : "";
-    if (*f == '<' || *f == '=' || *f == '@') ++f;
-    if (b.ndim == 1 && b.shape[0] == 2 && b.itemsize == 8 && f[0] == 'd' && f[1] == '\0') {
-      const char *p = static_cast<const char *>(b.buf);
-      out[0] = *reinterpret_cast<const double *>(p);
-      out[1] = *reinterpret_cast<const double *>(p + b.strides[0]);
-      PyBuffer_Release(&b);
-      return;
-    }
-    PyBuffer_Release(&b);
-  } else {
-    PyErr_Clear();
-  }
-  out[0] = nb::cast<double>(h[0]);
-  out[1] = nb::cast<double>(h[1]);
-}
 
 using Rows = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
 using Commands = nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
@@ -97,9 +77,9 @@ class TickCore {
     Meas &m = meas_;
     m.t_s = nb::cast<double>(meas.attr(s_t_));
     m.seq = nb::cast<std::int64_t>(meas.attr(s_seq_));
-    pair(meas.attr(s_q_), m.q);
-    pair(meas.attr(s_dq_), m.dq);
-    pair(meas.attr(s_tau_), m.tau_nm);
+    read2(meas.attr(s_q_), m.q);
+    read2(meas.attr(s_dq_), m.dq);
+    read2(meas.attr(s_tau_), m.tau_nm);
     m.contact = PyObject_IsTrue(meas.attr(s_contact_).ptr()) == 1;
     m.estop = PyObject_IsTrue(meas.attr(s_estop_).ptr()) == 1;
     nb::object fault = meas.attr(s_fault_);

@@ -7,6 +7,7 @@
 // and signed zeros).
 
 #include "_tick_supervisor.hpp"
+#include "_tick_py.hpp"
 
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
@@ -330,28 +331,6 @@ using Pair = nb::ndarray<nb::numpy, double, nb::shape<2>, nb::c_contig>;
 using Table = nb::ndarray<nb::numpy, double, nb::ndim<2>, nb::c_contig>;
 using Column = nb::ndarray<const double, nb::ndim<1>, nb::device::cpu>;
 using Rows = nb::ndarray<const double, nb::shape<-1, 2>, nb::device::cpu>;
-
-// Two floats from a Python object: a float64 numpy vector through the buffer protocol, anything
-// else indexable by its items' float().
-void read2(nb::handle h, double out[2]) {
-  Py_buffer b;
-  if (PyObject_GetBuffer(h.ptr(), &b, PyBUF_RECORDS_RO) == 0) {
-    const char *f = b.format ? b.format : "";
-    if (*f == '<' || *f == '=' || *f == '@') ++f;
-    if (b.ndim == 1 && b.shape[0] >= 2 && b.itemsize == 8 && f[0] == 'd' && f[1] == '\0') {
-      const char *p = static_cast<const char *>(b.buf);
-      out[0] = *reinterpret_cast<const double *>(p);
-      out[1] = *reinterpret_cast<const double *>(p + b.strides[0]);
-      PyBuffer_Release(&b);
-      return;
-    }
-    PyBuffer_Release(&b);
-  } else {
-    PyErr_Clear();
-  }
-  out[0] = nb::cast<double>(nb::float_(h[0]));
-  out[1] = nb::cast<double>(nb::float_(h[1]));
-}
 
 SupLimits limits_of(nb::handle lim) {
   SupLimits l;
