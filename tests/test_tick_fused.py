@@ -96,7 +96,14 @@ def _assert_same_state(a: dict, b: dict) -> None:
         elif key in ("faults", "clamps"):
             assert len(x) == len(y), key
             for u, v in zip(x, y, strict=True):
-                assert u == pytest.approx(v, rel=RTOL, abs=RTOL, nan_ok=True), key
+                items = zip(u.values(), v.values(), strict=True) if isinstance(u, dict) else (
+                    zip(u, v, strict=True))
+                for p, q in items:
+                    if isinstance(p, float):
+                        assert math.isclose(p, q, rel_tol=RTOL, abs_tol=RTOL) or (
+                            math.isnan(p) and math.isnan(q)), (key, u, v)
+                    else:
+                        assert p == q, (key, u, v)
         else:
             assert x == y, f"{key}: {x!r} != {y!r}"
 
