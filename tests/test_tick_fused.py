@@ -109,7 +109,7 @@ def _assert_same_state(a: dict, b: dict) -> None:
 
 
 def _jumping(rf, estimator, ticks, faults=(), stage="ground", until_latched=False,
-             warmup_ticks=0, realtime=False, target=None):
+             warmup_ticks=0, realtime=False, target=None, limits=None):
     def scenario():
         clock = FakeClock(0)
         inner = SimDriver(rf.robot, SimOptions(actuator_limits="torque"),
@@ -118,9 +118,9 @@ def _jumping(rf, estimator, ticks, faults=(), stage="ground", until_latched=Fals
         log = MemoryLog(LOG_COLUMNS, ticks)
         drv.open()
         try:
-            rt = build_runtime(rf, drv, stage=stage, estimator=estimator, sink=log,
-                               clock=clock, realtime=realtime, warmup_ticks=warmup_ticks,
-                               target=target)
+            rt = build_runtime(rf, drv, stage=stage, limits=limits, estimator=estimator,
+                               sink=log, clock=clock, realtime=realtime,
+                               warmup_ticks=warmup_ticks, target=target)
             rt.start()
             stats = rt.run(ticks=ticks, until=(lambda: rt.supervisor.latched)
                            if until_latched else None)
@@ -183,20 +183,8 @@ def test_every_injected_fault_trips_the_same_way(monkeypatch, ghent, kind):
 def test_both_trip_actions_after_an_encoder_jump(monkeypatch, ghent, action):
     limits = dataclasses.replace(ghent.safety.stage("ground"), trip_action=action)
     spec = FaultSpec("encoder_jump", 1200, 1, 1, 0.5)
-
-    def scenario():
-        clock = FakeClock(0)
-        inner = SimDriver(ghent.robot, SimOptions(actuator_limits="torque"),
-                          start_angle_rad=ghent.controller.touchdown.start_angle_rad)
-        drv = FaultInjector(inner, [spec], clock=clock)
-        log = MemoryLog(LOG_COLUMNS, 2000)
-        drv.open()
-        rt = build_runtime(ghent, drv, limits=limits, estimator="kalman", sink=log, clock=clock)
-        rt.start()
-        rt.run(ticks=2000)
-        drv.close()
-        return rt, log, None
-    (rt, a, _), (rt_py, b, _) = _both(monkeypatch, scenario)
+    (rt, a, _), (rt_py, b, _) = _both(
+        monkeypatch, _jumping(ghent, "kalman", 2000, faults=[spec], limits=limits))
     _assert_same_logs(a, b)
     _assert_same_state(_state(rt), _state(rt_py))
     assert rt.supervisor.first_fault.code == TripCode.ENCODER_JUMP
