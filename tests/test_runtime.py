@@ -435,8 +435,12 @@ def test_rows_the_writer_could_not_keep_are_reported(tmp_path):
     import re
 
     dropped = int(re.search(r"(\d+) rows dropped", w.failed).group(1))
-    kept = (tmp_path / "slow" / "log.bin").stat().st_size // (5 * 8)
-    assert 0 < dropped <= 900 and kept + dropped == 1000  # counted, not silently lost
+    rows = np.fromfile(tmp_path / "slow" / "log.bin", dtype="<f8").reshape(-1, 5)
+    assert 0 < dropped and len(rows) + dropped == 1000  # counted, not silently lost
+    # whole rows in order, the last ring's worth among them: a writer that read the loop's
+    # count just before the close may also drop the slot the loop could still be filling
+    assert np.all(np.diff(rows[:, 3]) > 0) and rows[-1, 3] == 999.0
+    assert np.allclose(rows[:, 0] * 1e3, rows[:, 3]) and len(rows) >= 99
 
 
 # --- one pipeline: time, warm-up, stop signals, failed writes, verdicts ---------------------

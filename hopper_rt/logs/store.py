@@ -519,8 +519,10 @@ def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str
             # the loop never waits: while this copy was taken it may have lapped the ring.
             # Rows before the oldest one it cannot have touched since are dropped, not torn
             # (until it closes it may be filling row `now`, the slot of row now - ring_rows).
+            # The close flag is read again first: set before `now` was read, `now` is final.
+            ended = closing or ctl[1] != 0.0
             now = int(ctl[0])
-            lapped = now - ring_rows + (0 if closing else 1) - done
+            lapped = now - ring_rows + (0 if ended else 1) - done
             if lapped > 0:
                 dropped += min(lapped, committed - done)
                 done = min(committed, done + lapped)
