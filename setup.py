@@ -124,7 +124,8 @@ TICK_PARTS = tuple(f"hopper_rt/core/_tick_{part}.cpp"
                    for part in ("estimator", "controller", "supervisor", "fused"))
 """The compiled tick's parts, in the terms' extension (the controller uses the terms)."""
 CPP_SOURCES = {SIMCORE: (SIMCORE_SOURCE, PINMODEL_HEADER),
-               MODELCORE: ("hopper_rt/core/_modelcore.cpp", *TICK_PARTS, PINMODEL_HEADER,
+               MODELCORE: ("hopper_rt/core/_modelcore.cpp", *TICK_PARTS,
+                           "hopper_rt/core/_logformat.cpp", PINMODEL_HEADER,
                            "hopper_rt/core/_tick.hpp", "hopper_rt/core/_tick_estimator.hpp",
                            "hopper_rt/core/_tick_controller.hpp",
                            "hopper_rt/core/_tick_supervisor.hpp",

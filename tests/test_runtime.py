@@ -425,6 +425,36 @@ def test_hopper_run_no_csv_keeps_only_the_binary_log(tmp_path, hopper):
     np.testing.assert_array_equal(exported.q, read_log(out).q)
 
 
+def test_the_compiled_csv_rows_are_the_python_paths_text():
+    # the log writer's CSV formatter (C++) against repr(float), the Python path
+    from hopper_rt.core import compiled
+
+    mod, why = compiled.terms_core()
+    if mod is None:
+        assert os.environ.get("CI") != "true", why  # CI builds it
+        pytest.skip(why)
+    rng = np.random.default_rng(7)
+    special = [0.0, -0.0, 1.0, -1.0, 0.1, 1e-5, 1e-4, 1.5e-4, 9.999e-5, 1e15, 1e16, 1.5e16,
+               123456789012345678.0, 1234567890123456.0, 5e-324, -2.2250738585072014e-308,
+               1.7976931348623157e308, np.nan, -np.nan, np.inf, -np.inf, 0.30000000000000004,
+               2.5, 1e-300, 1e100, 99999999999999999.0, 100000.0, 12.5, -0.001, 1 / 3]
+    bits = rng.integers(0, 2**64, 20_000, dtype=np.uint64).view(np.float64)  # any double
+    data = np.concatenate([
+        np.array(special * 2).reshape(-1, 6),
+        bits.reshape(-1, 8)[:, :6],
+        rng.standard_normal((300, 6)) * 10.0 ** rng.integers(-30, 30, (300, 6)),
+        rng.integers(-10**6, 10**6, (50, 6)).astype(float)])
+    import io
+
+    ref = "".join(",".join(map(repr, row)) + "\n" for row in data.tolist())
+    assert mod.csv_rows(data) == ref
+    assert np.array_equal(np.loadtxt(io.StringIO(ref), delimiter=","), data, equal_nan=True)
+    assert mod.csv_rows(data[:, ::3]) == mod.csv_rows(np.ascontiguousarray(data[:, ::3]))
+    assert mod.csv_rows(np.empty((0, 4))) == ""
+    small = data[-50:].astype(np.float32)  # converted, as the Python path converts it
+    assert mod.csv_rows(small) == "".join(",".join(map(repr, r)) + "\n" for r in small.tolist())
+
+
 def test_rows_the_writer_could_not_keep_are_reported(tmp_path):
     w = LogWriter(tmp_path / "slow", ["t", "q_hip", "q_knee", "tau_hip", "tau_knee"], {},
                   background=True, ring_rows=100, flush_s=0.5)

@@ -285,4 +285,6 @@ NB_MODULE(_modelcore, m) {
   hopper_tick::bind_controller(m);
   hopper_tick::bind_supervisor(m);
   hopper_tick::bind_tick(m);
+  // the log writer's CSV rows
+  hopper_tick::bind_logformat(m);
 }

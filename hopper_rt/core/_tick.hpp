@@ -89,5 +89,6 @@ void bind_estimator(nanobind::module_ &m);
 void bind_controller(nanobind::module_ &m);
 void bind_supervisor(nanobind::module_ &m);
 void bind_tick(nanobind::module_ &m);
+void bind_logformat(nanobind::module_ &m);  // the log CSV's rows (_logformat.cpp)
 
 }  // namespace hopper_tick

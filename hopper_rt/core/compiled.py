@@ -82,11 +82,11 @@ TERMS_CORE = "hopper_rt.core._modelcore"
 """The C++ extension of HopperModel's per-tick Pinocchio terms (built by ``setup.py``)."""
 
 TERMS_SOURCES = ("_modelcore.cpp", "_tick_estimator.cpp", "_tick_controller.cpp",
-                 "_tick_supervisor.cpp", "_tick_fused.cpp", "_pinmodel.hpp", "_tick.hpp",
-                 "_tick_estimator.hpp", "_tick_controller.hpp", "_tick_supervisor.hpp",
-                 "_tick_py.hpp")
+                 "_tick_supervisor.cpp", "_tick_fused.cpp", "_logformat.cpp", "_pinmodel.hpp",
+                 "_tick.hpp", "_tick_estimator.hpp", "_tick_controller.hpp",
+                 "_tick_supervisor.hpp", "_tick_py.hpp")
 """Its sources beside this module, as ``setup.py`` lists them (the build records their SHA-256
-together): the terms, the compiled tick's parts, the headers."""
+together): the terms, the compiled tick's parts, the log CSV's formatter, the headers."""
 
 MANIFEST = "_compiled_manifest.json"
 """Written by the build beside this module: ``{module: sha256 of the source it compiled}``."""

@@ -37,11 +37,13 @@ from __future__ import annotations
 
 import csv
 import difflib
+import functools
 import json
 import math
 import os
 import signal
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -264,10 +266,12 @@ class LogWriter:
                 "fork" if "fork" in mp.get_all_start_methods() else "spawn"))
             # typeshed types get_context(str) as BaseContext, which lacks the Process that
             # every start method's context has
+            self._wake = ctx.Event()  # type: ignore[attr-defined]  # (as Process, below)
+            """Set by close: the writer's wait between passes ends at once (not after flush_s)."""
             self._proc = ctx.Process(target=_writer_process, daemon=False,  # type: ignore[attr-defined]
                                      args=(self._shm.name, ring_rows, self.columns,
                                            str(self.path), flush_s, os.getpid(), csv,
-                                           trip_dumps))
+                                           trip_dumps, self._wake))
             self._proc.start()
             self.block = self.ring  # rows are views into the ring
         else:
@@ -367,6 +371,7 @@ class LogWriter:
             self.failed = self.failure()
             # the writer process has been writing log.csv block by block: it only finishes it
             self._ctl[1] = _CLOSE_WITH_CSV if csv else _CLOSE_WITHOUT_CSV
+            self._wake.set()
             self._proc.join(timeout=60)
             self.failed = self.failed or self._reported_failure()
             dropped = Path(str(self.path) + ".dropped")
@@ -476,7 +481,7 @@ class _CsvStream:
 
 def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str,
                     flush_s: float, parent_pid: int, stream_csv: bool = True,
-                    trip_dumps: bool = False) -> None:
+                    trip_dumps: bool = False, wake: Any = None) -> None:
     """Run the log writer process: ring buffer -> log.bin, log.csv and the trip dumps.
 
     Until closed or orphaned.
@@ -550,7 +555,10 @@ def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str
             csv.write(chunk)  # a convenience: a failed CSV write drops only the CSV
         if closing:
             break
-        time.sleep(flush_s)
+        if wake is None:
+            time.sleep(flush_s)
+        else:
+            wake.wait(flush_s)  # the close sets it
     try:
         f.close()
     except OSError:
@@ -828,8 +836,25 @@ def write_interchange_csv(path: str | Path, columns: dict[str, np.ndarray]) -> P
 
 
 def _write_csv_rows(f: Any, data: np.ndarray) -> None:
-    """Rows at full double precision (``%.17g`` round-trips every value)."""
-    np.savetxt(f, data, delimiter=",", fmt="%.17g")
+    """Rows of a 2-D table, each value as ``repr(float)`` writes it (it reads back the same).
+
+    The compiled formatter (``csv_rows`` in the C++ terms' extension) writes the same text
+    ~30x faster, so the log writer keeps up with a replay.
+    """
+    fmt = _csv_formatter()
+    if fmt is not None:
+        f.write(fmt(np.asarray(data, dtype="<f8")))
+    else:
+        f.writelines(",".join(map(repr, row)) + "\n" for row in data.tolist())
+
+
+@functools.cache
+def _csv_formatter() -> Callable[[np.ndarray], str] | None:
+    """The compiled CSV formatter, or None (not built, or the Python path was asked for)."""
+    from hopper_rt.core.compiled import terms_core
+
+    mod, _ = terms_core()
+    return getattr(mod, "csv_rows", None)
 
 
 def check_sample_times(log: LogData, period_s: float) -> None:

@@ -20,7 +20,8 @@ the driver (disable) and the log.
 
 Python hazards and what is done about them:
 
-- garbage collection: ``gc.collect(); gc.freeze(); gc.disable()`` for the duration of the loop;
+- garbage collection: ``gc.collect(); gc.freeze(); gc.disable()`` for the duration of the loop
+  (as fast as possible, without the collection, whose 0.1-0.2 s were half a 20 s replay);
 - per-tick allocation: measurements, estimates, commands and the log ring are preallocated and
   filled in place; what a tick still creates are short-lived float tuples and lists (the
   controller's and the supervisor's scalar algebra), freed by reference counting as the tick
@@ -346,7 +347,8 @@ class Runtime:
         stats.warmup_ticks = min(warmup, ticks)
         every = max(1, ticks // 100)
         previous = self._install_signals()
-        gc.collect()
+        if realtime:  # a full collection first (0.1-0.2 s with scipy loaded): deadlines follow
+            gc.collect()
         gc.freeze()
         gc_was_enabled = gc.isenabled()
         gc.disable()
