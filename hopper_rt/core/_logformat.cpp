@@ -19,7 +19,6 @@
 
 #include <charconv>
 #include <cmath>
-#include <cstdlib>
 #include <cstring>
 #include <string>
 
@@ -42,6 +41,14 @@ char *put(char *p, double x) {
     std::memcpy(p, "inf", 3);
     return p + 3;
   }
+  // whole numbers below 1e15 (phase, flags, codes, sequence numbers, zeros): "-12.0"
+  if (std::fabs(x) < 1e15 && x == std::trunc(x)) {
+    if (std::signbit(x)) *p++ = '-';
+    p = std::to_chars(p, p + 16, static_cast<long long>(std::fabs(x))).ptr;
+    *p++ = '.';
+    *p++ = '0';
+    return p;
+  }
   // the shortest round-trip digits, as "[-]d[.ddd]e[+-]XX"
   char sci[32];
   *std::to_chars(sci, sci + sizeof sci - 1, x, std::chars_format::scientific).ptr = '\0';
@@ -54,7 +61,11 @@ char *put(char *p, double x) {
   int n = 0;
   for (; *c != 'e'; ++c)
     if (*c != '.') digits[n++] = *c;
-  const int exp10 = std::atoi(c + 1);  // x = d.ddd * 10^exp10
+  ++c;  // the exponent: a sign, then two or three digits (std::atoi took 3/4 of the time)
+  const bool negative = *c++ == '-';
+  int exp10 = 0;  // x = d.ddd * 10^exp10
+  for (; *c; ++c) exp10 = 10 * exp10 + (*c - '0');
+  if (negative) exp10 = -exp10;
   if (exp10 < -4 || exp10 >= 16) {  // repr's exponent form: 1e-05, 1.25e+16
     *p++ = digits[0];
     if (n > 1) {
