@@ -30,7 +30,7 @@ namespace {
 
 using Table = nb::ndarray<const double, nb::ndim<2>, nb::device::cpu>;
 
-// One value as Python's repr(float) writes it.
+// One value as Python's repr(float) writes it (up to 31 chars of slack past it are used).
 char *put(char *p, double x) {
   if (std::isnan(x)) {
     std::memcpy(p, "nan", 3);
@@ -49,61 +49,40 @@ char *put(char *p, double x) {
     *p++ = '0';
     return p;
   }
-  // the shortest round-trip digits, as "[-]d[.ddd]e[+-]XX"
-  char sci[32];
-  *std::to_chars(sci, sci + sizeof sci - 1, x, std::chars_format::scientific).ptr = '\0';
-  const char *c = sci;
-  if (*c == '-') {
-    *p++ = '-';
-    ++c;
-  }
-  char digits[20];
-  int n = 0;
-  for (; *c != 'e'; ++c)
-    if (*c != '.') digits[n++] = *c;
-  ++c;  // the exponent: a sign, then two or three digits (std::atoi took 3/4 of the time)
-  const bool negative = *c++ == '-';
-  int exp10 = 0;  // x = d.ddd * 10^exp10
-  for (; *c; ++c) exp10 = 10 * exp10 + (*c - '0');
-  if (negative) exp10 = -exp10;
-  if (exp10 < -4 || exp10 >= 16) {  // repr's exponent form: 1e-05, 1.25e+16
-    *p++ = digits[0];
-    if (n > 1) {
-      *p++ = '.';
-      std::memcpy(p, digits + 1, n - 1);
-      p += n - 1;
-    }
-    *p++ = 'e';
-    *p++ = exp10 < 0 ? '-' : '+';
-    const int e = exp10 < 0 ? -exp10 : exp10;
-    if (e >= 100) *p++ = static_cast<char>('0' + e / 100);
-    *p++ = static_cast<char>('0' + (e / 10) % 10);
-    *p++ = static_cast<char>('0' + e % 10);
-    return p;
-  }
+  // the shortest round-trip digits, written here as "[-]d[.ddd]e[+-]XX[X]"
+  char *const end = std::to_chars(p, p + 32, x, std::chars_format::scientific).ptr;
+  const bool three = end[-5] == 'e';  // a three-digit exponent (the shortest text has 5 chars)
+  const char *ex = three ? end - 5 : end - 4;
+  int exp10 = three ? (ex[2] - '0') * 100 + (ex[3] - '0') * 10 + (ex[4] - '0')
+                    : (ex[2] - '0') * 10 + (ex[3] - '0');
+  if (ex[1] == '-') exp10 = -exp10;
+  if (exp10 < -4 || exp10 >= 16) return end;  // repr's exponent form is to_chars's text
+  // positional: the n digits without their point, moved into place
+  char *const m = p + (*p == '-');
+  const int n = ex - m == 1 ? 1 : static_cast<int>(ex - m) - 1;
+  char digits[24];
+  digits[0] = m[0];
+  std::memcpy(digits + 1, m + 2, 16);  // fixed sizes: past the digits is harmless slack
   const int point = exp10 + 1;  // digits before the decimal point
+  char *o = m;
   if (point <= 0) {  // 0.000ddd
-    *p++ = '0';
-    *p++ = '.';
-    std::memset(p, '0', -point);
-    p += -point;
-    std::memcpy(p, digits, n);
-    return p + n;
+    *o++ = '0';
+    *o++ = '.';
+    for (int k = point; k < 0; ++k) *o++ = '0';
+    std::memcpy(o, digits, 24);
+    return o + n;
   }
+  std::memcpy(o, digits, 24);
   if (point >= n) {  // ddd000.0
-    std::memcpy(p, digits, n);
-    p += n;
-    std::memset(p, '0', point - n);
-    p += point - n;
-    *p++ = '.';
-    *p++ = '0';
-    return p;
+    o += n;
+    for (int k = n; k < point; ++k) *o++ = '0';
+    *o++ = '.';
+    *o++ = '0';
+    return o;
   }
-  std::memcpy(p, digits, point);  // dd.ddd
-  p += point;
-  *p++ = '.';
-  std::memcpy(p, digits + point, n - point);
-  return p + n - point;
+  std::memmove(o + point + 1, o + point, 24 - point);  // dd.ddd
+  o[point] = '.';
+  return o + n + 1;
 }
 
 // The rows of a 2-D float64 array as CSV text ("," between values, "\n" after each row).
@@ -113,7 +92,7 @@ nb::str csv_rows(Table data) {
   const double *base = data.data();
   constexpr std::size_t WIDEST = 26;  // "-2.2250738585072014e-308" (24), "-1234567890123456.0"
   std::string out;
-  out.resize(n * (m * WIDEST + 1) + 1);
+  out.resize(n * (m * WIDEST + 1) + 64);  // put() uses slack past its text
   char *p = out.data();
   for (std::size_t i = 0; i < n; ++i) {
     const double *row = base + static_cast<std::int64_t>(i) * s0;

@@ -267,7 +267,7 @@ class LogWriter:
             # typeshed types get_context(str) as BaseContext, which lacks the Process that
             # every start method's context has
             self._wake = ctx.Event()  # type: ignore[attr-defined]  # (as Process, below)
-            """Set by close: the writer's wait between passes ends at once (not after flush_s)."""
+            """Set by close and commit_rows: the writer's wait between passes ends at once."""
             self._proc = ctx.Process(target=_writer_process, daemon=False,  # type: ignore[attr-defined]
                                      args=(self._shm.name, ring_rows, self.columns,
                                            str(self.path), flush_s, os.getpid(), csv,
@@ -328,6 +328,7 @@ class LogWriter:
         self.ring[:k - first] = rows[first:]
         self.committed += k
         self._ctl[0] = self.committed
+        self._wake.set()  # the writer starts on them now, not after its flush_s
 
     def _reported_failure(self) -> str:
         """Return the failure the writer process flagged (also after it ended), or ""."""
@@ -557,8 +558,9 @@ def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str
             break
         if wake is None:
             time.sleep(flush_s)
-        else:
-            wake.wait(flush_s)  # the close sets it
+        else:  # close and commit_rows set it
+            wake.wait(flush_s)
+            wake.clear()  # (a close after this still ends the loop: ctl[1] is read first)
     try:
         f.close()
     except OSError:
