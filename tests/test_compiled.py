@@ -75,7 +75,10 @@ np.save(out, np.array(rows))
 print(json.dumps({"path": status()["path"], "extra": extra}))
 """
 
-SCENARIOS = ["ghent", "thesis_raw_kalman", "trampoline_adapt", "dfki", "faults"]
+# the fault matrix's scenario (70 s: the matrix in pure Python) is slow; in the default run the
+# fused tick's fault runs (test_tick_fused.py) and the random supervisor runs below cover it
+SCENARIOS = ["ghent", "thesis_raw_kalman", "trampoline_adapt", "dfki",
+             pytest.param("faults", marks=pytest.mark.slow)]
 
 
 def _child(scenario: str, out, pure: bool) -> tuple[dict, np.ndarray]:
