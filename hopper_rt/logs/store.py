@@ -266,7 +266,7 @@ class LogWriter:
                 "fork" if "fork" in mp.get_all_start_methods() else "spawn"))
             # typeshed types get_context(str) as BaseContext, which lacks the Process that
             # every start method's context has
-            self._wake = ctx.Event()  # type: ignore[attr-defined]  # (as Process, below)
+            self._wake = ctx.Event()
             """Set by close and commit_rows: the writer's wait between passes ends at once."""
             self._proc = ctx.Process(target=_writer_process, daemon=False,  # type: ignore[attr-defined]
                                      args=(self._shm.name, ring_rows, self.columns,
