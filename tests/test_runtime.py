@@ -347,6 +347,9 @@ def test_hopper_bench_reports_the_issue_keys_and_its_verdict(tmp_path, hopper):
         res["missed_per_10k"] - res["floor_missed_per_10k"], abs=1e-2)
     assert len(res["missed_by_round"]) == res["bench_rounds"]
     assert res["core"]["path"] in ("compiled", "python", "mixed")
+    # the CSV formatter's figure beside its Python peer (the texts compared by the bench)
+    assert res["log_csv_python_us_per_row"] > 0 and res["log_csv_columns"] > 5
+    assert (res["log_csv_us_per_row"] is None) == (not res["core"]["terms"]["compiled"])
 
 
 FULL_DISK_SCRIPT = textwrap.dedent("""
@@ -448,6 +451,10 @@ def test_the_compiled_csv_rows_are_the_python_paths_text():
 
     ref = "".join(",".join(map(repr, row)) + "\n" for row in data.tolist())
     assert mod.csv_rows(data) == ref
+    from hopper_rt.logs.store import csv_rows
+
+    assert csv_rows(data, compiled=True) == ref and csv_rows(data[:50], compiled=False) == "".join(
+        ",".join(map(repr, row)) + "\n" for row in data[:50].tolist())
     assert np.array_equal(np.loadtxt(io.StringIO(ref), delimiter=","), data, equal_nan=True)
     assert mod.csv_rows(data[:, ::3]) == mod.csv_rows(np.ascontiguousarray(data[:, ::3]))
     assert mod.csv_rows(np.empty((0, 4))) == ""

@@ -321,6 +321,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     rep = replay_log(tmp / "replay-input", rf, out=tmp / "replay", plot=False)
     wall = time.perf_counter() - t0
     results["replay_speedup"] = round(rep["ticks"] * 1e-3 / wall, 2)
+    # 5. the log writer's CSV formatting, on the replay's input rows (its measured channels)
+    from hopper_rt.logs.store import read_log
+    from hopper_rt.runtime.bench import csv_format_cost
+
+    logged = read_log(tmp / "replay-input").columns
+    results.update(csv_format_cost(np.column_stack(list(logged.values()))[:4000]))
     results["tick"] = stats.tick
     results["replay_max_command_difference"] = rep["max_command_difference"]
     results["machine_idle"] = results["floor_missed_per_10k"] <= BENCH_TARGETS["missed_per_10k"][1]
@@ -355,6 +361,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
              f"{results['log_writer_inline_max_us']} us)",
              f"  simulator         {results['sim_realtime_factor']} x real time",
              f"  replay            {results['replay_speedup']} x real time",
+             f"  log CSV           {results['log_csv_us_per_row']} us per row compiled "
+             f"(Python {results['log_csv_python_us_per_row']} us, the same text; "
+             f"{results['log_csv_columns']} columns)",
              f"  core              {describe_core(results['core'])}",
              f"  tick              {results['tick']}",
              "  real-time         " + ", ".join(f"{k} {'on' if v else 'off'}"

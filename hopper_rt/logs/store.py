@@ -54,7 +54,7 @@ from hopper_rt.core.errors import LogFormatError, LogFormatWarning
 
 __all__ = ["LogWriter", "LogData", "LogSink", "MemoryLog", "read_log", "INTERCHANGE_REQUIRED",
            "INTERCHANGE_OPTIONAL", "LOG_COLUMNS", "KNOWN_COLUMNS", "write_interchange_csv",
-           "check_sample_times", "resample_log", "TRIP_DUMP_TICKS"]
+           "csv_rows", "check_sample_times", "resample_log", "TRIP_DUMP_TICKS"]
 
 INTERCHANGE_REQUIRED = ("t", "q_hip", "q_knee", "tau_hip", "tau_knee")
 INTERCHANGE_OPTIONAL = ("q_rail", "dq_rail", "dq_hip", "dq_knee", "tau_cmd_hip", "tau_cmd_knee",
@@ -838,16 +838,29 @@ def write_interchange_csv(path: str | Path, columns: dict[str, np.ndarray]) -> P
 
 
 def _write_csv_rows(f: Any, data: np.ndarray) -> None:
-    """Rows of a 2-D table, each value as ``repr(float)`` writes it (it reads back the same).
+    """Rows of a 2-D table, as :func:`csv_rows` formats them."""
+    f.write(csv_rows(data))
 
-    The compiled formatter (``csv_rows`` in the C++ terms' extension) writes the same text
-    ~30x faster, so the log writer keeps up with a replay.
+
+def csv_rows(data: np.ndarray, compiled: bool | None = None) -> str:
+    """The CSV text of a 2-D table's rows: each value as ``repr(float)`` writes it.
+
+    That is the shortest text that reads back as the same double. The compiled formatter
+    (``csv_rows`` in the C++ terms' extension) writes the same text ~10x faster, so the log
+    writer keeps up with a replay.
+
+    Args:
+        data: the rows (n, columns), converted to float64.
+        compiled: None, whichever is built; True, the compiled one (``RuntimeError`` if it is
+            not built); False, the Python path.
+
     """
-    fmt = _csv_formatter()
+    fmt = _csv_formatter() if compiled is not False else None
     if fmt is not None:
-        f.write(fmt(np.asarray(data, dtype="<f8")))
-    else:
-        f.writelines(",".join(map(repr, row)) + "\n" for row in data.tolist())
+        return fmt(np.asarray(data, dtype="<f8"))
+    if compiled:
+        raise RuntimeError("the compiled CSV formatter is not built (the C++ terms' extension)")
+    return "".join(",".join(map(repr, row)) + "\n" for row in np.asarray(data, float).tolist())
 
 
 @functools.cache

@@ -148,3 +148,31 @@ def over_floor(loop_runs: list[RunStats], floor_runs: list[RunStats]) -> dict[st
     diff = per_10k(merged_stats(loop_runs)) - per_10k(merged_stats(floor_runs))
     return {"missed_over_floor_per_10k": round(diff, 3),
             "by_round": [{"loop_per_10k": a, "floor_per_10k": b} for a, b in per]}
+
+
+def csv_format_cost(rows: np.ndarray, rounds: int = 5) -> dict[str, Any]:
+    """The log writer's CSV formatting per row: the compiled formatter and the Python path.
+
+    The same rows through both, interleaved over ``rounds``; medians. The two texts must be the
+    same (``AssertionError`` otherwise). ``log_csv_us_per_row`` is None without the build.
+    """
+    import time
+
+    from hopper_rt.logs.store import csv_rows
+
+    py, cc = [], []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        text = csv_rows(rows, compiled=False)
+        py.append((time.perf_counter() - t0) / len(rows))
+        try:
+            t0 = time.perf_counter()
+            fast = csv_rows(rows, compiled=True)
+            cc.append((time.perf_counter() - t0) / len(rows))
+        except RuntimeError:
+            continue
+        assert fast == text, "the compiled CSV formatter wrote another text than Python's"
+    return {"log_csv_us_per_row": round(float(np.median(cc)) * 1e6, 2) if cc else None,
+            "log_csv_python_us_per_row": round(float(np.median(py)) * 1e6, 2),
+            "log_csv_columns": int(rows.shape[1])}
+
