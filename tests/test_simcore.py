@@ -56,8 +56,8 @@ def lockstep(py, cc, q0, torques, v0=None):
         assert mp.contact == mc.contact
         cc.q, cc.v, cc.a = py.q.copy(), py.v.copy(), py.a.copy()
         cc._h_next, cc._anchor_x, cc._slid_m = py._h_next, py._anchor_x, py._slid_m
-    kinds = [(e.kind, round(e.t_s, 9)) for e in py.events]
-    assert [(e.kind, round(e.t_s, 9)) for e in cc.events] == kinds
+    kinds = [(e.kind, round(e.t_s, 9), e.detail) for e in py.events]
+    assert [(e.kind, round(e.t_s, 9), e.detail) for e in cc.events] == kinds
     return modes
 
 
@@ -107,6 +107,9 @@ def test_jumping_on_rigid_ground_agrees_step_by_step(ghent):
     assert modes.get("flight", 0) > 100 and modes.get("stick", 0) > 100
     assert {"touchdown", "takeoff"} <= {e.kind for e in py.events}
     assert cc.core_steps > 0.9 * len(torques)  # the compiled core took the quiet steps
+    # and located and switched most touchdowns and take-offs itself
+    switches = sum(e.kind in ("touchdown", "takeoff") for e in py.events)
+    assert cc.core_event_steps >= 0.5 * switches > 0, (cc.core_event_steps, switches)
 
 
 def test_thesis_plant_and_effects_agree_step_by_step(ghent):
@@ -152,3 +155,4 @@ def test_sliding_and_foot_slip_agree_step_by_step(ghent):
     assert modes.get("slide", 0) > 100
     assert {"foot_slip", "stick", "touchdown", "takeoff"} <= {e.kind for e in py.events}
     assert cc.core_steps > 0.9 * len(torques)
+    assert cc.core_event_steps > 0  # touchdowns or take-offs switched by the core

@@ -1,11 +1,13 @@
-// The compiled step of the simulator (hopper_rt/core/sim.py): one control step of integration
-// in one contact mode, when nothing happens in it.
+// The compiled step of the simulator (hopper_rt/core/sim.py): one control step of integration,
+// with the foot's touchdowns and take-offs on the rigid ground located and switched in it.
 //
-// hopper_rt.core.sim.Simulator is the reference and keeps every decision: it calls
-// SimCore.advance() for each control step and takes the result only when the core says the
-// step was uneventful (no guard crossed, no contact or clutch event, no stiff or
-// out-of-tolerance sub-step, a finite state); otherwise nothing has changed and the Python path
-// integrates the step itself. The laws here are those of sim.py, line for line, on the same
+// hopper_rt.core.sim.Simulator is the reference and keeps every other decision: it calls
+// SimCore.advance() for each control step and takes the result only when the core took the
+// whole step (no guard crossed but a flight touchdown on the rigid ground or a stick take-off,
+// no contact or clutch event, no stiff or out-of-tolerance sub-step, no mode chatter, a finite
+// state); otherwise nothing has changed and the Python path integrates the step itself. The
+// switches the core made come back as transitions (time, kind, the foot's clearance before
+// it) that the Python path turns into its foot events, as its own _touchdown would. The laws here are those of sim.py, line for line, on the same
 // Pinocchio algorithms (header-only, compiled in), except one solve: where sim.py calls
 // pin.forwardDynamics (stick, trampoline, clamped), this takes Pinocchio's CRBA and RNEA and
 // solves the same KKT system by its Schur complement on fixed-size matrices (forwardDynamics'
@@ -36,6 +38,7 @@
 #include <cmath>
 #include <limits>
 #include <string>
+#include <vector>
 
 namespace nb = nanobind;
 namespace pin = pinocchio;
@@ -68,9 +71,18 @@ struct Step {
 
 // Why an advance gave the step back to the Python path.
 enum Bail { NONE = 0, PULL, CROSSING, STIFF, TOLERANCE, NONFINITE, CONE, CONTACT, FOOT_SLIP,
-            CLUTCH, KNEE };
+            CLUTCH, KNEE, CHATTER };
 const char *BAIL_NAMES[] = {"", "pull", "crossing", "stiff", "tolerance", "non-finite", "cone",
-                            "contact", "foot-slip", "clutch", "knee"};
+                            "contact", "foot-slip", "clutch", "knee", "chatter"};
+
+// The switches advance() makes (sim.py's _switch and _touchdown on the rigid ground), replayed
+// by Simulator._core_transitions into the foot events.
+enum Switch { TAKEOFF = 0, TOUCHDOWN_STICK, TOUCHDOWN_SLIDE, TOUCHDOWN_PULL_SLIDE,
+              TOUCHDOWN_PULL_FLIGHT };
+
+constexpr double EVENT_TIME_TOL_S = 1e-9;  // sim.py's
+constexpr int MAX_SWITCHES_PER_STEP = 8;
+constexpr int ZERO_TIME_SWITCHES = 3;
 
 class SimCore {
  public:
@@ -103,11 +115,17 @@ class SimCore {
     tau_slip_ = get(p, "tau_slip");
     clutch_inertia_ = {get(p, "clutch_inertia_hip"), get(p, "clutch_inertia_knee")};
     thesis_ = nb::cast<bool>(p["thesis"]); limits_on_ = nb::cast<bool>(p["limits_on"]);
+    rigid_ = nb::cast<bool>(p["rigid"]);
+    decouples_ = nb::cast<bool>(p["decouples_on_impact"]);
     weight_ = get(p, "weight");
     atol_q_ = get(p, "atol_q"); atol_v_ = get(p, "atol_v"); rtol_ = get(p, "rtol");
     min_step_ = get(p, "min_step"); stiff_steps_ = get(p, "stiff_steps");
     stiff_rho_h_ = get(p, "stiff_rho_h"); hysteresis_ = get(p, "guard_hysteresis");
     slide_start_ = get(p, "slide_start_speed"); foot_slip_ = get(p, "foot_slip_distance");
+    // the leg at an impact where the clutches decouple the rotors (HopperModel.model_no_rotor)
+    no_rotor_ = model_;
+    no_rotor_.armature = Vec3::Zero();
+    no_rotor_data_ = pin::Data(no_rotor_);
     // the rotor variants of the clutch law: joint j bound -> its rotor inertia less d_j
     for (int hb = 0; hb < 2; ++hb)
       for (int kb = 0; kb < 2; ++kb) {
@@ -144,25 +162,44 @@ class SimCore {
     h_next_ = h_next;
     integrations_ = 0;
     rejected_ = 0;
+    // the foot's highest point in flight since the last switch (sim.py FootEvents.airborne)
     double foot_max = -std::numeric_limits<double>::infinity();
     double g0 = 1.0, grf0 = 0.0, grf1 = 0.0;
     double remaining = h;
     bail_ = NONE;
+    transitions_.clear();
+    int switches = 0, switches_now = 0;  // sim.py _advance's counts
+    double t_switch = std::numeric_limits<double>::quiet_NaN();
     while (remaining > 1e-12) {
+      if (t == t_switch) ++switches_now;
+      else switches_now = 0;
+      if (switches >= MAX_SWITCHES_PER_STEP || switches_now >= ZERO_TIME_SWITCHES)
+        return give_back(CHATTER);
       Accel first = accel(q, v);
       if (mode_ == STICK || mode_ == SLIDE || mode_ == TRAMP) {
         g0 = event_value(q, v, &first);
-        if (g0 < -1e-9) return give_back(PULL);
+        if (g0 < -1e-9) {  // the ground already pulls: take off now, before integrating
+          if (mode_ != STICK) return give_back(PULL);
+          t_switch = t;
+          ++switches;
+          take_off(t, foot_max);
+          continue;
+        }
       } else {
         g0 = event_value(q, v, nullptr);
       }
       double hs;
       Step st;
       if (!substep(q, v, a, remaining, first, st, hs)) return nb::none();
+      bool crossed = false;
       if (mode_ != CLAMPED) {
         Accel end{st.a_end, st.lam_end0, st.lam_end1};
         double g1 = event_value(st.q, st.v, &end);
-        if (g0 >= -1e-9 && g1 < 0.0) return give_back(CROSSING);
+        if (g0 >= -1e-9 && g1 < 0.0) {
+          if (!(mode_ == STICK || (mode_ == FLIGHT && rigid_))) return give_back(CROSSING);
+          crossed = true;
+          hs = locate(q, v, first, hs, g0, g1, st);  // st.q, st.v: the state there
+        }
       }
       // --- commit (sim.py _commit, without its events) ----------------------------------------
       Vec3 qc = st.q, vc = st.v;
@@ -218,7 +255,14 @@ class SimCore {
       if (knee_height(q) < 0.0) return give_back(KNEE);
       slipped_any = slipped_any || slipping_now_;
       remaining -= hs;
+      if (crossed) {  // sim.py _switch
+        t_switch = t;
+        ++switches;
+        if (mode_ == STICK) take_off(t, foot_max);
+        else touchdown(q, v, t, foot_max);
+      }
     }
+    slipped_any = slipped_any || slipping_now_;  // (a touchdown's pull check evaluates the law)
     double *o = out.data();
     for (int i = 0; i < 3; ++i) {
       o[i] = q[i];
@@ -227,8 +271,15 @@ class SimCore {
     }
     o[9] = grf0;
     o[10] = grf1;
+    nb::object switched = nb::none();
+    if (!transitions_.empty()) {
+      nb::list l;
+      for (const Transition &tr : transitions_) l.append(nb::make_tuple(tr.t, tr.kind, tr.foot_max));
+      switched = l;
+    }
     return nb::make_tuple(t, h_next_, integrations_, rejected_, foot_max, slipped_any, anchor_,
-                          slid_, slipping_);
+                          slid_, slipping_, static_cast<int>(mode_), cp_[0], cp_[1], slide_sign_,
+                          switched);
   }
 
   // sim.py's _accel at (q, v) in `mode` for the drive torque `tau` (for the equality tests).
@@ -247,9 +298,149 @@ class SimCore {
   std::string last_bail() const { return BAIL_NAMES[bail_]; }
 
  private:
+  struct Transition {
+    double t;
+    int kind;         // Switch
+    double foot_max;  // the foot's highest point in flight before it (-inf: none)
+  };
+
   nb::object give_back(Bail why) {
     bail_ = why;
     return nb::none();
+  }
+
+  // --- switches (sim.py _switch, _touchdown on the rigid ground) --------------------------------
+  // The pinned foot leaves the ground at t.
+  void take_off(double t, double &foot_max) {
+    mode_ = FLIGHT;
+    transitions_.push_back({t, TAKEOFF, foot_max});
+    foot_max = -std::numeric_limits<double>::infinity();
+  }
+
+  // The free foot reaches the rigid ground at (q, v): the impact (Pinocchio's impulseDynamics
+  // law with no restitution: M (v+ - v-) = J^T L, J v+ = 0), the friction cone, then the
+  // pull check of a pinned foot. v becomes the velocity after the impact.
+  void touchdown(const Vec3 &q, Vec3 &v, double t, double &foot_max) {
+    Transition tr{t, TOUCHDOWN_STICK, foot_max};
+    foot_max = -std::numeric_limits<double>::infinity();
+    cp_ = foot_position(q);
+    Eigen::Matrix<double, 2, 3> J = foot_jacobian(q);
+    const pin::Model &m = decouples_ ? no_rotor_ : model_;
+    pin::Data &d = decouples_ ? no_rotor_data_ : data_;
+    pin::crba(m, d, q);
+    Eigen::Matrix3d M = d.M.selfadjointView<Eigen::Upper>();
+    Eigen::LLT<Eigen::Matrix3d> llt(M);
+    Eigen::Matrix<double, 3, 2> minv_jt = llt.solve(J.transpose());
+    Eigen::Matrix2d schur = J * minv_jt;
+    Eigen::Vector2d impulse = schur.llt().solve(-(J * v));
+    double tiny = 1e-3 * weight_ * h_period_;  // a re-touch at zero relative speed
+    if (std::abs(impulse[0]) <= mu_ * impulse[1] || impulse.cwiseAbs().maxCoeff() < tiny) {
+      v = v + minv_jt * impulse;
+      mode_ = STICK;
+    } else {  // outside the cone: the normal impulse alone, the foot slides
+      Vec3 jn = J.row(1).transpose();
+      Vec3 minv_jn = llt.solve(jn);
+      double normal = -jn.dot(v) / jn.dot(minv_jn);
+      v = v + minv_jn * normal;
+      slide_sign_ = std::copysign(1.0, J.row(0).dot(v));
+      mode_ = SLIDE;
+      tr.kind = TOUCHDOWN_SLIDE;
+    }
+    // a leg that pulls up right after the impact: the pinned foot slides off, or takes off
+    Accel r = accel(q, v);
+    if (mode_ == STICK && r.lam1 < 0.0) {
+      slide_sign_ = std::copysign(1.0, -r.lam0);
+      mode_ = SLIDE;
+      if (accel(q, v).lam1 >= 0.0) {
+        tr.kind = TOUCHDOWN_PULL_SLIDE;
+      } else {
+        mode_ = FLIGHT;
+        tr.kind = TOUCHDOWN_PULL_FLIGHT;
+      }
+    }
+    transitions_.push_back(tr);
+  }
+
+  // --- event location (sim.py _locate, _illinois) ----------------------------------------------
+  // The zero of the guard in [lo, hi] (glo >= 0 > ghi) by the Illinois method; the last point
+  // evaluated is the one returned.
+  template <class G>
+  static double illinois(G &&g, double lo, double hi, double glo, double ghi, double g_tol) {
+    double s = hi;
+    int side = 0;
+    for (int k = 0; k < 30; ++k) {
+      s = hi - ghi * (hi - lo) / (ghi - glo);
+      double gs = g(s);
+      if (std::abs(gs) < g_tol || hi - lo < EVENT_TIME_TOL_S) break;
+      if (gs < 0.0) {
+        hi = s;
+        ghi = gs;
+        if (side == -1) glo *= 0.5;
+        side = -1;
+      } else {
+        lo = s;
+        glo = gs;
+        if (side == 1) ghi *= 0.5;
+        side = 1;
+      }
+    }
+    return s;
+  }
+
+  // Where the guard crosses zero inside the sub-step h from (q0, v0): returns the step to it,
+  // and the integrated state there in st.q, st.v (st's other fields stay the sub-step's).
+  double locate(const Vec3 &q0, const Vec3 &v0, const Accel &first, double h, double g0,
+                double g1, Step &st) {
+    const double g_tol = std::max(EVENT_TIME_TOL_S * std::abs(g1 - g0) / h, 1e-12);
+    const Vec3 a0 = st.a, qn = st.q, vn = st.v, an = st.a_end;
+    const bool flight = mode_ == FLIGHT;
+    auto interpolated = [&](double s) {
+      double th = s / h;
+      double t2 = th * th, t3 = th * th * th;
+      double h00 = 2 * t3 - 3 * t2 + 1, h10 = t3 - 2 * t2 + th, h01 = 3 * t2 - 2 * t3,
+             h11 = t3 - t2;
+      Vec3 qi, vi;
+      for (int i = 0; i < 3; ++i) {
+        qi[i] = h00 * q0[i] + h10 * h * v0[i] + h01 * qn[i] + h11 * h * vn[i];
+        vi[i] = flight ? (1 - th) * v0[i] + th * vn[i]
+                       : h00 * v0[i] + h10 * h * a0[i] + h01 * vn[i] + h11 * h * an[i];
+      }
+      return event_value(qi, vi, nullptr);
+    };
+    Vec3 qs = qn, vs = vn;  // the last point integrated
+    auto integrated = [&](double s) {
+      rk4_states(q0, v0, s, first, qs, vs);
+      return event_value(qs, vs, nullptr);
+    };
+    double s = illinois(interpolated, 0.0, h, g0, g1, g_tol);
+    // polish on RK4 states: the estimate, then a point just across the zero from it
+    double lo = 0.0, hi = h, glo = g0, ghi = g1;
+    const double rate = (g1 - g0) / h;
+    bool done = false;
+    for (int k = 0; k < 2 && !done; ++k) {
+      double gs = integrated(s);
+      if (std::abs(gs) < g_tol) {
+        done = true;
+        break;
+      }
+      if (gs < 0.0) {
+        hi = s;
+        ghi = gs;
+      } else {
+        lo = s;
+        glo = gs;
+      }
+      if (hi - lo < EVENT_TIME_TOL_S) {
+        done = true;
+        break;
+      }
+      s = rate != 0.0 ? s - 2.0 * gs / rate : 0.5 * (lo + hi);
+      if (!(lo < s && s < hi)) s = 0.5 * (lo + hi);
+    }
+    if (!done) s = illinois(integrated, lo, hi, glo, ghi, g_tol);
+    st.q = qs;
+    st.v = vs;
+    return s;
   }
 
   static nb::object vec_out(const Vec3 &x) {
@@ -519,6 +710,26 @@ class SimCore {
     return std::isfinite(worst) ? worst : std::numeric_limits<double>::infinity();
   }
 
+  // sim.py _rk4 without the error estimate (the stepper of _locate): the end state only.
+  void rk4_states(const Vec3 &q0, const Vec3 &v0, double h, const Accel &first, Vec3 &qn,
+                  Vec3 &vn) {
+    ++integrations_;
+    const Vec3 &k1 = first.a;
+    double hh = 0.5 * h;
+    Vec3 q2, v2, q3, v3, q4, v4;
+    for (int i = 0; i < 3; ++i) { q2[i] = q0[i] + hh * v0[i]; v2[i] = v0[i] + hh * k1[i]; }
+    Vec3 k2 = accel(q2, v2).a;
+    for (int i = 0; i < 3; ++i) { q3[i] = q0[i] + hh * v2[i]; v3[i] = v0[i] + hh * k2[i]; }
+    Vec3 k3 = accel(q3, v3).a;
+    for (int i = 0; i < 3; ++i) { q4[i] = q0[i] + h * v3[i]; v4[i] = v0[i] + h * k3[i]; }
+    Vec3 k4 = accel(q4, v4).a;
+    double h6 = h / 6.0;
+    for (int i = 0; i < 3; ++i) {
+      qn[i] = q0[i] + h6 * (v0[i] + 2.0 * v2[i] + 2.0 * v3[i] + v4[i]);
+      vn[i] = v0[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    }
+  }
+
   Step rk4(const Vec3 &q0, const Vec3 &v0, double h, const Accel &first) {
     ++integrations_;
     const Vec3 &k1 = first.a;
@@ -581,6 +792,8 @@ class SimCore {
 
   pin::Model model_;
   pin::Data data_;
+  pin::Model no_rotor_;
+  pin::Data no_rotor_data_;
   std::array<pin::Model, 4> variants_;
   std::array<pin::Data, 4> variant_data_;
   pin::FrameIndex foot_ = 0, knee_ = 0;
@@ -597,7 +810,7 @@ class SimCore {
   bool foot_hc_ = false;
   double foot_k_ = 0, foot_n_ = 1, foot_c_ = 0, foot_lambda_ = 0, shear_k_ = 1, shear_c_ = 0;
   double tau_slip_ = 0, weight_ = 0;
-  bool thesis_ = false, limits_on_ = false;
+  bool thesis_ = false, limits_on_ = false, rigid_ = false, decouples_ = false;
   double atol_q_ = 0, atol_v_ = 0, rtol_ = 0, min_step_ = 0, stiff_steps_ = 1, stiff_rho_h_ = 0;
   double hysteresis_ = 0, slide_start_ = 0, foot_slip_ = 0;
   // the state of one advance
@@ -607,6 +820,7 @@ class SimCore {
   bool loaded_ = false, slipping_ = false, slipping_now_ = false;
   long integrations_ = 0, rejected_ = 0;
   Bail bail_ = NONE;
+  std::vector<Transition> transitions_;
 };
 
 }  // namespace

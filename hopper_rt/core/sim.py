@@ -175,6 +175,9 @@ class SimEvent:
 
 EVENT_TIME_TOL_S = 1e-9  # guard crossings are located to this time
 MAX_SWITCHES_PER_STEP = 8  # guard crossings located within one integration step
+CORE_TOUCHDOWNS = ("stick", "slide", "pull_slide", "pull_flight")
+"""How a touchdown's impact ends (the compiled core's kinds 1-4, :meth:`Simulator._touchdown`):
+pinned, sliding (outside the cone), pinned then sliding off, pinned then off the ground."""
 ZERO_TIME_SWITCHES = 3  # switches at one instant that make a cycle (no consistent mode)
 SLIDE_START_SPEED_M_S = 1e-6  # below this tangential speed a slide keeps its entry direction
 GUARD_HYSTERESIS_M = 1e-6  # touchdown is the foot 1 um below the surface
@@ -411,7 +414,8 @@ def _compiled_core(sim: Simulator) -> tuple[Any | None, str]:
         "limits_on": sim._limits_on, "weight": sim._weight, "atol_q": ATOL_Q, "atol_v": ATOL_V,
         "rtol": RTOL, "min_step": MIN_STEP_S, "stiff_steps": float(STIFF_STEPS),
         "stiff_rho_h": STIFF_RHO_H, "guard_hysteresis": GUARD_HYSTERESIS_M,
-        "slide_start_speed": SLIDE_START_SPEED_M_S, "foot_slip_distance": FOOT_SLIP_DISTANCE_M}
+        "slide_start_speed": SLIDE_START_SPEED_M_S, "foot_slip_distance": FOOT_SLIP_DISTANCE_M,
+        "rigid": sim.ground == "rigid", "decouples_on_impact": sim.clutch_decouples_on_impact}
     params = {k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v)
               for k, v in params.items()}
     return _simcore.SimCore(desc, params), ""
@@ -501,6 +505,8 @@ class Simulator:
         """Which path integrates: ``compiled (C++)`` or ``Python (why)``."""
         self.core_steps = 0
         """Control (sub-)steps the compiled core took; the others were the Python path's."""
+        self.core_event_steps = 0
+        """Of those, the steps in which the core switched modes (a touchdown or take-off)."""
         self.reset(self.model.neutral(0.5))
 
     def compliant_step_s(self) -> float:
@@ -1110,9 +1116,12 @@ class Simulator:
     def _compiled_advance(self, h: float, tau: np.ndarray) -> bool:
         """Let the compiled core integrate ``h`` seconds; False if the Python path must.
 
-        The core takes a step only if nothing happens in it (no guard crossed, no contact or
-        clutch event, no stiff or out-of-tolerance sub-step); then it returns the state and the
-        records :meth:`_advance` would have made. Otherwise nothing has changed.
+        The core takes a step only if it can take all of it: no guard crossed but the flight's
+        touchdown on the rigid ground and the pinned foot's take-off (which it locates and
+        switches as :meth:`_advance` does), no contact or clutch event, no stiff or
+        out-of-tolerance sub-step. Then it returns the state, the records :meth:`_advance`
+        would have made and its switches (:meth:`_core_transitions`). Otherwise nothing has
+        changed.
         """
         core = self._core
         if core is None:
@@ -1125,10 +1134,17 @@ class Simulator:
                            self._anchor_x, self._slid_m, self._loaded, self._clutch_slipping)
         if res is None:
             return False
-        self.t, self._h_next, n_int, n_rej, foot_max, slipped, anchor, slid, slipping = res
+        (self.t, self._h_next, n_int, n_rej, foot_max, slipped, anchor, slid, slipping, mode,
+         cp_x, cp_y, slide_sign, switched) = res
         self.q, self.v, self.a, self.grf = out[0:3], out[3:6], out[6:9], out[9:11]
         self.integrations += n_int
         self.rejected_steps += n_rej
+        if switched is not None:
+            self._core_transitions(switched)
+            self.mode = MODES[mode]
+            self.contact_point = np.array((cp_x, cp_y))
+            self._slide_sign = slide_sign
+            self.core_event_steps += 1
         if foot_max > -math.inf:
             self.foot_events.airborne(foot_max)
         if self.thesis_plant and self._limits_on:
@@ -1139,6 +1155,22 @@ class Simulator:
             self._clutch_slipping_now = self._clutch_slipping_now or slipped
         self.core_steps += 1
         return True
+
+    def _core_transitions(self, switched: list[tuple[float, int, float]]) -> None:
+        """Record the compiled core's switches of a step, in order.
+
+        As :meth:`_touchdown` and :meth:`_switch` record theirs. Each is ``(t, kind, the foot's
+        highest point in flight before it)``: kind 0 a take-off, 1-4 a touchdown
+        (:data:`CORE_TOUCHDOWNS`).
+        """
+        fe = self.foot_events
+        for t_s, kind, foot_max in switched:
+            if foot_max > -math.inf:
+                fe.airborne(foot_max)
+            if kind == 0:
+                fe.takeoff(t_s)
+            else:
+                self._touchdown_events(t_s, CORE_TOUCHDOWNS[kind - 1], fe.touchdown(t_s))
 
     def _advance(self, h: float, tau: np.ndarray) -> None:
         """Integrate ``h`` seconds, in error-controlled sub-steps, locating mode switches."""
@@ -1347,12 +1379,7 @@ class Simulator:
             vt = float(J[0] @ self.v)
             self._slide_sign = math.copysign(1.0, vt)
             self.mode = SLIDE
-            if grazing:  # the foot brushed the ground within the take-off: it slides off
-                self.events.append(SimEvent(self.t, "liftoff_slide",
-                                            "grazing re-touch outside the cone"))
-            else:
-                self.events.append(SimEvent(self.t, "foot_slip",
-                                            "impact impulse outside the cone"))
+            self._touchdown_events(self.t, "slide", grazing)
         # A leg that pulls up right after the impact takes off again at once, unless the pinned
         # foot only needs the pull to stay in place: then the ground pushes while the foot
         # slides. (Taking off there would put the free foot into the ground again within
@@ -1363,11 +1390,28 @@ class Simulator:
             _, lam_slide = self._accel(self.q, self.v, self._tau_drive, SLIDE)
             if lam_slide[1] >= 0.0:
                 self.mode = SLIDE
-                self.events.append(SimEvent(self.t, "liftoff_slide",
-                                            "the pinned foot would pull: it slides off"))
+                self._touchdown_events(self.t, "pull_slide", grazing)
             else:
                 self.mode = FLIGHT
-                self.foot_events.takeoff(self.t, event=False)
+                self._touchdown_events(self.t, "pull_flight", grazing)
+
+    def _touchdown_events(self, t_s: float, outcome: str, grazing: bool) -> None:
+        """The events of a touchdown at ``t_s`` whose impact ended in ``outcome``.
+
+        One of :data:`CORE_TOUCHDOWNS`; ``grazing``: the foot only brushed the ground
+        (:meth:`FootEvents.touchdown`).
+        """
+        if outcome == "slide":
+            if grazing:  # the foot brushed the ground within the take-off: it slides off
+                self.events.append(SimEvent(t_s, "liftoff_slide",
+                                            "grazing re-touch outside the cone"))
+            else:
+                self.events.append(SimEvent(t_s, "foot_slip", "impact impulse outside the cone"))
+        elif outcome == "pull_slide":
+            self.events.append(SimEvent(t_s, "liftoff_slide",
+                                        "the pinned foot would pull: it slides off"))
+        elif outcome == "pull_flight":
+            self.foot_events.takeoff(t_s, event=False)
 
     # --- sensing --------------------------------------------------------------------------------
     def _fill_measurement(self, tau_cmd: np.ndarray) -> None:
