@@ -1,10 +1,12 @@
 """The simulator's compiled step (C++, ``hopper_rt.core._simcore``) against the Python path.
 
-The Python simulator is the reference: the compiled core takes a control step only when nothing
-happens in it, so both must give the same states, contact forces and events, to 1e-9, over every
-contact mode (flight, stick, slide, trampoline, clamped, compliant), every event (touchdown,
-take-off, lift-off slide, foot slip, clutch slip, bounce) and every force effect it has (joint
-and rail Coulomb friction, stiction, joint springs), on our plant and the thesis's.
+The Python simulator is the reference. The compiled core takes a control step only when it can
+take all of it: the switches of a hop on the rigid ground (touchdown, take-off, a slip out of
+the cone, a slide's end) it locates and switches itself, the others (mode chatter among them) it
+gives back. So both must give the same states, contact forces and events, to 1e-9, over every
+contact mode (flight, stick, slide, trampoline, clamped, compliant), every event
+(touchdown, take-off, lift-off slide, foot slip, clutch slip, bounce) and every force effect it
+has (joint and rail Coulomb friction, stiction, joint springs), on our plant and the thesis's.
 """
 
 import dataclasses

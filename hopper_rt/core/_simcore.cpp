@@ -78,7 +78,7 @@ const char *BAIL_NAMES[] = {"", "pull", "crossing", "stiff", "tolerance", "non-f
 // The switches advance() makes (sim.py's _switch and _touchdown on the rigid ground), replayed
 // by Simulator._core_transitions into the foot events.
 enum Switch { TAKEOFF = 0, TOUCHDOWN_STICK, TOUCHDOWN_SLIDE, TOUCHDOWN_PULL_SLIDE,
-              TOUCHDOWN_PULL_FLIGHT };
+              TOUCHDOWN_PULL_FLIGHT, TAKEOFF_SLIDING, STICKS, CONE_SLIP };
 
 constexpr double EVENT_TIME_TOL_S = 1e-9;  // sim.py's
 constexpr int MAX_SWITCHES_PER_STEP = 8;
@@ -170,19 +170,78 @@ class SimCore {
     transitions_.clear();
     int switches = 0, switches_now = 0;  // sim.py _advance's counts
     double t_switch = std::numeric_limits<double>::quiet_NaN();
+    // sim.py _commit of a (sub-)step to (qn, vn) over hs (false: the Python path takes the step)
+    auto commit = [&](const Vec3 &qn, const Vec3 &vn, const Step &st, double hs) -> bool {
+      Vec3 qc = qn, vc = vn;
+      if (mode_ == STICK) {
+        Eigen::Vector2d err = foot_position(qc) - cp_;
+        Eigen::Matrix<double, 2, 3> J = foot_jacobian(qc);
+        qc = qc - J.transpose() * solve_spd(J * J.transpose(), err);
+        J = foot_jacobian(qc);
+        vc = vc - J.transpose() * solve_spd(J * J.transpose(), J * vc);
+      } else if (mode_ == CLAMPED) {
+        vc[0] = 0.0;
+      }
+      if (!std::isfinite(qc.sum() + vc.sum())) return fail(NONFINITE);
+      q = qc;
+      v = vc;
+      a = st.a;
+      t += hs;
+      if (mode_ == STICK || mode_ == SLIDE || mode_ == TRAMP) {
+        grf0 = st.lam0;
+        grf1 = st.lam1;
+        if (mode_ == STICK && grf1 > 0.02 * weight_ && std::abs(grf0) > mu_ * grf1)
+          start_slide(q, v, t, foot_max, grf0, grf1);  // sim.py _check_stance
+      } else if (mode_ == COMPLIANT) {
+        Eigen::Vector2d p = foot_position(q);
+        Eigen::Matrix<double, 2, 3> Jf = foot_jacobian(q);
+        Eigen::Vector2d vel = Jf * v;
+        double fx, fy;
+        foot_force(p, vel, fx, fy);
+        bool now_loaded = fy > 0.0;
+        if (slipping_now_ && !slipping_) return fail(CLUTCH);
+        slipping_ = slipping_now_;
+        slipping_now_ = false;
+        if (now_loaded != loaded_) return fail(CONTACT);
+        if (now_loaded) {
+          double stretch = p[0] - anchor_;
+          double limit = mu_ * fy / shear_k_;
+          if (std::abs(stretch) > limit) {
+            double moved = p[0] - std::copysign(limit, stretch);
+            double before = slid_;
+            slid_ += std::abs(moved - anchor_);
+            if (before < foot_slip_ && foot_slip_ <= slid_) return fail(FOOT_SLIP);
+            anchor_ = moved;
+          }
+        } else {
+          foot_max = std::max(foot_max, p[1]);
+        }
+        grf0 = fx;
+        grf1 = fy;
+      } else {
+        grf0 = grf1 = 0.0;
+        if (mode_ == FLIGHT) foot_max = std::max(foot_max, foot_position(q)[1]);
+      }
+      if (knee_height(q) < 0.0) return fail(KNEE);
+      slipped_any = slipped_any || slipping_now_;
+      return true;
+    };
     while (remaining > 1e-12) {
       if (t == t_switch) ++switches_now;
       else switches_now = 0;
+      // out of mode switches, or cycling through modes at one instant: the Python path
+      // finishes such a step in one mode (its located switches there are ill-conditioned: a
+      // sliding speed that starts at a rounding error of zero, sub-step partitions that flip)
       if (switches >= MAX_SWITCHES_PER_STEP || switches_now >= ZERO_TIME_SWITCHES)
         return give_back(CHATTER);
       Accel first = accel(q, v);
       if (mode_ == STICK || mode_ == SLIDE || mode_ == TRAMP) {
         g0 = event_value(q, v, &first);
-        if (g0 < -1e-9) {  // the ground already pulls: take off now, before integrating
-          if (mode_ != STICK) return give_back(PULL);
+        if (g0 < -1e-9) {  // the ground already pulls: take off (or stick) now
+          if (mode_ == TRAMP) return give_back(PULL);
           t_switch = t;
           ++switches;
-          take_off(t, foot_max);
+          switch_mode(q, v, t, foot_max);
           continue;
         }
       } else {
@@ -196,70 +255,18 @@ class SimCore {
         Accel end{st.a_end, st.lam_end0, st.lam_end1};
         double g1 = event_value(st.q, st.v, &end);
         if (g0 >= -1e-9 && g1 < 0.0) {
-          if (!(mode_ == STICK || (mode_ == FLIGHT && rigid_))) return give_back(CROSSING);
+          if (!(mode_ == STICK || mode_ == SLIDE || (mode_ == FLIGHT && rigid_)))
+            return give_back(CROSSING);
           crossed = true;
           hs = locate(q, v, first, hs, g0, g1, st);  // st.q, st.v: the state there
         }
       }
-      // --- commit (sim.py _commit, without its events) ----------------------------------------
-      Vec3 qc = st.q, vc = st.v;
-      if (mode_ == STICK) {
-        Eigen::Vector2d err = foot_position(qc) - cp_;
-        Eigen::Matrix<double, 2, 3> J = foot_jacobian(qc);
-        qc = qc - J.transpose() * solve_spd(J * J.transpose(), err);
-        J = foot_jacobian(qc);
-        vc = vc - J.transpose() * solve_spd(J * J.transpose(), J * vc);
-      } else if (mode_ == CLAMPED) {
-        vc[0] = 0.0;
-      }
-      if (!std::isfinite(qc.sum() + vc.sum())) return give_back(NONFINITE);
-      q = qc;
-      v = vc;
-      a = st.a;
-      t += hs;
-      if (mode_ == STICK || mode_ == SLIDE || mode_ == TRAMP) {
-        grf0 = st.lam0;
-        grf1 = st.lam1;
-        if (mode_ == STICK && grf1 > 0.02 * weight_ && std::abs(grf0) > mu_ * grf1)
-          return give_back(CONE);
-      } else if (mode_ == COMPLIANT) {
-        Eigen::Vector2d p = foot_position(q);
-        Eigen::Matrix<double, 2, 3> Jf = foot_jacobian(q);
-        Eigen::Vector2d vel = Jf * v;
-        double fx, fy;
-        foot_force(p, vel, fx, fy);
-        bool now_loaded = fy > 0.0;
-        if (slipping_now_ && !slipping_) return give_back(CLUTCH);
-        slipping_ = slipping_now_;
-        slipping_now_ = false;
-        if (now_loaded != loaded_) return give_back(CONTACT);
-        if (now_loaded) {
-          double stretch = p[0] - anchor_;
-          double limit = mu_ * fy / shear_k_;
-          if (std::abs(stretch) > limit) {
-            double moved = p[0] - std::copysign(limit, stretch);
-            double before = slid_;
-            slid_ += std::abs(moved - anchor_);
-            if (before < foot_slip_ && foot_slip_ <= slid_) return give_back(FOOT_SLIP);
-            anchor_ = moved;
-          }
-        } else {
-          foot_max = std::max(foot_max, p[1]);
-        }
-        grf0 = fx;
-        grf1 = fy;
-      } else {
-        grf0 = grf1 = 0.0;
-        if (mode_ == FLIGHT) foot_max = std::max(foot_max, foot_position(q)[1]);
-      }
-      if (knee_height(q) < 0.0) return give_back(KNEE);
-      slipped_any = slipped_any || slipping_now_;
+      if (!commit(st.q, st.v, st, hs)) return nb::none();
       remaining -= hs;
-      if (crossed) {  // sim.py _switch
+      if (crossed) {  // sim.py _switch (of the mode the commit left: a cone may have slid it)
         t_switch = t;
         ++switches;
-        if (mode_ == STICK) take_off(t, foot_max);
-        else touchdown(q, v, t, foot_max);
+        switch_mode(q, v, t, foot_max);
       }
     }
     slipped_any = slipped_any || slipping_now_;  // (a touchdown's pull check evaluates the law)
@@ -274,7 +281,8 @@ class SimCore {
     nb::object switched = nb::none();
     if (!transitions_.empty()) {
       nb::list l;
-      for (const Transition &tr : transitions_) l.append(nb::make_tuple(tr.t, tr.kind, tr.foot_max));
+      for (const Transition &tr : transitions_)
+        l.append(nb::make_tuple(tr.t, tr.kind, tr.foot_max, tr.x, tr.y));
       switched = l;
     }
     return nb::make_tuple(t, h_next_, integrations_, rejected_, foot_max, slipped_any, anchor_,
@@ -302,11 +310,49 @@ class SimCore {
     double t;
     int kind;         // Switch
     double foot_max;  // the foot's highest point in flight before it (-inf: none)
+    double x = 0.0, y = 0.0;  // what its event says (CONE_SLIP: |Fx|, mu Fy)
   };
 
   nb::object give_back(Bail why) {
     bail_ = why;
     return nb::none();
+  }
+  bool fail(Bail why) {
+    bail_ = why;
+    return false;
+  }
+
+  // sim.py _switch: leave the current mode at a located guard crossing (or a pull)
+  void switch_mode(const Vec3 &q, Vec3 &v, double t, double &foot_max) {
+    if (mode_ == FLIGHT) touchdown(q, v, t, foot_max);
+    else if (mode_ == STICK) take_off(t, foot_max);
+    else slide_ends(q, v, t, foot_max);
+  }
+
+  // The sliding foot's guard crossed: it leaves the ground, or it sticks.
+  void slide_ends(const Vec3 &q, Vec3 &v, double t, double &foot_max) {
+    if (accel(q, v).lam1 <= 0.0) {
+      mode_ = FLIGHT;
+      transitions_.push_back({t, TAKEOFF_SLIDING, foot_max});
+    } else {
+      Eigen::Matrix<double, 2, 3> J = foot_jacobian(q);
+      v = v - J.transpose() * solve_spd(J * J.transpose(), J * v);
+      cp_ = foot_position(q);
+      mode_ = STICK;
+      transitions_.push_back({t, STICKS, foot_max});
+    }
+    foot_max = -std::numeric_limits<double>::infinity();
+  }
+
+  // sim.py _start_slide: the pinned foot's force left the friction cone (|fx| > mu fy).
+  void start_slide(const Vec3 &q, const Vec3 &v, double t, double &foot_max, double fx,
+                   double fy) {
+    double vt = foot_jacobian(q).row(0).dot(v);
+    Accel r = accel(q, v);  // (in STICK)
+    slide_sign_ = std::copysign(1.0, std::abs(vt) > 1e-6 ? vt : -r.lam0);
+    mode_ = SLIDE;
+    transitions_.push_back({t, CONE_SLIP, foot_max, std::abs(fx), mu_ * fy});
+    foot_max = -std::numeric_limits<double>::infinity();
   }
 
   // --- switches (sim.py _switch, _touchdown on the rigid ground) --------------------------------

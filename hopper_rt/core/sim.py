@@ -204,6 +204,11 @@ SLIP_KINDS = ("knee_contact", "foot_vibration", "foot_slip")
 """Events that count as the thesis's 'slip' (a failed jump)."""
 
 
+def _cone_detail(fx_abs: float, mu_fy: float) -> str:
+    """The ``foot_slip`` event's detail: the pinned foot's force out of the friction cone."""
+    return f"|Fx| {fx_abs:.0f} N > mu Fy {mu_fy:.0f} N"
+
+
 def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Solve a 1x1 or 2x2 symmetric system in closed form (numpy's solve costs ~5 us)."""
     if A.shape[0] == 1:
@@ -1117,9 +1122,10 @@ class Simulator:
         """Let the compiled core integrate ``h`` seconds; False if the Python path must.
 
         The core takes a step only if it can take all of it: no guard crossed but the flight's
-        touchdown on the rigid ground and the pinned foot's take-off (which it locates and
-        switches as :meth:`_advance` does), no contact or clutch event, no stiff or
-        out-of-tolerance sub-step. Then it returns the state, the records :meth:`_advance`
+        touchdown on the rigid ground, the pinned foot's take-off and slip and a slide's end
+        (which it locates and switches as :meth:`_advance` does), no mode chatter, no
+        trampoline or compliant-foot contact or clutch event, no stiff or out-of-tolerance
+        sub-step. Then it returns the state, the records :meth:`_advance`
         would have made and its switches (:meth:`_core_transitions`). Otherwise nothing has
         changed.
         """
@@ -1159,18 +1165,25 @@ class Simulator:
     def _core_transitions(self, switched: list[tuple[float, int, float]]) -> None:
         """Record the compiled core's switches of a step, in order.
 
-        As :meth:`_touchdown` and :meth:`_switch` record theirs. Each is ``(t, kind, the foot's
-        highest point in flight before it)``: kind 0 a take-off, 1-4 a touchdown
-        (:data:`CORE_TOUCHDOWNS`).
+        As :meth:`_touchdown`, :meth:`_switch` and :meth:`_start_slide` record theirs. Each is
+        ``(t, kind, the foot's highest point in flight before it, x, y)``: kind 0 a take-off,
+        1-4 a touchdown (:data:`CORE_TOUCHDOWNS`), 5 a slide leaving the ground, 6 a slide
+        sticking, 7 a slip out of the cone (x ``|Fx|``, y ``mu Fy``).
         """
         fe = self.foot_events
-        for t_s, kind, foot_max in switched:
+        for t_s, kind, foot_max, x, y in switched:
             if foot_max > -math.inf:
                 fe.airborne(foot_max)
             if kind == 0:
                 fe.takeoff(t_s)
-            else:
+            elif kind <= len(CORE_TOUCHDOWNS):
                 self._touchdown_events(t_s, CORE_TOUCHDOWNS[kind - 1], fe.touchdown(t_s))
+            elif kind == 5:  # a slide ends off the ground, or pinned (_switch)
+                fe.takeoff(t_s, "while sliding")
+            elif kind == 6:
+                self.events.append(SimEvent(t_s, "stick"))
+            else:  # 7: the pinned foot's force left the cone (_start_slide)
+                self.events.append(SimEvent(t_s, "foot_slip", _cone_detail(x, y)))
 
     def _advance(self, h: float, tau: np.ndarray) -> None:
         """Integrate ``h`` seconds, in error-controlled sub-steps, locating mode switches."""
@@ -1319,7 +1332,7 @@ class Simulator:
         # Below a few percent of the weight the foot is leaving: no friction-cone verdict.
         if (self.mode == STICK and tau_lam[1] > 0.02 * self._weight
                 and abs(tau_lam[0]) > self.mu * tau_lam[1]):
-            self._start_slide(f"|Fx| {abs(tau_lam[0]):.0f} N > mu Fy {self.mu * tau_lam[1]:.0f} N")
+            self._start_slide(_cone_detail(abs(tau_lam[0]), self.mu * tau_lam[1]))
 
     def _start_slide(self, why: str) -> None:
         J = self.model.jacobian_foot_world(self.q)
