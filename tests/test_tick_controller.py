@@ -691,8 +691,14 @@ def _recorded(name: str) -> list[Call]:
 def test_store_then_continue_in_python_is_continuing_in_cpp(name):
     """N calls in C++, store, M more in Python == M more in C++; and back: load mid-run."""
     _, cfg, _, model = loop_parts(LOOPS[name])
-    calls = _recorded(name)
-    cuts = [len(calls) // 5, len(calls) // 2, 4 * len(calls) // 5]
+    ref = loop_record(name)
+    calls = ref.calls
+    # the first cut 300 calls before a lift-off, so that the calls continued after it see
+    # stance and flight whatever the plant's trajectory; the others at 1/2 and 4/5 of the run
+    first = next(k for k, _, b in ref.changes if b == int(Phase.LIFTOFF) and k >= 300 + 200)
+    cuts = [first - 300]
+    for frac in (0.5, 0.8):
+        cuts.append(max(int(frac * len(calls)), cuts[-1] + 800))
     cpp = CoreSide(new_controller(model, cfg))
     k = 0
     phases: set[int] = set()
