@@ -756,42 +756,43 @@ class SimCore {
     return std::isfinite(worst) ? worst : std::numeric_limits<double>::infinity();
   }
 
+  // The stages of one classical RK4 step of h from (q0, v0) (sim.py _rk4).
+  struct Stages {
+    Vec3 q2, v2, q3, v3, q4, v4, k2, k3, k4, qn, vn;
+  };
+  Stages stages(const Vec3 &q0, const Vec3 &v0, double h, const Accel &first) {
+    ++integrations_;
+    Stages r;
+    const Vec3 &k1 = first.a;
+    double hh = 0.5 * h;
+    for (int i = 0; i < 3; ++i) { r.q2[i] = q0[i] + hh * v0[i]; r.v2[i] = v0[i] + hh * k1[i]; }
+    r.k2 = accel(r.q2, r.v2).a;
+    for (int i = 0; i < 3; ++i) { r.q3[i] = q0[i] + hh * r.v2[i]; r.v3[i] = v0[i] + hh * r.k2[i]; }
+    r.k3 = accel(r.q3, r.v3).a;
+    for (int i = 0; i < 3; ++i) { r.q4[i] = q0[i] + h * r.v3[i]; r.v4[i] = v0[i] + h * r.k3[i]; }
+    r.k4 = accel(r.q4, r.v4).a;
+    double h6 = h / 6.0;
+    for (int i = 0; i < 3; ++i) {
+      r.qn[i] = q0[i] + h6 * (v0[i] + 2.0 * r.v2[i] + 2.0 * r.v3[i] + r.v4[i]);
+      r.vn[i] = v0[i] + h6 * (k1[i] + 2.0 * r.k2[i] + 2.0 * r.k3[i] + r.k4[i]);
+    }
+    return r;
+  }
+
   // sim.py _rk4 without the error estimate (the stepper of _locate): the end state only.
   void rk4_states(const Vec3 &q0, const Vec3 &v0, double h, const Accel &first, Vec3 &qn,
                   Vec3 &vn) {
-    ++integrations_;
-    const Vec3 &k1 = first.a;
-    double hh = 0.5 * h;
-    Vec3 q2, v2, q3, v3, q4, v4;
-    for (int i = 0; i < 3; ++i) { q2[i] = q0[i] + hh * v0[i]; v2[i] = v0[i] + hh * k1[i]; }
-    Vec3 k2 = accel(q2, v2).a;
-    for (int i = 0; i < 3; ++i) { q3[i] = q0[i] + hh * v2[i]; v3[i] = v0[i] + hh * k2[i]; }
-    Vec3 k3 = accel(q3, v3).a;
-    for (int i = 0; i < 3; ++i) { q4[i] = q0[i] + h * v3[i]; v4[i] = v0[i] + h * k3[i]; }
-    Vec3 k4 = accel(q4, v4).a;
-    double h6 = h / 6.0;
-    for (int i = 0; i < 3; ++i) {
-      qn[i] = q0[i] + h6 * (v0[i] + 2.0 * v2[i] + 2.0 * v3[i] + v4[i]);
-      vn[i] = v0[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-    }
+    Stages r = stages(q0, v0, h, first);
+    qn = r.qn;
+    vn = r.vn;
   }
 
+  // sim.py _rk4 with its error estimate (the embedded third-order solution) and stiffness.
   Step rk4(const Vec3 &q0, const Vec3 &v0, double h, const Accel &first) {
-    ++integrations_;
-    const Vec3 &k1 = first.a;
-    double hh = 0.5 * h;
-    Vec3 q2, v2, q3, v3, q4, v4, qn, vn;
-    for (int i = 0; i < 3; ++i) { q2[i] = q0[i] + hh * v0[i]; v2[i] = v0[i] + hh * k1[i]; }
-    Vec3 k2 = accel(q2, v2).a;
-    for (int i = 0; i < 3; ++i) { q3[i] = q0[i] + hh * v2[i]; v3[i] = v0[i] + hh * k2[i]; }
-    Vec3 k3 = accel(q3, v3).a;
-    for (int i = 0; i < 3; ++i) { q4[i] = q0[i] + h * v3[i]; v4[i] = v0[i] + h * k3[i]; }
-    Vec3 k4 = accel(q4, v4).a;
+    const Stages r = stages(q0, v0, h, first);
+    const Vec3 &v2 = r.v2, &v3 = r.v3, &v4 = r.v4, &q2 = r.q2, &q3 = r.q3, &k2 = r.k2,
+               &k3 = r.k3, &k4 = r.k4, &qn = r.qn, &vn = r.vn;
     double h6 = h / 6.0;
-    for (int i = 0; i < 3; ++i) {
-      qn[i] = q0[i] + h6 * (v0[i] + 2.0 * v2[i] + 2.0 * v3[i] + v4[i]);
-      vn[i] = v0[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-    }
     Accel end = accel(qn, vn);
     Vec3 dq, dv;
     for (int i = 0; i < 3; ++i) { dq[i] = h6 * (v4[i] - vn[i]); dv[i] = h6 * (k4[i] - end.a[i]); }
