@@ -1162,7 +1162,7 @@ class Simulator:
         self.core_steps += 1
         return True
 
-    def _core_transitions(self, switched: list[tuple[float, int, float]]) -> None:
+    def _core_transitions(self, switched: list[tuple[float, int, float, float, float]]) -> None:
         """Record the compiled core's switches of a step, in order.
 
         As :meth:`_touchdown`, :meth:`_switch` and :meth:`_start_slide` record theirs. Each is
