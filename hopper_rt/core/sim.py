@@ -511,7 +511,7 @@ class Simulator:
         self.core_steps = 0
         """Control (sub-)steps the compiled core took; the others were the Python path's."""
         self.core_event_steps = 0
-        """Of those, the steps in which the core switched modes (a touchdown or take-off)."""
+        """Of those, the steps in which the core switched modes (:meth:`_core_transitions`)."""
         self.reset(self.model.neutral(0.5))
 
     def compliant_step_s(self) -> float:
@@ -1125,9 +1125,8 @@ class Simulator:
         touchdown on the rigid ground, the pinned foot's take-off and slip and a slide's end
         (which it locates and switches as :meth:`_advance` does), no mode chatter, no
         trampoline or compliant-foot contact or clutch event, no stiff or out-of-tolerance
-        sub-step. Then it returns the state, the records :meth:`_advance`
-        would have made and its switches (:meth:`_core_transitions`). Otherwise nothing has
-        changed.
+        sub-step. Then it returns the state, the records :meth:`_advance` would have made and
+        its switches (:meth:`_core_transitions`). Otherwise nothing has changed.
         """
         core = self._core
         if core is None:

@@ -481,13 +481,12 @@ class _CsvStream:
 
 
 def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str,
-                    flush_s: float, parent_pid: int, stream_csv: bool = True,
-                    trip_dumps: bool = False, wake: Any = None) -> None:
+                    flush_s: float, parent_pid: int, stream_csv: bool,
+                    trip_dumps: bool, wake: Any) -> None:
     """Run the log writer process: ring buffer -> log.bin, log.csv and the trip dumps.
 
     Until closed or orphaned.
     """
-    import time
     from multiprocessing import shared_memory
 
     for sig in ("SIGINT", "SIGTERM", "SIGHUP"):  # the loop's process decides when to stop
@@ -556,11 +555,8 @@ def _writer_process(shm_name: str, ring_rows: int, columns: list[str], path: str
             csv.write(chunk)  # a convenience: a failed CSV write drops only the CSV
         if closing:
             break
-        if wake is None:
-            time.sleep(flush_s)
-        else:  # close and commit_rows set it
-            wake.wait(flush_s)
-            wake.clear()  # (a close after this still ends the loop: ctl[1] is read first)
+        wake.wait(flush_s)  # close and commit_rows set it
+        wake.clear()  # (a close after this still ends the loop: ctl[1] is read first)
     try:
         f.close()
     except OSError:
