@@ -2,11 +2,12 @@
 
 The Python simulator is the reference. The compiled core takes a control step only when it can
 take all of it: the switches of a hop on the rigid ground (touchdown, take-off, a slip out of
-the cone, a slide's end) it locates and switches itself, the others (mode chatter among them) it
-gives back. So both must give the same states, contact forces and events, to 1e-9, over every
-contact mode (flight, stick, slide, trampoline, clamped, compliant), every event
-(touchdown, take-off, lift-off slide, foot slip, clutch slip, bounce) and every force effect it
-has (joint and rail Coulomb friction, stiction, joint springs), on our plant and the thesis's.
+the cone, a slide's end, and mode chatter: the rest of a step in one mode) it locates and
+switches itself, the others it gives back. So both must give the same states, contact forces
+and events, to 1e-9 (a chatter step: see :func:`lockstep`), over every contact mode (flight,
+stick, slide, trampoline, clamped, compliant), every event (touchdown, take-off, lift-off
+slide, foot slip, clutch slip, bounce) and every force effect it has (joint and rail Coulomb
+friction, stiction, joint springs), on our plant and the thesis's.
 """
 
 import dataclasses
@@ -43,23 +44,39 @@ def pair(robot, **kw):
 
 def lockstep(py, cc, q0, torques, v0=None):
     """Step both with the same torques; compare after every step, then give the compiled one
-    the reference's continuous state (so the comparison is per step, not chaotic growth)."""
+    the reference's continuous state (so the comparison is per step, not chaotic growth).
+
+    States to 1e-9 (absolute), contact forces to 1e-9 relative. A step that ran out of mode
+    switches (mode chatter: take-off, re-touch, slide and stick within 0.1 ms, each located to
+    1 ns) carries the rounding of one located switch through the next ones: its states agree
+    to 1e-9 relative (seen: 4.8e-9 rad/s at 16.8 rad/s), its contact force, a constraint force
+    that moves ~300 N per rad/s there, to 1e-6 relative (seen: 1.4e-6 N at 1.6 N).
+    """
     py.reset(q0, v0)
     cc.reset(q0, v0)
     modes: dict[str, int] = {}
     for k, tau in enumerate(torques):
+        n_events, n_cc = len(py.events), len(cc.events)
         mp, mc = py.step(tau), cc.step(tau)
         assert py.mode == cc.mode, (k, py.mode, cc.mode)
         modes[py.mode] = modes.get(py.mode, 0) + 1
+        ev_py, ev_cc = py.events[n_events:], cc.events[n_cc:]
+        chatter = any(e.kind == "mode_chatter" for e in ev_py)
+        modes["chatter steps"] = modes.get("chatter steps", 0) + chatter
+        # the same events; their times to 1 ns (in a chatter step to 1 us: a re-touch after a
+        # grazing take-off is located where the foot moves at ~1e-5 m/s)
+        assert [(e.kind, e.detail) for e in ev_cc] == [(e.kind, e.detail) for e in ev_py], k
+        np.testing.assert_allclose([e.t_s for e in ev_cc], [e.t_s for e in ev_py], rtol=0,
+                                   atol=1e-6 if chatter else 1e-9, err_msg=f"step {k}")
         for a, b in ((py.q, cc.q), (py.v, cc.v), (mp.q, mc.q), (mp.dq, mc.dq)):
-            np.testing.assert_allclose(b, a, rtol=0, atol=1e-9, err_msg=f"step {k}")
-        np.testing.assert_allclose(cc.grf, py.grf, rtol=1e-9, atol=1e-6, err_msg=f"step {k}")
+            np.testing.assert_allclose(b, a, rtol=1e-9 if chatter else 0.0, atol=1e-9,
+                                       err_msg=f"step {k}")
+        np.testing.assert_allclose(cc.grf, py.grf, rtol=1e-6 if chatter else 1e-9, atol=1e-6,
+                                   err_msg=f"step {k}")
         np.testing.assert_allclose(cc.tau_applied, py.tau_applied, atol=1e-9)
         assert mp.contact == mc.contact
         cc.q, cc.v, cc.a = py.q.copy(), py.v.copy(), py.a.copy()
         cc._h_next, cc._anchor_x, cc._slid_m = py._h_next, py._anchor_x, py._slid_m
-    kinds = [(e.kind, round(e.t_s, 9), e.detail) for e in py.events]
-    assert [(e.kind, round(e.t_s, 9), e.detail) for e in cc.events] == kinds
     return modes
 
 
@@ -108,7 +125,9 @@ def test_jumping_on_rigid_ground_agrees_step_by_step(ghent):
                      torques)
     assert modes.get("flight", 0) > 100 and modes.get("stick", 0) > 100
     assert {"touchdown", "takeoff"} <= {e.kind for e in py.events}
-    assert cc.core_steps > 0.9 * len(torques)  # the compiled core took the quiet steps
+    # the compiled core took every step, the one that ran out of mode switches included
+    assert modes["chatter steps"] >= 1
+    assert cc.core_steps == len(torques)
     # and located and switched most touchdowns and take-offs itself
     switches = sum(e.kind in ("touchdown", "takeoff") for e in py.events)
     assert cc.core_event_steps >= 0.5 * switches > 0, (cc.core_event_steps, switches)

@@ -4,8 +4,8 @@
 // hopper_rt.core.sim.Simulator is the reference and keeps every other decision: it calls
 // SimCore.advance() for each control step and takes the result only when the core took the
 // whole step (no guard crossed but a flight touchdown on the rigid ground or a stick take-off,
-// no contact or clutch event, no stiff or out-of-tolerance sub-step, no mode chatter, a finite
-// state); otherwise nothing has changed and the Python path integrates the step itself. The
+// no contact or clutch event, no stiff or out-of-tolerance sub-step, a finite state; out of
+// mode switches it finishes the step in one mode, as sim.py does); otherwise nothing has changed and the Python path integrates the step itself. The
 // switches the core made come back as transitions (time, kind, the foot's clearance before
 // it) that the Python path turns into its foot events, as its own _touchdown would. The laws here are those of sim.py, line for line, on the same
 // Pinocchio algorithms (header-only, compiled in), except one solve: where sim.py calls
@@ -78,7 +78,7 @@ const char *BAIL_NAMES[] = {"", "pull", "crossing", "stiff", "tolerance", "non-f
 // The switches advance() makes (sim.py's _switch and _touchdown on the rigid ground), replayed
 // by Simulator._core_transitions into the foot events.
 enum Switch { TAKEOFF = 0, TOUCHDOWN_STICK, TOUCHDOWN_SLIDE, TOUCHDOWN_PULL_SLIDE,
-              TOUCHDOWN_PULL_FLIGHT, TAKEOFF_SLIDING, STICKS, CONE_SLIP };
+              TOUCHDOWN_PULL_FLIGHT, TAKEOFF_SLIDING, STICKS, CONE_SLIP, CHATTER_SWITCHES };
 
 constexpr double EVENT_TIME_TOL_S = 1e-9;  // sim.py's
 constexpr int MAX_SWITCHES_PER_STEP = 8;
@@ -229,11 +229,24 @@ class SimCore {
     while (remaining > 1e-12) {
       if (t == t_switch) ++switches_now;
       else switches_now = 0;
-      // out of mode switches, or cycling through modes at one instant: the Python path
-      // finishes such a step in one mode (its located switches there are ill-conditioned: a
-      // sliding speed that starts at a rounding error of zero, sub-step partitions that flip)
-      if (switches >= MAX_SWITCHES_PER_STEP || switches_now >= ZERO_TIME_SWITCHES)
-        return give_back(CHATTER);
+      // out of mode switches, or cycling through modes at one instant: finish the step in
+      // the current mode, locating no guard (sim.py _advance)
+      if (switches >= MAX_SWITCHES_PER_STEP || switches_now >= ZERO_TIME_SWITCHES) {
+        bool at_instant = switches_now >= ZERO_TIME_SWITCHES;
+        transitions_.push_back({t, CHATTER_SWITCHES, foot_max,
+                                at_instant ? switches_now + 1.0 : double(MAX_SWITCHES_PER_STEP),
+                                at_instant ? 1.0 : 0.0});
+        foot_max = -std::numeric_limits<double>::infinity();
+        while (remaining > 1e-12) {
+          Accel first = accel(q, v);
+          double hs;
+          Step st;
+          if (!substep(q, v, a, remaining, first, st, hs)) return nb::none();
+          if (!commit(st.q, st.v, st, hs)) return nb::none();
+          remaining -= hs;
+        }
+        break;
+      }
       Accel first = accel(q, v);
       if (mode_ == STICK || mode_ == SLIDE || mode_ == TRAMP) {
         g0 = event_value(q, v, &first);
@@ -738,7 +751,8 @@ class SimCore {
     if (mode_ == SLIDE) {
       double vt = foot_jacobian(q).row(0).dot(v);
       double lam1 = known ? known->lam1 : accel(q, v).lam1;
-      return std::min(vt * slide_sign_ * 1e3, lam1);
+      // the slide ends where vt has reversed by the slide's start speed (sim.py)
+      return std::min((vt * slide_sign_ + slide_start_) * 1e3, lam1);
     }
     return 1.0;
   }

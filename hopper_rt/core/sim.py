@@ -178,7 +178,7 @@ MAX_SWITCHES_PER_STEP = 8  # guard crossings located within one integration step
 CORE_TOUCHDOWNS = ("stick", "slide", "pull_slide", "pull_flight")
 """How a touchdown's impact ends (the compiled core's kinds 1-4, :meth:`Simulator._touchdown`):
 pinned, sliding (outside the cone), pinned then sliding off, pinned then off the ground."""
-ZERO_TIME_SWITCHES = 3  # switches at one instant that make a cycle (no consistent mode)
+ZERO_TIME_SWITCHES = 3  # switches in a row that make a cycle (no consistent mode; or Zeno)
 SLIDE_START_SPEED_M_S = 1e-6  # below this tangential speed a slide keeps its entry direction
 GUARD_HYSTERESIS_M = 1e-6  # touchdown is the foot 1 um below the surface
 ATOL_Q = 1e-8  # m, rad: local error allowed per integration step on positions
@@ -202,6 +202,16 @@ VIBRATION_BOUNCES = 3  # bounces within two vibration windows that make 'foot vi
 
 SLIP_KINDS = ("knee_contact", "foot_vibration", "foot_slip")
 """Events that count as the thesis's 'slip' (a failed jump)."""
+
+
+def _chatter_detail(switches: int, at_instant: bool) -> str:
+    """The detail of a ``mode_chatter`` event: ``switches`` located, in a row or not.
+
+    In a row: every sub-step since the first of them ended at a switch (a cycle through the
+    modes at one instant, or re-touches at shrinking intervals).
+    """
+    return (f"{switches} mode switches in a row" if at_instant else
+            f"{switches} mode switches in one step")
 
 
 def _cone_detail(fx_abs: float, mu_fy: float) -> str:
@@ -1111,11 +1121,15 @@ class Simulator:
             return float(self.k_tramp * (self.h_tramp - y) - self.c_tramp * (Jf[1] @ v))
         if mode == SLIDE:
             # Two guards: the normal force stays >= 0 (else take-off) and the sliding velocity
-            # keeps its sign (else the foot sticks). Scaled to comparable magnitudes.
+            # keeps its sign (else the foot sticks). Scaled to comparable magnitudes. The slide
+            # ends where the velocity has reversed by SLIDE_START_SPEED_M_S, the speed below
+            # which the friction keeps the slide's direction (_dynamics): a slide starts at a
+            # rounding error of zero speed, and a guard that started at its zero would locate
+            # the slide's end at its start (a stick and a take-off at one instant).
             vt = float(m.jacobian_foot_world(q)[0] @ v)
             if lam is None:
                 _, lam = self._accel(q, v, tau, SLIDE)
-            return min(vt * self._slide_sign * 1e3, float(lam[1]))
+            return min((vt * self._slide_sign + SLIDE_START_SPEED_M_S) * 1e3, float(lam[1]))
         return 1.0
 
     def _compiled_advance(self, h: float, tau: np.ndarray) -> bool:
@@ -1123,7 +1137,7 @@ class Simulator:
 
         The core takes a step only if it can take all of it: no guard crossed but the flight's
         touchdown on the rigid ground, the pinned foot's take-off and slip and a slide's end
-        (which it locates and switches as :meth:`_advance` does), no mode chatter, no
+        (which it locates and switches as :meth:`_advance` does, mode chatter included), no
         trampoline or compliant-foot contact or clutch event, no stiff or out-of-tolerance
         sub-step. Then it returns the state, the records :meth:`_advance` would have made and
         its switches (:meth:`_core_transitions`). Otherwise nothing has changed.
@@ -1167,7 +1181,8 @@ class Simulator:
         As :meth:`_touchdown`, :meth:`_switch` and :meth:`_start_slide` record theirs. Each is
         ``(t, kind, the foot's highest point in flight before it, x, y)``: kind 0 a take-off,
         1-4 a touchdown (:data:`CORE_TOUCHDOWNS`), 5 a slide leaving the ground, 6 a slide
-        sticking, 7 a slip out of the cone (x ``|Fx|``, y ``mu Fy``).
+        sticking, 7 a slip out of the cone (x ``|Fx|``, y ``mu Fy``), 8 mode chatter (x the
+        switches, y 1 if in a row; the rest of the step in one mode, as :meth:`_advance`).
         """
         fe = self.foot_events
         for t_s, kind, foot_max, x, y in switched:
@@ -1181,14 +1196,16 @@ class Simulator:
                 fe.takeoff(t_s, "while sliding")
             elif kind == 6:
                 self.events.append(SimEvent(t_s, "stick"))
-            else:  # 7: the pinned foot's force left the cone (_start_slide)
+            elif kind == 7:  # the pinned foot's force left the cone (_start_slide)
                 self.events.append(SimEvent(t_s, "foot_slip", _cone_detail(x, y)))
+            else:  # 8: out of mode switches (_advance; x how many, y 1 if in a row)
+                self.events.append(SimEvent(t_s, "mode_chatter", _chatter_detail(int(x), y > 0)))
 
     def _advance(self, h: float, tau: np.ndarray) -> None:
         """Integrate ``h`` seconds, in error-controlled sub-steps, locating mode switches."""
         remaining = h
         switches = 0  # mode switches located in this step
-        switches_now = 0  # mode switches at the current instant (no time passed between them)
+        switches_now = 0  # mode switches in a row (each sub-step since the last one switched)
         t_switch = math.nan
         while remaining > 1e-12:
             if self.t == t_switch:
@@ -1200,10 +1217,9 @@ class Simulator:
                 # needs a pull, the free foot falls back, the slide reverses): finish the step in
                 # the current mode rather than let the plant's clock fall behind the
                 # controller's.
-                self.events.append(SimEvent(self.t, "mode_chatter",
-                                            f"{switches_now + 1} mode switches at one instant"
-                                            if switches_now >= ZERO_TIME_SWITCHES else
-                                            f"{MAX_SWITCHES_PER_STEP} mode switches in one step"))
+                at_instant = switches_now >= ZERO_TIME_SWITCHES
+                self.events.append(SimEvent(self.t, "mode_chatter", _chatter_detail(
+                    switches_now + 1 if at_instant else MAX_SWITCHES_PER_STEP, at_instant)))
                 while remaining > 1e-12:
                     mode = self.mode
                     st, hs, _ = self._substep(remaining, tau, mode,
