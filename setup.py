@@ -187,12 +187,47 @@ def cpp_extensions() -> list[Extension]:
             for name, sources in CPP_SOURCES.items()]
 
 
+JOBS_ENV = "HOPPER_RT_BUILD_JOBS"
+"""How many extensions to compile at once (default :func:`build_jobs`; ``1``: one by one)."""
+GB_PER_JOB = 5
+"""Memory one compile may take: g++ on ``_simcore.cpp`` (Pinocchio's templates) peaks at 4.4 GB."""
+
+
+def build_jobs() -> int:
+    """The number of extensions to compile at once.
+
+    :data:`JOBS_ENV` if set, else one per core, as many as the memory holds at
+    :data:`GB_PER_JOB` each (2 on CI's 2 cores and 24 GB).
+    """
+    asked = os.environ.get(JOBS_ENV, "").strip()
+    if asked:
+        try:
+            return max(int(asked), 1)
+        except ValueError:
+            raise SystemExit(f"{JOBS_ENV}={asked!r}: not a number of jobs") from None
+    jobs = os.cpu_count() or 1
+    try:
+        memory_gb = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2**30
+        jobs = min(jobs, max(int(memory_gb // GB_PER_JOB), 1))
+    except (AttributeError, ValueError, OSError):  # no sysconf (Windows): one by one
+        jobs = 1
+    return jobs
+
+
 class BuildCompiledCore(build_ext):
     """build_ext that records which sources it compiled (``MANIFEST`` beside compiled.py).
 
-    A module whose compile failed (no compiler) is left out, so its stale extension from an
+    It compiles :func:`build_jobs` extensions at once unless ``-j``/``--parallel`` says. A
+    module whose compile failed (no compiler) is left out, so its stale extension from an
     earlier build is not used either.
     """
+
+    def finalize_options(self) -> None:
+        """Take the number of parallel compiles from :func:`build_jobs` unless given."""
+        super().finalize_options()
+        if not self.parallel:
+            jobs = build_jobs()
+            self.parallel = jobs if jobs > 1 else None
 
     def run(self) -> None:
         """Build the extensions, then write the manifest."""
