@@ -87,6 +87,18 @@ def jumping_torques(rf, seconds, **kw):
     return res.tau_out, res
 
 
+def test_a_core_with_other_switch_kinds_is_not_used(ghent, monkeypatch):
+    """The Python path replays the core's switches by their numbers: a core whose numbering
+    differs (a build of another source) is refused, and the simulator says why."""
+    from hopper_rt.core import _simcore
+    from hopper_rt.core.sim import CORE_SWITCHES
+
+    assert tuple(_simcore.SWITCHES) == CORE_SWITCHES
+    monkeypatch.setattr(_simcore, "SWITCHES", CORE_SWITCHES[1:] + CORE_SWITCHES[:1])
+    sim = Simulator(ghent.robot)
+    assert sim.core.startswith("Python (the C++ step records other switches"), sim.core
+
+
 @pytest.mark.parametrize("plant", ["ours", "thesis"])
 def test_accelerations_agree_in_every_mode(ghent, plant):
     """_accel of both paths at random states, in every mode, with every force effect."""

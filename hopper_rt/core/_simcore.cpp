@@ -79,6 +79,11 @@ const char *BAIL_NAMES[] = {"", "pull", "crossing", "stiff", "tolerance", "non-f
 // by Simulator._core_transitions into the foot events.
 enum Switch { TAKEOFF = 0, TOUCHDOWN_STICK, TOUCHDOWN_SLIDE, TOUCHDOWN_PULL_SLIDE,
               TOUCHDOWN_PULL_FLIGHT, TAKEOFF_SLIDING, STICKS, CONE_SLIP, CHATTER_SWITCHES };
+// their names, in the enum's order: the module's SWITCHES, which sim.py checks against its own
+// CORE_SWITCHES before it uses the core
+const char *SWITCH_NAMES[] = {"takeoff", "touchdown:stick", "touchdown:slide",
+                              "touchdown:pull_slide", "touchdown:pull_flight", "takeoff_sliding",
+                              "stick", "cone_slip", "mode_chatter"};
 
 constexpr double EVENT_TIME_TOL_S = 1e-9;  // sim.py's
 constexpr int MAX_SWITCHES_PER_STEP = 8;
@@ -888,6 +893,9 @@ class SimCore {
 
 NB_MODULE(_simcore, m) {
   m.doc() = "The compiled step of hopper_rt.core.sim (C++, Pinocchio, nanobind).";
+  nb::list names;
+  for (const char *name : SWITCH_NAMES) names.append(name);
+  m.attr("SWITCHES") = nb::tuple(names);
   nb::class_<SimCore>(m, "SimCore")
       .def(nb::init<nb::dict, nb::dict>(), nb::arg("model"), nb::arg("params"))
       .def("advance", &SimCore::advance)

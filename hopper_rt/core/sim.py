@@ -176,8 +176,12 @@ class SimEvent:
 EVENT_TIME_TOL_S = 1e-9  # guard crossings are located to this time
 MAX_SWITCHES_PER_STEP = 8  # guard crossings located within one integration step
 CORE_TOUCHDOWNS = ("stick", "slide", "pull_slide", "pull_flight")
-"""How a touchdown's impact ends (the compiled core's kinds 1-4, :meth:`Simulator._touchdown`):
-pinned, sliding (outside the cone), pinned then sliding off, pinned then off the ground."""
+"""How a touchdown's impact ends (:meth:`Simulator._touchdown`): pinned, sliding (outside the
+cone), pinned then sliding off, pinned then off the ground."""
+CORE_SWITCHES = ("takeoff", *(f"touchdown:{o}" for o in CORE_TOUCHDOWNS), "takeoff_sliding",
+                 "stick", "cone_slip", "mode_chatter")
+"""The compiled core's switches by their number in its records (its module's ``SWITCHES``, which
+must be these: :func:`_compiled_core` checks), replayed by :meth:`Simulator._core_transitions`."""
 ZERO_TIME_SWITCHES = 3  # switches in a row that make a cycle (no consistent mode; or Zeno)
 SLIDE_START_SPEED_M_S = 1e-6  # below this tangential speed a slide keeps its entry direction
 GUARD_HYSTERESIS_M = 1e-6  # touchdown is the foot 1 um below the surface
@@ -385,6 +389,8 @@ def _compiled_core(sim: Simulator) -> tuple[Any | None, str]:
                                   Path(__file__).with_name("_pinmodel.hpp"))
     if stale:
         return None, stale
+    if tuple(getattr(_simcore, "SWITCHES", ())) != CORE_SWITCHES:
+        return None, "the C++ step records other switches than this Python path replays"
     # each force effect's law as the core computes it (Effect.compiled_form), in library order
     # (viscous friction of zero, which _other_forces keeps as a force effect, adds nothing)
     forms = []
@@ -1179,26 +1185,28 @@ class Simulator:
         """Record the compiled core's switches of a step, in order.
 
         As :meth:`_touchdown`, :meth:`_switch` and :meth:`_start_slide` record theirs. Each is
-        ``(t, kind, the foot's highest point in flight before it, x, y)``: kind 0 a take-off,
-        1-4 a touchdown (:data:`CORE_TOUCHDOWNS`), 5 a slide leaving the ground, 6 a slide
-        sticking, 7 a slip out of the cone (x ``|Fx|``, y ``mu Fy``), 8 mode chatter (x the
-        switches, y 1 if in a row; the rest of the step in one mode, as :meth:`_advance`).
+        ``(t, kind, the foot's highest point in flight before it, x, y)``, ``kind`` the number
+        of a :data:`CORE_SWITCHES`: a take-off, a touchdown (how its impact ended), a slide
+        leaving the ground or sticking, a slip out of the cone (x ``|Fx|``, y ``mu Fy``), mode
+        chatter (x the switches, y 1 if in a row; the rest of the step in one mode, as
+        :meth:`_advance`).
         """
         fe = self.foot_events
         for t_s, kind, foot_max, x, y in switched:
             if foot_max > -math.inf:
                 fe.airborne(foot_max)
-            if kind == 0:
+            name = CORE_SWITCHES[kind]
+            if name == "takeoff":
                 fe.takeoff(t_s)
-            elif kind <= len(CORE_TOUCHDOWNS):
-                self._touchdown_events(t_s, CORE_TOUCHDOWNS[kind - 1], fe.touchdown(t_s))
-            elif kind == 5:  # a slide ends off the ground, or pinned (_switch)
+            elif name.startswith("touchdown:"):
+                self._touchdown_events(t_s, name.partition(":")[2], fe.touchdown(t_s))
+            elif name == "takeoff_sliding":  # a slide ends off the ground, or pinned (_switch)
                 fe.takeoff(t_s, "while sliding")
-            elif kind == 6:
+            elif name == "stick":
                 self.events.append(SimEvent(t_s, "stick"))
-            elif kind == 7:  # the pinned foot's force left the cone (_start_slide)
+            elif name == "cone_slip":  # the pinned foot's force left the cone (_start_slide)
                 self.events.append(SimEvent(t_s, "foot_slip", _cone_detail(x, y)))
-            else:  # 8: out of mode switches (_advance; x how many, y 1 if in a row)
+            else:  # mode_chatter: out of mode switches (_advance)
                 self.events.append(SimEvent(t_s, "mode_chatter", _chatter_detail(int(x), y > 0)))
 
     def _advance(self, h: float, tau: np.ndarray) -> None:
