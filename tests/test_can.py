@@ -41,6 +41,10 @@ def test_reply_frames_parse_with_moteus():
     assert protocol.parse_registers(data).response[protocol.Register.POSITION] == 0.25
 
 
+WATCHDOG_S = 0.25
+"""The servo-side watchdog the test rig's driver asks for (the driver's default is 50 ms)."""
+
+
 @pytest.fixture
 def rig(request):
     channel = f"test-{request.node.name}"
@@ -49,9 +53,11 @@ def rig(request):
     sim.reset(np.array([0.5, 0.4, -0.8]))
     servos = SimServos({"interface": "virtual", "channel": channel}, sim,
                        joint_ratio=(1.0, 2.0)).start()
-    # generous reply window: the simulated servos share this process (and this VM's 2 cores)
+    # generous reply window and servo watchdog: the simulated servos are a thread of this
+    # process, on a machine whose 2 cores may be running 4 test processes and a compiler (a
+    # 2000-tick run once lost a reply within 20 ms that way, on the pure Python path)
     drv = CanDriver(interface="virtual", channel=channel, joint_ratio=(1.0, 2.0),
-                    reply_timeout_s=0.02)
+                    reply_timeout_s=0.25, watchdog_timeout_s=WATCHDOG_S)
     drv.open()
     yield drv, servos, sim, rf
     drv.close()
@@ -93,7 +99,7 @@ def test_servo_faults_become_named_driver_faults(rig, inject, words):
     elif inject == "malformed":
         servos.malformed.add(2)
     else:
-        time.sleep(0.15)  # no command within the servo watchdog (50 ms)
+        time.sleep(WATCHDOG_S + 0.15)  # no command within the servo watchdog
     m = _ticks(drv, 2)
     assert words in m.fault and "servo 2" in m.fault
 

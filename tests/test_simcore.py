@@ -28,9 +28,20 @@ def _built():
     return True
 
 
-pytestmark = pytest.mark.skipif(
-    not _built() and os.environ.get("CI") != "true",
-    reason="the C++ step is not built here (no C++ compiler at install time)")
+def _switched_off():
+    """The run asks for the Python simulator (the reference path's own run of the suite)."""
+    from hopper_rt.core import compiled
+
+    sim_python = os.environ.get(compiled.SIM_PYTHON_ENV, "").strip().lower()
+    return compiled.pure_requested() or sim_python not in ("", "0", "false", "no")
+
+
+pytestmark = [
+    pytest.mark.skipif(not _built() and os.environ.get("CI") != "true",
+                       reason="the C++ step is not built here (no C++ compiler at install time)"),
+    pytest.mark.skipif(_switched_off(), reason="the compiled step is switched off "
+                       "(HOPPER_RT_PURE_PYTHON or HOPPER_RT_SIM_PYTHON): nothing to compare"),
+]
 
 
 def pair(robot, **kw):
