@@ -230,11 +230,21 @@ def render_plant(res: list[Any]) -> str:
 TRAMPOLINE_COMMANDS = ("hopper experiment trampoline",)
 
 
+def _failure(x: dict[str, Any]) -> str:
+    """Why a point has no apex: its slips, else the run's end (a trip's code, the knee)."""
+    if x["slips"]:
+        return f"fails ({x['slips']} slip)"
+    why = x.get("failed", "")
+    if "tripped" in why:  # "safety supervisor tripped at t=1.897 s: VELOCITY, knee ..."
+        return f"fails (trip: {why.partition(': ')[2].partition(',')[0].lower()})"
+    return "fails (knee on the ground)" if why.startswith("knee") else "fails"
+
+
 def render_trampoline(res: list[Any]) -> str:
     """Render Fig. 5.23: the maximum apex on a trampoline against its stiffness."""
     r = res[0]
     rows = [[f"{x['stiffness']:.0f}", f"{x['max_apex']:.2f} m" if x["max_apex"] else
-             f"fails ({x['slips']} slip)", f"{x['improvement_pct']:+.0f} %" if x["max_apex"]
+             _failure(x), f"{x['improvement_pct']:+.0f} %" if x["max_apex"]
              else "—"] for x in r["rows"]]
     return (commands_line(TRAMPOLINE_COMMANDS)
             + f"Rigid ground: {r['ground_max_apex']:.2f} m; best {r['best_stiffness']} N/m "

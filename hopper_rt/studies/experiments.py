@@ -269,7 +269,7 @@ def trampoline_experiment(robot: RobotConfig, controller: Any, options: SimOptio
                                 limits)
         imp = (r["max_apex"] - ground) / ground * 100 if ground > 0 else math.nan
         rows.append({"stiffness": k, "max_apex": r["max_apex"], "improvement_pct": round(imp, 2),
-                     "slips": r["slips"]})
+                     "slips": r["slips"], "failed": r["failed"]})
         if progress:
             progress((i + 1) / len(ks))
     best = max(rows, key=lambda r: r["improvement_pct"])
