@@ -32,8 +32,7 @@ def _switched_off():
     """The run asks for the Python simulator (the reference path's own run of the suite)."""
     from hopper_rt.core import compiled
 
-    sim_python = os.environ.get(compiled.SIM_PYTHON_ENV, "").strip().lower()
-    return compiled.pure_requested() or sim_python not in ("", "0", "false", "no")
+    return compiled.pure_requested() or compiled.flag_set(compiled.SIM_PYTHON_ENV)
 
 
 pytestmark = [

@@ -42,8 +42,7 @@ from hopper_rt.studies.scenario import study_limits
 EXT, WHY = compiled.terms_core()
 BUILT = EXT is not None and hasattr(EXT, "ControllerCore")
 
-ASKED_PYTHON = compiled.pure_requested() or os.environ.get(
-    compiled.TERMS_PYTHON_ENV, "").strip().lower() not in ("", "0", "false", "no")
+ASKED_PYTHON = compiled.pure_requested() or compiled.flag_set(compiled.TERMS_PYTHON_ENV)
 """The Python path was asked for (the suite's pure-Python run): nothing to compare with."""
 
 # CI builds it (a missing build there must fail, not skip)

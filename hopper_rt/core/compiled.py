@@ -41,7 +41,7 @@ from types import ModuleType
 from typing import Any
 
 __all__ = ["COMPILED_MODULES", "PURE_ENV", "SIM_PYTHON_ENV", "TERMS_PYTHON_ENV", "TERMS_CORE",
-           "TICK_PYTHON_ENV", "tick_core",
+           "TICK_PYTHON_ENV", "tick_core", "flag_set",
            "TERMS_SOURCES", "MANIFEST", "install_finder", "status", "describe",
            "source_path", "source_digest", "load_source", "stale_reason", "terms_core"]
 
@@ -94,10 +94,11 @@ MANIFEST = "_compiled_manifest.json"
 
 def pure_requested() -> bool:
     """Tell whether :data:`PURE_ENV` asks for the Python path (any value but "", 0, false)."""
-    return _flag(PURE_ENV)
+    return flag_set(PURE_ENV)
 
 
-def _flag(name: str) -> bool:
+def flag_set(name: str) -> bool:
+    """Tell whether the environment variable ``name`` is set to anything but "", 0, false, no."""
     return os.environ.get(name, "").strip().lower() not in ("", "0", "false", "no")
 
 
@@ -199,7 +200,7 @@ def terms_core() -> tuple[ModuleType | None, str]:
     """
     if pure_requested():
         return None, f"{PURE_ENV} is set"
-    if _flag(TERMS_PYTHON_ENV):
+    if flag_set(TERMS_PYTHON_ENV):
         return None, f"{TERMS_PYTHON_ENV} is set"
     try:
         mod = importlib.import_module(TERMS_CORE)
@@ -216,7 +217,7 @@ def tick_core() -> tuple[ModuleType | None, str]:
     It is the terms' extension (:func:`terms_core`, the controller's part needs the terms);
     None also when :data:`TICK_PYTHON_ENV` is set or the build has no ``TickCore``.
     """
-    if _flag(TICK_PYTHON_ENV):
+    if flag_set(TICK_PYTHON_ENV):
         return None, f"{TICK_PYTHON_ENV} is set"
     mod, why = terms_core()
     if mod is None:

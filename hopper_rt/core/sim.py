@@ -62,7 +62,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -208,13 +207,13 @@ SLIP_KINDS = ("knee_contact", "foot_vibration", "foot_slip")
 """Events that count as the thesis's 'slip' (a failed jump)."""
 
 
-def _chatter_detail(switches: int, at_instant: bool) -> str:
+def _chatter_detail(switches: int, in_a_row: bool) -> str:
     """The detail of a ``mode_chatter`` event: ``switches`` located, in a row or not.
 
     In a row: every sub-step since the first of them ended at a switch (a cycle through the
     modes at one instant, or re-touches at shrinking intervals).
     """
-    return (f"{switches} mode switches in a row" if at_instant else
+    return (f"{switches} mode switches in a row" if in_a_row else
             f"{switches} mode switches in one step")
 
 
@@ -376,7 +375,7 @@ def _compiled_core(sim: Simulator) -> tuple[Any | None, str]:
 
     if compiled.pure_requested():
         return None, f"{compiled.PURE_ENV} is set"
-    if os.environ.get(compiled.SIM_PYTHON_ENV, "").strip().lower() not in ("", "0", "false", "no"):
+    if compiled.flag_set(compiled.SIM_PYTHON_ENV):
         return None, f"{compiled.SIM_PYTHON_ENV} is set"
     if not sim.options.error_control:
         return None, "fixed-step RK4 asked for"
@@ -1225,9 +1224,9 @@ class Simulator:
                 # needs a pull, the free foot falls back, the slide reverses): finish the step in
                 # the current mode rather than let the plant's clock fall behind the
                 # controller's.
-                at_instant = switches_now >= ZERO_TIME_SWITCHES
+                in_a_row = switches_now >= ZERO_TIME_SWITCHES
                 self.events.append(SimEvent(self.t, "mode_chatter", _chatter_detail(
-                    switches_now + 1 if at_instant else MAX_SWITCHES_PER_STEP, at_instant)))
+                    switches_now + 1 if in_a_row else MAX_SWITCHES_PER_STEP, in_a_row)))
                 while remaining > 1e-12:
                     mode = self.mode
                     st, hs, _ = self._substep(remaining, tau, mode,
