@@ -120,16 +120,17 @@ SIMCORE = "hopper_rt.core._simcore"
 SIMCORE_SOURCE = "hopper_rt/core/_simcore.cpp"
 MODELCORE = "hopper_rt.core._modelcore"  # HopperModel's terms (compiled.TERMS_CORE)
 PINMODEL_HEADER = "hopper_rt/core/_pinmodel.hpp"  # the tree both build, included by both
+PLANT_HEADER = "hopper_rt/core/_plant_abi.hpp"  # the plant as C calls: both include it
 TICK_PARTS = tuple(f"hopper_rt/core/_tick_{part}.cpp"
                    for part in ("estimator", "controller", "supervisor", "fused"))
 """The compiled tick's parts, in the terms' extension (the controller uses the terms)."""
-CPP_SOURCES = {SIMCORE: (SIMCORE_SOURCE, PINMODEL_HEADER),
+CPP_SOURCES = {SIMCORE: (SIMCORE_SOURCE, PINMODEL_HEADER, PLANT_HEADER),
                MODELCORE: ("hopper_rt/core/_modelcore.cpp", *TICK_PARTS,
                            "hopper_rt/core/_logformat.cpp", PINMODEL_HEADER,
                            "hopper_rt/core/_tick.hpp", "hopper_rt/core/_tick_estimator.hpp",
                            "hopper_rt/core/_tick_controller.hpp",
                            "hopper_rt/core/_tick_supervisor.hpp",
-                           "hopper_rt/core/_tick_py.hpp")}
+                           "hopper_rt/core/_tick_py.hpp", PLANT_HEADER)}
 """Each C++ extension: its sources (``.cpp``, compiled), then the headers of ours they include
 (``.hpp``); the build hashes all of them in this order."""
 

@@ -12,7 +12,7 @@ from hopper_rt.core.sim import SimOptions, Simulator
 from hopper_rt.core.types import Command, Measurement
 from hopper_rt.drivers.base import Driver, DriverError, Plant
 
-__all__ = ["SimDriver"]
+__all__ = ["SimDriver", "PlantChannels"]
 
 
 class SimDriver(Driver):
@@ -74,3 +74,33 @@ class SimDriver(Driver):
 
     def _write(self, command: Command) -> None:
         self.sim.step(command.tau_nm if command.enable else self._zero)
+
+
+class PlantChannels:
+    """The simulated plant's channels for a study's record (the runtime's truth and extras).
+
+    Its true state at the tick's read (the runtime's truth callable, called right after the
+    read), and the torque it applied and the ground force of the step the tick's write made
+    (read after the write). The runtime writes the same channels itself when it runs the
+    simulated rig in blocks (:meth:`hopper_rt.runtime.loop.Runtime.run`).
+    """
+
+    columns = ["true_q_hip", "true_q_knee", "true_dq_hip", "true_dq_knee", "tau_applied_hip",
+               "tau_applied_knee", "grf_x", "grf_y"]
+
+    def __init__(self, plant: Any) -> None:
+        self.plant = plant
+        self.q = np.zeros(3)
+        self.v = np.zeros(3)
+
+    def truth(self) -> tuple[float, float]:
+        """Keep the true state of this tick's read; return the rail's (for the log)."""
+        self.q[:] = self.plant.q
+        self.v[:] = self.plant.v
+        return float(self.q[0]), float(self.v[0])
+
+    def values(self) -> tuple[float, ...]:
+        """Return the channels of this tick's row."""
+        q, v, ta, f = self.q, self.v, self.plant.tau_applied, self.plant.grf
+        return (float(q[1]), float(q[2]), float(v[1]), float(v[2]), float(ta[0]), float(ta[1]),
+                float(f[0]), float(f[1]))

@@ -17,16 +17,19 @@ Four plants in alternating rounds (the machine's noise comes in bursts):
   scale: it is not the peer).
 
 Each figure is the median over rounds of the median step [us]; the ratios are taken in each
-round, then their median. Then closed-loop jumping: ``run_jumping`` for ``--jump-s`` seconds on
-the compiled and on the Python step, as real-time factors (simulated time over wall time,
-supervisor, estimator, controller and log included), with the share of the wall time spent in
-``Simulator.step``. ``--split`` also times the parts of the compiled step (``split_us``).
+round, then their median. Then closed-loop jumping: ``run_jumping`` for ``--jump-s`` seconds, as
+real-time factors (simulated time over wall time, supervisor, estimator, controller and log
+included): as a study runs it (``compiled``: in blocks of ticks, each one C++ call of the fused
+tick and the simulator's compiled step), the compiled step tick by tick (``compiled_ticks``)
+and the Python step, the last two with the share of the wall time spent in ``Simulator.step``.
+``--split`` also times the parts of the compiled step (``split_us``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import sys
 import time
@@ -131,40 +134,50 @@ def _split(rf: Any, steps: int) -> dict[str, float]:
             "_fill_measurement": round(t["_fill_measurement"], 2)}
 
 
-def _jump(rf: Any, seconds: float, core: bool) -> tuple[float, float, float]:
-    """Run closed-loop jumping; return its real-time factor and two shares.
+def _jump(rf: Any, seconds: float, way: str) -> tuple[float, float, float, str]:
+    """Run closed-loop jumping ``way``; return its real-time factor, two shares and its loop.
 
-    The shares: of the wall time spent in ``Simulator.step``, and of the control steps the
-    compiled core took.
+    ``blocks``: as a study runs it (in blocks of ticks when the compiled core covers the plant);
+    ``ticks``: the compiled step tick by tick (a timer around ``Simulator.step``, which keeps
+    the loop tick by tick); ``python``: the Python step. The shares: of the wall time spent in
+    ``Simulator.step`` (NaN in blocks: it is not called), and of the control steps the compiled
+    core took.
     """
     import hopper_rt.core.sim as sim_module
     from hopper_rt.studies.scenario import run_jumping
 
-    real_core, real_step = sim_module._compiled_core, Simulator.step
+    real_core, real_step, real_init = sim_module._compiled_core, Simulator.step, Simulator.__init__
     spent = [0]
-    sims: set[Simulator] = set()
+    sims: list[Simulator] = []
 
     def timed_step(self: Simulator, tau: np.ndarray) -> Any:
-        sims.add(self)
         t0 = time.perf_counter_ns()
         try:
             return real_step(self, tau)
         finally:
             spent[0] += time.perf_counter_ns() - t0
 
-    if not core:
+    def init(self: Simulator, *a: Any, **k: Any) -> None:
+        real_init(self, *a, **k)
+        sims.append(self)
+
+    if way == "python":
         sim_module._compiled_core = lambda _sim: (None, "benchmark")  # type: ignore
-    Simulator.step = timed_step  # type: ignore[method-assign]
+    if way != "blocks":
+        Simulator.step = timed_step  # type: ignore[method-assign]
+    Simulator.__init__ = init  # type: ignore[method-assign]
     try:
         t0 = time.perf_counter_ns()
-        run_jumping(rf.robot, rf.controller, duration_s=seconds, target=1.5,
-                    limits=rf.safety.ground, options=SimOptions())
+        res = run_jumping(rf.robot, rf.controller, duration_s=seconds, target=1.5,
+                          limits=rf.safety.ground, options=SimOptions())
         wall = time.perf_counter_ns() - t0
     finally:
         sim_module._compiled_core = real_core
         Simulator.step = real_step  # type: ignore[method-assign]
+        Simulator.__init__ = real_init  # type: ignore[method-assign]
     (sim,) = sims
-    return seconds / (wall * 1e-9), spent[0] / wall, sim.core_steps / max(1, sim.seq)
+    share = spent[0] / wall if way != "blocks" else math.nan
+    return seconds / (wall * 1e-9), share, sim.core_steps / max(1, sim.seq), res.loop or "ticks"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -200,20 +213,21 @@ def main(argv: list[str] | None = None) -> int:
         return round(statistics.median(
             x / y for x, y in zip(times[a], times[b], strict=True)), 3)
 
-    _jump(rf, 0.2, True)  # warm-up: the first run_jumping imports and builds the runtime
-    (rt_core, share_core, core_steps), (rt_python, share_python, _) = (
-        _jump(rf, args.jump_s, True), _jump(rf, args.jump_s, False))
+    _jump(rf, 0.2, "blocks")  # warm-up: the first run_jumping imports and builds the runtime
+    jumps = {way: _jump(rf, args.jump_s, way) for way in ("blocks", "ticks", "python")}
     out = {"core": ours.core, "rounds": args.rounds, "steps_per_round": args.steps,
            "step_us": {k: round(statistics.median(v), 2) for k, v in times.items()},
            "ratio_ours_to_mujoco": ratio("ours", "mujoco"),
            "ratio_python_to_mujoco": ratio("python", "mujoco"),
            "ratio_mujoco_driver_to_mujoco": ratio("mujoco_driver", "mujoco"),
            "core_steps_fraction": round(ours.core_steps / max(1, ours.seq), 4),
-           "jumping_real_time_factor": {"compiled": round(rt_core, 1),
-                                        "python": round(rt_python, 1)},
-           "jumping_sim_step_share": {"compiled": round(share_core, 3),
-                                      "python": round(share_python, 3)},
-           "jumping_core_steps_fraction": round(core_steps, 4),
+           "jumping_real_time_factor": {"compiled": round(jumps["blocks"][0], 1),
+                                        "compiled_ticks": round(jumps["ticks"][0], 1),
+                                        "python": round(jumps["python"][0], 1)},
+           "jumping_loop": jumps["blocks"][3],
+           "jumping_sim_step_share": {"compiled_ticks": round(jumps["ticks"][1], 3),
+                                      "python": round(jumps["python"][1], 3)},
+           "jumping_core_steps_fraction": round(jumps["blocks"][2], 4),
            "jump_s": args.jump_s}
     if args.split and ours._core is not None:
         out["split_us"] = _split(rf, args.steps)
@@ -239,8 +253,10 @@ def main(argv: list[str] | None = None) -> int:
                   + f"; the rest of Simulator.step {s['ours'] - sum(parts.values()):.1f}")
         j, sh = out["jumping_real_time_factor"], out["jumping_sim_step_share"]
         print(f"closed-loop jumping {args.jump_s:g} s: {j['compiled']:.1f} x real time compiled "
-              f"(simulator step {100 * sh['compiled']:.0f} % of the wall time, "
-              f"{100 * out['jumping_core_steps_fraction']:.1f} % of its steps compiled), "
+              f"(loop: {out['jumping_loop']}, "
+              f"{100 * out['jumping_core_steps_fraction']:.1f} % of its steps compiled); "
+              f"tick by tick {j['compiled_ticks']:.1f} x (simulator step "
+              f"{100 * sh['compiled_ticks']:.0f} % of the wall time); "
               f"{j['python']:.1f} x on the Python step ({100 * sh['python']:.0f} %)")
     return 0
 

@@ -17,6 +17,7 @@
 // Units: SI; angles in rad; q = (rail height, hip, knee).
 
 #include "_pinmodel.hpp"
+#include "_plant_abi.hpp"
 
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
@@ -36,8 +37,11 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstdint>
 #include <limits>
+#include <stdexcept>
 #include <string>
+#include <utility>
 #include <vector>
 
 namespace nb = nanobind;
@@ -127,6 +131,9 @@ class SimCore {
     min_step_ = get(p, "min_step"); stiff_steps_ = get(p, "stiff_steps");
     stiff_rho_h_ = get(p, "stiff_rho_h"); hysteresis_ = get(p, "guard_hysteresis");
     slide_start_ = get(p, "slide_start_speed"); foot_slip_ = get(p, "foot_slip_distance");
+    limits_all_ = nb::cast<bool>(p["limits_all"]);
+    speed_max_ = get(p, "speed_max");
+    step_s_ = get(p, "step");
     // the leg at an impact where the clutches decouple the rotors (HopperModel.model_no_rotor)
     no_rotor_ = model_;
     no_rotor_.armature = Vec3::Zero();
@@ -161,15 +168,49 @@ class SimCore {
     slid_ = slid_m;
     loaded_ = loaded;
     slipping_ = clutch_slipping;
-    slipping_now_ = false;
-    bool slipped_any = false;
     h_period_ = h_period;
     h_next_ = h_next;
+    Advanced r;
+    if (!integrate(q, v, a, t, h, r)) return nb::none();
+    double *o = out.data();
+    for (int i = 0; i < 3; ++i) {
+      o[i] = q[i];
+      o[3 + i] = v[i];
+      o[6 + i] = a[i];
+    }
+    o[9] = r.grf0;
+    o[10] = r.grf1;
+    nb::object switched = nb::none();
+    if (!transitions_.empty()) {
+      nb::list l;
+      for (const Transition &tr : transitions_)
+        l.append(nb::make_tuple(tr.t, tr.kind, tr.foot_max, tr.x, tr.y));
+      switched = l;
+    }
+    return nb::make_tuple(t, h_next_, integrations_, rejected_, r.foot_max, r.slipped_any,
+                          anchor_, slid_, slipping_, static_cast<int>(mode_), cp_[0], cp_[1],
+                          slide_sign_, switched);
+  }
+
+  // What integrate() found besides the state.
+  struct Advanced {
+    double grf0 = 0.0, grf1 = 0.0;  // the contact force at the end (x, y)
+    double foot_max = -std::numeric_limits<double>::infinity();  // FootEvents.airborne's
+    bool slipped_any = false;       // the clutch law bound in the step (the thesis's plant)
+  };
+
+  // sim.py _advance of h [s] as the core takes it, from (q, v, a, t) and the members' mode,
+  // contact point, slide sign, drive and external torques, anchor, slid distance, load, clutch
+  // state, control step and proposed sub-step: false if the Python path must take the step
+  // (bail_ says why; the arguments and members may have moved: the caller restores them).
+  bool integrate(Vec3 &q, Vec3 &v, Vec3 &a, double &t, double h, Advanced &r) {
+    slipping_now_ = false;
+    bool &slipped_any = r.slipped_any;
     integrations_ = 0;
     rejected_ = 0;
     // the foot's highest point in flight since the last switch (sim.py FootEvents.airborne)
-    double foot_max = -std::numeric_limits<double>::infinity();
-    double g0 = 1.0, grf0 = 0.0, grf1 = 0.0;
+    double &foot_max = r.foot_max;
+    double g0 = 1.0, &grf0 = r.grf0, &grf1 = r.grf1;
     double remaining = h;
     bail_ = NONE;
     transitions_.clear();
@@ -246,8 +287,8 @@ class SimCore {
           Accel first = accel(q, v);
           double hs;
           Step st;
-          if (!substep(q, v, a, remaining, first, st, hs)) return nb::none();
-          if (!commit(st.q, st.v, st, hs)) return nb::none();
+          if (!substep(q, v, a, remaining, first, st, hs)) return false;
+          if (!commit(st.q, st.v, st, hs)) return false;
           remaining -= hs;
         }
         break;
@@ -256,7 +297,7 @@ class SimCore {
       if (mode_ == STICK || mode_ == SLIDE || mode_ == TRAMP) {
         g0 = event_value(q, v, &first);
         if (g0 < -1e-9) {  // the ground already pulls: take off (or stick) now
-          if (mode_ == TRAMP) return give_back(PULL);
+          if (mode_ == TRAMP) return fail(PULL);
           t_switch = t;
           ++switches;
           switch_mode(q, v, t, foot_max);
@@ -267,19 +308,19 @@ class SimCore {
       }
       double hs;
       Step st;
-      if (!substep(q, v, a, remaining, first, st, hs)) return nb::none();
+      if (!substep(q, v, a, remaining, first, st, hs)) return false;
       bool crossed = false;
       if (mode_ != CLAMPED) {
         Accel end{st.a_end, st.lam_end0, st.lam_end1};
         double g1 = event_value(st.q, st.v, &end);
         if (g0 >= -1e-9 && g1 < 0.0) {
           if (!(mode_ == STICK || mode_ == SLIDE || (mode_ == FLIGHT && rigid_)))
-            return give_back(CROSSING);
+            return fail(CROSSING);
           crossed = true;
           hs = locate(q, v, first, hs, g0, g1, st);  // st.q, st.v: the state there
         }
       }
-      if (!commit(st.q, st.v, st, hs)) return nb::none();
+      if (!commit(st.q, st.v, st, hs)) return false;
       remaining -= hs;
       if (crossed) {  // sim.py _switch (of the mode the commit left: a cone may have slid it)
         t_switch = t;
@@ -288,24 +329,7 @@ class SimCore {
       }
     }
     slipped_any = slipped_any || slipping_now_;  // (a touchdown's pull check evaluates the law)
-    double *o = out.data();
-    for (int i = 0; i < 3; ++i) {
-      o[i] = q[i];
-      o[3 + i] = v[i];
-      o[6 + i] = a[i];
-    }
-    o[9] = grf0;
-    o[10] = grf1;
-    nb::object switched = nb::none();
-    if (!transitions_.empty()) {
-      nb::list l;
-      for (const Transition &tr : transitions_)
-        l.append(nb::make_tuple(tr.t, tr.kind, tr.foot_max, tr.x, tr.y));
-      switched = l;
-    }
-    return nb::make_tuple(t, h_next_, integrations_, rejected_, foot_max, slipped_any, anchor_,
-                          slid_, slipping_, static_cast<int>(mode_), cp_[0], cp_[1], slide_sign_,
-                          switched);
+    return true;
   }
 
   // sim.py's _accel at (q, v) in `mode` for the drive torque `tau` (for the equality tests).
@@ -323,6 +347,245 @@ class SimCore {
 
   std::string last_bail() const { return BAIL_NAMES[bail_]; }
 
+  // --- a block of control periods (Runtime.run on the simulated rig, _plant_abi.hpp) ----------
+  // The block owns the plant's state from begin() to end(). Each period() is Simulator.step on
+  // what sim.py's Simulator.block_ready() admits: one integration step a period, no delay, no
+  // actuation or sensing effect, perfect sensors, no contact switches, our clutch (not the
+  // thesis's). A period the core cannot take goes to the Python path: the state and the events
+  // so far go back to the Simulator, its own step runs, and the state comes in again.
+
+  // The capsule of this core's PlantPeriod for the Simulator `sim` (valid while both live).
+  nb::capsule plant_period(nb::handle sim) {
+    sim_ = nb::weakref(sim);  // (the Simulator holds this core: no cycle)
+    api_.self = this;
+    api_.begin = [](void *self) { return static_cast<SimCore *>(self)->guarded(&SimCore::begin); };
+    api_.end = [](void *self) { return static_cast<SimCore *>(self)->guarded(&SimCore::end); };
+    api_.step = [](void *self, double hip, double knee) {
+      return static_cast<SimCore *>(self)->period(hip, knee);
+    };
+    api_.error = [](void *self) { return static_cast<SimCore *>(self)->error_.c_str(); };
+    api_.meas = bs_.meas;
+    api_.q = bs_.q;
+    api_.v = bs_.v;
+    api_.applied = bs_.applied;
+    api_.grf = bs_.grf;
+    return nb::capsule(&api_, HOPPER_PLANT_CAPSULE);
+  }
+
+ private:
+  // The Simulator's attributes a block owns, in the order of sim.py's BLOCK_STATE.
+  struct BlockState {
+    double q[3] = {}, v[3] = {}, a[3] = {};
+    double t = 0.0;
+    Mode mode = FLIGHT;
+    double cp[2] = {}, slide_sign = 0.0, h_next = 0.0, anchor = 0.0, slid = 0.0;
+    bool loaded = false, slipping = false, slipping_now = false;
+    double grf[2] = {}, applied[2] = {}, drive[2] = {}, reported[2] = {}, ext[2] = {};
+    std::int64_t stiff_periods = 0, seq = 0;
+    double meas[9] = {};  // Simulator.measurement: t_s, seq, q (2), dq (2), tau_nm (2), contact
+  };
+  static constexpr std::size_t BLOCK_STATE_SIZE = 41;
+  // An event of the block, replayed by Simulator._block_store in order.
+  enum BlockEvent { EV_SWITCH = 0, EV_AIRBORNE = 1, EV_CLUTCH_SLIP = 2 };
+
+  template <typename F>
+  int guarded(F f) {
+    try {
+      (this->*f)();
+      return hopper_plant::OK;
+    } catch (nb::python_error &e) {
+      e.restore();
+    } catch (const std::exception &e) {
+      PyErr_SetString(PyExc_RuntimeError, e.what());
+    }
+    return hopper_plant::PYTHON_ERROR;
+  }
+
+  void begin() {
+    nb::tuple st = nb::cast<nb::tuple>(simulator().attr("_block_state")());
+    if (st.size() != BLOCK_STATE_SIZE)
+      throw std::invalid_argument("SimCore: Simulator._block_state() has the wrong length");
+    std::size_t i = 0;
+    auto f = [&]() { return nb::cast<double>(st[i++]); };
+    BlockState &b = bs_;
+    for (double &x : b.q) x = f();
+    for (double &x : b.v) x = f();
+    for (double &x : b.a) x = f();
+    b.t = f();
+    b.mode = static_cast<Mode>(static_cast<int>(f()));
+    for (double &x : b.cp) x = f();
+    b.slide_sign = f(); b.h_next = f(); b.anchor = f(); b.slid = f();
+    b.loaded = f() != 0.0; b.slipping = f() != 0.0; b.slipping_now = f() != 0.0;
+    for (double &x : b.grf) x = f();
+    for (double &x : b.applied) x = f();
+    for (double &x : b.drive) x = f();
+    for (double &x : b.reported) x = f();
+    for (double &x : b.ext) x = f();
+    b.stiff_periods = static_cast<std::int64_t>(f());
+    b.seq = static_cast<std::int64_t>(f());
+    for (double &x : b.meas) x = f();
+    events_.clear();
+    core_steps_ = core_event_steps_ = integrations_total_ = rejected_total_ = 0;
+  }
+
+  void end() {
+    const BlockState &b = bs_;
+    nb::list st;
+    for (double x : b.q) st.append(x);
+    for (double x : b.v) st.append(x);
+    for (double x : b.a) st.append(x);
+    st.append(b.t);
+    st.append(static_cast<double>(b.mode));
+    for (double x : b.cp) st.append(x);
+    for (double x : {b.slide_sign, b.h_next, b.anchor, b.slid, b.loaded ? 1.0 : 0.0,
+                     b.slipping ? 1.0 : 0.0, b.slipping_now ? 1.0 : 0.0})
+      st.append(x);
+    for (double x : b.grf) st.append(x);
+    for (double x : b.applied) st.append(x);
+    for (double x : b.drive) st.append(x);
+    for (double x : b.reported) st.append(x);
+    for (double x : b.ext) st.append(x);
+    st.append(static_cast<double>(b.stiff_periods));
+    st.append(static_cast<double>(b.seq));
+    for (double x : b.meas) st.append(x);
+    nb::list events;
+    for (const auto &e : events_) events.append(nb::make_tuple(e[0], e[1], e[2], e[3], e[4], e[5]));
+    simulator().attr("_block_store")(nb::tuple(st), events,
+                              nb::make_tuple(integrations_total_, rejected_total_, core_steps_,
+                                             core_event_steps_));
+    events_.clear();
+    core_steps_ = core_event_steps_ = integrations_total_ = rejected_total_ = 0;
+  }
+
+  // Simulator.step(tau_cmd) of one control period.
+  int period(double tau_hip, double tau_knee) {
+    BlockState &b = bs_;
+    if (!(std::isfinite(tau_hip) && std::isfinite(tau_knee)) || b.stiff_periods > 0)
+      return python_period(tau_hip, tau_knee);
+    // sim.py _actuate, with the clutch law one step late (our clutch off the compliant floor)
+    const double cmd[2] = {tau_hip, tau_knee};
+    double drive[2];
+    bool slipping = false;
+    const bool late = limits_on_ && !thesis_ && b.mode != COMPLIANT;
+    for (int j = 0; j < 2; ++j) {
+      double x = cmd[j];
+      if (late) {
+        const double rotor = clutch_inertia_[j] * b.a[1 + j];
+        const double lo = -tau_slip_ + rotor, hi = tau_slip_ + rotor;
+        if (x > hi || x < lo) {
+          slipping = true;
+          x = std::min(std::max(x, lo), hi);
+        }
+      }
+      if (limits_all_) {  // the speed governor
+        const double w = b.v[1 + j];
+        if (x * w > 0.0) {
+          const double band = 0.05 * speed_max_;
+          x *= std::min(std::max((speed_max_ - std::abs(w)) / band, 0.0), 1.0);
+        }
+      }
+      drive[j] = x;
+    }
+    // sim.py _compiled_advance
+    Vec3 q(b.q[0], b.q[1], b.q[2]), v(b.v[0], b.v[1], b.v[2]), a(b.a[0], b.a[1], b.a[2]);
+    double t = b.t;
+    mode_ = b.mode;
+    cp_ = Eigen::Vector2d(b.cp[0], b.cp[1]);
+    slide_sign_ = b.slide_sign;
+    tau_ = {drive[0], drive[1]};
+    ext_ = {b.ext[0], b.ext[1]};
+    anchor_ = b.anchor;
+    slid_ = b.slid;
+    loaded_ = b.loaded;
+    slipping_ = slipping;
+    h_period_ = step_s_;
+    h_next_ = b.h_next;
+    Advanced r;
+    if (!integrate(q, v, a, t, step_s_, r)) return python_period(tau_hip, tau_knee);
+    if (slipping && !b.slipping) events_.push_back({EV_CLUTCH_SLIP, b.t, tau_hip, tau_knee, 0, 0});
+    b.slipping = slipping;
+    for (int j = 0; j < 2; ++j) b.drive[j] = b.applied[j] = drive[j];
+    b.t = t;
+    b.h_next = h_next_;
+    integrations_total_ += integrations_;
+    rejected_total_ += rejected_;
+    for (int i = 0; i < 3; ++i) {
+      b.q[i] = q[i];
+      b.v[i] = v[i];
+      b.a[i] = a[i];
+    }
+    b.grf[0] = r.grf0;
+    b.grf[1] = r.grf1;
+    if (!transitions_.empty()) {
+      for (const Transition &tr : transitions_)
+        events_.push_back({EV_SWITCH, tr.t, static_cast<double>(tr.kind), tr.foot_max, tr.x, tr.y});
+      b.mode = mode_;
+      b.cp[0] = cp_[0];
+      b.cp[1] = cp_[1];
+      b.slide_sign = slide_sign_;
+      ++core_event_steps_;
+    }
+    if (r.foot_max > -std::numeric_limits<double>::infinity())
+      events_.push_back({EV_AIRBORNE, 0.0, 0.0, r.foot_max, 0.0, 0.0});
+    if (b.mode == COMPLIANT) {
+      b.anchor = anchor_;
+      b.slid = slid_;
+      b.slipping = slipping_;
+    } else {
+      b.slipping_now = b.slipping_now || r.slipped_any;
+    }
+    ++core_steps_;
+    // Simulator.step's end: the measurement (perfect sensors, sim.py _fill_measurement)
+    ++b.seq;
+    double *m = b.meas;
+    m[0] = b.t;
+    m[1] = static_cast<double>(b.seq);
+    m[2] = b.q[1];
+    m[3] = b.q[2];
+    m[4] = b.v[1];
+    m[5] = b.v[2];
+    m[6] = b.reported[0] = tau_hip;
+    m[7] = b.reported[1] = tau_knee;
+    const bool contact = b.mode == STICK || b.mode == SLIDE || b.mode == TRAMP ||
+                         (b.mode == COMPLIANT && b.loaded);
+    m[8] = contact ? 1.0 : 0.0;
+    return hopper_plant::OK;
+  }
+
+  // The period on the Python path: Simulator._block_python_step (the state handed over and
+  // taken in again around it).
+  int python_period(double tau_hip, double tau_knee) {
+    if (guarded(&SimCore::end) != hopper_plant::OK) return hopper_plant::PYTHON_ERROR;
+    bool failed = false;
+    try {  // None, or the message of what the step raised
+      nb::object err = simulator().attr("_block_python_step")(tau_hip, tau_knee);
+      failed = !err.is_none();
+      if (failed) error_ = nb::cast<std::string>(err);
+    } catch (nb::python_error &e) {
+      e.restore();
+      return hopper_plant::PYTHON_ERROR;
+    }
+    if (guarded(&SimCore::begin) != hopper_plant::OK) return hopper_plant::PYTHON_ERROR;
+    return failed ? hopper_plant::WRITE_FAILED : hopper_plant::PYTHON_STEP;
+  }
+
+  nb::object simulator() {
+    nb::object sim = sim_();
+    if (sim.is_none()) throw std::runtime_error("SimCore: the block's Simulator is gone");
+    return sim;
+  }
+
+  nb::object sim_;  // a weakref.ref to the Simulator
+  hopper_plant::PlantPeriod api_{};
+  BlockState bs_;
+  std::vector<std::array<double, 6>> events_;
+  long core_steps_ = 0, core_event_steps_ = 0, integrations_total_ = 0, rejected_total_ = 0;
+  std::string error_;
+  bool limits_all_ = false;
+  double speed_max_ = 0.0, step_s_ = 0.0;
+
+ public:
+
  private:
   struct Transition {
     double t;
@@ -331,10 +594,6 @@ class SimCore {
     double x = 0.0, y = 0.0;  // what its event says (CONE_SLIP: |Fx|, mu Fy)
   };
 
-  nb::object give_back(Bail why) {
-    bail_ = why;
-    return nb::none();
-  }
   bool fail(Bail why) {
     bail_ = why;
     return false;
@@ -900,5 +1159,7 @@ NB_MODULE(_simcore, m) {
       .def(nb::init<nb::dict, nb::dict>(), nb::arg("model"), nb::arg("params"))
       .def("advance", &SimCore::advance)
       .def("accel_at", &SimCore::accel_at)
-      .def_prop_ro("last_bail", &SimCore::last_bail);
+      .def_prop_ro("last_bail", &SimCore::last_bail)
+      .def("plant_period", &SimCore::plant_period, nb::arg("sim"),
+           "The PlantPeriod capsule (_plant_abi.hpp) of a block over the Simulator `sim`.");
 }

@@ -12,12 +12,14 @@
 #include "_tick_estimator.hpp"
 #include "_tick_py.hpp"
 #include "_tick_supervisor.hpp"
+#include "_plant_abi.hpp"
 
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/string.h>
 
 #include <cstddef>
+#include <cstring>
 #include <stdexcept>
 
 namespace nb = nanobind;
@@ -37,6 +39,90 @@ using Rows = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cp
 using Commands = nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
 using Vector = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 using Block = nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+
+// Driver.read's sequence checks (hopper_rt/drivers/base.py), over the driver's state in the
+// dict `seq` (taken in, then stored back).
+struct SeqCheck {
+  explicit SeqCheck(nb::dict seq) {
+    nb::object last = seq["last_seq"];
+    has_last = !last.is_none();
+    last_seq = has_last ? nb::cast<std::int64_t>(last) : 0;
+    repeats = nb::cast<std::int64_t>(seq["repeats"]);
+    missed = nb::cast<std::int64_t>(seq["missed_frames"]);
+    out_of_order = nb::cast<std::int64_t>(seq["out_of_order"]);
+  }
+  void read(std::int64_t s) {
+    last_gap = 0;
+    went_back = false;
+    if (has_last) {
+      if (s == last_seq) {
+        ++repeats;
+      } else if (s < last_seq) {
+        ++out_of_order;
+        went_back = true;
+        repeats = 0;
+      } else {
+        repeats = 0;
+        if (s > last_seq + 1) {
+          last_gap = s - last_seq - 1;
+          missed += last_gap;
+        }
+      }
+    }
+    last_seq = s;
+    has_last = true;
+  }
+  // Supervisor.check's sequence inputs of this read (no timing on a fake clock)
+  void inputs(CheckInputs &in) const {
+    in.missed_frames = last_gap;
+    in.stale_ticks = repeats;
+    in.out_of_order = went_back;
+  }
+  void store(nb::dict seq) const {
+    seq["last_seq"] = has_last ? nb::object(nb::int_(last_seq)) : nb::none();
+    seq["repeats"] = repeats;
+    seq["missed_frames"] = missed;
+    seq["out_of_order"] = out_of_order;
+    seq["last_gap"] = last_gap;
+    seq["went_back"] = went_back;
+  }
+  bool has_last = false, went_back = false;
+  std::int64_t last_seq = 0, repeats = 0, missed = 0, out_of_order = 0, last_gap = 0;
+};
+
+// One log row in LOG_COLUMNS order (hopper_rt/logs/store.py) from a tick's measurement `m`,
+// the rail's height and speed and the tick's result `o`.
+void log_row(double *w, double t_slot, double rail, double drail, const Meas &m,
+             const double *o) {
+  w[0] = t_slot;
+  w[1] = m.t_s;
+  w[2] = rail;
+  w[3] = m.q[0];
+  w[4] = m.q[1];
+  w[5] = drail;
+  w[6] = m.dq[0];
+  w[7] = m.dq[1];
+  w[8] = m.tau_nm[0];
+  w[9] = m.tau_nm[1];
+  w[10] = o[2];
+  w[11] = o[3];
+  w[12] = m.contact ? 1.0 : 0.0;
+  w[13] = o[0];
+  w[14] = o[1];
+  w[15] = o[4];
+  w[16] = o[5];
+  w[17] = o[6];
+  w[18] = o[7];
+  w[19] = o[8];
+  w[20] = o[9];
+  w[21] = o[10];
+  w[22] = static_cast<double>(m.seq);
+  w[23] = 0.0;  // lateness, compute, driver time: none on a fake clock
+  w[24] = 0.0;
+  w[25] = 0.0;
+  w[26] = o[11];
+  w[27] = o[12];
+}
 
 class TickCore {
  public:
@@ -125,14 +211,7 @@ class TickCore {
         (targets.shape(0) != 0 && static_cast<std::int64_t>(targets.shape(0)) < n))
       throw std::invalid_argument("TickCore.replay: arrays of the wrong shape");
     std::int64_t i = nb::cast<std::int64_t>(seq["i"]);
-    nb::object last = seq["last_seq"];
-    bool has_last = !last.is_none();
-    std::int64_t last_seq = has_last ? nb::cast<std::int64_t>(last) : 0;
-    std::int64_t repeats = nb::cast<std::int64_t>(seq["repeats"]);
-    std::int64_t missed = nb::cast<std::int64_t>(seq["missed_frames"]);
-    std::int64_t out_of_order = nb::cast<std::int64_t>(seq["out_of_order"]);
-    std::int64_t last_gap = 0;
-    bool went_back = false;
+    SeqCheck sc(seq);
     const bool was_latched = sup_.latched();
     Meas &m = meas_;
     m.estop = nb::cast<bool>(seq["estop"]);
@@ -158,30 +237,9 @@ class TickCore {
       m.tau_nm[1] = r[7];
       m.contact = r[8] > 0.5;
       const double rail = r[9];
-      // Driver.read
-      last_gap = 0;
-      went_back = false;
-      if (has_last) {
-        if (m.seq == last_seq) {
-          ++repeats;
-        } else if (m.seq < last_seq) {
-          ++out_of_order;
-          went_back = true;
-          repeats = 0;
-        } else {
-          repeats = 0;
-          if (m.seq > last_seq + 1) {
-            last_gap = m.seq - last_seq - 1;
-            missed += last_gap;
-          }
-        }
-      }
-      last_seq = m.seq;
-      has_last = true;
+      sc.read(m.seq);  // Driver.read
       if (targets.shape(0) != 0) ctl_.set_target_m(targets.data()[j]);
-      in.missed_frames = last_gap;
-      in.stale_ticks = repeats;
-      in.out_of_order = went_back;
+      sc.inputs(in);
       if (!tick(m, in)) {
         failed_ = true;
         break;
@@ -193,50 +251,134 @@ class TickCore {
         C[2 * i + 1] = o[1];
         ++i;
       }
-      // the log row, in LOG_COLUMNS order
-      double *w = B + bw * static_cast<std::size_t>(j);
-      w[0] = t_start + static_cast<double>((slot0 + j) * period_ns) * 1e-9;
-      w[1] = m.t_s;
-      w[2] = rail;
-      w[3] = m.q[0];
-      w[4] = m.q[1];
-      w[5] = NaN;
-      w[6] = m.dq[0];
-      w[7] = m.dq[1];
-      w[8] = m.tau_nm[0];
-      w[9] = m.tau_nm[1];
-      w[10] = o[2];
-      w[11] = o[3];
-      w[12] = m.contact ? 1.0 : 0.0;
-      w[13] = o[0];
-      w[14] = o[1];
-      w[15] = o[4];
-      w[16] = o[5];
-      w[17] = o[6];
-      w[18] = o[7];
-      w[19] = o[8];
-      w[20] = o[9];
-      w[21] = o[10];
-      w[22] = static_cast<double>(m.seq);
-      w[23] = 0.0;  // lateness, compute, driver time: none on a fake clock
-      w[24] = 0.0;
-      w[25] = 0.0;
-      w[26] = o[11];
-      w[27] = o[12];
+      log_row(B + bw * static_cast<std::size_t>(j),
+              t_start + static_cast<double>((slot0 + j) * period_ns) * 1e-9, rail, NaN, m, o);
       if (!was_latched && sup_.latched()) {
         ++j;
         break;
       }
     }
     seq["i"] = i;
-    seq["last_seq"] = has_last ? nb::object(nb::int_(last_seq)) : nb::none();
-    seq["repeats"] = repeats;
-    seq["missed_frames"] = missed;
-    seq["out_of_order"] = out_of_order;
-    seq["last_gap"] = last_gap;
-    seq["went_back"] = went_back;
+    sc.store(seq);
     return j;
   }
+
+  // Runtime.run's loop on the simulated rig, `n` ticks at most (as fast as possible, on a fake
+  // clock), over the plant of `plant` (a PlantPeriod capsule: _plant_abi.hpp; the simulator's
+  // compiled step, its Python path for the periods the core cannot take). Per tick, as the
+  // Python loop does it: SimDriver's read of the plant's last measurement with the true rail
+  // height and speed, Driver.read's sequence checks (`seq`, updated), the run's target
+  // (`target(t_s)` unless None), the tick, SimDriver's write (one control period of the plant),
+  // and the log row (LOG_COLUMNS, then, when `block` is wider, the study's plant channels:
+  // the true hip and knee angles and speeds at the read, the applied torques and the ground
+  // force after the write) into `block[j]`. A write that fails trips the supervisor and zero
+  // torque is written, as in Runtime.run (the message in `write_error`). After a period on the
+  // plant's Python path it asks `until()` (unless None): the run's stop condition, which only
+  // such a period or a trip can make true. Stops after a tick on which the latch tripped, the
+  // write failed or `until()` said so (`stopped`), or where the estimator failed. Returns the
+  // ticks done.
+  std::int64_t simulate(nb::capsule plant, nb::object target, nb::object until, Block block,
+                        std::int64_t n, std::int64_t slot0, std::int64_t period_ns,
+                        double t_start, nb::dict seq) {
+    namespace hp = hopper_plant;
+    if (std::strcmp(plant.name(), HOPPER_PLANT_CAPSULE) != 0)
+      throw std::invalid_argument("TickCore.simulate: not a PlantPeriod capsule");
+    const std::size_t bw = block.shape(1);
+    if ((bw != 28 && bw != 28 + 8) || static_cast<std::int64_t>(block.shape(0)) < n)
+      throw std::invalid_argument("TickCore.simulate: a block of the wrong shape");
+    const hp::PlantPeriod &p = *static_cast<const hp::PlantPeriod *>(plant.data());
+    SeqCheck sc(seq);
+    const bool was_latched = sup_.latched();
+    Meas &m = meas_;
+    m.estop = false;
+    m.fault.clear();
+    CheckInputs &in = in_;
+    in = CheckInputs();
+    write_error_.clear();
+    failed_ = false;
+    stopped_ = false;
+    const bool has_target = !target.is_none(), has_until = !until.is_none();
+    double *B = block.data();
+    if (p.begin(p.self) != hp::OK) throw nb::python_error();
+    std::int64_t j = 0;
+    int status = hp::OK;
+    for (; j < n; ++j) {
+      // SimDriver._read_into and Driver.read
+      const double *r = p.meas;
+      m.t_s = r[0];
+      m.seq = static_cast<std::int64_t>(r[1]);
+      m.q[0] = r[2];
+      m.q[1] = r[3];
+      m.dq[0] = r[4];
+      m.dq[1] = r[5];
+      m.tau_nm[0] = r[6];
+      m.tau_nm[1] = r[7];
+      m.contact = r[8] > 0.5;
+      const double rail = p.q[0], drail = p.v[0];
+      const double truth[4] = {p.q[1], p.q[2], p.v[1], p.v[2]};
+      sc.read(m.seq);
+      if (has_target) ctl_.set_target_m(nb::cast<double>(target(m.t_s)));
+      sc.inputs(in);
+      if (!tick(m, in)) {
+        failed_ = true;
+        break;
+      }
+      // SimDriver._write (enabled)
+      status = p.step(p.self, result_[0], result_[1]);
+      if (status == hp::PYTHON_ERROR) break;
+      if (status == hp::WRITE_FAILED) {  // Runtime.run's failed write: trip, then zero torque
+        write_error_ = std::string("write failed: ") + p.error(p.self);
+        sup_.report_driver_fault(write_error_, m.t_s);
+        result_[0] = result_[1] = 0.0;
+        result_[9] = 1.0;
+        result_[10] = sup_.first_code();
+        if (p.step(p.self, 0.0, 0.0) == hp::PYTHON_ERROR) PyErr_Clear();  // tripped already
+      }
+      double *w = B + bw * static_cast<std::size_t>(j);
+      log_row(w, t_start + static_cast<double>((slot0 + j) * period_ns) * 1e-9, rail, drail, m,
+              result_);
+      if (bw > 28) {  // the study's plant channels (hopper_rt.drivers.sim.PlantChannels)
+        for (int c = 0; c < 4; ++c) w[28 + c] = truth[c];
+        w[32] = p.applied[0];
+        w[33] = p.applied[1];
+        w[34] = p.grf[0];
+        w[35] = p.grf[1];
+      }
+      if (status == hp::WRITE_FAILED || (!was_latched && sup_.latched())) {
+        ++j;
+        break;
+      }
+      if (status == hp::PYTHON_STEP && has_until) {
+        bool stop;
+        try {
+          stop = PyObject_IsTrue(until().ptr()) == 1;
+        } catch (nb::python_error &e) {
+          e.restore();
+          status = hp::PYTHON_ERROR;
+          break;
+        }
+        if (stop) {
+          stopped_ = true;
+          ++j;
+          break;
+        }
+      }
+    }
+    sc.store(seq);
+    if (status == hp::PYTHON_ERROR) {
+      nb::python_error err;  // the plant's error, raised once the state is back in Python
+      if (p.end(p.self) != hp::OK) PyErr_Clear();
+      err.restore();
+      throw nb::python_error();
+    }
+    if (p.end(p.self) != hp::OK) throw nb::python_error();
+    return j;
+  }
+
+  // Why the last simulate stopped on a failed write ("" if it did not).
+  const std::string &write_error() const { return write_error_; }
+  // Whether the last simulate stopped because `until()` said so.
+  bool stopped() const { return stopped_; }
 
   // What the last replay's estimator failure was (0: none): see raise_estimator_error.
   int failed() const { return failed_ ? est_.failure() : 0; }
@@ -262,6 +404,8 @@ class TickCore {
   CheckInputs in_;
   double result_[RESULT_SIZE] = {};
   bool failed_ = false;
+  std::string write_error_;
+  bool stopped_ = false;
   nb::str s_t_{"t_s"}, s_seq_{"seq"}, s_q_{"q"}, s_dq_{"dq"}, s_tau_{"tau_nm"},
       s_contact_{"contact"}, s_estop_{"estop"}, s_fault_{"fault"}, s_state_{"state"},
       s_target_{"target_m"}, s_stand_angle_{"stand_angle_rad"}, s_stand_k_{"stand_k"},
@@ -287,6 +431,14 @@ void bind_tick(nb::module_ &m) {
            nb::arg("targets"), nb::arg("block"), nb::arg("n"), nb::arg("slot0"),
            nb::arg("period_ns"), nb::arg("t_start"), nb::arg("seq"),
            "Up to n ticks of a replay driver's rows (see the source); returns the ticks done.")
+      .def("simulate", &TickCore::simulate, nb::arg("plant"), nb::arg("target").none(),
+           nb::arg("until").none(), nb::arg("block"), nb::arg("n"), nb::arg("slot0"), nb::arg("period_ns"),
+           nb::arg("t_start"), nb::arg("seq"),
+           "Up to n ticks on the simulated rig (see the source); returns the ticks done.")
+      .def_prop_ro("write_error", &TickCore::write_error,
+                   "Why the last simulate stopped on a failed write (\"\" if it did not).")
+      .def_prop_ro("stopped", &TickCore::stopped,
+                   "Whether the last simulate stopped because until() said so.")
       .def_prop_ro("failed", &TickCore::failed,
                    "Where the last replay stopped because the Python estimator raises there: "
                    "0 it did not, 1 ValueError, 2 LinAlgError.")

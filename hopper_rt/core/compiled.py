@@ -84,9 +84,10 @@ TERMS_CORE = "hopper_rt.core._modelcore"
 TERMS_SOURCES = ("_modelcore.cpp", "_tick_estimator.cpp", "_tick_controller.cpp",
                  "_tick_supervisor.cpp", "_tick_fused.cpp", "_logformat.cpp", "_pinmodel.hpp",
                  "_tick.hpp", "_tick_estimator.hpp", "_tick_controller.hpp",
-                 "_tick_supervisor.hpp", "_tick_py.hpp")
+                 "_tick_supervisor.hpp", "_tick_py.hpp", "_plant_abi.hpp")
 """Its sources beside this module, as ``setup.py`` lists them (the build records their SHA-256
-together): the terms, the compiled tick's parts, the log CSV's formatter, the headers."""
+together): the terms, the compiled tick's parts, the log CSV's formatter, the headers (the last
+the simulated plant's, shared with ``_simcore``)."""
 
 MANIFEST = "_compiled_manifest.json"
 """Written by the build beside this module: ``{module: sha256 of the source it compiled}``."""

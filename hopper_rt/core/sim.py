@@ -204,6 +204,17 @@ BOUNCE_CLEARANCE_M = 1e-3  # a re-contact counts as a bounce if the foot rose th
 VIBRATION_BOUNCES = 3  # bounces within two vibration windows that make 'foot vibration'
 
 SLIP_KINDS = ("knee_contact", "foot_vibration", "foot_slip")
+BLOCK_STATE = ("q", "q", "q", "v", "v", "v", "a", "a", "a", "t", "mode", "contact_point",
+               "contact_point", "_slide_sign", "_h_next", "_anchor_x", "_slid_m", "_loaded",
+               "_clutch_slipping", "_clutch_slipping_now", "grf", "grf", "tau_applied",
+               "tau_applied", "_tau_drive", "_tau_drive", "tau_reported", "tau_reported",
+               "external_torque", "external_torque", "_stiff_periods", "seq",
+               "measurement.t_s", "measurement.seq", "measurement.q", "measurement.q",
+               "measurement.dq", "measurement.dq", "measurement.tau_nm", "measurement.tau_nm",
+               "measurement.contact")
+"""The Simulator's attributes a block of the compiled core holds, in the order of
+``Simulator._block_state`` (and of ``BlockState`` in ``_simcore.cpp``); ``mode`` as its index in
+:data:`MODES`."""
 """Events that count as the thesis's 'slip' (a failed jump)."""
 
 
@@ -385,7 +396,8 @@ def _compiled_core(sim: Simulator) -> tuple[Any | None, str]:
         return None, "the C++ step is not built"
     stale = compiled.stale_reason("hopper_rt.core._simcore",
                                   Path(__file__).with_name("_simcore.cpp"),
-                                  Path(__file__).with_name("_pinmodel.hpp"))
+                                  Path(__file__).with_name("_pinmodel.hpp"),
+                                  Path(__file__).with_name("_plant_abi.hpp"))
     if stale:
         return None, stale
     if tuple(getattr(_simcore, "SWITCHES", ())) != CORE_SWITCHES:
@@ -435,7 +447,9 @@ def _compiled_core(sim: Simulator) -> tuple[Any | None, str]:
         "rtol": RTOL, "min_step": MIN_STEP_S, "stiff_steps": float(STIFF_STEPS),
         "stiff_rho_h": STIFF_RHO_H, "guard_hysteresis": GUARD_HYSTERESIS_M,
         "slide_start_speed": SLIDE_START_SPEED_M_S, "foot_slip_distance": FOOT_SLIP_DISTANCE_M,
-        "rigid": sim.ground == "rigid", "decouples_on_impact": sim.clutch_decouples_on_impact}
+        "rigid": sim.ground == "rigid", "decouples_on_impact": sim.clutch_decouples_on_impact,
+        "limits_all": sim.options.actuator_limits == "all", "speed_max": sim.speed_max,
+        "step": sim.h}
     params = {k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v)
               for k, v in params.items()}
     return _simcore.SimCore(desc, params), ""
@@ -644,6 +658,97 @@ class Simulator:
         self.seq += 1
         self._fill_measurement(tau_cmd)
         return self.measurement
+
+    # --- blocks of control periods ---------------------------------------------------------------
+    def block_ready(self) -> str:
+        """Say why the compiled core cannot step this plant in blocks ("" if it can).
+
+        A run on the simulated rig as fast as possible goes in blocks of ticks, each block one
+        C++ call (:meth:`hopper_rt.runtime.loop.Runtime.run`): the core holds the plant's state
+        and does what :meth:`step` does, for what it covers: one integration step a control
+        period, no actuation effect (delay, torque scale), our clutch, perfect sensors, no
+        contact switches. A period its step cannot take (a trampoline or compliant contact, a
+        knee contact, a stiff step...) runs on the Python path: :meth:`_block_python_step`.
+        """
+        if self._core is None:
+            return f"the simulator's step is {self.core}"
+        if type(self).step is not _STEP or "step" in vars(self):
+            return "Simulator.step is replaced"
+        if self.substeps != 1:
+            return "more than one integration step a control period"
+        if self.delay_s > 0.0 or self._actuation:
+            return "an actuation effect"
+        if self.thesis_plant:
+            return "the thesis's plant"
+        if not self._perfect_sensors:
+            return "sensor noise or a sensing effect"
+        if self.switches is not None:
+            return "contact switches"
+        return ""
+
+    def plant_period(self) -> Any:
+        """Return the compiled core's period for blocks (a capsule; see :meth:`block_ready`)."""
+        assert self._core is not None
+        return self._core.plant_period(self)
+
+    def _block_state(self) -> tuple[float, ...]:
+        """The state a block takes in (its fields: :data:`BLOCK_STATE`)."""
+        m = self.measurement
+        return (*self.q.tolist(), *self.v.tolist(), *self.a.tolist(), self.t,
+                float(MODES.index(self.mode)), *self.contact_point.tolist(), self._slide_sign,
+                self._h_next, self._anchor_x, self._slid_m, float(self._loaded),
+                float(self._clutch_slipping), float(self._clutch_slipping_now),
+                *self.grf.tolist(), *self.tau_applied.tolist(), *self._tau_drive.tolist(),
+                *self.tau_reported.tolist(), *self.external_torque.tolist(),
+                float(self._stiff_periods), float(self.seq), m.t_s, float(m.seq), *m.q.tolist(),
+                *m.dq.tolist(), *m.tau_nm.tolist(), float(m.contact))
+
+    def _block_store(self, state: tuple[float, ...],
+                     events: list[tuple[float, float, float, float, float, float]],
+                     counts: tuple[int, int, int, int]) -> None:
+        """Take a block's state back, and record its events as :meth:`step` would have.
+
+        ``events``, in order: ``(0, t, kind, foot_max, x, y)`` a switch of the core
+        (:meth:`_core_transitions`), ``(1, 0, 0, foot_max, 0, 0)`` the foot's highest point in
+        flight during a step, ``(2, t, hip, knee, 0, 0)`` the clutch starting to slip under the
+        command (hip, knee). ``counts``: integration steps, rejected ones, control steps of the
+        core, and those of them that switched.
+        """
+        s = state
+        self.q, self.v, self.a = np.array(s[0:3]), np.array(s[3:6]), np.array(s[6:9])
+        self.t = s[9]
+        self.mode = MODES[int(s[10])]
+        self.contact_point = np.array(s[11:13])
+        self._slide_sign, self._h_next, self._anchor_x, self._slid_m = s[13:17]
+        self._loaded, self._clutch_slipping, self._clutch_slipping_now = (
+            s[17] != 0.0, s[18] != 0.0, s[19] != 0.0)
+        self.grf, self.tau_applied = np.array(s[20:22]), np.array(s[22:24])
+        self._tau_drive, self.tau_reported = np.array(s[24:26]), np.array(s[26:28])
+        self._stiff_periods, self.seq = int(s[30]), int(s[31])
+        m = self.measurement
+        m.t_s, m.seq, m.contact = s[32], int(s[33]), s[40] != 0.0
+        m.q[:], m.dq[:], m.tau_nm[:] = s[34:36], s[36:38], s[38:40]
+        self.integrations += counts[0]
+        self.rejected_steps += counts[1]
+        self.core_steps += counts[2]
+        self.core_event_steps += counts[3]
+        fe = self.foot_events
+        for kind, t_s, a, b, x, y in events:
+            if kind == 0.0:
+                self._core_transitions([(t_s, int(a), b, x, y)])
+            elif kind == 1.0:
+                fe.airborne(b)
+            else:  # as _actuate records it
+                self.events.append(SimEvent(t_s, "clutch_slip",
+                                            f"command {np.array((a, b)).round(1)}"))
+
+    def _block_python_step(self, tau_hip: float, tau_knee: float) -> str | None:
+        """A block's period on the Python path: :meth:`step`; what it raised, as a message."""
+        try:
+            self.step(np.array((tau_hip, tau_knee)))
+        except Exception as err:  # noqa: BLE001 - the runtime trips on it, as on a failed write
+            return f"{err}"
+        return None
 
     def _delayed_command(self, tau_cmd: np.ndarray) -> np.ndarray:
         if self.delay_s <= 0.0:
@@ -1472,3 +1577,8 @@ class Simulator:
         else:
             meas.contact = self.in_contact
         meas.q_rail_m = math.nan
+
+
+_STEP = Simulator.step
+"""The step as defined here: one replaced on the class or an object (a benchmark's timer, a
+test's patch) keeps a run tick by tick (:meth:`Simulator.block_ready`)."""

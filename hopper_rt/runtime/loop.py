@@ -55,9 +55,11 @@ import numpy as np
 from hopper_rt.control.controller import Phase
 from hopper_rt.control.estimator import HeightEstimator, LegKinematics
 from hopper_rt.core.clock import Clock, FakeClock, MonotonicClock
+from hopper_rt.core.sim import Simulator
 from hopper_rt.core.types import Command, Measurement
 from hopper_rt.drivers.base import Driver
 from hopper_rt.drivers.replay import ReplayDriver
+from hopper_rt.drivers.sim import PlantChannels, SimDriver
 from hopper_rt.logs.store import LOG_COLUMNS, LogSink
 from hopper_rt.runtime.tick import fused_tick, replaced_methods
 from hopper_rt.safety.supervisor import Supervisor
@@ -150,6 +152,9 @@ class RunStats:
     """The signal that stopped the run ("" if none)."""
     zero_torque_written: bool = False
     """The final zero-torque command reached the driver."""
+    blocks: str = ""
+    """The loop in blocks of ticks that ran (``replay``, ``sim``; "": tick by tick; see
+    :meth:`Runtime._blocks`)."""
 
     def timing(self) -> dict[str, float]:
         """Percentiles of the tick timing [us]."""
@@ -367,14 +372,17 @@ class Runtime:
         slot = 0
         last_overrun = False
         t_start = float(drv.measurement.t_s)
+        stopped = False  # by until()
         try:
-            if fused is not None and self._replays_in_blocks(until):
-                k = slot = self._run_replay_blocks(ticks, warmup, stats, progress, every,
-                                                   t_start)
+            blocks = stats.blocks = self._blocks(until) if fused is not None else ""
+            if blocks:
+                k, stopped = self._run_blocks(ticks, warmup, stats, progress, every, t_start,
+                                              until)
+                slot = k
                 if k:
                     clock.sleep_until(next_deadline + (k - 1) * period)  # as tick by tick
                     next_deadline += k * period
-            while k < ticks and not self.stop_requested:
+            while k < ticks and not (self.stop_requested or stopped):
                 if realtime or virtual:
                     clock.sleep_until(next_deadline)
                 t0 = clock.now_ns()
@@ -515,60 +523,95 @@ class Runtime:
         stats.stop_signal = self.stop_signal
         return stats
 
-    def _replays_in_blocks(self, until: Callable[[], bool] | None) -> bool:
-        """Whether :meth:`run` may take blocks of ticks in one call of the fused tick.
+    def _blocks(self, until: Callable[[], bool] | None) -> str:
+        """Which loop in blocks of ticks :meth:`run` may take ("" : tick by tick).
 
-        A replay driver's rows as fast as possible on a fake clock, with nothing the loop calls
-        per tick but the parts themselves: no stop condition, no extras, the driver's own
-        truth, a target that is a function of the time alone.
+        As fast as possible on a fake clock, with a target that is a function of the time alone
+        and no driver calibration, and nothing else called per tick but the parts themselves:
+
+        - ``replay``: a replay driver's rows (``TickCore.replay``), with no stop condition, no
+          extras and the driver's own truth;
+        - ``sim``: the simulated rig (``TickCore.simulate`` over the simulator's compiled step,
+          when :meth:`~hopper_rt.core.sim.Simulator.block_ready`), with the driver's truth or a
+          study's :class:`~hopper_rt.drivers.sim.PlantChannels` as truth and extras, and a stop
+          condition that only a trip or a period on the simulator's Python path can make true
+          (``until.after_python_steps``; e.g. a study's knee-contact stop).
+        """
+        drv, w, ex = self.driver, self.writer, self.extras
+        if (self.realtime or not self.clock.virtual or drv.calibration is not None
+                or not (self.target is None or getattr(self.target, "pure_of_time", False))):
+            return ""
+        if (type(drv) is ReplayDriver and ex is None and until is None
+                and self.truth == drv.truth and (w is None or w.columns == LOG_COLUMNS)):
+            return "replay"
+        if type(drv) is SimDriver and type(drv.sim) is Simulator and not drv.sim.block_ready():
+            channels = (type(ex) is PlantChannels and ex.plant is drv.sim
+                        and self.truth == ex.truth)
+            own = ex is None and self.truth == drv.truth
+            columns = LOG_COLUMNS + (ex.columns if channels and ex is not None else [])
+            if ((channels or own) and (w is None or w.columns == columns)
+                    and (until is None or getattr(until, "after_python_steps", False))):
+                return "sim"
+        return ""
+
+    def _run_blocks(self, ticks: int, warmup: int, stats: RunStats,
+                    progress: Callable[[float], None] | None, every: int, t_start: float,
+                    until: Callable[[], bool] | None) -> tuple[int, bool]:
+        """:meth:`run`'s loop in blocks of ticks, each one C++ call (see :meth:`_blocks`).
+
+        Over the replay driver's rows or the simulated rig, whichever the driver is. The same
+        reads, ticks, writes, log rows, progress, warm-up, trip hand-over and stop condition as
+        the loop tick by tick (tests/test_tick_fused.py and tests/test_sim_blocks.py compare
+        both); returns the ticks run and whether ``until()`` stopped the run.
         """
         drv = self.driver
-        return (type(drv) is ReplayDriver and drv.calibration is None and not self.realtime
-                and self.clock.virtual and self.extras is None and until is None
-                and self.truth == drv.truth
-                and (self.target is None or getattr(self.target, "pure_of_time", False))
-                and (self.writer is None or self.writer.columns == LOG_COLUMNS))
-
-    def _run_replay_blocks(self, ticks: int, warmup: int, stats: RunStats,
-                           progress: Callable[[float], None] | None, every: int,
-                           t_start: float) -> int:
-        """:meth:`run`'s loop for a replay driver, in blocks of ticks (``TickCore.replay``).
-
-        The same reads, ticks, writes, log rows, progress, warm-up and trip hand-over as the
-        loop tick by tick (tests/test_tick_fused.py compares both); returns the ticks run.
-        """
-        drv = self.driver
-        assert isinstance(drv, ReplayDriver) and self.fused is not None
+        assert self.fused is not None
         fused, w, sup = self.fused, self.writer, self.supervisor
-        core, rows, commands = fused.core, drv._rows, drv.commands
-        nrows = len(rows)
-        block = np.empty((min(max(ticks, 1), LOG_CHECK_TICKS), len(LOG_COLUMNS)))
-        no_targets = np.empty(0)
-        seq: dict[str, Any] = {"i": drv.i, "last_seq": drv._last_seq, "repeats": drv.repeats,
+        core = fused.core
+        width = len(w.columns) if w is not None else len(LOG_COLUMNS) + (
+            len(self.extras.columns) if self.extras is not None else 0)
+        block = np.empty((min(max(ticks, 1), LOG_CHECK_TICKS), width))
+        seq: dict[str, Any] = {"last_seq": drv._last_seq, "repeats": drv.repeats,
                                "missed_frames": drv.missed_frames,
-                               "out_of_order": drv.out_of_order,
-                               "estop": bool(drv.measurement.estop)}
+                               "out_of_order": drv.out_of_order}
+        replay = drv if isinstance(drv, ReplayDriver) else None
+        sim = drv if isinstance(drv, SimDriver) else None
+        if replay is not None:
+            rows, commands = replay._rows, replay.commands
+            nrows = len(rows)
+            no_targets = np.empty(0)
+            seq.update(i=replay.i, estop=bool(drv.measurement.estop))
+        else:
+            assert sim is not None and isinstance(sim.sim, Simulator)
+            plant = sim.sim.plant_period()
         commit_rows = getattr(w, "commit_rows", None)
         m = drv.measurement
         k = 0
-        while k < ticks and not self.stop_requested:
+        stopped = False
+        while k < ticks and not (self.stop_requested or stopped):
             # blocks end where the tick-by-tick loop reports progress, checks the log and
             # ends the warm-up
             n = min(ticks - k, every - k % every, LOG_CHECK_TICKS - k % LOG_CHECK_TICKS)
             if k < warmup:
                 n = min(n, warmup - k)
-            targets = no_targets
-            if self.target is not None:
-                i0 = drv.i
-                ts = rows[i0:i0 + n, 0].tolist()
-                ts += [float(rows[nrows - 1, 0])] * (n - len(ts))
-                values = getattr(self.target, "values", None)
-                targets = (values(ts) if values is not None
-                           else np.array([self.target(t) for t in ts]))
             check_log = k % LOG_CHECK_TICKS == 0
-            done = core.replay(rows, commands, targets, block, n, k, self.period_ns, t_start,
-                               seq)
-            drv.i, drv._last_seq, drv.repeats = seq["i"], seq["last_seq"], seq["repeats"]
+            if replay is not None:
+                targets = no_targets
+                if self.target is not None:
+                    i0 = replay.i
+                    ts = rows[i0:i0 + n, 0].tolist()
+                    ts += [float(rows[nrows - 1, 0])] * (n - len(ts))
+                    values = getattr(self.target, "values", None)
+                    targets = (values(ts) if values is not None
+                               else np.array([self.target(t) for t in ts]))
+                done = core.replay(rows, commands, targets, block, n, k, self.period_ns,
+                                   t_start, seq)
+                replay.i = seq["i"]
+            else:
+                done = core.simulate(plant, self.target, until, block, n, k, self.period_ns,
+                                     t_start, seq)
+                stopped = core.stopped
+            drv._last_seq, drv.repeats = seq["last_seq"], seq["repeats"]
             drv.missed_frames, drv.out_of_order = seq["missed_frames"], seq["out_of_order"]
             drv.last_gap, drv.went_back = seq["last_gap"], seq["went_back"]
             if done:
@@ -577,6 +620,9 @@ class Runtime:
                                                                last[12] > 0.5, "")
                 m.q[0], m.q[1], m.dq[0], m.dq[1] = last[3], last[4], last[6], last[7]
                 m.tau_nm[0], m.tau_nm[1] = last[8], last[9]
+                if sim is not None:
+                    m.q_rail_m = math.nan
+                    sim._truth = (last[2], last[5])
                 if w is not None:
                     if commit_rows is not None:
                         commit_rows(block[:done])
@@ -589,6 +635,8 @@ class Runtime:
             k += done
             if core.failed:  # where the Python estimator raises: its error
                 core.raise_estimator_error(core.failed)
+            if sim is not None and core.write_error:
+                m.fault = stats.error = core.write_error
             if sup.latched != bool(fused.result[9]):
                 fused.store()  # the trip: the Python parts see it at once
             if warmup and k == warmup:  # warm: the controller starts now
@@ -598,7 +646,9 @@ class Runtime:
                     fused.controller_core.reset(int(self.start_phase), m.t_s)
             if progress is not None and k % every == 0:
                 progress(k / ticks)
-        return k
+            if until is not None and not stopped and until():
+                stopped = True
+        return k, stopped
 
     def _install_signals(self) -> dict[int, Any]:
         previous: dict[int, Any] = {}

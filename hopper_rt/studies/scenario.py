@@ -24,7 +24,7 @@ from hopper_rt.core.metrics import apexes, nrmse
 from hopper_rt.core.model import HopperModel
 from hopper_rt.core.robot import RobotConfig
 from hopper_rt.core.sim import SLIP_KINDS, SimEvent, SimOptions, Simulator, plant_robot
-from hopper_rt.drivers.sim import SimDriver
+from hopper_rt.drivers.sim import PlantChannels, SimDriver
 from hopper_rt.safety.config import StageLimits
 
 __all__ = ["RunResult", "run_jumping", "nrmse", "Trajectory", "study_limits"]
@@ -33,9 +33,16 @@ Trajectory = Callable[[float], float]
 """Desired apex height [m] as a function of time [s]."""
 
 
-def _constant(height_m: float) -> Trajectory:
-    """The trajectory that stays at ``height_m`` [m]."""
-    return lambda _t: height_m
+class _Constant:
+    """The trajectory that stays at ``height_m`` [m] (a function of the time alone)."""
+
+    pure_of_time = True
+
+    def __init__(self, height_m: float) -> None:
+        self.height_m = height_m
+
+    def __call__(self, _t: float) -> float:
+        return self.height_m
 
 
 @dataclass
@@ -67,6 +74,9 @@ class RunResult:
     """The supervisor's clamp counts."""
     sim_core: str = ""
     """Which path integrated the plant (:attr:`hopper_rt.core.sim.Simulator.core`)."""
+    loop: str = ""
+    """``sim``: the run went in blocks of ticks, each one C++ call; "": tick by tick
+    (:attr:`hopper_rt.runtime.loop.RunStats.blocks`)."""
 
     @property
     def slips(self) -> list[SimEvent]:
@@ -135,6 +145,7 @@ class RunResult:
             "failed": self.failed,
             "clamps": dict(self.clamps),
             "sim_core": self.sim_core,
+            "loop": self.loop or "ticks",
         }
 
     def save(self, folder: str | Path, meta: dict[str, Any], title: str = "") -> Path:
@@ -154,33 +165,26 @@ class RunResult:
         return out
 
 
-class _PlantChannels:
-    """The simulated plant's channels for a study's record.
+class _KneeOrTrip:
+    """A study's stop condition: the knee touched the ground, or the supervisor tripped.
 
-    Its true state at the tick's read (the runtime's truth callable, called right after the
-    read), and the torque it applied and the ground force of the step the tick's write made
-    (read after the write).
+    Only a period on the simulator's Python path (where a knee contact is found) or a trip can
+    make it true (``after_python_steps``): the runtime may run the study in blocks of ticks.
     """
 
-    columns = ["true_q_hip", "true_q_knee", "true_dq_hip", "true_dq_knee", "tau_applied_hip",
-               "tau_applied_knee", "grf_x", "grf_y"]
+    after_python_steps = True
 
-    def __init__(self, plant: Any) -> None:
+    def __init__(self, plant: Any, enabled: bool) -> None:
         self.plant = plant
-        self.q = np.zeros(3)
-        self.v = np.zeros(3)
+        self.enabled = enabled
+        self.knee = False
+        """The knee touched the ground."""
+        self.supervisor: Any = None
 
-    def truth(self) -> tuple[float, float]:
-        """Keep the true state of this tick's read; return the rail's (for the log)."""
-        self.q[:] = self.plant.q
-        self.v[:] = self.plant.v
-        return float(self.q[0]), float(self.v[0])
-
-    def values(self) -> tuple[float, ...]:
-        """Return the channels of this tick's row."""
-        q, v, ta, f = self.q, self.v, self.plant.tau_applied, self.plant.grf
-        return (float(q[1]), float(q[2]), float(v[1]), float(v[2]), float(ta[0]), float(ta[1]),
-                float(f[0]), float(f[1]))
+    def __call__(self) -> bool:
+        if self.enabled and any(ev.kind == "knee_contact" for ev in self.plant.events[-3:]):
+            self.knee = True
+        return self.knee or bool(self.supervisor is not None and self.supervisor.latched)
 
 
 def study_limits(limits: StageLimits, options: SimOptions) -> StageLimits:
@@ -256,7 +260,7 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
         raise OptionError(f"engine must be 'ours' or 'mujoco', got {engine!r}")
     if target is None:
         target = controller.target_height_m
-    target_fn: Trajectory = target if callable(target) else _constant(float(target))
+    target_fn: Trajectory = target if callable(target) else _Constant(float(target))
     ctl = Controller(ctl_model, dataclasses.replace(controller, target_height_m=target_fn(0.0)))
     est = estimator or build_estimator(controller.estimator, robot, ctl_model, period,
                                        sim.h_tramp if ground == "trampoline" else 0.0,
@@ -277,27 +281,23 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
     else:
         drv = SimDriver(plant=plant, start_q=q0)
     n = int(round(duration_s / period))
-    channels = _PlantChannels(plant)
+    channels = PlantChannels(plant)
     log = MemoryLog(LOG_COLUMNS + channels.columns, n)
-    knee = [False]
-
-    def stop() -> bool:
-        if stop_on_knee_contact and any(ev.kind == "knee_contact" for ev in plant.events[-3:]):
-            knee[0] = True
-        return knee[0] or rt.supervisor.latched
+    stop = _KneeOrTrip(plant, stop_on_knee_contact)
 
     with drv:
         rt = build_runtime(None, drv, limits=limits, period_s=period, estimator=est,
                            controller=ctl, model=ctl_model, sink=log, target=target_fn,
                            truth=channels.truth, extras=channels)
+        stop.supervisor = rt.supervisor
         rt.start(phase, height_m=float(plant.q[0]))
-        rt.run(ticks=n, progress=progress, until=stop)
+        stats = rt.run(ticks=n, progress=progress, until=stop)
         events, t_end = list(plant.events), plant.t  # before the close's zero-torque step
     failed = ""
     first = rt.supervisor.first_fault
     if first is not None:
         failed = f"safety supervisor tripped at t={first.t_s:.3f} s: {first.describe()}"
-    elif knee[0]:
+    elif stop.knee:
         failed = f"knee touched the ground at t={t_end:.3f} s"
     c = {name: log.column(name) for name in log.columns}
 
@@ -314,7 +314,7 @@ def run_jumping(robot: RobotConfig, controller: ControllerConfig, *, duration_s:
         grf=two("grf_x", "grf_y"), y_est=c["y_est"], dy_est=c["dy_est"], target=c["target"],
         events=events, failed=failed, tau_out=two("tau_out_hip", "tau_out_knee"),
         clamps=dict(rt.supervisor.clamp_counts),
-        sim_core=plant.core if engine == "ours" else "MuJoCo")
+        sim_core=plant.core if engine == "ours" else "MuJoCo", loop=stats.blocks)
     res.apex_t, res.apex_heights, res.apex_targets = apexes(res.t, res.q[:, 0], res.contact,
                                                              res.target)
     if progress is not None:
