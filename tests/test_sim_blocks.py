@@ -50,7 +50,7 @@ class KneeOrTrip:
 
 
 def _run(rf, blocks, ticks, *, options=None, start_height_m=None, stop=True, channels=True,
-         warmup_ticks=0, limits=None, disturb=None, progress=None):
+         warmup_ticks=0, limits=None, disturb=None, progress=None, target=None, parts=None):
     """One run on the simulated rig; ``blocks`` False: its stop condition keeps it tick by tick."""
     opts = options or SimOptions(actuator_limits="torque")
     sim = Simulator(rf.robot, opts)
@@ -73,9 +73,11 @@ def _run(rf, blocks, ticks, *, options=None, start_height_m=None, stop=True, cha
             sim.external_torque[:] = disturb
         rt = build_runtime(rf, drv, limits=limits, sink=log, clock=FakeClock(0),
                            estimator="kalman", extras=ex, truth=ex.truth if ex else None,
-                           warmup_ticks=warmup_ticks, target=_Constant(1.4))
+                           warmup_ticks=warmup_ticks, target=target or _Constant(1.4))
         if until is not None:
             until.rt = rt
+        if parts is not None:  # what the caller keeps if the run raises
+            parts.update(rt=rt, log=log, sim=sim, drv=drv)
         rt.start(phase, height_m=float(sim.q[0]))
         stats = rt.run(ticks=ticks, until=wrapped, progress=progress)
     return rt, log, stats, sim, drv, until
@@ -210,6 +212,39 @@ def test_a_trip_ends_the_block_and_a_warm_up_holds(ghent):
     rt, log, stats, sim, _, _ = _both(ghent, 3000, limits=limits, warmup_ticks=30)
     assert rt.supervisor.latched and stats.ticks < 3000
     assert np.all(log.column("tau_out_hip")[:30] == 0.0)
+
+
+class _FailingTarget:
+    """A target that raises at ``t_s``: an error inside a block (as a Ctrl-C would be)."""
+
+    pure_of_time = True
+
+    def __init__(self, t_s: float) -> None:
+        self.t_s = t_s
+
+    def __call__(self, t: float) -> float:
+        if t >= self.t_s:
+            raise RuntimeError("the target is gone")
+        return 1.4
+
+
+def test_an_error_inside_a_block_keeps_its_rows_and_the_plant(ghent):
+    """The error propagates; the rows before it are in the log and the plant's state and events
+    are back in the Simulator, as tick by tick."""
+    runs = []
+    for blocks in (True, False):
+        parts: dict = {}
+        with pytest.raises(RuntimeError, match="the target is gone"):
+            _run(ghent, blocks, 2000, target=_FailingTarget(0.7504), parts=parts)
+        runs.append(parts)
+    a, b = runs
+    n = a["log"].n
+    assert n == b["log"].n == 751  # the ticks at t <= 0.750 s
+    np.testing.assert_allclose(a["log"].data[:n], b["log"].data[:n], rtol=RTOL, atol=RTOL)
+    for f in ("q", "v"):
+        np.testing.assert_allclose(getattr(a["sim"], f), getattr(b["sim"], f), rtol=RTOL)
+    assert a["sim"].seq == b["sim"].seq and a["sim"].t == pytest.approx(b["sim"].t, abs=1e-12)
+    assert [e.kind for e in a["sim"].events] == [e.kind for e in b["sim"].events]
 
 
 def test_why_a_plant_runs_tick_by_tick(ghent):

@@ -86,7 +86,9 @@ def _start(cmd):
 
 @pytest.fixture
 def dask_cluster():
-    dask = shutil.which("dask") or str(Path(sys.executable).with_name("dask"))
+    # this interpreter's dask (the venv's), not another one first on PATH
+    own = Path(sys.executable).with_name("dask")
+    dask = str(own) if own.exists() else shutil.which("dask") or "dask"
     port = _free_port()
     addr = f"tcp://127.0.0.1:{port}"
     sched = _start([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
@@ -129,7 +131,9 @@ def test_killing_a_worker_loses_no_finished_point(tmp_path, dask_cluster):
     result = {}
     t = threading.Thread(target=lambda: result.update(run_sweep(spec, out, scheduler=addr)))
     t.start()
+    deadline = time.monotonic() + 600.0  # a condition, not a fixed time; never forever
     while len(list(parts.glob("*.parquet"))) < 3:
+        assert t.is_alive() and time.monotonic() < deadline, ("the sweep finished no point", result)
         time.sleep(0.1)
     before = {p.name for p in parts.glob("*.parquet")}
     workers[0].kill()

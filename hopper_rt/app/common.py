@@ -169,4 +169,5 @@ def parse_trajectory(text: str, duration_s: float) -> Any:
         k = min(int(t / duration_s * n), n - 1)
         return levels[k]
 
+    target.pure_of_time = True  # type: ignore[attr-defined]  # (a run may go in blocks)
     return target

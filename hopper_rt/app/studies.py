@@ -118,6 +118,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
              f"  peak GRF         {summary['peak_grf']:.0f} N",
              f"  clutch slips     {summary['clutch_slips']}",
              f"  simulator step   {summary['sim_core']}",
+             f"  loop             {_loop_note(summary['loop'])}",
              *_plant_note(args, rf),
              f"  log              {summary['log']}",
              f"  plot             {summary['plot']}"]
@@ -125,6 +126,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
         lines.append(f"  FAILED: {res.failed}")
     emit(args, summary, "\n".join(lines))
     return 0
+
+
+def _loop_note(loop: str) -> str:
+    """How ``hopper sim``'s run went: in blocks of ticks (one C++ call each) or tick by tick."""
+    return ("blocks of ticks, each one C++ call (tick and simulator step)" if loop == "sim"
+            else "tick by tick")
 
 
 def _plot_xy(path: Path, xs: list[Any], series: dict[str, list[Any]], xlabel: str, ylabel: str,

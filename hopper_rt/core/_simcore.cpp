@@ -525,8 +525,13 @@ class SimCore {
       b.slide_sign = slide_sign_;
       ++core_event_steps_;
     }
-    if (r.foot_max > -std::numeric_limits<double>::infinity())
-      events_.push_back({EV_AIRBORNE, 0.0, 0.0, r.foot_max, 0.0, 0.0});
+    if (r.foot_max > -std::numeric_limits<double>::infinity()) {
+      // FootEvents.airborne keeps the highest: one record for a run of flight steps
+      if (!events_.empty() && events_.back()[0] == EV_AIRBORNE)
+        events_.back()[3] = std::max(events_.back()[3], r.foot_max);
+      else
+        events_.push_back({EV_AIRBORNE, 0.0, 0.0, r.foot_max, 0.0, 0.0});
+    }
     if (b.mode == COMPLIANT) {
       b.anchor = anchor_;
       b.slid = slid_;

@@ -276,7 +276,8 @@ class TickCore {
   // plant's Python path it asks `until()` (unless None): the run's stop condition, which only
   // such a period or a trip can make true. Stops after a tick on which the latch tripped, the
   // write failed or `until()` said so (`stopped`), or where the estimator failed. Returns the
-  // ticks done.
+  // ticks done. A Python error (the target, `until()`, the plant's Python path) is raised once
+  // the plant's state is back in the Simulator; `done` then says how many rows are finished.
   std::int64_t simulate(nb::capsule plant, nb::object target, nb::object until, Block block,
                         std::int64_t n, std::int64_t slot0, std::int64_t period_ns,
                         double t_start, nb::dict seq) {
@@ -317,7 +318,19 @@ class TickCore {
       const double rail = p.q[0], drail = p.v[0];
       const double truth[4] = {p.q[1], p.q[2], p.v[1], p.v[2]};
       sc.read(m.seq);
-      if (has_target) ctl_.set_target_m(nb::cast<double>(target(m.t_s)));
+      if (has_target) {
+        try {
+          ctl_.set_target_m(nb::cast<double>(target(m.t_s)));
+        } catch (nb::python_error &e) {
+          e.restore();
+          status = hp::PYTHON_ERROR;
+          break;
+        } catch (const nb::cast_error &) {
+          PyErr_SetString(PyExc_TypeError, "the run's target did not return a float");
+          status = hp::PYTHON_ERROR;
+          break;
+        }
+      }
       sc.inputs(in);
       if (!tick(m, in)) {
         failed_ = true;
@@ -365,8 +378,10 @@ class TickCore {
       }
     }
     sc.store(seq);
+    done_ = j;
     if (status == hp::PYTHON_ERROR) {
-      nb::python_error err;  // the plant's error, raised once the state is back in Python
+      // raised once the plant's state is back in Python; the rows before it are `done`
+      nb::python_error err;
       if (p.end(p.self) != hp::OK) PyErr_Clear();
       err.restore();
       throw nb::python_error();
@@ -374,6 +389,9 @@ class TickCore {
     if (p.end(p.self) != hp::OK) throw nb::python_error();
     return j;
   }
+
+  // The ticks the last simulate finished (its rows in `block`), also when it raised.
+  std::int64_t done() const { return done_; }
 
   // Why the last simulate stopped on a failed write ("" if it did not).
   const std::string &write_error() const { return write_error_; }
@@ -406,6 +424,7 @@ class TickCore {
   bool failed_ = false;
   std::string write_error_;
   bool stopped_ = false;
+  std::int64_t done_ = 0;
   nb::str s_t_{"t_s"}, s_seq_{"seq"}, s_q_{"q"}, s_dq_{"dq"}, s_tau_{"tau_nm"},
       s_contact_{"contact"}, s_estop_{"estop"}, s_fault_{"fault"}, s_state_{"state"},
       s_target_{"target_m"}, s_stand_angle_{"stand_angle_rad"}, s_stand_k_{"stand_k"},
@@ -437,6 +456,8 @@ void bind_tick(nb::module_ &m) {
            "Up to n ticks on the simulated rig (see the source); returns the ticks done.")
       .def_prop_ro("write_error", &TickCore::write_error,
                    "Why the last simulate stopped on a failed write (\"\" if it did not).")
+      .def_prop_ro("done", &TickCore::done,
+                   "The ticks the last simulate finished (its rows), also when it raised.")
       .def_prop_ro("stopped", &TickCore::stopped,
                    "Whether the last simulate stopped because until() said so.")
       .def_prop_ro("failed", &TickCore::failed,

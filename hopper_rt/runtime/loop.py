@@ -35,6 +35,11 @@ Python hazards and what is done about them:
   the run summary says which were in force.
 
 The clock is injected, so tests use :class:`FakeClock` and never sleep.
+
+As fast as possible on a fake clock, a replay and a run on the simulated rig go in blocks of
+ticks, each block one C++ call of the fused tick with the driver's read and write (and, on the
+simulated rig, the simulator's compiled step) inside it: the same rows and state as tick by
+tick (:meth:`Runtime._blocks` says when; :attr:`RunStats.blocks` which ran).
 """
 
 from __future__ import annotations
@@ -588,6 +593,7 @@ class Runtime:
         m = drv.measurement
         k = 0
         stopped = False
+        raised: BaseException | None = None
         while k < ticks and not (self.stop_requested or stopped):
             # blocks end where the tick-by-tick loop reports progress, checks the log and
             # ends the warm-up
@@ -608,8 +614,11 @@ class Runtime:
                                    t_start, seq)
                 replay.i = seq["i"]
             else:
-                done = core.simulate(plant, self.target, until, block, n, k, self.period_ns,
-                                     t_start, seq)
+                try:
+                    done = core.simulate(plant, self.target, until, block, n, k,
+                                         self.period_ns, t_start, seq)
+                except BaseException as err:  # (re-raised below, once its rows are kept)
+                    done, raised = core.done, err
                 stopped = core.stopped
             drv._last_seq, drv.repeats = seq["last_seq"], seq["repeats"]
             drv.missed_frames, drv.out_of_order = seq["missed_frames"], seq["out_of_order"]
@@ -633,6 +642,8 @@ class Runtime:
                     if check_log and not stats.log_error:
                         stats.log_error = w.failure()
             k += done
+            if raised is not None:  # a Python error inside the block (the target, until()...)
+                raise raised
             if core.failed:  # where the Python estimator raises: its error
                 core.raise_estimator_error(core.failed)
             if sim is not None and core.write_error:
