@@ -784,13 +784,23 @@ class SimCore {
   }
 
   // --- kinematics (HopperModel's) -------------------------------------------------------------
+  // The foot's position and the knee's height at q, from one framesForwardKinematics per q (a
+  // step asks for both at the state it commits, and the next step's guard at the same state).
   Eigen::Vector2d foot_position(const Vec3 &q) {
-    pin::framesForwardKinematics(model_, data_, q);
-    return data_.oMf[foot_].translation().head<2>();
+    placements(q);
+    return fk_foot_;
   }
   double knee_height(const Vec3 &q) {
+    placements(q);
+    return fk_knee_;
+  }
+  void placements(const Vec3 &q) {
+    if (fk_valid_ && q == fk_q_) return;
     pin::framesForwardKinematics(model_, data_, q);
-    return data_.oMf[knee_].translation()[1];
+    fk_foot_ = data_.oMf[foot_].translation().head<2>();
+    fk_knee_ = data_.oMf[knee_].translation()[1];
+    fk_q_ = q;
+    fk_valid_ = true;
   }
   Eigen::Matrix<double, 2, 3> foot_jacobian(const Vec3 &q) {
     J6_.setZero();
@@ -883,8 +893,9 @@ class SimCore {
 
   Accel dynamics(const Vec3 &q, const Vec3 &v, Vec3 f, const pin::Model &model, pin::Data &data) {
     Accel r;
-    if (mode_ == FLIGHT) {
-      r.a = pin::aba(model, data, q, v, f);
+    if (mode_ == FLIGHT) {  // (sim.py: pin.aba; CRBA + RNEA + a 3x3 Cholesky is the same M a = f - b)
+      mass_bias(model, data, q, v);
+      r.a = M_.llt().solve(f - b_);
       return r;
     }
     if (mode_ == STICK) {
@@ -1127,6 +1138,10 @@ class SimCore {
   std::array<pin::Model, 4> variants_;
   std::array<pin::Data, 4> variant_data_;
   pin::FrameIndex foot_ = 0, knee_ = 0;
+  Vec3 fk_q_ = Vec3::Zero();  // the q of the cached placements (placements())
+  Eigen::Vector2d fk_foot_ = Eigen::Vector2d::Zero();
+  double fk_knee_ = 0.0;
+  bool fk_valid_ = false;
   pin::Data::Matrix6x J6_ = pin::Data::Matrix6x::Zero(6, 3);
   Eigen::Matrix3d M_ = Eigen::Matrix3d::Zero();
   Vec3 b_ = Vec3::Zero();
