@@ -5,14 +5,23 @@
 // SimCore.advance() for each control step and takes the result only when the core took the
 // whole step (no guard crossed but a flight touchdown on the rigid ground or a stick take-off,
 // no contact or clutch event, no stiff or out-of-tolerance sub-step, a finite state; out of
-// mode switches it finishes the step in one mode, as sim.py does); otherwise nothing has changed and the Python path integrates the step itself. The
-// switches the core made come back as transitions (time, kind, the foot's clearance before
-// it) that the Python path turns into its foot events, as its own _touchdown would. The laws here are those of sim.py, line for line, on the same
-// Pinocchio algorithms (header-only, compiled in), except one solve: where sim.py calls
+// mode switches it finishes the step in one mode, as sim.py does); otherwise nothing has
+// changed and the Python path integrates the step itself. The switches the core made come back
+// as transitions (time, kind, the foot's clearance before it) that the Python path turns into
+// its foot events, as its own _touchdown would. A run as fast as possible takes blocks of
+// control periods here instead (plant_period(), _plant_abi.hpp: the torque path and the
+// measurement too, for what Simulator.block_ready() admits).
+//
+// The laws are those of sim.py, line for line, on the same Pinocchio algorithms (header-only,
+// compiled in), except two solves of the same equations: where sim.py calls
 // pin.forwardDynamics (stick, trampoline, clamped), this takes Pinocchio's CRBA and RNEA and
-// solves the same KKT system by its Schur complement on fixed-size matrices (forwardDynamics'
-// computeAllTerms and dynamic-size KKT matrices were 3/4 of the step). tests/test_simcore.py
-// checks that both paths agree to 1e-9 over every contact mode, event and force effect.
+// solves the KKT system by its Schur complement on fixed-size matrices (forwardDynamics'
+// computeAllTerms and dynamic-size KKT matrices were 3/4 of the step); where it calls pin.aba
+// (flight), this solves M a = f - b by CRBA, RNEA and a 3x3 Cholesky (ABA's 6x6 articulated
+// inertias were most of a flight step). tests/test_simcore.py checks that both paths agree to
+// 1e-9 over every contact mode, event and force effect; whole runs drift apart from rounding
+// over seconds of hops (1e-9 m at 5 s of jumping, a grazing re-touch counted differently at
+// 20 s), as any two orders of the same arithmetic do.
 //
 // Units: SI; angles in rad; q = (rail height, hip, knee).
 
