@@ -1,9 +1,10 @@
 """Sweep throughput: points per minute, serial vs a local Dask cluster, in one run.
 
-python tools/sweep_bench.py [--points 64] [--duration 3] [--json]
+python tools/sweep_bench.py [--points 256] [--duration 3] [--json]
 
-The local cluster's start-up (~5 s here) is in its figure: 64 points of ~0.25 s each (the
-compiled simulator) amortize it; 16 did not (the cluster came out slower than one process).
+The local cluster's start-up (~5 s here) is in its figure. A point of 3 s costs ~0.09 s since the
+simulated runs go in blocks of ticks: 256 points amortize the start-up, 64 did not (the cluster
+came out at 0.92 of one process; at ~0.25 s a point, 64 had, and 16 had not).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ actuator_limits = "torque"
 def main() -> None:
     """Run the same sweep serially and on a local Dask cluster; print points per minute."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--points", type=int, default=64)
+    p.add_argument("--points", type=int, default=256)
     p.add_argument("--duration", type=float, default=3.0)
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
