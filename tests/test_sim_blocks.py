@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 import pytest
+from test_tick_fused import _assert_same_logs
 
 from hopper_rt.control.controller import Phase
 from hopper_rt.core import compiled
@@ -25,7 +26,7 @@ from hopper_rt.drivers.sim import PlantChannels, SimDriver
 from hopper_rt.logs.store import LOG_COLUMNS, MemoryLog
 from hopper_rt.runtime.pipeline import build_runtime
 from hopper_rt.safety.supervisor import TripCode
-from hopper_rt.studies.scenario import run_jumping
+from hopper_rt.studies.scenario import _Constant, run_jumping
 
 EXT, WHY = compiled.tick_core()
 pytestmark = pytest.mark.skipif(EXT is None, reason=f"the C++ tick is not built: {WHY}")
@@ -83,32 +84,14 @@ def _run(rf, blocks, ticks, *, options=None, start_height_m=None, stop=True, cha
     return rt, log, stats, sim, drv, until
 
 
-class _Constant:
-    """A constant apex target (a function of the time alone)."""
-
-    pure_of_time = True
-
-    def __init__(self, height_m: float) -> None:
-        self.height_m = height_m
-
-    def __call__(self, _t: float) -> float:
-        return self.height_m
-
-
 def _assert_same(a, b):
     """Two runs of :func:`_run`: the same rows, parts, plant and driver."""
     rt_a, log_a, st_a, sim_a, drv_a, _ = a
     rt_b, log_b, st_b, sim_b, drv_b, _ = b
     assert st_a.blocks == "sim" and st_b.blocks == "", (st_a.blocks, st_b.blocks)
     assert (st_a.ticks, st_a.slots, st_a.error) == (st_b.ticks, st_b.slots, st_b.error)
-    assert log_a.n == log_b.n == st_a.ticks > 0
-    for i, name in enumerate(log_a.columns):
-        x, y = log_a.data[:log_a.n, i], log_b.data[:log_b.n, i]
-        bad = ~np.isclose(x, y, rtol=RTOL, atol=RTOL, equal_nan=True)
-        if bad.any():
-            k = int(np.argmax(bad))
-            raise AssertionError(f"column {name} differs first at row {k}: blocks {x[k]!r}, "
-                                 f"ticks {y[k]!r} ({int(bad.sum())} rows differ)")
+    assert log_a.n == st_a.ticks
+    _assert_same_logs(log_a, log_b, ("blocks", "ticks"))
     sa, sb = rt_a.supervisor, rt_b.supervisor
     assert (sa.latched, sa.tick, [f.as_dict() for f in sa.faults]) == (
         sb.latched, sb.tick, [f.as_dict() for f in sb.faults])

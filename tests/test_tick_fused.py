@@ -47,7 +47,9 @@ def _both(monkeypatch, scenario):
     return fused, python
 
 
-def _assert_same_logs(a: MemoryLog, b: MemoryLog) -> None:
+def _assert_same_logs(a: MemoryLog, b: MemoryLog, ways: tuple[str, str] = ("fused", "Python")
+                      ) -> None:
+    """Every row of two runs' logs, column by column (``ways`` names them in the message)."""
     assert a.n == b.n > 0
     for i, name in enumerate(a.columns):
         if name in TIMING:
@@ -56,8 +58,8 @@ def _assert_same_logs(a: MemoryLog, b: MemoryLog) -> None:
         bad = ~np.isclose(x, y, rtol=RTOL, atol=RTOL, equal_nan=True)
         if bad.any():
             k = int(np.argmax(bad))
-            raise AssertionError(f"column {name} differs first at row {k}: fused {x[k]!r}, "
-                                 f"Python {y[k]!r} ({int(bad.sum())} rows differ)")
+            raise AssertionError(f"column {name} differs first at row {k}: {ways[0]} {x[k]!r}, "
+                                 f"{ways[1]} {y[k]!r} ({int(bad.sum())} rows differ)")
 
 
 def _state(rt) -> dict:

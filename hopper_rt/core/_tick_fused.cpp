@@ -90,6 +90,20 @@ struct SeqCheck {
   std::int64_t last_seq = 0, repeats = 0, missed = 0, out_of_order = 0, last_gap = 0;
 };
 
+// A measurement from 9 doubles: t_s, seq, q (2), dq (2), tau_nm (2), contact (a replay row's
+// first columns, the plant's PlantPeriod::meas).
+void read_meas(Meas &m, const double *r) {
+  m.t_s = r[0];
+  m.seq = static_cast<std::int64_t>(r[1]);
+  m.q[0] = r[2];
+  m.q[1] = r[3];
+  m.dq[0] = r[4];
+  m.dq[1] = r[5];
+  m.tau_nm[0] = r[6];
+  m.tau_nm[1] = r[7];
+  m.contact = r[8] > 0.5;
+}
+
 // One log row in LOG_COLUMNS order (hopper_rt/logs/store.py) from a tick's measurement `m`,
 // the rail's height and speed and the tick's result `o`.
 void log_row(double *w, double t_slot, double rail, double drail, const Meas &m,
@@ -227,15 +241,7 @@ class TickCore {
     for (; j < n; ++j) {
       // ReplayDriver._read_into
       const double *r = R + 10 * (i < nrows - 1 ? i : nrows - 1);
-      m.t_s = r[0];
-      m.seq = static_cast<std::int64_t>(r[1]);
-      m.q[0] = r[2];
-      m.q[1] = r[3];
-      m.dq[0] = r[4];
-      m.dq[1] = r[5];
-      m.tau_nm[0] = r[6];
-      m.tau_nm[1] = r[7];
-      m.contact = r[8] > 0.5;
+      read_meas(m, r);
       const double rail = r[9];
       sc.read(m.seq);  // Driver.read
       if (targets.shape(0) != 0) ctl_.set_target_m(targets.data()[j]);
@@ -305,16 +311,7 @@ class TickCore {
     int status = hp::OK;
     for (; j < n; ++j) {
       // SimDriver._read_into and Driver.read
-      const double *r = p.meas;
-      m.t_s = r[0];
-      m.seq = static_cast<std::int64_t>(r[1]);
-      m.q[0] = r[2];
-      m.q[1] = r[3];
-      m.dq[0] = r[4];
-      m.dq[1] = r[5];
-      m.tau_nm[0] = r[6];
-      m.tau_nm[1] = r[7];
-      m.contact = r[8] > 0.5;
+      read_meas(m, p.meas);
       const double rail = p.q[0], drail = p.v[0];
       const double truth[4] = {p.q[1], p.q[2], p.v[1], p.v[2]};
       sc.read(m.seq);
