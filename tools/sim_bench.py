@@ -225,7 +225,9 @@ def main(argv: list[str] | None = None) -> int:
                                         "compiled_ticks": round(jumps["ticks"][0], 1),
                                         "python": round(jumps["python"][0], 1)},
            "jumping_loop": jumps["blocks"][3],
-           "jumping_sim_step_share": {"compiled_ticks": round(jumps["ticks"][1], 3),
+           # (in blocks Simulator.step is not called: its share is not measured there)
+           "jumping_sim_step_share": {"compiled": None,
+                                      "compiled_ticks": round(jumps["ticks"][1], 3),
                                       "python": round(jumps["python"][1], 3)},
            "jumping_core_steps_fraction": round(jumps["blocks"][2], 4),
            "jump_s": args.jump_s}
