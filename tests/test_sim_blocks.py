@@ -230,6 +230,50 @@ def test_an_error_inside_a_block_keeps_its_rows_and_the_plant(ghent):
     assert [e.kind for e in a["sim"].events] == [e.kind for e in b["sim"].events]
 
 
+@pytest.mark.parametrize("case", ["clamped-all", "clamped-torque", "standing-all", "drop-none"])
+def test_a_blocks_period_is_simulator_step(ghent, case):
+    """The block's own period (the torque path: the clutch law one step late, the speed
+    governor, the clutch-slip event; the compiled step; the measurement) against
+    ``Simulator.step``, open loop, with commands beyond the clutch's slip torque that a
+    supervised run never sends: every state, record and event after each chunk of periods."""
+    where, limits = case.split("-")
+    opts = SimOptions(actuator_limits=limits, clamped=where == "clamped")
+    a, b = Simulator(ghent.robot, opts), Simulator(ghent.robot, opts)
+    assert a.block_ready() == ""
+    q0 = {"clamped": [1.5, 0.3, -0.6], "standing": None, "drop": None}[where]
+    if where == "standing":
+        q0 = a.model.neutral(ghent.controller.touchdown.start_angle_rad)
+    elif where == "drop":
+        q0 = a.model.neutral(0.35, height_m=1.1)
+    for sim in (a, b):
+        sim.reset(np.array(q0, dtype=float))
+    t = np.arange(1200) * 1e-3
+    commands = np.column_stack((300.0 * np.sin(7.0 * t), 420.0 * np.sign(np.sin(3.0 * t))))
+    python = 0
+    for chunk in np.array_split(commands, 6):
+        python += a._core.run_periods(a, np.ascontiguousarray(chunk))
+        for tau in chunk:
+            b.step(tau)
+        for f in ("q", "v", "a", "grf", "tau_applied", "tau_reported", "_tau_drive"):
+            np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=RTOL, atol=RTOL,
+                                       err_msg=f)
+        assert (a.t, a.seq, a.mode, a._clutch_slipping) == (
+            pytest.approx(b.t, abs=1e-12), b.seq, b.mode, b._clutch_slipping)
+        np.testing.assert_allclose(a.measurement.dq, b.measurement.dq, rtol=RTOL, atol=RTOL)
+        assert a.measurement.contact == b.measurement.contact
+    assert [(e.kind, e.detail) for e in a.events] == [(e.kind, e.detail) for e in b.events]
+    np.testing.assert_allclose([e.t_s for e in a.events], [e.t_s for e in b.events],
+                               rtol=RTOL, atol=RTOL)
+    assert (a.integrations, a.rejected_steps, a.core_steps, a.core_event_steps) == (
+        b.integrations, b.rejected_steps, b.core_steps, b.core_event_steps)
+    assert a.core_steps + python == a.seq == 1200
+    if limits != "none":
+        assert any(e.kind == "clutch_slip" for e in a.events)  # the law bound in the block
+    if limits == "all" and where == "clamped":
+        speed = 57 * 2 * math.pi / 60  # the governor held the knee below its speed limit
+        assert np.all(np.abs(a.v[1:]) <= speed * 1.001) or a.q[2] > 0.6
+
+
 def test_why_a_plant_runs_tick_by_tick(ghent):
     """``Simulator.block_ready`` names what the compiled block does not cover."""
     from hopper_rt.core.sensors import SensorNoise

@@ -63,6 +63,7 @@ using Vec = Eigen::VectorXd;
 using Arr3 = nb::ndarray<const double, nb::numpy, nb::shape<3>, nb::c_contig, nb::device::cpu>;
 using Arr2 = nb::ndarray<const double, nb::numpy, nb::shape<2>, nb::c_contig, nb::device::cpu>;
 using Out11 = nb::ndarray<double, nb::numpy, nb::shape<11>, nb::c_contig, nb::device::cpu>;
+using Commands2 = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
 
 enum Mode { FLIGHT = 0, STICK = 1, SLIDE = 2, TRAMP = 3, CLAMPED = 4, COMPLIANT = 5 };
 
@@ -379,6 +380,24 @@ class SimCore {
     api_.applied = bs_.applied;
     api_.grf = bs_.grf;
     return nb::capsule(&api_, HOPPER_PLANT_CAPSULE);
+  }
+
+  // For the tests: each row of `commands` (hip, knee [N m]) held for one control period, as a
+  // block of TickCore.simulate steps the plant (begin, the periods, end); returns how many of
+  // them ran on the Python path.
+  std::int64_t run_periods(nb::handle sim, Commands2 commands) {
+    if (commands.shape(1) != 2) throw std::invalid_argument("SimCore.run_periods: n x 2 commands");
+    plant_period(sim);
+    if (guarded(&SimCore::begin) != hopper_plant::OK) throw nb::python_error();
+    std::int64_t python = 0;
+    const double *c = commands.data();
+    for (std::size_t i = 0; i < commands.shape(0); ++i) {
+      int status = period(c[2 * i], c[2 * i + 1]);
+      if (status == hopper_plant::PYTHON_ERROR) throw nb::python_error();
+      if (status != hopper_plant::OK) ++python;
+    }
+    if (guarded(&SimCore::end) != hopper_plant::OK) throw nb::python_error();
+    return python;
   }
 
  private:
@@ -1190,5 +1209,7 @@ NB_MODULE(_simcore, m) {
       .def("accel_at", &SimCore::accel_at)
       .def_prop_ro("last_bail", &SimCore::last_bail)
       .def("plant_period", &SimCore::plant_period, nb::arg("sim"),
-           "The PlantPeriod capsule (_plant_abi.hpp) of a block over the Simulator `sim`.");
+           "The PlantPeriod capsule (_plant_abi.hpp) of a block over the Simulator `sim`.")
+      .def("run_periods", &SimCore::run_periods, nb::arg("sim"), nb::arg("commands"),
+           "For the tests: the commands' rows as a block's periods; returns the Python ones.");
 }
