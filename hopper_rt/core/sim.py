@@ -204,6 +204,7 @@ BOUNCE_CLEARANCE_M = 1e-3  # a re-contact counts as a bounce if the foot rose th
 VIBRATION_BOUNCES = 3  # bounces within two vibration windows that make 'foot vibration'
 
 SLIP_KINDS = ("knee_contact", "foot_vibration", "foot_slip")
+"""Events that count as the thesis's 'slip' (a failed jump)."""
 BLOCK_STATE = ("q", "q", "q", "v", "v", "v", "a", "a", "a", "t", "mode", "contact_point",
                "contact_point", "_slide_sign", "_h_next", "_anchor_x", "_slid_m", "_loaded",
                "_clutch_slipping", "_clutch_slipping_now", "grf", "grf", "tau_applied",
@@ -215,7 +216,6 @@ BLOCK_STATE = ("q", "q", "q", "v", "v", "v", "a", "a", "a", "t", "mode", "contac
 """The Simulator's attributes a block of the compiled core holds, in the order of
 ``Simulator._block_state`` (and of ``BlockState`` in ``_simcore.cpp``); ``mode`` as its index in
 :data:`MODES`."""
-"""Events that count as the thesis's 'slip' (a failed jump)."""
 
 
 def _chatter_detail(switches: int, in_a_row: bool) -> str:
@@ -724,6 +724,7 @@ class Simulator:
             s[17] != 0.0, s[18] != 0.0, s[19] != 0.0)
         self.grf, self.tau_applied = np.array(s[20:22]), np.array(s[22:24])
         self._tau_drive, self.tau_reported = np.array(s[24:26]), np.array(s[26:28])
+        # (s[28:30], the external torque, is read by the block, never changed)
         self._stiff_periods, self.seq = int(s[30]), int(s[31])
         m = self.measurement
         m.t_s, m.seq, m.contact = s[32], int(s[33]), s[40] != 0.0
